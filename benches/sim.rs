@@ -1,0 +1,120 @@
+//! Hot paths: a full simulated day at three scales on a ~100-node and a ~4,000-node network
+//! (NR and SAR*), the free-vehicle index, G and G^-1, and building a network's routes.
+//!
+//! `cargo bench --bench sim` (one core is enough: each iteration is single-threaded).
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use fleetrl::demand::synthetic::{self, DemandParams, NetworkParams};
+use fleetrl::dispatch::{FreeVehicles, VehicleId};
+use fleetrl::geom::Point;
+use fleetrl::rebalance::{NoRebalance, Rebalancer, SarStar};
+use fleetrl::sim::{Config, Simulator};
+use rand::{RngExt, SeedableRng};
+use std::hint::black_box;
+use std::time::Duration;
+
+fn day(c: &mut Criterion) {
+    let mut g = c.benchmark_group("day");
+    g.sample_size(10).measurement_time(Duration::from_secs(8));
+    for side in [10usize, 64] {
+        let net = NetworkParams {
+            side,
+            ..Default::default()
+        };
+        let (network, grid) = synthetic::city(net, 5, 5);
+        for (trips, vehicles) in [(1_500, 100), (15_000, 1_000), (150_000, 10_000)] {
+            let scenario = synthetic::scenario(
+                network.clone(),
+                grid,
+                net.extent_m,
+                DemandParams {
+                    trips,
+                    ..Default::default()
+                },
+            );
+            for reb in ["nr", "sar-star"] {
+                let id = BenchmarkId::new(
+                    format!("{}nodes/{reb}", side * side),
+                    format!("{trips}x{vehicles}"),
+                );
+                g.bench_function(id, |b| {
+                    b.iter(|| {
+                        let cfg = Config {
+                            vehicles,
+                            ..Config::default()
+                        };
+                        let mut sim = Simulator::new(&scenario, cfg).unwrap();
+                        let mut r: Box<dyn Rebalancer> = match reb {
+                            "nr" => Box::new(NoRebalance),
+                            _ => Box::new(SarStar::new(&scenario, 60)),
+                        };
+                        black_box(sim.run(r.as_mut()).unwrap())
+                    })
+                });
+            }
+        }
+    }
+    g.finish();
+}
+
+fn free_index(c: &mut Criterion) {
+    // 10,000 free vehicles over 4,096 sites: nearest + take + insert back, the dispatch step.
+    let sites: Vec<Point> = (0..4096)
+        .map(|i| Point::new((i % 64) as f64 * 125.0, (i / 64) as f64 * 125.0))
+        .collect();
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
+    let mut free = FreeVehicles::new(sites, vec![4; 10_000]);
+    for v in 0..10_000 {
+        free.insert(VehicleId(v), rng.random_range(0..4096));
+    }
+    let queries: Vec<Point> = (0..1024)
+        .map(|_| Point::new(rng.random_range(0.0..8000.0), rng.random_range(0.0..8000.0)))
+        .collect();
+    let mut i = 0;
+    c.bench_function("free_index/nearest_take_insert_10k_vehicles", |b| {
+        b.iter(|| {
+            let q = queries[i % queries.len()];
+            i += 1;
+            let v = free.nearest(q, 1).unwrap();
+            let site = free.site_of(v).unwrap();
+            free.take(v);
+            free.insert(v, site);
+            black_box(v)
+        })
+    });
+}
+
+fn grid_ops(c: &mut Criterion) {
+    let net = NetworkParams::default();
+    let (_, grid) = synthetic::city(net, 5, 5);
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(2);
+    let points: Vec<Point> = (0..10_000)
+        .map(|_| Point::new(rng.random_range(0.0..8000.0), rng.random_range(0.0..8000.0)))
+        .collect();
+    c.bench_function("grid/aggregate_10k_points", |b| {
+        b.iter(|| black_box(grid.aggregate(points.iter().copied())))
+    });
+    let (counts, _) = grid.aggregate(points.iter().copied());
+    c.bench_function("grid/disaggregate_10k_points", |b| {
+        b.iter(|| black_box(grid.disaggregate(&counts, &mut rng).unwrap()))
+    });
+}
+
+fn network_build(c: &mut Criterion) {
+    let mut g = c.benchmark_group("network_build");
+    g.sample_size(10);
+    for side in [10usize, 64] {
+        g.bench_function(format!("{}nodes", side * side), |b| {
+            b.iter(|| {
+                black_box(synthetic::network(NetworkParams {
+                    side,
+                    ..Default::default()
+                }))
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, day, free_index, grid_ops, network_build);
+criterion_main!(benches);

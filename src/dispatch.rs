@@ -1,0 +1,364 @@
+//! Dispatch: the operator's black box that assigns free vehicles to waiting requests.
+//!
+//! The simulator keeps the free vehicles in a [`FreeVehicles`] spatial index (vehicles stand at
+//! *sites*, the network nodes; an R-tree holds the sites that have any free vehicle) and hands it
+//! to a [`Dispatcher`] every dispatch step with the waiting requests in arrival order. The
+//! dispatcher takes the vehicles it uses out of the index and reports its assignments; it knows
+//! nothing of rebalancing (a rebalancing request is a request with 0 passengers).
+//!
+//! [`GreedyNearest`] is the paper's dispatcher: each request in turn gets the nearest
+//! (Euclidean) free vehicle with enough capacity, ties to the lowest vehicle id.
+//! [`BruteForceNearest`] does the same by scanning every vehicle; the property tests hold the two
+//! to identical assignments.
+
+use crate::geom::Point;
+use rstar::RTree;
+use rstar::primitives::GeomWithData;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct VehicleId(pub u32);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct RequestId(pub u32);
+
+impl VehicleId {
+    #[inline]
+    pub fn idx(self) -> usize {
+        self.0 as usize
+    }
+}
+
+impl RequestId {
+    #[inline]
+    pub fn idx(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// A request as the dispatcher sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PendingRequest {
+    pub id: RequestId,
+    pub origin: Point,
+    /// 0 for a rebalancing request.
+    pub passengers: u8,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Assignment {
+    pub request: RequestId,
+    pub vehicle: VehicleId,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// The free vehicles, indexed by position. Vehicles stand at sites (fixed points, e.g. network
+/// nodes); each site keeps its free vehicles sorted by id, and an R-tree holds the sites with at
+/// least one free vehicle. Insert and take are O(log sites + vehicles at the site).
+#[derive(Clone, Debug)]
+pub struct FreeVehicles {
+    site_point: Vec<Point>,
+    site_vehicles: Vec<Vec<u32>>,
+    vehicle_site: Vec<u32>,
+    capacity: Vec<u8>,
+    tree: RTree<GeomWithData<[f64; 2], u32>>,
+    count: usize,
+}
+
+impl FreeVehicles {
+    /// An empty index over `sites`, for vehicles `0..capacities.len()` with those capacities.
+    pub fn new(sites: Vec<Point>, capacities: Vec<u8>) -> Self {
+        Self {
+            site_vehicles: vec![Vec::new(); sites.len()],
+            site_point: sites,
+            vehicle_site: vec![NONE; capacities.len()],
+            capacity: capacities,
+            tree: RTree::new(),
+            count: 0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    pub fn is_free(&self, v: VehicleId) -> bool {
+        self.vehicle_site[v.idx()] != NONE
+    }
+
+    /// The site a free vehicle stands at.
+    pub fn site_of(&self, v: VehicleId) -> Option<u32> {
+        let s = self.vehicle_site[v.idx()];
+        (s != NONE).then_some(s)
+    }
+
+    pub fn capacity(&self, v: VehicleId) -> u8 {
+        self.capacity[v.idx()]
+    }
+
+    pub fn site_point(&self, site: u32) -> Point {
+        self.site_point[site as usize]
+    }
+
+    /// Marks `v` free at `site`.
+    ///
+    /// # Panics
+    /// If `v` is already free (a vehicle cannot be in two places).
+    pub fn insert(&mut self, v: VehicleId, site: u32) {
+        assert!(!self.is_free(v), "vehicle {} is already free", v.0);
+        let list = &mut self.site_vehicles[site as usize];
+        if list.is_empty() {
+            let p = self.site_point[site as usize];
+            self.tree.insert(GeomWithData::new([p.x, p.y], site));
+        }
+        let at = list.partition_point(|&x| x < v.0);
+        list.insert(at, v.0);
+        self.vehicle_site[v.idx()] = site;
+        self.count += 1;
+    }
+
+    /// Removes `v` from the free set; false if it was not free.
+    pub fn take(&mut self, v: VehicleId) -> bool {
+        let site = self.vehicle_site[v.idx()];
+        if site == NONE {
+            return false;
+        }
+        let list = &mut self.site_vehicles[site as usize];
+        let at = list.binary_search(&v.0).expect("index is consistent");
+        list.remove(at);
+        if list.is_empty() {
+            let p = self.site_point[site as usize];
+            self.tree.remove(&GeomWithData::new([p.x, p.y], site));
+        }
+        self.vehicle_site[v.idx()] = NONE;
+        self.count -= 1;
+        true
+    }
+
+    /// Every free vehicle with its position and capacity, in id order. O(all vehicles).
+    pub fn iter(&self) -> impl Iterator<Item = (VehicleId, Point, u8)> + '_ {
+        self.vehicle_site
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| **s != NONE)
+            .map(|(v, &s)| {
+                (
+                    VehicleId(v as u32),
+                    self.site_point[s as usize],
+                    self.capacity[v],
+                )
+            })
+    }
+
+    /// The free vehicle nearest to `p` with capacity >= `passengers`; ties (equal squared
+    /// distance) go to the lowest id. Visits sites in distance order and stops at the first site
+    /// farther than the best found: O(log sites) when capacities are uniform.
+    pub fn nearest(&self, p: Point, passengers: u8) -> Option<VehicleId> {
+        let mut best: Option<(f64, u32)> = None;
+        for (site, d_tree) in self.tree.nearest_neighbor_iter_with_distance_2([p.x, p.y]) {
+            if let Some((bd, _)) = best
+                && d_tree > bd * (1.0 + 1e-9) + 1e-9
+            {
+                break;
+            }
+            let list = &self.site_vehicles[site.data as usize];
+            let Some(&v) = list
+                .iter()
+                .find(|&&v| self.capacity[v as usize] >= passengers)
+            else {
+                continue;
+            };
+            let d = self.site_point[site.data as usize].distance2(p);
+            if best.is_none_or(|b| (d, v) < b) {
+                best = Some((d, v));
+            }
+        }
+        best.map(|(_, v)| VehicleId(v))
+    }
+}
+
+/// The operator's dispatcher, a black box to the rebalancer.
+pub trait Dispatcher: Send {
+    fn name(&self) -> &'static str;
+
+    /// Assigns free vehicles to `requests` (in arrival order). Must `take` every vehicle it
+    /// assigns out of `free` and push one [`Assignment`] per served request onto `out`; the
+    /// simulator rejects anything else.
+    fn dispatch(
+        &mut self,
+        requests: &[PendingRequest],
+        free: &mut FreeVehicles,
+        out: &mut Vec<Assignment>,
+    );
+}
+
+/// The paper's greedy dispatcher over the spatial index.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GreedyNearest;
+
+impl Dispatcher for GreedyNearest {
+    fn name(&self) -> &'static str {
+        "greedy-nearest"
+    }
+
+    fn dispatch(
+        &mut self,
+        requests: &[PendingRequest],
+        free: &mut FreeVehicles,
+        out: &mut Vec<Assignment>,
+    ) {
+        for r in requests {
+            if free.is_empty() {
+                break;
+            }
+            if let Some(v) = free.nearest(r.origin, r.passengers) {
+                free.take(v);
+                out.push(Assignment {
+                    request: r.id,
+                    vehicle: v,
+                });
+            }
+        }
+    }
+}
+
+/// The same rule by scanning every free vehicle: O(requests x vehicles). The reference the
+/// property tests compare [`GreedyNearest`] against.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BruteForceNearest;
+
+impl Dispatcher for BruteForceNearest {
+    fn name(&self) -> &'static str {
+        "brute-force-nearest"
+    }
+
+    fn dispatch(
+        &mut self,
+        requests: &[PendingRequest],
+        free: &mut FreeVehicles,
+        out: &mut Vec<Assignment>,
+    ) {
+        for r in requests {
+            let best = free
+                .iter()
+                .filter(|(_, _, cap)| *cap >= r.passengers)
+                .map(|(v, p, _)| (p.distance2(r.origin), v))
+                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            if let Some((_, v)) = best {
+                free.take(v);
+                out.push(Assignment {
+                    request: r.id,
+                    vehicle: v,
+                });
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn run(
+        d: &mut dyn Dispatcher,
+        free: &mut FreeVehicles,
+        reqs: &[PendingRequest],
+    ) -> Vec<Assignment> {
+        let mut out = Vec::new();
+        d.dispatch(reqs, free, &mut out);
+        out
+    }
+
+    #[test]
+    fn nearest_respects_capacity_and_breaks_ties_by_id() {
+        let sites = vec![
+            Point::new(0.0, 0.0),
+            Point::new(10.0, 0.0),
+            Point::new(-10.0, 0.0),
+        ];
+        let mut free = FreeVehicles::new(sites, vec![4, 2, 4, 4]);
+        free.insert(VehicleId(3), 1);
+        free.insert(VehicleId(1), 0);
+        free.insert(VehicleId(2), 2);
+        // Vehicle 1 is closest but seats 2; 3 and 2 are equally far: 2 wins on id.
+        assert_eq!(free.nearest(Point::new(0.0, 0.0), 3), Some(VehicleId(2)));
+        assert_eq!(free.nearest(Point::new(0.0, 0.0), 1), Some(VehicleId(1)));
+        assert_eq!(free.nearest(Point::new(0.0, 0.0), 5), None);
+        assert!(free.take(VehicleId(2)));
+        assert!(!free.take(VehicleId(2)));
+        assert_eq!(free.nearest(Point::new(0.0, 0.0), 3), Some(VehicleId(3)));
+        assert_eq!(free.len(), 2);
+    }
+
+    #[test]
+    #[should_panic(expected = "already free")]
+    fn a_vehicle_cannot_be_free_twice() {
+        let mut free = FreeVehicles::new(vec![Point::new(0.0, 0.0)], vec![4]);
+        free.insert(VehicleId(0), 0);
+        free.insert(VehicleId(0), 0);
+    }
+
+    #[test]
+    fn greedy_serves_in_arrival_order() {
+        let sites = vec![Point::new(0.0, 0.0), Point::new(100.0, 0.0)];
+        let mut free = FreeVehicles::new(sites, vec![4]);
+        free.insert(VehicleId(0), 0);
+        let reqs = [
+            PendingRequest {
+                id: RequestId(7),
+                origin: Point::new(100.0, 0.0),
+                passengers: 1,
+            },
+            PendingRequest {
+                id: RequestId(8),
+                origin: Point::new(0.0, 0.0),
+                passengers: 1,
+            },
+        ];
+        let out = run(&mut GreedyNearest, &mut free, &reqs);
+        assert_eq!(
+            out,
+            vec![Assignment {
+                request: RequestId(7),
+                vehicle: VehicleId(0)
+            }]
+        );
+        assert!(free.is_empty());
+    }
+
+    proptest! {
+        #[test]
+        fn spatial_index_dispatch_equals_brute_force(
+            // Few distinct coordinates, so exact ties are common.
+            sites in proptest::collection::vec((0i32..6, 0i32..6), 1..30),
+            vehicles in proptest::collection::vec((0usize..30, 1u8..5, any::<bool>()), 0..60),
+            // Requests on a half-step lattice: many sit exactly between two sites.
+            requests in proptest::collection::vec((0i32..12, 0i32..12, 0u8..5), 0..40),
+        ) {
+            let pts: Vec<Point> = sites.iter().map(|&(x, y)| Point::new(x as f64 * 50.0, y as f64 * 50.0)).collect();
+            let caps: Vec<u8> = vehicles.iter().map(|v| v.1).collect();
+            let mut a = FreeVehicles::new(pts.clone(), caps.clone());
+            for (i, &(s, _, is_free)) in vehicles.iter().enumerate() {
+                if is_free {
+                    a.insert(VehicleId(i as u32), (s % pts.len()) as u32);
+                }
+            }
+            let mut b = a.clone();
+            let reqs: Vec<PendingRequest> = requests.iter().enumerate().map(|(i, &(x, y, n))| PendingRequest {
+                id: RequestId(i as u32),
+                origin: Point::new(x as f64 * 25.0, y as f64 * 25.0),
+                passengers: n,
+            }).collect();
+            let fast = run(&mut GreedyNearest, &mut a, &reqs);
+            let slow = run(&mut BruteForceNearest, &mut b, &reqs);
+            prop_assert_eq!(&fast, &slow);
+            prop_assert_eq!(a.len(), b.len());
+        }
+    }
+}

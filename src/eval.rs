@@ -1,0 +1,404 @@
+//! Multi-seed evaluation of rebalancers: the paper's Table I.
+//!
+//! For every seed the [`ScenarioSource`] gives a day of demand (the seed picks the day's sample)
+//! and every rebalancer runs on that same day with the same seed, so initial fleet positions are
+//! common to all of them (common random numbers: differences come from the rebalancers).
+//! Seeds x rebalancers run in parallel on rayon's pool.
+
+use crate::demand::Scenario;
+use crate::demand::synthetic::{self, DemandParams, NetworkParams};
+use crate::grid::Grid;
+use crate::metrics::{RunReport, Spread};
+use crate::network::RoadNetwork;
+use crate::rebalance::{NoRebalance, RandomRebalance, Rebalancer, SarStar, TSar};
+use crate::sim::{self, Config, Simulator};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::str::FromStr;
+use std::sync::Arc;
+
+/// The rebalancers `fleetrl eval` knows by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum RebalancerKind {
+    Nr,
+    Rr,
+    SarStar,
+    TSar,
+}
+
+impl RebalancerKind {
+    pub const ALL: [RebalancerKind; 4] = [Self::Nr, Self::Rr, Self::SarStar, Self::TSar];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nr => "nr",
+            Self::Rr => "rr",
+            Self::SarStar => "sar-star",
+            Self::TSar => "t-sar",
+        }
+    }
+
+    /// The label in the paper's tables.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Nr => "NR",
+            Self::Rr => "RR",
+            Self::SarStar => "SAR*",
+            Self::TSar => "t-SAR",
+        }
+    }
+}
+
+impl FromStr for RebalancerKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<_> = Self::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown rebalancer {s:?}; known: {}", known.join(", "))
+            })
+    }
+}
+
+/// Where the days of demand come from.
+pub trait ScenarioSource: Sync {
+    /// Short name for reports (`synthetic`, `chicago-loop`, ...).
+    fn name(&self) -> &str;
+    /// The day evaluated under `seed`, with `trips` trips.
+    fn day(&self, trips: usize, seed: u64) -> Scenario;
+    /// The day t-SAR records its forecast on (another day than `day(_, seed)`).
+    fn training_day(&self, seed: u64) -> Scenario;
+}
+
+/// The synthetic city: one network, a new day of demand per seed.
+pub struct SyntheticSource {
+    pub network: Arc<RoadNetwork>,
+    pub grid: Grid,
+    pub extent_m: f64,
+    pub demand: DemandParams,
+    /// Trips of t-SAR's training day (the paper's 1% sample: 1,500).
+    pub training_trips: usize,
+}
+
+impl SyntheticSource {
+    pub fn new(net: NetworkParams, nx: usize, ny: usize, training_trips: usize) -> Self {
+        let (network, grid) = synthetic::city(net, nx, ny);
+        Self {
+            network,
+            grid,
+            extent_m: net.extent_m,
+            demand: DemandParams::default(),
+            training_trips,
+        }
+    }
+}
+
+/// Seeds of t-SAR's training days are offset so they never coincide with an evaluated day.
+const TRAINING_DAY_OFFSET: u64 = 1_000_003;
+
+impl ScenarioSource for SyntheticSource {
+    fn name(&self) -> &str {
+        "synthetic"
+    }
+
+    fn day(&self, trips: usize, seed: u64) -> Scenario {
+        let p = DemandParams {
+            trips,
+            seed,
+            ..self.demand
+        };
+        synthetic::scenario(Arc::clone(&self.network), self.grid, self.extent_m, p)
+    }
+
+    fn training_day(&self, seed: u64) -> Scenario {
+        self.day(self.training_trips, seed + TRAINING_DAY_OFFSET)
+    }
+}
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalSpec {
+    pub trips: usize,
+    pub rebalancers: Vec<RebalancerKind>,
+    pub seeds: u32,
+    pub first_seed: u64,
+    /// Vehicles, intervals, etc.; `seed` is overwritten per run.
+    pub sim: Config,
+    /// RR's `N_rebal`; `None` = the fleet size.
+    pub rr_max_requests: Option<u32>,
+}
+
+/// Results of one rebalancer over all seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct RebalancerResult {
+    pub name: &'static str,
+    pub label: &'static str,
+    /// Mean over seeds of the per-run mean wait (the paper's metric), minutes.
+    pub mean_wait_min: f64,
+    pub mean_wait: Spread,
+    /// Change of `mean_wait_min` against NR, percent (when NR was evaluated).
+    pub change_vs_nr_pct: Option<f64>,
+    pub p95_wait_min: Spread,
+    pub pickup_wait_min: Spread,
+    pub failed_rate: Spread,
+    pub empty_km_share: Spread,
+    pub km_occupied: Spread,
+    pub km_to_pickup: Spread,
+    pub km_rebalancing: Spread,
+    pub rebalancing_issued: Spread,
+    pub rebalancing_served: Spread,
+    pub per_seed: Vec<SeedResult>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct SeedResult {
+    pub seed: u64,
+    #[serde(flatten)]
+    pub report: RunReport,
+}
+
+/// A whole evaluation.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    pub scenario: String,
+    pub trips: usize,
+    pub vehicles: usize,
+    pub seeds: Vec<u64>,
+    pub wall_s: f64,
+    pub rebalancers: Vec<RebalancerResult>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("no rebalancers to evaluate")]
+    NoRebalancers,
+    #[error("at least one seed is needed")]
+    NoSeeds,
+    #[error("seed {seed}, {rebalancer}: {source}")]
+    Sim {
+        seed: u64,
+        rebalancer: &'static str,
+        source: sim::Error,
+    },
+}
+
+fn build(
+    kind: RebalancerKind,
+    day: &Scenario,
+    training: &Scenario,
+    spec: &EvalSpec,
+) -> Box<dyn Rebalancer> {
+    let interval = spec.sim.rebalance_interval_min;
+    match kind {
+        RebalancerKind::Nr => Box::new(NoRebalance),
+        RebalancerKind::Rr => Box::new(RandomRebalance {
+            max_requests: spec.rr_max_requests,
+        }),
+        RebalancerKind::SarStar => Box::new(SarStar::new(day, interval)),
+        RebalancerKind::TSar => Box::new(
+            TSar::record(training, interval)
+                .rescaled_for(training.trips().len(), day.trips().len()),
+        ),
+    }
+}
+
+/// Runs every rebalancer on every seed. `progress` is called once per finished run.
+///
+/// # Errors
+/// [`Error::NoRebalancers`], [`Error::NoSeeds`], or the first simulation error.
+pub fn evaluate(
+    source: &dyn ScenarioSource,
+    spec: &EvalSpec,
+    progress: &(dyn Fn() + Sync),
+) -> Result<EvalReport, Error> {
+    if spec.rebalancers.is_empty() {
+        return Err(Error::NoRebalancers);
+    }
+    if spec.seeds == 0 {
+        return Err(Error::NoSeeds);
+    }
+    let start = std::time::Instant::now();
+    let seeds: Vec<u64> = (0..spec.seeds as u64)
+        .map(|i| spec.first_seed + i)
+        .collect();
+    let days: Vec<(Scenario, Scenario)> = seeds
+        .par_iter()
+        .map(|&s| (source.day(spec.trips, s), source.training_day(s)))
+        .collect();
+    let jobs: Vec<(usize, usize)> = (0..seeds.len())
+        .flat_map(|s| (0..spec.rebalancers.len()).map(move |k| (s, k)))
+        .collect();
+    let runs: Vec<Result<RunReport, Error>> = jobs
+        .par_iter()
+        .map(|&(s, k)| {
+            let kind = spec.rebalancers[k];
+            let (day, training) = &days[s];
+            let cfg = Config {
+                seed: seeds[s],
+                ..spec.sim.clone()
+            };
+            let mut reb = build(kind, day, training, spec);
+            let out = Simulator::new(day, cfg)
+                .and_then(|mut sim| sim.run(reb.as_mut()))
+                .map_err(|source| Error::Sim {
+                    seed: seeds[s],
+                    rebalancer: kind.name(),
+                    source,
+                });
+            progress();
+            out
+        })
+        .collect();
+    let mut per_kind: Vec<Vec<SeedResult>> = vec![Vec::new(); spec.rebalancers.len()];
+    for (&(s, k), run) in jobs.iter().zip(runs) {
+        per_kind[k].push(SeedResult {
+            seed: seeds[s],
+            report: run?,
+        });
+    }
+    let mut rebalancers: Vec<RebalancerResult> = spec
+        .rebalancers
+        .iter()
+        .zip(per_kind)
+        .map(|(&kind, per_seed)| summarize(kind, per_seed))
+        .collect();
+    if let Some(nr) = rebalancers
+        .iter()
+        .find(|r| r.name == "nr")
+        .map(|r| r.mean_wait_min)
+    {
+        for r in &mut rebalancers {
+            r.change_vs_nr_pct = (nr > 0.0).then(|| 100.0 * (r.mean_wait_min - nr) / nr);
+        }
+    }
+    Ok(EvalReport {
+        scenario: source.name().to_string(),
+        trips: spec.trips,
+        vehicles: spec.sim.vehicles,
+        seeds,
+        wall_s: start.elapsed().as_secs_f64(),
+        rebalancers,
+    })
+}
+
+fn summarize(kind: RebalancerKind, per_seed: Vec<SeedResult>) -> RebalancerResult {
+    let s = |f: fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
+    let mean_wait = s(|r| r.mean_wait_min);
+    RebalancerResult {
+        name: kind.name(),
+        label: kind.label(),
+        mean_wait_min: mean_wait.mean,
+        mean_wait,
+        change_vs_nr_pct: None,
+        p95_wait_min: s(|r| r.wait_min.p95),
+        pickup_wait_min: s(|r| r.pickup_wait_min.mean),
+        failed_rate: s(|r| r.failed_rate),
+        empty_km_share: s(|r| r.empty_km_share),
+        km_occupied: s(|r| r.km_occupied),
+        km_to_pickup: s(|r| r.km_to_pickup),
+        km_rebalancing: s(|r| r.km_rebalancing),
+        rebalancing_issued: s(|r| r.rebalancing_issued as f64),
+        rebalancing_served: s(|r| r.rebalancing_served as f64),
+        per_seed,
+    }
+}
+
+/// Thousands separators, as in the paper's tables.
+pub fn thousands(n: usize) -> String {
+    let s = n.to_string();
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+impl EvalReport {
+    /// The per-rebalancer table printed by `fleetrl eval`.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{}: {} trips / {} vehicles, {} seeds ({}..={}), {:.1} s",
+            self.scenario,
+            thousands(self.trips),
+            thousands(self.vehicles),
+            self.seeds.len(),
+            self.seeds.first().copied().unwrap_or(0),
+            self.seeds.last().copied().unwrap_or(0),
+            self.wall_s
+        );
+        let _ = writeln!(
+            out,
+            "{:<10} {:>10} {:>8} {:>7} {:>8} {:>9} {:>8} {:>9} {:>15}",
+            "rebalancer",
+            "mean wait",
+            "vs NR",
+            "sd",
+            "p95",
+            "pick-up",
+            "failed",
+            "empty km",
+            "rebal served"
+        );
+        for r in &self.rebalancers {
+            let change = r
+                .change_vs_nr_pct
+                .map(|c| format!("{c:+.0}%"))
+                .unwrap_or_else(|| "-".into());
+            let _ = writeln!(
+                out,
+                "{:<10} {:>10.2} {:>8} {:>7.2} {:>8.1} {:>9.2} {:>7.1}% {:>8.1}% {:>15}",
+                r.label,
+                r.mean_wait_min,
+                if r.name == "nr" { "-".into() } else { change },
+                r.mean_wait.sd,
+                r.p95_wait_min.mean,
+                r.pickup_wait_min.mean,
+                100.0 * r.failed_rate.mean,
+                100.0 * r.empty_km_share.mean,
+                format!(
+                    "{:.0}/{:.0}",
+                    r.rebalancing_served.mean, r.rebalancing_issued.mean
+                ),
+            );
+        }
+        out
+    }
+
+    /// One row in the layout of the paper's Table I: mean wait (change vs NR) ± sd over seeds.
+    pub fn table_one_row(&self) -> String {
+        let mut header = String::from("| scenario (trips/vehicles) |");
+        let mut row = format!(
+            "| {} / {} |",
+            thousands(self.trips),
+            thousands(self.vehicles)
+        );
+        for r in &self.rebalancers {
+            let _ = write!(header, " {} |", r.label);
+            let change = match (r.name, r.change_vs_nr_pct) {
+                ("nr", _) | (_, None) => String::new(),
+                (_, Some(c)) => format!(" ({c:+.0}%)"),
+            };
+            let _ = write!(
+                row,
+                " {:.2}{} ± {:.2} |",
+                r.mean_wait_min, change, r.mean_wait.sd
+            );
+        }
+        let sep: String = header
+            .split('|')
+            .filter(|s| !s.is_empty())
+            .map(|_| "|---")
+            .collect::<String>()
+            + "|";
+        format!("{header}\n{sep}\n{row}\n")
+    }
+}

@@ -1,0 +1,29 @@
+//! fleetrl: rebalance an on-demand fleet with a learned policy, around the operator's own
+//! dispatcher (Skordilis et al., NREL, "A Modular and Transferable RL Framework for the Fleet
+//! Rebalancing Problem").
+//!
+//! # Layout
+//! - [`geom`]: points in metres, bounding boxes, the WGS84 to local-plane projection.
+//! - [`network`]: the directed road network, hourly edge times, precomputed shortest routes.
+//! - [`grid`]: the Nx x Ny grid: `g`, `G` (aggregate), `G^-1` (disaggregate), snapping to nodes.
+//! - [`demand`]: trips and scenarios (network + grid + a day of trips); the synthetic city.
+//! - [`dispatch`]: the dispatcher trait, the free-vehicle spatial index, greedy nearest.
+//! - [`sim`]: the simulator loop (Algorithm 1), fleet and request state, events.
+//! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR.
+//! - [`metrics`]: KPIs of a run and their spread over seeds.
+//! - [`eval`]: multi-seed evaluation of rebalancers, the Table I report and JSON.
+//! - [`plot`]: PNG charts (per-request wait CDFs).
+//!
+//! The simulator is plain synchronous code: the CLI, the service and the Python bindings all
+//! drive the same [`sim::Simulator`].
+
+pub mod demand;
+pub mod dispatch;
+pub mod eval;
+pub mod geom;
+pub mod grid;
+pub mod metrics;
+pub mod network;
+pub mod plot;
+pub mod rebalance;
+pub mod sim;

@@ -1,0 +1,167 @@
+//! KPIs of a run and their spread over seeds.
+//!
+//! *Wait* is the paper's: minutes a request waited for assignment (failed requests count the
+//! minutes they waited), averaged over all requests. *Pick-up wait* is from request time to the
+//! vehicle's arrival, over served requests. Distances are vehicle-km by purpose; the empty share
+//! is (to pick-up + rebalancing) / all.
+
+use serde::{Deserialize, Serialize};
+
+/// Percentiles of a sample (nearest rank).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Distribution {
+    pub mean: f64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Distribution {
+    /// O(n log n). All zeros for an empty sample.
+    pub fn of(values: &[f32]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f32::total_cmp);
+        let rank = |q: f64| {
+            let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+            v[i] as f64
+        };
+        Self {
+            mean: v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64,
+            p50: rank(0.5),
+            p90: rank(0.9),
+            p95: rank(0.95),
+            max: v[v.len() - 1] as f64,
+        }
+    }
+}
+
+/// Everything measured in one run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    pub requests: usize,
+    pub served: usize,
+    pub failed: usize,
+    pub failed_rate: f64,
+    /// The paper's metric: mean minutes waiting for assignment, over all requests.
+    pub mean_wait_min: f64,
+    pub wait_min: Distribution,
+    /// Request to pick-up, served requests only.
+    pub pickup_wait_min: Distribution,
+    /// The paper's objective: passenger-minutes waiting for assignment.
+    pub wait_cost_passenger_min: f64,
+    pub km_occupied: f64,
+    pub km_to_pickup: f64,
+    pub km_rebalancing: f64,
+    pub empty_km_share: f64,
+    pub rebalancing_issued: u64,
+    pub rebalancing_served: u64,
+    pub rebalancing_expired: u64,
+    pub trace_hash: u64,
+    /// Per-request assignment waits, minutes (for CDFs).
+    #[serde(skip)]
+    pub waits_min: Vec<f32>,
+    /// Per-served-request pick-up waits, minutes.
+    #[serde(skip)]
+    pub pickup_waits_min: Vec<f32>,
+}
+
+impl RunReport {
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        requests: usize,
+        served: usize,
+        failed: usize,
+        waits_min: Vec<f32>,
+        pickup_waits_min: Vec<f32>,
+        wait_cost: f64,
+        [km_occupied, km_to_pickup, km_rebalancing]: [f64; 3],
+        [issued, served_rebal, expired]: [u64; 3],
+        trace_hash: u64,
+    ) -> Self {
+        let wait = Distribution::of(&waits_min);
+        let total_km = km_occupied + km_to_pickup + km_rebalancing;
+        // Requests not yet requested count as zero wait so partial reports stay comparable.
+        let mean_wait_min =
+            waits_min.iter().map(|&w| w as f64).sum::<f64>() / requests.max(1) as f64;
+        Self {
+            requests,
+            served,
+            failed,
+            failed_rate: failed as f64 / requests.max(1) as f64,
+            mean_wait_min,
+            wait_min: wait,
+            pickup_wait_min: Distribution::of(&pickup_waits_min),
+            wait_cost_passenger_min: wait_cost,
+            km_occupied,
+            km_to_pickup,
+            km_rebalancing,
+            empty_km_share: if total_km > 0.0 {
+                (km_to_pickup + km_rebalancing) / total_km
+            } else {
+                0.0
+            },
+            rebalancing_issued: issued,
+            rebalancing_served: served_rebal,
+            rebalancing_expired: expired,
+            trace_hash,
+            waits_min,
+            pickup_waits_min,
+        }
+    }
+}
+
+/// Mean and sample standard deviation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    pub mean: f64,
+    pub sd: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(xs: impl IntoIterator<Item = f64>) -> Self {
+        let xs: Vec<f64> = xs.into_iter().collect();
+        if xs.is_empty() {
+            return Self::default();
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = if xs.len() > 1 {
+            xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+        } else {
+            0.0
+        };
+        Self {
+            mean,
+            sd: var.sqrt(),
+            min: xs.iter().copied().fold(f64::INFINITY, f64::min),
+            max: xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distribution_nearest_rank() {
+        let d = Distribution::of(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]);
+        assert_eq!((d.p50, d.p90, d.p95, d.max), (5.0, 9.0, 10.0, 10.0));
+        assert!((d.mean - 5.5).abs() < 1e-12);
+        assert_eq!(Distribution::of(&[]), Distribution::default());
+    }
+
+    #[test]
+    fn spread_is_mean_and_sample_sd() {
+        let s = Spread::of([2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]);
+        assert!((s.mean - 5.0).abs() < 1e-12);
+        assert!((s.sd - 2.138089935).abs() < 1e-6);
+        assert_eq!((s.min, s.max), (2.0, 9.0));
+    }
+}

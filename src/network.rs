@@ -1,0 +1,699 @@
+//! The road network: a directed graph of nodes in the local planar frame, edges with a travel
+//! time per hour of day, and shortest travel-time routes precomputed once.
+//!
+//! Layout is CSR (petgraph `Csr` style): the out-edges of node `u` are the edge ids
+//! `out_start[u]..out_start[u + 1]`. Routing is a next-hop table per distinct hourly time
+//! profile: `next[target * n + node]` is the offset, among `node`'s out-edges, of the first edge
+//! on a shortest travel-time path to `target`. A vehicle chooses its next edge at every node with
+//! the table of the hour it reaches that node, and traverses the edge in the time of the hour it
+//! enters it. Tables are built by petgraph's Dijkstra on the reversed graph, once per target, at
+//! build time (O(n (E log n)) per profile, in parallel); the hot loop only reads arrays.
+//!
+//! Memory: one byte per (target, node) pair per routing profile: 16 MB for 4,000 nodes. Profiles
+//! whose times are a uniform scaling of another's (a city-wide hourly speed factor, the common
+//! case) share its routing table.
+
+use crate::geom::{BBox, Point, Projection};
+use petgraph::algo::{dijkstra, kosaraju_scc};
+use petgraph::graph::{DiGraph, NodeIndex};
+use petgraph::visit::{EdgeRef, Reversed};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Index of a node in a [`RoadNetwork`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct NodeId(pub u32);
+
+/// Index of an edge in a [`RoadNetwork`] (CSR order: grouped by source node).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct EdgeId(pub u32);
+
+impl NodeId {
+    #[inline]
+    pub fn idx(self) -> usize {
+        self.0 as usize
+    }
+}
+
+impl EdgeId {
+    #[inline]
+    pub fn idx(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// Travel time of an edge, in seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub enum EdgeTime {
+    /// The same at every hour of the day.
+    Constant(f32),
+    /// One value per hour of day, 0..24 from midnight.
+    Hourly([f32; 24]),
+}
+
+impl EdgeTime {
+    fn at(&self, hour: usize) -> f32 {
+        match self {
+            EdgeTime::Constant(t) => *t,
+            EdgeTime::Hourly(ts) => ts[hour],
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum Error {
+    #[error("the network has no nodes")]
+    Empty,
+    #[error("node {node} has a non-finite position ({x}, {y})")]
+    BadNode { node: usize, x: f64, y: f64 },
+    #[error(
+        "edge {edge} ({from} -> {to}) refers to a node that does not exist (the network has {nodes} nodes)"
+    )]
+    UnknownNode {
+        edge: usize,
+        from: usize,
+        to: usize,
+        nodes: usize,
+    },
+    #[error("edge {edge} is a self-loop at node {node}")]
+    SelfLoop { edge: usize, node: usize },
+    #[error("edge {edge} has length {length} m; lengths must be finite and >= 0")]
+    BadLength { edge: usize, length: f32 },
+    #[error("edge {edge} has travel time {time} s at hour {hour}; times must be finite and > 0")]
+    BadTime { edge: usize, hour: usize, time: f32 },
+    #[error("node {node} has {degree} outgoing edges; at most 254 are supported")]
+    DegreeTooHigh { node: usize, degree: usize },
+    #[error(
+        "the network is not strongly connected: {components} components, the largest holds {largest} of {nodes} nodes (keep only it with NetworkBuilder::keep_largest_strongly_connected)"
+    )]
+    NotStronglyConnected {
+        components: usize,
+        largest: usize,
+        nodes: usize,
+    },
+}
+
+/// Collects nodes and edges, then validates them and precomputes routes in [`build`](Self::build).
+#[derive(Clone, Debug, Default)]
+pub struct NetworkBuilder {
+    points: Vec<Point>,
+    edges: Vec<(u32, u32, f32, EdgeTime)>,
+    projection: Option<Projection>,
+}
+
+impl NetworkBuilder {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records the projection the points were made with, so positions can be turned back into
+    /// latitude and longitude.
+    pub fn projection(mut self, projection: Projection) -> Self {
+        self.projection = Some(projection);
+        self
+    }
+
+    pub fn add_node(&mut self, p: Point) -> NodeId {
+        self.points.push(p);
+        NodeId(self.points.len() as u32 - 1)
+    }
+
+    /// Adds a directed edge of `length_m` metres.
+    pub fn add_edge(&mut self, from: NodeId, to: NodeId, length_m: f32, time: EdgeTime) {
+        self.edges.push((from.0, to.0, length_m, time));
+    }
+
+    pub fn node_count(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn point(&self, n: NodeId) -> Point {
+        self.points[n.idx()]
+    }
+
+    /// Drops every node outside the largest strongly connected component (and their edges),
+    /// renumbering the rest in their original order. Imported road networks often hold one-way
+    /// stubs that a vehicle could enter and never leave. Returns the old id of each kept node.
+    pub fn keep_largest_strongly_connected(&mut self) -> Vec<NodeId> {
+        let g = self.petgraph_topology();
+        let comps = kosaraju_scc(&g);
+        let Some(largest) = comps.iter().max_by_key(|c| c.len()) else {
+            return Vec::new();
+        };
+        let mut keep = vec![false; self.points.len()];
+        for n in largest {
+            keep[n.index()] = true;
+        }
+        let mut new_id = vec![u32::MAX; self.points.len()];
+        let mut kept = Vec::new();
+        let mut points = Vec::new();
+        for (i, p) in self.points.iter().enumerate() {
+            if keep[i] {
+                new_id[i] = points.len() as u32;
+                points.push(*p);
+                kept.push(NodeId(i as u32));
+            }
+        }
+        let edges = std::mem::take(&mut self.edges)
+            .into_iter()
+            .filter(|(a, b, _, _)| keep[*a as usize] && keep[*b as usize])
+            .map(|(a, b, l, t)| (new_id[a as usize], new_id[b as usize], l, t))
+            .collect();
+        self.points = points;
+        self.edges = edges;
+        kept
+    }
+
+    fn petgraph_topology(&self) -> DiGraph<(), ()> {
+        let mut g = DiGraph::with_capacity(self.points.len(), self.edges.len());
+        for _ in &self.points {
+            g.add_node(());
+        }
+        let n = self.points.len() as u32;
+        for (a, b, _, _) in &self.edges {
+            if *a < n && *b < n {
+                g.add_edge(NodeIndex::new(*a as usize), NodeIndex::new(*b as usize), ());
+            }
+        }
+        g
+    }
+
+    /// Validates the network and precomputes the routing tables.
+    ///
+    /// # Errors
+    /// Any [`Error`]: no nodes, non-finite positions, edges to unknown nodes, self-loops,
+    /// non-positive or non-finite times, a node of degree > 254, or a graph that is not
+    /// strongly connected (some trip could never end).
+    pub fn build(self) -> Result<RoadNetwork, Error> {
+        let n = self.points.len();
+        if n == 0 {
+            return Err(Error::Empty);
+        }
+        for (i, p) in self.points.iter().enumerate() {
+            if !p.is_finite() {
+                return Err(Error::BadNode {
+                    node: i,
+                    x: p.x,
+                    y: p.y,
+                });
+            }
+        }
+        for (i, (a, b, len, time)) in self.edges.iter().enumerate() {
+            let (a, b) = (*a as usize, *b as usize);
+            if a >= n || b >= n {
+                return Err(Error::UnknownNode {
+                    edge: i,
+                    from: a,
+                    to: b,
+                    nodes: n,
+                });
+            }
+            if a == b {
+                return Err(Error::SelfLoop { edge: i, node: a });
+            }
+            if !len.is_finite() || *len < 0.0 {
+                return Err(Error::BadLength {
+                    edge: i,
+                    length: *len,
+                });
+            }
+            for hour in 0..24 {
+                let t = time.at(hour);
+                if !t.is_finite() || t <= 0.0 {
+                    return Err(Error::BadTime {
+                        edge: i,
+                        hour,
+                        time: t,
+                    });
+                }
+            }
+        }
+        let comps = kosaraju_scc(&self.petgraph_topology());
+        if comps.len() > 1 {
+            return Err(Error::NotStronglyConnected {
+                components: comps.len(),
+                largest: comps.iter().map(|c| c.len()).max().unwrap_or(0),
+                nodes: n,
+            });
+        }
+
+        // CSR: stable sort by source keeps the builder's order among a node's out-edges.
+        let mut edges = self.edges;
+        edges.sort_by_key(|e| e.0);
+        let mut out_start = vec![0u32; n + 1];
+        for (a, _, _, _) in &edges {
+            out_start[*a as usize + 1] += 1;
+        }
+        for i in 0..n {
+            let degree = out_start[i + 1] as usize;
+            if degree > 254 {
+                return Err(Error::DegreeTooHigh { node: i, degree });
+            }
+            out_start[i + 1] += out_start[i];
+        }
+        let edge_from: Vec<u32> = edges.iter().map(|e| e.0).collect();
+        let edge_to: Vec<u32> = edges.iter().map(|e| e.1).collect();
+        let edge_len_m: Vec<f32> = edges.iter().map(|e| e.2).collect();
+
+        // Distinct hourly time vectors become profiles.
+        let mut profile_times: Vec<Vec<f32>> = Vec::new();
+        let mut hour_profile = [0u8; 24];
+        for (hour, slot) in hour_profile.iter_mut().enumerate() {
+            let times: Vec<f32> = edges.iter().map(|e| e.3.at(hour)).collect();
+            let p = match profile_times.iter().position(|t| *t == times) {
+                Some(p) => p,
+                None => {
+                    profile_times.push(times);
+                    profile_times.len() - 1
+                }
+            };
+            *slot = p as u8;
+        }
+
+        let mut graph: DiGraph<(), u32> = DiGraph::with_capacity(n, edges.len());
+        for _ in 0..n {
+            graph.add_node(());
+        }
+        for e in 0..edges.len() {
+            graph.add_edge(
+                NodeIndex::new(edge_from[e] as usize),
+                NodeIndex::new(edge_to[e] as usize),
+                e as u32,
+            );
+        }
+
+        let mut routes: Vec<Vec<u8>> = Vec::new();
+        let mut route_times: Vec<usize> = Vec::new(); // profile that each route table was built for
+        let mut profile_route = Vec::with_capacity(profile_times.len());
+        for (p, times) in profile_times.iter().enumerate() {
+            let shared = route_times
+                .iter()
+                .position(|&q| is_uniform_scaling(&profile_times[q], times));
+            let r = match shared {
+                Some(r) => r,
+                None => {
+                    routes.push(next_hop_table(&graph, &out_start, &edge_to, times));
+                    route_times.push(p);
+                    routes.len() - 1
+                }
+            };
+            profile_route.push(r as u8);
+        }
+
+        let bbox = BBox::around(self.points.iter().copied()).expect("n > 0");
+        Ok(RoadNetwork {
+            pos: self.points,
+            out_start,
+            edge_from,
+            edge_to,
+            edge_len_m,
+            profile_times,
+            hour_profile,
+            profile_route,
+            routes,
+            projection: self.projection,
+            bbox,
+        })
+    }
+}
+
+/// True when `b` is `a` times one positive factor (within float noise): same shortest paths.
+fn is_uniform_scaling(a: &[f32], b: &[f32]) -> bool {
+    let Some((&a0, &b0)) = a.first().zip(b.first()) else {
+        return true;
+    };
+    let k = b0 as f64 / a0 as f64;
+    a.iter()
+        .zip(b)
+        .all(|(&x, &y)| ((x as f64) * k - y as f64).abs() <= 1e-6 * y as f64)
+}
+
+/// Next-hop table for one time profile: one Dijkstra per target on the reversed graph.
+fn next_hop_table(
+    graph: &DiGraph<(), u32>,
+    out_start: &[u32],
+    edge_to: &[u32],
+    times: &[f32],
+) -> Vec<u8> {
+    let n = out_start.len() - 1;
+    let columns: Vec<Vec<u8>> = (0..n)
+        .into_par_iter()
+        .map(|target| {
+            let dist = dijkstra(Reversed(graph), NodeIndex::new(target), None, |e| {
+                times[*e.weight() as usize] as f64
+            });
+            let mut dist_v = vec![f64::INFINITY; n];
+            for (node, d) in dist {
+                dist_v[node.index()] = d;
+            }
+            (0..n)
+                .map(|u| {
+                    if u == target {
+                        return NO_HOP;
+                    }
+                    let (lo, hi) = (out_start[u] as usize, out_start[u + 1] as usize);
+                    let mut best = (f64::INFINITY, NO_HOP);
+                    for k in lo..hi {
+                        let c = times[k] as f64 + dist_v[edge_to[k] as usize];
+                        if c < best.0 {
+                            best = (c, (k - lo) as u8);
+                        }
+                    }
+                    best.1
+                })
+                .collect()
+        })
+        .collect();
+    columns.concat()
+}
+
+const NO_HOP: u8 = u8::MAX;
+
+/// Hour of day (0..24) of a time in seconds from midnight; times past 24 h wrap around.
+#[inline]
+pub fn hour_of(time_s: f64) -> usize {
+    ((time_s / 3600.0).floor() as i64).rem_euclid(24) as usize
+}
+
+/// The result of driving a shortest path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Drive {
+    /// Arrival time, seconds from midnight.
+    pub end_s: f64,
+    /// Distance driven, metres.
+    pub length_m: f64,
+    /// Number of edges traversed.
+    pub edges: u32,
+}
+
+/// Where a vehicle driving a shortest path is at a given time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Location {
+    /// The edge it is on, or `None` when it stands at `node` (start, end, or exactly on a node).
+    pub edge: Option<EdgeId>,
+    /// The last node reached.
+    pub node: NodeId,
+    /// Fraction of `edge` covered, in 0..1 (0 when on a node).
+    pub frac: f64,
+    /// Interpolated position.
+    pub point: Point,
+    /// Metres driven since the start of the drive.
+    pub driven_m: f64,
+}
+
+/// A validated road network with its routing tables. Immutable once built; share it with `Arc`.
+#[derive(Clone, Debug)]
+pub struct RoadNetwork {
+    pos: Vec<Point>,
+    out_start: Vec<u32>,
+    edge_from: Vec<u32>,
+    edge_to: Vec<u32>,
+    edge_len_m: Vec<f32>,
+    profile_times: Vec<Vec<f32>>,
+    hour_profile: [u8; 24],
+    profile_route: Vec<u8>,
+    routes: Vec<Vec<u8>>,
+    projection: Option<Projection>,
+    bbox: BBox,
+}
+
+impl RoadNetwork {
+    pub fn node_count(&self) -> usize {
+        self.pos.len()
+    }
+
+    pub fn edge_count(&self) -> usize {
+        self.edge_to.len()
+    }
+
+    #[inline]
+    pub fn point(&self, n: NodeId) -> Point {
+        self.pos[n.idx()]
+    }
+
+    pub fn points(&self) -> &[Point] {
+        &self.pos
+    }
+
+    /// Bounding box of the nodes.
+    pub fn bbox(&self) -> BBox {
+        self.bbox
+    }
+
+    pub fn projection(&self) -> Option<Projection> {
+        self.projection
+    }
+
+    /// The out-edges of `n`.
+    pub fn out_edges(&self, n: NodeId) -> impl Iterator<Item = EdgeId> + use<> {
+        (self.out_start[n.idx()]..self.out_start[n.idx() + 1]).map(EdgeId)
+    }
+
+    #[inline]
+    pub fn edge_endpoints(&self, e: EdgeId) -> (NodeId, NodeId) {
+        (
+            NodeId(self.edge_from[e.idx()]),
+            NodeId(self.edge_to[e.idx()]),
+        )
+    }
+
+    #[inline]
+    pub fn edge_length_m(&self, e: EdgeId) -> f32 {
+        self.edge_len_m[e.idx()]
+    }
+
+    /// Travel time of `e` when entered at `hour`.
+    #[inline]
+    pub fn edge_time_s(&self, e: EdgeId, hour: usize) -> f32 {
+        self.profile_times[self.hour_profile[hour] as usize][e.idx()]
+    }
+
+    /// Number of distinct routing tables (memory: `n * n` bytes each).
+    pub fn routing_tables(&self) -> usize {
+        self.routes.len()
+    }
+
+    /// First edge of a shortest path from `node` to `target` under the times of `hour`;
+    /// `None` when `node == target`.
+    #[inline]
+    pub fn next_edge(&self, node: NodeId, target: NodeId, hour: usize) -> Option<EdgeId> {
+        let n = self.pos.len();
+        let table = &self.routes[self.profile_route[self.hour_profile[hour] as usize] as usize];
+        let hop = table[target.idx() * n + node.idx()];
+        (hop != NO_HOP).then(|| EdgeId(self.out_start[node.idx()] + hop as u32))
+    }
+
+    /// Drives the shortest path from `from` to `to` leaving at `start_s`: at each node the route
+    /// of that hour, each edge at the time of the hour it is entered. O(edges on the path); the
+    /// hour's tables are looked up again only when the drive crosses an hour boundary.
+    pub fn drive(&self, from: NodeId, to: NodeId, start_s: f64) -> Drive {
+        let n = self.pos.len();
+        let mut node = from.idx();
+        let mut t = start_s;
+        let mut length_m = 0.0;
+        let mut edges = 0;
+        let mut hour_end = f64::NEG_INFINITY;
+        let (mut column, mut times): (&[u8], &[f32]) = (&[], &[]);
+        loop {
+            if t >= hour_end {
+                let hour = hour_of(t);
+                hour_end = ((t / 3600.0).floor() + 1.0) * 3600.0;
+                let profile = self.hour_profile[hour] as usize;
+                let table = &self.routes[self.profile_route[profile] as usize];
+                column = &table[to.idx() * n..(to.idx() + 1) * n];
+                times = &self.profile_times[profile];
+            }
+            let hop = column[node];
+            if hop == NO_HOP {
+                break;
+            }
+            let e = (self.out_start[node] + hop as u32) as usize;
+            t += times[e] as f64;
+            length_m += self.edge_len_m[e] as f64;
+            node = self.edge_to[e] as usize;
+            edges += 1;
+        }
+        Drive {
+            end_s: t,
+            length_m,
+            edges,
+        }
+    }
+
+    /// Where a vehicle that left `from` for `to` at `start_s` is at `at_s` (the same walk as
+    /// [`drive`](Self::drive), stopped part-way). O(edges on the path).
+    pub fn locate(&self, from: NodeId, to: NodeId, start_s: f64, at_s: f64) -> Location {
+        let mut node = from;
+        let mut t = start_s;
+        let mut driven_m = 0.0;
+        while at_s > t {
+            let hour = hour_of(t);
+            let Some(e) = self.next_edge(node, to, hour) else {
+                break;
+            };
+            let dt = self.edge_time_s(e, hour) as f64;
+            let len = self.edge_len_m[e.idx()] as f64;
+            if at_s < t + dt {
+                let frac = (at_s - t) / dt;
+                let (a, b) = (
+                    self.pos[node.idx()],
+                    self.pos[self.edge_to[e.idx()] as usize],
+                );
+                return Location {
+                    edge: Some(e),
+                    node,
+                    frac,
+                    point: a.lerp(b, frac),
+                    driven_m: driven_m + len * frac,
+                };
+            }
+            t += dt;
+            driven_m += len;
+            node = NodeId(self.edge_to[e.idx()]);
+        }
+        Location {
+            edge: None,
+            node,
+            frac: 0.0,
+            point: self.pos[node.idx()],
+            driven_m,
+        }
+    }
+
+    /// Shortest-path travel time from `from` to `to` leaving at `start_s`.
+    pub fn travel_time_s(&self, from: NodeId, to: NodeId, start_s: f64) -> f64 {
+        self.drive(from, to, start_s).end_s - start_s
+    }
+
+    /// Bytes held by the routing tables and edge arrays (what grows with network size).
+    pub fn memory_bytes(&self) -> usize {
+        let routes: usize = self.routes.iter().map(|r| r.len()).sum();
+        let times: usize = self.profile_times.iter().map(|t| t.len() * 4).sum();
+        routes + times + self.edge_to.len() * 12 + self.pos.len() * 20
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.
+    pub(crate) fn line() -> RoadNetwork {
+        let mut b = NetworkBuilder::new();
+        let n: Vec<NodeId> = (0..3)
+            .map(|i| b.add_node(Point::new(100.0 * i as f64, 0.0)))
+            .collect();
+        b.add_edge(n[0], n[1], 100.0, EdgeTime::Constant(60.0));
+        b.add_edge(n[1], n[2], 100.0, EdgeTime::Constant(120.0));
+        b.add_edge(n[1], n[0], 100.0, EdgeTime::Constant(60.0));
+        b.add_edge(n[2], n[1], 100.0, EdgeTime::Constant(120.0));
+        b.build().unwrap()
+    }
+
+    #[test]
+    fn drive_on_a_line_adds_edge_times() {
+        let net = line();
+        let d = net.drive(NodeId(0), NodeId(2), 0.0);
+        assert_eq!(d.end_s, 180.0);
+        assert_eq!(d.length_m, 200.0);
+        assert_eq!(d.edges, 2);
+        assert_eq!(net.travel_time_s(NodeId(2), NodeId(2), 5.0), 0.0);
+    }
+
+    #[test]
+    fn locate_interpolates_along_the_edge() {
+        let net = line();
+        let l = net.locate(NodeId(0), NodeId(2), 0.0, 120.0); // 60 s into the 120 s edge 1->2
+        assert_eq!(l.node, NodeId(1));
+        assert!((l.frac - 0.5).abs() < 1e-12);
+        assert!((l.point.x - 150.0).abs() < 1e-9);
+        assert!((l.driven_m - 150.0).abs() < 1e-9);
+        let end = net.locate(NodeId(0), NodeId(2), 0.0, 1000.0);
+        assert_eq!((end.node, end.edge), (NodeId(2), None));
+    }
+
+    #[test]
+    fn route_takes_the_faster_detour_and_hourly_times_apply_on_entry() {
+        // 0 -> 2 direct is slow at hour 8 only; 0 -> 1 -> 2 stays 100 s.
+        let mut b = NetworkBuilder::new();
+        for i in 0..3 {
+            b.add_node(Point::new(i as f64, 0.0));
+        }
+        let mut slow = [50.0f32; 24];
+        slow[8] = 500.0;
+        b.add_edge(NodeId(0), NodeId(2), 10.0, EdgeTime::Hourly(slow));
+        b.add_edge(NodeId(0), NodeId(1), 10.0, EdgeTime::Constant(50.0));
+        b.add_edge(NodeId(1), NodeId(2), 10.0, EdgeTime::Constant(50.0));
+        b.add_edge(NodeId(2), NodeId(0), 10.0, EdgeTime::Constant(50.0));
+        b.add_edge(NodeId(1), NodeId(0), 10.0, EdgeTime::Constant(50.0));
+        let net = b.build().unwrap();
+        assert_eq!(net.travel_time_s(NodeId(0), NodeId(2), 0.0), 50.0);
+        assert_eq!(net.travel_time_s(NodeId(0), NodeId(2), 8.0 * 3600.0), 100.0);
+        // Entered one second before 08:00, the direct edge keeps its 07:00 time.
+        assert_eq!(
+            net.travel_time_s(NodeId(0), NodeId(2), 8.0 * 3600.0 - 1.0),
+            50.0
+        );
+        assert_eq!(net.routing_tables(), 2);
+    }
+
+    #[test]
+    fn uniformly_scaled_hours_share_one_routing_table() {
+        let mut b = NetworkBuilder::new();
+        b.add_node(Point::new(0.0, 0.0));
+        b.add_node(Point::new(1.0, 0.0));
+        let f: [f32; 24] = std::array::from_fn(|h| 10.0 * (1.0 + h as f32 / 10.0));
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Hourly(f));
+        let g: [f32; 24] = std::array::from_fn(|h| 20.0 * (1.0 + h as f32 / 10.0));
+        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Hourly(g));
+        let net = b.build().unwrap();
+        assert_eq!(net.routing_tables(), 1);
+        assert_eq!(net.travel_time_s(NodeId(0), NodeId(1), 3600.0 * 10.0), 20.0);
+    }
+
+    #[test]
+    fn bad_networks_are_refused_with_the_reason() {
+        assert_eq!(NetworkBuilder::new().build().unwrap_err(), Error::Empty);
+        let mut b = NetworkBuilder::new();
+        b.add_node(Point::new(0.0, 0.0));
+        b.add_node(Point::new(1.0, 0.0));
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(0.0));
+        assert!(matches!(b.build(), Err(Error::BadTime { edge: 0, .. })));
+        let mut b = NetworkBuilder::new();
+        b.add_node(Point::new(0.0, 0.0));
+        b.add_node(Point::new(1.0, 0.0));
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1.0));
+        assert!(matches!(
+            b.clone().build(),
+            Err(Error::NotStronglyConnected { components: 2, .. })
+        ));
+        b.add_edge(NodeId(0), NodeId(7), 1.0, EdgeTime::Constant(1.0));
+        assert!(matches!(b.build(), Err(Error::UnknownNode { to: 7, .. })));
+        let mut b = NetworkBuilder::new();
+        b.add_node(Point::new(f64::NAN, 0.0));
+        assert!(matches!(b.build(), Err(Error::BadNode { node: 0, .. })));
+    }
+
+    #[test]
+    fn keep_largest_component_drops_dead_ends() {
+        let mut b = NetworkBuilder::new();
+        for i in 0..4 {
+            b.add_node(Point::new(i as f64, 0.0));
+        }
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(2), NodeId(3), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(3), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(2), NodeId(1), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(3), NodeId(1), 1.0, EdgeTime::Constant(1.0));
+        b.add_node(Point::new(9.0, 9.0));
+        b.add_edge(NodeId(4), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(4), NodeId(3), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(0), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        let kept = b.keep_largest_strongly_connected();
+        assert_eq!(kept, vec![NodeId(0), NodeId(1), NodeId(2), NodeId(3)]);
+        let net = b.build().unwrap();
+        assert_eq!(net.node_count(), 4);
+        assert_eq!(net.edge_count(), 7);
+    }
+}

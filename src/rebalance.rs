@@ -1,0 +1,199 @@
+//! Rebalancers: every rebalance interval, observation `(V_t, R_t, t)` in, rebalancing requests out.
+//!
+//! - [`NoRebalance`] (NR): nothing.
+//! - [`RandomRebalance`] (RR): `U{0..=N_rebal}` requests in uniformly random cells.
+//! - [`SarStar`] (SAR*): the realized requests of the next interval at their exact origins. It
+//!   reads the scenario's future, so it is built from the scenario explicitly.
+//! - [`TSar`] (t-SAR): SAR*'s per-cell matrices recorded on one scenario (the training day),
+//!   replayed on another, rescaled by the ratio of trip counts.
+
+use crate::demand::{Scenario, Trip};
+use crate::grid::{CellId, CountGrid, Grid};
+use crate::network::{NodeId, RoadNetwork};
+use crate::sim::SimRng;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+/// What a rebalancer sees at a rebalance step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    /// Step, minutes from midnight.
+    pub minute: u32,
+    /// `t` normalised to 0..1 over the day.
+    pub time_of_day: f32,
+    /// `V_t`: free vehicles per cell now.
+    pub free_vehicles: CountGrid,
+    /// `R_t`: distinct requests waiting at some step of the previous interval, per origin cell.
+    pub waiting_requests: CountGrid,
+    pub fleet_size: u32,
+    /// Passenger-minutes of waiting accrued since the previous rebalance step (the RL cost).
+    pub interval_wait_cost: f64,
+}
+
+/// A rebalancing decision.
+#[derive(Clone, Debug, PartialEq)]
+pub enum RebalanceAction {
+    None,
+    /// `R^rebal_t`: per-cell counts, disaggregated by `G^-1` and snapped to network nodes.
+    Cells(CountGrid),
+    /// Exact request locations (SAR*'s perfect forecast).
+    Nodes(Vec<NodeId>),
+}
+
+pub trait Rebalancer: Send {
+    fn name(&self) -> &str;
+
+    /// The rebalancing requests for this step. `rng` is the run's RNG: use it for any random
+    /// choice so runs stay reproducible.
+    fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction;
+}
+
+/// NR: the dispatcher alone.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoRebalance;
+
+impl Rebalancer for NoRebalance {
+    fn name(&self) -> &str {
+        "nr"
+    }
+
+    fn decide(&mut self, _: &Observation, _: &mut SimRng) -> RebalanceAction {
+        RebalanceAction::None
+    }
+}
+
+/// RR: a uniform number of requests in `0..=N_rebal`, each in a uniformly random cell.
+#[derive(Clone, Copy, Debug)]
+pub struct RandomRebalance {
+    /// `N_rebal`; `None` means the fleet size.
+    pub max_requests: Option<u32>,
+}
+
+impl Rebalancer for RandomRebalance {
+    fn name(&self) -> &str {
+        "rr"
+    }
+
+    fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction {
+        let n_max = self.max_requests.unwrap_or(obs.fleet_size);
+        let n = rng.random_range(0..=n_max);
+        let mut counts = CountGrid::zeros(obs.free_vehicles.nx(), obs.free_vehicles.ny());
+        let cells = counts.as_slice().len() as u32;
+        for _ in 0..n {
+            counts.add(CellId(rng.random_range(0..cells)), 1);
+        }
+        RebalanceAction::Cells(counts)
+    }
+}
+
+/// SAR*: one rebalancing request at the origin of every trip requested in the next interval.
+#[derive(Clone, Debug)]
+pub struct SarStar {
+    trips: Vec<Trip>,
+    interval_s: f64,
+}
+
+impl SarStar {
+    /// Gives SAR* the scenario's future: its whole trip table.
+    pub fn new(scenario: &Scenario, rebalance_interval_min: u32) -> Self {
+        Self {
+            trips: scenario.trips().to_vec(),
+            interval_s: rebalance_interval_min as f64 * 60.0,
+        }
+    }
+
+    fn next_interval(&self, minute: u32) -> &[Trip] {
+        let from = minute as f64 * 60.0;
+        let lo = self.trips.partition_point(|t| t.time_s < from);
+        let hi = self
+            .trips
+            .partition_point(|t| t.time_s < from + self.interval_s);
+        &self.trips[lo..hi]
+    }
+}
+
+impl Rebalancer for SarStar {
+    fn name(&self) -> &str {
+        "sar-star"
+    }
+
+    fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
+        RebalanceAction::Nodes(
+            self.next_interval(obs.minute)
+                .iter()
+                .map(|t| t.origin)
+                .collect(),
+        )
+    }
+}
+
+/// t-SAR: SAR*'s matrices from a training scenario, replayed scaled by
+/// `target trips / training trips`.
+#[derive(Clone, Debug)]
+pub struct TSar {
+    /// One matrix per rebalance step of the day, in order.
+    matrices: Vec<CountGrid>,
+    interval_min: u32,
+    scale: f64,
+}
+
+impl TSar {
+    /// Records SAR*'s per-cell matrix of every interval of `training` (what SAR* would ask for
+    /// there: the origins of the next interval's trips, aggregated by `G`).
+    pub fn record(training: &Scenario, rebalance_interval_min: u32) -> Self {
+        let matrices = sar_star_matrices(
+            &training.grid,
+            &training.network,
+            training.trips(),
+            rebalance_interval_min,
+        );
+        Self {
+            matrices,
+            interval_min: rebalance_interval_min,
+            scale: 1.0,
+        }
+    }
+
+    /// The same recording, rescaled for a scenario with `target_trips` trips.
+    pub fn rescaled_for(mut self, training_trips: usize, target_trips: usize) -> Self {
+        self.scale = target_trips as f64 / training_trips.max(1) as f64;
+        self
+    }
+
+    pub fn matrices(&self) -> &[CountGrid] {
+        &self.matrices
+    }
+}
+
+impl Rebalancer for TSar {
+    fn name(&self) -> &str {
+        "t-sar"
+    }
+
+    fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
+        let k = (obs.minute / self.interval_min) as usize;
+        match self.matrices.get(k) {
+            Some(m) => RebalanceAction::Cells(m.scaled(self.scale)),
+            None => RebalanceAction::None,
+        }
+    }
+}
+
+/// `G` of the origins of the trips in each rebalance interval of the day.
+pub fn sar_star_matrices(
+    grid: &Grid,
+    network: &RoadNetwork,
+    trips: &[Trip],
+    rebalance_interval_min: u32,
+) -> Vec<CountGrid> {
+    let steps = (1440 / rebalance_interval_min.max(1)) as usize;
+    let mut out = vec![grid.zeros(); steps];
+    let interval_s = rebalance_interval_min as f64 * 60.0;
+    for t in trips {
+        let k = (t.time_s / interval_s) as usize;
+        if k < steps {
+            out[k].add(grid.cell_of_clamped(network.point(t.origin)), 1);
+        }
+    }
+    out
+}

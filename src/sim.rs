@@ -1,0 +1,958 @@
+//! The simulator: the paper's Algorithm 1 on a road network.
+//!
+//! Time advances in 1-minute steps (`t = 0, 1, .., horizon`). Each step:
+//! 1. vehicles whose current leg ended by `60 t` seconds arrive (pick up, deliver, or end a
+//!    rebalancing trip and become free);
+//! 2. trip requests whose request time falls in the step become *waiting*;
+//! 3. every `dispatch_interval` the dispatcher assigns free vehicles to waiting requests in
+//!    arrival order;
+//! 4. every `rebalance_interval` unserved rebalancing requests expire, the rebalancer observes
+//!    `(V_t, R_t, t)` and answers with rebalancing requests (0 passengers, origin = destination),
+//!    which the same dispatcher serves;
+//! 5. requests still waiting accumulate one minute of wait; at `max_wait` they fail.
+//!
+//! Vehicles drive shortest travel-time paths edge by edge (see [`crate::network`]), in
+//! continuous time inside the minute steps. A leg's arrival is computed when it starts, so the
+//! loop handles one event per leg, not per edge; a vehicle's position at any time is recovered by
+//! replaying the leg ([`Simulator::vehicle_location`]).
+//!
+//! After the horizon no new requests or rebalancing arrive, and the simulation drains until
+//! every request is delivered or failed.
+//!
+//! State is plain arrays indexed by [`VehicleId`] and [`RequestId`]; all randomness (initial
+//! positions, `G^-1`, random rebalancers) comes from one seeded RNG.
+
+use crate::demand::Scenario;
+use crate::dispatch::{
+    Assignment, Dispatcher, FreeVehicles, GreedyNearest, PendingRequest, RequestId, VehicleId,
+};
+use crate::grid::{CellId, CountGrid, Grid, Snapper};
+use crate::metrics::RunReport;
+use crate::network::{Location, NodeId, RoadNetwork};
+use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::sync::Arc;
+
+/// The one RNG of a run (portable: the same seed gives the same stream on every platform).
+pub type SimRng = rand::rngs::Xoshiro256PlusPlus;
+
+/// Parameters of a run; the defaults are the paper's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    pub vehicles: usize,
+    /// Seats per vehicle (`n_cap`).
+    pub capacity: u8,
+    /// Minutes simulated from midnight (`N_s`).
+    pub horizon_min: u32,
+    /// Minutes between dispatches (`Δt_d`).
+    pub dispatch_interval_min: u32,
+    /// Minutes between rebalancing decisions (`Δt_r`), a multiple of the dispatch interval.
+    pub rebalance_interval_min: u32,
+    /// A request still waiting for assignment after this many minutes fails (`t_wait` max).
+    pub max_wait_min: u32,
+    pub seed: u64,
+    /// Offer waiting customers to the dispatcher before waiting rebalancing requests (each
+    /// group in arrival order). With `false`, one queue in arrival order: a rebalancing request
+    /// left over from the last rebalance step is served before a customer who came after it.
+    pub customers_first: bool,
+    /// Keep every event in memory (tests, debugging); the trace hash is kept either way.
+    pub record_trace: bool,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            vehicles: 100,
+            capacity: 4,
+            horizon_min: 1440,
+            dispatch_interval_min: 1,
+            rebalance_interval_min: 60,
+            max_wait_min: 30,
+            seed: 0,
+            customers_first: true,
+            record_trace: false,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum Error {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("a rebalancing action is pending: call apply() before advance()")]
+    ActionPending,
+    #[error("no rebalancing action is pending: call advance() first")]
+    NoActionPending,
+    #[error("rebalancing action names node {node}, the network has {nodes} nodes")]
+    UnknownNode { node: u32, nodes: usize },
+    #[error(transparent)]
+    Grid(#[from] crate::grid::Error),
+    #[error("dispatcher {dispatcher} broke its contract: {what}")]
+    Dispatcher {
+        dispatcher: &'static str,
+        what: String,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleStatus {
+    /// Available to the dispatcher.
+    Free,
+    /// Driving to a pick-up.
+    ToPickup,
+    /// Carrying passengers.
+    Occupied,
+    /// Driving to a rebalancing request's location.
+    Rebalancing,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RequestStatus {
+    /// Not yet requested (request time in the future).
+    Pending,
+    Waiting,
+    Assigned,
+    Occupying,
+    Delivered,
+    Failed,
+    /// A rebalancing request nobody served before the next rebalance step.
+    Expired,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RequestKind {
+    Customer,
+    Rebalancing,
+}
+
+/// What happened, for traces and the determinism hash.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Event {
+    Requested {
+        minute: u32,
+        request: RequestId,
+    },
+    Assigned {
+        minute: u32,
+        request: RequestId,
+        vehicle: VehicleId,
+    },
+    PickedUp {
+        time_s: f64,
+        request: RequestId,
+        vehicle: VehicleId,
+    },
+    Delivered {
+        time_s: f64,
+        request: RequestId,
+        vehicle: VehicleId,
+    },
+    Failed {
+        minute: u32,
+        request: RequestId,
+    },
+    RebalanceCreated {
+        minute: u32,
+        request: RequestId,
+        node: NodeId,
+    },
+    RebalanceArrived {
+        time_s: f64,
+        request: RequestId,
+        vehicle: VehicleId,
+    },
+    RebalanceExpired {
+        minute: u32,
+        request: RequestId,
+    },
+}
+
+impl Event {
+    fn words(&self) -> [u64; 4] {
+        match *self {
+            Event::Requested { minute, request } => [1, minute as u64, request.0 as u64, 0],
+            Event::Assigned {
+                minute,
+                request,
+                vehicle,
+            } => [2, minute as u64, request.0 as u64, vehicle.0 as u64],
+            Event::PickedUp {
+                time_s,
+                request,
+                vehicle,
+            } => [3, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
+            Event::Delivered {
+                time_s,
+                request,
+                vehicle,
+            } => [4, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
+            Event::Failed { minute, request } => [5, minute as u64, request.0 as u64, 0],
+            Event::RebalanceCreated {
+                minute,
+                request,
+                node,
+            } => [6, minute as u64, request.0 as u64, node.0 as u64],
+            Event::RebalanceArrived {
+                time_s,
+                request,
+                vehicle,
+            } => [7, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
+            Event::RebalanceExpired { minute, request } => [8, minute as u64, request.0 as u64, 0],
+        }
+    }
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Vehicle state, one array per field (see STYLE.md: rapier-style SoA).
+#[derive(Clone, Debug, Default)]
+struct Fleet {
+    /// Node the vehicle stands at, or the node its current leg started from.
+    node: Vec<NodeId>,
+    status: Vec<VehicleStatus>,
+    request: Vec<u32>,
+    leg_target: Vec<NodeId>,
+    leg_start_s: Vec<f64>,
+    leg_end_s: Vec<f64>,
+    leg_m: Vec<f64>,
+}
+
+/// Request state; customers are `0..trips`, rebalancing requests are appended after them.
+#[derive(Clone, Debug, Default)]
+struct Requests {
+    kind: Vec<RequestKind>,
+    time_s: Vec<f64>,
+    origin: Vec<NodeId>,
+    destination: Vec<NodeId>,
+    passengers: Vec<u8>,
+    status: Vec<RequestStatus>,
+    vehicle: Vec<u32>,
+    wait_min: Vec<u32>,
+    pickup_s: Vec<f64>,
+}
+
+impl Requests {
+    fn push(&mut self, kind: RequestKind, time_s: f64, o: NodeId, d: NodeId, pass: u8) -> u32 {
+        self.kind.push(kind);
+        self.time_s.push(time_s);
+        self.origin.push(o);
+        self.destination.push(d);
+        self.passengers.push(pass);
+        self.status.push(RequestStatus::Pending);
+        self.vehicle.push(NONE);
+        self.wait_min.push(0);
+        self.pickup_s.push(f64::NAN);
+        self.kind.len() as u32 - 1
+    }
+}
+
+/// Totals the report is built from.
+#[derive(Clone, Debug, Default)]
+struct Counters {
+    m_occupied: f64,
+    m_to_pickup: f64,
+    m_rebalancing: f64,
+    rebalancing_issued: u64,
+    rebalancing_served: u64,
+    rebalancing_expired: u64,
+    wait_cost: f64,
+}
+
+/// One simulated day. Drive it with [`run`](Self::run), or step by rebalance interval with
+/// [`advance`](Self::advance) / [`apply`](Self::apply) (what the RL environment does).
+pub struct Simulator {
+    cfg: Config,
+    net: Arc<RoadNetwork>,
+    grid: Grid,
+    snapper: Snapper,
+    node_cell: Vec<CellId>,
+    rng: SimRng,
+    dispatcher: Box<dyn Dispatcher>,
+
+    minute: u32,
+    awaiting_action: bool,
+    finished: bool,
+
+    fleet: Fleet,
+    free: FreeVehicles,
+    n_free: usize,
+    /// Leg ends: (end time bits, vehicle). f64 bits of non-negative times order like the times.
+    legs: BinaryHeap<Reverse<(u64, u32)>>,
+
+    req: Requests,
+    trips: usize,
+    next_trip: usize,
+    /// Waiting requests in arrival order.
+    waiting: Vec<u32>,
+    /// R_t being accumulated: distinct customer requests waiting at some step of the interval.
+    interval_requests: CountGrid,
+    interval_cost: f64,
+
+    counters: Counters,
+    trace: Option<Vec<Event>>,
+    trace_hash: u64,
+
+    // Scratch buffers, cleared before each use.
+    pending: Vec<PendingRequest>,
+    assignments: Vec<Assignment>,
+}
+
+impl Simulator {
+    /// A run of `scenario` with the paper's greedy dispatcher.
+    ///
+    /// # Errors
+    /// [`Error::Config`] for zero vehicles or capacity, zero intervals, or a rebalance interval
+    /// that is not a multiple of the dispatch interval.
+    pub fn new(scenario: &Scenario, cfg: Config) -> Result<Self, Error> {
+        Self::with_dispatcher(scenario, cfg, Box::new(GreedyNearest))
+    }
+
+    /// A run with any dispatcher.
+    ///
+    /// # Errors
+    /// As [`new`](Self::new).
+    pub fn with_dispatcher(
+        scenario: &Scenario,
+        cfg: Config,
+        dispatcher: Box<dyn Dispatcher>,
+    ) -> Result<Self, Error> {
+        if cfg.vehicles == 0 || cfg.vehicles > u32::MAX as usize / 2 {
+            return Err(Error::Config(format!(
+                "vehicles must be >= 1, got {}",
+                cfg.vehicles
+            )));
+        }
+        if cfg.capacity == 0 {
+            return Err(Error::Config("capacity must be >= 1".into()));
+        }
+        if cfg.dispatch_interval_min == 0 || cfg.rebalance_interval_min == 0 {
+            return Err(Error::Config(
+                "dispatch and rebalance intervals must be >= 1 minute".into(),
+            ));
+        }
+        if !cfg
+            .rebalance_interval_min
+            .is_multiple_of(cfg.dispatch_interval_min)
+        {
+            return Err(Error::Config(format!(
+                "rebalance interval ({} min) must be a multiple of the dispatch interval ({} min)",
+                cfg.rebalance_interval_min, cfg.dispatch_interval_min
+            )));
+        }
+        if cfg.max_wait_min == 0 {
+            return Err(Error::Config("max_wait must be >= 1 minute".into()));
+        }
+        let net = Arc::clone(&scenario.network);
+        let grid = scenario.grid;
+        let snapper = Snapper::new(grid, &net);
+        let node_cell = net
+            .points()
+            .iter()
+            .map(|&p| grid.cell_of_clamped(p))
+            .collect();
+        let mut rng = SimRng::seed_from_u64(cfg.seed);
+
+        let n = cfg.vehicles;
+        let mut fleet = Fleet {
+            node: Vec::with_capacity(n),
+            status: vec![VehicleStatus::Free; n],
+            request: vec![NONE; n],
+            leg_target: Vec::with_capacity(n),
+            leg_start_s: vec![0.0; n],
+            leg_end_s: vec![0.0; n],
+            leg_m: vec![0.0; n],
+        };
+        let mut free = FreeVehicles::new(net.points().to_vec(), vec![cfg.capacity; n]);
+        for v in 0..n {
+            let node = NodeId(rng.random_range(0..net.node_count() as u32));
+            fleet.node.push(node);
+            fleet.leg_target.push(node);
+            free.insert(VehicleId(v as u32), node.0);
+        }
+
+        let mut req = Requests::default();
+        for t in scenario.trips() {
+            req.push(
+                RequestKind::Customer,
+                t.time_s,
+                t.origin,
+                t.destination,
+                t.passengers,
+            );
+        }
+        let trips = req.kind.len();
+        Ok(Self {
+            trace: cfg.record_trace.then(Vec::new),
+            interval_requests: grid.zeros(),
+            cfg,
+            net,
+            grid,
+            snapper,
+            node_cell,
+            rng,
+            dispatcher,
+            minute: 0,
+            awaiting_action: false,
+            finished: false,
+            fleet,
+            free,
+            n_free: n,
+            legs: BinaryHeap::new(),
+            req,
+            trips,
+            next_trip: 0,
+            waiting: Vec::new(),
+            interval_cost: 0.0,
+            counters: Counters::default(),
+            trace_hash: 0xcbf2_9ce4_8422_2325,
+            pending: Vec::new(),
+            assignments: Vec::new(),
+        })
+    }
+
+    /// Puts the fleet at the given nodes instead of the seeded random ones (known-answer tests,
+    /// or starting from an operator's snapshot). Only before the first [`advance`](Self::advance).
+    ///
+    /// # Errors
+    /// [`Error::Config`] once the run has started or for the wrong number of nodes;
+    /// [`Error::UnknownNode`] for a node the network lacks.
+    pub fn place_fleet(&mut self, nodes: &[NodeId]) -> Result<(), Error> {
+        if self.minute != 0 || self.awaiting_action || self.finished {
+            return Err(Error::Config(
+                "the fleet can only be placed before the run starts".into(),
+            ));
+        }
+        if nodes.len() != self.cfg.vehicles {
+            return Err(Error::Config(format!(
+                "{} positions for {} vehicles",
+                nodes.len(),
+                self.cfg.vehicles
+            )));
+        }
+        if let Some(bad) = nodes.iter().find(|n| n.idx() >= self.net.node_count()) {
+            return Err(Error::UnknownNode {
+                node: bad.0,
+                nodes: self.net.node_count(),
+            });
+        }
+        for (v, &node) in nodes.iter().enumerate() {
+            self.free.take(VehicleId(v as u32));
+            self.free.insert(VehicleId(v as u32), node.0);
+            self.fleet.node[v] = node;
+            self.fleet.leg_target[v] = node;
+        }
+        Ok(())
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    pub fn network(&self) -> &Arc<RoadNetwork> {
+        &self.net
+    }
+
+    /// The current step (minutes from midnight).
+    pub fn minute(&self) -> u32 {
+        self.minute
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Runs the whole day with `rebalancer` and reports the KPIs.
+    ///
+    /// # Errors
+    /// A rebalancer action naming unknown nodes or of the wrong shape, or a dispatcher that
+    /// breaks its contract.
+    pub fn run(&mut self, rebalancer: &mut dyn Rebalancer) -> Result<RunReport, Error> {
+        while let Some(obs) = self.advance()? {
+            let action = rebalancer.decide(&obs, &mut self.rng);
+            self.apply(action)?;
+        }
+        Ok(self.report())
+    }
+
+    /// Runs until the next rebalance step and returns its observation, or `None` when the day
+    /// (and the drain after it) is over. Call [`apply`](Self::apply) before advancing again.
+    ///
+    /// # Errors
+    /// [`Error::ActionPending`] when the last observation has not been answered.
+    pub fn advance(&mut self) -> Result<Option<Observation>, Error> {
+        if self.awaiting_action {
+            return Err(Error::ActionPending);
+        }
+        while self.minute < self.cfg.horizon_min {
+            let t = self.minute;
+            self.begin_minute(t);
+            if t.is_multiple_of(self.cfg.dispatch_interval_min) {
+                self.dispatch_waiting(t)?;
+            }
+            if t.is_multiple_of(self.cfg.rebalance_interval_min) {
+                self.expire_rebalancing(t);
+                self.awaiting_action = true;
+                return Ok(Some(self.observe(t)));
+            }
+            self.end_minute(t);
+            self.minute += 1;
+        }
+        if !self.finished {
+            self.expire_rebalancing(self.minute);
+            self.drain()?;
+            self.finished = true;
+        }
+        Ok(None)
+    }
+
+    /// Applies the answer to the pending observation: creates the rebalancing requests and
+    /// dispatches them, then finishes the step. Returns how many requests were created.
+    ///
+    /// # Errors
+    /// [`Error::NoActionPending`] without a pending observation; [`Error::UnknownNode`] or
+    /// [`Error::Grid`] for an action that does not fit the network or grid.
+    pub fn apply(&mut self, action: RebalanceAction) -> Result<usize, Error> {
+        if !self.awaiting_action {
+            return Err(Error::NoActionPending);
+        }
+        let t = self.minute;
+        let nodes: Vec<NodeId> = match action {
+            RebalanceAction::None => Vec::new(),
+            RebalanceAction::Nodes(nodes) => {
+                if let Some(bad) = nodes.iter().find(|n| n.idx() >= self.net.node_count()) {
+                    return Err(Error::UnknownNode {
+                        node: bad.0,
+                        nodes: self.net.node_count(),
+                    });
+                }
+                nodes
+            }
+            RebalanceAction::Cells(counts) => {
+                let mut points = self.grid.disaggregate(&counts, &mut self.rng)?;
+                // G^-1 emits cells in order; shuffle so the greedy dispatcher favours none.
+                points.shuffle(&mut self.rng);
+                points
+                    .into_iter()
+                    .map(|(c, p)| self.snapper.snap(c, p))
+                    .collect()
+            }
+        };
+        let first = self.req.kind.len();
+        for &node in &nodes {
+            let r = self
+                .req
+                .push(RequestKind::Rebalancing, t as f64 * 60.0, node, node, 0);
+            self.req.status[r as usize] = RequestStatus::Waiting;
+            self.waiting.push(r);
+            self.record(Event::RebalanceCreated {
+                minute: t,
+                request: RequestId(r),
+                node,
+            });
+        }
+        self.counters.rebalancing_issued += nodes.len() as u64;
+        let fresh: Vec<u32> = (first as u32..self.req.kind.len() as u32).collect();
+        self.dispatch(t, &fresh)?;
+        let status = &self.req.status;
+        self.waiting
+            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        self.awaiting_action = false;
+        self.end_minute(t);
+        self.minute += 1;
+        Ok(nodes.len())
+    }
+
+    fn begin_minute(&mut self, t: u32) {
+        self.process_legs(t as f64 * 60.0);
+        while self.next_trip < self.trips && activation_minute(self.req.time_s[self.next_trip]) <= t
+        {
+            let r = self.next_trip;
+            self.req.status[r] = RequestStatus::Waiting;
+            self.waiting.push(r as u32);
+            self.interval_requests
+                .add(self.node_cell[self.req.origin[r].idx()], 1);
+            self.record(Event::Requested {
+                minute: t,
+                request: RequestId(r as u32),
+            });
+            self.next_trip += 1;
+        }
+    }
+
+    fn end_minute(&mut self, t: u32) {
+        let mut any_failed = false;
+        for &r in &self.waiting {
+            let r = r as usize;
+            if self.req.kind[r] != RequestKind::Customer {
+                continue;
+            }
+            self.req.wait_min[r] += 1;
+            self.interval_cost += self.req.passengers[r] as f64;
+            self.counters.wait_cost += self.req.passengers[r] as f64;
+            if self.req.wait_min[r] >= self.cfg.max_wait_min {
+                self.req.status[r] = RequestStatus::Failed;
+                any_failed = true;
+            }
+        }
+        if any_failed {
+            let status = &self.req.status;
+            let mut failed = Vec::new();
+            self.waiting.retain(|&r| {
+                let keep = status[r as usize] == RequestStatus::Waiting;
+                if !keep {
+                    failed.push(r);
+                }
+                keep
+            });
+            for r in failed {
+                self.record(Event::Failed {
+                    minute: t,
+                    request: RequestId(r),
+                });
+            }
+        }
+    }
+
+    fn expire_rebalancing(&mut self, t: u32) {
+        let mut expired = Vec::new();
+        for &r in &self.waiting {
+            if self.req.kind[r as usize] == RequestKind::Rebalancing {
+                self.req.status[r as usize] = RequestStatus::Expired;
+                expired.push(r);
+            }
+        }
+        if expired.is_empty() {
+            return;
+        }
+        let status = &self.req.status;
+        self.waiting
+            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        self.counters.rebalancing_expired += expired.len() as u64;
+        for r in expired {
+            self.record(Event::RebalanceExpired {
+                minute: t,
+                request: RequestId(r),
+            });
+        }
+    }
+
+    /// `(V_t, R_t, t)`; starts the next interval's R with the requests still waiting.
+    fn observe(&mut self, t: u32) -> Observation {
+        let mut free_vehicles = self.grid.zeros();
+        for v in 0..self.cfg.vehicles {
+            if self.fleet.status[v] == VehicleStatus::Free {
+                free_vehicles.add(self.node_cell[self.fleet.node[v].idx()], 1);
+            }
+        }
+        let waiting_requests = std::mem::replace(&mut self.interval_requests, self.grid.zeros());
+        for &r in &self.waiting {
+            if self.req.kind[r as usize] == RequestKind::Customer {
+                self.interval_requests
+                    .add(self.node_cell[self.req.origin[r as usize].idx()], 1);
+            }
+        }
+        let interval_wait_cost = std::mem::take(&mut self.interval_cost);
+        Observation {
+            minute: t,
+            time_of_day: (t % 1440) as f32 / 1440.0,
+            free_vehicles,
+            waiting_requests,
+            fleet_size: self.cfg.vehicles as u32,
+            interval_wait_cost,
+        }
+    }
+
+    /// The wait cost (passenger-minutes) accrued since the last observation.
+    pub fn interval_wait_cost(&self) -> f64 {
+        self.interval_cost
+    }
+
+    fn dispatch_waiting(&mut self, t: u32) -> Result<(), Error> {
+        if self.waiting.is_empty() || self.n_free == 0 {
+            return Ok(());
+        }
+        let mut ids = std::mem::take(&mut self.waiting);
+        if self.cfg.customers_first {
+            // Stable: arrival order within each kind.
+            let kind = &self.req.kind;
+            ids.sort_by_key(|&r| kind[r as usize] != RequestKind::Customer);
+        }
+        let res = self.dispatch(t, &ids);
+        // `dispatch` only marks statuses; the queue keeps arrival order minus the served.
+        let status = &self.req.status;
+        self.waiting = ids;
+        self.waiting
+            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        res
+    }
+
+    /// Offers `ids` (waiting, in order) to the dispatcher and starts the assigned legs. Leaves
+    /// the waiting queue to the caller.
+    fn dispatch(&mut self, t: u32, ids: &[u32]) -> Result<(), Error> {
+        if ids.is_empty() || self.n_free == 0 {
+            return Ok(());
+        }
+        self.pending.clear();
+        for &r in ids {
+            let r = r as usize;
+            self.pending.push(PendingRequest {
+                id: RequestId(r as u32),
+                origin: self.net.point(self.req.origin[r]),
+                passengers: self.req.passengers[r],
+            });
+        }
+        self.assignments.clear();
+        self.dispatcher
+            .dispatch(&self.pending, &mut self.free, &mut self.assignments);
+        let assignments = std::mem::take(&mut self.assignments);
+        let now_s = t as f64 * 60.0;
+        for a in &assignments {
+            let (r, v) = (a.request.idx(), a.vehicle.idx());
+            let broken = |what: String| Error::Dispatcher {
+                dispatcher: self.dispatcher.name(),
+                what,
+            };
+            if r >= self.req.kind.len() || self.req.status[r] != RequestStatus::Waiting {
+                return Err(broken(format!(
+                    "assigned request {r}, which is not waiting"
+                )));
+            }
+            if v >= self.cfg.vehicles
+                || self.fleet.status[v] != VehicleStatus::Free
+                || self.free.is_free(a.vehicle)
+            {
+                return Err(broken(format!(
+                    "assigned vehicle {v}, which is not free or was not taken from the index"
+                )));
+            }
+            self.req.status[r] = RequestStatus::Assigned;
+            self.req.vehicle[r] = v as u32;
+            self.fleet.request[v] = r as u32;
+            self.fleet.status[v] = match self.req.kind[r] {
+                RequestKind::Customer => VehicleStatus::ToPickup,
+                RequestKind::Rebalancing => VehicleStatus::Rebalancing,
+            };
+            self.n_free -= 1;
+            self.record(Event::Assigned {
+                minute: t,
+                request: a.request,
+                vehicle: a.vehicle,
+            });
+            self.start_leg(v, self.req.origin[r], now_s);
+        }
+        if self.free.len() != self.n_free {
+            return Err(Error::Dispatcher {
+                dispatcher: self.dispatcher.name(),
+                what: format!(
+                    "took {} vehicles out of the index but assigned {}",
+                    self.n_free + assignments.len() - self.free.len(),
+                    assignments.len()
+                ),
+            });
+        }
+        self.assignments = assignments;
+        // Zero-length legs (vehicle already there) complete now.
+        self.process_legs(now_s);
+        Ok(())
+    }
+
+    fn start_leg(&mut self, v: usize, target: NodeId, start_s: f64) {
+        let drive = self.net.drive(self.fleet.node[v], target, start_s);
+        self.fleet.leg_target[v] = target;
+        self.fleet.leg_start_s[v] = start_s;
+        self.fleet.leg_end_s[v] = drive.end_s;
+        self.fleet.leg_m[v] = drive.length_m;
+        self.legs.push(Reverse((drive.end_s.to_bits(), v as u32)));
+    }
+
+    /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
+    fn process_legs(&mut self, now_s: f64) {
+        while let Some(&Reverse((bits, v))) = self.legs.peek() {
+            let end_s = f64::from_bits(bits);
+            if end_s > now_s {
+                break;
+            }
+            self.legs.pop();
+            self.end_leg(v as usize, end_s);
+        }
+    }
+
+    fn end_leg(&mut self, v: usize, end_s: f64) {
+        let f = &mut self.fleet;
+        f.node[v] = f.leg_target[v];
+        let r = f.request[v] as usize;
+        let vehicle = VehicleId(v as u32);
+        let request = RequestId(r as u32);
+        match f.status[v] {
+            VehicleStatus::ToPickup => {
+                self.counters.m_to_pickup += f.leg_m[v];
+                f.status[v] = VehicleStatus::Occupied;
+                self.req.status[r] = RequestStatus::Occupying;
+                self.req.pickup_s[r] = end_s;
+                self.record(Event::PickedUp {
+                    time_s: end_s,
+                    request,
+                    vehicle,
+                });
+                self.start_leg(v, self.req.destination[r], end_s);
+            }
+            VehicleStatus::Occupied => {
+                self.counters.m_occupied += f.leg_m[v];
+                self.req.status[r] = RequestStatus::Delivered;
+                self.record(Event::Delivered {
+                    time_s: end_s,
+                    request,
+                    vehicle,
+                });
+                self.release(v);
+            }
+            VehicleStatus::Rebalancing => {
+                self.counters.m_rebalancing += f.leg_m[v];
+                self.counters.rebalancing_served += 1;
+                self.req.status[r] = RequestStatus::Delivered;
+                self.record(Event::RebalanceArrived {
+                    time_s: end_s,
+                    request,
+                    vehicle,
+                });
+                self.release(v);
+            }
+            VehicleStatus::Free => unreachable!("a free vehicle has no leg"),
+        }
+    }
+
+    fn release(&mut self, v: usize) {
+        self.fleet.status[v] = VehicleStatus::Free;
+        self.fleet.request[v] = NONE;
+        self.free.insert(VehicleId(v as u32), self.fleet.node[v].0);
+        self.n_free += 1;
+    }
+
+    /// After the horizon: dispatch and move on until no customer request is open.
+    fn drain(&mut self) -> Result<(), Error> {
+        while self.open_customers() || !self.legs.is_empty() {
+            let t = self.minute;
+            // Trips requested in the last seconds of the day join the queue at the horizon.
+            self.begin_minute(t);
+            if t.is_multiple_of(self.cfg.dispatch_interval_min) {
+                self.dispatch_waiting(t)?;
+            }
+            self.end_minute(t);
+            self.minute += 1;
+        }
+        Ok(())
+    }
+
+    fn open_customers(&self) -> bool {
+        self.next_trip < self.trips
+            || self
+                .waiting
+                .iter()
+                .any(|&r| self.req.kind[r as usize] == RequestKind::Customer)
+    }
+
+    fn record(&mut self, e: Event) {
+        for w in e.words() {
+            self.trace_hash = (self.trace_hash ^ w).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        if let Some(trace) = &mut self.trace {
+            trace.push(e);
+        }
+    }
+
+    /// Hash of every event so far: equal for equal runs.
+    pub fn trace_hash(&self) -> u64 {
+        self.trace_hash
+    }
+
+    /// The recorded events (empty unless `record_trace`).
+    pub fn trace(&self) -> &[Event] {
+        self.trace.as_deref().unwrap_or(&[])
+    }
+
+    pub fn vehicle_count(&self) -> usize {
+        self.cfg.vehicles
+    }
+
+    pub fn vehicle_status(&self, v: VehicleId) -> VehicleStatus {
+        self.fleet.status[v.idx()]
+    }
+
+    /// Where vehicle `v` is now (at the start of the current step): a node, or a point on the
+    /// edge it is driving. O(edges of its leg).
+    pub fn vehicle_location(&self, v: VehicleId) -> Location {
+        let now_s = self.minute as f64 * 60.0;
+        let v = v.idx();
+        let (from, to) = (self.fleet.node[v], self.fleet.leg_target[v]);
+        if self.fleet.status[v] == VehicleStatus::Free || self.fleet.leg_end_s[v] <= now_s {
+            return self.net.locate(to, to, now_s, now_s);
+        }
+        self.net.locate(from, to, self.fleet.leg_start_s[v], now_s)
+    }
+
+    pub fn request_count(&self) -> usize {
+        self.req.kind.len()
+    }
+
+    pub fn request_status(&self, r: RequestId) -> RequestStatus {
+        self.req.status[r.idx()]
+    }
+
+    pub fn request_kind(&self, r: RequestId) -> RequestKind {
+        self.req.kind[r.idx()]
+    }
+
+    /// The KPIs so far (complete once the run is finished).
+    pub fn report(&self) -> RunReport {
+        let mut waits = Vec::with_capacity(self.trips);
+        let mut pickup_waits = Vec::with_capacity(self.trips);
+        let (mut served, mut failed) = (0, 0);
+        for r in 0..self.trips {
+            match self.req.status[r] {
+                RequestStatus::Delivered => served += 1,
+                RequestStatus::Failed => failed += 1,
+                _ => {}
+            }
+            if self.req.status[r] != RequestStatus::Pending {
+                waits.push(self.req.wait_min[r] as f32);
+            }
+            if self.req.pickup_s[r].is_finite() {
+                pickup_waits.push(((self.req.pickup_s[r] - self.req.time_s[r]) / 60.0) as f32);
+            }
+        }
+        let c = &self.counters;
+        RunReport::new(
+            self.trips,
+            served,
+            failed,
+            waits,
+            pickup_waits,
+            c.wait_cost,
+            [c.m_occupied, c.m_to_pickup, c.m_rebalancing].map(|m| m / 1000.0),
+            [
+                c.rebalancing_issued,
+                c.rebalancing_served,
+                c.rebalancing_expired,
+            ],
+            self.trace_hash,
+        )
+    }
+}
+
+/// The step at which a request made at `time_s` joins the queue: the first minute boundary at or
+/// after it.
+#[inline]
+pub fn activation_minute(time_s: f64) -> u32 {
+    (time_s / 60.0).ceil() as u32
+}

@@ -1,0 +1,83 @@
+//! The `fleetrl` binary end to end: the eval command's table, JSON and PNG, and its errors.
+
+use std::process::Command;
+
+fn fleetrl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fleetrl"))
+}
+
+#[test]
+fn eval_prints_the_table_and_writes_json_and_a_png() {
+    let dir = std::env::temp_dir().join(format!("fleetrl-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (json, png) = (dir.join("out.json"), dir.join("cdf.png"));
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "synthetic",
+            "--trips",
+            "300",
+            "--vehicles",
+            "20",
+        ])
+        .args(["--rebalancers", "nr,rr,sar-star,t-sar", "--seeds", "3"])
+        .arg("--json")
+        .arg(&json)
+        .arg("--plot")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    for label in [
+        "NR",
+        "RR",
+        "SAR*",
+        "t-SAR",
+        "| scenario (trips/vehicles) |",
+        "| 300 / 20 |",
+    ] {
+        assert!(stdout.contains(label), "missing {label:?} in\n{stdout}");
+    }
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let rebs = v["rebalancers"].as_array().unwrap();
+    let names: Vec<&str> = rebs.iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["nr", "rr", "sar-star", "t-sar"]);
+    for r in rebs {
+        assert!(r["mean_wait_min"].as_f64().unwrap() >= 0.0);
+        assert_eq!(r["per_seed"].as_array().unwrap().len(), 3);
+        assert!(r["per_seed"][0]["empty_km_share"].as_f64().unwrap() > 0.0);
+    }
+    assert!(rebs[0]["change_vs_nr_pct"].as_f64().unwrap().abs() < 1e-12);
+    let png = std::fs::read(&png).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 10_000, "a drawn chart, not an empty image");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_arguments_are_refused_with_a_clear_message() {
+    let out = fleetrl()
+        .args(["eval", "--rebalancers", "nr,magic"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("unknown rebalancer \"magic\""), "{err}");
+
+    let out = fleetrl()
+        .args(["eval", "--scenario", "atlantis"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown scenario"));
+
+    let out = fleetrl().args(["eval", "--grid", "5by5"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("NXxNY"));
+}

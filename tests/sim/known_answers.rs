@@ -1,0 +1,188 @@
+//! Runs whose outcome can be worked out by hand on the 3-node line of `line_scenario`.
+
+use crate::{line_scenario, trip};
+use fleetrl::dispatch::RequestId;
+use fleetrl::network::NodeId;
+use fleetrl::rebalance::{NoRebalance, Observation, RebalanceAction, Rebalancer};
+use fleetrl::sim::{Config, Event, RequestStatus, SimRng, Simulator};
+
+/// One vehicle, events recorded; `run` places it.
+fn one_vehicle() -> Config {
+    Config {
+        vehicles: 1,
+        record_trace: true,
+        ..Config::default()
+    }
+}
+
+fn run(
+    trips: Vec<fleetrl::demand::Trip>,
+    cfg: Config,
+    at: &[u32],
+    reb: &mut dyn Rebalancer,
+) -> (fleetrl::metrics::RunReport, Vec<Event>) {
+    let scenario = line_scenario(trips);
+    let mut sim = Simulator::new(&scenario, cfg).unwrap();
+    sim.place_fleet(&at.iter().map(|&n| NodeId(n)).collect::<Vec<_>>())
+        .unwrap();
+    let report = sim.run(reb).unwrap();
+    (report, sim.trace().to_vec())
+}
+
+#[test]
+fn far_end_request_waits_exactly_the_travel_time() {
+    // Vehicle at node 0, request at node 2 (the far end) at t = 0 to node 0.
+    let (r, trace) = run(vec![trip(0.0, 2, 0)], one_vehicle(), &[0], &mut NoRebalance);
+    assert_eq!(r.served, 1);
+    assert_eq!(r.mean_wait_min, 0.0, "assigned in the step it was made");
+    // Pick-up after 60 + 120 s.
+    assert_eq!(r.pickup_wait_min.mean, 3.0);
+    assert!((r.km_to_pickup - 0.2).abs() < 1e-9 && (r.km_occupied - 0.2).abs() < 1e-9);
+    assert!(trace.contains(&Event::Delivered {
+        time_s: 360.0,
+        request: RequestId(0),
+        vehicle: fleetrl::dispatch::VehicleId(0),
+    }));
+}
+
+#[test]
+fn a_busy_fleet_makes_the_next_request_wait_for_assignment() {
+    // r0 at 0 s: 1 -> 2. Vehicle 0 -> 1 (60 s), 1 -> 2 (120 s): free at node 2 at 180 s.
+    // r1 at 30 s joins the queue at minute 1 and is assigned at minute 3: 2 minutes of wait.
+    // From node 2 to node 0 takes 180 s: picked up at 360 s, 5.5 min after the request.
+    let (r, _) = run(
+        vec![trip(0.0, 1, 2), trip(30.0, 0, 1)],
+        one_vehicle(),
+        &[0],
+        &mut NoRebalance,
+    );
+    assert_eq!(r.served, 2);
+    assert_eq!(r.waits_min, vec![0.0, 2.0]);
+    assert_eq!(r.mean_wait_min, 1.0);
+    assert_eq!(r.pickup_waits_min, vec![1.0, 5.5]);
+    assert_eq!(r.wait_cost_passenger_min, 2.0);
+}
+
+#[test]
+fn a_request_nobody_can_serve_in_time_fails_at_max_wait() {
+    // The only vehicle is busy 0 -> 2 -> 0 for 6 minutes; max wait 2 min.
+    let cfg = Config {
+        max_wait_min: 2,
+        ..one_vehicle()
+    };
+    let (r, trace) = run(
+        vec![trip(0.0, 2, 0), trip(60.0, 1, 0)],
+        cfg,
+        &[0],
+        &mut NoRebalance,
+    );
+    assert_eq!((r.served, r.failed), (1, 1));
+    assert_eq!(r.waits_min, vec![0.0, 2.0]);
+    assert_eq!(r.failed_rate, 0.5);
+    assert!(trace.contains(&Event::Failed {
+        minute: 2,
+        request: RequestId(1)
+    }));
+}
+
+/// Asks for one rebalancing request at node 2 at the first step, nothing after.
+struct OnceToNode2;
+impl Rebalancer for OnceToNode2 {
+    fn name(&self) -> &str {
+        "once"
+    }
+    fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
+        if obs.minute == 0 {
+            RebalanceAction::Nodes(vec![NodeId(2)])
+        } else {
+            RebalanceAction::None
+        }
+    }
+}
+
+#[test]
+fn rebalancing_moves_a_free_vehicle_that_is_free_again_on_arrival() {
+    // Rebalanced to node 2 (180 s), the vehicle then serves a request there at once.
+    let (r, trace) = run(
+        vec![trip(600.0, 2, 1)],
+        one_vehicle(),
+        &[0],
+        &mut OnceToNode2,
+    );
+    assert_eq!((r.rebalancing_issued, r.rebalancing_served), (1, 1));
+    assert!((r.km_rebalancing - 0.2).abs() < 1e-9);
+    assert_eq!(r.pickup_waits_min, vec![0.0]);
+    assert!(trace.contains(&Event::RebalanceArrived {
+        time_s: 180.0,
+        request: RequestId(1),
+        vehicle: fleetrl::dispatch::VehicleId(0),
+    }));
+    // Without rebalancing the same request waits for the 180 s drive.
+    let (nr, _) = run(
+        vec![trip(600.0, 2, 1)],
+        one_vehicle(),
+        &[0],
+        &mut NoRebalance,
+    );
+    assert_eq!(nr.pickup_waits_min, vec![3.0]);
+}
+
+#[test]
+fn unserved_rebalancing_requests_expire_at_the_next_rebalance_step() {
+    // The vehicle is busy for the first 6 minutes; the rebalancing interval is 3 minutes, so
+    // the request made at minute 0 is still unserved at minute 3 and expires there.
+    let cfg = Config {
+        rebalance_interval_min: 3,
+        ..one_vehicle()
+    };
+    let (r, trace) = run(vec![trip(0.0, 2, 0)], cfg, &[0], &mut OnceToNode2);
+    assert_eq!(
+        (
+            r.rebalancing_issued,
+            r.rebalancing_served,
+            r.rebalancing_expired
+        ),
+        (1, 0, 1)
+    );
+    assert!(trace.contains(&Event::RebalanceExpired {
+        minute: 3,
+        request: RequestId(1)
+    }));
+    assert_eq!(r.served, 1);
+}
+
+#[test]
+fn customers_come_before_leftover_rebalancing_requests_unless_told_otherwise() {
+    // Vehicle busy 0..6 min with r0; rebalancing request made at minute 0 (interval 60);
+    // r1 arrives at minute 2 at node 0. When the vehicle frees at minute 6 it serves r1 first
+    // by default, the rebalancing request first in plain arrival order.
+    let trips = vec![trip(0.0, 2, 0), trip(120.0, 0, 1)];
+    let (first, _) = run(trips.clone(), one_vehicle(), &[0], &mut OnceToNode2);
+    assert_eq!(first.waits_min, vec![0.0, 4.0]);
+    let cfg = Config {
+        customers_first: false,
+        ..one_vehicle()
+    };
+    let (arrival, _) = run(trips, cfg, &[0], &mut OnceToNode2);
+    // 0 -> 2 rebalancing takes 3 min (free at 9), then 2 -> 0 pick-up: assigned at minute 9.
+    assert_eq!(arrival.waits_min, vec![0.0, 7.0]);
+}
+
+#[test]
+fn every_request_ends_delivered_failed_or_expired() {
+    let scenario = line_scenario(vec![trip(0.0, 2, 0), trip(86_390.0, 0, 2)]);
+    let mut sim = Simulator::new(&scenario, one_vehicle()).unwrap();
+    sim.run(&mut OnceToNode2).unwrap();
+    for r in 0..sim.request_count() {
+        let s = sim.request_status(RequestId(r as u32));
+        assert!(
+            matches!(
+                s,
+                RequestStatus::Delivered | RequestStatus::Failed | RequestStatus::Expired
+            ),
+            "{r}: {s:?}"
+        );
+    }
+    // The trip requested ten seconds before midnight is served in the drain after the horizon.
+    assert_eq!(sim.report().served, 2);
+}

@@ -1,0 +1,143 @@
+//! Invariants over random small scenarios (proptest).
+
+use crate::small_synthetic;
+use fleetrl::dispatch::{BruteForceNearest, GreedyNearest, RequestId, VehicleId};
+use fleetrl::rebalance::{NoRebalance, RandomRebalance, Rebalancer, SarStar};
+use fleetrl::sim::{Config, Event, RequestKind, RequestStatus, Simulator};
+use proptest::prelude::*;
+use std::collections::HashMap;
+
+fn rebalancer(
+    kind: u8,
+    scenario: &fleetrl::demand::Scenario,
+    interval: u32,
+) -> Box<dyn Rebalancer> {
+    match kind % 3 {
+        0 => Box::new(NoRebalance),
+        1 => Box::new(RandomRebalance { max_requests: None }),
+        _ => Box::new(SarStar::new(scenario, interval)),
+    }
+}
+
+fn config(vehicles: usize, seed: u64, interval: u32) -> Config {
+    Config {
+        vehicles,
+        seed,
+        rebalance_interval_min: interval,
+        record_trace: true,
+        ..Config::default()
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn every_request_ends_and_no_vehicle_is_assigned_twice(
+        side in 3usize..7, trips in 20usize..400, vehicles in 1usize..40,
+        seed in 0u64..1000, kind in 0u8..3, interval in prop::sample::select(vec![5u32, 15, 60]),
+    ) {
+        let scenario = small_synthetic(side, trips, seed);
+        let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
+        let mut reb = rebalancer(kind, &scenario, interval);
+        let report = sim.run(reb.as_mut()).unwrap();
+        prop_assert_eq!(report.served + report.failed, trips);
+        for r in 0..sim.request_count() {
+            let id = RequestId(r as u32);
+            let status = sim.request_status(id);
+            match sim.request_kind(id) {
+                RequestKind::Customer => prop_assert!(
+                    matches!(status, RequestStatus::Delivered | RequestStatus::Failed), "{r}: {status:?}"),
+                RequestKind::Rebalancing => prop_assert!(
+                    matches!(status, RequestStatus::Delivered | RequestStatus::Expired), "{r}: {status:?}"),
+            }
+        }
+        // Walk the trace: a vehicle is busy from Assigned to Delivered / RebalanceArrived.
+        let mut busy: HashMap<VehicleId, RequestId> = HashMap::new();
+        for e in sim.trace() {
+            match *e {
+                Event::Assigned { vehicle, request, .. } => {
+                    prop_assert!(!busy.contains_key(&vehicle), "vehicle {vehicle:?} assigned twice");
+                    busy.insert(vehicle, request);
+                }
+                Event::Delivered { vehicle, request, .. } | Event::RebalanceArrived { vehicle, request, .. } => {
+                    prop_assert_eq!(busy.remove(&vehicle), Some(request));
+                }
+                _ => {}
+            }
+        }
+        prop_assert!(busy.is_empty());
+    }
+
+    #[test]
+    fn vehicles_are_always_on_the_network(
+        side in 3usize..6, trips in 50usize..300, vehicles in 1usize..20, seed in 0u64..1000, kind in 0u8..3,
+    ) {
+        // Rebalance every 5 minutes so positions are checked often, mid-edge included.
+        let interval = 5;
+        let scenario = small_synthetic(side, trips, seed);
+        let net = scenario.network.clone();
+        let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
+        let mut reb = rebalancer(kind, &scenario, interval);
+        let mut rng = <fleetrl::sim::SimRng as rand::SeedableRng>::seed_from_u64(seed);
+        let mut mid_edge = 0;
+        while let Some(obs) = sim.advance().unwrap() {
+            for v in 0..sim.vehicle_count() {
+                let loc = sim.vehicle_location(VehicleId(v as u32));
+                match loc.edge {
+                    Some(e) => {
+                        let (a, b) = net.edge_endpoints(e);
+                        prop_assert_eq!(a, loc.node);
+                        prop_assert!((0.0..1.0).contains(&loc.frac), "{}", loc.frac);
+                        let expect = net.point(a).lerp(net.point(b), loc.frac);
+                        prop_assert!(expect.distance(loc.point) < 1e-6);
+                        mid_edge += 1;
+                    }
+                    None => prop_assert_eq!(loc.point, net.point(loc.node)),
+                }
+            }
+            let action = reb.decide(&obs, &mut rng);
+            sim.apply(action).unwrap();
+        }
+        // Vehicles do drive: with this much demand some are caught between nodes.
+        prop_assert!(mid_edge > 0 || trips < 60);
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_run(
+        side in 3usize..6, trips in 20usize..300, vehicles in 1usize..30, seed in 0u64..1000, kind in 0u8..3,
+    ) {
+        let scenario = small_synthetic(side, trips, seed);
+        let run = |seed: u64| {
+            let mut sim = Simulator::new(&scenario, config(vehicles, seed, 60)).unwrap();
+            let mut reb = rebalancer(kind, &scenario, 60);
+            sim.run(reb.as_mut()).unwrap();
+            (sim.trace_hash(), sim.trace().to_vec())
+        };
+        let (h1, t1) = run(seed);
+        let (h2, t2) = run(seed);
+        prop_assert_eq!(h1, h2);
+        prop_assert_eq!(t1, t2);
+        let (h3, _) = run(seed + 1);
+        // Another seed starts the fleet elsewhere: a different run (the trace is long enough
+        // for a collision to be out of the question).
+        prop_assert_ne!(h1, h3);
+    }
+
+    #[test]
+    fn indexed_dispatch_gives_the_brute_force_run(
+        side in 3usize..6, trips in 20usize..300, vehicles in 1usize..40, seed in 0u64..1000, kind in 0u8..3,
+    ) {
+        let scenario = small_synthetic(side, trips, seed);
+        let fast = {
+            let mut sim = Simulator::with_dispatcher(&scenario, config(vehicles, seed, 60), Box::new(GreedyNearest)).unwrap();
+            sim.run(rebalancer(kind, &scenario, 60).as_mut()).unwrap()
+        };
+        let slow = {
+            let mut sim = Simulator::with_dispatcher(&scenario, config(vehicles, seed, 60), Box::new(BruteForceNearest)).unwrap();
+            sim.run(rebalancer(kind, &scenario, 60).as_mut()).unwrap()
+        };
+        prop_assert_eq!(fast.trace_hash, slow.trace_hash);
+        prop_assert_eq!(fast, slow);
+    }
+}
