@@ -1,7 +1,8 @@
 //! Dispatch: the operator's black box that assigns free vehicles to waiting requests.
 //!
 //! The simulator keeps the free vehicles in a [`FreeVehicles`] spatial index (vehicles stand at
-//! *sites*, the network nodes; an R-tree holds the sites that have any free vehicle) and hands it
+//! *sites*, the network nodes; a bucket grid over the sites counts free vehicles per bucket) and
+//! hands it
 //! to a [`Dispatcher`] every dispatch step with the waiting requests in arrival order. The
 //! dispatcher takes the vehicles it uses out of the index and reports its assignments; it knows
 //! nothing of rebalancing (a rebalancing request is a request with 0 passengers).
@@ -11,9 +12,8 @@
 //! [`BruteForceNearest`] does the same by scanning every vehicle; the property tests hold the two
 //! to identical assignments.
 
+use crate::geom::BBox;
 use crate::geom::Point;
-use rstar::RTree;
-use rstar::primitives::GeomWithData;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -54,27 +54,105 @@ pub struct Assignment {
 const NONE: u32 = u32::MAX;
 
 /// The free vehicles, indexed by position. Vehicles stand at sites (fixed points, e.g. network
-/// nodes); each site keeps its free vehicles sorted by id, and an R-tree holds the sites with at
-/// least one free vehicle. Insert and take are O(log sites + vehicles at the site).
+/// nodes); each site keeps its free vehicles sorted by id. The sites are bucketed once into a
+/// uniform grid of about [`SITES_PER_BUCKET`] sites per bucket, and each bucket counts its free
+/// vehicles, so a nearest query searches rings of buckets outward from the query point, skips
+/// empty buckets with one load, and stops once the next ring cannot hold anything nearer.
+/// Insert and take are O(vehicles at the site); a query is O(buckets searched + sites in the
+/// non-empty ones): a few dozen when the fleet is dense, at worst one pass over the buckets.
+///
+/// (An R-tree of the non-empty sites was measured 4x slower here: most of the dispatch step
+/// went into its re-insertions as sites empty and refill.)
 #[derive(Clone, Debug)]
 pub struct FreeVehicles {
     site_point: Vec<Point>,
     site_vehicles: Vec<Vec<u32>>,
     vehicle_site: Vec<u32>,
     capacity: Vec<u8>,
-    tree: RTree<GeomWithData<[f64; 2], u32>>,
+    buckets: Buckets,
     count: usize,
+}
+
+/// Target number of sites per bucket.
+pub const SITES_PER_BUCKET: f64 = 4.0;
+
+/// A uniform grid over the sites' bounding box; static membership, dynamic free counts.
+#[derive(Clone, Debug)]
+struct Buckets {
+    bbox: BBox,
+    size: f64,
+    nx: usize,
+    ny: usize,
+    /// Sites of bucket `b`: `sites[start[b]..start[b + 1]]`.
+    start: Vec<u32>,
+    sites: Vec<u32>,
+    site_bucket: Vec<u32>,
+    free: Vec<u32>,
+}
+
+impl Buckets {
+    fn new(points: &[Point]) -> Self {
+        let bbox = BBox::around(points.iter().copied())
+            .unwrap_or(BBox::new(Point::default(), Point::default()));
+        let area = (bbox.width() * bbox.height()).max(1.0);
+        let size = (area * SITES_PER_BUCKET / points.len().max(1) as f64)
+            .sqrt()
+            .max(bbox.width().max(bbox.height()) / 1024.0)
+            .max(1e-6);
+        let nx = (bbox.width() / size) as usize + 1;
+        let ny = (bbox.height() / size) as usize + 1;
+        let mut b = Self {
+            bbox,
+            size,
+            nx,
+            ny,
+            start: vec![0; nx * ny + 1],
+            sites: vec![0; points.len()],
+            site_bucket: Vec::with_capacity(points.len()),
+            free: vec![0; nx * ny],
+        };
+        for &p in points {
+            let (ix, iy) = b.coords(p);
+            let k = iy * nx + ix;
+            b.site_bucket.push(k as u32);
+            b.start[k + 1] += 1;
+        }
+        for k in 0..nx * ny {
+            b.start[k + 1] += b.start[k];
+        }
+        let mut fill = b.start.clone();
+        for (site, &k) in b.site_bucket.iter().enumerate() {
+            b.sites[fill[k as usize] as usize] = site as u32;
+            fill[k as usize] += 1;
+        }
+        b
+    }
+
+    /// Bucket column and row of a point, clamped to the grid.
+    fn coords(&self, p: Point) -> (usize, usize) {
+        let fx = ((p.x - self.bbox.min.x) / self.size).max(0.0);
+        let fy = ((p.y - self.bbox.min.y) / self.size).max(0.0);
+        (
+            (fx as usize).min(self.nx - 1),
+            (fy as usize).min(self.ny - 1),
+        )
+    }
+
+    fn sites_of(&self, k: usize) -> &[u32] {
+        &self.sites[self.start[k] as usize..self.start[k + 1] as usize]
+    }
 }
 
 impl FreeVehicles {
     /// An empty index over `sites`, for vehicles `0..capacities.len()` with those capacities.
+    /// O(sites).
     pub fn new(sites: Vec<Point>, capacities: Vec<u8>) -> Self {
         Self {
             site_vehicles: vec![Vec::new(); sites.len()],
+            buckets: Buckets::new(&sites),
             site_point: sites,
             vehicle_site: vec![NONE; capacities.len()],
             capacity: capacities,
-            tree: RTree::new(),
             count: 0,
         }
     }
@@ -112,12 +190,9 @@ impl FreeVehicles {
     pub fn insert(&mut self, v: VehicleId, site: u32) {
         assert!(!self.is_free(v), "vehicle {} is already free", v.0);
         let list = &mut self.site_vehicles[site as usize];
-        if list.is_empty() {
-            let p = self.site_point[site as usize];
-            self.tree.insert(GeomWithData::new([p.x, p.y], site));
-        }
         let at = list.partition_point(|&x| x < v.0);
         list.insert(at, v.0);
+        self.buckets.free[self.buckets.site_bucket[site as usize] as usize] += 1;
         self.vehicle_site[v.idx()] = site;
         self.count += 1;
     }
@@ -131,10 +206,7 @@ impl FreeVehicles {
         let list = &mut self.site_vehicles[site as usize];
         let at = list.binary_search(&v.0).expect("index is consistent");
         list.remove(at);
-        if list.is_empty() {
-            let p = self.site_point[site as usize];
-            self.tree.remove(&GeomWithData::new([p.x, p.y], site));
-        }
+        self.buckets.free[self.buckets.site_bucket[site as usize] as usize] -= 1;
         self.vehicle_site[v.idx()] = NONE;
         self.count -= 1;
         true
@@ -156,29 +228,69 @@ impl FreeVehicles {
     }
 
     /// The free vehicle nearest to `p` with capacity >= `passengers`; ties (equal squared
-    /// distance) go to the lowest id. Visits sites in distance order and stops at the first site
-    /// farther than the best found: O(log sites) when capacities are uniform.
+    /// distance) go to the lowest id.
     pub fn nearest(&self, p: Point, passengers: u8) -> Option<VehicleId> {
+        if self.count == 0 {
+            return None;
+        }
+        let b = &self.buckets;
+        let (cx, cy) = b.coords(p);
+        // Distance from p to the border of its own bucket: every bucket of ring r >= 1 lies at
+        // least (r - 1) * size + edge away. Outside the grid no such bound holds: search all.
+        let inside = b.bbox.contains(p);
+        let x0 = b.bbox.min.x + cx as f64 * b.size;
+        let y0 = b.bbox.min.y + cy as f64 * b.size;
+        let edge = (p.x - x0)
+            .min(x0 + b.size - p.x)
+            .min(p.y - y0)
+            .min(y0 + b.size - p.y)
+            .max(0.0);
         let mut best: Option<(f64, u32)> = None;
-        for (site, d_tree) in self.tree.nearest_neighbor_iter_with_distance_2([p.x, p.y]) {
+        let rings = b.nx.max(b.ny);
+        for r in 0..=rings {
             if let Some((bd, _)) = best
-                && d_tree > bd * (1.0 + 1e-9) + 1e-9
+                && inside
+                && r >= 1
             {
-                break;
+                let lb = (r - 1) as f64 * b.size + edge;
+                if lb * lb > bd * (1.0 + 1e-9) + 1e-9 {
+                    break;
+                }
             }
-            let list = &self.site_vehicles[site.data as usize];
+            let (r, cx, cy) = (r as isize, cx as isize, cy as isize);
+            for iy in (cy - r).max(0)..=(cy + r).min(b.ny as isize - 1) {
+                // Whole rows on the top and bottom of the ring, two cells elsewhere.
+                let edge_row = iy == cy - r || iy == cy + r;
+                let step = if edge_row || r == 0 { 1 } else { 2 * r };
+                let mut ix = cx - r;
+                while ix <= cx + r {
+                    if ix >= 0 && (ix as usize) < b.nx {
+                        let k = iy as usize * b.nx + ix as usize;
+                        if b.free[k] > 0 {
+                            self.best_in_bucket(k, p, passengers, &mut best);
+                        }
+                    }
+                    ix += step;
+                }
+            }
+        }
+        best.map(|(_, v)| VehicleId(v))
+    }
+
+    fn best_in_bucket(&self, k: usize, p: Point, passengers: u8, best: &mut Option<(f64, u32)>) {
+        for &site in self.buckets.sites_of(k) {
+            let list = &self.site_vehicles[site as usize];
             let Some(&v) = list
                 .iter()
                 .find(|&&v| self.capacity[v as usize] >= passengers)
             else {
                 continue;
             };
-            let d = self.site_point[site.data as usize].distance2(p);
+            let d = self.site_point[site as usize].distance2(p);
             if best.is_none_or(|b| (d, v) < b) {
-                best = Some((d, v));
+                *best = Some((d, v));
             }
         }
-        best.map(|(_, v)| VehicleId(v))
     }
 }
 
@@ -338,8 +450,9 @@ mod tests {
             // Few distinct coordinates, so exact ties are common.
             sites in proptest::collection::vec((0i32..6, 0i32..6), 1..30),
             vehicles in proptest::collection::vec((0usize..30, 1u8..5, any::<bool>()), 0..60),
-            // Requests on a half-step lattice: many sit exactly between two sites.
-            requests in proptest::collection::vec((0i32..12, 0i32..12, 0u8..5), 0..40),
+            // Requests on a half-step lattice (many sit exactly between two sites), some
+            // outside the sites' bounding box.
+            requests in proptest::collection::vec((-4i32..16, -4i32..16, 0u8..5), 0..40),
         ) {
             let pts: Vec<Point> = sites.iter().map(|&(x, y)| Point::new(x as f64 * 50.0, y as f64 * 50.0)).collect();
             let caps: Vec<u8> = vehicles.iter().map(|v| v.1).collect();

@@ -11,9 +11,10 @@
 //! Demand: trip hours follow Chicago's ride-hail trips by hour ([`HOURLY_PROFILE`]); each origin
 //! is drawn with probability `hotspot_share` from a Gaussian hotspot that circles the centre
 //! once a day, with `core_share` from a static downtown core, otherwise uniformly over nodes;
-//! destinations the same around the point opposite the hotspot. So vehicles drain towards where
-//! trips end, away from where the next ones start: the imbalance rebalancing exists for. The
-//! defaults put 1,500 trips / 100 vehicles near saturation at the peaks, the paper's regime.
+//! destinations the same around where the hotspot will be `dest_offset_h` hours later (default
+//! 12: the opposite side). So vehicles drain towards where trips end, away from where the next
+//! ones start: the imbalance rebalancing exists for. The defaults put 1,500 trips / 100 vehicles
+//! near saturation at the peaks, the paper's regime.
 
 use super::{DAY_S, Scenario, Trip};
 use crate::geom::{BBox, Point};
@@ -64,18 +65,24 @@ impl Default for NetworkParams {
     }
 }
 
+const DEST_OFFSET_H: f64 = 12.0;
+
 /// Parameters of a synthetic day of demand.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DemandParams {
     pub trips: usize,
     /// Share of origins and destinations drawn from the static downtown core (centre).
     pub core_share: f64,
-    /// Share drawn from the moving hotspots (origins around it, destinations opposite).
+    /// Share drawn from the moving hotspots (origins around it, destinations around where it
+    /// will be `dest_offset_h` later).
     pub hotspot_share: f64,
     /// Core standard deviation as a fraction of the extent.
     pub core_sigma: f64,
     /// Hotspot standard deviation as a fraction of the extent.
     pub hotspot_sigma: f64,
+    /// Destinations gather where the origin hotspot will be this many hours later (12: the
+    /// opposite side of the centre).
+    pub dest_offset_h: f64,
     /// Seed of this day's trips: another seed is another day of the same city.
     pub seed: u64,
 }
@@ -88,6 +95,7 @@ impl Default for DemandParams {
             hotspot_share: 0.65,
             core_sigma: 0.15,
             hotspot_sigma: 0.12,
+            dest_offset_h: DEST_OFFSET_H,
             seed: 0,
         }
     }
@@ -134,7 +142,7 @@ pub fn network(p: NetworkParams) -> RoadNetwork {
     b.build().expect("a lattice is strongly connected")
 }
 
-/// The hotspot centre of origins at `time_s`; destinations use the point opposite the centre.
+/// The hotspot centre of origins at `time_s` (one turn around the centre a day).
 pub fn hotspot(extent_m: f64, time_s: f64) -> Point {
     let theta = std::f64::consts::TAU * time_s / DAY_S;
     let c = extent_m / 2.0;
@@ -186,9 +194,11 @@ pub fn demand(net: &RoadNetwork, extent_m: f64, p: DemandParams) -> Vec<Trip> {
         .collect();
     let dest_w: Vec<_> = (0..slots)
         .map(|s| {
-            let c = hotspot(extent_m, (s as f64 + 0.5) * slot_s);
-            let opposite = Point::new(extent_m - c.x, extent_m - c.y);
-            node_weights(net, extent_m, opposite, &p)
+            let ahead = hotspot(
+                extent_m,
+                (s as f64 + 0.5) * slot_s + p.dest_offset_h * 3600.0,
+            );
+            node_weights(net, extent_m, ahead, &p)
         })
         .collect();
     let passengers = WeightedIndex::new([70.0, 20.0, 7.0, 3.0]).expect("positive");
