@@ -70,11 +70,18 @@ pub struct FreeVehicles {
     vehicle_site: Vec<u32>,
     capacity: Vec<u8>,
     buckets: Buckets,
+    /// Sites with at least one free vehicle, unordered, and each site's slot in it.
+    occupied: Vec<u32>,
+    occupied_slot: Vec<u32>,
     count: usize,
 }
 
 /// Target number of sites per bucket.
 pub const SITES_PER_BUCKET: f64 = 4.0;
+
+/// With at most this many occupied sites a query scans them directly instead of searching
+/// rings of mostly empty buckets (a busy fleet at the peak).
+pub const SCAN_BELOW_SITES: usize = 48;
 
 /// A uniform grid over the sites' bounding box; static membership, dynamic free counts.
 #[derive(Clone, Debug)]
@@ -150,6 +157,8 @@ impl FreeVehicles {
         Self {
             site_vehicles: vec![Vec::new(); sites.len()],
             buckets: Buckets::new(&sites),
+            occupied: Vec::new(),
+            occupied_slot: vec![NONE; sites.len()],
             site_point: sites,
             vehicle_site: vec![NONE; capacities.len()],
             capacity: capacities,
@@ -190,6 +199,10 @@ impl FreeVehicles {
     pub fn insert(&mut self, v: VehicleId, site: u32) {
         assert!(!self.is_free(v), "vehicle {} is already free", v.0);
         let list = &mut self.site_vehicles[site as usize];
+        if list.is_empty() {
+            self.occupied_slot[site as usize] = self.occupied.len() as u32;
+            self.occupied.push(site);
+        }
         let at = list.partition_point(|&x| x < v.0);
         list.insert(at, v.0);
         self.buckets.free[self.buckets.site_bucket[site as usize] as usize] += 1;
@@ -206,6 +219,14 @@ impl FreeVehicles {
         let list = &mut self.site_vehicles[site as usize];
         let at = list.binary_search(&v.0).expect("index is consistent");
         list.remove(at);
+        if list.is_empty() {
+            let slot = self.occupied_slot[site as usize] as usize;
+            self.occupied.swap_remove(slot);
+            if let Some(&moved) = self.occupied.get(slot) {
+                self.occupied_slot[moved as usize] = slot as u32;
+            }
+            self.occupied_slot[site as usize] = NONE;
+        }
         self.buckets.free[self.buckets.site_bucket[site as usize] as usize] -= 1;
         self.vehicle_site[v.idx()] = NONE;
         self.count -= 1;
@@ -233,6 +254,13 @@ impl FreeVehicles {
         if self.count == 0 {
             return None;
         }
+        let mut best: Option<(f64, u32)> = None;
+        if self.occupied.len() <= SCAN_BELOW_SITES {
+            for &site in &self.occupied {
+                self.consider_site(site, p, passengers, &mut best);
+            }
+            return best.map(|(_, v)| VehicleId(v));
+        }
         let b = &self.buckets;
         let (cx, cy) = b.coords(p);
         // Distance from p to the border of its own bucket: every bucket of ring r >= 1 lies at
@@ -245,7 +273,6 @@ impl FreeVehicles {
             .min(p.y - y0)
             .min(y0 + b.size - p.y)
             .max(0.0);
-        let mut best: Option<(f64, u32)> = None;
         let rings = b.nx.max(b.ny);
         for r in 0..=rings {
             if let Some((bd, _)) = best
@@ -279,17 +306,23 @@ impl FreeVehicles {
 
     fn best_in_bucket(&self, k: usize, p: Point, passengers: u8, best: &mut Option<(f64, u32)>) {
         for &site in self.buckets.sites_of(k) {
-            let list = &self.site_vehicles[site as usize];
-            let Some(&v) = list
-                .iter()
-                .find(|&&v| self.capacity[v as usize] >= passengers)
-            else {
-                continue;
-            };
-            let d = self.site_point[site as usize].distance2(p);
-            if best.is_none_or(|b| (d, v) < b) {
-                *best = Some((d, v));
-            }
+            self.consider_site(site, p, passengers, best);
+        }
+    }
+
+    /// Offers the lowest-id vehicle of `site` that seats `passengers` as a candidate.
+    #[inline]
+    fn consider_site(&self, site: u32, p: Point, passengers: u8, best: &mut Option<(f64, u32)>) {
+        let list = &self.site_vehicles[site as usize];
+        let Some(&v) = list
+            .iter()
+            .find(|&&v| self.capacity[v as usize] >= passengers)
+        else {
+            return;
+        };
+        let d = self.site_point[site as usize].distance2(p);
+        if best.is_none_or(|b| (d, v) < b) {
+            *best = Some((d, v));
         }
     }
 }
@@ -448,11 +481,13 @@ mod tests {
         #[test]
         fn spatial_index_dispatch_equals_brute_force(
             // Few distinct coordinates, so exact ties are common.
-            sites in proptest::collection::vec((0i32..6, 0i32..6), 1..30),
-            vehicles in proptest::collection::vec((0usize..30, 1u8..5, any::<bool>()), 0..60),
+            // Up to 300 sites on a 16x16 lattice (duplicates included) so queries take both
+            // the direct scan (few occupied sites) and the bucket-ring search.
+            sites in proptest::collection::vec((0i32..16, 0i32..16), 1..300),
+            vehicles in proptest::collection::vec((0usize..300, 1u8..5, any::<bool>()), 0..400),
             // Requests on a half-step lattice (many sit exactly between two sites), some
             // outside the sites' bounding box.
-            requests in proptest::collection::vec((-4i32..16, -4i32..16, 0u8..5), 0..40),
+            requests in proptest::collection::vec((-4i32..36, -4i32..36, 0u8..5), 0..60),
         ) {
             let pts: Vec<Point> = sites.iter().map(|&(x, y)| Point::new(x as f64 * 50.0, y as f64 * 50.0)).collect();
             let caps: Vec<u8> = vehicles.iter().map(|v| v.1).collect();

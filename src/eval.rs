@@ -5,13 +5,14 @@
 //! common to all of them (common random numbers: differences come from the rebalancers).
 //! Seeds x rebalancers run in parallel on rayon's pool.
 
-use crate::demand::Scenario;
 use crate::demand::synthetic::{self, DemandParams, NetworkParams};
+use crate::demand::{Scenario, Trip};
 use crate::grid::Grid;
 use crate::metrics::{RunReport, Spread};
 use crate::network::RoadNetwork;
 use crate::rebalance::{NoRebalance, RandomRebalance, Rebalancer, SarStar, TSar};
-use crate::sim::{self, Config, Simulator};
+use crate::sim::{self, Config, SimRng, Simulator};
+use rand::SeedableRng;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -116,6 +117,52 @@ impl ScenarioSource for SyntheticSource {
 
     fn training_day(&self, seed: u64) -> Scenario {
         self.day(self.training_trips, seed + TRAINING_DAY_OFFSET)
+    }
+}
+
+/// A fixed day read from files (an operator's trips on its network, or the bundled Manhattan
+/// day). `day(n, seed)` samples `n` of its trips uniformly without replacement (all of them when
+/// `n` is at least the total), as the paper sampled 1% of its day.
+pub struct FileSource {
+    pub name: String,
+    pub network: Arc<RoadNetwork>,
+    pub grid: Grid,
+    pub trips: Vec<Trip>,
+    /// Trips of t-SAR's training sample (another sample of the same day).
+    pub training_trips: usize,
+}
+
+impl FileSource {
+    fn sample(&self, n: usize, seed: u64) -> Scenario {
+        let trips = if n >= self.trips.len() {
+            self.trips.clone()
+        } else {
+            let mut rng = SimRng::seed_from_u64(seed ^ 0x7361_6d70_6c65_0000);
+            let mut idx = rand::seq::index::sample(&mut rng, self.trips.len(), n).into_vec();
+            idx.sort_unstable();
+            idx.into_iter().map(|i| self.trips[i]).collect()
+        };
+        Scenario::new(
+            self.name.clone(),
+            Arc::clone(&self.network),
+            self.grid,
+            trips,
+        )
+        .expect("imported trips are valid")
+    }
+}
+
+impl ScenarioSource for FileSource {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn day(&self, trips: usize, seed: u64) -> Scenario {
+        self.sample(trips, seed)
+    }
+
+    fn training_day(&self, seed: u64) -> Scenario {
+        self.sample(self.training_trips, seed + TRAINING_DAY_OFFSET)
     }
 }
 

@@ -4,10 +4,12 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
-use fleetrl::eval::{self, EvalSpec, RebalancerKind, SyntheticSource};
+use fleetrl::demand::{import, manhattan};
+use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
 use fleetrl::sim::Config;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
+use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(
@@ -28,15 +30,27 @@ enum Command {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// Scenario: `synthetic` (a generated city; needs no files).
+    /// Scenario: `synthetic` (a generated city; needs no files), `manhattan` (the bundled real
+    /// day, 2014-12-21), or `files` (your own: --network FILE --trips FILE).
     #[arg(long, default_value = "synthetic")]
     scenario: String,
-    /// Trip requests in the day.
-    #[arg(long, default_value_t = 1500)]
-    trips: usize,
-    /// Fleet size.
-    #[arg(long, default_value_t = 100)]
-    vehicles: usize,
+    /// Trip requests: a number (generated for synthetic, sampled uniformly from the day for
+    /// manhattan; default 1500 / the whole day) or, with --scenario files, a HIVE-style request
+    /// CSV (request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers).
+    #[arg(long)]
+    trips: Option<String>,
+    /// Road network of a file scenario: OSMnx node-link JSON (links with length, travel_time).
+    #[arg(long)]
+    network: Option<PathBuf>,
+    /// Trips to sample uniformly from a --trips FILE day (default: all of them).
+    #[arg(long)]
+    sample: Option<usize>,
+    /// Directory of the bundled data (default: $FLEETRL_DATA, else the repository's data/).
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Fleet size (default: 100; 1300 for manhattan).
+    #[arg(long)]
+    vehicles: Option<usize>,
     /// Comma-separated rebalancers: nr, rr, sar-star, t-sar.
     #[arg(long, default_value = "nr,rr,sar-star,t-sar", value_delimiter = ',')]
     rebalancers: Vec<RebalancerKind>,
@@ -91,6 +105,25 @@ struct EvalArgs {
     threads: Option<usize>,
 }
 
+/// `--trips`: a count or a request file.
+enum TripsArg {
+    Count(usize),
+    File(PathBuf),
+}
+
+impl TripsArg {
+    fn parse(s: &str) -> Result<Self> {
+        if let Ok(n) = s.trim().replace(',', "").parse::<usize>() {
+            return Ok(TripsArg::Count(n));
+        }
+        let p = PathBuf::from(s);
+        if !p.exists() {
+            bail!("--trips {s:?} is neither a number nor an existing file");
+        }
+        Ok(TripsArg::File(p))
+    }
+}
+
 fn parse_grid(s: &str) -> Result<(usize, usize), String> {
     let (a, b) = s
         .split_once(['x', 'X'])
@@ -125,35 +158,98 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .build_global()
             .context("setting up the thread pool")?;
     }
-    if a.scenario != "synthetic" {
-        bail!("unknown scenario {:?}; available: synthetic", a.scenario);
-    }
-    if a.lattice_side < 2 {
-        bail!("--lattice-side must be at least 2");
-    }
-    if !(a.extent_m.is_finite() && a.extent_m > 0.0) {
-        bail!("--extent-m must be a positive number of metres");
-    }
-    if a.trips == 0 {
+    let data_dir = a.data_dir.clone().unwrap_or_else(|| {
+        std::env::var_os("FLEETRL_DATA")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data"))
+    });
+    let trips_arg = a.trips.as_deref().map(TripsArg::parse).transpose()?;
+    let (source, trips, vehicles): (Box<dyn ScenarioSource>, usize, usize) = match a
+        .scenario
+        .as_str()
+    {
+        "synthetic" => {
+            let trips = match trips_arg {
+                None => 1500,
+                Some(TripsArg::Count(n)) => n,
+                Some(TripsArg::File(_)) => bail!(
+                    "--trips FILE needs --scenario files (with --network FILE); synthetic takes a number"
+                ),
+            };
+            if a.lattice_side < 2 {
+                bail!("--lattice-side must be at least 2");
+            }
+            if !(a.extent_m.is_finite() && a.extent_m > 0.0) {
+                bail!("--extent-m must be a positive number of metres");
+            }
+            let net = NetworkParams {
+                side: a.lattice_side,
+                extent_m: a.extent_m,
+                seed: 0,
+            };
+            eprintln!(
+                "building the synthetic network ({} nodes) and its routes...",
+                a.lattice_side * a.lattice_side
+            );
+            let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
+            (Box::new(source), trips, a.vehicles.unwrap_or(100))
+        }
+        "manhattan" => {
+            eprintln!("loading the Manhattan day from {}...", data_dir.display());
+            let (source, net_report, trip_report) = manhattan::load(&data_dir)
+                .context("loading the bundled Manhattan scenario (see --data-dir)")?;
+            eprintln!("network: {net_report}");
+            eprintln!("requests: {trip_report}");
+            let trips = match trips_arg {
+                None => source.trips.len(),
+                Some(TripsArg::Count(n)) => n,
+                Some(TripsArg::File(_)) => {
+                    bail!("manhattan brings its own trips; use --scenario files for yours")
+                }
+            };
+            let vehicles = a.vehicles.unwrap_or(manhattan::DEFAULT_VEHICLES);
+            (Box::new(source), trips, vehicles)
+        }
+        "files" => {
+            let Some(TripsArg::File(trips_path)) = trips_arg else {
+                bail!("--scenario files needs --trips FILE (a HIVE-style request CSV)");
+            };
+            let Some(net_path) = &a.network else {
+                bail!("--scenario files needs --network FILE (OSMnx node-link JSON)");
+            };
+            let (network, net_report) = import::osmnx_network(net_path)?;
+            eprintln!("network {}: {net_report}", net_path.display());
+            let grid = import::grid_over(&network, a.grid.0, a.grid.1);
+            let (trips, trip_report) = import::hive_requests(&trips_path, &network, &grid, 500.0)?;
+            eprintln!("requests {}: {trip_report}", trips_path.display());
+            for bad in &trip_report.examples {
+                eprintln!("  line {}, {}: {}", bad.line, bad.column, bad.reason);
+            }
+            let source = FileSource {
+                name: trips_path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "files".into()),
+                network: Arc::new(network),
+                grid,
+                training_trips: a.tsar_training_trips.min(trips.len()),
+                trips,
+            };
+            let n = a.sample.unwrap_or(source.trips.len());
+            (Box::new(source), n, a.vehicles.unwrap_or(100))
+        }
+        other => bail!("unknown scenario {other:?}; available: synthetic, manhattan, files"),
+    };
+    if trips == 0 {
         bail!("--trips must be at least 1");
     }
-    let net = NetworkParams {
-        side: a.lattice_side,
-        extent_m: a.extent_m,
-        seed: 0,
-    };
-    eprintln!(
-        "building the synthetic network ({} nodes) and its routes...",
-        a.lattice_side * a.lattice_side
-    );
-    let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
     let spec = EvalSpec {
-        trips: a.trips,
+        trips,
         rebalancers: a.rebalancers.clone(),
         seeds: a.seeds,
         first_seed: a.first_seed,
         sim: Config {
-            vehicles: a.vehicles,
+            vehicles,
             capacity: a.capacity,
             horizon_min: a.horizon_min,
             dispatch_interval_min: a.dispatch_interval_min,
@@ -171,7 +267,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let report = eval::evaluate(&source, &spec, &|| bar.inc(1))?;
+    let report = eval::evaluate(source.as_ref(), &spec, &|| bar.inc(1))?;
     bar.finish_and_clear();
     print!("{}", report.table());
     println!();

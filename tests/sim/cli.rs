@@ -81,3 +81,46 @@ fn bad_arguments_are_refused_with_a_clear_message() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("NXxNY"));
 }
+
+#[test]
+fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "files",
+            "--vehicles",
+            "5",
+            "--seeds",
+            "2",
+        ])
+        .arg("--network")
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("50 rows, 41 accepted, 9 rejected"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("line 42, o_lat: missing coordinate"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("hive_midtown: 41 trips / 5 vehicles"),
+        "{stdout}"
+    );
+
+    let out = fleetrl()
+        .args(["eval", "--scenario", "files", "--trips", "no-such-file.csv"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("neither a number nor an existing file"));
+}

@@ -2,6 +2,7 @@
 //! random scenarios, the paper's ordering of baselines, and the CLI end to end.
 
 mod cli;
+mod import;
 mod known_answers;
 mod ordering;
 mod properties;

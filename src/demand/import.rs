@@ -1,0 +1,440 @@
+//! Importers for operators' files: OSMnx node-link JSON road networks and HIVE-style request
+//! CSVs (`request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers`).
+//!
+//! Bad rows are never silently dropped and never crash the import: each is counted under its
+//! reason, and the first few are kept with their line and column, in an [`ImportReport`] the CLI
+//! prints. A file with no usable row is an error.
+
+use super::{DAY_S, Trip};
+use crate::geom::{BBox, LatLon, Projection};
+use crate::grid::{Grid, Snapper};
+use crate::network::{EdgeTime, NetworkBuilder, NodeId, RoadNetwork};
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("reading {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path} is not valid JSON: {source}")]
+    Json {
+        path: String,
+        source: serde_json::Error,
+    },
+    #[error("{path}: {message}")]
+    Format { path: String, message: String },
+    #[error("{path}: no usable rows ({report})")]
+    NoUsableRows { path: String, report: String },
+    #[error("{path}: {source}")]
+    Network {
+        path: String,
+        source: crate::network::Error,
+    },
+}
+
+/// One rejected row, for the user to find and fix.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BadRow {
+    /// 1-based line in the file (the header is line 1), or the item index in a JSON array.
+    pub line: usize,
+    pub column: String,
+    pub reason: String,
+}
+
+/// What an import read, kept and rejected.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ImportReport {
+    pub rows: usize,
+    pub accepted: usize,
+    /// Rejected rows by reason.
+    pub rejected: BTreeMap<String, usize>,
+    /// The first [`MAX_EXAMPLES`] rejected rows.
+    pub examples: Vec<BadRow>,
+    /// Accepted rows whose time was earlier than the row before (kept; trips are sorted).
+    pub out_of_order: usize,
+    /// Network nodes dropped outside the largest strongly connected component.
+    pub dropped_nodes: usize,
+}
+
+/// How many rejected rows an [`ImportReport`] keeps verbatim.
+pub const MAX_EXAMPLES: usize = 10;
+
+impl ImportReport {
+    fn reject(&mut self, line: usize, column: &str, reason: impl Into<String>) {
+        let reason = reason.into();
+        *self.rejected.entry(reason.clone()).or_default() += 1;
+        if self.examples.len() < MAX_EXAMPLES {
+            self.examples.push(BadRow {
+                line,
+                column: column.to_string(),
+                reason,
+            });
+        }
+    }
+
+    pub fn rejected_total(&self) -> usize {
+        self.rejected.values().sum()
+    }
+}
+
+impl std::fmt::Display for ImportReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} rows, {} accepted, {} rejected",
+            self.rows,
+            self.accepted,
+            self.rejected_total()
+        )?;
+        for (reason, n) in &self.rejected {
+            write!(f, "; {n} x {reason}")?;
+        }
+        if self.out_of_order > 0 {
+            write!(
+                f,
+                "; {} out of time order (kept, sorted)",
+                self.out_of_order
+            )?;
+        }
+        if self.dropped_nodes > 0 {
+            write!(
+                f,
+                "; {} nodes outside the largest strongly connected component dropped",
+                self.dropped_nodes
+            )?;
+        }
+        Ok(())
+    }
+}
+
+fn read(path: &Path) -> Result<String, Error> {
+    std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Reads an OSMnx node-link JSON graph (`nodes`: `id`, `x` lon, `y` lat; `links` or `edges`:
+/// `source`, `target`, `length` m, `travel_time` s). Keeps the largest strongly connected
+/// component and projects around the nodes' centre.
+///
+/// # Errors
+/// Unreadable or invalid JSON, no `nodes`/`links` arrays, no usable node or link, or a network
+/// the builder refuses.
+pub fn osmnx_network(path: &Path) -> Result<(RoadNetwork, ImportReport), Error> {
+    let p = path.display().to_string();
+    let v: serde_json::Value =
+        serde_json::from_str(&read(path)?).map_err(|source| Error::Json {
+            path: p.clone(),
+            source,
+        })?;
+    let format = |message: &str| Error::Format {
+        path: p.clone(),
+        message: message.to_string(),
+    };
+    let nodes = v["nodes"]
+        .as_array()
+        .ok_or_else(|| format("no \"nodes\" array (expected OSMnx node-link JSON)"))?;
+    let links = v["links"]
+        .as_array()
+        .or_else(|| v["edges"].as_array())
+        .ok_or_else(|| format("no \"links\" or \"edges\" array (expected OSMnx node-link JSON)"))?;
+
+    let mut report = ImportReport::default();
+    let mut lonlat: Vec<(i64, LatLon)> = Vec::with_capacity(nodes.len());
+    for (i, n) in nodes.iter().enumerate() {
+        report.rows += 1;
+        let id = n["id"].as_i64();
+        let (x, y) = (n["x"].as_f64(), n["y"].as_f64());
+        match (id, x, y) {
+            (None, _, _) => report.reject(i, "id", "node without an integer id"),
+            (_, None, _) | (_, _, None) => report.reject(i, "x/y", "node without numeric x/y"),
+            (Some(id), Some(lon), Some(lat)) => {
+                if !valid_lat_lon(lat, lon) {
+                    report.reject(i, "x/y", "node position is not a valid, non-zero lat/lon");
+                } else {
+                    lonlat.push((id, LatLon { lat, lon }));
+                }
+            }
+        }
+    }
+    if lonlat.is_empty() {
+        return Err(Error::NoUsableRows {
+            path: p,
+            report: report.to_string(),
+        });
+    }
+    let centre = centre_of(lonlat.iter().map(|(_, ll)| *ll));
+    let proj = Projection::new(centre);
+    let mut b = NetworkBuilder::new().projection(proj);
+    let mut index: HashMap<i64, NodeId> = HashMap::with_capacity(lonlat.len());
+    for (id, ll) in &lonlat {
+        if index.contains_key(id) {
+            report.reject(0, "id", "duplicate node id");
+            continue;
+        }
+        index.insert(*id, b.add_node(proj.project(*ll)));
+    }
+    let mut links_ok = 0;
+    for (i, l) in links.iter().enumerate() {
+        report.rows += 1;
+        let (Some(s), Some(t)) = (l["source"].as_i64(), l["target"].as_i64()) else {
+            report.reject(i, "source/target", "link without integer source/target");
+            continue;
+        };
+        let (Some(&a), Some(&c)) = (index.get(&s), index.get(&t)) else {
+            report.reject(i, "source/target", "link to an unknown or rejected node");
+            continue;
+        };
+        if a == c {
+            report.reject(i, "source/target", "self-loop link");
+            continue;
+        }
+        let length = l["length"].as_f64().unwrap_or(f64::NAN);
+        if !length.is_finite() || length < 0.0 {
+            report.reject(i, "length", "length missing, NaN or negative");
+            continue;
+        }
+        let time = l["travel_time"].as_f64().unwrap_or(f64::NAN);
+        if !time.is_finite() || time <= 0.0 {
+            report.reject(i, "travel_time", "travel_time missing, NaN or not positive");
+            continue;
+        }
+        b.add_edge(a, c, length as f32, EdgeTime::Constant(time as f32));
+        links_ok += 1;
+    }
+    if links_ok == 0 {
+        return Err(Error::NoUsableRows {
+            path: p,
+            report: report.to_string(),
+        });
+    }
+    let before = b.node_count();
+    b.keep_largest_strongly_connected();
+    report.dropped_nodes = before - b.node_count();
+    report.accepted = report.rows - report.rejected_total();
+    let net = b
+        .build()
+        .map_err(|source| Error::Network { path: p, source })?;
+    Ok((net, report))
+}
+
+fn valid_lat_lon(lat: f64, lon: f64) -> bool {
+    lat.is_finite()
+        && lon.is_finite()
+        && (-90.0..=90.0).contains(&lat)
+        && (-180.0..=180.0).contains(&lon)
+        && !(lat == 0.0 && lon == 0.0)
+}
+
+fn centre_of(points: impl Iterator<Item = LatLon>) -> LatLon {
+    let (mut lat0, mut lat1, mut lon0, mut lon1) = (90.0f64, -90.0f64, 180.0f64, -180.0f64);
+    for p in points {
+        lat0 = lat0.min(p.lat);
+        lat1 = lat1.max(p.lat);
+        lon0 = lon0.min(p.lon);
+        lon1 = lon1.max(p.lon);
+    }
+    LatLon {
+        lat: (lat0 + lat1) / 2.0,
+        lon: (lon0 + lon1) / 2.0,
+    }
+}
+
+/// Seconds from midnight of a `YYYY-MM-DD HH:MM:SS` (or `...THH:MM:SS`) timestamp, with its date.
+fn parse_timestamp(s: &str) -> Option<(&str, f64)> {
+    let s = s.trim();
+    let (date, time) = s.split_once([' ', 'T'])?;
+    if date.len() != 10 || date.as_bytes()[4] != b'-' || date.as_bytes()[7] != b'-' {
+        return None;
+    }
+    let mut parts = time.split(':');
+    let h: u32 = parts.next()?.parse().ok()?;
+    let m: u32 = parts.next()?.parse().ok()?;
+    let sec: f64 = parts.next().unwrap_or("0").parse().ok()?;
+    if parts.next().is_some() || h > 23 || m > 59 || !(0.0..60.0).contains(&sec) {
+        return None;
+    }
+    Some((date, h as f64 * 3600.0 + m as f64 * 60.0 + sec))
+}
+
+/// Reads a HIVE-style request CSV and snaps each origin and destination to the nearest node of
+/// `network`. Rows are rejected (and counted) for: a missing or non-numeric field, NaN or
+/// infinite values, 0,0 or impossible coordinates, a point outside the network's area (`bbox`
+/// grown by `margin_m`), a bad timestamp or one on another day than the first valid row, and
+/// zero passengers. Origin and destination on the same node are kept (a short trip).
+///
+/// # Errors
+/// An unreadable file, a header without the required columns, or no usable row.
+pub fn hive_requests(
+    path: &Path,
+    network: &RoadNetwork,
+    grid: &Grid,
+    margin_m: f64,
+) -> Result<(Vec<Trip>, ImportReport), Error> {
+    let p = path.display().to_string();
+    let proj = network.projection().ok_or_else(|| Error::Format {
+        path: p.clone(),
+        message: "the network has no geographic projection; import it from lat/lon data".into(),
+    })?;
+    let text = read(path)?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let headers = rdr
+        .headers()
+        .map_err(|e| Error::Format {
+            path: p.clone(),
+            message: format!("cannot read the header: {e}"),
+        })?
+        .clone();
+    let col = |name: &str| {
+        headers.iter().position(|h| h == name).ok_or_else(|| Error::Format {
+            path: p.clone(),
+            message: format!(
+                "no column {name:?}; expected request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers"
+            ),
+        })
+    };
+    let cols = [
+        col("o_lat")?,
+        col("o_lon")?,
+        col("d_lat")?,
+        col("d_lon")?,
+        col("departure_time")?,
+    ];
+    let passengers_col = headers.iter().position(|h| h == "passengers");
+    let names = ["o_lat", "o_lon", "d_lat", "d_lon"];
+    let area = network.bbox().expanded(margin_m);
+    let snapper = Snapper::new(*grid, network);
+    let mut report = ImportReport::default();
+    let mut day: Option<String> = None;
+    let mut last_time = f64::NEG_INFINITY;
+    let mut trips = Vec::new();
+    for (i, rec) in rdr.records().enumerate() {
+        let line = i + 2;
+        report.rows += 1;
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) => {
+                report.reject(line, "*", format!("unreadable CSV row ({e})"));
+                continue;
+            }
+        };
+        let mut vals = [0.0f64; 4];
+        let mut bad = None;
+        for (k, &c) in cols[..4].iter().enumerate() {
+            match rec.get(c).map(str::parse::<f64>) {
+                Some(Ok(x)) if x.is_finite() => vals[k] = x,
+                Some(Ok(_)) => bad = Some((names[k], "NaN or infinite coordinate")),
+                Some(Err(_)) if rec.get(c).is_some_and(str::is_empty) => {
+                    bad = Some((names[k], "missing coordinate"))
+                }
+                Some(Err(_)) => bad = Some((names[k], "coordinate is not a number")),
+                None => bad = Some((names[k], "missing coordinate")),
+            }
+            if bad.is_some() {
+                break;
+            }
+        }
+        if let Some((c, why)) = bad {
+            report.reject(line, c, why);
+            continue;
+        }
+        let [olat, olon, dlat, dlon] = vals;
+        if !valid_lat_lon(olat, olon) {
+            report.reject(line, "o_lat/o_lon", "origin is 0,0 or not a valid lat/lon");
+            continue;
+        }
+        if !valid_lat_lon(dlat, dlon) {
+            report.reject(
+                line,
+                "d_lat/d_lon",
+                "destination is 0,0 or not a valid lat/lon",
+            );
+            continue;
+        }
+        let o = proj.project(LatLon {
+            lat: olat,
+            lon: olon,
+        });
+        let d = proj.project(LatLon {
+            lat: dlat,
+            lon: dlon,
+        });
+        if !area.contains(o) {
+            report.reject(line, "o_lat/o_lon", "origin outside the network's area");
+            continue;
+        }
+        if !area.contains(d) {
+            report.reject(
+                line,
+                "d_lat/d_lon",
+                "destination outside the network's area",
+            );
+            continue;
+        }
+        let Some((date, time_s)) = rec.get(cols[4]).and_then(parse_timestamp) else {
+            report.reject(
+                line,
+                "departure_time",
+                "timestamp is not YYYY-MM-DD HH:MM:SS",
+            );
+            continue;
+        };
+        match &day {
+            None => day = Some(date.to_string()),
+            Some(d0) if d0 != date => {
+                report.reject(line, "departure_time", format!("on another day than {d0}"));
+                continue;
+            }
+            Some(_) => {}
+        }
+        let passengers = match passengers_col.map(|c| rec.get(c).unwrap_or("")) {
+            None | Some("") => 1,
+            Some(s) => match s.parse::<u8>() {
+                Ok(n) if n >= 1 => n,
+                Ok(_) => {
+                    report.reject(line, "passengers", "zero passengers");
+                    continue;
+                }
+                Err(_) => {
+                    report.reject(line, "passengers", "passengers is not a small whole number");
+                    continue;
+                }
+            },
+        };
+        if time_s < last_time {
+            report.out_of_order += 1;
+        }
+        last_time = time_s;
+        trips.push(Trip {
+            time_s: time_s.min(DAY_S - 1e-3),
+            origin: snapper.nearest(o),
+            destination: snapper.nearest(d),
+            passengers,
+        });
+        report.accepted += 1;
+    }
+    if trips.is_empty() {
+        return Err(Error::NoUsableRows {
+            path: p,
+            report: report.to_string(),
+        });
+    }
+    Ok((trips, report))
+}
+
+/// The grid over a network's bounding box.
+///
+/// # Panics
+/// Never for a built network with two or more distinct node positions.
+pub fn grid_over(network: &RoadNetwork, nx: usize, ny: usize) -> Grid {
+    let b: BBox = network.bbox().expanded(1.0);
+    Grid::new(nx, ny, b).expect("a network spans a positive area")
+}
