@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
-use fleetrl::demand::{import, manhattan};
+use fleetrl::demand::{chicago, import, manhattan};
 use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
 use fleetrl::sim::Config;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -30,18 +30,23 @@ enum Command {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// Scenario: `synthetic` (a generated city; needs no files), `manhattan` (the bundled real
-    /// day, 2014-12-21), or `files` (your own: --network FILE --trips FILE).
+    /// Scenario: `synthetic` (a generated city; needs no files), `chicago-loop` (the paper's
+    /// box on Chicago's tract network, demand from real distributions; also
+    /// `chicago-loop-saturday`, `chicago-loop-tuesday`), `manhattan` (the bundled real day,
+    /// 2014-12-21), or `files` (your own: --network FILE --trips FILE).
     #[arg(long, default_value = "synthetic")]
     scenario: String,
     /// Trip requests: a number (generated for synthetic, sampled uniformly from the day for
-    /// manhattan; default 1500 / the whole day) or, with --scenario files, a HIVE-style request
-    /// CSV (request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers).
+    /// chicago-loop and manhattan; default 1500, 1500, the whole day) or, with --scenario files,
+    /// a HIVE-style request CSV (request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers).
     #[arg(long)]
     trips: Option<String>,
     /// Road network of a file scenario: OSMnx node-link JSON (links with length, travel_time).
     #[arg(long)]
     network: Option<PathBuf>,
+    /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
+    #[arg(long, default_value_t = chicago::PAPER_DAY_TRIPS)]
+    day_trips: usize,
     /// Trips to sample uniformly from a --trips FILE day (default: all of them).
     #[arg(long)]
     sample: Option<usize>,
@@ -194,6 +199,40 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
             (Box::new(source), trips, a.vehicles.unwrap_or(100))
         }
+        name @ ("chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday") => {
+            let day = match name {
+                "chicago-loop" => chicago::Day::Friday,
+                "chicago-loop-saturday" => chicago::Day::Saturday,
+                _ => chicago::Day::Tuesday,
+            };
+            eprintln!(
+                "building {name}: tract network, calibration, a day of {} trips...",
+                eval::thousands(a.day_trips)
+            );
+            let c = chicago::load(&data_dir, day, a.day_trips, 0)
+                .context("loading the Chicago Loop scenario (see --data-dir)")?;
+            eprintln!("taxi trips: {}", c.taxi_report);
+            let cal = &c.calibration;
+            eprintln!(
+                "network: {} tracts ({} dropped, not strongly connected), {} links; travel-time factor k = {:.2} fitted on {} real trips; held-out {} trips: median abs error {:.1} min, median rel error {:.0}%",
+                c.source.network.node_count(),
+                c.dropped_tracts,
+                c.source.network.edge_count(),
+                cal.k,
+                cal.fit_trips,
+                cal.held_out_trips,
+                cal.median_abs_error_min,
+                100.0 * cal.median_rel_error
+            );
+            let trips = match trips_arg {
+                None => 1500,
+                Some(TripsArg::Count(n)) => n,
+                Some(TripsArg::File(_)) => {
+                    bail!("{name} builds its own trips; use --scenario files for yours")
+                }
+            };
+            (Box::new(c.source), trips, a.vehicles.unwrap_or(100))
+        }
         "manhattan" => {
             eprintln!("loading the Manhattan day from {}...", data_dir.display());
             let (source, net_report, trip_report) = manhattan::load(&data_dir)
@@ -238,7 +277,9 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             let n = a.sample.unwrap_or(source.trips.len());
             (Box::new(source), n, a.vehicles.unwrap_or(100))
         }
-        other => bail!("unknown scenario {other:?}; available: synthetic, manhattan, files"),
+        other => bail!(
+            "unknown scenario {other:?}; available: synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan, files"
+        ),
     };
     if trips == 0 {
         bail!("--trips must be at least 1");

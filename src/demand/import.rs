@@ -438,3 +438,224 @@ pub fn grid_over(network: &RoadNetwork, nx: usize, ny: usize) -> Grid {
     let b: BBox = network.bbox().expanded(1.0);
     Grid::new(nx, ny, b).expect("a network spans a positive area")
 }
+
+/// The named columns of every row of a CSV file, as strings (rows lacking one are skipped).
+/// For small reference tables (tract centroids, adjacency, hourly profiles).
+///
+/// # Errors
+/// An unreadable file or a missing column.
+pub fn csv_rows(path: &Path, columns: &[&str]) -> Result<Vec<Vec<String>>, Error> {
+    let p = path.display().to_string();
+    let text = read(path)?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let headers = rdr.headers().map_err(|e| Error::Format {
+        path: p.clone(),
+        message: format!("cannot read the header: {e}"),
+    })?;
+    let idx: Vec<usize> = columns
+        .iter()
+        .map(|c| {
+            headers
+                .iter()
+                .position(|h| h == *c)
+                .ok_or_else(|| Error::Format {
+                    path: p.clone(),
+                    message: format!("no column {c:?}"),
+                })
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(rdr
+        .records()
+        .filter_map(Result::ok)
+        .filter_map(|r| idx.iter().map(|&i| r.get(i).map(str::to_string)).collect())
+        .collect())
+}
+
+/// A real trip between two network nodes: when it started (seconds from midnight) and how long
+/// it took, where the file says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObservedTrip {
+    pub time_s: f64,
+    pub origin: NodeId,
+    pub destination: NodeId,
+    pub seconds: Option<f64>,
+}
+
+/// Seconds from midnight of a Chicago data portal start time: epoch seconds holding the local
+/// clock (the taxi extracts), or `MM/DD/YYYY hh:mm:ss AM` (the portal's CSV export).
+fn chicago_time(s: &str) -> Option<f64> {
+    let s = s.trim();
+    if let Ok(epoch) = s.parse::<f64>() {
+        return epoch.is_finite().then(|| epoch.rem_euclid(86_400.0));
+    }
+    let (_, rest) = s.split_once(' ')?;
+    let (clock, ampm) = rest.trim().split_once(' ').unwrap_or((rest, ""));
+    let mut p = clock.split(':');
+    let h: u32 = p.next()?.parse().ok()?;
+    let m: u32 = p.next()?.parse().ok()?;
+    let sec: u32 = p.next().unwrap_or("0").parse().ok()?;
+    let h = match ampm.to_ascii_uppercase().as_str() {
+        "AM" if h == 12 => 0,
+        "PM" if h < 12 => h + 12,
+        _ => h,
+    };
+    (h < 24 && m < 60 && sec < 60).then(|| (h * 3600 + m * 60 + sec) as f64)
+}
+
+/// Reads Chicago TNP or taxi trips (the City's column names) onto a tract-centroid network:
+/// a place is the `pickup_census_tract` / `dropoff_census_tract` when given, else the centroid
+/// coordinates (`pickup_centroid_latitude` or `pickup_latitude`, and so on), which must lie
+/// within 50 m of a node. Applies the paper's pre-processing: rows without a pick-up or
+/// drop-off place or a start time are rejected, and so are rows with identical pick-up and
+/// drop-off place and time (same tract, 0 seconds). Trips with an end outside the network are
+/// counted under that reason (for a city-wide file, most of them).
+///
+/// # Errors
+/// An unreadable file, no start-time column, or no usable row.
+pub fn chicago_trips(
+    path: &Path,
+    network: &RoadNetwork,
+    tract_node: &HashMap<u64, NodeId>,
+) -> Result<(Vec<ObservedTrip>, ImportReport), Error> {
+    let p = path.display().to_string();
+    let proj = network.projection().ok_or_else(|| Error::Format {
+        path: p.clone(),
+        message: "the network has no geographic projection".into(),
+    })?;
+    let text = read(path)?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let headers = rdr
+        .headers()
+        .map_err(|e| Error::Format {
+            path: p.clone(),
+            message: format!("cannot read the header: {e}"),
+        })?
+        .clone();
+    let find = |names: &[&str]| {
+        names
+            .iter()
+            .find_map(|n| headers.iter().position(|h| h == *n))
+    };
+    let start = find(&["trip_start_timestamp"]).ok_or_else(|| Error::Format {
+        path: p.clone(),
+        message: "no column \"trip_start_timestamp\" (expected the City of Chicago's trip columns)"
+            .into(),
+    })?;
+    let seconds_col = find(&["trip_seconds"]);
+    let ends = [
+        (
+            "pick-up",
+            find(&["pickup_census_tract"]),
+            find(&["pickup_centroid_latitude", "pickup_latitude"]),
+            find(&["pickup_centroid_longitude", "pickup_longitude"]),
+        ),
+        (
+            "drop-off",
+            find(&["dropoff_census_tract"]),
+            find(&["dropoff_centroid_latitude", "dropoff_latitude"]),
+            find(&["dropoff_centroid_longitude", "dropoff_longitude"]),
+        ),
+    ];
+    let bbox = network.bbox().expanded(50.0);
+    let mut report = ImportReport::default();
+    let mut trips = Vec::new();
+    for (i, rec) in rdr.records().enumerate() {
+        let line = i + 2;
+        report.rows += 1;
+        let Ok(rec) = rec else {
+            report.reject(line, "*", "unreadable CSV row");
+            continue;
+        };
+        let field = |c: Option<usize>| c.and_then(|c| rec.get(c)).filter(|s| !s.is_empty());
+        let Some(time_s) = field(Some(start)).and_then(chicago_time) else {
+            report.reject(
+                line,
+                "trip_start_timestamp",
+                "missing or unreadable start time",
+            );
+            continue;
+        };
+        let mut nodes = [NodeId(0); 2];
+        let mut bad: Option<(&str, String)> = None;
+        for (k, (what, tract_c, lat_c, lon_c)) in ends.iter().enumerate() {
+            if let Some(tract) = field(*tract_c).and_then(|s| s.parse::<u64>().ok()) {
+                match tract_node.get(&tract) {
+                    Some(&n) => nodes[k] = n,
+                    None => {
+                        bad = Some(("census_tract", format!("{what} tract outside the network")))
+                    }
+                }
+            } else {
+                let lat = field(*lat_c).and_then(|s| s.parse::<f64>().ok());
+                let lon = field(*lon_c).and_then(|s| s.parse::<f64>().ok());
+                match (lat, lon) {
+                    (Some(lat), Some(lon)) if valid_lat_lon(lat, lon) => {
+                        let q = proj.project(LatLon { lat, lon });
+                        let near = network
+                            .points()
+                            .iter()
+                            .enumerate()
+                            .map(|(n, pt)| (pt.distance2(q), n))
+                            .min_by(|a, b| a.0.total_cmp(&b.0));
+                        match near {
+                            Some((d2, n)) if d2 <= 50.0 * 50.0 => nodes[k] = NodeId(n as u32),
+                            _ if !bbox.contains(q) => {
+                                bad = Some((
+                                    "latitude/longitude",
+                                    format!("{what} outside the network"),
+                                ))
+                            }
+                            _ => {
+                                bad = Some((
+                                    "latitude/longitude",
+                                    format!("{what} is not at a tract centroid"),
+                                ))
+                            }
+                        }
+                    }
+                    (Some(_), Some(_)) => {
+                        bad = Some((
+                            "latitude/longitude",
+                            format!("{what} is 0,0 or not a valid lat/lon"),
+                        ))
+                    }
+                    _ => bad = Some(("latitude/longitude", format!("missing {what} place"))),
+                }
+            }
+            if bad.is_some() {
+                break;
+            }
+        }
+        if let Some((column, why)) = bad {
+            report.reject(line, column, why);
+            continue;
+        }
+        let seconds = field(seconds_col)
+            .and_then(|s| s.replace(',', "").parse::<f64>().ok())
+            .filter(|s| s.is_finite() && *s >= 0.0);
+        if nodes[0] == nodes[1] && seconds.unwrap_or(0.0) == 0.0 {
+            report.reject(line, "*", "identical pick-up and drop-off place and time");
+            continue;
+        }
+        trips.push(ObservedTrip {
+            time_s,
+            origin: nodes[0],
+            destination: nodes[1],
+            seconds: seconds.filter(|&s| s > 0.0),
+        });
+        report.accepted += 1;
+    }
+    if trips.is_empty() {
+        return Err(Error::NoUsableRows {
+            path: p,
+            report: report.to_string(),
+        });
+    }
+    Ok((trips, report))
+}

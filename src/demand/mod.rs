@@ -6,6 +6,7 @@
 //! files) produces one, so the simulator, the rebalancers and the evaluation never care where
 //! the trips came from.
 
+pub mod chicago;
 pub mod import;
 pub mod manhattan;
 pub mod synthetic;

@@ -1,6 +1,7 @@
 //! Simulator tests against the real library: known answers on tiny networks, properties over
 //! random scenarios, the paper's ordering of baselines, and the CLI end to end.
 
+mod chicago;
 mod cli;
 mod import;
 mod known_answers;
