@@ -7,7 +7,8 @@
 //! - [`network`]: the directed road network, hourly edge times, precomputed shortest routes.
 //! - [`grid`]: the Nx x Ny grid: `g`, `G` (aggregate), `G^-1` (disaggregate), snapping to nodes.
 //! - [`demand`]: trips and scenarios (network + grid + a day of trips); the synthetic city,
-//!   importers for operators' files (OSMnx JSON, HIVE CSV), the bundled Manhattan day.
+//!   importers (OSMnx JSON, HIVE CSV, Chicago trips), zone networks from GeoJSON, the Chicago
+//!   Loop and the bundled Manhattan day.
 //! - [`dispatch`]: the dispatcher trait, the free-vehicle spatial index, greedy nearest.
 //! - [`sim`]: the simulator loop (Algorithm 1), fleet and request state, events.
 //! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR.

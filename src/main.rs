@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
-use fleetrl::demand::{chicago, import, manhattan};
+use fleetrl::demand::{chicago, import, manhattan, zones};
 use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
 use fleetrl::sim::Config;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -26,6 +26,71 @@ struct Cli {
 enum Command {
     /// Evaluate rebalancers over several seeds and print the paper's Table I layout.
     Eval(EvalArgs),
+    /// Build road networks for the simulator.
+    Network {
+        #[command(subcommand)]
+        command: NetworkCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum NetworkCommand {
+    /// A zone-centroid network from polygons (e.g. census tracts): a node at each zone's
+    /// centroid, links both ways between zones sharing a boundary; written as OSMnx node-link
+    /// JSON that `eval --scenario files --network` loads.
+    Build(BuildArgs),
+}
+
+#[derive(Args)]
+struct BuildArgs {
+    /// GeoJSON FeatureCollection of Polygon / MultiPolygon zones.
+    #[arg(long)]
+    zones: PathBuf,
+    /// Feature property holding the zone id.
+    #[arg(long, default_value = "geoid10")]
+    id_property: String,
+    /// Keep zones whose centroid lies in LAT0,LAT1,LON0,LON1 (default: all).
+    #[arg(long, value_parser = parse_bbox)]
+    bbox: Option<zones::LatLonBox>,
+    /// Zones must share at least this much boundary (metres) to be linked; corner-only
+    /// touches share none.
+    #[arg(long, default_value_t = 10.0)]
+    min_shared_m: f64,
+    /// Link length = centroid distance x this detour factor.
+    #[arg(long, default_value_t = 1.3)]
+    detour: f64,
+    /// Link travel time = length / this speed (km/h).
+    #[arg(long, default_value_t = 20.0)]
+    speed_kmh: f64,
+    /// Output file (OSMnx node-link JSON).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn parse_bbox(s: &str) -> Result<zones::LatLonBox, String> {
+    zones::LatLonBox::parse(s).ok_or_else(|| {
+        format!("expected LAT0,LAT1,LON0,LON1 with LAT0 < LAT1 and LON0 < LON1, got {s:?}")
+    })
+}
+
+fn run_network_build(a: BuildArgs) -> Result<()> {
+    let speed_ok = a.speed_kmh.is_finite() && a.speed_kmh > 0.0;
+    let detour_ok = a.detour.is_finite() && a.detour >= 1.0;
+    if !speed_ok || !detour_ok {
+        bail!("--speed-kmh must be positive and --detour at least 1");
+    }
+    let (zs, report) = zones::read_zones(&a.zones, &a.id_property, a.bbox)?;
+    eprintln!("zones {}: {report}", a.zones.display());
+    let links = zones::adjacency(&zs, a.min_shared_m);
+    zones::write_osmnx(&a.out, &zs, &links, a.detour, a.speed_kmh)?;
+    println!(
+        "{} zones, {} adjacent pairs ({} directed links) -> {}",
+        zs.len(),
+        links.len(),
+        2 * links.len(),
+        a.out.display()
+    );
+    Ok(())
 }
 
 #[derive(Args)]
@@ -153,6 +218,9 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Eval(args) => run_eval(args),
+        Command::Network {
+            command: NetworkCommand::Build(args),
+        } => run_network_build(args),
     }
 }
 

@@ -64,7 +64,7 @@ pub struct ImportReport {
 pub const MAX_EXAMPLES: usize = 10;
 
 impl ImportReport {
-    fn reject(&mut self, line: usize, column: &str, reason: impl Into<String>) {
+    pub(crate) fn reject(&mut self, line: usize, column: &str, reason: impl Into<String>) {
         let reason = reason.into();
         *self.rejected.entry(reason.clone()).or_default() += 1;
         if self.examples.len() < MAX_EXAMPLES {

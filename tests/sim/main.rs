@@ -7,6 +7,7 @@ mod import;
 mod known_answers;
 mod ordering;
 mod properties;
+mod zones;
 
 use fleetrl::demand::synthetic::{self, DemandParams, NetworkParams};
 use fleetrl::demand::{Scenario, Trip};

@@ -1,0 +1,129 @@
+//! Zone networks from tract polygons, checked against the City's published centroids and
+//! adjacency (the bundled CSVs computed from the same polygons).
+
+use fleetrl::demand::import;
+use fleetrl::demand::zones::{self, LatLonBox};
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+
+fn repo(p: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+fn reference_centroids() -> HashMap<String, (f64, f64)> {
+    import::csv_rows(
+        &repo("data/chicago/tract_centroids.csv"),
+        &["geoid10", "centroid_lat", "centroid_lon"],
+    )
+    .unwrap()
+    .into_iter()
+    .map(|r| (r[0].clone(), (r[1].parse().unwrap(), r[2].parse().unwrap())))
+    .collect()
+}
+
+fn reference_pairs(ids: &HashSet<String>) -> HashSet<(String, String)> {
+    import::csv_rows(
+        &repo("data/chicago/tract_adjacency.csv"),
+        &["geoid_a", "geoid_b", "shared_len_deg"],
+    )
+    .unwrap()
+    .into_iter()
+    .filter(|r| r[2].parse::<f64>().unwrap() > 1e-4 && ids.contains(&r[0]) && ids.contains(&r[1]))
+    .map(|r| {
+        if r[0] < r[1] {
+            (r[0].clone(), r[1].clone())
+        } else {
+            (r[1].clone(), r[0].clone())
+        }
+    })
+    .collect()
+}
+
+fn pairs(z: &[zones::Zone], links: &[(usize, usize, f64)]) -> HashSet<(String, String)> {
+    links
+        .iter()
+        .map(|&(a, b, _)| {
+            let (x, y) = (z[a].id.clone(), z[b].id.clone());
+            if x < y { (x, y) } else { (y, x) }
+        })
+        .collect()
+}
+
+#[test]
+fn fixture_tracts_give_the_citys_centroids_and_adjacency() {
+    let (z, report) = zones::read_zones(
+        &repo("tests/fixtures/tracts_west_loop.geojson"),
+        "geoid10",
+        None,
+    )
+    .unwrap();
+    assert_eq!((report.rows, report.accepted), (10, 8));
+    assert_eq!(
+        report.rejected["feature without a Polygon or MultiPolygon"],
+        1
+    );
+    assert_eq!(report.rejected["feature without a \"geoid10\" property"], 1);
+    let reference = reference_centroids();
+    for zone in &z {
+        let (lat, lon) = reference[&zone.id];
+        assert!(
+            (zone.centroid.lat - lat).abs() < 1e-6 && (zone.centroid.lon - lon).abs() < 1e-6,
+            "{}",
+            zone.id
+        );
+    }
+    let links = zones::adjacency(&z, 10.0);
+    let ids: HashSet<String> = z.iter().map(|t| t.id.clone()).collect();
+    assert_eq!(pairs(&z, &links), reference_pairs(&ids));
+    assert!(links.iter().all(|l| l.2 >= 10.0));
+
+    // Written as OSMnx JSON, it loads as a routable network.
+    let out = std::env::temp_dir().join(format!("fleetrl-zones-{}.json", std::process::id()));
+    zones::write_osmnx(&out, &z, &links, 1.3, 20.0).unwrap();
+    let (net, r) = import::osmnx_network(&out).unwrap();
+    assert_eq!(r.rejected_total(), 0);
+    // The eight West Loop tracts form one connected patch: nothing dropped, two links a pair.
+    assert_eq!((net.node_count(), r.dropped_nodes), (8, 0));
+    assert_eq!(net.edge_count(), 2 * links.len());
+    std::fs::remove_file(&out).ok();
+}
+
+#[test]
+fn all_chicago_tracts_match_the_published_tables() {
+    let path = repo("../shared/data/chicago/census_tracts_2010.geojson");
+    if !path.exists() {
+        eprintln!(
+            "skipped: {} is absent (it is not shipped in the repo)",
+            path.display()
+        );
+        return;
+    }
+    let loop_box = LatLonBox {
+        lat: (41.86, 41.93),
+        lon: (-87.69, -87.60),
+    };
+    let (z, _) = zones::read_zones(&path, "geoid10", Some(loop_box)).unwrap();
+    assert_eq!(z.len(), 95);
+    let reference = reference_centroids();
+    let worst = z
+        .iter()
+        .map(|t| {
+            let (lat, lon) = reference[&t.id];
+            (t.centroid.lat - lat)
+                .abs()
+                .max((t.centroid.lon - lon).abs())
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6, "worst centroid difference {worst} deg");
+    let ids: HashSet<String> = z.iter().map(|t| t.id.clone()).collect();
+    let ours = pairs(&z, &zones::adjacency(&z, 10.0));
+    let theirs = reference_pairs(&ids);
+    // Exact shared segments find every pair of the box the published table has.
+    assert_eq!(
+        ours,
+        theirs,
+        "missing {:?}, extra {:?}",
+        theirs.difference(&ours),
+        ours.difference(&theirs)
+    );
+}
