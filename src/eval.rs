@@ -10,7 +10,7 @@ use crate::demand::{Scenario, Trip};
 use crate::grid::Grid;
 use crate::metrics::{RunReport, Spread};
 use crate::network::RoadNetwork;
-use crate::rebalance::{NoRebalance, RandomRebalance, Rebalancer, SarStar, TSar};
+use crate::rebalance::{NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar};
 use crate::sim::{self, Config, SimRng, Simulator};
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -26,10 +26,12 @@ pub enum RebalancerKind {
     Rr,
     SarStar,
     TSar,
+    PlusOne,
 }
 
 impl RebalancerKind {
-    pub const ALL: [RebalancerKind; 4] = [Self::Nr, Self::Rr, Self::SarStar, Self::TSar];
+    pub const ALL: [RebalancerKind; 5] =
+        [Self::Nr, Self::Rr, Self::SarStar, Self::TSar, Self::PlusOne];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -37,6 +39,7 @@ impl RebalancerKind {
             Self::Rr => "rr",
             Self::SarStar => "sar-star",
             Self::TSar => "t-sar",
+            Self::PlusOne => "plus-one",
         }
     }
 
@@ -47,6 +50,7 @@ impl RebalancerKind {
             Self::Rr => "RR",
             Self::SarStar => "SAR*",
             Self::TSar => "t-SAR",
+            Self::PlusOne => "+1",
         }
     }
 }
@@ -246,6 +250,7 @@ fn build(
             max_requests: spec.rr_max_requests,
         }),
         RebalancerKind::SarStar => Box::new(SarStar::new(day, interval)),
+        RebalancerKind::PlusOne => Box::new(PlusOne),
         RebalancerKind::TSar => Box::new(
             TSar::record(training, interval)
                 .rescaled_for(training.trips().len(), day.trips().len()),

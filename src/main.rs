@@ -136,7 +136,7 @@ struct EvalArgs {
     /// Draw the per-request wait CDFs of every rebalancer to this PNG.
     #[arg(long)]
     plot: Option<PathBuf>,
-    /// Aggregation grid, NXxNY.
+    /// Aggregation grid, NXxNY (synthetic and files; chicago-loop and manhattan are 5x5).
     #[arg(long, default_value = "5x5", value_parser = parse_grid)]
     grid: (usize, usize),
     /// Synthetic network: nodes per side of the lattice (10 gives 100 nodes).
@@ -145,7 +145,8 @@ struct EvalArgs {
     /// Synthetic network: side of the square area, metres.
     #[arg(long, default_value_t = 8000.0)]
     extent_m: f64,
-    /// Trips of the day t-SAR records its forecast on (the paper's 1% training sample).
+    /// Trips of the day (or sample of the day) t-SAR records its forecast on (the paper's 1%
+    /// training sample).
     #[arg(long, default_value_t = 1500)]
     tsar_training_trips: usize,
     /// RR's N_rebal: at most this many random requests per step (default: the fleet size).
@@ -299,11 +300,13 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                     bail!("{name} builds its own trips; use --scenario files for yours")
                 }
             };
-            (Box::new(c.source), trips, a.vehicles.unwrap_or(100))
+            let mut source = c.source;
+            source.training_trips = a.tsar_training_trips;
+            (Box::new(source), trips, a.vehicles.unwrap_or(100))
         }
         "manhattan" => {
             eprintln!("loading the Manhattan day from {}...", data_dir.display());
-            let (source, net_report, trip_report) = manhattan::load(&data_dir)
+            let (mut source, net_report, trip_report) = manhattan::load(&data_dir)
                 .context("loading the bundled Manhattan scenario (see --data-dir)")?;
             eprintln!("network: {net_report}");
             eprintln!("requests: {trip_report}");
@@ -314,6 +317,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                     bail!("manhattan brings its own trips; use --scenario files for yours")
                 }
             };
+            source.training_trips = a.tsar_training_trips;
             let vehicles = a.vehicles.unwrap_or(manhattan::DEFAULT_VEHICLES);
             (Box::new(source), trips, vehicles)
         }

@@ -6,6 +6,8 @@
 //!   reads the scenario's future, so it is built from the scenario explicitly.
 //! - [`TSar`] (t-SAR): SAR*'s per-cell matrices recorded on one scenario (the training day),
 //!   replayed on another, rescaled by the ratio of trip counts.
+//! - [`PlusOne`] (+1): a rebalancing request where each recent request appeared, capped by the
+//!   free vehicles.
 
 use crate::demand::{Scenario, Trip};
 use crate::grid::{CellId, CountGrid, Grid};
@@ -83,6 +85,31 @@ impl Rebalancer for RandomRebalance {
             counts.add(CellId(rng.random_range(0..cells)), 1);
         }
         RebalanceAction::Cells(counts)
+    }
+}
+
+/// +1 (Ruch et al., AMoDeus), at the rebalance interval: one rebalancing request in the cell of
+/// every request seen waiting in the previous interval (`R_t`), scaled down (largest remainder)
+/// when that asks for more vehicles than are free.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PlusOne;
+
+impl Rebalancer for PlusOne {
+    fn name(&self) -> &str {
+        "plus-one"
+    }
+
+    fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
+        let want = obs.waiting_requests.total();
+        let free = obs.free_vehicles.total();
+        if want == 0 || free == 0 {
+            return RebalanceAction::None;
+        }
+        if want <= free {
+            RebalanceAction::Cells(obs.waiting_requests.clone())
+        } else {
+            RebalanceAction::Cells(obs.waiting_requests.scaled(free as f64 / want as f64))
+        }
     }
 }
 
@@ -196,4 +223,45 @@ pub fn sar_star_matrices(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn obs(waiting: Vec<u32>, free: Vec<u32>) -> Observation {
+        Observation {
+            minute: 60,
+            time_of_day: 60.0 / 1440.0,
+            free_vehicles: CountGrid::from_vec(2, 2, free).unwrap(),
+            waiting_requests: CountGrid::from_vec(2, 2, waiting).unwrap(),
+            fleet_size: 10,
+            interval_wait_cost: 0.0,
+        }
+    }
+
+    #[test]
+    fn plus_one_asks_for_a_vehicle_per_request_capped_by_the_free_ones() {
+        let mut rng = SimRng::seed_from_u64(0);
+        let a = PlusOne.decide(&obs(vec![3, 0, 1, 0], vec![2, 2, 2, 2]), &mut rng);
+        assert_eq!(
+            a,
+            RebalanceAction::Cells(CountGrid::from_vec(2, 2, vec![3, 0, 1, 0]).unwrap())
+        );
+        // 8 wanted, 4 free: halved.
+        let a = PlusOne.decide(&obs(vec![6, 0, 2, 0], vec![1, 1, 1, 1]), &mut rng);
+        assert_eq!(
+            a,
+            RebalanceAction::Cells(CountGrid::from_vec(2, 2, vec![3, 0, 1, 0]).unwrap())
+        );
+        assert_eq!(
+            PlusOne.decide(&obs(vec![1, 0, 0, 0], vec![0; 4]), &mut rng),
+            RebalanceAction::None
+        );
+        assert_eq!(
+            PlusOne.decide(&obs(vec![0; 4], vec![1; 4]), &mut rng),
+            RebalanceAction::None
+        );
+    }
 }

@@ -564,9 +564,7 @@ impl Simulator {
         self.counters.rebalancing_issued += nodes.len() as u64;
         let fresh: Vec<u32> = (first as u32..self.req.kind.len() as u32).collect();
         self.dispatch(t, &fresh)?;
-        let status = &self.req.status;
-        self.waiting
-            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        self.prune_waiting();
         self.awaiting_action = false;
         self.end_minute(t);
         self.minute += 1;
@@ -588,6 +586,13 @@ impl Simulator {
             });
             self.next_trip += 1;
         }
+    }
+
+    /// Drops requests that are no longer waiting from the queue, keeping arrival order.
+    fn prune_waiting(&mut self) {
+        let status = &self.req.status;
+        self.waiting
+            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
     }
 
     fn end_minute(&mut self, t: u32) {
@@ -635,9 +640,7 @@ impl Simulator {
         if expired.is_empty() {
             return;
         }
-        let status = &self.req.status;
-        self.waiting
-            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        self.prune_waiting();
         self.counters.rebalancing_expired += expired.len() as u64;
         for r in expired {
             self.record(Event::RebalanceExpired {
@@ -690,10 +693,8 @@ impl Simulator {
         }
         let res = self.dispatch(t, &ids);
         // `dispatch` only marks statuses; the queue keeps arrival order minus the served.
-        let status = &self.req.status;
         self.waiting = ids;
-        self.waiting
-            .retain(|&r| status[r as usize] == RequestStatus::Waiting);
+        self.prune_waiting();
         res
     }
 

@@ -245,6 +245,29 @@ fn centre_of(points: impl Iterator<Item = LatLon>) -> LatLon {
     }
 }
 
+type CsvReader = csv::Reader<std::io::Cursor<Vec<u8>>>;
+
+/// Opens a CSV file (header row, ragged rows allowed, fields trimmed) and reads its header.
+fn open_csv(path: &Path) -> Result<(CsvReader, csv::StringRecord), Error> {
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(std::io::Cursor::new(bytes));
+    let headers = rdr
+        .headers()
+        .map_err(|e| Error::Format {
+            path: p,
+            message: format!("cannot read the header: {e}"),
+        })?
+        .clone();
+    Ok((rdr, headers))
+}
+
 /// Seconds from midnight of a `YYYY-MM-DD HH:MM:SS` (or `...THH:MM:SS`) timestamp, with its date.
 fn parse_timestamp(s: &str) -> Option<(&str, f64)> {
     let s = s.trim();
@@ -281,18 +304,7 @@ pub fn hive_requests(
         path: p.clone(),
         message: "the network has no geographic projection; import it from lat/lon data".into(),
     })?;
-    let text = read(path)?;
-    let mut rdr = csv::ReaderBuilder::new()
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(text.as_bytes());
-    let headers = rdr
-        .headers()
-        .map_err(|e| Error::Format {
-            path: p.clone(),
-            message: format!("cannot read the header: {e}"),
-        })?
-        .clone();
+    let (mut rdr, headers) = open_csv(path)?;
     let col = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| Error::Format {
             path: p.clone(),
@@ -446,15 +458,7 @@ pub fn grid_over(network: &RoadNetwork, nx: usize, ny: usize) -> Grid {
 /// An unreadable file or a missing column.
 pub fn csv_rows(path: &Path, columns: &[&str]) -> Result<Vec<Vec<String>>, Error> {
     let p = path.display().to_string();
-    let text = read(path)?;
-    let mut rdr = csv::ReaderBuilder::new()
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(text.as_bytes());
-    let headers = rdr.headers().map_err(|e| Error::Format {
-        path: p.clone(),
-        message: format!("cannot read the header: {e}"),
-    })?;
+    let (mut rdr, headers) = open_csv(path)?;
     let idx: Vec<usize> = columns
         .iter()
         .map(|c| {
@@ -525,18 +529,7 @@ pub fn chicago_trips(
         path: p.clone(),
         message: "the network has no geographic projection".into(),
     })?;
-    let text = read(path)?;
-    let mut rdr = csv::ReaderBuilder::new()
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(text.as_bytes());
-    let headers = rdr
-        .headers()
-        .map_err(|e| Error::Format {
-            path: p.clone(),
-            message: format!("cannot read the header: {e}"),
-        })?
-        .clone();
+    let (mut rdr, headers) = open_csv(path)?;
     let find = |names: &[&str]| {
         names
             .iter()
