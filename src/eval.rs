@@ -10,7 +10,9 @@ use crate::demand::{Scenario, Trip};
 use crate::grid::Grid;
 use crate::metrics::{RunReport, Spread};
 use crate::network::RoadNetwork;
-use crate::rebalance::{NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar};
+use crate::rebalance::{
+    MinCostFlow, NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar,
+};
 use crate::sim::{self, Config, SimRng, Simulator};
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -27,11 +29,20 @@ pub enum RebalancerKind {
     SarStar,
     TSar,
     PlusOne,
+    Mcf,
+    McfOracle,
 }
 
 impl RebalancerKind {
-    pub const ALL: [RebalancerKind; 5] =
-        [Self::Nr, Self::Rr, Self::SarStar, Self::TSar, Self::PlusOne];
+    pub const ALL: [RebalancerKind; 7] = [
+        Self::Nr,
+        Self::Rr,
+        Self::SarStar,
+        Self::TSar,
+        Self::PlusOne,
+        Self::Mcf,
+        Self::McfOracle,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -40,6 +51,8 @@ impl RebalancerKind {
             Self::SarStar => "sar-star",
             Self::TSar => "t-sar",
             Self::PlusOne => "plus-one",
+            Self::Mcf => "mcf",
+            Self::McfOracle => "mcf-oracle",
         }
     }
 
@@ -51,6 +64,8 @@ impl RebalancerKind {
             Self::SarStar => "SAR*",
             Self::TSar => "t-SAR",
             Self::PlusOne => "+1",
+            Self::Mcf => "MCF",
+            Self::McfOracle => "MCF*",
         }
     }
 }
@@ -251,6 +266,8 @@ fn build(
         }),
         RebalancerKind::SarStar => Box::new(SarStar::new(day, interval)),
         RebalancerKind::PlusOne => Box::new(PlusOne),
+        RebalancerKind::Mcf => Box::new(MinCostFlow::forecast_from(training, day, interval)),
+        RebalancerKind::McfOracle => Box::new(MinCostFlow::oracle(day, interval)),
         RebalancerKind::TSar => Box::new(
             TSar::record(training, interval)
                 .rescaled_for(training.trips().len(), day.trips().len()),

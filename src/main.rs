@@ -121,7 +121,7 @@ struct EvalArgs {
     /// Fleet size (default: 100; 1300 for manhattan).
     #[arg(long)]
     vehicles: Option<usize>,
-    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar.
+    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle.
     #[arg(long, default_value = "nr,rr,sar-star,t-sar", value_delimiter = ',')]
     rebalancers: Vec<RebalancerKind>,
     /// Number of seeds (days of demand and initial fleets), run in parallel.

@@ -186,3 +186,17 @@ fn every_request_ends_delivered_failed_or_expired() {
     // The trip requested ten seconds before midnight is served in the drain after the horizon.
     assert_eq!(sim.report().served, 2);
 }
+
+#[test]
+fn min_cost_flow_moves_the_spare_vehicle_to_where_demand_will_be() {
+    // One free vehicle at node 0 (cell 0); the next hour's only trip starts at node 2 (cell 2).
+    // Target: cell 2 needs 1, cell 0 needs 0: the flow moves one vehicle 0 -> 2.
+    let scenario = line_scenario(vec![trip(600.0, 2, 1)]);
+    let mut mcf = fleetrl::rebalance::MinCostFlow::oracle(&scenario, 60);
+    let mut sim = Simulator::new(&scenario, one_vehicle()).unwrap();
+    sim.place_fleet(&[NodeId(0)]).unwrap();
+    let r = sim.run(&mut mcf).unwrap();
+    assert_eq!((r.rebalancing_issued, r.rebalancing_served), (1, 1));
+    assert!((r.km_rebalancing - 0.2).abs() < 1e-9);
+    assert_eq!(r.pickup_waits_min, vec![0.0]);
+}

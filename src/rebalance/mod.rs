@@ -8,6 +8,12 @@
 //!   replayed on another, rescaled by the ratio of trip counts.
 //! - [`PlusOne`] (+1): a rebalancing request where each recent request appeared, capped by the
 //!   free vehicles.
+//! - [`MinCostFlow`] (`mcf`, `mcf-oracle`): idle vehicles moved from surplus to deficit cells
+//!   of a demand forecast at minimum travel time (a transportation LP).
+
+pub mod mcf;
+
+pub use mcf::MinCostFlow;
 
 use crate::demand::{Scenario, Trip};
 use crate::grid::{CellId, CountGrid, Grid};
