@@ -196,6 +196,8 @@ pub struct EvalSpec {
     pub sim: Config,
     /// RR's `N_rebal`; `None` = the fleet size.
     pub rr_max_requests: Option<u32>,
+    /// Weight of empty vehicle-km in the objective, passenger-minutes per km (0: the paper's).
+    pub lambda: f64,
 }
 
 /// Results of one rebalancer over all seeds.
@@ -209,6 +211,12 @@ pub struct RebalancerResult {
     /// Change of `mean_wait_min` against NR, percent (when NR was evaluated).
     pub change_vs_nr_pct: Option<f64>,
     pub p95_wait_min: Spread,
+    /// Passenger-minutes waiting for assignment (the paper's objective), per run.
+    pub wait_cost_passenger_min: Spread,
+    /// Empty vehicle-km (to pick-ups and rebalancing), per run.
+    pub empty_km: Spread,
+    /// `wait_cost_passenger_min + lambda * empty_km`, per run.
+    pub objective: Spread,
     pub pickup_wait_min: Spread,
     pub failed_rate: Spread,
     pub empty_km_share: Spread,
@@ -234,6 +242,7 @@ pub struct EvalReport {
     pub trips: usize,
     pub vehicles: usize,
     pub seeds: Vec<u64>,
+    pub lambda: f64,
     pub wall_s: f64,
     pub rebalancers: Vec<RebalancerResult>,
 }
@@ -333,7 +342,7 @@ pub fn evaluate(
         .rebalancers
         .iter()
         .zip(per_kind)
-        .map(|(&kind, per_seed)| summarize(kind, per_seed))
+        .map(|(&kind, per_seed)| summarize(kind, per_seed, spec.lambda))
         .collect();
     if let Some(nr) = rebalancers
         .iter()
@@ -349,12 +358,13 @@ pub fn evaluate(
         trips: spec.trips,
         vehicles: spec.sim.vehicles,
         seeds,
+        lambda: spec.lambda,
         wall_s: start.elapsed().as_secs_f64(),
         rebalancers,
     })
 }
 
-fn summarize(kind: RebalancerKind, per_seed: Vec<SeedResult>) -> RebalancerResult {
+fn summarize(kind: RebalancerKind, per_seed: Vec<SeedResult>, lambda: f64) -> RebalancerResult {
     let s = |f: fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
     let mean_wait = s(|r| r.mean_wait_min);
     RebalancerResult {
@@ -364,6 +374,9 @@ fn summarize(kind: RebalancerKind, per_seed: Vec<SeedResult>) -> RebalancerResul
         mean_wait,
         change_vs_nr_pct: None,
         p95_wait_min: s(|r| r.wait_min.p95),
+        wait_cost_passenger_min: s(|r| r.wait_cost_passenger_min),
+        empty_km: s(RunReport::empty_km),
+        objective: Spread::of(per_seed.iter().map(|r| r.report.objective(lambda))),
         pickup_wait_min: s(|r| r.pickup_wait_min.mean),
         failed_rate: s(|r| r.failed_rate),
         empty_km_share: s(|r| r.empty_km_share),
@@ -437,6 +450,22 @@ impl EvalReport {
                     "{:.0}/{:.0}",
                     r.rebalancing_served.mean, r.rebalancing_issued.mean
                 ),
+            );
+        }
+        out
+    }
+
+    /// Both terms of the multi-objective cost per rebalancer (means over seeds).
+    pub fn objective_table(&self) -> String {
+        let mut out = format!(
+            "objective = wait (passenger-min) + {} x empty km\n{:<10} {:>14} {:>12} {:>14}\n",
+            self.lambda, "rebalancer", "wait p-min", "empty km", "objective"
+        );
+        for r in &self.rebalancers {
+            let _ = writeln!(
+                out,
+                "{:<10} {:>14.0} {:>12.0} {:>14.0}",
+                r.label, r.wait_cost_passenger_min.mean, r.empty_km.mean, r.objective.mean
             );
         }
         out

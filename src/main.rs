@@ -152,6 +152,13 @@ struct EvalArgs {
     /// RR's N_rebal: at most this many random requests per step (default: the fleet size).
     #[arg(long)]
     rr_max: Option<u32>,
+    /// Weight of empty vehicle-km in the reported objective (wait passenger-min + LAMBDA x
+    /// empty km); 0 is the paper's objective.
+    #[arg(long, default_value_t = 0.0)]
+    lambda: f64,
+    /// Draw mean wait against empty-km share, one point per rebalancer, to this PNG.
+    #[arg(long)]
+    tradeoff_plot: Option<PathBuf>,
     /// Seats per vehicle.
     #[arg(long, default_value_t = 4)]
     capacity: u8,
@@ -356,6 +363,9 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if trips == 0 {
         bail!("--trips must be at least 1");
     }
+    if !(a.lambda.is_finite() && a.lambda >= 0.0) {
+        bail!("--lambda must be a non-negative number");
+    }
     let spec = EvalSpec {
         trips,
         rebalancers: a.rebalancers.clone(),
@@ -373,6 +383,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             record_trace: false,
         },
         rr_max_requests: a.rr_max,
+        lambda: a.lambda,
     };
     let runs = a.seeds as u64 * a.rebalancers.len() as u64;
     let bar = ProgressBar::new(runs).with_style(
@@ -385,9 +396,15 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     print!("{}", report.table());
     println!();
     print!("{}", report.table_one_row());
+    println!();
+    print!("{}", report.objective_table());
     if let Some(path) = &a.json {
         let json = serde_json::to_string_pretty(&report)?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(path) = &a.tradeoff_plot {
+        fleetrl::plot::tradeoff(&report, path)?;
         eprintln!("wrote {}", path.display());
     }
     if let Some(path) = &a.plot {

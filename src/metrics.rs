@@ -70,6 +70,17 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// Empty vehicle-km: to pick-ups and rebalancing.
+    pub fn empty_km(&self) -> f64 {
+        self.km_to_pickup + self.km_rebalancing
+    }
+
+    /// The multi-objective cost: passenger-minutes waiting for assignment plus `lambda` per
+    /// empty vehicle-km (`lambda` = 0 is the paper's objective).
+    pub fn objective(&self, lambda: f64) -> f64 {
+        self.wait_cost_passenger_min + lambda * self.empty_km()
+    }
+
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         requests: usize,

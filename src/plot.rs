@@ -1,4 +1,4 @@
-//! PNG charts of evaluation results (plotters, bitmap backend, a bundled DejaVu Sans font so it
+//! PNG charts of evaluation results (wait CDFs, the wait / empty-km trade-off) (plotters, bitmap backend, a bundled DejaVu Sans font so it
 //! renders the same on any machine).
 
 use crate::eval::EvalReport;
@@ -144,6 +144,82 @@ pub fn wait_cdfs(report: &EvalReport, path: &Path) -> Result<(), Error> {
             .border_style(BLACK)
             .label_font(("sans-serif", 16))
             .draw()
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+/// Mean wait for assignment against empty-km share, one point per rebalancer (means over seeds,
+/// bars of one standard deviation of the wait): the trade-off operators weigh.
+///
+/// # Errors
+/// [`Error::Draw`] when the file cannot be written.
+pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| Error::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let points: Vec<(&str, f64, f64, f64)> = report
+        .rebalancers
+        .iter()
+        .map(|r| {
+            (
+                r.label,
+                100.0 * r.empty_km_share.mean,
+                r.mean_wait_min,
+                r.mean_wait.sd,
+            )
+        })
+        .collect();
+    let (x0, x1) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.1), b.max(p.1))
+        });
+    let ymax = points.iter().map(|p| p.2 + p.3).fold(0.1f64, f64::max);
+    let pad = ((x1 - x0) * 0.15).max(1.0);
+    let root = BitMapBackend::new(path, (900, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let title = format!(
+        "{}: {} trips / {} vehicles, {} seeds",
+        report.scenario,
+        crate::eval::thousands(report.trips),
+        crate::eval::thousands(report.vehicles),
+        report.seeds.len()
+    );
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(20)
+        .x_label_area_size(44)
+        .y_label_area_size(56)
+        .build_cartesian_2d((x0 - pad)..(x1 + pad), 0.0..ymax * 1.15)
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("empty vehicle-km share (%)")
+        .y_desc("mean wait for assignment (min)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (i, &(label, x, y, sd)) in points.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x, (y - sd).max(0.0)), (x, y + sd)],
+                color.stroke_width(2),
+            )))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(std::iter::once(Circle::new((x, y), 7, color.filled())))
+            .map_err(|e| err(&e))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                label.to_string(),
+                (x + pad * 0.08, y + ymax * 0.03),
+                ("sans-serif", 18).into_font(),
+            )))
             .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;

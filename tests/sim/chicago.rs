@@ -106,6 +106,7 @@ fn where_the_fleet_is_short_the_papers_ordering_holds() {
             ..Config::default()
         },
         rr_max_requests: None,
+        lambda: 0.0,
     };
     let report = eval::evaluate(&c.source, &spec, &|| {}).unwrap();
     let w: Vec<f64> = report.rebalancers.iter().map(|r| r.mean_wait_min).collect();

@@ -10,7 +10,11 @@ fn fleetrl() -> Command {
 fn eval_prints_the_table_and_writes_json_and_a_png() {
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let (json, png) = (dir.join("out.json"), dir.join("cdf.png"));
+    let (json, png, trade) = (
+        dir.join("out.json"),
+        dir.join("cdf.png"),
+        dir.join("trade.png"),
+    );
     let out = fleetrl()
         .args([
             "eval",
@@ -26,6 +30,9 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
         .arg(&json)
         .arg("--plot")
         .arg(&png)
+        .args(["--lambda", "2"])
+        .arg("--tradeoff-plot")
+        .arg(&trade)
         .output()
         .unwrap();
     assert!(
@@ -54,6 +61,29 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
         assert!(r["per_seed"][0]["empty_km_share"].as_f64().unwrap() > 0.0);
     }
     assert!(rebs[0]["change_vs_nr_pct"].as_f64().unwrap().abs() < 1e-12);
+    // The objective adds 2 x empty km to the waiting passenger-minutes, run by run.
+    for r in rebs {
+        let runs = r["per_seed"].as_array().unwrap();
+        let expect: f64 = runs
+            .iter()
+            .map(|run| {
+                let f = |k: &str| run[k].as_f64().unwrap();
+                f("wait_cost_passenger_min") + 2.0 * (f("km_to_pickup") + f("km_rebalancing"))
+            })
+            .sum::<f64>()
+            / runs.len() as f64;
+        let got = r["objective"]["mean"].as_f64().unwrap();
+        assert!(
+            (got - expect).abs() < 1e-6 * expect.max(1.0),
+            "{got} vs {expect}"
+        );
+    }
+    assert!(
+        stdout.contains("objective = wait (passenger-min) + 2 x empty km"),
+        "{stdout}"
+    );
+    let trade = std::fs::read(&trade).unwrap();
+    assert_eq!(&trade[..8], b"\x89PNG\r\n\x1a\n");
     let png = std::fs::read(&png).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(png.len() > 10_000, "a drawn chart, not an empty image");
@@ -76,6 +106,12 @@ fn bad_arguments_are_refused_with_a_clear_message() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown scenario"));
+
+    let out = fleetrl().args(["eval", "--lambda=-1"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--lambda must be a non-negative number")
+    );
 
     let out = fleetrl().args(["eval", "--grid", "5by5"]).output().unwrap();
     assert!(!out.status.success());
