@@ -11,10 +11,10 @@
 //!   Loop and the bundled Manhattan day.
 //! - [`dispatch`]: the dispatcher trait, the free-vehicle spatial index, greedy nearest.
 //! - [`sim`]: the simulator loop (Algorithm 1), fleet and request state, events.
-//! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR.
+//! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR, +1, min-cost flow.
 //! - [`metrics`]: KPIs of a run and their spread over seeds.
 //! - [`eval`]: multi-seed evaluation of rebalancers, the Table I report and JSON.
-//! - [`plot`]: PNG charts (per-request wait CDFs).
+//! - [`plot`]: PNG charts (per-request wait CDFs, the wait / empty-km trade-off).
 //!
 //! The simulator is plain synchronous code: the CLI, the service and the Python bindings all
 //! drive the same [`sim::Simulator`].

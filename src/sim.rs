@@ -294,6 +294,8 @@ pub struct Simulator {
     /// R_t being accumulated: distinct customer requests waiting at some step of the interval.
     interval_requests: CountGrid,
     interval_cost: f64,
+    /// Empty metres driven up to the last observation (legs count when they end).
+    empty_m_at_last_observation: f64,
 
     counters: Counters,
     trace: Option<Vec<Event>>,
@@ -410,6 +412,7 @@ impl Simulator {
             next_trip: 0,
             waiting: Vec::new(),
             interval_cost: 0.0,
+            empty_m_at_last_observation: 0.0,
             counters: Counters::default(),
             trace_hash: 0xcbf2_9ce4_8422_2325,
             pending: Vec::new(),
@@ -666,6 +669,9 @@ impl Simulator {
             }
         }
         let interval_wait_cost = std::mem::take(&mut self.interval_cost);
+        let empty_m = self.counters.m_to_pickup + self.counters.m_rebalancing;
+        let interval_empty_km =
+            (empty_m - std::mem::replace(&mut self.empty_m_at_last_observation, empty_m)) / 1000.0;
         Observation {
             minute: t,
             time_of_day: (t % 1440) as f32 / 1440.0,
@@ -673,6 +679,7 @@ impl Simulator {
             waiting_requests,
             fleet_size: self.cfg.vehicles as u32,
             interval_wait_cost,
+            interval_empty_km,
         }
     }
 

@@ -36,6 +36,9 @@ pub struct Observation {
     pub fleet_size: u32,
     /// Passenger-minutes of waiting accrued since the previous rebalance step (the RL cost).
     pub interval_wait_cost: f64,
+    /// Empty vehicle-km (to pick-ups, rebalancing) of legs ended since the previous rebalance
+    /// step: the second term of the multi-objective cost `wait + lambda x empty km`.
+    pub interval_empty_km: f64,
 }
 
 /// A rebalancing decision.
@@ -244,6 +247,7 @@ mod tests {
             waiting_requests: CountGrid::from_vec(2, 2, waiting).unwrap(),
             fleet_size: 10,
             interval_wait_cost: 0.0,
+            interval_empty_km: 0.0,
         }
     }
 

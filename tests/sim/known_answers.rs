@@ -200,3 +200,28 @@ fn min_cost_flow_moves_the_spare_vehicle_to_where_demand_will_be() {
     assert!((r.km_rebalancing - 0.2).abs() < 1e-9);
     assert_eq!(r.pickup_waits_min, vec![0.0]);
 }
+
+#[test]
+fn observations_carry_both_cost_terms_of_their_interval() {
+    // r0 at 0 s, 2 -> 0: pick-up leg 0 -> 2 (0.2 km empty) ends at 180 s, inside the first
+    // 3-minute interval; r1 at 200 s waits for the vehicle (busy until 360 s) for 3 minutes.
+    let cfg = Config {
+        rebalance_interval_min: 3,
+        ..one_vehicle()
+    };
+    let scenario = line_scenario(vec![trip(0.0, 2, 0), trip(200.0, 1, 0)]);
+    let mut sim = Simulator::new(&scenario, cfg).unwrap();
+    sim.place_fleet(&[NodeId(0)]).unwrap();
+    let mut seen = Vec::new();
+    while let Some(obs) = sim.advance().unwrap() {
+        seen.push((obs.minute, obs.interval_wait_cost, obs.interval_empty_km));
+        sim.apply(RebalanceAction::None).unwrap();
+    }
+    assert_eq!(seen[0], (0, 0.0, 0.0));
+    assert_eq!(seen[1].0, 3);
+    assert!((seen[1].2 - 0.2).abs() < 1e-9, "{seen:?}");
+    // r1 joins at minute 4, is assigned at 6 (wait 2 minutes: ends of minutes 4 and 5).
+    assert_eq!(seen[2], (6, 2.0, 0.0));
+    let total_wait: f64 = seen.iter().map(|s| s.1).sum::<f64>() + sim.interval_wait_cost();
+    assert_eq!(total_wait, sim.report().wait_cost_passenger_min);
+}
