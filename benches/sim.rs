@@ -1,5 +1,6 @@
 //! Hot paths: a full simulated day at three scales on a ~100-node and a ~4,000-node network
-//! (NR and SAR*), the free-vehicle index, G and G^-1, and building a network's routes.
+//! (NR and SAR*), the free-vehicle index, G and G^-1, a min-cost-flow decision, and building a
+//! network's routes.
 //!
 //! `cargo bench --bench sim` (one core is enough: each iteration is single-threaded).
 
@@ -7,7 +8,8 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use fleetrl::demand::synthetic::{self, DemandParams, NetworkParams};
 use fleetrl::dispatch::{FreeVehicles, VehicleId};
 use fleetrl::geom::Point;
-use fleetrl::rebalance::{NoRebalance, Rebalancer, SarStar};
+use fleetrl::grid::CountGrid;
+use fleetrl::rebalance::{MinCostFlow, NoRebalance, Observation, Rebalancer, SarStar};
 use fleetrl::sim::{Config, Simulator};
 use rand::{RngExt, SeedableRng};
 use std::hint::black_box;
@@ -100,6 +102,38 @@ fn grid_ops(c: &mut Criterion) {
     });
 }
 
+fn mcf_plan(c: &mut Criterion) {
+    // One rebalance decision of the min-cost-flow rebalancer on the 5x5 grid at 15k/1k scale:
+    // surplus/deficit in every cell, the transportation LP solved.
+    let net = NetworkParams::default();
+    let (network, grid) = synthetic::city(net, 5, 5);
+    let day = synthetic::scenario(
+        network,
+        grid,
+        net.extent_m,
+        DemandParams {
+            trips: 15_000,
+            ..Default::default()
+        },
+    );
+    let mcf = MinCostFlow::oracle(&day, 60);
+    let free: Vec<u32> = (0..25).map(|i| (i * 7 % 13) as u32 * 8).collect();
+    let target: Vec<u32> = (0..25).map(|i| (i * 5 % 11) as u32 * 9).collect();
+    let obs = Observation {
+        minute: 17 * 60,
+        time_of_day: 17.0 / 24.0,
+        free_vehicles: CountGrid::from_vec(5, 5, free).unwrap(),
+        waiting_requests: CountGrid::zeros(5, 5),
+        fleet_size: 1_000,
+        interval_wait_cost: 0.0,
+        interval_empty_km: 0.0,
+    };
+    let target = CountGrid::from_vec(5, 5, target).unwrap();
+    c.bench_function("rebalance/mcf_plan_5x5", |b| {
+        b.iter(|| black_box(mcf.plan(&obs, &target).unwrap()))
+    });
+}
+
 fn network_build(c: &mut Criterion) {
     let mut g = c.benchmark_group("network_build");
     g.sample_size(10);
@@ -116,5 +150,5 @@ fn network_build(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, day, free_index, grid_ops, network_build);
+criterion_group!(benches, day, free_index, grid_ops, mcf_plan, network_build);
 criterion_main!(benches);
