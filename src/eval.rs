@@ -147,19 +147,26 @@ pub struct FileSource {
     pub network: Arc<RoadNetwork>,
     pub grid: Grid,
     pub trips: Vec<Trip>,
-    /// Trips of t-SAR's training sample (another sample of the same day).
+    /// Trips of t-SAR's training sample.
     pub training_trips: usize,
+    /// The day t-SAR's (and MCF's) forecast is sampled from; `None`: this same day. The
+    /// Chicago Saturday and Tuesday take the Friday, as the paper trained on its Friday.
+    pub training_pool: Option<Vec<Trip>>,
 }
 
 impl FileSource {
     fn sample(&self, n: usize, seed: u64) -> Scenario {
-        let trips = if n >= self.trips.len() {
-            self.trips.clone()
+        self.sample_from(&self.trips, n, seed)
+    }
+
+    fn sample_from(&self, pool: &[Trip], n: usize, seed: u64) -> Scenario {
+        let trips = if n >= pool.len() {
+            pool.to_vec()
         } else {
             let mut rng = SimRng::seed_from_u64(seed ^ 0x7361_6d70_6c65_0000);
-            let mut idx = rand::seq::index::sample(&mut rng, self.trips.len(), n).into_vec();
+            let mut idx = rand::seq::index::sample(&mut rng, pool.len(), n).into_vec();
             idx.sort_unstable();
-            idx.into_iter().map(|i| self.trips[i]).collect()
+            idx.into_iter().map(|i| pool[i]).collect()
         };
         Scenario::new(
             self.name.clone(),
@@ -181,7 +188,8 @@ impl ScenarioSource for FileSource {
     }
 
     fn training_day(&self, seed: u64) -> Scenario {
-        self.sample(self.training_trips, seed + TRAINING_DAY_OFFSET)
+        let pool = self.training_pool.as_deref().unwrap_or(&self.trips);
+        self.sample_from(pool, self.training_trips, seed + TRAINING_DAY_OFFSET)
     }
 }
 

@@ -351,6 +351,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 network: Arc::new(network),
                 grid,
                 training_trips: a.tsar_training_trips.min(trips.len()),
+                training_pool: None,
                 trips,
             };
             let n = a.sample.unwrap_or(source.trips.len());

@@ -252,9 +252,6 @@ pub fn load(
     for t in &observed {
         by_hour[((t.time_s / 3600.0) as usize).min(23)].push((t.origin, t.destination));
     }
-    let reshape = day.reshape();
-    let hours = WeightedIndex::new((0..24).map(|h| counts[h] * reshape[h])).expect("positive");
-    let mut rng = crate::sim::SimRng::seed_from_u64(seed ^ 0x6368_6963_6167_6f00 ^ day as u64);
     let mut pools: Vec<Vec<(NodeId, NodeId)>> = Vec::with_capacity(24);
     for h in 0..24 {
         // Trips that started within an hour of h; wider when that is too thin.
@@ -269,6 +266,46 @@ pub fn load(
         }
         pools.push(pool);
     }
+    let day_trips = sample_day(&pools, &counts, day.reshape(), trips, seed, day);
+    // t-SAR and MCF forecast a Saturday or a Tuesday from the Friday, as the paper did.
+    let training_pool = (day != Day::Friday).then(|| {
+        sample_day(
+            &pools,
+            &counts,
+            Day::Friday.reshape(),
+            trips,
+            seed,
+            Day::Friday,
+        )
+    });
+    let grid = grid_of(proj);
+    Ok(ChicagoLoop {
+        source: FileSource {
+            name: day.name().into(),
+            network: Arc::new(network),
+            grid,
+            trips: day_trips,
+            training_trips: 1_500,
+            training_pool,
+        },
+        calibration,
+        taxi_report,
+        dropped_tracts,
+        tract_node: node_of,
+    })
+}
+
+/// `trips` requests: hours from the TNP profile times `reshape`, OD pairs from `pools[hour]`.
+fn sample_day(
+    pools: &[Vec<(NodeId, NodeId)>],
+    counts: &[f64; 24],
+    reshape: [f64; 24],
+    trips: usize,
+    seed: u64,
+    day: Day,
+) -> Vec<Trip> {
+    let hours = WeightedIndex::new((0..24).map(|h| counts[h] * reshape[h])).expect("positive");
+    let mut rng = crate::sim::SimRng::seed_from_u64(seed ^ 0x6368_6963_6167_6f00 ^ day as u64);
     let mut day_trips = Vec::with_capacity(trips);
     for _ in 0..trips {
         let h = rng.sample(&hours);
@@ -281,20 +318,7 @@ pub fn load(
             passengers: 1,
         });
     }
-    let grid = grid_of(proj);
-    Ok(ChicagoLoop {
-        source: FileSource {
-            name: day.name().into(),
-            network: Arc::new(network),
-            grid,
-            trips: day_trips,
-            training_trips: 1_500,
-        },
-        calibration,
-        taxi_report,
-        dropped_tracts,
-        tract_node: node_of,
-    })
+    day_trips
 }
 
 /// The 5 x 5 grid over the box (cells of ~1.6 x 1.5 km, about a mile).

@@ -32,6 +32,7 @@ pub fn load(data_dir: &Path) -> Result<(FileSource, ImportReport, ImportReport),
         grid,
         trips,
         training_trips: 1_500,
+        training_pool: None,
     };
     Ok((source, net_report, trip_report))
 }

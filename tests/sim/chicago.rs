@@ -57,6 +57,12 @@ fn the_day_follows_the_tnp_profile_and_days_differ() {
     assert_eq!(a.trips().len(), 1_500);
     assert_ne!(a.trips(), b.trips());
     assert!(a.trips().iter().all(|t| f.contains(t)));
+    // t-SAR forecasts the Saturday from the Friday (the very same Friday day), not from itself.
+    assert!(fri.source.training_pool.is_none());
+    assert_eq!(sat.source.training_pool.as_ref(), Some(&fri.source.trips));
+    let train = sat.source.training_day(3);
+    assert_eq!(train.trips().len(), 1_500);
+    assert!(train.trips().iter().all(|t| f.contains(t)));
 }
 
 #[test]
