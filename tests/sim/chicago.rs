@@ -125,3 +125,18 @@ fn where_the_fleet_is_short_the_papers_ordering_holds() {
         w[1]
     );
 }
+
+#[test]
+fn tnp_exports_read_with_their_own_columns() {
+    // The City's TNP trips export: text timestamps, *_centroid_* coordinates, tracts given.
+    let c = chicago::load(&data(), Day::Friday, 1_000, 0).unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/chicago_tnp_loop.csv");
+    let (trips, report) =
+        import::chicago_trips(&fixture, &c.source.network, &c.tract_node).unwrap();
+    assert_eq!((report.rows, report.accepted), (7, 6), "{report}");
+    assert_eq!(report.rejected["missing pick-up place"], 1);
+    assert_eq!(trips[0].time_s, 15.0 * 3600.0 + 15.0 * 60.0);
+    assert_eq!(trips[1].time_s, 23.0 * 3600.0 + 45.0 * 60.0);
+    // The row with a pick-up tract and no coordinates starts at that tract's node.
+    assert_eq!(trips[5].origin, c.tract_node[&17031081700]);
+}
