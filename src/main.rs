@@ -290,14 +290,17 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             eprintln!("taxi trips: {}", c.taxi_report);
             let cal = &c.calibration;
             eprintln!(
-                "network: {} tracts ({} dropped, not strongly connected), {} links; travel-time factor k = {:.2} fitted on {} real trips; held-out {} trips: median abs error {:.1} min, median rel error {:.0}%",
+                "network: {} tracts ({} dropped, not strongly connected), {} links; travel times: city-wide factor k = {:.2} and own factors for {} of {} links, fitted on {} real trips; held-out {} trips: median abs error {:.1} min ({:.1} with k alone), median rel error {:.0}%",
                 c.source.network.node_count(),
                 c.dropped_tracts,
                 c.source.network.edge_count(),
                 cal.k,
+                cal.edges_calibrated,
+                cal.edges,
                 cal.fit_trips,
                 cal.held_out_trips,
                 cal.median_abs_error_min,
+                cal.global_only_median_abs_error_min,
                 100.0 * cal.median_rel_error
             );
             let trips = match trips_arg {

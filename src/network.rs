@@ -560,6 +560,18 @@ impl RoadNetwork {
         }
     }
 
+    /// The edges of the route [`drive`](Self::drive) takes. O(edges on the path).
+    pub fn path(&self, from: NodeId, to: NodeId, start_s: f64) -> Vec<EdgeId> {
+        let mut out = Vec::new();
+        let (mut node, mut t) = (from, start_s);
+        while let Some(e) = self.next_edge(node, to, hour_of(t)) {
+            t += self.edge_time_s(e, hour_of(t)) as f64;
+            node = NodeId(self.edge_to[e.idx()]);
+            out.push(e);
+        }
+        out
+    }
+
     /// Shortest-path travel time from `from` to `to` leaving at `start_s`.
     pub fn travel_time_s(&self, from: NodeId, to: NodeId, start_s: f64) -> f64 {
         self.drive(from, to, start_s).end_s - start_s

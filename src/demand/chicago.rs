@@ -39,6 +39,10 @@ pub const LON: (f64, f64) = (-87.69, -87.60);
 pub const PAPER_DAY_TRIPS: usize = 150_493;
 /// Road distance over straight-line distance between adjacent tract centroids.
 pub const DETOUR: f64 = 1.3;
+/// Real trips an edge must carry to get its own travel-time factor.
+pub const MIN_TRIPS_PER_EDGE: usize = 20;
+/// Rounds of per-edge factor updates.
+const CALIBRATION_ROUNDS: usize = 8;
 /// Shared boundary, degrees, below which two tracts only touch at a corner (~10 m).
 pub const MIN_SHARED_DEG: f64 = 1e-4;
 
@@ -85,6 +89,11 @@ pub struct Calibration {
     pub k: f64,
     pub fit_trips: usize,
     pub held_out_trips: usize,
+    /// Edges driven by at least [`MIN_TRIPS_PER_EDGE`] fitted trips, which got their own factor.
+    pub edges_calibrated: usize,
+    pub edges: usize,
+    /// Held-out error with the city-wide factor alone, minutes.
+    pub global_only_median_abs_error_min: f64,
     /// Median |network time - observed| over the held-out trips, minutes.
     pub median_abs_error_min: f64,
     /// Median |network time - observed| / observed over the held-out trips.
@@ -151,6 +160,7 @@ fn build_network(
     adjacency: &[(u64, u64)],
     speed: &[f64; 24],
     k: f64,
+    edge_factor: &HashMap<(u64, u64), f64>,
     proj: Projection,
 ) -> Result<(RoadNetwork, Vec<u64>, usize), import::Error> {
     let mut b = NetworkBuilder::new().projection(proj);
@@ -163,9 +173,11 @@ fn build_network(
             continue;
         };
         let len = b.point(na).distance(b.point(nc)) * DETOUR;
-        let times: [f32; 24] = std::array::from_fn(|h| (len / speed[h] * k) as f32);
-        b.add_edge(na, nc, len as f32, EdgeTime::Hourly(times));
-        b.add_edge(nc, na, len as f32, EdgeTime::Hourly(times));
+        for (from, to, ga, gc) in [(na, nc, a, c), (nc, na, c, a)] {
+            let f = edge_factor.get(&(ga, gc)).copied().unwrap_or(1.0);
+            let times: [f32; 24] = std::array::from_fn(|h| (len / speed[h] * k * f) as f32);
+            b.add_edge(from, to, len as f32, EdgeTime::Hourly(times));
+        }
     }
     let kept = b.keep_largest_strongly_connected();
     let geoids: Vec<u64> = kept.iter().map(|n| tracts[n.idx()].geoid).collect();
@@ -211,7 +223,9 @@ pub fn load(
         lat: (LAT.0 + LAT.1) / 2.0,
         lon: (LON.0 + LON.1) / 2.0,
     });
-    let (net1, geoids, dropped_tracts) = build_network(&tracts, &adjacency, &speed, 1.0, proj)?;
+    let unit = HashMap::new();
+    let (net1, geoids, dropped_tracts) =
+        build_network(&tracts, &adjacency, &speed, 1.0, &unit, proj)?;
     let node_of: HashMap<u64, NodeId> = geoids
         .iter()
         .enumerate()
@@ -221,31 +235,87 @@ pub fn load(
     let (observed, taxi_report) =
         import::chicago_trips(&dir.join("taxi_trips_sample.csv"), &net1, &node_of)?;
     // Calibrate on the even rows, hold out the odd ones.
-    let mut fit = Vec::new();
-    let mut held = Vec::new();
+    let (mut fit, mut held) = (Vec::new(), Vec::new());
     for (i, t) in observed.iter().enumerate() {
         if let Some(secs) = t.seconds
             && t.origin != t.destination
         {
-            let model = net1.travel_time_s(t.origin, t.destination, t.time_s);
             if i % 2 == 0 {
-                fit.push((model, secs))
+                fit.push((*t, secs))
             } else {
-                held.push((model, secs))
+                held.push((*t, secs))
             }
         }
     }
-    let k = median(fit.iter().map(|(m, o)| o / m).collect()).unwrap_or(1.0);
+    // 1. One city-wide factor: the fallback wherever pairs are sparse.
+    let k = median(
+        fit.iter()
+            .map(|(t, o)| o / net1.travel_time_s(t.origin, t.destination, t.time_s))
+            .collect(),
+    )
+    .unwrap_or(1.0);
+    // 2. Per-edge factors where enough real trips drive an edge: damped multiplicative updates
+    //    of the mean log error of the trips through it, bounded to 0.5..2.
+    let paths: Vec<Vec<crate::network::EdgeId>> = fit
+        .iter()
+        .map(|(t, _)| net1.path(t.origin, t.destination, t.time_s))
+        .collect();
+    let mut factor = vec![1.0f64; net1.edge_count()];
+    let mut calibrated = vec![false; net1.edge_count()];
+    for _ in 0..CALIBRATION_ROUNDS {
+        let mut sum = vec![0.0f64; net1.edge_count()];
+        let mut n = vec![0usize; net1.edge_count()];
+        for ((t, observed_s), path) in fit.iter().zip(&paths) {
+            let hour = crate::network::hour_of(t.time_s);
+            let model: f64 = path
+                .iter()
+                .map(|&e| net1.edge_time_s(e, hour) as f64 * k * factor[e.idx()])
+                .sum();
+            let r = (observed_s / model).ln();
+            for &e in path {
+                sum[e.idx()] += r;
+                n[e.idx()] += 1;
+            }
+        }
+        for (e, f) in factor.iter_mut().enumerate() {
+            if n[e] >= MIN_TRIPS_PER_EDGE {
+                *f = (*f * (0.5 * sum[e] / n[e] as f64).exp()).clamp(0.5, 2.0);
+                calibrated[e] = true;
+            }
+        }
+    }
+    let edge_factor: HashMap<(u64, u64), f64> = factor
+        .iter()
+        .enumerate()
+        .map(|(e, &f)| {
+            let (a, c) = net1.edge_endpoints(crate::network::EdgeId(e as u32));
+            ((geoids[a.idx()], geoids[c.idx()]), f)
+        })
+        .collect();
+    let (network, _, _) = build_network(&tracts, &adjacency, &speed, k, &edge_factor, proj)?;
+    let errors = |net: &RoadNetwork, scale: f64| {
+        let abs: Vec<f64> = held
+            .iter()
+            .map(|(t, o)| (scale * net.travel_time_s(t.origin, t.destination, t.time_s) - o).abs())
+            .collect();
+        let rel = held.iter().zip(&abs).map(|((_, o), a)| a / o).collect();
+        (
+            median(abs.iter().map(|a| a / 60.0).collect()).unwrap_or(f64::NAN),
+            median(rel).unwrap_or(f64::NAN),
+        )
+    };
+    let (global_abs, _) = errors(&net1, k);
+    let (abs, rel) = errors(&network, 1.0);
     let calibration = Calibration {
         k,
         fit_trips: fit.len(),
         held_out_trips: held.len(),
-        median_abs_error_min: median(held.iter().map(|(m, o)| (k * m - o).abs() / 60.0).collect())
-            .unwrap_or(f64::NAN),
-        median_rel_error: median(held.iter().map(|(m, o)| (k * m - o).abs() / o).collect())
-            .unwrap_or(f64::NAN),
+        edges_calibrated: calibrated.iter().filter(|&&c| c).count(),
+        edges: calibrated.len(),
+        global_only_median_abs_error_min: global_abs,
+        median_abs_error_min: abs,
+        median_rel_error: rel,
     };
-    let (network, _, _) = build_network(&tracts, &adjacency, &speed, k, proj)?;
 
     // Origin-destination pairs by start hour.
     let mut by_hour: Vec<Vec<(NodeId, NodeId)>> = vec![Vec::new(); 24];

@@ -24,6 +24,16 @@ fn tract_network_is_the_box_and_reproduces_held_out_trip_times() {
     assert!((1.0..2.5).contains(&cal.k), "{cal:?}");
     assert!(cal.median_abs_error_min < 4.0, "{cal:?}");
     assert!(cal.median_rel_error < 0.5, "{cal:?}");
+    // Links carrying enough real trips get their own factor, and that beats k alone on the
+    // held-out half.
+    assert!(
+        cal.edges_calibrated > 20 && cal.edges_calibrated < cal.edges,
+        "{cal:?}"
+    );
+    assert!(
+        cal.median_abs_error_min < cal.global_only_median_abs_error_min,
+        "{cal:?}"
+    );
     // The grid covers the box in ~1-mile cells.
     let b = c.source.grid.bbox();
     assert!((7000.0..8500.0).contains(&b.width()) && (7000.0..8500.0).contains(&b.height()));
