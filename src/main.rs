@@ -122,7 +122,11 @@ struct EvalArgs {
     #[arg(long)]
     vehicles: Option<usize>,
     /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle.
-    #[arg(long, default_value = "nr,rr,sar-star,t-sar", value_delimiter = ',')]
+    #[arg(
+        long,
+        default_value = "nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle",
+        value_delimiter = ','
+    )]
     rebalancers: Vec<RebalancerKind>,
     /// Number of seeds (days of demand and initial fleets), run in parallel.
     #[arg(long, default_value_t = 10)]
