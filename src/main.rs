@@ -226,13 +226,22 @@ fn parse_grid(s: &str) -> Result<(usize, usize), String> {
     Ok((nx, ny))
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Eval(args) => run_eval(args),
         Command::Network {
             command: NetworkCommand::Build(args),
         } => run_network_build(args),
+    };
+    // The error chain, one line, without a backtrace: these are the user's mistakes (a file
+    // missing, a bad row count), not ours.
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 

@@ -15,12 +15,12 @@ use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error("reading {path}: {source}")]
+    #[error("reading {path}")]
     Io {
         path: String,
         source: std::io::Error,
     },
-    #[error("{path} is not valid JSON: {source}")]
+    #[error("{path} is not valid JSON")]
     Json {
         path: String,
         source: serde_json::Error,
@@ -29,7 +29,7 @@ pub enum Error {
     Format { path: String, message: String },
     #[error("{path}: no usable rows ({report})")]
     NoUsableRows { path: String, report: String },
-    #[error("{path}: {source}")]
+    #[error("the network in {path} is unusable")]
     Network {
         path: String,
         source: crate::network::Error,
@@ -145,7 +145,7 @@ pub fn osmnx_network(path: &Path) -> Result<(RoadNetwork, ImportReport), Error> 
         .ok_or_else(|| format("no \"links\" or \"edges\" array (expected OSMnx node-link JSON)"))?;
 
     let mut report = ImportReport::default();
-    let mut lonlat: Vec<(i64, LatLon)> = Vec::with_capacity(nodes.len());
+    let mut lonlat: Vec<(usize, i64, LatLon)> = Vec::with_capacity(nodes.len());
     for (i, n) in nodes.iter().enumerate() {
         report.rows += 1;
         let id = n["id"].as_i64();
@@ -157,7 +157,7 @@ pub fn osmnx_network(path: &Path) -> Result<(RoadNetwork, ImportReport), Error> 
                 if !valid_lat_lon(lat, lon) {
                     report.reject(i, "x/y", "node position is not a valid, non-zero lat/lon");
                 } else {
-                    lonlat.push((id, LatLon { lat, lon }));
+                    lonlat.push((i, id, LatLon { lat, lon }));
                 }
             }
         }
@@ -168,13 +168,13 @@ pub fn osmnx_network(path: &Path) -> Result<(RoadNetwork, ImportReport), Error> 
             report: report.to_string(),
         });
     }
-    let centre = centre_of(lonlat.iter().map(|(_, ll)| *ll));
+    let centre = centre_of(lonlat.iter().map(|(_, _, ll)| *ll));
     let proj = Projection::new(centre);
     let mut b = NetworkBuilder::new().projection(proj);
     let mut index: HashMap<i64, NodeId> = HashMap::with_capacity(lonlat.len());
-    for (id, ll) in &lonlat {
+    for (i, id, ll) in &lonlat {
         if index.contains_key(id) {
-            report.reject(0, "id", "duplicate node id");
+            report.reject(*i, "id", "duplicate node id");
             continue;
         }
         index.insert(*id, b.add_node(proj.project(*ll)));
