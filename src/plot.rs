@@ -26,6 +26,24 @@ fn register_font() {
     });
 }
 
+/// `scenario: trips / vehicles, seeds`, the heading of every chart.
+fn title(report: &EvalReport) -> String {
+    format!(
+        "{}: {} trips / {} vehicles, {} seeds",
+        report.scenario,
+        crate::eval::thousands(report.trips),
+        crate::eval::thousands(report.vehicles),
+        report.seeds.len()
+    )
+}
+
+fn draw_error(path: &Path, e: &dyn std::fmt::Display) -> Error {
+    Error::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
 const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
@@ -66,19 +84,10 @@ fn cdf(values: &mut [f32], max_points: usize) -> Vec<(f64, f64)> {
 /// [`Error::Draw`] when the file cannot be written.
 pub fn wait_cdfs(report: &EvalReport, path: &Path) -> Result<(), Error> {
     register_font();
-    let err = |e: &dyn std::fmt::Display| Error::Draw {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
+    let err = |e: &dyn std::fmt::Display| draw_error(path, e);
     let root = BitMapBackend::new(path, (1400, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let title = format!(
-        "{}: {} trips / {} vehicles, {} seeds",
-        report.scenario,
-        crate::eval::thousands(report.trips),
-        crate::eval::thousands(report.vehicles),
-        report.seeds.len()
-    );
+    let title = title(report);
     let root = root
         .titled(&title, ("sans-serif", 24))
         .map_err(|e| err(&e))?;
@@ -157,10 +166,7 @@ pub fn wait_cdfs(report: &EvalReport, path: &Path) -> Result<(), Error> {
 /// [`Error::Draw`] when the file cannot be written.
 pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
     register_font();
-    let err = |e: &dyn std::fmt::Display| Error::Draw {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
+    let err = |e: &dyn std::fmt::Display| draw_error(path, e);
     let points: Vec<(&str, f64, f64, f64)> = report
         .rebalancers
         .iter()
@@ -182,13 +188,7 @@ pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
     let pad = ((x1 - x0) * 0.15).max(1.0);
     let root = BitMapBackend::new(path, (900, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let title = format!(
-        "{}: {} trips / {} vehicles, {} seeds",
-        report.scenario,
-        crate::eval::thousands(report.trips),
-        crate::eval::thousands(report.vehicles),
-        report.seeds.len()
-    );
+    let title = title(report);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
         .margin(20)

@@ -223,6 +223,21 @@ pub fn osmnx_network(path: &Path) -> Result<(RoadNetwork, ImportReport), Error> 
     Ok((net, report))
 }
 
+/// The rows read with their report, or [`Error::NoUsableRows`] when none survived.
+pub(crate) fn usable<T>(
+    path: String,
+    rows: Vec<T>,
+    report: ImportReport,
+) -> Result<(Vec<T>, ImportReport), Error> {
+    if rows.is_empty() {
+        return Err(Error::NoUsableRows {
+            path,
+            report: report.to_string(),
+        });
+    }
+    Ok((rows, report))
+}
+
 fn valid_lat_lon(lat: f64, lon: f64) -> bool {
     lat.is_finite()
         && lon.is_finite()
@@ -433,13 +448,7 @@ pub fn hive_requests(
         });
         report.accepted += 1;
     }
-    if trips.is_empty() {
-        return Err(Error::NoUsableRows {
-            path: p,
-            report: report.to_string(),
-        });
-    }
-    Ok((trips, report))
+    usable(p, trips, report)
 }
 
 /// The grid over a network's bounding box.
@@ -644,11 +653,5 @@ pub fn chicago_trips(
         });
         report.accepted += 1;
     }
-    if trips.is_empty() {
-        return Err(Error::NoUsableRows {
-            path: p,
-            report: report.to_string(),
-        });
-    }
-    Ok((trips, report))
+    usable(p, trips, report)
 }

@@ -123,13 +123,7 @@ pub fn read_zones(
         });
         report.accepted += 1;
     }
-    if zones.is_empty() {
-        return Err(Error::NoUsableRows {
-            path: p,
-            report: report.to_string(),
-        });
-    }
-    Ok((zones, report))
+    super::import::usable(p, zones, report)
 }
 
 /// A ring segment by its endpoints at 1e-7 degrees, smaller endpoint first.
