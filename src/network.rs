@@ -576,13 +576,6 @@ impl RoadNetwork {
     pub fn travel_time_s(&self, from: NodeId, to: NodeId, start_s: f64) -> f64 {
         self.drive(from, to, start_s).end_s - start_s
     }
-
-    /// Bytes held by the routing tables and edge arrays (what grows with network size).
-    pub fn memory_bytes(&self) -> usize {
-        let routes: usize = self.routes.iter().map(|r| r.len()).sum();
-        let times: usize = self.profile_times.iter().map(|t| t.len() * 4).sum();
-        routes + times + self.edge_to.len() * 12 + self.pos.len() * 20
-    }
 }
 
 #[cfg(test)]

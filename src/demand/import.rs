@@ -238,6 +238,14 @@ pub(crate) fn usable<T>(
     Ok((rows, report))
 }
 
+/// The network's lat/lon projection, needed to place a file's coordinates on it.
+fn projection_of(network: &RoadNetwork, path: &str) -> Result<Projection, Error> {
+    network.projection().ok_or_else(|| Error::Format {
+        path: path.to_string(),
+        message: "the network has no geographic projection; import it from lat/lon data".into(),
+    })
+}
+
 fn valid_lat_lon(lat: f64, lon: f64) -> bool {
     lat.is_finite()
         && lon.is_finite()
@@ -315,10 +323,7 @@ pub fn hive_requests(
     margin_m: f64,
 ) -> Result<(Vec<Trip>, ImportReport), Error> {
     let p = path.display().to_string();
-    let proj = network.projection().ok_or_else(|| Error::Format {
-        path: p.clone(),
-        message: "the network has no geographic projection; import it from lat/lon data".into(),
-    })?;
+    let proj = projection_of(network, &p)?;
     let (mut rdr, headers) = open_csv(path)?;
     let col = |name: &str| {
         headers.iter().position(|h| h == name).ok_or_else(|| Error::Format {
@@ -534,10 +539,7 @@ pub fn chicago_trips(
     tract_node: &HashMap<u64, NodeId>,
 ) -> Result<(Vec<ObservedTrip>, ImportReport), Error> {
     let p = path.display().to_string();
-    let proj = network.projection().ok_or_else(|| Error::Format {
-        path: p.clone(),
-        message: "the network has no geographic projection".into(),
-    })?;
+    let proj = projection_of(network, &p)?;
     let (mut rdr, headers) = open_csv(path)?;
     let find = |names: &[&str]| {
         names
