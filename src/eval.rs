@@ -10,6 +10,7 @@ use crate::demand::{Scenario, Trip};
 use crate::grid::Grid;
 use crate::metrics::{RunReport, Spread};
 use crate::network::RoadNetwork;
+use crate::policy::{LearnedRebalancer, OnnxPolicy};
 use crate::rebalance::{
     MinCostFlow, NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar,
 };
@@ -31,9 +32,23 @@ pub enum RebalancerKind {
     PlusOne,
     Mcf,
     McfOracle,
+    /// The learned policy ([`crate::policy::OnnxPolicy`]); needs [`EvalSpec::policy`].
+    Rl,
 }
 
 impl RebalancerKind {
+    /// Every rebalancer `--rebalancers` accepts.
+    pub const KNOWN: [RebalancerKind; 8] = [
+        Self::Nr,
+        Self::Rr,
+        Self::SarStar,
+        Self::TSar,
+        Self::PlusOne,
+        Self::Mcf,
+        Self::McfOracle,
+        Self::Rl,
+    ];
+
     pub const ALL: [RebalancerKind; 7] = [
         Self::Nr,
         Self::Rr,
@@ -53,6 +68,7 @@ impl RebalancerKind {
             Self::PlusOne => "plus-one",
             Self::Mcf => "mcf",
             Self::McfOracle => "mcf-oracle",
+            Self::Rl => "rl",
         }
     }
 
@@ -66,6 +82,7 @@ impl RebalancerKind {
             Self::PlusOne => "+1",
             Self::Mcf => "MCF",
             Self::McfOracle => "MCF*",
+            Self::Rl => "RL",
         }
     }
 }
@@ -74,18 +91,18 @@ impl FromStr for RebalancerKind {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
+        Self::KNOWN
             .into_iter()
             .find(|k| k.name() == s)
             .ok_or_else(|| {
-                let known: Vec<_> = Self::ALL.iter().map(|k| k.name()).collect();
+                let known: Vec<_> = Self::KNOWN.iter().map(|k| k.name()).collect();
                 format!("unknown rebalancer {s:?}; known: {}", known.join(", "))
             })
     }
 }
 
 /// Where the days of demand come from.
-pub trait ScenarioSource: Sync {
+pub trait ScenarioSource: Send + Sync {
     /// Short name for reports (`synthetic`, `chicago-loop`, ...).
     fn name(&self) -> &str;
     /// The day evaluated under `seed`, with `trips` trips.
@@ -206,6 +223,8 @@ pub struct EvalSpec {
     pub rr_max_requests: Option<u32>,
     /// Weight of empty vehicle-km in the objective, passenger-minutes per km (0: the paper's).
     pub lambda: f64,
+    /// The learned policy `rl` runs.
+    pub policy: Option<Arc<OnnxPolicy>>,
 }
 
 /// Results of one rebalancer over all seeds.
@@ -261,6 +280,8 @@ pub enum Error {
     NoRebalancers,
     #[error("at least one seed is needed")]
     NoSeeds,
+    #[error("the rl rebalancer needs a policy model (--model FILE.onnx)")]
+    NoPolicy,
     #[error("seed {seed}, {rebalancer}: {source}")]
     Sim {
         seed: u64,
@@ -285,6 +306,9 @@ fn build(
         RebalancerKind::PlusOne => Box::new(PlusOne),
         RebalancerKind::Mcf => Box::new(MinCostFlow::forecast_from(training, day, interval)),
         RebalancerKind::McfOracle => Box::new(MinCostFlow::oracle(day, interval)),
+        RebalancerKind::Rl => Box::new(LearnedRebalancer::new(Arc::clone(
+            spec.policy.as_ref().expect("checked by evaluate"),
+        ))),
         RebalancerKind::TSar => Box::new(
             TSar::record(training, interval)
                 .rescaled_for(training.trips().len(), day.trips().len()),
@@ -306,6 +330,9 @@ pub fn evaluate(
     }
     if spec.seeds == 0 {
         return Err(Error::NoSeeds);
+    }
+    if spec.rebalancers.contains(&RebalancerKind::Rl) && spec.policy.is_none() {
+        return Err(Error::NoPolicy);
     }
     let start = std::time::Instant::now();
     let seeds: Vec<u64> = (0..spec.seeds as u64)

@@ -245,22 +245,33 @@ impl CountGrid {
     /// gets its floor plus, by largest remainder (ties to the lower cell), one of the leftovers.
     pub fn scaled(&self, factor: f64) -> CountGrid {
         let exact: Vec<f64> = self.counts.iter().map(|&c| c as f64 * factor).collect();
-        let mut counts: Vec<u32> = exact.iter().map(|x| x.floor() as u32).collect();
         let target = (self.total() as f64 * factor).round() as u64;
+        Self::apportion(self.nx, self.ny, &exact, target)
+    }
+
+    /// Integer counts close to `exact` (non-negative reals per cell, row-major) summing to
+    /// `total`, by largest remainder: each cell gets the floor of its share of `total`, and the
+    /// cells with the largest remainders one more (ties to the lower cell index).
+    ///
+    /// # Panics
+    /// When `exact` does not have `nx * ny` entries.
+    pub fn apportion(nx: usize, ny: usize, exact: &[f64], total: u64) -> CountGrid {
+        assert_eq!(exact.len(), nx * ny, "one entry per cell");
+        let sum: f64 = exact.iter().map(|x| x.max(0.0)).sum();
+        let scale = if sum > 0.0 { total as f64 / sum } else { 0.0 };
+        let want: Vec<f64> = exact.iter().map(|x| x.max(0.0) * scale).collect();
+        let mut counts: Vec<u32> = want.iter().map(|x| x.floor() as u32).collect();
         let have: u64 = counts.iter().map(|&c| c as u64).sum();
+        let target = if sum > 0.0 { total } else { 0 };
         let mut order: Vec<usize> = (0..counts.len()).collect();
         order.sort_by(|&a, &b| {
-            let (ra, rb) = (exact[a] - exact[a].floor(), exact[b] - exact[b].floor());
+            let (ra, rb) = (want[a] - want[a].floor(), want[b] - want[b].floor());
             rb.total_cmp(&ra).then(a.cmp(&b))
         });
         for &i in order.iter().take(target.saturating_sub(have) as usize) {
             counts[i] += 1;
         }
-        CountGrid {
-            nx: self.nx,
-            ny: self.ny,
-            counts,
-        }
+        CountGrid { nx, ny, counts }
     }
 }
 
@@ -401,6 +412,17 @@ mod tests {
         assert_eq!(s.as_slice(), &[1, 1, 0]);
         let m = CountGrid::from_vec(2, 1, vec![3, 7]).unwrap();
         assert_eq!(m.scaled(10.0).as_slice(), &[30, 70]);
+    }
+
+    #[test]
+    fn apportion_splits_a_total_by_largest_remainder() {
+        let c = CountGrid::apportion(3, 1, &[0.5, 0.3, 0.2], 7);
+        assert_eq!(c.as_slice(), &[4, 2, 1]); // 3.5, 2.1, 1.4: floors 3+2+1, the 0.5 gets one
+        assert_eq!(CountGrid::apportion(2, 1, &[0.0, 0.0], 5).total(), 0);
+        assert_eq!(
+            CountGrid::apportion(2, 1, &[2.0, 6.0], 4).as_slice(),
+            &[1, 3]
+        );
     }
 
     proptest! {

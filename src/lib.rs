@@ -12,6 +12,8 @@
 //! - [`dispatch`]: the dispatcher trait, the free-vehicle spatial index, greedy nearest.
 //! - [`sim`]: the simulator loop (Algorithm 1), fleet and request state, events.
 //! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR, +1, min-cost flow.
+//! - [`scenario`]: the bundled scenarios by name.
+//! - [`policy`]: the learned policy: observation and action encoding, the ONNX model (ort).
 //! - [`metrics`]: KPIs of a run and their spread over seeds.
 //! - [`eval`]: multi-seed evaluation of rebalancers, the Table I report and JSON.
 //! - [`plot`]: PNG charts (per-request wait CDFs, the wait / empty-km trade-off).
@@ -27,5 +29,7 @@ pub mod grid;
 pub mod metrics;
 pub mod network;
 pub mod plot;
+pub mod policy;
 pub mod rebalance;
+pub mod scenario;
 pub mod sim;

@@ -4,8 +4,10 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
-use fleetrl::demand::{chicago, import, manhattan, zones};
+use fleetrl::demand::{chicago, import, zones};
 use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
+use fleetrl::policy::OnnxPolicy;
+use fleetrl::scenario;
 use fleetrl::sim::Config;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -25,7 +27,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Evaluate rebalancers over several seeds and print the paper's Table I layout.
-    Eval(EvalArgs),
+    Eval(Box<EvalArgs>),
     /// Build road networks for the simulator.
     Network {
         #[command(subcommand)]
@@ -121,13 +123,21 @@ struct EvalArgs {
     /// Fleet size (default: 100; 1300 for manhattan).
     #[arg(long)]
     vehicles: Option<usize>,
-    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle.
+    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle, and rl
+    /// (the learned policy of --model).
     #[arg(
         long,
         default_value = "nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle",
         value_delimiter = ','
     )]
     rebalancers: Vec<RebalancerKind>,
+    /// The learned policy `rl` runs: an ONNX file exported by training/train.py.
+    #[arg(long, default_value = "models/policy.onnx")]
+    model: PathBuf,
+    /// ONNX Runtime library (libonnxruntime.so >= 1.31) for `rl` (default: $ORT_DYLIB_PATH;
+    /// scripts/setup-ort installs one and prints its path).
+    #[arg(long)]
+    onnxruntime: Option<PathBuf>,
     /// Number of seeds (days of demand and initial fleets), run in parallel.
     #[arg(long, default_value_t = 10)]
     seeds: u32,
@@ -229,7 +239,7 @@ fn parse_grid(s: &str) -> Result<(usize, usize), String> {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Eval(args) => run_eval(args),
+        Command::Eval(args) => run_eval(*args),
         Command::Network {
             command: NetworkCommand::Build(args),
         } => run_network_build(args),
@@ -252,11 +262,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .build_global()
             .context("setting up the thread pool")?;
     }
-    let data_dir = a.data_dir.clone().unwrap_or_else(|| {
-        std::env::var_os("FLEETRL_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data"))
-    });
+    let data_dir = a
+        .data_dir
+        .clone()
+        .unwrap_or_else(scenario::default_data_dir);
     let trips_arg = a.trips.as_deref().map(TripsArg::parse).transpose()?;
     let (source, trips, vehicles): (Box<dyn ScenarioSource>, usize, usize) = match a
         .scenario
@@ -288,61 +297,33 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
             (Box::new(source), trips, a.vehicles.unwrap_or(100))
         }
-        name @ ("chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday") => {
-            let day = match name {
-                "chicago-loop" => chicago::Day::Friday,
-                "chicago-loop-saturday" => chicago::Day::Saturday,
-                _ => chicago::Day::Tuesday,
+        name
+        @ ("chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" | "manhattan") => {
+            if name == "manhattan" {
+                eprintln!("loading the Manhattan day from {}...", data_dir.display());
+            } else {
+                eprintln!(
+                    "building {name}: tract network, calibration, a day of {} trips...",
+                    eval::thousands(a.day_trips)
+                );
+            }
+            let opts = scenario::Options {
+                chicago_day_trips: a.day_trips,
+                training_trips: a.tsar_training_trips,
             };
-            eprintln!(
-                "building {name}: tract network, calibration, a day of {} trips...",
-                eval::thousands(a.day_trips)
-            );
-            let c = chicago::load(&data_dir, day, a.day_trips, 0)
-                .context("loading the Chicago Loop scenario (see --data-dir)")?;
-            eprintln!("taxi trips: {}", c.taxi_report);
-            let cal = &c.calibration;
-            eprintln!(
-                "network: {} tracts ({} dropped, not strongly connected), {} links; travel times: city-wide factor k = {:.2} and own factors for {} of {} links, fitted on {} real trips; held-out {} trips: median abs error {:.1} min ({:.1} with k alone), median rel error {:.0}%",
-                c.source.network.node_count(),
-                c.dropped_tracts,
-                c.source.network.edge_count(),
-                cal.k,
-                cal.edges_calibrated,
-                cal.edges,
-                cal.fit_trips,
-                cal.held_out_trips,
-                cal.median_abs_error_min,
-                cal.global_only_median_abs_error_min,
-                100.0 * cal.median_rel_error
-            );
+            let loaded = scenario::load(name, &data_dir, opts)?;
+            for note in &loaded.notes {
+                eprintln!("{note}");
+            }
             let trips = match trips_arg {
-                None => 1500,
+                None => loaded.default_trips,
                 Some(TripsArg::Count(n)) => n,
                 Some(TripsArg::File(_)) => {
-                    bail!("{name} builds its own trips; use --scenario files for yours")
+                    bail!("{name} brings its own trips; use --scenario files for yours")
                 }
             };
-            let mut source = c.source;
-            source.training_trips = a.tsar_training_trips;
-            (Box::new(source), trips, a.vehicles.unwrap_or(100))
-        }
-        "manhattan" => {
-            eprintln!("loading the Manhattan day from {}...", data_dir.display());
-            let (mut source, net_report, trip_report) = manhattan::load(&data_dir)
-                .context("loading the bundled Manhattan scenario (see --data-dir)")?;
-            eprintln!("network: {net_report}");
-            eprintln!("requests: {trip_report}");
-            let trips = match trips_arg {
-                None => source.trips.len(),
-                Some(TripsArg::Count(n)) => n,
-                Some(TripsArg::File(_)) => {
-                    bail!("manhattan brings its own trips; use --scenario files for yours")
-                }
-            };
-            source.training_trips = a.tsar_training_trips;
-            let vehicles = a.vehicles.unwrap_or(manhattan::DEFAULT_VEHICLES);
-            (Box::new(source), trips, vehicles)
+            let vehicles = a.vehicles.unwrap_or(loaded.default_vehicles);
+            (loaded.source, trips, vehicles)
         }
         "files" => {
             let Some(TripsArg::File(trips_path)) = trips_arg else {
@@ -383,6 +364,30 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
     }
+    let policy = if a.rebalancers.contains(&RebalancerKind::Rl) {
+        let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
+            .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
+        let probe = source.day(1, 0);
+        policy.check_grid(probe.grid.nx(), probe.grid.ny(), None)?;
+        let info = policy.info();
+        eprintln!(
+            "rl: {} (trained on {} {} trips / {} vehicles, seed {}, code {})",
+            a.model.display(),
+            info.scenario,
+            info.trips,
+            info.vehicles,
+            info.seed,
+            info.code_version
+        );
+        if !policy.trained_on_box(probe.grid.bbox()) {
+            eprintln!(
+                "rl: this grid is not the training box; the policy is applied unchanged (transfer)"
+            );
+        }
+        Some(Arc::new(policy))
+    } else {
+        None
+    };
     let spec = EvalSpec {
         trips,
         rebalancers: a.rebalancers.clone(),
@@ -401,6 +406,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         },
         rr_max_requests: a.rr_max,
         lambda: a.lambda,
+        policy,
     };
     let runs = a.seeds as u64 * a.rebalancers.len() as u64;
     let bar = ProgressBar::new(runs).with_style(

@@ -683,6 +683,11 @@ impl Simulator {
         }
     }
 
+    /// Empty km (to pick-ups, rebalancing) counted into observations so far.
+    pub fn empty_km_observed(&self) -> f64 {
+        self.empty_m_at_last_observation / 1000.0
+    }
+
     /// The wait cost (passenger-minutes) accrued since the last observation.
     pub fn interval_wait_cost(&self) -> f64 {
         self.interval_cost

@@ -123,6 +123,7 @@ fn where_the_fleet_is_short_the_papers_ordering_holds() {
         },
         rr_max_requests: None,
         lambda: 0.0,
+        policy: None,
     };
     let report = eval::evaluate(&c.source, &spec, &|| {}).unwrap();
     let w: Vec<f64> = report.rebalancers.iter().map(|r| r.mean_wait_min).collect();

@@ -160,3 +160,68 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("neither a number nor an existing file"));
 }
+
+#[test]
+fn eval_runs_the_learned_policy_and_says_what_is_missing() {
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/policy.onnx");
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "synthetic",
+            "--trips",
+            "400",
+            "--vehicles",
+            "20",
+        ])
+        .args(["--rebalancers", "nr,rl", "--seeds", "2", "--model", model])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
+    assert!(stderr.contains("trained on chicago-loop"), "{stderr}");
+    assert!(stderr.contains("transfer"), "{stderr}");
+
+    let no_runtime = fleetrl()
+        .args([
+            "eval",
+            "--trips",
+            "100",
+            "--rebalancers",
+            "rl",
+            "--seeds",
+            "1",
+        ])
+        .args(["--model", model])
+        .env("ORT_DYLIB_PATH", "")
+        .output()
+        .unwrap();
+    assert!(!no_runtime.status.success());
+    let err = String::from_utf8_lossy(&no_runtime.stderr);
+    assert!(
+        err.contains("set ORT_DYLIB_PATH") && err.contains("scripts/setup-ort"),
+        "{err}"
+    );
+
+    let no_model = fleetrl()
+        .args([
+            "eval",
+            "--trips",
+            "100",
+            "--rebalancers",
+            "rl",
+            "--seeds",
+            "1",
+        ])
+        .args(["--model", "/nonexistent/policy.onnx"])
+        .output()
+        .unwrap();
+    assert!(!no_model.status.success());
+    let err = String::from_utf8_lossy(&no_model.stderr);
+    assert!(
+        err.contains("/nonexistent/policy.onnx") && err.contains("no such file"),
+        "{err}"
+    );
+}

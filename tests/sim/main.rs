@@ -6,6 +6,7 @@ mod cli;
 mod import;
 mod known_answers;
 mod ordering;
+mod policy;
 mod properties;
 mod zones;
 

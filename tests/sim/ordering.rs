@@ -15,6 +15,7 @@ fn sar_star_beats_no_rebalancing_which_beats_random_over_ten_seeds() {
         sim: Config::default(),
         rr_max_requests: None,
         lambda: 0.0,
+        policy: None,
     };
     let report = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let wait = |name: &str| {

@@ -1,0 +1,144 @@
+//! One training episode: a day of a scenario stepped one rebalance interval at a time, the
+//! policy's vectors in and out. The Gymnasium env (`training/`) is a thin wrapper of this.
+
+use super::{action_len, decode, encode, obs_len};
+use crate::eval::ScenarioSource;
+use crate::metrics::RunReport;
+use crate::rebalance::{Observation, RebalanceAction};
+use crate::sim::{self, Config, Simulator};
+
+/// What every episode of an env shares.
+#[derive(Clone, Debug)]
+pub struct EpisodeSpec {
+    /// Trips sampled for each day.
+    pub trips: usize,
+    /// Simulator settings; `seed` is replaced by each episode's.
+    pub sim: Config,
+    /// Weight of empty km in the cost (`wait + lambda x empty km`).
+    pub lambda: f64,
+}
+
+/// The outcome of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// The next observation; on the last step, the last one seen again.
+    pub obs: Vec<f32>,
+    /// `-(wait passenger-min + lambda x empty km) / fleet size` over the interval (on the last
+    /// step, including the drain after the horizon).
+    pub reward: f64,
+    pub wait_cost: f64,
+    pub empty_km: f64,
+    /// Rebalancing requests this step's action created.
+    pub issued: usize,
+    pub done: bool,
+}
+
+pub struct Episode {
+    sim: Simulator,
+    last: Observation,
+    obs: Vec<f32>,
+    lambda: f64,
+    done: bool,
+}
+
+impl Episode {
+    /// Samples the day of `seed` and runs to its first rebalance step.
+    ///
+    /// # Errors
+    /// A configuration the simulator refuses.
+    pub fn start(
+        source: &dyn ScenarioSource,
+        spec: &EpisodeSpec,
+        seed: u64,
+    ) -> Result<Self, sim::Error> {
+        let day = source.day(spec.trips, seed);
+        let cfg = Config {
+            seed,
+            ..spec.sim.clone()
+        };
+        let mut sim = Simulator::new(&day, cfg)?;
+        let last = sim
+            .advance()?
+            .expect("a day with a horizon has a first rebalance step");
+        let obs = encode(&last);
+        Ok(Self {
+            sim,
+            last,
+            obs,
+            lambda: spec.lambda,
+            done: false,
+        })
+    }
+
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// The raw observation behind [`obs`](Self::obs).
+    pub fn observation(&self) -> &Observation {
+        &self.last
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    pub fn obs_len(&self) -> usize {
+        obs_len(self.sim.grid().cell_count())
+    }
+
+    pub fn action_len(&self) -> usize {
+        action_len(self.sim.grid().cell_count())
+    }
+
+    /// Applies a policy output (decoded by [`decode`]) and runs to the next rebalance step.
+    ///
+    /// # Errors
+    /// [`sim::Error::NoActionPending`] after the episode is done.
+    ///
+    /// # Panics
+    /// When `action` is not [`action_len`](Self::action_len) long.
+    pub fn step(&mut self, action: &[f32]) -> Result<Step, sim::Error> {
+        self.step_with(RebalanceAction::Cells(decode(action, &self.last)))
+    }
+
+    /// Like [`step`](Self::step) with a rebalancing decision of any kind (baselines).
+    ///
+    /// # Errors
+    /// As [`step`](Self::step).
+    pub fn step_with(&mut self, action: RebalanceAction) -> Result<Step, sim::Error> {
+        let issued = self.sim.apply(action)?;
+        let (wait_cost, empty_km) = match self.sim.advance()? {
+            Some(next) => {
+                let costs = (next.interval_wait_cost, next.interval_empty_km);
+                self.obs = encode(&next);
+                self.last = next;
+                costs
+            }
+            None => {
+                self.done = true;
+                let r = self.sim.report();
+                let empty_km = r.empty_km() - self.empty_km_seen();
+                (self.sim.interval_wait_cost(), empty_km.max(0.0))
+            }
+        };
+        let fleet = self.sim.config().vehicles.max(1) as f64;
+        Ok(Step {
+            obs: self.obs.clone(),
+            reward: -(wait_cost + self.lambda * empty_km) / fleet,
+            wait_cost,
+            empty_km,
+            issued,
+            done: self.done,
+        })
+    }
+
+    fn empty_km_seen(&self) -> f64 {
+        self.sim.empty_km_observed()
+    }
+
+    /// The day's KPIs (complete once [`is_done`](Self::is_done)).
+    pub fn report(&self) -> RunReport {
+        self.sim.report()
+    }
+}

@@ -1,0 +1,392 @@
+//! The learned policy as an ONNX model run by ONNX Runtime (`ort`, loaded at run time from
+//! `libonnxruntime.so`), and [`LearnedRebalancer`], the policy as a [`Rebalancer`].
+//!
+//! The model file carries `fleetrl.*` metadata properties written by `training/train.py`;
+//! [`OnnxPolicy::load`] refuses a file whose layout (observation and action encoding) differs
+//! from this build's, and [`OnnxPolicy::check_grid`] one made for another grid.
+
+use super::{LAYOUT_VERSION, action_len, decode, encode_into, obs_len};
+use crate::geom::BBox;
+use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
+use crate::sim::SimRng;
+use ort::session::Session;
+use ort::value::TensorRef;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+
+/// Environment variable naming the ONNX Runtime shared library (`libonnxruntime.so`, >= 1.31).
+pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(
+        "ONNX Runtime is not configured: set {DYLIB_ENV} (or the runtime path in the config) to libonnxruntime.so >= 1.31; `scripts/setup-ort` installs it and prints its path"
+    )]
+    RuntimeNotConfigured,
+    #[error("the ONNX Runtime library {path} does not exist")]
+    RuntimeMissing { path: String },
+    #[error("loading ONNX Runtime from {path}: {message}")]
+    RuntimeLoad { path: String, message: String },
+    #[error("{path}: not a usable ONNX model: {message}")]
+    Model { path: String, message: String },
+    #[error("{path}: metadata {key}: {message}")]
+    Metadata {
+        path: String,
+        key: String,
+        message: String,
+    },
+    #[error("{path} does not fit: {message}")]
+    Incompatible { path: String, message: String },
+    #[error("policy inference failed: {0}")]
+    Inference(String),
+}
+
+/// What the model's metadata says about it (the `fleetrl.*` properties).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ModelInfo {
+    pub path: String,
+    pub layout: String,
+    pub nx: usize,
+    pub ny: usize,
+    /// The training grid's box in its scenario's plane, metres: min x, min y, max x, max y.
+    pub bbox_m: [f64; 4],
+    /// The same box in WGS84 (min lat, min lon, max lat, max lon), when the scenario had one.
+    pub bbox_latlon: Option<[f64; 4]>,
+    pub scenario: String,
+    pub trips: String,
+    pub vehicles: String,
+    pub seed: String,
+    pub code_version: String,
+    /// Every `fleetrl.*` property, verbatim.
+    pub properties: BTreeMap<String, String>,
+}
+
+/// A loaded policy. `act` is safe to call from many threads (one session behind a mutex:
+/// inference is ~10 µs, far below any contention that matters here).
+pub struct OnnxPolicy {
+    session: Mutex<Session>,
+    info: ModelInfo,
+}
+
+/// The process's ONNX Runtime: the library path and environment, or why loading failed.
+impl std::fmt::Debug for OnnxPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnnxPolicy")
+            .field("info", &self.info)
+            .finish()
+    }
+}
+
+static RUNTIME: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> =
+    OnceLock::new();
+
+/// Loads ONNX Runtime once per process from `explicit`, else `$ORT_DYLIB_PATH`.
+///
+/// # Errors
+/// No path configured, a path that does not exist, or a library ort cannot use (too old).
+pub fn init_runtime(explicit: Option<&Path>) -> Result<PathBuf, Error> {
+    runtime(explicit).map(|(p, _)| p.clone())
+}
+
+fn runtime(
+    explicit: Option<&Path>,
+) -> Result<&'static (PathBuf, ort::environment::Environment), Error> {
+    let path = match explicit {
+        Some(p) => p.to_path_buf(),
+        None => match std::env::var_os(DYLIB_ENV) {
+            Some(p) if !p.is_empty() => PathBuf::from(p),
+            _ => return Err(Error::RuntimeNotConfigured),
+        },
+    };
+    if !path.exists() {
+        return Err(Error::RuntimeMissing {
+            path: path.display().to_string(),
+        });
+    }
+    let loaded = RUNTIME.get_or_init(|| {
+        let builder = ort::init_from(&path).map_err(|e| e.to_string())?;
+        let env = builder
+            .with_name("fleetrl")
+            .build()
+            .map_err(|e| e.to_string())?;
+        Ok((path.clone(), env))
+    });
+    match loaded {
+        Ok(rt) => Ok(rt),
+        Err(message) => Err(Error::RuntimeLoad {
+            path: path.display().to_string(),
+            message: message.clone(),
+        }),
+    }
+}
+
+impl OnnxPolicy {
+    /// Loads `model` with the runtime from [`init_runtime`]`(runtime)` and checks its metadata.
+    ///
+    /// # Errors
+    /// The runtime errors of [`init_runtime`]; a file that is not an ONNX model with one `obs`
+    /// input and one `action` output; missing or malformed `fleetrl.*` metadata; a layout other
+    /// than [`LAYOUT_VERSION`]; a model whose output does not fit its grid.
+    pub fn load(model: &Path, runtime: Option<&Path>) -> Result<Self, Error> {
+        let (_, env) = self::runtime(runtime)?;
+        let path = model.display().to_string();
+        if !model.is_file() {
+            return Err(Error::Model {
+                path,
+                message: "no such file".into(),
+            });
+        }
+        let model_err = |e: ort::Error| Error::Model {
+            path: path.clone(),
+            message: e.to_string(),
+        };
+        let builder = Session::builder(env).map_err(model_err)?;
+        let session = builder
+            .with_intra_threads(1)
+            .map_err(|e| model_err(e.into()))?
+            .commit_from_file(model)
+            .map_err(model_err)?;
+        let io = (
+            session
+                .inputs()
+                .iter()
+                .map(|i| i.name().to_string())
+                .collect::<Vec<_>>(),
+            session
+                .outputs()
+                .iter()
+                .map(|o| o.name().to_string())
+                .collect::<Vec<_>>(),
+        );
+        if io.0 != ["obs"] || io.1 != ["action"] {
+            return Err(Error::Model {
+                path,
+                message: format!(
+                    "expected one input `obs` and one output `action`, found inputs {:?} and outputs {:?}",
+                    io.0, io.1
+                ),
+            });
+        }
+        let properties = {
+            let meta = session.metadata().map_err(model_err)?;
+            let keys = meta.custom_keys().map_err(model_err)?;
+            keys.into_iter()
+                .filter(|k| k.starts_with("fleetrl."))
+                .filter_map(|k| meta.custom(&k).map(|v| (k, v)))
+                .collect::<BTreeMap<_, _>>()
+        };
+        let info = parse_info(&path, properties)?;
+        let policy = Self {
+            session: Mutex::new(session),
+            info,
+        };
+        // One inference on zeros proves the output has the grid's action length.
+        let cells = policy.info.nx * policy.info.ny;
+        let out = policy.act(&vec![0.0; obs_len(cells)])?;
+        if out.len() != action_len(cells) {
+            return Err(Error::Incompatible {
+                path: policy.info.path.clone(),
+                message: format!(
+                    "its action has {} entries; a {}x{} grid needs {}",
+                    out.len(),
+                    policy.info.nx,
+                    policy.info.ny,
+                    action_len(cells)
+                ),
+            });
+        }
+        Ok(policy)
+    }
+
+    pub fn info(&self) -> &ModelInfo {
+        &self.info
+    }
+
+    /// Checks the model against a grid of `nx x ny` cells. With `bbox_latlon`, the boxes must
+    /// also agree to within `tolerance_deg`.
+    ///
+    /// # Errors
+    /// [`Error::Incompatible`] naming what differs.
+    pub fn check_grid(
+        &self,
+        nx: usize,
+        ny: usize,
+        bbox_latlon: Option<([f64; 4], f64)>,
+    ) -> Result<(), Error> {
+        let incompatible = |message| Error::Incompatible {
+            path: self.info.path.clone(),
+            message,
+        };
+        if (nx, ny) != (self.info.nx, self.info.ny) {
+            return Err(incompatible(format!(
+                "the model was trained on a {}x{} grid, this grid is {nx}x{ny}",
+                self.info.nx, self.info.ny
+            )));
+        }
+        if let Some((want, tol)) = bbox_latlon {
+            let Some(have) = self.info.bbox_latlon else {
+                return Err(incompatible(
+                    "the model's metadata has no WGS84 bounding box to check".into(),
+                ));
+            };
+            if want.iter().zip(have).any(|(a, b)| (a - b).abs() > tol) {
+                return Err(incompatible(format!(
+                    "the model's box (lat {:.5}..{:.5}, lon {:.5}..{:.5}) is not this grid's (lat {:.5}..{:.5}, lon {:.5}..{:.5})",
+                    have[0], have[2], have[1], have[3], want[0], want[2], want[1], want[3]
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the model's training box is `bbox` (metres, to within a metre).
+    pub fn trained_on_box(&self, bbox: BBox) -> bool {
+        let b = [bbox.min.x, bbox.min.y, bbox.max.x, bbox.max.y];
+        b.iter()
+            .zip(self.info.bbox_m)
+            .all(|(a, m)| (a - m).abs() < 1.0)
+    }
+
+    /// The deterministic action for one observation vector ([`super::encode`]).
+    ///
+    /// # Errors
+    /// [`Error::Inference`] when ONNX Runtime fails or returns a non-finite action.
+    pub fn act(&self, obs: &[f32]) -> Result<Vec<f32>, Error> {
+        let inf = |e: ort::Error| Error::Inference(e.to_string());
+        let input = TensorRef::from_array_view(([1usize, obs.len()], obs)).map_err(inf)?;
+        let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
+        let outputs = session.run(ort::inputs!["obs" => input]).map_err(inf)?;
+        let (_, action) = outputs["action"].try_extract_tensor::<f32>().map_err(inf)?;
+        if let Some(bad) = action.iter().find(|a| !a.is_finite()) {
+            return Err(Error::Inference(format!("the model returned {bad}")));
+        }
+        Ok(action.to_vec())
+    }
+
+    /// The rebalancing decision for an observation: [`super::encode`], [`act`](Self::act),
+    /// [`super::decode`].
+    ///
+    /// # Errors
+    /// As [`act`](Self::act).
+    pub fn decide(&self, obs: &Observation) -> Result<crate::grid::CountGrid, Error> {
+        let mut buf = Vec::new();
+        encode_into(obs, &mut buf);
+        Ok(decode(&self.act(&buf)?, obs))
+    }
+}
+
+fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, Error> {
+    let get = |key: &str| -> Result<String, Error> {
+        props.get(key).cloned().ok_or_else(|| Error::Metadata {
+            path: path.to_string(),
+            key: key.to_string(),
+            message: "missing (was the file exported by training/train.py?)".into(),
+        })
+    };
+    let bad = |key: &str, message: String| Error::Metadata {
+        path: path.to_string(),
+        key: key.to_string(),
+        message,
+    };
+    let layout = get("fleetrl.layout")?;
+    if layout != LAYOUT_VERSION {
+        return Err(bad(
+            "fleetrl.layout",
+            format!("{layout:?}; this build reads {LAYOUT_VERSION:?}"),
+        ));
+    }
+    for (key, want) in [
+        ("fleetrl.obs_clip", super::OBS_CLIP),
+        ("fleetrl.action_temperature", super::ACTION_TEMPERATURE),
+    ] {
+        let v: f32 = get(key)?
+            .parse()
+            .map_err(|_| bad(key, "not a number".into()))?;
+        if v != want {
+            return Err(bad(key, format!("{v}; this build uses {want}")));
+        }
+    }
+    let grid = get("fleetrl.grid")?;
+    let (nx, ny) = grid
+        .split_once('x')
+        .and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)))
+        .filter(|&(a, b): &(usize, usize)| a > 0 && b > 0)
+        .ok_or_else(|| bad("fleetrl.grid", format!("{grid:?} is not NXxNY")))?;
+    let four = |key: &str, s: &str| -> Result<[f64; 4], Error> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad(key, format!("{s:?} is not four numbers")))?;
+        <[f64; 4]>::try_from(v).map_err(|_| bad(key, format!("{s:?} is not four numbers")))
+    };
+    let bbox_m = four("fleetrl.bbox_m", &get("fleetrl.bbox_m")?)?;
+    let bbox_latlon = match props.get("fleetrl.bbox_latlon").map(String::as_str) {
+        None | Some("") => None,
+        Some(s) => Some(four("fleetrl.bbox_latlon", s)?),
+    };
+    let opt = |key: &str| props.get(key).cloned().unwrap_or_default();
+    Ok(ModelInfo {
+        path: path.to_string(),
+        layout,
+        nx,
+        ny,
+        bbox_m,
+        bbox_latlon,
+        scenario: get("fleetrl.scenario")?,
+        trips: opt("fleetrl.trips"),
+        vehicles: opt("fleetrl.vehicles"),
+        seed: opt("fleetrl.seed"),
+        code_version: opt("fleetrl.code_version"),
+        properties: props,
+    })
+}
+
+/// RL: the ONNX policy as a rebalancer. An inference failure (which [`OnnxPolicy::load`]'s
+/// check makes unlikely) issues no requests for that step and is counted in
+/// [`failures`](Self::failures).
+pub struct LearnedRebalancer {
+    policy: Arc<OnnxPolicy>,
+    buf: Vec<f32>,
+    failures: u64,
+    last_error: Option<String>,
+}
+
+impl LearnedRebalancer {
+    pub fn new(policy: Arc<OnnxPolicy>) -> Self {
+        Self {
+            policy,
+            buf: Vec::new(),
+            failures: 0,
+            last_error: None,
+        }
+    }
+
+    pub fn failures(&self) -> u64 {
+        self.failures
+    }
+
+    pub fn last_error(&self) -> Option<&str> {
+        self.last_error.as_deref()
+    }
+}
+
+impl Rebalancer for LearnedRebalancer {
+    fn name(&self) -> &str {
+        "rl"
+    }
+
+    fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
+        encode_into(obs, &mut self.buf);
+        match self.policy.act(&self.buf) {
+            Ok(action) => RebalanceAction::Cells(decode(&action, obs)),
+            Err(e) => {
+                self.failures += 1;
+                self.last_error = Some(e.to_string());
+                RebalanceAction::None
+            }
+        }
+    }
+}

@@ -1,0 +1,148 @@
+//! The bundled scenarios by name, for the CLI, the Python bindings and the service alike.
+//!
+//! - `synthetic`: the generated lattice city (100 nodes, 8 km, 5x5 grid); needs no files.
+//! - `chicago-loop`, `chicago-loop-saturday`, `chicago-loop-tuesday`: the paper's box on
+//!   Chicago's tract network ([`crate::demand::chicago`]).
+//! - `manhattan`: the real 2014-12-21 day ([`crate::demand::manhattan`]).
+
+use crate::demand::import::{self, ImportReport};
+use crate::demand::synthetic::NetworkParams;
+use crate::demand::{chicago, manhattan};
+use crate::eval::{FileSource, ScenarioSource, SyntheticSource};
+use std::path::{Path, PathBuf};
+
+/// Names [`load`] knows.
+pub const NAMES: [&str; 5] = [
+    "synthetic",
+    "chicago-loop",
+    "chicago-loop-saturday",
+    "chicago-loop-tuesday",
+    "manhattan",
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("unknown scenario {name:?}; available: {}", NAMES.join(", "))]
+    Unknown { name: String },
+    #[error("loading the {name} scenario from {data_dir} (see --data-dir or FLEETRL_DATA)")]
+    Data {
+        name: String,
+        data_dir: String,
+        source: import::Error,
+    },
+}
+
+/// A loaded scenario and what the user should know about how it was built.
+pub struct Loaded {
+    pub source: Box<dyn ScenarioSource>,
+    /// Trips per day when the user gives none.
+    pub default_trips: usize,
+    /// Fleet size when the user gives none.
+    pub default_vehicles: usize,
+    /// One line each: network, calibration, import reports.
+    pub notes: Vec<String>,
+}
+
+/// Options of the named scenarios.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Trips of the whole Chicago day that a run samples from.
+    pub chicago_day_trips: usize,
+    /// Trips of t-SAR's (and MCF's) training sample.
+    pub training_trips: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            chicago_day_trips: chicago::PAPER_DAY_TRIPS,
+            training_trips: 1_500,
+        }
+    }
+}
+
+/// The bundled data: `$FLEETRL_DATA`, else the repository's `data/`.
+pub fn default_data_dir() -> PathBuf {
+    std::env::var_os("FLEETRL_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data"))
+}
+
+/// Loads the scenario `name` (one of [`NAMES`]).
+///
+/// # Errors
+/// An unknown name, or bundled files missing or unreadable under `data_dir`.
+pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error> {
+    let data_err = |source| Error::Data {
+        name: name.to_string(),
+        data_dir: data_dir.display().to_string(),
+        source,
+    };
+    match name {
+        "synthetic" => {
+            let net = NetworkParams {
+                side: 10,
+                extent_m: 8000.0,
+                seed: 0,
+            };
+            let source = SyntheticSource::new(net, 5, 5, opts.training_trips);
+            Ok(Loaded {
+                source: Box::new(source),
+                default_trips: 1_500,
+                default_vehicles: 100,
+                notes: vec!["synthetic city: 100 nodes over 8 km, 5x5 grid".into()],
+            })
+        }
+        "chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" => {
+            let day = match name {
+                "chicago-loop" => chicago::Day::Friday,
+                "chicago-loop-saturday" => chicago::Day::Saturday,
+                _ => chicago::Day::Tuesday,
+            };
+            let c = chicago::load(data_dir, day, opts.chicago_day_trips, 0).map_err(data_err)?;
+            let cal = &c.calibration;
+            let notes = vec![
+                format!("taxi trips: {}", c.taxi_report),
+                format!(
+                    "network: {} tracts ({} dropped, not strongly connected), {} links; travel times: city-wide factor k = {:.2} and own factors for {} of {} links, fitted on {} real trips; held-out {} trips: median abs error {:.1} min ({:.1} with k alone), median rel error {:.0}%",
+                    c.source.network.node_count(),
+                    c.dropped_tracts,
+                    c.source.network.edge_count(),
+                    cal.k,
+                    cal.edges_calibrated,
+                    cal.edges,
+                    cal.fit_trips,
+                    cal.held_out_trips,
+                    cal.median_abs_error_min,
+                    cal.global_only_median_abs_error_min,
+                    100.0 * cal.median_rel_error
+                ),
+            ];
+            let mut source = c.source;
+            source.training_trips = opts.training_trips;
+            Ok(Loaded {
+                source: Box::new(source),
+                default_trips: 1_500,
+                default_vehicles: 100,
+                notes,
+            })
+        }
+        "manhattan" => {
+            let (mut source, net_report, trip_report): (FileSource, ImportReport, ImportReport) =
+                manhattan::load(data_dir).map_err(data_err)?;
+            source.training_trips = opts.training_trips;
+            Ok(Loaded {
+                default_trips: source.trips.len(),
+                default_vehicles: manhattan::DEFAULT_VEHICLES,
+                source: Box::new(source),
+                notes: vec![
+                    format!("network: {net_report}"),
+                    format!("requests: {trip_report}"),
+                ],
+            })
+        }
+        other => Err(Error::Unknown {
+            name: other.to_string(),
+        }),
+    }
+}

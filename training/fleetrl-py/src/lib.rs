@@ -1,0 +1,251 @@
+//! `fleetrl_sim`: the fleetrl simulator for Python, the engine of the Gymnasium env in
+//! `training/fleetrl_env.py`. Thin by design: everything it does is a call into the `fleetrl`
+//! crate ([`fleetrl::policy::Episode`]), so training and `fleetrl eval` run the same code.
+
+use fleetrl::eval::ScenarioSource;
+use fleetrl::policy::{self, Episode, EpisodeSpec};
+use fleetrl::scenario;
+use fleetrl::sim::Config;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use rand::SeedableRng;
+use std::path::PathBuf;
+
+/// A scenario and the settings of its episodes; `reset(seed)` starts a day, `step(action)`
+/// advances one rebalance interval.
+#[pyclass(unsendable)]
+struct Sim {
+    source: Box<dyn ScenarioSource>,
+    spec: EpisodeSpec,
+    episode: Option<Episode>,
+    nx: usize,
+    ny: usize,
+    bbox: (f64, f64, f64, f64),
+    bbox_latlon: Option<(f64, f64, f64, f64)>,
+    scenario: String,
+}
+
+#[pymethods]
+impl Sim {
+    /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
+    /// scenario's). `lambda_`: weight of empty km in the reward.
+    #[new]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30))]
+    fn new(
+        scenario: &str,
+        trips: Option<usize>,
+        vehicles: Option<usize>,
+        lambda_: f64,
+        data_dir: Option<PathBuf>,
+        rebalance_interval_min: u32,
+        max_wait_min: u32,
+    ) -> PyResult<Self> {
+        if !(lambda_.is_finite() && lambda_ >= 0.0) {
+            return Err(PyValueError::new_err(
+                "lambda_ must be a non-negative number",
+            ));
+        }
+        let dir = data_dir.unwrap_or_else(scenario::default_data_dir);
+        let loaded = scenario::load(scenario, &dir, scenario::Options::default())
+            .map_err(|e| PyValueError::new_err(chain(&e)))?;
+        let trips = trips.unwrap_or(loaded.default_trips);
+        let vehicles = vehicles.unwrap_or(loaded.default_vehicles);
+        if trips == 0 || vehicles == 0 {
+            return Err(PyValueError::new_err(
+                "trips and vehicles must be at least 1",
+            ));
+        }
+        if rebalance_interval_min == 0 {
+            return Err(PyValueError::new_err(
+                "rebalance_interval_min must be at least 1",
+            ));
+        }
+        let probe = loaded.source.day(1, 0);
+        let grid = probe.grid;
+        let b = grid.bbox();
+        let bbox_latlon = probe.network.projection().map(|p| {
+            let (lo, hi) = (p.unproject(b.min), p.unproject(b.max));
+            (lo.lat, lo.lon, hi.lat, hi.lon)
+        });
+        let spec = EpisodeSpec {
+            trips,
+            sim: Config {
+                vehicles,
+                rebalance_interval_min,
+                max_wait_min,
+                ..Config::default()
+            },
+            lambda: lambda_,
+        };
+        Ok(Self {
+            source: loaded.source,
+            spec,
+            episode: None,
+            nx: grid.nx(),
+            ny: grid.ny(),
+            bbox: (b.min.x, b.min.y, b.max.x, b.max.y),
+            bbox_latlon,
+            scenario: scenario.to_string(),
+        })
+    }
+
+    /// Starts the day of `seed` (its demand sample and initial fleet); returns the first
+    /// observation.
+    fn reset(&mut self, seed: u64) -> PyResult<Vec<f32>> {
+        let ep = Episode::start(self.source.as_ref(), &self.spec, seed)
+            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
+        let obs = ep.obs().to_vec();
+        self.episode = Some(ep);
+        Ok(obs)
+    }
+
+    /// Applies `action` (`action_len` floats) and runs one interval. Returns
+    /// `(obs, reward, done, info)` with info keys `wait_cost`, `empty_km`, `issued`.
+    fn step(&mut self, action: Vec<f32>) -> PyResult<(Vec<f32>, f64, bool, Info)> {
+        let expected = self.action_len();
+        let ep = self
+            .episode
+            .as_mut()
+            .ok_or_else(|| PyRuntimeError::new_err("call reset() before step()"))?;
+        if ep.is_done() {
+            return Err(PyRuntimeError::new_err("the day is over; call reset()"));
+        }
+        if action.len() != expected {
+            return Err(PyValueError::new_err(format!(
+                "action has {} entries; this grid needs {expected}",
+                action.len()
+            )));
+        }
+        let s = ep
+            .step(&action)
+            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
+        let info = Info {
+            wait_cost: s.wait_cost,
+            empty_km: s.empty_km,
+            issued: s.issued,
+        };
+        Ok((s.obs, s.reward, s.done, info))
+    }
+
+    /// Runs a baseline rebalancer (`nr`, `plus-one`) for one step instead of the policy.
+    fn step_baseline(&mut self, name: &str) -> PyResult<(Vec<f32>, f64, bool, Info)> {
+        use fleetrl::rebalance::{NoRebalance, PlusOne, Rebalancer};
+        let mut reb: Box<dyn Rebalancer> = match name {
+            "nr" => Box::new(NoRebalance),
+            "plus-one" => Box::new(PlusOne),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "step_baseline knows nr and plus-one, not {other:?}"
+                )));
+            }
+        };
+        let ep = self
+            .episode
+            .as_mut()
+            .ok_or_else(|| PyRuntimeError::new_err("call reset() before step()"))?;
+        if ep.is_done() {
+            return Err(PyRuntimeError::new_err("the day is over; call reset()"));
+        }
+        let mut rng = fleetrl::sim::SimRng::seed_from_u64(0);
+        let action = reb.decide(ep.observation(), &mut rng);
+        let s = ep
+            .step_with(action)
+            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
+        let info = Info {
+            wait_cost: s.wait_cost,
+            empty_km: s.empty_km,
+            issued: s.issued,
+        };
+        Ok((s.obs, s.reward, s.done, info))
+    }
+
+    /// The day's KPIs so far as JSON (`fleetrl eval`'s per-run report).
+    fn report_json(&self) -> PyResult<String> {
+        let ep = self
+            .episode
+            .as_ref()
+            .ok_or_else(|| PyRuntimeError::new_err("call reset() first"))?;
+        serde_json::to_string(&ep.report()).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
+    #[getter]
+    fn obs_len(&self) -> usize {
+        policy::obs_len(self.nx * self.ny)
+    }
+
+    #[getter]
+    fn action_len(&self) -> usize {
+        policy::action_len(self.nx * self.ny)
+    }
+
+    /// `(nx, ny)`.
+    #[getter]
+    fn grid_shape(&self) -> (usize, usize) {
+        (self.nx, self.ny)
+    }
+
+    /// The grid's box in the scenario's local plane, metres: `(min_x, min_y, max_x, max_y)`.
+    #[getter]
+    fn bbox(&self) -> (f64, f64, f64, f64) {
+        self.bbox
+    }
+
+    /// The grid's box in WGS84: `(min_lat, min_lon, max_lat, max_lon)`, or `None` for a network
+    /// made in metres (the synthetic city).
+    #[getter]
+    fn bbox_latlon(&self) -> Option<(f64, f64, f64, f64)> {
+        self.bbox_latlon
+    }
+
+    #[getter]
+    fn scenario(&self) -> &str {
+        &self.scenario
+    }
+
+    #[getter]
+    fn trips(&self) -> usize {
+        self.spec.trips
+    }
+
+    #[getter]
+    fn vehicles(&self) -> usize {
+        self.spec.sim.vehicles
+    }
+
+    /// Steps per day.
+    #[getter]
+    fn steps_per_day(&self) -> u32 {
+        self.spec
+            .sim
+            .horizon_min
+            .div_ceil(self.spec.sim.rebalance_interval_min)
+    }
+}
+
+#[derive(IntoPyObject)]
+struct Info {
+    wait_cost: f64,
+    empty_km: f64,
+    issued: usize,
+}
+
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
+}
+
+#[pymodule]
+fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Sim>()?;
+    m.add("SCENARIOS", scenario::NAMES.to_vec())?;
+    m.add("LAYOUT_VERSION", policy::LAYOUT_VERSION)?;
+    m.add("OBS_CLIP", policy::OBS_CLIP)?;
+    m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
+    Ok(())
+}

@@ -1,0 +1,67 @@
+"""The fleetrl simulator as a Gymnasium env: one step is one rebalance interval (24 per day).
+
+Observation, action and reward are computed in Rust (``fleetrl::policy``), so this file, the
+service and ``fleetrl eval --rebalancers rl`` agree by construction; see training/README.md.
+
+- observation: ``2 * cells + 1`` floats: free vehicles per cell and requests per cell over the
+  previous interval, both as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time
+  of day in ``[0, 1)``.
+- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share with
+  temperature ``ACTION_TEMPERATURE``) and the fraction of free vehicles to ask for, ``(a + 1) / 2``.
+- reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval.
+
+Each reset draws the day's seed (demand sample and initial fleet) from the env's generator, at
+or above ``TRAIN_SEED_BASE`` so training days never coincide with the evaluation seeds 0..99.
+"""
+
+from __future__ import annotations
+
+import fleetrl_sim
+import gymnasium as gym
+import numpy as np
+
+TRAIN_SEED_BASE = 1_000
+
+DEFAULT_CONFIG = {
+    "scenario": "chicago-loop",
+    "trips": 15_000,
+    "vehicles": 250,
+    "lambda_": 0.0,
+}
+
+
+class FleetEnv(gym.Env):
+    """``config`` keys: scenario, trips, vehicles, lambda_ (see DEFAULT_CONFIG)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: dict | None = None):
+        cfg = {**DEFAULT_CONFIG, **dict(config or {})}
+        self.config = cfg
+        self.sim = fleetrl_sim.Sim(
+            cfg["scenario"],
+            trips=int(cfg["trips"]),
+            vehicles=int(cfg["vehicles"]),
+            lambda_=float(cfg["lambda_"]),
+        )
+        cells = self.sim.grid_shape[0] * self.sim.grid_shape[1]
+        high = np.full(self.sim.obs_len, fleetrl_sim.OBS_CLIP, dtype=np.float32)
+        high[2 * cells] = 1.0
+        self.observation_space = gym.spaces.Box(0.0, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(
+            -1.0, 1.0, shape=(self.sim.action_len,), dtype=np.float32
+        )
+        self.day_seed = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.day_seed = int(self.np_random.integers(TRAIN_SEED_BASE, 2**31))
+        if options and "day_seed" in options:
+            self.day_seed = int(options["day_seed"])
+        obs = np.asarray(self.sim.reset(self.day_seed), dtype=np.float32)
+        return obs, {"day_seed": self.day_seed}
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float32).reshape(-1)
+        obs, reward, done, info = self.sim.step(action.tolist())
+        return np.asarray(obs, dtype=np.float32), float(reward), done, False, info

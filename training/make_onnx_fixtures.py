@@ -1,0 +1,78 @@
+"""Writes the small ONNX files the Rust tests refuse or accept (tests/fixtures/onnx/):
+
+- ``tiny_5x5.onnx``: a valid policy for a 5x5 grid (random weights) with full metadata.
+- ``grid_4x4.onnx``: valid, but for a 4x4 grid.
+- ``no_metadata.onnx``: the 5x5 network without any fleetrl.* property.
+- ``wrong_layout.onnx``: metadata naming another observation/action layout.
+- ``short_action.onnx``: 5x5 metadata, but an action of 10 entries.
+
+    scripts/py python training/make_onnx_fixtures.py tests/fixtures/onnx
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import onnx
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import fleetrl_sim  # noqa: E402
+
+from train import PaperNet  # noqa: E402
+
+
+def export(net: torch.nn.Module, obs_len: int, path: Path, props: dict[str, str]) -> None:
+    torch.onnx.export(
+        net.eval(),
+        (torch.zeros(1, obs_len),),
+        str(path),
+        input_names=["obs"],
+        output_names=["action"],
+        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+        dynamo=False,
+    )
+    model = onnx.load(str(path))
+    if props:
+        onnx.helper.set_model_props(model, props)
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(path))
+
+
+def props(grid: str, **over: str) -> dict[str, str]:
+    p = {
+        "fleetrl.layout": fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.grid": grid,
+        "fleetrl.bbox_m": "-3724.662,-3891.828,3724.662,3891.828",
+        "fleetrl.bbox_latlon": "41.860000,-87.690000,41.930000,-87.600000",
+        "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
+        "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
+        "fleetrl.scenario": "fixture",
+        "fleetrl.trips": "0",
+        "fleetrl.vehicles": "0",
+        "fleetrl.seed": "0",
+        "fleetrl.code_version": "fixture",
+    }
+    p.update(over)
+    return p
+
+
+def main() -> None:
+    out = Path(sys.argv[1])
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(0)
+    five = PaperNet(5, 5, 26)
+    export(five, 51, out / "tiny_5x5.onnx", props("5x5"))
+    export(PaperNet(4, 4, 17), 33, out / "grid_4x4.onnx", props("4x4"))
+    export(five, 51, out / "no_metadata.onnx", {})
+    export(
+        five, 51, out / "wrong_layout.onnx", props("5x5", **{"fleetrl.layout": "fleetrl-grid-v0"})
+    )
+    export(PaperNet(5, 5, 10), 51, out / "short_action.onnx", props("5x5"))
+    print(f"wrote fixtures to {out}")
+
+
+if __name__ == "__main__":
+    main()

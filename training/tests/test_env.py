@@ -1,0 +1,73 @@
+"""The Gymnasium env over the real Rust simulator."""
+
+import json
+
+import fleetrl_sim
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from fleetrl_env import FleetEnv
+
+SMALL = {"scenario": "chicago-loop", "trips": 1_500, "vehicles": 25}
+
+
+def test_passes_the_gymnasium_env_checker():
+    check_env(FleetEnv(SMALL), skip_render_check=True)
+
+
+def run(env, seed, action):
+    obs, info = env.reset(options={"day_seed": seed})
+    steps, ret, wait = 0, 0.0, 0.0
+    done = False
+    while not done:
+        obs, reward, done, truncated, info = env.step(action)
+        assert not truncated
+        assert env.observation_space.contains(obs)
+        steps, ret, wait = steps + 1, ret + reward, wait + info["wait_cost"]
+    return steps, ret, wait
+
+
+def test_a_day_is_24_decisions_and_the_reward_is_the_wait_cost_per_vehicle():
+    env = FleetEnv(SMALL)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    steps, ret, wait = run(env, 7, action)
+    assert steps == 24
+    assert wait > 0
+    assert ret == pytest.approx(-wait / SMALL["vehicles"])
+    report = json.loads(env.sim.report_json())
+    assert report["wait_cost_passenger_min"] == pytest.approx(wait)
+    assert report["requests"] == SMALL["trips"]
+
+
+def test_the_same_seed_gives_the_same_day_and_another_seed_another():
+    env = FleetEnv(SMALL)
+    action = np.full(env.action_space.shape, 0.3, dtype=np.float32)
+    assert run(env, 3, action) == run(env, 3, action)
+    assert run(env, 3, action) != run(env, 4, action)
+    # reset(seed=...) seeds the day sequence reproducibly, above the evaluation seeds.
+    a = [FleetEnv(SMALL).reset(seed=11)[1]["day_seed"] for _ in range(2)]
+    assert a[0] == a[1] >= 1_000
+
+
+def test_observations_are_scale_free():
+    small = FleetEnv({"scenario": "synthetic", "trips": 1_500, "vehicles": 100})
+    big = FleetEnv({"scenario": "synthetic", "trips": 15_000, "vehicles": 1_000})
+    o_small, _ = small.reset(options={"day_seed": 1})
+    o_big, _ = big.reset(options={"day_seed": 1})
+    cells = 25
+    # The whole fleet is free at midnight: the free-vehicle grid sums to `cells` at any size.
+    assert o_small[:cells].sum() == pytest.approx(cells, rel=1e-5)
+    assert o_big[:cells].sum() == pytest.approx(cells, rel=1e-5)
+    assert o_small[-1] == o_big[-1] == 0.0
+
+
+def test_bad_arguments_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown scenario"):
+        fleetrl_sim.Sim("atlantis")
+    env = FleetEnv(SMALL)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.sim.step([0.0] * env.sim.action_len)
+    env.reset(options={"day_seed": 1})
+    with pytest.raises(ValueError, match="needs 26"):
+        env.sim.step([0.0] * 3)

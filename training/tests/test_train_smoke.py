@@ -1,0 +1,58 @@
+"""The real training script, with tiny settings, end to end: train, checkpoint, resume, export."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+
+TRAINING = Path(__file__).resolve().parents[1]
+RUN = "chicago-loop-1500x25-seed0"
+
+
+def train(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(TRAINING / "train.py"), "--smoke", "--out-dir", str(out), *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+def test_one_iteration_trains_exports_and_resumes(tmp_path):
+    export = tmp_path / "models" / "policy.onnx"
+    done = train(tmp_path, "--iterations", "1", "--export", str(export))
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    run = tmp_path / RUN
+    for name in ["checkpoint", "metrics.csv", "learning_curve.png", "policy.onnx", "run.json"]:
+        assert (run / name).exists(), name
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [r["iteration"] for r in rows] == ["1"]
+    assert float(rows[0]["val_wait_min"]) > 0
+
+    # The exported file is one valid ONNX model with the metadata the Rust side checks.
+    model = onnx.load(str(export))
+    onnx.checker.check_model(model, full_check=True)
+    assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
+    props = {p.key: p.value for p in model.metadata_props}
+    assert props["fleetrl.layout"] == "fleetrl-grid-v1"
+    assert props["fleetrl.grid"] == "5x5"
+    assert props["fleetrl.scenario"] == "chicago-loop"
+    assert props["fleetrl.trips"] == "1500" and props["fleetrl.vehicles"] == "25"
+    assert len(props["fleetrl.bbox_latlon"].split(",")) == 4
+    assert props["fleetrl.code_version"]
+
+    # ONNX Runtime here agrees with the PyTorch actions the training process wrote.
+    fixture = json.loads(export.with_suffix(".parity.json").read_text())
+    obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
+    want = np.array([c["torch"] for c in fixture["cases"]], dtype=np.float32)
+    session = ort.InferenceSession(str(export), providers=["CPUExecutionProvider"])
+    got = session.run(["action"], {"obs": obs})[0]
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+    # A second run resumes from the checkpoint instead of starting over.
+    again = train(tmp_path, "--iterations", "2")
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "resumed at iteration 1" in again.stdout
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [r["iteration"] for r in rows] == ["1", "2"]

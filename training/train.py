@@ -1,0 +1,529 @@
+"""Train the paper's PPO rebalancer on the fleetrl simulator with RLlib, export it to ONNX.
+
+Read top to bottom: arguments; seeding and Ray; the environment; the model (the paper's CNN
+actor and critic as an RLlib RLModule); evaluation against the no-rebalancing baseline; the
+training loop with checkpoints, metrics CSV and learning curve; ONNX export with the metadata
+the Rust side checks. The design of observation, action and reward: training/README.md.
+
+    scripts/train                              # the shipped policy's run (defaults below)
+    scripts/train --iterations 1 --smoke       # seconds; what the tests run
+
+A run lives in ``<out_dir>/<run_name>/`` (run name = scenario, size and seed): ``checkpoint/``
+(resumed when present), ``metrics.csv``, ``learning_curve.png``, ``policy.onnx`` (the best
+policy on the validation days so far) and ``run.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+TRAINING_DIR = Path(__file__).resolve().parent
+sys.path.insert(0, str(TRAINING_DIR))
+
+import fleetrl_sim  # noqa: E402
+
+import parity_fixture  # noqa: E402
+from fleetrl_env import FleetEnv  # noqa: E402
+
+
+@dataclass
+class Args:
+    scenario: str = "chicago-loop"
+    """Scenario to train on (one of fleetrl_sim.SCENARIOS)."""
+    trips: int = 15_000
+    """Trips per training day."""
+    vehicles: int = 250
+    """Fleet size."""
+    cost_lambda: float = 0.0
+    """Weight of empty km in the cost (wait + cost_lambda x empty km); 0 is the paper's."""
+    seed: int = 0
+    """Seed of RLlib, torch, and every env's day sequence."""
+    iterations: int = 400
+    """PPO iterations (each samples train_batch_size env steps)."""
+    time_limit_min: float = 0.0
+    """Stop after this many minutes of training (0: no limit); the best policy is kept."""
+    env_runners: int = 2
+    """Parallel env-runner processes (0 samples in the driver)."""
+    envs_per_env_runner: int = 4
+    """Vectorized envs in each runner."""
+    train_batch_size: int = 4_000
+    """Env steps per iteration (the paper's horizon of 4000)."""
+    minibatch_size: int = 128
+    """SGD minibatch (the paper's)."""
+    num_epochs: int = 10
+    """SGD passes over each batch (the paper: 30; 10 here to fit 2 cores)."""
+    lr: float = 3e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount (the paper's)."""
+    lambda_: float = 1.0
+    """GAE lambda (the paper's)."""
+    clip_param: float = 0.3
+    """PPO clip (the paper's)."""
+    entropy_coeff: float = 0.0
+    """Entropy bonus."""
+    eval_every: int = 5
+    """Evaluate (and checkpoint) every this many iterations."""
+    eval_days: int = 10
+    """Validation days (seeds 100, 101, ...; the test seeds 0..99 are never trained on)."""
+    out_dir: str = "runs"
+    """Where runs are written."""
+    export: str = ""
+    """Also copy the best policy to this path at the end (e.g. models/policy.onnx)."""
+    fresh: bool = False
+    """Start over even when the run has a checkpoint."""
+    address: str = ""
+    """Ray cluster address (e.g. ray://head:10001); empty: a local Ray on this machine."""
+    smoke: bool = False
+    """Tiny settings for tests: small batch, one epoch, two validation days."""
+
+
+def parse_args() -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for f in dataclasses.fields(Args):
+        name = "--" + f.name.replace("_", "-").rstrip("-")
+        help_text = _field_doc(f.name)
+        if f.type == "bool":
+            parser.add_argument(name, dest=f.name, action="store_true", help=help_text)
+        else:
+            kind = {"int": int, "float": float, "str": str}[f.type]
+            parser.add_argument(
+                name,
+                dest=f.name,
+                type=kind,
+                default=f.default,
+                help=f"{help_text} (default: {f.default})",
+            )
+    args = Args(**vars(parser.parse_args()))
+    if args.smoke:
+        args = dataclasses.replace(
+            args,
+            trips=min(args.trips, 1_500),
+            vehicles=min(args.vehicles, 25),
+            env_runners=0,
+            envs_per_env_runner=1,
+            train_batch_size=48,
+            minibatch_size=24,
+            num_epochs=1,
+            eval_every=1,
+            eval_days=2,
+        )
+    return args
+
+
+def _field_doc(name: str) -> str:
+    """The docstring under a dataclass field, read from this file's source."""
+    lines = Path(__file__).read_text().splitlines()
+    for i, line in enumerate(lines):
+        if line.strip().startswith(f"{name}:"):
+            return lines[i + 1].strip().strip('"')
+    return ""
+
+
+# ---------------------------------------------------------------------------------------------
+# The model: the paper's actor and critic.
+#
+# Each of the two grids (free vehicles V_t, requests R_t) goes through its own
+# conv(2 filters, 2x2, stride 1, same) -> ReLU -> maxpool 2x2 -> conv(4, 2x2, same) -> ReLU ->
+# maxpool 2x2; the two are flattened and concatenated with the time of day; FC 128 -> output.
+# Pooling rounds up (ceil_mode) so a 5x5 grid keeps 2x2 cells after two pools instead of 1x1.
+# Actor and critic have separate weights. The actor gives the Gaussian's mean; its log-std is a
+# learned vector independent of the state. Deterministic action = the mean.
+# ---------------------------------------------------------------------------------------------
+
+
+class GridEncoder(nn.Module):
+    def __init__(self, nx: int, ny: int):
+        super().__init__()
+        self.nx, self.ny = nx, ny
+        same = nn.ZeroPad2d((0, 1, 0, 1))  # "same" for a 2x2 kernel at stride 1
+        self.net = nn.Sequential(
+            same,
+            nn.Conv2d(1, 2, 2),
+            nn.ReLU(),
+            nn.MaxPool2d(2, ceil_mode=True),
+            nn.ZeroPad2d((0, 1, 0, 1)),
+            nn.Conv2d(2, 4, 2),
+            nn.ReLU(),
+            nn.MaxPool2d(2, ceil_mode=True),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            self.out_features = self.net(torch.zeros(1, 1, ny, nx)).shape[1]
+
+    def forward(self, grid):
+        return self.net(grid.reshape(-1, 1, self.ny, self.nx))
+
+
+class PaperNet(nn.Module):
+    """Two grid encoders + time -> FC 128 -> ``out`` outputs."""
+
+    def __init__(self, nx: int, ny: int, out: int, hidden: int = 128):
+        super().__init__()
+        self.cells = nx * ny
+        self.free_vehicles = GridEncoder(nx, ny)
+        self.waiting_requests = GridEncoder(nx, ny)
+        features = 2 * self.free_vehicles.out_features + 1
+        self.head = nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+    def forward(self, obs):
+        c = self.cells
+        v = self.free_vehicles(obs[:, :c])
+        r = self.waiting_requests(obs[:, c : 2 * c])
+        return self.head(torch.cat([v, r, obs[:, 2 * c :]], dim=1))
+
+
+def make_rl_module_class():
+    """The RLlib RLModule, built lazily so importing this file does not import Ray."""
+    from ray.rllib.core.columns import Columns
+    from ray.rllib.core.rl_module.apis import ValueFunctionAPI
+    from ray.rllib.core.rl_module.torch import TorchRLModule
+
+    class PaperCNN(TorchRLModule, ValueFunctionAPI):
+        def setup(self):
+            nx, ny = self.model_config["grid"]
+            act = self.action_space.shape[0]
+            self.actor = PaperNet(nx, ny, act)
+            self.critic = PaperNet(nx, ny, 1)
+            self.log_std = nn.Parameter(torch.full((act,), self.model_config.get("log_std", -0.5)))
+            nn.init.zeros_(self.actor.head[-1].bias)
+            nn.init.normal_(self.actor.head[-1].weight, std=0.01)
+
+        def actor_mean(self, obs):
+            return self.actor(obs)
+
+        def _forward(self, batch, **kwargs):
+            mean = self.actor(batch[Columns.OBS])
+            log_std = self.log_std.expand_as(mean)
+            return {Columns.ACTION_DIST_INPUTS: torch.cat([mean, log_std], dim=-1)}
+
+        def compute_values(self, batch, embeddings=None):
+            return self.critic(batch[Columns.OBS]).squeeze(-1)
+
+    return PaperCNN
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation: the deterministic policy on the validation days, against no rebalancing.
+# ---------------------------------------------------------------------------------------------
+
+
+def run_day(env: FleetEnv, day_seed: int, act) -> float:
+    """Mean wait (minutes) of one day, with ``act(obs) -> action`` or a baseline name."""
+    obs, _ = env.reset(options={"day_seed": day_seed})
+    done = False
+    while not done:
+        if isinstance(act, str):
+            _, _, done, _ = env.sim.step_baseline(act)
+        else:
+            obs, _, done, _, _ = env.step(act(obs))
+    return json.loads(env.sim.report_json())["mean_wait_min"]
+
+
+def evaluate(env: FleetEnv, actor: nn.Module, days: int) -> float:
+    def act(obs):
+        with torch.no_grad():
+            return actor(torch.as_tensor(obs)[None])[0].numpy()
+
+    return float(np.mean([run_day(env, 100 + d, act) for d in range(days)]))
+
+
+# ---------------------------------------------------------------------------------------------
+# ONNX export with the metadata the service and `fleetrl eval` check.
+# ---------------------------------------------------------------------------------------------
+
+
+class ExportedActor(nn.Module):
+    def __init__(self, actor: nn.Module):
+        super().__init__()
+        self.actor = actor
+
+    def forward(self, obs):
+        return self.actor(obs)
+
+
+def code_version() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(TRAINING_DIR), "describe", "--always", "--dirty"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: dict) -> None:
+    import onnx
+    import onnxruntime as ort
+
+    actor = copy.deepcopy(actor).cpu().eval()
+    sim = env.sim
+    obs_len = sim.obs_len
+    dummy = torch.zeros(1, obs_len)
+    tmp = path.with_suffix(".tmp.onnx")
+    torch.onnx.export(
+        ExportedActor(actor),
+        (dummy,),
+        str(tmp),
+        input_names=["obs"],
+        output_names=["action"],
+        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+        dynamo=False,
+    )
+    model = onnx.load(str(tmp))
+    nx, ny = sim.grid_shape
+    meta = {
+        "fleetrl.layout": fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.grid": f"{nx}x{ny}",
+        "fleetrl.bbox_m": ",".join(f"{x:.3f}" for x in sim.bbox),
+        "fleetrl.bbox_latlon": ",".join(f"{x:.6f}" for x in sim.bbox_latlon)
+        if sim.bbox_latlon
+        else "",
+        "fleetrl.obs": (
+            f"V*cells/fleet, R*cells/fleet clipped to [0,{fleetrl_sim.OBS_CLIP}]; minute/1440"
+        ),
+        "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
+        "fleetrl.action": (
+            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t) * exp(T*a_c); (a_last+1)/2 of free"
+        ),
+        "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
+        "fleetrl.scenario": args.scenario,
+        "fleetrl.trips": str(args.trips),
+        "fleetrl.vehicles": str(args.vehicles),
+        "fleetrl.cost_lambda": str(args.cost_lambda),
+        "fleetrl.seed": str(args.seed),
+        "fleetrl.code_version": code_version(),
+        **{f"fleetrl.{k}": str(v) for k, v in extra.items()},
+    }
+    onnx.helper.set_model_props(model, meta)
+    onnx.checker.check_model(model, full_check=True)
+    onnx.save(model, str(path))
+    tmp.unlink()
+    # Parity: ONNX Runtime and PyTorch give the same action on random observations.
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(args.seed)
+    x = rng.uniform(0, 3, size=(64, obs_len)).astype(np.float32)
+    x[:, -1] = rng.uniform(0, 1, size=64)
+    got = session.run(["action"], {"obs": x})[0]
+    with torch.no_grad():
+        want = actor(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    # The fixture the Rust side checks itself against (tests/sim/policy.rs).
+    obs = parity_fixture.observations(env)
+    with torch.no_grad():
+        torch_actions = actor(torch.as_tensor(obs)).numpy()
+    parity_fixture.write(path, path.with_suffix(".parity.json"), obs, torch_actions)
+
+
+# ---------------------------------------------------------------------------------------------
+# Training loop.
+# ---------------------------------------------------------------------------------------------
+
+
+def main() -> None:
+    args = parse_args()
+    run_name = f"{args.scenario}-{args.trips}x{args.vehicles}-seed{args.seed}"
+    run_dir = Path(args.out_dir) / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    print(f"run {run_name} -> {run_dir}", flush=True)
+
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(1)
+    np.random.seed(args.seed)
+
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.rllib.utils.metrics import (
+        ENV_RUNNER_RESULTS,
+        EPISODE_RETURN_MEAN,
+        NUM_ENV_STEPS_SAMPLED_LIFETIME,
+    )
+
+    # Workers import fleetrl_env from training/ (and fleetrl_sim from the venv).
+    pythonpath = os.pathsep.join(filter(None, [str(TRAINING_DIR), os.environ.get("PYTHONPATH")]))
+    # One torch thread per process: runners and learner share two cores; more threads only fight.
+    runtime_env = {"env_vars": {"PYTHONPATH": pythonpath, "OMP_NUM_THREADS": "1"}}
+    if args.address:
+        ray.init(address=args.address, runtime_env=runtime_env)
+    else:
+        ray.init(
+            num_cpus=max(2, args.env_runners + 1),
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env=runtime_env,
+        )
+
+    env_config = {
+        "scenario": args.scenario,
+        "trips": args.trips,
+        "vehicles": args.vehicles,
+        "lambda_": args.cost_lambda,
+    }
+    gym.register("fleetrl/Rebalance-v0", entry_point=FleetEnv)
+    probe = FleetEnv(env_config)
+    nx, ny = probe.sim.grid_shape
+    config = (
+        PPOConfig()
+        .environment(FleetEnv, env_config=env_config)
+        .env_runners(
+            num_env_runners=args.env_runners,
+            num_envs_per_env_runner=args.envs_per_env_runner,
+            rollout_fragment_length="auto",
+        )
+        .training(
+            lr=args.lr,
+            gamma=args.gamma,
+            lambda_=args.lambda_,
+            clip_param=args.clip_param,
+            vf_clip_param=1e6,  # returns are tens of units: do not clip the value loss
+            entropy_coeff=args.entropy_coeff,
+            train_batch_size_per_learner=args.train_batch_size,
+            minibatch_size=args.minibatch_size,
+            num_epochs=args.num_epochs,
+        )
+        .rl_module(
+            rl_module_spec=RLModuleSpec(
+                module_class=make_rl_module_class(), model_config={"grid": [nx, ny]}
+            )
+        )
+        .debugging(seed=args.seed)
+    )
+    algo = config.build_algo()
+    checkpoint = run_dir / "checkpoint"
+    state_path = run_dir / "run.json"
+    state = {"iteration": 0, "best_wait": None, "nr_wait": None, "train_s": 0.0}
+    if checkpoint.exists() and state_path.exists() and not args.fresh:
+        algo.restore_from_path(str(checkpoint.resolve()))
+        state = json.loads(state_path.read_text())
+        print(f"resumed at iteration {state['iteration']}", flush=True)
+    elif args.fresh:
+        (run_dir / "metrics.csv").unlink(missing_ok=True)
+
+    if state["nr_wait"] is None:
+        state["nr_wait"] = float(
+            np.mean([run_day(probe, 100 + d, "nr") for d in range(args.eval_days)])
+        )
+    print(f"validation days: NR mean wait {state['nr_wait']:.2f} min", flush=True)
+
+    metrics_path = run_dir / "metrics.csv"
+    fields = [
+        "iteration",
+        "env_steps",
+        "train_s",
+        "episode_return_mean",
+        "val_wait_min",
+        "val_nr_wait_min",
+    ]
+    if not metrics_path.exists():
+        with metrics_path.open("w", newline="") as f:
+            csv.writer(f).writerow(fields)
+
+    start = time.time() - state["train_s"]
+    while state["iteration"] < args.iterations:
+        result = algo.train()
+        state["iteration"] += 1
+        state["train_s"] = time.time() - start
+        it = state["iteration"]
+        ret = result.get(ENV_RUNNER_RESULTS, {}).get(EPISODE_RETURN_MEAN, float("nan"))
+        steps = int(
+            result.get(NUM_ENV_STEPS_SAMPLED_LIFETIME)
+            or result.get(ENV_RUNNER_RESULTS, {}).get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)
+        )
+        val = ""
+        out_of_time = args.time_limit_min > 0 and state["train_s"] > 60 * args.time_limit_min
+        last = it == args.iterations or out_of_time
+        if it % args.eval_every == 0 or last:
+            actor = algo.get_module().actor
+            wait = evaluate(probe, actor, args.eval_days)
+            val = f"{wait:.4f}"
+            if state["best_wait"] is None or wait < state["best_wait"]:
+                state["best_wait"] = wait
+                state["best_iteration"] = it
+                extra = {
+                    "iteration": it,
+                    "env_steps": steps,
+                    "val_wait_min": f"{wait:.3f}",
+                    "val_nr_wait_min": f"{state['nr_wait']:.3f}",
+                }
+                export_onnx(actor, probe, args, run_dir / "policy.onnx", extra)
+            algo.save_to_path(str(checkpoint.resolve()))
+            state_path.write_text(json.dumps(state, indent=2))
+        with metrics_path.open("a", newline="") as f:
+            csv.writer(f).writerow(
+                [it, steps, f"{state['train_s']:.1f}", f"{ret:.4f}", val, f"{state['nr_wait']:.4f}"]
+            )
+        print(
+            f"iter {it:4d}  steps {steps:8d}  {state['train_s']:7.0f} s  return {ret:8.3f}"
+            + (
+                f"  val wait {float(val):.2f} (NR {state['nr_wait']:.2f},"
+                f" best {state['best_wait']:.2f})"
+                if val
+                else ""
+            ),
+            flush=True,
+        )
+        if out_of_time:
+            print(f"time limit of {args.time_limit_min} min reached", flush=True)
+            break
+
+    plot_learning_curve(metrics_path, run_dir / "learning_curve.png", run_name)
+    if args.export:
+        Path(args.export).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.export).write_bytes((run_dir / "policy.onnx").read_bytes())
+        parity = Path(args.export).with_suffix(".parity.json")
+        parity.write_bytes((run_dir / "policy.parity.json").read_bytes())
+        print(
+            f"exported the best policy (iteration {state.get('best_iteration')}) to {args.export}"
+        )
+    algo.stop()
+    ray.shutdown()
+
+
+def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(metrics_path.open()))
+    steps = [int(r["env_steps"]) for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    a.plot(steps, [float(r["episode_return_mean"]) for r in rows])
+    a.set_xlabel("env steps (rebalance intervals)")
+    a.set_ylabel("mean episode return")
+    a.set_title("training return")
+    val = [(int(r["env_steps"]), float(r["val_wait_min"])) for r in rows if r["val_wait_min"]]
+    if val:
+        b.plot(*zip(*val, strict=True), marker=".", label="policy (deterministic)")
+        b.axhline(float(rows[-1]["val_nr_wait_min"]), color="grey", linestyle="--", label="NR")
+    b.set_xlabel("env steps")
+    b.set_ylabel("mean wait, validation days (min)")
+    b.set_title("validation")
+    b.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
