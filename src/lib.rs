@@ -14,6 +14,7 @@
 //! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR, +1, min-cost flow.
 //! - [`scenario`]: the bundled scenarios by name.
 //! - [`policy`]: the learned policy: observation and action encoding, the ONNX model (ort).
+//! - [`service`]: `fleetrl serve`: snapshots in, advice out to the dispatcher, metrics.
 //! - [`metrics`]: KPIs of a run and their spread over seeds.
 //! - [`eval`]: multi-seed evaluation of rebalancers, the Table I report and JSON.
 //! - [`plot`]: PNG charts (per-request wait CDFs, the wait / empty-km trade-off).
@@ -32,4 +33,5 @@ pub mod plot;
 pub mod policy;
 pub mod rebalance;
 pub mod scenario;
+pub mod service;
 pub mod sim;

@@ -28,11 +28,25 @@ struct Cli {
 enum Command {
     /// Evaluate rebalancers over several seeds and print the paper's Table I layout.
     Eval(Box<EvalArgs>),
+    /// Serve the learned rebalancer over HTTP: snapshots in, advice to the operator's
+    /// dispatcher out, Prometheus metrics (see openapi.yaml and deploy/fleetrl.toml).
+    Serve(ServeArgs),
     /// Build road networks for the simulator.
     Network {
         #[command(subcommand)]
         command: NetworkCommand,
     },
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// TOML config file (every key: deploy/fleetrl.toml). FLEETRL_* environment variables
+    /// override it; FLEETRL_TOKEN is the way to pass the bearer token.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Log as JSON lines instead of text (level: RUST_LOG, default info).
+    #[arg(long)]
+    log_json: bool,
 }
 
 #[derive(Subcommand)]
@@ -240,6 +254,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(args) => run_eval(*args),
+        Command::Serve(args) => run_serve(args),
         Command::Network {
             command: NetworkCommand::Build(args),
         } => run_network_build(args),
@@ -253,6 +268,29 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+fn run_serve(a: ServeArgs) -> Result<()> {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let log = tracing_subscriber::fmt().with_env_filter(filter);
+    if a.log_json {
+        log.json().init();
+    } else {
+        log.init();
+    }
+    let cfg =
+        fleetrl::service::config::Config::load(a.config.as_deref(), |k| std::env::var(k).ok())?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async {
+        let running = fleetrl::service::start(cfg, true).await?;
+        eprintln!("fleetrl serving on http://{}", running.addr);
+        running.wait().await
+    })?;
+    Ok(())
 }
 
 fn run_eval(a: EvalArgs) -> Result<()> {

@@ -1,0 +1,299 @@
+openapi: 3.0.3
+info:
+  title: fleetrl
+  version: 0.1.0
+  description: |
+    The fleetrl service: fleet snapshots in, rebalancing advice from the learned policy out to the
+    operator's dispatcher. Every error is JSON `{"error": {"code", "message"}}` with a stable
+    `code`. Write endpoints need `Authorization: Bearer <token>` when the service has a token.
+    Bodies are JSON (`Content-Type: application/json` when a content type is sent) up to
+    `max_body_bytes`: a syntax error is 400 `malformed_json`, a body of the wrong shape or with a
+    value out of range 422. Any request slower than `request_timeout_s` is answered 503 `timeout`.
+servers:
+  - url: http://localhost:8080
+security: []
+paths:
+  /healthz:
+    get:
+      summary: Liveness.
+      responses:
+        "200":
+          description: The process is up.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Status"}
+  /readyz:
+    get:
+      summary: Readiness; 503 while shutting down.
+      responses:
+        "200":
+          description: Ready to serve.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Status"}
+        "503": {$ref: "#/components/responses/Error"}
+  /metrics:
+    get:
+      summary: Prometheus metrics (text exposition format 0.0.4).
+      responses:
+        "200":
+          description: The metrics.
+          content:
+            text/plain:
+              schema: {type: string}
+  /v1/snapshots:
+    post:
+      summary: Ingest a fleet snapshot.
+      description: |
+        Updates V_t (free vehicles per cell, from this snapshot) and R_t (distinct requests seen
+        waiting per cell over the current rebalance interval). Vehicles and requests outside the
+        service area are accepted but not counted (`outside_area`). With the snapshot clock, the
+        first snapshot of a new interval triggers that interval's advice (`advice_id`).
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/Snapshot"}
+      responses:
+        "202":
+          description: Accepted.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SnapshotAccepted"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "500": {$ref: "#/components/responses/Error"}
+  /v1/advice:
+    post:
+      summary: Advice for one snapshot, on demand; nothing is posted or recorded.
+      description: |
+        V_t is the snapshot's free vehicles, R_t its waiting requests, t its time of day.
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/Snapshot"}
+      responses:
+        "200":
+          description: The advice.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/OnDemandAdvice"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "500": {$ref: "#/components/responses/Error"}
+  /v1/advice/latest:
+    get:
+      summary: The latest interval's advice.
+      responses:
+        "200":
+          description: The advice.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Advice"}
+        "404": {$ref: "#/components/responses/Error"}
+  /v1/pause:
+    post:
+      summary: Kill switch on; no advice is issued until resume.
+      security: [{bearer: []}]
+      responses:
+        "200":
+          description: Paused.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Paused"}
+        "401": {$ref: "#/components/responses/Error"}
+  /v1/resume:
+    post:
+      summary: Kill switch off.
+      security: [{bearer: []}]
+      responses:
+        "200":
+          description: Resumed.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Paused"}
+        "401": {$ref: "#/components/responses/Error"}
+  /v1/model:
+    get:
+      summary: The model being served.
+      responses:
+        "200":
+          description: Its metadata.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Model"}
+  /v1/model/reload:
+    post:
+      summary: Load a model (the configured path, or `path`); a bad one is refused and the old keeps serving.
+      security: [{bearer: []}]
+      requestBody:
+        required: false
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/ReloadRequest"}
+      responses:
+        "200":
+          description: The new model.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Model"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+  responses:
+    Error:
+      description: |
+        An error. Codes: malformed_json (400), unauthorized (401), not_found (404),
+        method_not_allowed (405), no_advice (404), stale_snapshot (409), body_too_large (413),
+        snapshot_too_large (413), unsupported_media_type (415), invalid_field (422),
+        invalid_time (422), invalid_coordinates (422), duplicate_id (422), model_rejected (422),
+        inference_failed (500), timeout (503), draining (503).
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+  schemas:
+    Error:
+      type: object
+      required: [error]
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          properties:
+            code: {type: string}
+            message: {type: string}
+    Status:
+      type: object
+      required: [status]
+      properties:
+        status: {type: string}
+    Snapshot:
+      type: object
+      required: [time, vehicles]
+      properties:
+        time: {type: number, minimum: 0, description: "Unix seconds."}
+        vehicles:
+          type: array
+          items: {$ref: "#/components/schemas/Vehicle"}
+        requests:
+          type: array
+          description: Requests waiting for assignment.
+          items: {$ref: "#/components/schemas/WaitingRequest"}
+    Vehicle:
+      type: object
+      required: [id, lat, lon, status, capacity]
+      properties:
+        id: {type: string, minLength: 1, description: "Unique within the snapshot."}
+        lat: {type: number, minimum: -90, maximum: 90}
+        lon: {type: number, minimum: -180, maximum: 180}
+        status: {type: string, enum: [free, occupied]}
+        capacity: {type: integer, minimum: 1, maximum: 255}
+    WaitingRequest:
+      type: object
+      required: [id, lat, lon, passengers, requested_at]
+      properties:
+        id: {type: string, minLength: 1, description: "Unique within the snapshot; the same id across snapshots is the same request."}
+        lat: {type: number, minimum: -90, maximum: 90}
+        lon: {type: number, minimum: -180, maximum: 180}
+        passengers: {type: integer, minimum: 1, maximum: 255}
+        requested_at: {type: number, minimum: 0, description: "Unix seconds, no later than the snapshot's time."}
+    SnapshotAccepted:
+      type: object
+      required: [accepted, interval, free_vehicles, interval_requests, outside_area, advice_id]
+      properties:
+        accepted: {type: boolean}
+        interval: {type: integer, description: "Unix time / rebalance interval."}
+        free_vehicles: {type: integer}
+        interval_requests: {type: integer, description: "Distinct requests seen waiting in this interval so far."}
+        outside_area: {type: integer}
+        advice_id: {type: string, nullable: true}
+    Position:
+      type: object
+      required: [lat, lon]
+      properties:
+        lat: {type: number}
+        lon: {type: number}
+    RebalancingRequest:
+      type: object
+      required: [id, origin, destination, passengers]
+      properties:
+        id: {type: string}
+        origin: {$ref: "#/components/schemas/Position"}
+        destination: {$ref: "#/components/schemas/Position"}
+        passengers: {type: integer, enum: [0]}
+    Advice:
+      type: object
+      description: What is POSTed to the dispatcher, with header `Idempotency-Key` = advice_id.
+      required: [advice_id, interval, interval_start, expires_at, free_vehicles, counts, requests, model]
+      properties:
+        advice_id: {type: string}
+        interval: {type: integer}
+        interval_start: {type: number}
+        expires_at: {type: number}
+        free_vehicles: {type: integer}
+        counts:
+          type: array
+          description: Rebalancing requests per cell, row-major from the south-west cell.
+          items: {type: integer}
+        requests:
+          type: array
+          items: {$ref: "#/components/schemas/RebalancingRequest"}
+        model: {type: string, description: "The model's fleetrl.code_version."}
+    OnDemandAdvice:
+      allOf:
+        - {$ref: "#/components/schemas/Advice"}
+        - type: object
+          required: [outside_area, paused]
+          properties:
+            outside_area: {type: integer}
+            paused: {type: boolean}
+    Paused:
+      type: object
+      required: [paused]
+      properties:
+        paused: {type: boolean}
+    ReloadRequest:
+      type: object
+      additionalProperties: false
+      properties:
+        path: {type: string}
+    Model:
+      type: object
+      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, properties, loaded_at]
+      properties:
+        path: {type: string}
+        layout: {type: string}
+        nx: {type: integer}
+        ny: {type: integer}
+        bbox_m:
+          type: array
+          items: {type: number}
+        bbox_latlon:
+          type: array
+          nullable: true
+          items: {type: number}
+        scenario: {type: string}
+        trips: {type: string}
+        vehicles: {type: string}
+        seed: {type: string}
+        code_version: {type: string}
+        properties:
+          type: object
+          additionalProperties: {type: string}
+        loaded_at: {type: number}

@@ -1,0 +1,457 @@
+//! The HTTP API (`openapi.yaml` describes it exactly; a test keeps the two in step).
+//!
+//! Errors are JSON `{"error": {"code", "message"}}` with a stable `code`. Every write endpoint
+//! needs `Authorization: Bearer <token>` when a token is configured. Bodies are read up to the
+//! configured limit, then parsed: a syntax error is 400 `malformed_json`, a well-formed body of
+//! the wrong shape 422 `invalid_field`.
+
+use super::App;
+use super::delivery;
+use super::state::{self, Advice, Snapshot};
+use axum::Router;
+use axum::body::{Body, Bytes};
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+/// An error answer.
+#[derive(Debug)]
+pub struct ApiError {
+    pub status: StatusCode,
+    pub code: &'static str,
+    pub message: String,
+}
+
+impl ApiError {
+    pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            code,
+            message: message.into(),
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let body = serde_json::json!({"error": {"code": self.code, "message": self.message}});
+        let mut resp = (self.status, axum::Json(body)).into_response();
+        if self.status == StatusCode::UNAUTHORIZED {
+            resp.headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        resp
+    }
+}
+
+impl From<state::Refusal> for ApiError {
+    fn from(r: state::Refusal) -> Self {
+        let status = match r.code {
+            "snapshot_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
+            "stale_snapshot" => StatusCode::CONFLICT,
+            _ => StatusCode::UNPROCESSABLE_ENTITY,
+        };
+        ApiError::new(status, r.code, r.message)
+    }
+}
+
+type ApiResult<T> = Result<T, ApiError>;
+
+/// Every (method, path) the router serves; openapi.yaml documents exactly these.
+pub const ROUTES: [(&str, &str); 10] = [
+    ("GET", "/healthz"),
+    ("GET", "/readyz"),
+    ("GET", "/metrics"),
+    ("POST", "/v1/snapshots"),
+    ("POST", "/v1/advice"),
+    ("GET", "/v1/advice/latest"),
+    ("POST", "/v1/pause"),
+    ("POST", "/v1/resume"),
+    ("GET", "/v1/model"),
+    ("POST", "/v1/model/reload"),
+];
+
+/// Every error `code` the API answers with; openapi.yaml lists them.
+pub const ERROR_CODES: [&str; 17] = [
+    "malformed_json",
+    "unauthorized",
+    "not_found",
+    "method_not_allowed",
+    "no_advice",
+    "stale_snapshot",
+    "body_too_large",
+    "snapshot_too_large",
+    "unsupported_media_type",
+    "invalid_field",
+    "invalid_time",
+    "invalid_coordinates",
+    "duplicate_id",
+    "model_rejected",
+    "inference_failed",
+    "timeout",
+    "draining",
+];
+
+pub fn router(app: Arc<App>) -> Router {
+    let writes = Router::new()
+        .route("/v1/snapshots", post(post_snapshot))
+        .route("/v1/advice", post(post_advice))
+        .route("/v1/pause", post(pause))
+        .route("/v1/resume", post(resume))
+        .route("/v1/model/reload", post(reload_model))
+        .route_layer(middleware::from_fn_with_state(
+            Arc::clone(&app),
+            require_token,
+        ));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/v1/advice/latest", get(latest_advice))
+        .route("/v1/model", get(get_model))
+        .merge(writes)
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn_with_state(Arc::clone(&app), observe))
+        .with_state(app)
+}
+
+/// Times every request, counts it by route and status, and answers 503 `timeout` past the
+/// configured request timeout.
+async fn observe(State(app): State<Arc<App>>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".into());
+    let start = Instant::now();
+    let timeout = Duration::from_secs_f64(app.cfg.request_timeout_s);
+    let resp = match tokio::time::timeout(timeout, next.run(req)).await {
+        Ok(r) => r,
+        Err(_) => ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "timeout",
+            format!("the request took longer than {:?}", timeout),
+        )
+        .into_response(),
+    };
+    app.metrics
+        .http_requests
+        .with_label_values(&[route.as_str(), resp.status().as_str()])
+        .inc();
+    app.metrics
+        .http_seconds
+        .with_label_values(&[route.as_str()])
+        .observe(start.elapsed().as_secs_f64());
+    resp
+}
+
+async fn require_token(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    req: Request,
+    next: Next,
+) -> Response {
+    if let Some(token) = &app.cfg.token {
+        let given = headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        let ok = given.is_some_and(|g| constant_time_eq(g.as_bytes(), token.as_bytes()));
+        if !ok {
+            let message = if given.is_none() {
+                "this endpoint needs `Authorization: Bearer <token>`"
+            } else {
+                "the bearer token is not valid"
+            };
+            return ApiError::new(StatusCode::UNAUTHORIZED, "unauthorized", message)
+                .into_response();
+        }
+    }
+    next.run(req).await
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Reads the body up to the limit and parses it as JSON `T`.
+async fn json_body<T: DeserializeOwned>(
+    app: &App,
+    headers: &HeaderMap,
+    body: Body,
+) -> ApiResult<T> {
+    if let Some(ct) = headers.get(header::CONTENT_TYPE)
+        && !ct
+            .to_str()
+            .unwrap_or("")
+            .to_ascii_lowercase()
+            .starts_with("application/json")
+    {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send the body as application/json",
+        ));
+    }
+    let bytes = read_limited(app, body).await?;
+    parse_json(&bytes)
+}
+
+async fn read_limited(app: &App, body: Body) -> ApiResult<Bytes> {
+    let limit = app.cfg.max_body_bytes;
+    axum::body::to_bytes(body, limit).await.map_err(|_| {
+        ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large",
+            format!("the body is larger than {limit} bytes"),
+        )
+    })
+}
+
+fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
+    serde_json::from_slice(bytes).map_err(|e| {
+        use serde_json::error::Category;
+        match e.classify() {
+            Category::Data => ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_field",
+                e.to_string(),
+            ),
+            Category::Syntax | Category::Eof | Category::Io => {
+                ApiError::new(StatusCode::BAD_REQUEST, "malformed_json", e.to_string())
+            }
+        }
+    })
+}
+
+async fn not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
+}
+
+async fn method_not_allowed() -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        "this endpoint does not take that method",
+    )
+}
+
+#[derive(Serialize)]
+struct Status {
+    status: &'static str,
+}
+
+async fn healthz() -> axum::Json<Status> {
+    axum::Json(Status { status: "ok" })
+}
+
+async fn readyz(State(app): State<Arc<App>>) -> Response {
+    if app.draining.load(Ordering::SeqCst) {
+        return ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "draining", "shutting down")
+            .into_response();
+    }
+    axum::Json(Status { status: "ready" }).into_response()
+}
+
+async fn metrics(State(app): State<Arc<App>>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        app.metrics.render(),
+    )
+        .into_response()
+}
+
+#[derive(Serialize)]
+struct SnapshotAccepted {
+    accepted: bool,
+    #[serde(flatten)]
+    ingested: state::Ingested,
+    /// The advice this snapshot triggered (it opened a new interval), if any.
+    advice_id: Option<String>,
+}
+
+async fn post_snapshot(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<(StatusCode, axum::Json<SnapshotAccepted>)> {
+    let start = Instant::now();
+    let parsed: ApiResult<Snapshot> = json_body(&app, &headers, body).await;
+    let result = parsed.and_then(|snap| {
+        state::validate(&snap, app.limits())?;
+        let (ingested, closed) = {
+            let mut agg = app.aggregates.lock().unwrap_or_else(|p| p.into_inner());
+            agg.ingest(&snap, &app.area)?
+        };
+        app.metrics
+            .snapshot_vehicles
+            .observe(snap.vehicles.len() as f64);
+        app.metrics
+            .snapshot_requests
+            .observe(snap.requests.len() as f64);
+        app.metrics
+            .outside_area
+            .inc_by(ingested.outside_area as u64);
+        Ok((ingested, closed))
+    });
+    let (ingested, closed) = match result {
+        Ok(x) => x,
+        Err(e) => {
+            app.metrics.snapshots.with_label_values(&["rejected"]).inc();
+            return Err(e);
+        }
+    };
+    app.metrics.snapshots.with_label_values(&["accepted"]).inc();
+    app.metrics
+        .ingest_seconds
+        .observe(start.elapsed().as_secs_f64());
+    let mut advice_id = None;
+    if let Some(obs) = closed
+        && app.cfg.clock == super::config::Clock::Snapshot
+    {
+        advice_id = app.issue(&obs, ingested.interval)?.map(|a| a.advice_id);
+    }
+    Ok((
+        StatusCode::ACCEPTED,
+        axum::Json(SnapshotAccepted {
+            accepted: true,
+            ingested,
+            advice_id,
+        }),
+    ))
+}
+
+#[derive(Serialize)]
+struct OnDemand {
+    #[serde(flatten)]
+    advice: Advice,
+    outside_area: usize,
+    paused: bool,
+}
+
+async fn post_advice(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<axum::Json<OnDemand>> {
+    let snap: Snapshot = json_body(&app, &headers, body).await?;
+    state::validate(&snap, app.limits())?;
+    let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
+    let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
+    let interval = app.aggregates_interval_of(snap.time);
+    let advice = app.compute(&obs, format!("on-demand-{n}"), interval)?;
+    app.metrics.advice.with_label_values(&["on_demand"]).inc();
+    Ok(axum::Json(OnDemand {
+        advice,
+        outside_area: outside,
+        paused: app.paused.load(Ordering::SeqCst),
+    }))
+}
+
+async fn latest_advice(State(app): State<Arc<App>>) -> ApiResult<axum::Json<Advice>> {
+    let latest = app.latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    latest.map(axum::Json).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "no_advice",
+            "no interval has been advised yet",
+        )
+    })
+}
+
+#[derive(Serialize)]
+struct Paused {
+    paused: bool,
+}
+
+async fn pause(State(app): State<Arc<App>>) -> axum::Json<Paused> {
+    app.paused.store(true, Ordering::SeqCst);
+    app.metrics.paused.set(1);
+    tracing::warn!("kill switch on: no advice will be issued");
+    axum::Json(Paused { paused: true })
+}
+
+async fn resume(State(app): State<Arc<App>>) -> axum::Json<Paused> {
+    app.paused.store(false, Ordering::SeqCst);
+    app.metrics.paused.set(0);
+    tracing::info!("kill switch off");
+    axum::Json(Paused { paused: false })
+}
+
+#[derive(Serialize)]
+struct ModelView {
+    #[serde(flatten)]
+    info: crate::policy::onnx::ModelInfo,
+    loaded_at: f64,
+}
+
+async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
+    let (policy, loaded_at) = app.model();
+    axum::Json(ModelView {
+        info: policy.info().clone(),
+        loaded_at,
+    })
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReloadBody {
+    path: Option<String>,
+}
+
+async fn reload_model(State(app): State<Arc<App>>, body: Body) -> ApiResult<axum::Json<ModelView>> {
+    let bytes = read_limited(&app, body).await?;
+    let req: ReloadBody = if bytes.iter().all(u8::is_ascii_whitespace) {
+        ReloadBody { path: None }
+    } else {
+        parse_json(&bytes)?
+    };
+    let path = req
+        .path
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| app.model_path());
+    match app.load_model(&path) {
+        Ok(()) => {
+            app.metrics.model_reloads.with_label_values(&["ok"]).inc();
+            let (policy, loaded_at) = app.model();
+            Ok(axum::Json(ModelView {
+                info: policy.info().clone(),
+                loaded_at,
+            }))
+        }
+        Err(e) => {
+            app.metrics
+                .model_reloads
+                .with_label_values(&["refused"])
+                .inc();
+            tracing::error!(error = %e, "model reload refused; the old model keeps serving");
+            Err(ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "model_rejected",
+                format!("{e:#}; the previous model keeps serving"),
+            ))
+        }
+    }
+}
+
+/// Shared by the loop and the handlers: records the advice and queues its delivery.
+pub(super) fn record_issued(app: &App, advice: &Advice) {
+    app.audit.record("issued", advice, None, None, None);
+    *app.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
+    if let Some(outbox) = &app.outbox
+        && let Some(old) = outbox.push(advice.clone(), &app.metrics)
+    {
+        delivery::drop_advice(&old, "outbox_full", 0, None, &app.metrics, &app.audit);
+    }
+}

@@ -1,0 +1,274 @@
+//! Service configuration: a TOML file, then `FLEETRL_*` environment variables over it, then
+//! defaults. `fleetrl serve --config FILE` reads it; every key is documented in
+//! `deploy/fleetrl.toml`.
+
+use serde::Deserialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("reading the config file {path}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("the config file {path} is not valid: {message}")]
+    Parse { path: String, message: String },
+    #[error("environment variable {var}={value:?}: {message}")]
+    Env {
+        var: String,
+        value: String,
+        message: String,
+    },
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+/// When rebalance intervals begin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Clock {
+    /// Intervals follow the snapshots' own `time` (replays, simulators, tests).
+    Snapshot,
+    /// Intervals follow this machine's clock; each decision uses the latest snapshot.
+    Wall,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Address to listen on.
+    pub listen: SocketAddr,
+    /// Bearer token every write endpoint requires. Prefer `FLEETRL_TOKEN` to the file.
+    pub token: Option<String>,
+    /// The ONNX policy.
+    pub model: PathBuf,
+    /// `libonnxruntime.so`; default `$ORT_DYLIB_PATH`.
+    pub onnxruntime: Option<PathBuf>,
+    /// Service area `[min_lat, min_lon, max_lat, max_lon]`; default: the model's training box.
+    pub bbox: Option<[f64; 4]>,
+    /// Accept a model trained on another box of the same grid shape (transfer).
+    pub allow_transfer: bool,
+    /// Seconds between rebalancing decisions (the paper: 3600).
+    pub rebalance_interval_s: u64,
+    pub clock: Clock,
+    /// Local time = UTC + this many minutes (the policy sees the local time of day).
+    pub utc_offset_min: i32,
+    /// Cap on rebalancing requests per interval, as a fraction of free vehicles.
+    pub max_fraction: f64,
+    /// The operator's dispatcher: advice is POSTed here. Empty: no delivery (advice is still
+    /// computed, logged and served at `/v1/advice/latest`).
+    pub dispatcher_url: Option<String>,
+    /// Seconds one delivery attempt may take.
+    pub delivery_timeout_s: f64,
+    /// First retry delay, doubled after each failure up to `retry_max_s`.
+    pub retry_initial_s: f64,
+    pub retry_max_s: f64,
+    /// Advice waiting for delivery at most; a new one beyond it drops the oldest.
+    pub outbox_capacity: usize,
+    /// JSONL audit log of every advice and its fate.
+    pub audit_log: Option<PathBuf>,
+    /// Largest request body, bytes.
+    pub max_body_bytes: usize,
+    /// Largest snapshot: vehicles, waiting requests.
+    pub max_vehicles: usize,
+    pub max_requests: usize,
+    /// Seconds a request may take before the service answers 503.
+    pub request_timeout_s: f64,
+    /// Seed of the disaggregation (G^-1) positions; each interval mixes in its index.
+    pub seed: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:8080".parse().expect("valid address"),
+            token: None,
+            model: PathBuf::from("models/policy.onnx"),
+            onnxruntime: None,
+            bbox: None,
+            allow_transfer: false,
+            rebalance_interval_s: 3600,
+            clock: Clock::Wall,
+            utc_offset_min: 0,
+            max_fraction: 1.0,
+            dispatcher_url: None,
+            delivery_timeout_s: 5.0,
+            retry_initial_s: 1.0,
+            retry_max_s: 60.0,
+            outbox_capacity: 16,
+            audit_log: None,
+            max_body_bytes: 8 << 20,
+            max_vehicles: 50_000,
+            max_requests: 50_000,
+            request_timeout_s: 10.0,
+            seed: 0,
+        }
+    }
+}
+
+/// The environment variables [`Config::load`] reads, each over its key.
+pub const ENV_VARS: [&str; 12] = [
+    "FLEETRL_LISTEN",
+    "FLEETRL_TOKEN",
+    "FLEETRL_MODEL",
+    "FLEETRL_ONNXRUNTIME",
+    "FLEETRL_DISPATCHER_URL",
+    "FLEETRL_CLOCK",
+    "FLEETRL_REBALANCE_INTERVAL_S",
+    "FLEETRL_UTC_OFFSET_MIN",
+    "FLEETRL_MAX_FRACTION",
+    "FLEETRL_AUDIT_LOG",
+    "FLEETRL_SEED",
+    "FLEETRL_ALLOW_TRANSFER",
+];
+
+impl Config {
+    /// Reads `file` (when given), applies the `FLEETRL_*` variables of `env`, and validates.
+    ///
+    /// # Errors
+    /// An unreadable or invalid file, an unparsable variable, or values out of range.
+    pub fn load(file: Option<&Path>, env: impl Fn(&str) -> Option<String>) -> Result<Self, Error> {
+        let mut cfg = match file {
+            None => Config::default(),
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|source| Error::Read {
+                    path: path.display().to_string(),
+                    source,
+                })?;
+                toml::from_str(&text).map_err(|e| Error::Parse {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                })?
+            }
+        };
+        for var in ENV_VARS {
+            let Some(value) = env(var) else { continue };
+            let bad = |message: String| Error::Env {
+                var: var.to_string(),
+                value: if var == "FLEETRL_TOKEN" {
+                    "<redacted>".into()
+                } else {
+                    value.clone()
+                },
+                message,
+            };
+            let num = |v: &str| v.parse::<f64>().map_err(|e| bad(e.to_string()));
+            match var {
+                "FLEETRL_LISTEN" => cfg.listen = value.parse().map_err(|e| bad(format!("{e}")))?,
+                "FLEETRL_TOKEN" => cfg.token = Some(value.clone()),
+                "FLEETRL_MODEL" => cfg.model = PathBuf::from(&value),
+                "FLEETRL_ONNXRUNTIME" => cfg.onnxruntime = Some(PathBuf::from(&value)),
+                "FLEETRL_DISPATCHER_URL" => {
+                    cfg.dispatcher_url = (!value.is_empty()).then(|| value.clone())
+                }
+                "FLEETRL_CLOCK" => {
+                    cfg.clock = match value.as_str() {
+                        "wall" => Clock::Wall,
+                        "snapshot" => Clock::Snapshot,
+                        _ => return Err(bad("expected wall or snapshot".into())),
+                    }
+                }
+                "FLEETRL_REBALANCE_INTERVAL_S" => {
+                    cfg.rebalance_interval_s = value.parse().map_err(|e| bad(format!("{e}")))?
+                }
+                "FLEETRL_UTC_OFFSET_MIN" => {
+                    cfg.utc_offset_min = value.parse().map_err(|e| bad(format!("{e}")))?
+                }
+                "FLEETRL_MAX_FRACTION" => cfg.max_fraction = num(&value)?,
+                "FLEETRL_AUDIT_LOG" => cfg.audit_log = Some(PathBuf::from(&value)),
+                "FLEETRL_SEED" => cfg.seed = value.parse().map_err(|e| bad(format!("{e}")))?,
+                "FLEETRL_ALLOW_TRANSFER" => {
+                    cfg.allow_transfer = match value.as_str() {
+                        "1" | "true" => true,
+                        "0" | "false" => false,
+                        _ => return Err(bad("expected true or false".into())),
+                    }
+                }
+                _ => unreachable!("every listed variable is handled"),
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<(), Error> {
+        let bad = |m: &str| Err(Error::Invalid(m.to_string()));
+        if self.rebalance_interval_s == 0 || 86_400 % self.rebalance_interval_s != 0 {
+            return bad("rebalance_interval_s must divide a day (e.g. 900, 1800, 3600)");
+        }
+        if !(self.max_fraction.is_finite() && (0.0..=1.0).contains(&self.max_fraction)) {
+            return bad("max_fraction must be within 0..=1");
+        }
+        for (name, v) in [
+            ("delivery_timeout_s", self.delivery_timeout_s),
+            ("retry_initial_s", self.retry_initial_s),
+            ("retry_max_s", self.retry_max_s),
+            ("request_timeout_s", self.request_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::Invalid(format!("{name} must be a positive number")));
+            }
+        }
+        if self.outbox_capacity == 0 {
+            return bad("outbox_capacity must be at least 1");
+        }
+        if let Some(b) = self.bbox
+            && !(b.iter().all(|x| x.is_finite())
+                && (-90.0..=90.0).contains(&b[0])
+                && (-90.0..=90.0).contains(&b[2])
+                && (-180.0..=180.0).contains(&b[1])
+                && (-180.0..=180.0).contains(&b[3])
+                && b[0] < b[2]
+                && b[1] < b[3])
+        {
+            return bad("bbox must be [min_lat, min_lon, max_lat, max_lon] with min < max");
+        }
+        if let Some(url) = &self.dispatcher_url
+            && !(url.starts_with("http://") || url.starts_with("https://"))
+        {
+            return bad("dispatcher_url must be an http:// or https:// URL");
+        }
+        if self.token.as_deref() == Some("") {
+            return bad("token must not be empty (leave it unset to disable auth)");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn environment_overrides_the_file_and_bad_values_are_named() {
+        let dir = std::env::temp_dir().join(format!("fleetrl-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("c.toml");
+        std::fs::write(
+            &file,
+            "clock = \"snapshot\"\nmax_fraction = 0.5\nseed = 3\n",
+        )
+        .unwrap();
+        let env = |k: &str| (k == "FLEETRL_SEED").then(|| "9".to_string());
+        let cfg = Config::load(Some(&file), env).unwrap();
+        assert_eq!(
+            (cfg.clock, cfg.max_fraction, cfg.seed),
+            (Clock::Snapshot, 0.5, 9)
+        );
+
+        let env = |k: &str| (k == "FLEETRL_TOKEN").then(|| "s3cret".to_string());
+        assert_eq!(
+            Config::load(None, env).unwrap().token.as_deref(),
+            Some("s3cret")
+        );
+        let env = |k: &str| (k == "FLEETRL_MAX_FRACTION").then(|| "2".to_string());
+        let err = Config::load(None, env).unwrap_err().to_string();
+        assert!(err.contains("max_fraction"), "{err}");
+
+        std::fs::write(&file, "colck = \"wall\"\n").unwrap();
+        let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
+        assert!(err.contains("unknown field `colck`"), "{err}");
+    }
+}

@@ -1,0 +1,295 @@
+//! At-least-once delivery of advice to the operator's dispatcher.
+//!
+//! Advice enters a bounded outbox (a new one beyond capacity drops the oldest, reason
+//! `outbox_full`). One worker posts the front item as JSON with an `Idempotency-Key` header (the
+//! advice id, one per interval, so the dispatcher can discard duplicates of a retried post), a
+//! timeout per attempt, and retries 5xx, 408, 429, timeouts and connection errors with
+//! exponential backoff. It gives up when the advice goes stale: when a newer advice exists or
+//! its interval is over (reason `stale`). Other 4xx answers are final (reason `rejected`).
+//! Every advice ends `delivered` or `dropped` with its reason, counted in the metrics and
+//! appended to the audit log; on shutdown the attempt in flight finishes and what is left is
+//! recorded as dropped (reason `shutdown`).
+
+use super::metrics::Metrics;
+use super::state::Advice;
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::Notify;
+
+/// The JSONL audit log: one line per event of an advice's life.
+pub struct Audit {
+    file: Option<Mutex<std::fs::File>>,
+}
+
+#[derive(Serialize)]
+struct AuditLine<'a> {
+    at: f64,
+    event: &'a str,
+    advice_id: &'a str,
+    interval: i64,
+    requests: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    reason: Option<&'a str>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    attempts: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    detail: Option<&'a str>,
+}
+
+impl Audit {
+    /// Appends to `path` (created when missing); `None` keeps no log.
+    ///
+    /// # Errors
+    /// The file cannot be opened for appending.
+    pub fn open(path: Option<&Path>) -> std::io::Result<Self> {
+        let file = match path {
+            None => None,
+            Some(p) => Some(Mutex::new(
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(p)?,
+            )),
+        };
+        Ok(Self { file })
+    }
+
+    pub fn record(
+        &self,
+        event: &str,
+        advice: &Advice,
+        reason: Option<&str>,
+        attempts: Option<u32>,
+        detail: Option<&str>,
+    ) {
+        let Some(file) = &self.file else { return };
+        let line = AuditLine {
+            at: unix_now(),
+            event,
+            advice_id: &advice.advice_id,
+            interval: advice.interval,
+            requests: advice.requests.len(),
+            reason,
+            attempts,
+            detail,
+        };
+        let mut text = serde_json::to_string(&line).expect("plain data");
+        text.push('\n');
+        let mut f = file.lock().unwrap_or_else(|p| p.into_inner());
+        if let Err(e) = f.write_all(text.as_bytes()).and_then(|_| f.flush()) {
+            tracing::error!(error = %e, "writing the audit log");
+        }
+    }
+}
+
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// Delivery settings.
+#[derive(Clone, Debug)]
+pub struct DeliveryConfig {
+    pub url: String,
+    pub timeout: Duration,
+    pub retry_initial: Duration,
+    pub retry_max: Duration,
+    pub capacity: usize,
+    /// Whether `expires_at` is wall-clock time (the wall clock) or snapshot time (replays:
+    /// only a newer advice makes one stale).
+    pub wall_clock_expiry: bool,
+}
+
+/// The bounded outbox shared by the enqueuing side and the worker.
+pub struct Outbox {
+    queue: Mutex<VecDeque<Advice>>,
+    notify: Notify,
+    /// The newest interval enqueued: anything older is stale.
+    newest: Mutex<i64>,
+    capacity: usize,
+}
+
+impl Outbox {
+    pub fn new(capacity: usize) -> Self {
+        Self {
+            queue: Mutex::new(VecDeque::new()),
+            notify: Notify::new(),
+            newest: Mutex::new(i64::MIN),
+            capacity,
+        }
+    }
+
+    /// Queues `advice`; returns the advice it pushed out, if the outbox was full.
+    pub fn push(&self, advice: Advice, metrics: &Metrics) -> Option<Advice> {
+        {
+            let mut newest = self.newest.lock().unwrap_or_else(|p| p.into_inner());
+            *newest = (*newest).max(advice.interval);
+        }
+        let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        q.push_back(advice);
+        let out = (q.len() > self.capacity).then(|| q.pop_front()).flatten();
+        metrics.outbox_depth.set(q.len() as i64);
+        drop(q);
+        self.notify.notify_one();
+        out
+    }
+
+    fn pop(&self, metrics: &Metrics) -> Option<Advice> {
+        let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let a = q.pop_front();
+        metrics.outbox_depth.set(q.len() as i64);
+        a
+    }
+
+    fn newest(&self) -> i64 {
+        *self.newest.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Empties the outbox (shutdown).
+    pub fn drain(&self, metrics: &Metrics) -> Vec<Advice> {
+        let mut q = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let all: Vec<Advice> = q.drain(..).collect();
+        metrics.outbox_depth.set(0);
+        all
+    }
+}
+
+enum Attempt {
+    Delivered,
+    Retry(&'static str, String),
+    Rejected(String),
+}
+
+async fn attempt(
+    client: &reqwest::Client,
+    cfg: &DeliveryConfig,
+    advice: &Advice,
+    metrics: &Metrics,
+) -> Attempt {
+    let start = Instant::now();
+    let sent = client
+        .post(&cfg.url)
+        .header("Idempotency-Key", &advice.advice_id)
+        .timeout(cfg.timeout)
+        .json(advice)
+        .send()
+        .await;
+    metrics
+        .delivery_seconds
+        .observe(start.elapsed().as_secs_f64());
+    let outcome = match sent {
+        Ok(resp) => {
+            let status = resp.status();
+            if status.is_success() {
+                Attempt::Delivered
+            } else if status.is_server_error() || status.as_u16() == 408 || status.as_u16() == 429 {
+                Attempt::Retry("http_error", format!("dispatcher answered {status}"))
+            } else {
+                Attempt::Rejected(format!("dispatcher answered {status}"))
+            }
+        }
+        Err(e) if e.is_timeout() => Attempt::Retry("timeout", format!("timed out: {e}")),
+        Err(e) => Attempt::Retry("connect_error", format!("{e}")),
+    };
+    let label = match &outcome {
+        Attempt::Delivered => "ok",
+        Attempt::Retry(kind, _) => kind,
+        Attempt::Rejected(_) => "http_error",
+    };
+    metrics.delivery_attempts.with_label_values(&[label]).inc();
+    outcome
+}
+
+/// The delivery worker: runs until `shutdown` is notified, then records what is left.
+pub async fn run(
+    cfg: DeliveryConfig,
+    outbox: Arc<Outbox>,
+    metrics: Arc<Metrics>,
+    audit: Arc<Audit>,
+    mut shutdown: tokio::sync::watch::Receiver<bool>,
+) {
+    let client = reqwest::Client::builder()
+        .connect_timeout(cfg.timeout)
+        .build()
+        .expect("an HTTP client with default TLS");
+    let mut stop = Box::pin(async move {
+        let _ = shutdown.wait_for(|s| *s).await;
+    });
+    'outer: loop {
+        let advice = match outbox.pop(&metrics) {
+            Some(a) => a,
+            None => {
+                tokio::select! {
+                    _ = outbox.notify.notified() => continue,
+                    _ = &mut stop => break,
+                }
+            }
+        };
+        let mut delay = cfg.retry_initial;
+        let mut attempts = 0u32;
+        loop {
+            if outbox.newest() > advice.interval
+                || (cfg.wall_clock_expiry && unix_now() >= advice.expires_at)
+            {
+                drop_advice(&advice, "stale", attempts, None, &metrics, &audit);
+                continue 'outer;
+            }
+            attempts += 1;
+            if attempts > 1 {
+                metrics.delivery_retries.inc();
+            }
+            match attempt(&client, &cfg, &advice, &metrics).await {
+                Attempt::Delivered => {
+                    metrics.delivered.inc();
+                    audit.record("delivered", &advice, None, Some(attempts), None);
+                    continue 'outer;
+                }
+                Attempt::Rejected(detail) => {
+                    drop_advice(
+                        &advice,
+                        "rejected",
+                        attempts,
+                        Some(&detail),
+                        &metrics,
+                        &audit,
+                    );
+                    continue 'outer;
+                }
+                Attempt::Retry(_, detail) => {
+                    tracing::warn!(advice = %advice.advice_id, attempts, %detail, "delivery failed; retrying");
+                    tokio::select! {
+                        _ = tokio::time::sleep(delay) => {}
+                        _ = outbox.notify.notified() => {}
+                        _ = &mut stop => {
+                            drop_advice(&advice, "shutdown", attempts, Some(&detail), &metrics, &audit);
+                            break 'outer;
+                        }
+                    }
+                    delay = (delay * 2).min(cfg.retry_max);
+                }
+            }
+        }
+    }
+    for advice in outbox.drain(&metrics) {
+        drop_advice(&advice, "shutdown", 0, None, &metrics, &audit);
+    }
+}
+
+pub fn drop_advice(
+    advice: &Advice,
+    reason: &str,
+    attempts: u32,
+    detail: Option<&str>,
+    metrics: &Metrics,
+    audit: &Audit,
+) {
+    metrics.dropped.with_label_values(&[reason]).inc();
+    audit.record("dropped", advice, Some(reason), Some(attempts), detail);
+    tracing::info!(advice = %advice.advice_id, reason, attempts, "advice dropped");
+}

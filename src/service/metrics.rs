@@ -1,0 +1,225 @@
+//! The service's Prometheus metrics (`/metrics`), one registry per service instance so tests
+//! can run several in a process. Names are listed in `deploy/grafana/fleetrl.json`'s queries;
+//! a test checks every queried name exists.
+
+use prometheus::{
+    Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec,
+    IntGauge, Opts, Registry, TextEncoder,
+};
+
+pub struct Metrics {
+    pub registry: Registry,
+    pub snapshots: IntCounterVec,
+    pub snapshot_vehicles: Histogram,
+    pub snapshot_requests: Histogram,
+    pub outside_area: IntCounter,
+    pub ingest_seconds: Histogram,
+    pub inference_seconds: Histogram,
+    pub advice: IntCounterVec,
+    pub rebalancing_requests: Histogram,
+    pub rebalancing_requests_last: IntGauge,
+    pub delivery_seconds: Histogram,
+    pub delivery_attempts: IntCounterVec,
+    pub delivery_retries: IntCounter,
+    pub delivered: IntCounter,
+    pub dropped: IntCounterVec,
+    pub outbox_depth: IntGauge,
+    pub paused: IntGauge,
+    pub model_info: GaugeVec,
+    pub model_reloads: IntCounterVec,
+    pub http_requests: IntCounterVec,
+    pub http_seconds: HistogramVec,
+    pub shadow_kpi: GaugeVec,
+    pub up: Gauge,
+}
+
+fn secs(name: &str, help: &str, buckets: Vec<f64>) -> Histogram {
+    Histogram::with_opts(HistogramOpts::new(name, help).buckets(buckets)).expect("valid histogram")
+}
+
+impl Metrics {
+    pub fn new() -> Self {
+        let fast = prometheus::exponential_buckets(1e-5, 4.0, 10).expect("valid buckets");
+        let sizes = prometheus::exponential_buckets(1.0, 4.0, 10).expect("valid buckets");
+        let counts = |name: &str, help: &str| {
+            Histogram::with_opts(HistogramOpts::new(name, help).buckets(sizes.clone()))
+                .expect("valid histogram")
+        };
+        let m = Self {
+            registry: Registry::new(),
+            snapshots: IntCounterVec::new(
+                Opts::new("fleetrl_snapshots_total", "Snapshots received, by result"),
+                &["result"],
+            )
+            .expect("valid"),
+            snapshot_vehicles: counts("fleetrl_snapshot_vehicles", "Vehicles per accepted snapshot"),
+            snapshot_requests: counts(
+                "fleetrl_snapshot_requests",
+                "Waiting requests per accepted snapshot",
+            ),
+            outside_area: IntCounter::new(
+                "fleetrl_points_outside_area_total",
+                "Vehicles and requests outside the service area (not counted)",
+            )
+            .expect("valid"),
+            ingest_seconds: secs(
+                "fleetrl_ingest_seconds",
+                "Time to validate and aggregate one snapshot",
+                fast.clone(),
+            ),
+            inference_seconds: secs(
+                "fleetrl_inference_seconds",
+                "Time of one policy decision (encode, ONNX inference, decode, G^-1)",
+                fast,
+            ),
+            advice: IntCounterVec::new(
+                Opts::new("fleetrl_advice_total", "Advice computed, by source (loop, on_demand)"),
+                &["source"],
+            )
+            .expect("valid"),
+            rebalancing_requests: counts(
+                "fleetrl_rebalancing_requests",
+                "Rebalancing requests per interval's advice",
+            ),
+            rebalancing_requests_last: IntGauge::new(
+                "fleetrl_rebalancing_requests_last",
+                "Rebalancing requests in the latest interval's advice",
+            )
+            .expect("valid"),
+            delivery_seconds: secs(
+                "fleetrl_delivery_seconds",
+                "Duration of one delivery attempt to the dispatcher",
+                prometheus::exponential_buckets(1e-3, 3.0, 10).expect("valid buckets"),
+            ),
+            delivery_attempts: IntCounterVec::new(
+                Opts::new(
+                    "fleetrl_delivery_attempts_total",
+                    "Delivery attempts, by outcome (ok, http_error, timeout, connect_error)",
+                ),
+                &["outcome"],
+            )
+            .expect("valid"),
+            delivery_retries: IntCounter::new(
+                "fleetrl_delivery_retries_total",
+                "Delivery attempts after the first, per advice",
+            )
+            .expect("valid"),
+            delivered: IntCounter::new(
+                "fleetrl_advice_delivered_total",
+                "Advice the dispatcher acknowledged",
+            )
+            .expect("valid"),
+            dropped: IntCounterVec::new(
+                Opts::new(
+                    "fleetrl_advice_dropped_total",
+                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, paused)",
+                ),
+                &["reason"],
+            )
+            .expect("valid"),
+            outbox_depth: IntGauge::new(
+                "fleetrl_outbox_depth",
+                "Advice waiting for delivery",
+            )
+            .expect("valid"),
+            paused: IntGauge::new("fleetrl_paused", "1 while the kill switch is on").expect("valid"),
+            model_info: GaugeVec::new(
+                Opts::new("fleetrl_model_info", "The model being served (value 1)"),
+                &["path", "scenario", "code_version", "layout"],
+            )
+            .expect("valid"),
+            model_reloads: IntCounterVec::new(
+                Opts::new("fleetrl_model_reloads_total", "Model reloads, by result"),
+                &["result"],
+            )
+            .expect("valid"),
+            http_requests: IntCounterVec::new(
+                Opts::new("fleetrl_http_requests_total", "HTTP requests, by route and status"),
+                &["route", "status"],
+            )
+            .expect("valid"),
+            http_seconds: HistogramVec::new(
+                HistogramOpts::new("fleetrl_http_request_seconds", "HTTP request duration")
+                    .buckets(prometheus::exponential_buckets(1e-4, 4.0, 9).expect("valid")),
+                &["route"],
+            )
+            .expect("valid"),
+            shadow_kpi: GaugeVec::new(
+                Opts::new(
+                    "fleetrl_shadow_kpi",
+                    "KPIs of the latest finished shadow run, for the policy and the no-rebalancing counterfactual",
+                ),
+                &["run", "kpi"],
+            )
+            .expect("valid"),
+            up: Gauge::new("fleetrl_up", "1 while the service runs").expect("valid"),
+        };
+        let r = &m.registry;
+        let reg = |c: Box<dyn prometheus::core::Collector>| r.register(c).expect("unique names");
+        reg(Box::new(m.snapshots.clone()));
+        reg(Box::new(m.snapshot_vehicles.clone()));
+        reg(Box::new(m.snapshot_requests.clone()));
+        reg(Box::new(m.outside_area.clone()));
+        reg(Box::new(m.ingest_seconds.clone()));
+        reg(Box::new(m.inference_seconds.clone()));
+        reg(Box::new(m.advice.clone()));
+        reg(Box::new(m.rebalancing_requests.clone()));
+        reg(Box::new(m.rebalancing_requests_last.clone()));
+        reg(Box::new(m.delivery_seconds.clone()));
+        reg(Box::new(m.delivery_attempts.clone()));
+        reg(Box::new(m.delivery_retries.clone()));
+        reg(Box::new(m.delivered.clone()));
+        reg(Box::new(m.dropped.clone()));
+        reg(Box::new(m.outbox_depth.clone()));
+        reg(Box::new(m.paused.clone()));
+        reg(Box::new(m.model_info.clone()));
+        reg(Box::new(m.model_reloads.clone()));
+        reg(Box::new(m.http_requests.clone()));
+        reg(Box::new(m.http_seconds.clone()));
+        reg(Box::new(m.shadow_kpi.clone()));
+        reg(Box::new(m.up.clone()));
+        // Labelled series exist from the start, so dashboards and alerts see zeros, not gaps.
+        for result in ["accepted", "rejected"] {
+            m.snapshots.with_label_values(&[result]);
+        }
+        for source in ["loop", "on_demand"] {
+            m.advice.with_label_values(&[source]);
+        }
+        for outcome in ["ok", "http_error", "timeout", "connect_error"] {
+            m.delivery_attempts.with_label_values(&[outcome]);
+        }
+        for reason in ["stale", "rejected", "outbox_full", "shutdown", "paused"] {
+            m.dropped.with_label_values(&[reason]);
+        }
+        for result in ["ok", "refused"] {
+            m.model_reloads.with_label_values(&[result]);
+        }
+        for run in ["policy", "counterfactual"] {
+            for kpi in [
+                "mean_wait_min",
+                "p95_wait_min",
+                "failed_rate",
+                "empty_km_share",
+            ] {
+                m.shadow_kpi.with_label_values(&[run, kpi]);
+            }
+        }
+        m.up.set(1.0);
+        m
+    }
+
+    /// The text exposition format.
+    pub fn render(&self) -> String {
+        let mut buf = Vec::new();
+        TextEncoder::new()
+            .encode(&self.registry.gather(), &mut buf)
+            .expect("encoding to memory");
+        String::from_utf8(buf).expect("the text format is UTF-8")
+    }
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}

@@ -1,0 +1,401 @@
+//! `fleetrl serve`: the live service around the operator's own dispatcher.
+//!
+//! Snapshots come in over HTTP (`POST /v1/snapshots`); [`state::Aggregates`] keeps `V_t` and
+//! `R_t` exactly as training defined them. At every rebalance interval (by the snapshots' time
+//! or the wall clock, [`config::Clock`]) the ONNX policy decides, `G^-1` turns its per-cell
+//! counts into rebalancing requests (0 passengers, origin = destination), and
+//! [`delivery`] posts them to the dispatcher at least once. Guard rails: a cap on requests per
+//! interval, the service area, a kill switch. Prometheus metrics at `/metrics`.
+//!
+//! Concurrency: one tokio runtime; shared state behind short `std::sync::Mutex` sections that
+//! never span an `.await`; the model behind an `RwLock<Arc<_>>` so a reload swaps it atomically
+//! while requests in flight finish on the old one. Shutdown (SIGINT/SIGTERM): `/readyz` turns
+//! 503, the listener stops accepting, requests in flight finish, the delivery worker finishes
+//! its attempt in flight and records the rest of the outbox as dropped (`shutdown`).
+
+pub mod api;
+pub mod config;
+pub mod delivery;
+pub mod metrics;
+pub mod state;
+
+use crate::policy::OnnxPolicy;
+use crate::rebalance::Observation;
+use api::ApiError;
+use axum::http::StatusCode;
+use config::{Clock, Config};
+use delivery::{Audit, DeliveryConfig, Outbox};
+use metrics::Metrics;
+use state::{Advice, Aggregates, Area, Limits};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::Duration;
+use tokio::sync::watch;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Config(#[from] config::Error),
+    #[error("loading the model {path}")]
+    Model {
+        path: String,
+        source: crate::policy::onnx::Error,
+    },
+    #[error("opening the audit log {path}")]
+    Audit {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("listening on {addr}")]
+    Bind {
+        addr: String,
+        source: std::io::Error,
+    },
+    #[error("serving HTTP")]
+    Serve(#[source] std::io::Error),
+}
+
+struct Loaded {
+    policy: Arc<OnnxPolicy>,
+    path: PathBuf,
+    loaded_at: f64,
+}
+
+/// Everything the handlers share.
+pub struct App {
+    pub cfg: Config,
+    pub area: Area,
+    pub metrics: Arc<Metrics>,
+    pub audit: Arc<Audit>,
+    pub outbox: Option<Arc<Outbox>>,
+    model: RwLock<Loaded>,
+    aggregates: Mutex<Aggregates>,
+    latest: Mutex<Option<Advice>>,
+    paused: AtomicBool,
+    draining: AtomicBool,
+    on_demand: AtomicU64,
+}
+
+impl App {
+    /// Loads and checks the model, sets up the area, metrics, audit log and outbox.
+    ///
+    /// # Errors
+    /// A model that does not load or does not fit the configured area; an audit log that
+    /// cannot be opened.
+    pub fn new(cfg: Config) -> Result<Self, Error> {
+        let model_err = |source| Error::Model {
+            path: cfg.model.display().to_string(),
+            source,
+        };
+        let policy = OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(model_err)?;
+        let info = policy.info().clone();
+        let bbox = match (cfg.bbox, info.bbox_latlon) {
+            (Some(b), _) => b,
+            (None, Some(b)) => b,
+            (None, None) => {
+                return Err(model_err(crate::policy::onnx::Error::Incompatible {
+                    path: info.path.clone(),
+                    message: "the model has no WGS84 box; set bbox in the config".into(),
+                }));
+            }
+        };
+        let area = Area::new(bbox, info.nx, info.ny);
+        let check = (!cfg.allow_transfer).then_some((bbox, 1e-4));
+        policy
+            .check_grid(info.nx, info.ny, check)
+            .map_err(model_err)?;
+        let audit = Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
+            path: cfg
+                .audit_log
+                .as_deref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            source,
+        })?;
+        let metrics = Arc::new(Metrics::new());
+        let outbox = cfg
+            .dispatcher_url
+            .as_ref()
+            .map(|_| Arc::new(Outbox::new(cfg.outbox_capacity)));
+        let aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
+        let app = Self {
+            area,
+            metrics,
+            audit: Arc::new(audit),
+            outbox,
+            model: RwLock::new(Loaded {
+                policy: Arc::new(policy),
+                path: cfg.model.clone(),
+                loaded_at: delivery::unix_now(),
+            }),
+            aggregates: Mutex::new(aggregates),
+            latest: Mutex::new(None),
+            paused: AtomicBool::new(false),
+            draining: AtomicBool::new(false),
+            on_demand: AtomicU64::new(0),
+            cfg,
+        };
+        app.publish_model_info();
+        Ok(app)
+    }
+
+    fn publish_model_info(&self) {
+        let (policy, _) = self.model();
+        let i = policy.info();
+        self.metrics.model_info.reset();
+        self.metrics
+            .model_info
+            .with_label_values(&[i.path.as_str(), &i.scenario, &i.code_version, &i.layout])
+            .set(1.0);
+    }
+
+    fn limits(&self) -> Limits {
+        Limits {
+            max_vehicles: self.cfg.max_vehicles,
+            max_requests: self.cfg.max_requests,
+        }
+    }
+
+    /// The model now serving and when it was loaded.
+    pub fn model(&self) -> (Arc<OnnxPolicy>, f64) {
+        let m = self.model.read().unwrap_or_else(|p| p.into_inner());
+        (Arc::clone(&m.policy), m.loaded_at)
+    }
+
+    fn model_path(&self) -> PathBuf {
+        self.model
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+            .path
+            .clone()
+    }
+
+    /// Loads `path`, checks it against the area, and swaps it in; on any error the current
+    /// model keeps serving.
+    fn load_model(&self, path: &Path) -> Result<(), crate::policy::onnx::Error> {
+        let policy = OnnxPolicy::load(path, self.cfg.onnxruntime.as_deref())?;
+        let check = (!self.cfg.allow_transfer).then_some((self.area.bbox, 1e-4));
+        policy.check_grid(self.area.grid.nx(), self.area.grid.ny(), check)?;
+        {
+            let mut m = self.model.write().unwrap_or_else(|p| p.into_inner());
+            *m = Loaded {
+                policy: Arc::new(policy),
+                path: path.to_path_buf(),
+                loaded_at: delivery::unix_now(),
+            };
+        }
+        self.publish_model_info();
+        tracing::info!(path = %path.display(), "model reloaded");
+        Ok(())
+    }
+
+    fn aggregates_interval_of(&self, time: f64) -> i64 {
+        (time / self.cfg.rebalance_interval_s as f64).floor() as i64
+    }
+
+    fn compute(
+        &self,
+        obs: &Observation,
+        advice_id: String,
+        interval: i64,
+    ) -> Result<Advice, ApiError> {
+        let (policy, _) = self.model();
+        let start = std::time::Instant::now();
+        let advice = state::advise(
+            &policy,
+            obs,
+            &self.area,
+            state::AdviceRules {
+                max_fraction: self.cfg.max_fraction,
+                seed: self.cfg.seed,
+                interval_s: self.cfg.rebalance_interval_s,
+            },
+            advice_id,
+            interval,
+        )
+        .map_err(|e| {
+            ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "inference_failed",
+                e.to_string(),
+            )
+        })?;
+        self.metrics
+            .inference_seconds
+            .observe(start.elapsed().as_secs_f64());
+        Ok(advice)
+    }
+
+    /// The interval's decision: advice computed, recorded and queued for delivery, unless the
+    /// kill switch is on (then nothing is issued and `None` comes back).
+    fn issue(&self, obs: &Observation, interval: i64) -> Result<Option<Advice>, ApiError> {
+        if self.paused.load(Ordering::SeqCst) {
+            tracing::info!(interval, "paused: no advice for this interval");
+            return Ok(None);
+        }
+        let advice = self.compute(obs, format!("fleetrl-interval-{interval}"), interval)?;
+        self.metrics.advice.with_label_values(&["loop"]).inc();
+        self.metrics
+            .rebalancing_requests
+            .observe(advice.requests.len() as f64);
+        self.metrics
+            .rebalancing_requests_last
+            .set(advice.requests.len() as i64);
+        api::record_issued(self, &advice);
+        tracing::info!(
+            advice = %advice.advice_id,
+            requests = advice.requests.len(),
+            free = advice.free_vehicles,
+            "advice issued"
+        );
+        Ok(Some(advice))
+    }
+
+    /// The wall clock's decision at the start of `interval`, from the latest snapshot (none
+    /// yet, or one older than an interval: no decision).
+    fn tick(&self, interval: i64) {
+        let obs = {
+            let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
+            let fresh = agg
+                .time()
+                .is_some_and(|t| delivery::unix_now() - t <= self.cfg.rebalance_interval_s as f64);
+            if !fresh {
+                tracing::warn!(interval, "no fresh snapshot: no advice for this interval");
+                return;
+            }
+            agg.observe_at(interval)
+        };
+        if let Err(e) = self.issue(&obs, interval) {
+            tracing::error!(interval, message = %e.message, "advice failed");
+        }
+    }
+}
+
+/// A running service: its address, and a handle to stop it.
+pub struct Running {
+    pub addr: std::net::SocketAddr,
+    pub app: Arc<App>,
+    shutdown: watch::Sender<bool>,
+    task: tokio::task::JoinHandle<Result<(), Error>>,
+}
+
+impl Running {
+    /// Serves until a signal (when started with `signals`) or [`stop`](Self::stop).
+    ///
+    /// # Errors
+    /// The server's I/O error.
+    pub async fn wait(self) -> Result<(), Error> {
+        self.task.await.expect("the server task does not panic")
+    }
+
+    /// Graceful shutdown; waits until requests and the delivery in flight are done.
+    ///
+    /// # Errors
+    /// The server's I/O error, if it failed.
+    pub async fn stop(self) -> Result<(), Error> {
+        let _ = self.shutdown.send(true);
+        self.task.await.expect("the server task does not panic")
+    }
+}
+
+/// Binds `cfg.listen` (port 0 picks one) and serves until [`Running::stop`] or, with
+/// `signals`, SIGINT/SIGTERM.
+///
+/// # Errors
+/// The model, audit log or listener errors of [`App::new`] and binding.
+pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
+    let app = Arc::new(App::new(cfg)?);
+    let listener = tokio::net::TcpListener::bind(app.cfg.listen)
+        .await
+        .map_err(|source| Error::Bind {
+            addr: app.cfg.listen.to_string(),
+            source,
+        })?;
+    let addr = listener.local_addr().map_err(Error::Serve)?;
+    let (shutdown, mut stop) = watch::channel(false);
+    let (worker_stop, worker_stopped) = watch::channel(false);
+    let worker = app.outbox.as_ref().map(|outbox| {
+        let cfg = DeliveryConfig {
+            url: app
+                .cfg
+                .dispatcher_url
+                .clone()
+                .expect("outbox implies a URL"),
+            timeout: Duration::from_secs_f64(app.cfg.delivery_timeout_s),
+            retry_initial: Duration::from_secs_f64(app.cfg.retry_initial_s),
+            retry_max: Duration::from_secs_f64(app.cfg.retry_max_s),
+            capacity: app.cfg.outbox_capacity,
+            wall_clock_expiry: app.cfg.clock == Clock::Wall,
+        };
+        tokio::spawn(delivery::run(
+            cfg,
+            Arc::clone(outbox),
+            Arc::clone(&app.metrics),
+            Arc::clone(&app.audit),
+            worker_stopped,
+        ))
+    });
+    let ticker = (app.cfg.clock == Clock::Wall).then(|| {
+        let app = Arc::clone(&app);
+        tokio::spawn(async move {
+            loop {
+                let now = delivery::unix_now();
+                let every = app.cfg.rebalance_interval_s as f64;
+                let next = ((now / every).floor() + 1.0) * every;
+                tokio::time::sleep(Duration::from_secs_f64((next - now).max(0.0))).await;
+                app.tick((next / every).round() as i64);
+            }
+        })
+    });
+    let router = api::router(Arc::clone(&app));
+    let app2 = Arc::clone(&app);
+    let task = tokio::spawn(async move {
+        let wait = async move {
+            if signals {
+                tokio::select! {
+                    _ = stop.wait_for(|s| *s) => {}
+                    _ = shutdown_signal() => {}
+                }
+            } else {
+                let _ = stop.wait_for(|s| *s).await;
+            }
+            app2.draining.store(true, Ordering::SeqCst);
+            tracing::info!("shutting down: finishing requests in flight");
+        };
+        let served = axum::serve(listener, router)
+            .with_graceful_shutdown(wait)
+            .await
+            .map_err(Error::Serve);
+        if let Some(t) = ticker {
+            t.abort();
+        }
+        let _ = worker_stop.send(true);
+        if let Some(w) = worker {
+            let _ = w.await;
+        }
+        served
+    });
+    tracing::info!(%addr, "fleetrl serving");
+    Ok(Running {
+        addr,
+        app,
+        shutdown,
+        task,
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("installing the SIGTERM handler");
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
+}

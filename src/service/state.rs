@@ -1,0 +1,458 @@
+//! What the service keeps between snapshots, as training defined it: `V_t` (free vehicles per
+//! cell in the latest snapshot) and `R_t` (distinct requests seen waiting per cell over the
+//! current rebalance interval), plus the advice computation. Plain synchronous code: the HTTP
+//! layer holds a lock around it only for the duration of one call.
+
+use crate::geom::{BBox, LatLon, Point, Projection};
+use crate::grid::{CellId, CountGrid, Grid};
+use crate::policy::OnnxPolicy;
+use crate::rebalance::Observation;
+use crate::sim::SimRng;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+
+/// The service area: the grid over a WGS84 box (an equirectangular plane around its centre,
+/// the same projection the scenarios use, so cells are equal slices of latitude and longitude).
+#[derive(Clone, Debug)]
+pub struct Area {
+    pub grid: Grid,
+    pub projection: Projection,
+    /// `[min_lat, min_lon, max_lat, max_lon]`.
+    pub bbox: [f64; 4],
+}
+
+impl Area {
+    pub fn new(bbox: [f64; 4], nx: usize, ny: usize) -> Self {
+        let projection = Projection::new(LatLon {
+            lat: (bbox[0] + bbox[2]) / 2.0,
+            lon: (bbox[1] + bbox[3]) / 2.0,
+        });
+        let lo = projection.project(LatLon {
+            lat: bbox[0],
+            lon: bbox[1],
+        });
+        let hi = projection.project(LatLon {
+            lat: bbox[2],
+            lon: bbox[3],
+        });
+        let grid = Grid::new(nx, ny, BBox::new(lo, hi)).expect("a validated, non-empty box");
+        Self {
+            grid,
+            projection,
+            bbox,
+        }
+    }
+
+    /// The cell of a position, `None` outside the area.
+    pub fn cell_of(&self, lat: f64, lon: f64) -> Option<CellId> {
+        self.grid
+            .cell_of(self.projection.project(LatLon { lat, lon }))
+    }
+
+    pub fn to_latlon(&self, p: Point) -> LatLon {
+        self.projection.unproject(p)
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleStatus {
+    Free,
+    Occupied,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Vehicle {
+    pub id: String,
+    pub lat: f64,
+    pub lon: f64,
+    pub status: VehicleStatus,
+    pub capacity: u8,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WaitingRequest {
+    pub id: String,
+    pub lat: f64,
+    pub lon: f64,
+    pub passengers: u8,
+    /// Unix seconds.
+    pub requested_at: f64,
+}
+
+/// One fleet snapshot: every vehicle and every request waiting for assignment, at `time`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// Unix seconds.
+    pub time: f64,
+    pub vehicles: Vec<Vehicle>,
+    #[serde(default)]
+    pub requests: Vec<WaitingRequest>,
+}
+
+/// Why a snapshot was refused; `code` is stable, `message` for people.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Refusal {
+    pub code: &'static str,
+    pub message: String,
+}
+
+fn refuse(code: &'static str, message: String) -> Refusal {
+    Refusal { code, message }
+}
+
+/// Limits a snapshot must respect.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    pub max_vehicles: usize,
+    pub max_requests: usize,
+}
+
+/// Checks everything about a snapshot that does not depend on the service's state.
+///
+/// # Errors
+/// `snapshot_too_large`, `invalid_time`, `invalid_coordinates`, `invalid_field`,
+/// `duplicate_id`.
+pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
+    if s.vehicles.len() > limits.max_vehicles || s.requests.len() > limits.max_requests {
+        return Err(refuse(
+            "snapshot_too_large",
+            format!(
+                "{} vehicles and {} requests; the limits are {} and {}",
+                s.vehicles.len(),
+                s.requests.len(),
+                limits.max_vehicles,
+                limits.max_requests
+            ),
+        ));
+    }
+    if !(s.time.is_finite() && s.time >= 0.0) {
+        return Err(refuse(
+            "invalid_time",
+            format!("time must be Unix seconds, got {}", s.time),
+        ));
+    }
+    let coords = |what: &str, id: &str, lat: f64, lon: f64| {
+        if lat.is_finite() && lon.is_finite() && lat.abs() <= 90.0 && lon.abs() <= 180.0 {
+            Ok(())
+        } else {
+            Err(refuse(
+                "invalid_coordinates",
+                format!("{what} {id:?}: ({lat}, {lon}) is not a WGS84 position"),
+            ))
+        }
+    };
+    let mut ids = HashSet::with_capacity(s.vehicles.len());
+    for v in &s.vehicles {
+        if v.id.is_empty() {
+            return Err(refuse("invalid_field", "a vehicle has an empty id".into()));
+        }
+        if !ids.insert(v.id.as_str()) {
+            return Err(refuse(
+                "duplicate_id",
+                format!("vehicle id {:?} appears more than once", v.id),
+            ));
+        }
+        coords("vehicle", &v.id, v.lat, v.lon)?;
+        if v.capacity == 0 {
+            return Err(refuse(
+                "invalid_field",
+                format!("vehicle {:?}: capacity must be at least 1", v.id),
+            ));
+        }
+    }
+    let mut ids = HashSet::with_capacity(s.requests.len());
+    for r in &s.requests {
+        if r.id.is_empty() {
+            return Err(refuse("invalid_field", "a request has an empty id".into()));
+        }
+        if !ids.insert(r.id.as_str()) {
+            return Err(refuse(
+                "duplicate_id",
+                format!("request id {:?} appears more than once", r.id),
+            ));
+        }
+        coords("request", &r.id, r.lat, r.lon)?;
+        if r.passengers == 0 {
+            return Err(refuse(
+                "invalid_field",
+                format!("request {:?}: passengers must be at least 1", r.id),
+            ));
+        }
+        if !(r.requested_at.is_finite() && r.requested_at >= 0.0 && r.requested_at <= s.time) {
+            return Err(refuse(
+                "invalid_time",
+                format!(
+                    "request {:?}: requested_at {} must be Unix seconds no later than the snapshot's time {}",
+                    r.id, r.requested_at, s.time
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// What ingesting one snapshot did.
+#[derive(Clone, Debug, Serialize)]
+pub struct Ingested {
+    /// Index of the rebalance interval the snapshot falls in (Unix time / interval).
+    pub interval: i64,
+    pub free_vehicles: u64,
+    /// Distinct requests seen waiting so far in this interval (`R_t` in the making).
+    pub interval_requests: u64,
+    /// Vehicles and requests outside the service area (not counted).
+    pub outside_area: usize,
+}
+
+/// `V_t` and `R_t` as training defined them (see `fleetrl::sim`).
+#[derive(Clone, Debug)]
+pub struct Aggregates {
+    interval_s: f64,
+    utc_offset_s: f64,
+    interval: Option<i64>,
+    time: Option<f64>,
+    free: CountGrid,
+    fleet: u32,
+    seen: HashSet<String>,
+    requests: CountGrid,
+}
+
+impl Aggregates {
+    pub fn new(area: &Area, interval_s: u64, utc_offset_min: i32) -> Self {
+        Self {
+            interval_s: interval_s as f64,
+            utc_offset_s: utc_offset_min as f64 * 60.0,
+            interval: None,
+            time: None,
+            free: area.grid.zeros(),
+            fleet: 0,
+            seen: HashSet::new(),
+            requests: area.grid.zeros(),
+        }
+    }
+
+    pub fn interval_of(&self, time: f64) -> i64 {
+        (time / self.interval_s).floor() as i64
+    }
+
+    /// Time of the latest snapshot.
+    pub fn time(&self) -> Option<f64> {
+        self.time
+    }
+
+    /// Adds a validated snapshot. When it is the first of a new interval, first returns the
+    /// observation that closes the previous one: `V_t` of this snapshot, `R_t` of the interval
+    /// that ended, `t` the boundary (the decision the snapshot clock takes).
+    ///
+    /// # Errors
+    /// `stale_snapshot` for a snapshot older than the latest one.
+    pub fn ingest(
+        &mut self,
+        s: &Snapshot,
+        area: &Area,
+    ) -> Result<(Ingested, Option<Observation>), Refusal> {
+        if let Some(t) = self.time
+            && s.time < t
+        {
+            return Err(refuse(
+                "stale_snapshot",
+                format!("time {} is older than the latest snapshot's ({t})", s.time),
+            ));
+        }
+        let interval = self.interval_of(s.time);
+        let mut outside = 0;
+        let mut free = area.grid.zeros();
+        for v in &s.vehicles {
+            match area.cell_of(v.lat, v.lon) {
+                Some(c) if v.status == VehicleStatus::Free => free.add(c, 1),
+                Some(_) => {}
+                None => outside += 1,
+            }
+        }
+        self.free = free;
+        self.fleet = s.vehicles.len() as u32;
+        self.time = Some(s.time);
+        let mut closed = None;
+        if self.interval.is_some_and(|k| interval > k) {
+            closed = Some(self.observe_at(interval));
+        }
+        if self.interval != Some(interval) {
+            self.interval = Some(interval);
+        }
+        for r in &s.requests {
+            match area.cell_of(r.lat, r.lon) {
+                Some(c) => {
+                    if self.seen.insert(r.id.clone()) {
+                        self.requests.add(c, 1);
+                    }
+                }
+                None => outside += 1,
+            }
+        }
+        Ok((
+            Ingested {
+                interval,
+                free_vehicles: self.free.total(),
+                interval_requests: self.requests.total(),
+                outside_area: outside,
+            },
+            closed,
+        ))
+    }
+
+    /// The observation at the start of interval `interval` from the latest snapshot, and a
+    /// fresh `R_t` for the interval that starts (the wall clock's decision).
+    pub fn observe_at(&mut self, interval: i64) -> Observation {
+        let start = interval as f64 * self.interval_s;
+        let local = (start + self.utc_offset_s).rem_euclid(86_400.0);
+        let empty = CountGrid::zeros(self.requests.nx(), self.requests.ny());
+        let requests = std::mem::replace(&mut self.requests, empty);
+        self.seen.clear();
+        self.interval = Some(interval);
+        Observation {
+            minute: (local / 60.0) as u32,
+            time_of_day: (local / 86_400.0) as f32,
+            free_vehicles: self.free.clone(),
+            waiting_requests: requests,
+            fleet_size: self.fleet,
+            interval_wait_cost: 0.0,
+            interval_empty_km: 0.0,
+        }
+    }
+}
+
+/// The observation of one snapshot on its own (on-demand advice): `V_t` and its waiting
+/// requests as `R_t`, the time of day of its `time`.
+pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Observation, usize) {
+    let mut free = area.grid.zeros();
+    let mut requests = area.grid.zeros();
+    let mut outside = 0;
+    for v in &s.vehicles {
+        match area.cell_of(v.lat, v.lon) {
+            Some(c) if v.status == VehicleStatus::Free => free.add(c, 1),
+            Some(_) => {}
+            None => outside += 1,
+        }
+    }
+    for r in &s.requests {
+        match area.cell_of(r.lat, r.lon) {
+            Some(c) => requests.add(c, 1),
+            None => outside += 1,
+        }
+    }
+    let local = (s.time + utc_offset_min as f64 * 60.0).rem_euclid(86_400.0);
+    let obs = Observation {
+        minute: (local / 60.0) as u32,
+        time_of_day: (local / 86_400.0) as f32,
+        free_vehicles: free,
+        waiting_requests: requests,
+        fleet_size: s.vehicles.len() as u32,
+        interval_wait_cost: 0.0,
+        interval_empty_km: 0.0,
+    };
+    (obs, outside)
+}
+
+/// A position.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Position {
+    pub lat: f64,
+    pub lon: f64,
+}
+
+/// One rebalancing request for the operator's dispatcher: no passengers, origin = destination.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RebalancingRequest {
+    pub id: String,
+    pub origin: Position,
+    pub destination: Position,
+    pub passengers: u8,
+}
+
+/// The advice of one interval.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Advice {
+    /// Also the delivery's `Idempotency-Key`.
+    pub advice_id: String,
+    pub interval: i64,
+    /// Unix seconds; the advice is stale from `expires_at` on.
+    pub interval_start: f64,
+    pub expires_at: f64,
+    pub free_vehicles: u64,
+    /// Per-cell counts, row-major from the south-west cell.
+    pub counts: Vec<u32>,
+    pub requests: Vec<RebalancingRequest>,
+    /// `fleetrl.code_version` of the model that gave it.
+    pub model: String,
+}
+
+/// How advice is made from a decision.
+#[derive(Clone, Copy, Debug)]
+pub struct AdviceRules {
+    /// Cap on requests, as a fraction of free vehicles.
+    pub max_fraction: f64,
+    /// Seed of G^-1's positions (mixed with the interval index).
+    pub seed: u64,
+    pub interval_s: u64,
+}
+
+/// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles, and
+/// disaggregates (G^-1, seeded by `seed` and the interval) into rebalancing requests.
+///
+/// # Errors
+/// The policy's inference error.
+pub fn advise(
+    policy: &OnnxPolicy,
+    obs: &Observation,
+    area: &Area,
+    rules: AdviceRules,
+    advice_id: String,
+    interval: i64,
+) -> Result<Advice, crate::policy::onnx::Error> {
+    let AdviceRules {
+        max_fraction,
+        seed,
+        interval_s,
+    } = rules;
+    let mut counts = policy.decide(obs)?;
+    let free = obs.free_vehicles.total();
+    let cap = (max_fraction * free as f64).floor() as u64;
+    if counts.total() > cap {
+        counts = counts.scaled(cap as f64 / counts.total() as f64);
+    }
+    let mut rng =
+        SimRng::seed_from_u64(seed ^ (interval as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let points = area
+        .grid
+        .disaggregate(&counts, &mut rng)
+        .expect("counts come from this grid");
+    let requests = points
+        .into_iter()
+        .enumerate()
+        .map(|(i, (_, p))| {
+            let ll = area.to_latlon(p);
+            let pos = Position {
+                lat: ll.lat,
+                lon: ll.lon,
+            };
+            RebalancingRequest {
+                id: format!("{advice_id}-{i}"),
+                origin: pos,
+                destination: pos,
+                passengers: 0,
+            }
+        })
+        .collect();
+    let start = interval as f64 * interval_s as f64;
+    Ok(Advice {
+        advice_id,
+        interval,
+        interval_start: start,
+        expires_at: start + interval_s as f64,
+        free_vehicles: free,
+        counts: counts.as_slice().to_vec(),
+        requests,
+        model: policy.info().code_version.clone(),
+    })
+}

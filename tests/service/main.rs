@@ -1,0 +1,501 @@
+//! The service end to end: the real server (`fleetrl::service::start`, port 0), the real ONNX
+//! policy through ONNX Runtime (ORT_DYLIB_PATH, set by scripts/test), and a real HTTP dispatcher
+//! on loopback ([`dispatcher`]) that records what it gets and fails on demand.
+
+mod dispatcher;
+mod spec;
+
+use dispatcher::{Dispatcher, Mode};
+use fleetrl::service::config::{Clock, Config};
+use fleetrl::service::{self, Running};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::time::Duration;
+
+const TOKEN: &str = "test-token-7f3a";
+/// A Unix time on an hour boundary.
+const T0: f64 = 1_765_612_800.0;
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fleetrl-service-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn config(dispatcher: Option<String>, audit: &str) -> Config {
+    assert!(
+        std::env::var_os("ORT_DYLIB_PATH").is_some(),
+        "set ORT_DYLIB_PATH (scripts/test does: scripts/setup-ort)"
+    );
+    let audit = tmp(audit);
+    let _ = std::fs::remove_file(&audit);
+    Config {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        token: Some(TOKEN.into()),
+        model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx"),
+        clock: Clock::Snapshot,
+        dispatcher_url: dispatcher,
+        delivery_timeout_s: 0.5,
+        retry_initial_s: 0.05,
+        retry_max_s: 0.2,
+        audit_log: Some(audit),
+        max_body_bytes: 256 << 10,
+        max_vehicles: 500,
+        max_requests: 500,
+        ..Config::default()
+    }
+}
+
+struct Client {
+    http: reqwest::Client,
+    base: String,
+}
+
+impl Client {
+    fn new(s: &Running) -> Self {
+        Self {
+            http: reqwest::Client::new(),
+            base: format!("http://{}", s.addr),
+        }
+    }
+
+    async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
+        self.post_raw(path, serde_json::to_vec(body).unwrap(), Some(TOKEN))
+            .await
+    }
+
+    async fn post_raw(&self, path: &str, body: Vec<u8>, token: Option<&str>) -> (u16, Value) {
+        let mut req = self
+            .http
+            .post(format!("{}{path}", self.base))
+            .header("content-type", "application/json")
+            .body(body);
+        if let Some(t) = token {
+            req = req.bearer_auth(t);
+        }
+        let resp = req.send().await.unwrap();
+        let status = resp.status().as_u16();
+        (status, resp.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> (u16, String) {
+        let resp = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap();
+        (resp.status().as_u16(), resp.text().await.unwrap())
+    }
+
+    async fn metric(&self, name_and_labels: &str) -> f64 {
+        let (_, text) = self.get("/metrics").await;
+        text.lines()
+            .find(|l| l.starts_with(name_and_labels) && l[name_and_labels.len()..].starts_with(' '))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name_and_labels} not in /metrics"))
+    }
+}
+
+/// `n` vehicles (every third occupied) and `m` waiting requests spread over the Loop.
+fn snapshot(time: f64, n: usize, m: usize) -> Value {
+    let pos = |i: usize, k: usize| {
+        (
+            41.865 + 0.06 * ((i * 37 + k) % 100) as f64 / 100.0,
+            -87.685 + 0.08 * ((i * 61 + 3 * k) % 100) as f64 / 100.0,
+        )
+    };
+    let vehicles: Vec<Value> = (0..n)
+        .map(|i| {
+            let (lat, lon) = pos(i, 1);
+            json!({"id": format!("v{i}"), "lat": lat, "lon": lon,
+                   "status": if i % 3 == 0 { "occupied" } else { "free" }, "capacity": 4})
+        })
+        .collect();
+    let requests: Vec<Value> = (0..m)
+        .map(|i| {
+            let (lat, lon) = pos(i, 7);
+            json!({"id": format!("r{}-{i}", time as u64), "lat": lat, "lon": lon,
+                   "passengers": 1, "requested_at": time - 30.0})
+        })
+        .collect();
+    json!({"time": time, "vehicles": vehicles, "requests": requests})
+}
+
+async fn eventually(what: &str, mut f: impl AsyncFnMut() -> bool) {
+    for _ in 0..200 {
+        if f().await {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    panic!("timed out waiting for: {what}");
+}
+
+fn audit_lines(name: &str) -> Vec<Value> {
+    std::fs::read_to_string(tmp(name))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
+    let s = service::start(config(None, "bad.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    let good = serde_json::to_vec(&snapshot(T0, 20, 5)).unwrap();
+    let code = |v: &Value| v["error"]["code"].as_str().unwrap_or("").to_string();
+
+    let (st, v) = c.post_raw("/v1/snapshots", good.clone(), None).await;
+    assert_eq!((st, code(&v).as_str()), (401, "unauthorized"));
+    let (st, v) = c
+        .post_raw("/v1/snapshots", good.clone(), Some("wrong"))
+        .await;
+    assert_eq!((st, code(&v).as_str()), (401, "unauthorized"));
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("not valid")
+    );
+
+    let cases: Vec<(&str, Vec<u8>, u16, &str, &str)> = vec![
+        ("malformed JSON", b"{\"time\": 1, ".to_vec(), 400, "malformed_json", "EOF"),
+        ("NaN", b"{\"time\": NaN, \"vehicles\": []}".to_vec(), 400, "malformed_json", "line 1"),
+        ("inf", b"{\"time\": 1e999, \"vehicles\": []}".to_vec(), 400, "malformed_json", "out of range"),
+        ("wrong type", br#"{"time": "noon", "vehicles": []}"#.to_vec(), 422, "invalid_field", "expected f64"),
+        ("missing field", br#"{"vehicles": []}"#.to_vec(), 422, "invalid_field", "missing field `time`"),
+        (
+            "unknown status",
+            br#"{"time": 1, "vehicles": [{"id": "a", "lat": 41.9, "lon": -87.6, "status": "parked", "capacity": 4}]}"#.to_vec(),
+            422, "invalid_field", "parked",
+        ),
+        (
+            "duplicate ids",
+            br#"{"time": 1, "vehicles": [{"id": "a", "lat": 41.9, "lon": -87.6, "status": "free", "capacity": 4}, {"id": "a", "lat": 41.9, "lon": -87.6, "status": "free", "capacity": 4}]}"#.to_vec(),
+            422, "duplicate_id", "\"a\"",
+        ),
+        (
+            "off the map",
+            br#"{"time": 1, "vehicles": [{"id": "a", "lat": 95.0, "lon": -87.6, "status": "free", "capacity": 4}]}"#.to_vec(),
+            422, "invalid_coordinates", "95",
+        ),
+        (
+            "request after the snapshot",
+            br#"{"time": 10, "vehicles": [], "requests": [{"id": "r", "lat": 41.9, "lon": -87.6, "passengers": 1, "requested_at": 11}]}"#.to_vec(),
+            422, "invalid_time", "no later than",
+        ),
+        ("huge body", vec![b' '; 300 << 10], 413, "body_too_large", "bytes"),
+        (
+            "too many vehicles",
+            serde_json::to_vec(&snapshot(T0, 501, 0)).unwrap(),
+            413, "snapshot_too_large", "501 vehicles",
+        ),
+    ];
+    for (what, body, status, want_code, in_message) in cases {
+        let (st, v) = c.post_raw("/v1/snapshots", body, Some(TOKEN)).await;
+        assert_eq!((st, code(&v).as_str()), (status, want_code), "{what}: {v}");
+        let msg = v["error"]["message"].as_str().unwrap();
+        assert!(msg.contains(in_message), "{what}: {msg}");
+    }
+
+    let resp = c
+        .http
+        .post(format!("{}/v1/snapshots", c.base))
+        .bearer_auth(TOKEN)
+        .header("content-type", "text/csv")
+        .body("a,b")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 415);
+    let (st, body) = c.get("/v1/nowhere").await;
+    assert_eq!(st, 404);
+    assert!(body.contains("not_found"));
+    let (st, body) = c.get("/v1/snapshots").await;
+    assert_eq!(st, 405);
+    assert!(body.contains("method_not_allowed"));
+
+    // Still serving: a good snapshot, then an older one is refused.
+    let (st, v) = c.post_raw("/v1/snapshots", good, Some(TOKEN)).await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(v["free_vehicles"], 13);
+    assert_eq!(v["interval_requests"], 5);
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 - 60.0, 20, 0)).await;
+    assert_eq!((st, code(&v).as_str()), (409, "stale_snapshot"));
+    assert_eq!(c.get("/healthz").await.0, 200);
+    assert!(
+        c.metric("fleetrl_snapshots_total{result=\"rejected\"}")
+            .await
+            >= 13.0
+    );
+    assert_eq!(
+        c.metric("fleetrl_snapshots_total{result=\"accepted\"}")
+            .await,
+        1.0
+    );
+    s.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_interval_is_advised_and_delivered_once_per_key() {
+    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let s = service::start(config(Some(d.url()), "once.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    // Interval k: snapshots build R_t; the first snapshot of k+1 closes it and is advised.
+    for (i, t) in [T0, T0 + 600.0, T0 + 1200.0].into_iter().enumerate() {
+        let (st, v) = c.post("/v1/snapshots", &snapshot(t, 60, 10 + i)).await;
+        assert_eq!(st, 202, "{v}");
+        assert!(v["advice_id"].is_null());
+    }
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 60, 4)).await;
+    assert_eq!(st, 202);
+    let key = v["advice_id"].as_str().unwrap().to_string();
+    assert_eq!(
+        key,
+        format!("fleetrl-interval-{}", (T0 / 3600.0) as i64 + 1)
+    );
+    eventually("delivery", async || d.delivered_keys() == vec![key.clone()]).await;
+
+    let got = d.record.lock().unwrap().accepted[&key][0].clone();
+    let (_, latest) = c.get("/v1/advice/latest").await;
+    assert_eq!(got, serde_json::from_str::<Value>(&latest).unwrap());
+    let requests = got["requests"].as_array().unwrap();
+    let free = got["free_vehicles"].as_u64().unwrap();
+    assert_eq!(free, 40);
+    assert!(requests.len() as u64 <= free);
+    let counts: u64 = got["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .sum();
+    assert_eq!(counts, requests.len() as u64);
+    for r in requests {
+        assert_eq!(r["passengers"], 0);
+        assert_eq!(r["origin"], r["destination"]);
+        let (lat, lon) = (
+            r["origin"]["lat"].as_f64().unwrap(),
+            r["origin"]["lon"].as_f64().unwrap(),
+        );
+        assert!(
+            (41.85..41.94).contains(&lat) && (-87.70..-87.59).contains(&lon),
+            "{r}"
+        );
+    }
+    // More snapshots in the same interval issue nothing new.
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3700.0, 60, 4)).await;
+    assert!(v["advice_id"].is_null());
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(d.seen(), 1);
+    assert_eq!(c.metric("fleetrl_advice_delivered_total").await, 1.0);
+
+    // On-demand advice answers and posts nothing.
+    let (st, v) = c.post("/v1/advice", &snapshot(T0 + 3800.0, 60, 30)).await;
+    assert_eq!(st, 200, "{v}");
+    assert_eq!(v["free_vehicles"], 40);
+    assert_eq!(v["paused"], false);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(d.seen(), 1);
+    s.stop().await.unwrap();
+    let events: Vec<String> = audit_lines("once.jsonl")
+        .iter()
+        .map(|l| l["event"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(events, ["issued", "delivered"]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reason() {
+    // The dispatcher is down at first: its port is reserved, then closed.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap();
+    let url = format!("http://{port}/rebalancing");
+    let s = service::start(config(Some(url), "faults.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    let k = (T0 / 3600.0) as i64;
+    c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
+    let (_, v) = c
+        .post("/v1/snapshots", &snapshot(T0 + 3600.0, 60, 10))
+        .await;
+    let first = v["advice_id"].as_str().unwrap().to_string();
+    eventually("retries against a closed port", async || {
+        c.metric("fleetrl_delivery_attempts_total{outcome=\"connect_error\"}")
+            .await
+            >= 2.0
+    })
+    .await;
+
+    // Up, but answering 500, then resetting connections, then slow: still retrying.
+    let d = Dispatcher::start(port).await;
+    for (mode, outcome) in [
+        (Mode::Fail500, "http_error"),
+        (Mode::Reset, "connect_error"),
+        (Mode::Slow(Duration::from_millis(900)), "timeout"),
+    ] {
+        d.set(mode);
+        let before = c
+            .metric(&format!(
+                "fleetrl_delivery_attempts_total{{outcome=\"{outcome}\"}}"
+            ))
+            .await;
+        eventually(&format!("{mode:?} to be retried"), async || {
+            c.metric(&format!(
+                "fleetrl_delivery_attempts_total{{outcome=\"{outcome}\"}}"
+            ))
+            .await
+                > before
+        })
+        .await;
+    }
+    // The fault clears: the advice arrives; slow answers may have reached the dispatcher too,
+    // always under the same key (the dispatcher's dedup key).
+    d.set(Mode::Ok);
+    eventually("delivery after the faults", async || {
+        d.delivered_keys() == vec![first.clone()]
+    })
+    .await;
+    assert!(c.metric("fleetrl_delivery_retries_total").await >= 4.0);
+
+    // A failing dispatcher and a new interval: the old advice goes stale and is dropped.
+    d.set(Mode::Fail500);
+    let (_, v) = c
+        .post("/v1/snapshots", &snapshot(T0 + 2.0 * 3600.0, 60, 10))
+        .await;
+    let second = v["advice_id"].as_str().unwrap().to_string();
+    eventually("second advice attempted", async || {
+        d.record
+            .lock()
+            .unwrap()
+            .seen
+            .iter()
+            .any(|(key, _)| *key == second)
+    })
+    .await;
+    let (_, v) = c
+        .post("/v1/snapshots", &snapshot(T0 + 3.0 * 3600.0, 60, 10))
+        .await;
+    let third = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the stale drop", async || {
+        c.metric("fleetrl_advice_dropped_total{reason=\"stale\"}")
+            .await
+            == 1.0
+    })
+    .await;
+    d.set(Mode::Ok);
+    eventually("the third delivered", async || {
+        d.delivered_keys().contains(&third)
+    })
+    .await;
+    assert_eq!(d.delivered_keys(), vec![first.clone(), third.clone()]);
+    assert_eq!(third, format!("fleetrl-interval-{}", k + 3));
+    s.stop().await.unwrap();
+
+    // None vanished: each issued advice ends delivered or dropped, with its reason.
+    let lines = audit_lines("faults.jsonl");
+    for id in [&first, &second, &third] {
+        let fate: Vec<&Value> = lines
+            .iter()
+            .filter(|l| l["advice_id"] == **id && l["event"] != "issued")
+            .collect();
+        assert_eq!(fate.len(), 1, "{id}: {fate:?}");
+        if *id == second {
+            assert_eq!(
+                (fate[0]["event"].as_str(), fate[0]["reason"].as_str()),
+                (Some("dropped"), Some("stale"))
+            );
+        } else {
+            assert_eq!(fate[0]["event"], "delivered");
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
+    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    d.set(Mode::Fail500);
+    let s = service::start(config(Some(d.url()), "pause.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    let (st, v) = c.post_raw("/v1/pause", vec![], Some(TOKEN)).await;
+    assert_eq!((st, v["paused"].as_bool()), (200, Some(true)));
+    assert_eq!(c.metric("fleetrl_paused").await, 1.0);
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    assert!(v["advice_id"].is_null(), "paused: {v}");
+    assert_eq!(c.get("/v1/advice/latest").await.0, 404);
+    let (st, _) = c.post_raw("/v1/resume", vec![], None).await;
+    assert_eq!(st, 401);
+    c.post_raw("/v1/resume", vec![], Some(TOKEN)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
+    let id = v["advice_id"].as_str().unwrap().to_string();
+    eventually("an attempt", async || d.seen() >= 1).await;
+    // Shutdown while the dispatcher fails: the advice is recorded as dropped (shutdown).
+    s.stop().await.unwrap();
+    let fate: Vec<Value> = audit_lines("pause.jsonl")
+        .into_iter()
+        .filter(|l| l["advice_id"] == id.as_str() && l["event"] == "dropped")
+        .collect();
+    assert_eq!(fate.len(), 1);
+    assert_eq!(fate[0]["reason"], "shutdown");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
+    let s = service::start(config(None, "model.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    let (_, before) = c.get("/v1/model").await;
+    let before: Value = serde_json::from_str(&before).unwrap();
+    assert_eq!(before["nx"], 5);
+    assert_eq!(before["scenario"], "chicago-loop");
+    let fixtures = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/onnx/");
+    for (file, want) in [
+        ("grid_4x4.onnx", "4x4 grid"),
+        ("wrong_layout.onnx", "fleetrl.layout"),
+        ("missing.onnx", "no such file"),
+    ] {
+        let (st, v) = c
+            .post(
+                "/v1/model/reload",
+                &json!({"path": format!("{fixtures}{file}")}),
+            )
+            .await;
+        assert_eq!(
+            (st, v["error"]["code"].as_str()),
+            (422, Some("model_rejected")),
+            "{file}: {v}"
+        );
+        assert!(
+            v["error"]["message"].as_str().unwrap().contains(want),
+            "{file}: {v}"
+        );
+    }
+    let (_, after) = c.get("/v1/model").await;
+    assert_eq!(before, serde_json::from_str::<Value>(&after).unwrap());
+    // Reloading the configured file works and is counted.
+    let (st, v) = c.post_raw("/v1/model/reload", vec![], Some(TOKEN)).await;
+    assert_eq!(st, 200, "{v}");
+    assert_eq!(
+        c.metric("fleetrl_model_reloads_total{result=\"refused\"}")
+            .await,
+        3.0
+    );
+    assert_eq!(
+        c.metric("fleetrl_model_reloads_total{result=\"ok\"}").await,
+        1.0
+    );
+    s.stop().await.unwrap();
+}

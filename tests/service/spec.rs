@@ -1,0 +1,154 @@
+//! openapi.yaml and the code in step: the same endpoints and methods, the same error codes, and
+//! the same fields in real responses as in the schemas.
+
+use super::{Client, T0, TOKEN, config, snapshot};
+use fleetrl::service;
+use serde_json::Value;
+use std::collections::BTreeSet;
+
+fn spec() -> Value {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    serde_yaml_ng::from_str(&text).unwrap()
+}
+
+fn schema_fields(spec: &Value, name: &str) -> (BTreeSet<String>, BTreeSet<String>) {
+    fn collect(s: &Value, props: &mut BTreeSet<String>, required: &mut BTreeSet<String>) {
+        if let Some(p) = s["properties"].as_object() {
+            props.extend(p.keys().cloned());
+        }
+        if let Some(r) = s["required"].as_array() {
+            required.extend(r.iter().map(|x| x.as_str().unwrap().to_string()));
+        }
+    }
+    let mut props = BTreeSet::new();
+    let mut required = BTreeSet::new();
+    let s = &spec["components"]["schemas"][name];
+    assert!(!s.is_null(), "schema {name} missing");
+    collect(s, &mut props, &mut required);
+    for part in s["allOf"].as_array().into_iter().flatten() {
+        match part["$ref"].as_str() {
+            Some(r) => {
+                let (p, q) = schema_fields(spec, r.rsplit('/').next().unwrap());
+                props.extend(p);
+                required.extend(q);
+            }
+            None => collect(part, &mut props, &mut required),
+        }
+    }
+    (props, required)
+}
+
+fn keys(v: &Value) -> BTreeSet<String> {
+    v.as_object().unwrap().keys().cloned().collect()
+}
+
+#[test]
+fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
+    let spec = spec();
+    let mut documented = BTreeSet::new();
+    for (path, ops) in spec["paths"].as_object().unwrap() {
+        for method in ops.as_object().unwrap().keys() {
+            documented.insert((method.to_uppercase(), path.clone()));
+        }
+    }
+    let served: BTreeSet<(String, String)> = service::api::ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    assert_eq!(documented, served);
+
+    let text = spec["components"]["responses"]["Error"]["description"]
+        .as_str()
+        .unwrap();
+    let in_spec: BTreeSet<&str> = service::api::ERROR_CODES
+        .iter()
+        .copied()
+        .filter(|c| text.contains(&format!("{c} (")))
+        .collect();
+    let all: BTreeSet<&str> = service::api::ERROR_CODES.iter().copied().collect();
+    assert_eq!(in_spec, all, "error codes missing from openapi.yaml");
+    // And the code uses no code outside the list: every string literal given as a code.
+    for file in ["api.rs", "state.rs", "mod.rs"] {
+        let src =
+            std::fs::read_to_string(format!("{}/src/service/{file}", env!("CARGO_MANIFEST_DIR")))
+                .unwrap();
+        for marker in ["StatusCode::", "refuse(\n            \"", "refuse(\""] {
+            for chunk in src.split(marker).skip(1) {
+                let Some(rest) = chunk.split_once('"').map(|(_, r)| r) else {
+                    continue;
+                };
+                let code = rest.split('"').next().unwrap();
+                let prefix = &chunk[..chunk.find('"').unwrap()];
+                let is_code = code.chars().all(|c| c.is_ascii_lowercase() || c == '_')
+                    && !code.is_empty()
+                    && prefix.len() < 60
+                    && (prefix.contains(',') || marker.starts_with("refuse"));
+                if is_code {
+                    assert!(
+                        all.contains(code),
+                        "{file}: code {code:?} is not in ERROR_CODES"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route_answers_and_responses_have_the_documented_fields() {
+    let spec = spec();
+    let s = service::start(config(None, "spec.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    for &(method, path) in &service::api::ROUTES {
+        let resp = c
+            .http
+            .request(method.parse().unwrap(), format!("{}{path}", c.base))
+            .send()
+            .await
+            .unwrap();
+        let st = resp.status().as_u16();
+        assert!(
+            st != 404 && st != 405 || path == "/v1/advice/latest",
+            "{method} {path}: {st}"
+        );
+    }
+    let check = |name: &str, v: &Value| {
+        let (props, required) = schema_fields(&spec, name);
+        let got = keys(v);
+        assert!(
+            required.is_subset(&got),
+            "{name}: missing {:?}",
+            required.difference(&got)
+        );
+        assert!(
+            got.is_subset(&props),
+            "{name}: undocumented {:?}",
+            got.difference(&props)
+        );
+    };
+    let (_, v) = c.get("/healthz").await;
+    check("Status", &serde_json::from_str(&v).unwrap());
+    let (_, v) = c.get("/v1/model").await;
+    check("Model", &serde_json::from_str(&v).unwrap());
+    c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 30, 5)).await;
+    assert_eq!(st, 202);
+    check("SnapshotAccepted", &v);
+    let (_, v) = c.get("/v1/advice/latest").await;
+    let advice: Value = serde_json::from_str(&v).unwrap();
+    check("Advice", &advice);
+    check("RebalancingRequest", &advice["requests"][0]);
+    check("Position", &advice["requests"][0]["origin"]);
+    let (_, v) = c.post("/v1/advice", &snapshot(T0 + 3700.0, 30, 5)).await;
+    check("OnDemandAdvice", &v);
+    let (_, v) = c.post_raw("/v1/pause", vec![], Some(TOKEN)).await;
+    check("Paused", &v);
+    let (_, v) = c
+        .post_raw("/v1/snapshots", b"{".to_vec(), Some(TOKEN))
+        .await;
+    check("Error", &v);
+    s.stop().await.unwrap();
+}
