@@ -267,6 +267,11 @@ mod tests {
         let err = Config::load(None, env).unwrap_err().to_string();
         assert!(err.contains("max_fraction"), "{err}");
 
+        // The documented example file is the defaults, key for key.
+        let example = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/fleetrl.toml");
+        let shipped = Config::load(Some(Path::new(example)), |_| None).unwrap();
+        assert_eq!(format!("{shipped:?}"), format!("{:?}", Config::default()));
+
         std::fs::write(&file, "colck = \"wall\"\n").unwrap();
         let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
         assert!(err.contains("unknown field `colck`"), "{err}");

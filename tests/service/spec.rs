@@ -152,3 +152,52 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
     check("Error", &v);
     s.stop().await.unwrap();
 }
+
+/// Metric names the Grafana dashboard queries.
+fn dashboard_metrics() -> BTreeSet<String> {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/deploy/grafana/fleetrl.json"
+    ))
+    .unwrap();
+    let dash: Value = serde_json::from_str(&text).unwrap();
+    let mut names = BTreeSet::new();
+    for panel in dash["panels"].as_array().unwrap() {
+        for target in panel["targets"].as_array().unwrap() {
+            let expr = target["expr"].as_str().unwrap();
+            for (i, _) in expr.match_indices("fleetrl_") {
+                let name: String = expr[i..]
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                    .collect();
+                names.insert(name);
+            }
+        }
+    }
+    names
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_metric_the_dashboard_queries_is_exposed() {
+    let names = dashboard_metrics();
+    assert!(names.len() >= 15, "{names:?}");
+    let s = service::start(config(None, "dash.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
+    c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 30, 5)).await;
+    let (_, text) = c.get("/metrics").await;
+    let exposed: BTreeSet<&str> = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| l.split(['{', ' ']).next())
+        .collect();
+    for name in &names {
+        assert!(
+            exposed.contains(name.as_str()),
+            "the dashboard queries {name}, not in /metrics"
+        );
+    }
+    s.stop().await.unwrap();
+}
