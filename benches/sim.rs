@@ -150,5 +150,10 @@ fn network_build(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, day, free_index, grid_ops, mcf_plan, network_build);
+// No plots: criterion's charts need system fonts this machine does not have.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = day, free_index, grid_ops, mcf_plan, network_build
+}
 criterion_main!(benches);

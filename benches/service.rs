@@ -1,0 +1,98 @@
+//! Hot paths of the policy and the service: one ONNX decision (encode, inference, decode), and
+//! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice.
+//!
+//! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use fleetrl::policy::{self, OnnxPolicy};
+use fleetrl::service::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
+use std::hint::black_box;
+use std::path::Path;
+
+fn snapshot_json(time: f64, vehicles: usize, requests: usize) -> String {
+    let mut s = format!("{{\"time\": {time}, \"vehicles\": [");
+    for i in 0..vehicles {
+        let lat = 41.861 + 0.068 * ((i * 7919) % 1000) as f64 / 1000.0;
+        let lon = -87.689 + 0.088 * ((i * 104_729) % 1000) as f64 / 1000.0;
+        let status = if i % 3 == 0 { "occupied" } else { "free" };
+        s.push_str(&format!(
+            "{}{{\"id\": \"veh-{i:06}\", \"lat\": {lat:.6}, \"lon\": {lon:.6}, \"status\": \"{status}\", \"capacity\": 4}}",
+            if i > 0 { ", " } else { "" }
+        ));
+    }
+    s.push_str("], \"requests\": [");
+    for i in 0..requests {
+        let lat = 41.861 + 0.068 * ((i * 31) % 1000) as f64 / 1000.0;
+        let lon = -87.689 + 0.088 * ((i * 17) % 1000) as f64 / 1000.0;
+        s.push_str(&format!(
+            "{}{{\"id\": \"req-{i:06}\", \"lat\": {lat:.6}, \"lon\": {lon:.6}, \"passengers\": 1, \"requested_at\": {}}}",
+            if i > 0 { ", " } else { "" },
+            time - 60.0
+        ));
+    }
+    s.push_str("]}");
+    s
+}
+
+fn service(c: &mut Criterion) {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
+    let policy = OnnxPolicy::load(&model, None).expect("set ORT_DYLIB_PATH (scripts/setup-ort)");
+    let bbox = policy.info().bbox_latlon.expect("a WGS84 box");
+    let area = Area::new(bbox, 5, 5);
+    let limits = Limits {
+        max_vehicles: 50_000,
+        max_requests: 50_000,
+    };
+    let json = snapshot_json(1_765_612_800.0, 10_000, 1_000);
+    let snap: Snapshot = serde_json::from_str(&json).unwrap();
+    let (obs, _) = state::observe_snapshot(&snap, &area, 0);
+    let encoded = policy::encode(&obs);
+
+    let mut g = c.benchmark_group("policy");
+    g.bench_function("onnx_inference", |b| {
+        b.iter(|| policy.act(black_box(&encoded)).unwrap())
+    });
+    g.bench_function("decide (encode, infer, decode)", |b| {
+        b.iter(|| policy.decide(black_box(&obs)).unwrap())
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("snapshot_10k_vehicles");
+    g.sample_size(30);
+    g.bench_function("parse", |b| {
+        b.iter(|| serde_json::from_str::<Snapshot>(black_box(&json)).unwrap())
+    });
+    g.bench_function("parse_validate_aggregate", |b| {
+        let mut agg = Aggregates::new(&area, 3600, 0);
+        b.iter(|| {
+            let s: Snapshot = serde_json::from_str(black_box(&json)).unwrap();
+            state::validate(&s, limits).unwrap();
+            agg.ingest(&s, &area).unwrap()
+        })
+    });
+    g.bench_function("on_demand_advice", |b| {
+        let rules = AdviceRules {
+            max_fraction: 1.0,
+            seed: 0,
+            interval_s: 3600,
+        };
+        b.iter(|| {
+            let s: Snapshot = serde_json::from_str(black_box(&json)).unwrap();
+            state::validate(&s, limits).unwrap();
+            let (obs, _) = state::observe_snapshot(&s, &area, 0);
+            state::advise(&policy, &obs, &area, rules, "bench".into(), 0)
+                .unwrap()
+                .requests
+                .len()
+        })
+    });
+    g.finish();
+}
+
+// No plots: criterion's charts need system fonts this machine does not have.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = service
+}
+criterion_main!(benches);
