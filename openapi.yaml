@@ -151,6 +151,42 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/shadow/runs:
+    post:
+      summary: Replay a day of a bundled scenario through the service's snapshot and advice path, with and without rebalancing.
+      description: |
+        One run at a time; poll `GET /v1/shadow/runs/{id}`. Trips and vehicles default to the
+        model's training size.
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/ShadowRunRequest"}
+      responses:
+        "202":
+          description: Started.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/ShadowRun"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/shadow/runs/{id}:
+    get:
+      summary: A shadow run (replay jobs `run-N`, live shadow days `live-N`).
+      parameters:
+        - {name: id, in: path, required: true, schema: {type: string}}
+      responses:
+        "200":
+          description: The run.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/ShadowRun"}
+        "404": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
     bearer:
@@ -163,7 +199,8 @@ components:
         method_not_allowed (405), no_advice (404), stale_snapshot (409), body_too_large (413),
         snapshot_too_large (413), unsupported_media_type (415), invalid_field (422),
         invalid_time (422), invalid_coordinates (422), duplicate_id (422), model_rejected (422),
-        inference_failed (500), timeout (503), draining (503).
+        inference_failed (500), timeout (503), draining (503), unknown_scenario (422),
+        shadow_busy (409), no_such_run (404).
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -297,3 +334,54 @@ components:
           type: object
           additionalProperties: {type: string}
         loaded_at: {type: number}
+    ShadowRunRequest:
+      type: object
+      additionalProperties: false
+      required: [scenario]
+      properties:
+        scenario: {type: string, enum: [synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan]}
+        trips: {type: integer, minimum: 1, maximum: 1000000}
+        vehicles: {type: integer, minimum: 1, maximum: 100000}
+        seed: {type: integer, minimum: 0}
+    ShadowSpec:
+      type: object
+      required: [scenario, trips, vehicles, seed]
+      properties:
+        scenario: {type: string}
+        trips: {type: integer}
+        vehicles: {type: integer}
+        seed: {type: integer}
+    ShadowRun:
+      type: object
+      required: [id, status, spec, started_at, finished_at, report, error]
+      properties:
+        id: {type: string}
+        status: {type: string, enum: [running, done, failed]}
+        spec: {$ref: "#/components/schemas/ShadowSpec"}
+        started_at: {type: number}
+        finished_at: {type: number, nullable: true}
+        report:
+          nullable: true
+          allOf: [{$ref: "#/components/schemas/ShadowReport"}]
+        error: {type: string, nullable: true}
+    ShadowReport:
+      type: object
+      required: [policy, counterfactual, snapshots, advice, observation_mismatches, wall_s]
+      properties:
+        policy: {$ref: "#/components/schemas/Kpis"}
+        counterfactual: {$ref: "#/components/schemas/Kpis"}
+        snapshots: {type: integer}
+        advice: {type: integer}
+        observation_mismatches: {type: integer, description: "Intervals where the service's observation differed from the simulator's own (0 expected)."}
+        wall_s: {type: number}
+    Kpis:
+      type: object
+      required: [requests, served, mean_wait_min, p95_wait_min, failed_rate, empty_km_share, rebalancing_issued]
+      properties:
+        requests: {type: integer}
+        served: {type: integer}
+        mean_wait_min: {type: number}
+        p95_wait_min: {type: number}
+        failed_rate: {type: number}
+        empty_km_share: {type: number}
+        rebalancing_issued: {type: integer}

@@ -1,5 +1,5 @@
 # fleetrl with Prometheus and Grafana. From the repository root:
-#   FLEETRL_TOKEN=change-me FLEETRL_DISPATCHER_URL=http://your-dispatcher/rebalancing \
+#   FLEETRL_TOKEN=change-me FLEETRL_DISPATCHER=http://your-dispatcher/rebalancing \
 #     docker compose -f deploy/docker-compose.yml up --build
 # Grafana: http://localhost:3000 (admin / admin), dashboard "fleetrl".
 services:
@@ -9,7 +9,7 @@ services:
       dockerfile: deploy/Dockerfile
     environment:
       FLEETRL_TOKEN: ${FLEETRL_TOKEN:?set FLEETRL_TOKEN}
-      FLEETRL_DISPATCHER_URL: ${FLEETRL_DISPATCHER_URL:-}
+      FLEETRL_DISPATCHER: ${FLEETRL_DISPATCHER:-sim:chicago-loop}
       FLEETRL_UTC_OFFSET_MIN: ${FLEETRL_UTC_OFFSET_MIN:-0}
       RUST_LOG: info
     ports: ["8080:8080"]

@@ -44,6 +44,11 @@ struct ServeArgs {
     /// override it; FLEETRL_TOKEN is the way to pass the bearer token.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Who consumes the advice: an http(s):// URL (the operator's dispatcher), sim:<scenario>
+    /// (shadow mode: the bundled simulator plays the operator; the default), or none.
+    /// Overrides the config file and FLEETRL_DISPATCHER.
+    #[arg(long)]
+    dispatcher: Option<String>,
     /// Log as JSON lines instead of text (level: RUST_LOG, default info).
     #[arg(long)]
     log_json: bool,

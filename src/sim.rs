@@ -494,12 +494,26 @@ impl Simulator {
     /// # Errors
     /// [`Error::ActionPending`] when the last observation has not been answered.
     pub fn advance(&mut self) -> Result<Option<Observation>, Error> {
+        self.advance_observed(&mut |_| {})
+    }
+
+    /// [`advance`](Self::advance), calling `on_arrivals` every minute after that minute's
+    /// requests arrived and before the dispatcher runs: the moment every request is seen
+    /// waiting at least once (the service's shadow mode builds its snapshots there).
+    ///
+    /// # Errors
+    /// As [`advance`](Self::advance).
+    pub fn advance_observed(
+        &mut self,
+        on_arrivals: &mut dyn FnMut(&Simulator),
+    ) -> Result<Option<Observation>, Error> {
         if self.awaiting_action {
             return Err(Error::ActionPending);
         }
         while self.minute < self.cfg.horizon_min {
             let t = self.minute;
             self.begin_minute(t);
+            on_arrivals(self);
             if t.is_multiple_of(self.cfg.dispatch_interval_min) {
                 self.dispatch_waiting(t)?;
             }
@@ -912,6 +926,25 @@ impl Simulator {
             return self.net.locate(to, to, now_s, now_s);
         }
         self.net.locate(from, to, self.fleet.leg_start_s[v], now_s)
+    }
+
+    /// Customer requests waiting for assignment now: id, origin, request time (s), passengers.
+    pub fn waiting_customers(&self) -> impl Iterator<Item = (RequestId, NodeId, f64, u8)> + '_ {
+        self.waiting
+            .iter()
+            .map(|&r| r as usize)
+            .filter(|&r| {
+                self.req.kind[r] == RequestKind::Customer
+                    && self.req.status[r] == RequestStatus::Waiting
+            })
+            .map(|r| {
+                (
+                    RequestId(r as u32),
+                    self.req.origin[r],
+                    self.req.time_s[r],
+                    self.req.passengers[r],
+                )
+            })
     }
 
     pub fn request_count(&self) -> usize {

@@ -43,7 +43,7 @@ spec:
           env:
             - name: FLEETRL_TOKEN
               valueFrom: {secretKeyRef: {name: fleetrl, key: token}}
-            - name: FLEETRL_DISPATCHER_URL
+            - name: FLEETRL_DISPATCHER
               value: http://dispatcher.default.svc:9000/rebalancing
           volumeMounts:
             - {name: config, mountPath: /etc/fleetrl}

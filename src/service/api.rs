@@ -65,7 +65,7 @@ impl From<state::Refusal> for ApiError {
 type ApiResult<T> = Result<T, ApiError>;
 
 /// Every (method, path) the router serves; openapi.yaml documents exactly these.
-pub const ROUTES: [(&str, &str); 10] = [
+pub const ROUTES: [(&str, &str); 12] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -76,10 +76,12 @@ pub const ROUTES: [(&str, &str); 10] = [
     ("POST", "/v1/resume"),
     ("GET", "/v1/model"),
     ("POST", "/v1/model/reload"),
+    ("POST", "/v1/shadow/runs"),
+    ("GET", "/v1/shadow/runs/{id}"),
 ];
 
 /// Every error `code` the API answers with; openapi.yaml lists them.
-pub const ERROR_CODES: [&str; 17] = [
+pub const ERROR_CODES: [&str; 20] = [
     "malformed_json",
     "unauthorized",
     "not_found",
@@ -97,6 +99,9 @@ pub const ERROR_CODES: [&str; 17] = [
     "inference_failed",
     "timeout",
     "draining",
+    "unknown_scenario",
+    "shadow_busy",
+    "no_such_run",
 ];
 
 pub fn router(app: Arc<App>) -> Router {
@@ -106,6 +111,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/pause", post(pause))
         .route("/v1/resume", post(resume))
         .route("/v1/model/reload", post(reload_model))
+        .route("/v1/shadow/runs", post(super::shadow_runs::post_run))
         .route_layer(middleware::from_fn_with_state(
             Arc::clone(&app),
             require_token,
@@ -116,6 +122,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/metrics", get(metrics))
         .route("/v1/advice/latest", get(latest_advice))
         .route("/v1/model", get(get_model))
+        .route("/v1/shadow/runs/{id}", get(super::shadow_runs::get_run))
         .merge(writes)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
@@ -183,7 +190,7 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 }
 
 /// Reads the body up to the limit and parses it as JSON `T`.
-async fn json_body<T: DeserializeOwned>(
+pub(super) async fn json_body<T: DeserializeOwned>(
     app: &App,
     headers: &HeaderMap,
     body: Body,
@@ -286,48 +293,20 @@ async fn post_snapshot(
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<(StatusCode, axum::Json<SnapshotAccepted>)> {
-    let start = Instant::now();
-    let parsed: ApiResult<Snapshot> = json_body(&app, &headers, body).await;
-    let result = parsed.and_then(|snap| {
-        state::validate(&snap, app.limits())?;
-        let (ingested, closed) = {
-            let mut agg = app.aggregates.lock().unwrap_or_else(|p| p.into_inner());
-            agg.ingest(&snap, &app.area)?
-        };
-        app.metrics
-            .snapshot_vehicles
-            .observe(snap.vehicles.len() as f64);
-        app.metrics
-            .snapshot_requests
-            .observe(snap.requests.len() as f64);
-        app.metrics
-            .outside_area
-            .inc_by(ingested.outside_area as u64);
-        Ok((ingested, closed))
-    });
-    let (ingested, closed) = match result {
-        Ok(x) => x,
+    let snap: Snapshot = match json_body(&app, &headers, body).await {
+        Ok(s) => s,
         Err(e) => {
             app.metrics.snapshots.with_label_values(&["rejected"]).inc();
             return Err(e);
         }
     };
-    app.metrics.snapshots.with_label_values(&["accepted"]).inc();
-    app.metrics
-        .ingest_seconds
-        .observe(start.elapsed().as_secs_f64());
-    let mut advice_id = None;
-    if let Some(obs) = closed
-        && app.cfg.clock == super::config::Clock::Snapshot
-    {
-        advice_id = app.issue(&obs, ingested.interval)?.map(|a| a.advice_id);
-    }
+    let (ingested, _, advice) = app.ingest(&snap)?;
     Ok((
         StatusCode::ACCEPTED,
         axum::Json(SnapshotAccepted {
             accepted: true,
             ingested,
-            advice_id,
+            advice_id: advice.map(|a| a.advice_id),
         }),
     ))
 }

@@ -57,9 +57,15 @@ pub struct Config {
     pub utc_offset_min: i32,
     /// Cap on rebalancing requests per interval, as a fraction of free vehicles.
     pub max_fraction: f64,
-    /// The operator's dispatcher: advice is POSTed here. Empty: no delivery (advice is still
-    /// computed, logged and served at `/v1/advice/latest`).
-    pub dispatcher_url: Option<String>,
+    /// Who consumes the advice: `http(s)://...` (the operator's dispatcher: advice is POSTed
+    /// there), `sim:<scenario>` (shadow mode: the bundled simulator plays the operator), or
+    /// `none` (advice is computed, logged and served at `/v1/advice/latest` only).
+    pub dispatcher: String,
+    /// Shadow mode: simulated minutes per wall-clock minute (0: as fast as possible).
+    pub shadow_speed: f64,
+    /// Shadow mode: trips and vehicles per simulated day (default: the model's training size).
+    pub shadow_trips: Option<usize>,
+    pub shadow_vehicles: Option<usize>,
     /// Seconds one delivery attempt may take.
     pub delivery_timeout_s: f64,
     /// First retry delay, doubled after each failure up to `retry_max_s`.
@@ -93,7 +99,10 @@ impl Default for Config {
             clock: Clock::Wall,
             utc_offset_min: 0,
             max_fraction: 1.0,
-            dispatcher_url: None,
+            dispatcher: "sim:chicago-loop".into(),
+            shadow_speed: 60.0,
+            shadow_trips: None,
+            shadow_vehicles: None,
             delivery_timeout_s: 5.0,
             retry_initial_s: 1.0,
             retry_max_s: 60.0,
@@ -114,7 +123,7 @@ pub const ENV_VARS: [&str; 12] = [
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
     "FLEETRL_ONNXRUNTIME",
-    "FLEETRL_DISPATCHER_URL",
+    "FLEETRL_DISPATCHER",
     "FLEETRL_CLOCK",
     "FLEETRL_REBALANCE_INTERVAL_S",
     "FLEETRL_UTC_OFFSET_MIN",
@@ -124,7 +133,29 @@ pub const ENV_VARS: [&str; 12] = [
     "FLEETRL_ALLOW_TRANSFER",
 ];
 
+/// Who consumes the advice, from [`Config::dispatcher`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Target<'a> {
+    Http(&'a str),
+    Sim(&'a str),
+    None,
+    Invalid,
+}
+
 impl Config {
+    pub fn target(&self) -> Target<'_> {
+        let d = self.dispatcher.as_str();
+        if d.starts_with("http://") || d.starts_with("https://") {
+            Target::Http(d)
+        } else if let Some(name) = d.strip_prefix("sim:") {
+            Target::Sim(name)
+        } else if d == "none" {
+            Target::None
+        } else {
+            Target::Invalid
+        }
+    }
+
     /// Reads `file` (when given), applies the `FLEETRL_*` variables of `env`, and validates.
     ///
     /// # Errors
@@ -160,9 +191,7 @@ impl Config {
                 "FLEETRL_TOKEN" => cfg.token = Some(value.clone()),
                 "FLEETRL_MODEL" => cfg.model = PathBuf::from(&value),
                 "FLEETRL_ONNXRUNTIME" => cfg.onnxruntime = Some(PathBuf::from(&value)),
-                "FLEETRL_DISPATCHER_URL" => {
-                    cfg.dispatcher_url = (!value.is_empty()).then(|| value.clone())
-                }
+                "FLEETRL_DISPATCHER" => cfg.dispatcher = value.clone(),
                 "FLEETRL_CLOCK" => {
                     cfg.clock = match value.as_str() {
                         "wall" => Clock::Wall,
@@ -225,10 +254,19 @@ impl Config {
         {
             return bad("bbox must be [min_lat, min_lon, max_lat, max_lon] with min < max");
         }
-        if let Some(url) = &self.dispatcher_url
-            && !(url.starts_with("http://") || url.starts_with("https://"))
+        if let Target::Sim(name) = self.target()
+            && !crate::scenario::NAMES.contains(&name)
         {
-            return bad("dispatcher_url must be an http:// or https:// URL");
+            return Err(Error::Invalid(format!(
+                "dispatcher = \"sim:{name}\": unknown scenario; available: {}",
+                crate::scenario::NAMES.join(", ")
+            )));
+        }
+        if self.target() == Target::Invalid {
+            return bad("dispatcher must be an http:// or https:// URL, sim:<scenario>, or none");
+        }
+        if !(self.shadow_speed.is_finite() && self.shadow_speed >= 0.0) {
+            return bad("shadow_speed must be a non-negative number (0: as fast as possible)");
         }
         if self.token.as_deref() == Some("") {
             return bad("token must not be empty (leave it unset to disable auth)");

@@ -17,6 +17,8 @@ pub mod api;
 pub mod config;
 pub mod delivery;
 pub mod metrics;
+pub mod shadow;
+pub mod shadow_runs;
 pub mod state;
 
 use crate::policy::OnnxPolicy;
@@ -26,7 +28,7 @@ use axum::http::StatusCode;
 use config::{Clock, Config};
 use delivery::{Audit, DeliveryConfig, Outbox};
 use metrics::Metrics;
-use state::{Advice, Aggregates, Area, Limits};
+use state::{Advice, Aggregates, Area, Limits, Snapshot};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
@@ -75,6 +77,7 @@ pub struct App {
     paused: AtomicBool,
     draining: AtomicBool,
     on_demand: AtomicU64,
+    shadow: shadow_runs::Registry,
 }
 
 impl App {
@@ -114,10 +117,8 @@ impl App {
             source,
         })?;
         let metrics = Arc::new(Metrics::new());
-        let outbox = cfg
-            .dispatcher_url
-            .as_ref()
-            .map(|_| Arc::new(Outbox::new(cfg.outbox_capacity)));
+        let outbox = matches!(cfg.target(), config::Target::Http(_))
+            .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
         let aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
         let app = Self {
             area,
@@ -134,6 +135,7 @@ impl App {
             paused: AtomicBool::new(false),
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
+            shadow: shadow_runs::Registry::default(),
             cfg,
         };
         app.publish_model_info();
@@ -148,6 +150,82 @@ impl App {
             .model_info
             .with_label_values(&[i.path.as_str(), &i.scenario, &i.code_version, &i.layout])
             .set(1.0);
+    }
+
+    /// The clock intervals follow: the simulated one in shadow mode, else the configured one.
+    pub fn clock(&self) -> Clock {
+        match self.cfg.target() {
+            config::Target::Sim(_) => Clock::Snapshot,
+            _ => self.cfg.clock,
+        }
+    }
+
+    fn rules(&self) -> state::AdviceRules {
+        state::AdviceRules {
+            max_fraction: self.cfg.max_fraction,
+            seed: self.cfg.seed,
+            interval_s: self.cfg.rebalance_interval_s,
+        }
+    }
+
+    /// One snapshot through validation and the aggregates (what `POST /v1/snapshots` does);
+    /// with the snapshot clock, the first snapshot of an interval is advised. Returns what was
+    /// ingested, the observation that closed an interval, and the advice issued for it.
+    ///
+    /// # Errors
+    /// The snapshot's refusal, or an inference failure.
+    pub fn ingest(
+        &self,
+        snap: &Snapshot,
+    ) -> Result<(state::Ingested, Option<Observation>, Option<Advice>), ApiError> {
+        let start = std::time::Instant::now();
+        let result = state::validate(snap, self.limits()).and_then(|()| {
+            let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
+            agg.ingest(snap, &self.area)
+        });
+        let (ingested, closed) = match result {
+            Ok(x) => x,
+            Err(e) => {
+                self.metrics
+                    .snapshots
+                    .with_label_values(&["rejected"])
+                    .inc();
+                return Err(e.into());
+            }
+        };
+        self.metrics
+            .snapshots
+            .with_label_values(&["accepted"])
+            .inc();
+        self.metrics
+            .snapshot_vehicles
+            .observe(snap.vehicles.len() as f64);
+        self.metrics
+            .snapshot_requests
+            .observe(snap.requests.len() as f64);
+        self.metrics
+            .outside_area
+            .inc_by(ingested.outside_area as u64);
+        self.metrics
+            .ingest_seconds
+            .observe(start.elapsed().as_secs_f64());
+        let mut advice = None;
+        if let Some(obs) = &closed
+            && self.clock() == Clock::Snapshot
+        {
+            advice = self.issue(obs, ingested.interval)?;
+        }
+        Ok((ingested, closed, advice))
+    }
+
+    /// Starts the aggregates afresh (a new simulated day in shadow mode).
+    fn reset_aggregates(&self) {
+        let fresh = Aggregates::new(
+            &self.area,
+            self.cfg.rebalance_interval_s,
+            self.cfg.utc_offset_min,
+        );
+        *self.aggregates.lock().unwrap_or_else(|p| p.into_inner()) = fresh;
     }
 
     fn limits(&self) -> Limits {
@@ -202,25 +280,14 @@ impl App {
     ) -> Result<Advice, ApiError> {
         let (policy, _) = self.model();
         let start = std::time::Instant::now();
-        let advice = state::advise(
-            &policy,
-            obs,
-            &self.area,
-            state::AdviceRules {
-                max_fraction: self.cfg.max_fraction,
-                seed: self.cfg.seed,
-                interval_s: self.cfg.rebalance_interval_s,
-            },
-            advice_id,
-            interval,
-        )
-        .map_err(|e| {
-            ApiError::new(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                "inference_failed",
-                e.to_string(),
-            )
-        })?;
+        let advice = state::advise(&policy, obs, &self.area, self.rules(), advice_id, interval)
+            .map_err(|e| {
+                ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "inference_failed",
+                    e.to_string(),
+                )
+            })?;
         self.metrics
             .inference_seconds
             .observe(start.elapsed().as_secs_f64());
@@ -317,16 +384,12 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
     let (worker_stop, worker_stopped) = watch::channel(false);
     let worker = app.outbox.as_ref().map(|outbox| {
         let cfg = DeliveryConfig {
-            url: app
-                .cfg
-                .dispatcher_url
-                .clone()
-                .expect("outbox implies a URL"),
+            url: app.cfg.dispatcher.clone(),
             timeout: Duration::from_secs_f64(app.cfg.delivery_timeout_s),
             retry_initial: Duration::from_secs_f64(app.cfg.retry_initial_s),
             retry_max: Duration::from_secs_f64(app.cfg.retry_max_s),
             capacity: app.cfg.outbox_capacity,
-            wall_clock_expiry: app.cfg.clock == Clock::Wall,
+            wall_clock_expiry: app.clock() == Clock::Wall,
         };
         tokio::spawn(delivery::run(
             cfg,
@@ -336,7 +399,7 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             worker_stopped,
         ))
     });
-    let ticker = (app.cfg.clock == Clock::Wall).then(|| {
+    let ticker = (app.clock() == Clock::Wall).then(|| {
         let app = Arc::clone(&app);
         tokio::spawn(async move {
             loop {
@@ -348,6 +411,12 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             }
         })
     });
+    let live = match app.cfg.target() {
+        config::Target::Sim(name) => {
+            Some(shadow_runs::start_live(Arc::clone(&app), name.to_string()))
+        }
+        _ => None,
+    };
     let router = api::router(Arc::clone(&app));
     let app2 = Arc::clone(&app);
     let task = tokio::spawn(async move {
@@ -369,6 +438,9 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             .map_err(Error::Serve);
         if let Some(t) = ticker {
             t.abort();
+        }
+        if let Some(live) = live {
+            live.stop();
         }
         let _ = worker_stop.send(true);
         if let Some(w) = worker {

@@ -12,6 +12,9 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 
+/// How far outside the box (degrees, ~1 cm) a point still counts as inside.
+pub const EDGE_TOLERANCE_DEG: f64 = 1e-7;
+
 /// The service area: the grid over a WGS84 box (an equirectangular plane around its centre,
 /// the same projection the scenarios use, so cells are equal slices of latitude and longitude).
 #[derive(Clone, Debug)]

@@ -3,6 +3,7 @@
 //! on loopback ([`dispatcher`]) that records what it gets and fails on demand.
 
 mod dispatcher;
+mod shadow;
 mod spec;
 
 use dispatcher::{Dispatcher, Mode};
@@ -22,7 +23,7 @@ fn tmp(name: &str) -> PathBuf {
     dir.join(name)
 }
 
-fn config(dispatcher: Option<String>, audit: &str) -> Config {
+pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
     assert!(
         std::env::var_os("ORT_DYLIB_PATH").is_some(),
         "set ORT_DYLIB_PATH (scripts/test does: scripts/setup-ort)"
@@ -34,7 +35,7 @@ fn config(dispatcher: Option<String>, audit: &str) -> Config {
         token: Some(TOKEN.into()),
         model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx"),
         clock: Clock::Snapshot,
-        dispatcher_url: dispatcher,
+        dispatcher: dispatcher.unwrap_or_else(|| "none".into()),
         delivery_timeout_s: 0.5,
         retry_initial_s: 0.05,
         retry_max_s: 0.2,
@@ -46,20 +47,20 @@ fn config(dispatcher: Option<String>, audit: &str) -> Config {
     }
 }
 
-struct Client {
+pub struct Client {
     http: reqwest::Client,
     base: String,
 }
 
 impl Client {
-    fn new(s: &Running) -> Self {
+    pub fn new(s: &Running) -> Self {
         Self {
             http: reqwest::Client::new(),
             base: format!("http://{}", s.addr),
         }
     }
 
-    async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
+    pub async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
         self.post_raw(path, serde_json::to_vec(body).unwrap(), Some(TOKEN))
             .await
     }
@@ -78,7 +79,7 @@ impl Client {
         (status, resp.json().await.unwrap_or(Value::Null))
     }
 
-    async fn get(&self, path: &str) -> (u16, String) {
+    pub async fn get(&self, path: &str) -> (u16, String) {
         let resp = self
             .http
             .get(format!("{}{path}", self.base))
@@ -88,7 +89,7 @@ impl Client {
         (resp.status().as_u16(), resp.text().await.unwrap())
     }
 
-    async fn metric(&self, name_and_labels: &str) -> f64 {
+    pub async fn metric(&self, name_and_labels: &str) -> f64 {
         let (_, text) = self.get("/metrics").await;
         text.lines()
             .find(|l| l.starts_with(name_and_labels) && l[name_and_labels.len()..].starts_with(' '))

@@ -110,9 +110,11 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
             .await
             .unwrap();
         let st = resp.status().as_u16();
+        let body = resp.text().await.unwrap();
+        // The route exists: whatever it answers, it is not the router's 404 or 405.
         assert!(
-            st != 404 && st != 405 || path == "/v1/advice/latest",
-            "{method} {path}: {st}"
+            !body.contains("\"not_found\"") && !body.contains("\"method_not_allowed\""),
+            "{method} {path}: {st} {body}"
         );
     }
     let check = |name: &str, v: &Value| {

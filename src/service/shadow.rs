@@ -1,0 +1,291 @@
+//! Shadow runs: the bundled simulator plays the operator. Each simulated minute it reports a
+//! snapshot (every vehicle, every waiting request, in WGS84) that goes through the same
+//! validation and aggregation as `POST /v1/snapshots`; at each rebalance interval the service's
+//! advice (the same [`state::advise`] the live loop uses) comes back to the simulator, whose
+//! dispatcher serves it. A second run of the same day without rebalancing is the
+//! counterfactual.
+//!
+//! Timing, so the service sees exactly what training saw: a snapshot half a second before each
+//! minute's dispatch (every request is seen waiting at least once, and at a rebalance minute it
+//! still belongs to the interval that ends), then, at a rebalance minute, one right after the
+//! dispatch: the first of the new interval, which closes the old one and is advised. The
+//! simulator takes the advice's per-cell counts and places the requests with its own `G^-1`,
+//! as `fleetrl eval` does, so a shadow run and `fleetrl eval --rebalancers rl` give the same KPIs
+//! for the same seed. Every interval also compares the service's observation with the
+//! simulator's own (`observation_mismatches`, 0 when the two paths agree).
+
+use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot, VehicleStatus};
+use crate::demand::Scenario;
+use crate::dispatch::VehicleId;
+use crate::eval::ScenarioSource;
+use crate::geom::Projection;
+use crate::grid::CountGrid;
+use crate::metrics::RunReport;
+use crate::policy::OnnxPolicy;
+use crate::rebalance::Observation;
+use crate::rebalance::{NoRebalance, RebalanceAction};
+use crate::sim::{self, Config, Simulator};
+use serde::{Deserialize, Serialize};
+
+/// Midnight UTC of the simulated day (2026-01-01): snapshots carry Unix times from here.
+pub const DAY_START: f64 = 1_767_225_600.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("the scenario's network has no WGS84 projection (the synthetic city is in metres)")]
+    NoProjection,
+    #[error("the simulator: {0}")]
+    Sim(#[from] sim::Error),
+    #[error("a simulated snapshot was refused ({code}): {message}")]
+    Refused { code: &'static str, message: String },
+    #[error("policy: {0}")]
+    Policy(#[from] crate::policy::onnx::Error),
+}
+
+/// What to replay.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ShadowSpec {
+    pub scenario: String,
+    pub trips: usize,
+    pub vehicles: usize,
+    pub seed: u64,
+}
+
+/// The KPIs a shadow run reports for each side.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Kpis {
+    pub requests: usize,
+    pub served: usize,
+    pub mean_wait_min: f64,
+    pub p95_wait_min: f64,
+    pub failed_rate: f64,
+    pub empty_km_share: f64,
+    pub rebalancing_issued: u64,
+}
+
+impl Kpis {
+    pub fn of(r: &RunReport) -> Self {
+        Self {
+            requests: r.requests,
+            served: r.served,
+            mean_wait_min: r.mean_wait_min,
+            p95_wait_min: r.wait_min.p95,
+            failed_rate: r.failed_rate,
+            empty_km_share: r.empty_km_share,
+            rebalancing_issued: r.rebalancing_issued,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ShadowReport {
+    pub policy: Kpis,
+    pub counterfactual: Kpis,
+    pub snapshots: u64,
+    pub advice: u64,
+    /// Intervals where the service's `(V_t, R_t, t)` differed from the simulator's own.
+    pub observation_mismatches: u64,
+    pub wall_s: f64,
+}
+
+fn snapshot_of(sim: &Simulator, proj: &Projection, time: f64) -> Snapshot {
+    let net = sim.network();
+    let vehicles = (0..sim.vehicle_count())
+        .map(|v| {
+            let id = VehicleId(v as u32);
+            let ll = proj.unproject(sim.vehicle_location(id).point);
+            state::Vehicle {
+                id: format!("v{v}"),
+                lat: ll.lat,
+                lon: ll.lon,
+                status: if sim.vehicle_status(id) == sim::VehicleStatus::Free {
+                    VehicleStatus::Free
+                } else {
+                    VehicleStatus::Occupied
+                },
+                capacity: sim.config().capacity,
+            }
+        })
+        .collect();
+    let requests = sim
+        .waiting_customers()
+        .map(|(r, origin, time_s, passengers)| {
+            let ll = proj.unproject(net.point(origin));
+            state::WaitingRequest {
+                id: format!("r{}", r.0),
+                lat: ll.lat,
+                lon: ll.lon,
+                passengers,
+                requested_at: (DAY_START + time_s).min(time),
+            }
+        })
+        .collect();
+    Snapshot {
+        time,
+        vehicles,
+        requests,
+    }
+}
+
+/// What the service side answers to one snapshot.
+#[derive(Clone, Debug, Default)]
+pub struct Served {
+    /// The observation the service built, when the snapshot closed an interval.
+    pub observation: Option<Observation>,
+    /// The advice's per-cell counts, when it advised (not when paused).
+    pub counts: Option<Vec<u32>>,
+}
+
+/// One simulated day through a service side.
+pub struct DayOutcome {
+    pub report: RunReport,
+    pub snapshots: u64,
+    pub advice: u64,
+    /// Intervals where the service's `(V_t, R_t, t)` differed from the simulator's own.
+    pub mismatches: u64,
+}
+
+/// Runs `day` with `service` consuming its snapshots (Unix times from `time_base`) and its
+/// advice going back to the simulator. `pace` is called every simulated minute; returning
+/// `false` stops the day (`None`).
+///
+/// # Errors
+/// A scenario without WGS84 coordinates, a simulator error, or the service's error.
+pub fn simulate_day(
+    day: &Scenario,
+    cfg: Config,
+    time_base: f64,
+    service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
+    pace: &mut dyn FnMut() -> bool,
+) -> Result<Option<DayOutcome>, Error> {
+    let proj = day.network.projection().ok_or(Error::NoProjection)?;
+    let mut sim = Simulator::new(day, cfg)?;
+    let (mut snapshots, mut advice, mut mismatches) = (0u64, 0u64, 0u64);
+    let mut failed: Option<Error> = None;
+    let mut stopped = false;
+    loop {
+        let step = sim.advance_observed(&mut |sim: &Simulator| {
+            if failed.is_some() || stopped {
+                return;
+            }
+            if !pace() {
+                stopped = true;
+                return;
+            }
+            let time = time_base + sim.minute() as f64 * 60.0 - 0.5;
+            if let Err(e) = service(&snapshot_of(sim, &proj, time)) {
+                failed = Some(e);
+            }
+            snapshots += 1;
+        })?;
+        if let Some(e) = failed.take() {
+            return Err(e);
+        }
+        if stopped {
+            return Ok(None);
+        }
+        let Some(sim_obs) = step else { break };
+        let time = time_base + sim.minute() as f64 * 60.0;
+        let served = service(&snapshot_of(&sim, &proj, time))?;
+        snapshots += 1;
+        if let Some(obs) = &served.observation
+            && (obs.free_vehicles != sim_obs.free_vehicles
+                || obs.waiting_requests != sim_obs.waiting_requests
+                || obs.time_of_day != sim_obs.time_of_day
+                || obs.fleet_size != sim_obs.fleet_size)
+        {
+            mismatches += 1;
+        }
+        let action = match served.counts {
+            Some(counts) => {
+                advice += 1;
+                let grid =
+                    CountGrid::from_vec(day.grid.nx(), day.grid.ny(), counts).map_err(|e| {
+                        Error::Refused {
+                            code: "invalid_field",
+                            message: format!("advice counts do not fit the grid: {e}"),
+                        }
+                    })?;
+                RebalanceAction::Cells(grid)
+            }
+            None => RebalanceAction::None,
+        };
+        sim.apply(action)?;
+    }
+    Ok(Some(DayOutcome {
+        report: sim.report(),
+        snapshots,
+        advice,
+        mismatches,
+    }))
+}
+
+/// The service area of a scenario's grid, in WGS84.
+///
+/// # Errors
+/// [`Error::NoProjection`] for a network in metres only.
+pub fn area_of(day: &Scenario) -> Result<Area, Error> {
+    let proj = day.network.projection().ok_or(Error::NoProjection)?;
+    let b = day.grid.bbox();
+    let (lo, hi) = (proj.unproject(b.min), proj.unproject(b.max));
+    Ok(Area::new(
+        [lo.lat, lo.lon, hi.lat, hi.lon],
+        day.grid.nx(),
+        day.grid.ny(),
+    ))
+}
+
+/// Replays `spec` through the service's snapshot and advice path (validation, aggregates,
+/// [`state::advise`]) with `policy`, and without rebalancing (the counterfactual).
+///
+/// # Errors
+/// A scenario without WGS84 coordinates, a simulator error, or a policy failure.
+pub fn replay(
+    source: &dyn ScenarioSource,
+    spec: &ShadowSpec,
+    policy: &OnnxPolicy,
+    rules: AdviceRules,
+) -> Result<ShadowReport, Error> {
+    let start = std::time::Instant::now();
+    let day = source.day(spec.trips, spec.seed);
+    let area = area_of(&day)?;
+    let cfg = Config {
+        vehicles: spec.vehicles,
+        seed: spec.seed,
+        rebalance_interval_min: (rules.interval_s / 60) as u32,
+        ..Config::default()
+    };
+    let limits = Limits {
+        max_vehicles: usize::MAX,
+        max_requests: usize::MAX,
+    };
+    let mut agg = Aggregates::new(&area, rules.interval_s, 0);
+    let mut service = |s: &Snapshot| -> Result<Served, Error> {
+        let refused = |e: state::Refusal| Error::Refused {
+            code: e.code,
+            message: e.message,
+        };
+        state::validate(s, limits).map_err(refused)?;
+        let (ingested, closed) = agg.ingest(s, &area).map_err(refused)?;
+        let Some(obs) = closed else {
+            return Ok(Served::default());
+        };
+        let id = format!("shadow-{}", ingested.interval);
+        let a = state::advise(policy, &obs, &area, rules, id, ingested.interval)?;
+        Ok(Served {
+            observation: Some(obs),
+            counts: Some(a.counts),
+        })
+    };
+    let day_out = simulate_day(&day, cfg.clone(), DAY_START, &mut service, &mut || true)?
+        .expect("a day that is never stopped finishes");
+    let counterfactual = Simulator::new(&day, cfg)?.run(&mut NoRebalance)?;
+    Ok(ShadowReport {
+        policy: Kpis::of(&day_out.report),
+        counterfactual: Kpis::of(&counterfactual),
+        snapshots: day_out.snapshots,
+        advice: day_out.advice,
+        observation_mismatches: day_out.mismatches,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
+}

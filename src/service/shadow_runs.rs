@@ -1,0 +1,323 @@
+//! Shadow runs over HTTP (`POST /v1/shadow/runs`, `GET /v1/shadow/runs/{id}`) and the live
+//! shadow mode (`dispatcher = "sim:<scenario>"`), both on [`super::shadow`].
+//!
+//! A replay job runs one day of a bundled scenario through the service's snapshot and advice
+//! functions, and the same day without rebalancing; one job at a time, on a blocking thread.
+//! The live mode makes the simulator the operator of this very service: its snapshots go
+//! through [`App::ingest`], the same call `POST /v1/snapshots` makes, and the advice the
+//! service issues goes back to the simulator's dispatcher; day after day (seeds `seed`,
+//! `seed + 1`, ...), at `shadow_speed` simulated minutes per wall-clock minute. Each finished
+//! day is recorded as run `live-<day>` with its counterfactual, and sets the shadow KPI gauges.
+
+use super::api::{ApiError, json_body};
+use super::shadow::{self, DAY_START, Error, Kpis, Served, ShadowReport, ShadowSpec};
+use super::{App, state};
+use crate::eval::ScenarioSource;
+use crate::rebalance::NoRebalance;
+use crate::scenario;
+use crate::sim::{Config, Simulator};
+use axum::body::Body;
+use axum::extract::{Path, State};
+use axum::http::{HeaderMap, StatusCode};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Run {
+    pub id: String,
+    /// `running`, `done` or `failed`.
+    pub status: &'static str,
+    pub spec: ShadowSpec,
+    pub started_at: f64,
+    pub finished_at: Option<f64>,
+    pub report: Option<ShadowReport>,
+    pub error: Option<String>,
+}
+
+#[derive(Default)]
+pub struct Registry {
+    runs: Mutex<BTreeMap<String, Run>>,
+    next: AtomicU64,
+    busy: AtomicBool,
+    sources: Mutex<HashMap<String, Arc<dyn ScenarioSource>>>,
+}
+
+impl Registry {
+    fn put(&self, run: Run) {
+        self.runs
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(run.id.clone(), run);
+    }
+
+    fn source(&self, name: &str) -> Result<Arc<dyn ScenarioSource>, String> {
+        if let Some(s) = self
+            .sources
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(name)
+        {
+            return Ok(Arc::clone(s));
+        }
+        let loaded = scenario::load(
+            name,
+            &scenario::default_data_dir(),
+            scenario::Options::default(),
+        )
+        .map_err(|e| {
+            format!(
+                "{e}: {}",
+                std::error::Error::source(&e)
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            )
+        })?;
+        let source: Arc<dyn ScenarioSource> = Arc::from(loaded.source);
+        self.sources
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(name.to_string(), Arc::clone(&source));
+        Ok(source)
+    }
+}
+
+fn publish(app: &App, report: &ShadowReport) {
+    for (run, k) in [
+        ("policy", &report.policy),
+        ("counterfactual", &report.counterfactual),
+    ] {
+        for (kpi, v) in [
+            ("mean_wait_min", k.mean_wait_min),
+            ("p95_wait_min", k.p95_wait_min),
+            ("failed_rate", k.failed_rate),
+            ("empty_km_share", k.empty_km_share),
+        ] {
+            app.metrics.shadow_kpi.with_label_values(&[run, kpi]).set(v);
+        }
+    }
+}
+
+/// Trips and vehicles of a shadow day: given, else the model's training size, else 15,000 /
+/// 250.
+fn size(app: &App, trips: Option<usize>, vehicles: Option<usize>) -> (usize, usize) {
+    let (policy, _) = app.model();
+    let info = policy.info();
+    (
+        trips.or(info.trips.parse().ok()).unwrap_or(15_000),
+        vehicles.or(info.vehicles.parse().ok()).unwrap_or(250),
+    )
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunRequest {
+    scenario: String,
+    trips: Option<usize>,
+    vehicles: Option<usize>,
+    seed: Option<u64>,
+}
+
+pub async fn post_run(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<(StatusCode, axum::Json<Run>), ApiError> {
+    let req: RunRequest = json_body(&app, &headers, body).await?;
+    if !scenario::NAMES.contains(&req.scenario.as_str()) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "unknown_scenario",
+            format!(
+                "unknown scenario {:?}; available: {}",
+                req.scenario,
+                scenario::NAMES.join(", ")
+            ),
+        ));
+    }
+    let (trips, vehicles) = size(&app, req.trips, req.vehicles);
+    if !(1..=1_000_000).contains(&trips) || !(1..=100_000).contains(&vehicles) {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_field",
+            "trips must be within 1..=1000000 and vehicles within 1..=100000",
+        ));
+    }
+    if app.shadow.busy.swap(true, Ordering::SeqCst) {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "shadow_busy",
+            "a shadow run is in progress; one runs at a time",
+        ));
+    }
+    let id = format!("run-{}", app.shadow.next.fetch_add(1, Ordering::SeqCst));
+    let run = Run {
+        id: id.clone(),
+        status: "running",
+        spec: ShadowSpec {
+            scenario: req.scenario,
+            trips,
+            vehicles,
+            seed: req.seed.unwrap_or(0),
+        },
+        started_at: super::delivery::unix_now(),
+        finished_at: None,
+        report: None,
+        error: None,
+    };
+    app.shadow.put(run.clone());
+    let app2 = Arc::clone(&app);
+    let mut done = run.clone();
+    tokio::task::spawn_blocking(move || {
+        let (policy, _) = app2.model();
+        let result = app2.shadow.source(&done.spec.scenario).and_then(|src| {
+            shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
+                .map_err(|e| e.to_string())
+        });
+        done.finished_at = Some(super::delivery::unix_now());
+        match result {
+            Ok(report) => {
+                publish(&app2, &report);
+                done.status = "done";
+                done.report = Some(report);
+            }
+            Err(e) => {
+                tracing::error!(run = %done.id, error = %e, "shadow run failed");
+                done.status = "failed";
+                done.error = Some(e);
+            }
+        }
+        app2.shadow.put(done);
+        app2.shadow.busy.store(false, Ordering::SeqCst);
+    });
+    Ok((StatusCode::ACCEPTED, axum::Json(run)))
+}
+
+pub async fn get_run(
+    State(app): State<Arc<App>>,
+    Path(id): Path<String>,
+) -> Result<axum::Json<Run>, ApiError> {
+    let runs = app.shadow.runs.lock().unwrap_or_else(|p| p.into_inner());
+    runs.get(&id).cloned().map(axum::Json).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "no_such_run",
+            format!("no shadow run {id:?}"),
+        )
+    })
+}
+
+/// The live shadow mode's thread.
+pub struct Live {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl Live {
+    /// Stops at the next simulated minute and waits for the thread.
+    pub fn stop(self) {
+        self.stop.store(true, Ordering::SeqCst);
+        let _ = self.thread.join();
+    }
+}
+
+pub fn start_live(app: Arc<App>, scenario_name: String) -> Live {
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = Arc::clone(&stop);
+    let thread = std::thread::spawn(move || {
+        if let Err(e) = live(&app, &scenario_name, &stop2) {
+            tracing::error!(error = %e, "the shadow simulator stopped");
+        }
+    });
+    Live { stop, thread }
+}
+
+fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
+    let source = app.shadow.source(name)?;
+    let (trips, vehicles) = size(app, app.cfg.shadow_trips, app.cfg.shadow_vehicles);
+    let minute =
+        (app.cfg.shadow_speed > 0.0).then(|| Duration::from_secs_f64(60.0 / app.cfg.shadow_speed));
+    tracing::info!(
+        scenario = name,
+        trips,
+        vehicles,
+        speed = app.cfg.shadow_speed,
+        "shadow mode: the simulator plays the operator"
+    );
+    for d in 0u64.. {
+        let spec = ShadowSpec {
+            scenario: name.to_string(),
+            trips,
+            vehicles,
+            seed: app.cfg.seed + d,
+        };
+        let started = super::delivery::unix_now();
+        let day = source.day(trips, spec.seed);
+        let cfg = Config {
+            vehicles,
+            seed: spec.seed,
+            rebalance_interval_min: (app.cfg.rebalance_interval_s / 60) as u32,
+            ..Config::default()
+        };
+        // The simulated clock is local time: the service's time of day must match it.
+        let base = DAY_START + d as f64 * 86_400.0 - app.cfg.utc_offset_min as f64 * 60.0;
+        app.reset_aggregates();
+        let mut service = |s: &state::Snapshot| -> Result<Served, Error> {
+            let (_, observation, advice) = app.ingest(s).map_err(|e| Error::Refused {
+                code: e.code,
+                message: e.message,
+            })?;
+            Ok(Served {
+                observation,
+                counts: advice.map(|a| a.counts),
+            })
+        };
+        let mut pace = || {
+            if let Some(m) = minute {
+                // Sleep in slices so a stop is seen quickly.
+                let mut left = m;
+                while !left.is_zero() && !stop.load(Ordering::SeqCst) {
+                    let slice = left.min(Duration::from_millis(100));
+                    std::thread::sleep(slice);
+                    left -= slice;
+                }
+            }
+            !stop.load(Ordering::SeqCst)
+        };
+        let Some(out) = shadow::simulate_day(&day, cfg.clone(), base, &mut service, &mut pace)
+            .map_err(|e| e.to_string())?
+        else {
+            return Ok(());
+        };
+        let counterfactual = Simulator::new(&day, cfg)
+            .and_then(|mut s| s.run(&mut NoRebalance))
+            .map_err(|e| e.to_string())?;
+        let report = ShadowReport {
+            policy: Kpis::of(&out.report),
+            counterfactual: Kpis::of(&counterfactual),
+            snapshots: out.snapshots,
+            advice: out.advice,
+            observation_mismatches: out.mismatches,
+            wall_s: super::delivery::unix_now() - started,
+        };
+        publish(app, &report);
+        tracing::info!(
+            day = d,
+            policy_wait = report.policy.mean_wait_min,
+            nr_wait = report.counterfactual.mean_wait_min,
+            "shadow day done"
+        );
+        app.shadow.put(Run {
+            id: format!("live-{d}"),
+            status: "done",
+            spec,
+            started_at: started,
+            finished_at: Some(super::delivery::unix_now()),
+            report: Some(report),
+            error: None,
+        });
+    }
+    Ok(())
+}
