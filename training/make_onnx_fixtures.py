@@ -21,19 +21,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import fleetrl_sim  # noqa: E402
 
-from train import PaperNet  # noqa: E402
+from train import PaperNet, torch_export  # noqa: E402
 
 
 def export(net: torch.nn.Module, obs_len: int, path: Path, props: dict[str, str]) -> None:
-    torch.onnx.export(
-        net.eval(),
-        (torch.zeros(1, obs_len),),
-        str(path),
-        input_names=["obs"],
-        output_names=["action"],
-        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
-        dynamo=False,
-    )
+    torch_export(net, obs_len, path)
     model = onnx.load(str(path))
     if props:
         onnx.helper.set_model_props(model, props)

@@ -257,6 +257,19 @@ class ExportedActor(nn.Module):
         return self.actor(obs)
 
 
+def torch_export(net: nn.Module, obs_len: int, path: Path) -> None:
+    """One ONNX file, input ``obs`` [batch, obs_len], output ``action``, weights inside."""
+    torch.onnx.export(
+        net.eval(),
+        (torch.zeros(1, obs_len),),
+        str(path),
+        input_names=["obs"],
+        output_names=["action"],
+        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
+        dynamo=False,
+    )
+
+
 def code_version() -> str:
     try:
         out = subprocess.run(
@@ -277,17 +290,8 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
     actor = copy.deepcopy(actor).cpu().eval()
     sim = env.sim
     obs_len = sim.obs_len
-    dummy = torch.zeros(1, obs_len)
     tmp = path.with_suffix(".tmp.onnx")
-    torch.onnx.export(
-        ExportedActor(actor),
-        (dummy,),
-        str(tmp),
-        input_names=["obs"],
-        output_names=["action"],
-        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}},
-        dynamo=False,
-    )
+    torch_export(ExportedActor(actor), obs_len, tmp)
     model = onnx.load(str(tmp))
     nx, ny = sim.grid_shape
     meta = {

@@ -196,6 +196,20 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     Ok(())
 }
 
+/// `V_t` of a snapshot, and how many of its vehicles are outside the area.
+fn free_vehicles(s: &Snapshot, area: &Area) -> (CountGrid, usize) {
+    let mut free = area.grid.zeros();
+    let mut outside = 0;
+    for v in &s.vehicles {
+        match area.cell_of(v.lat, v.lon) {
+            Some(c) if v.status == VehicleStatus::Free => free.add(c, 1),
+            Some(_) => {}
+            None => outside += 1,
+        }
+    }
+    (free, outside)
+}
+
 /// What ingesting one snapshot did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Ingested {
@@ -264,15 +278,7 @@ impl Aggregates {
             ));
         }
         let interval = self.interval_of(s.time);
-        let mut outside = 0;
-        let mut free = area.grid.zeros();
-        for v in &s.vehicles {
-            match area.cell_of(v.lat, v.lon) {
-                Some(c) if v.status == VehicleStatus::Free => free.add(c, 1),
-                Some(_) => {}
-                None => outside += 1,
-            }
-        }
+        let (free, mut outside) = free_vehicles(s, area);
         self.free = free;
         self.fleet = s.vehicles.len() as u32;
         self.time = Some(s.time);
@@ -328,16 +334,8 @@ impl Aggregates {
 /// The observation of one snapshot on its own (on-demand advice): `V_t` and its waiting
 /// requests as `R_t`, the time of day of its `time`.
 pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Observation, usize) {
-    let mut free = area.grid.zeros();
+    let (free, mut outside) = free_vehicles(s, area);
     let mut requests = area.grid.zeros();
-    let mut outside = 0;
-    for v in &s.vehicles {
-        match area.cell_of(v.lat, v.lon) {
-            Some(c) if v.status == VehicleStatus::Free => free.add(c, 1),
-            Some(_) => {}
-            None => outside += 1,
-        }
-    }
     for r in &s.requests {
         match area.cell_of(r.lat, r.lon) {
             Some(c) => requests.add(c, 1),

@@ -39,26 +39,7 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
     assert_eq!(shadow.advice, 24);
     assert_eq!(shadow.snapshots, 1440 + 24);
 
-    let eval = eval::evaluate(
-        loaded.source.as_ref(),
-        &EvalSpec {
-            trips: 15_000,
-            rebalancers: vec![RebalancerKind::Nr, RebalancerKind::Rl],
-            seeds: 1,
-            first_seed: 3,
-            sim: Config {
-                vehicles: 250,
-                ..Config::default()
-            },
-            rr_max_requests: None,
-            lambda: 0.0,
-            policy: Some(policy),
-        },
-        &|| {},
-    )
-    .unwrap();
-    let nr = Kpis::of(&eval.rebalancers[0].per_seed[0].report);
-    let rl = Kpis::of(&eval.rebalancers[1].per_seed[0].report);
+    let (nr, rl) = eval_day(15_000, 250, 3);
     assert_eq!(shadow.counterfactual, nr);
     assert_eq!(shadow.policy, rl);
     assert!(rl.rebalancing_issued > 0);

@@ -103,28 +103,16 @@ impl Sim {
     /// `(obs, reward, done, info)` with info keys `wait_cost`, `empty_km`, `issued`.
     fn step(&mut self, action: Vec<f32>) -> PyResult<(Vec<f32>, f64, bool, Info)> {
         let expected = self.action_len();
-        let ep = self
-            .episode
-            .as_mut()
-            .ok_or_else(|| PyRuntimeError::new_err("call reset() before step()"))?;
-        if ep.is_done() {
-            return Err(PyRuntimeError::new_err("the day is over; call reset()"));
-        }
+        let ep = self.running()?;
         if action.len() != expected {
             return Err(PyValueError::new_err(format!(
                 "action has {} entries; this grid needs {expected}",
                 action.len()
             )));
         }
-        let s = ep
-            .step(&action)
-            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
-        let info = Info {
-            wait_cost: s.wait_cost,
-            empty_km: s.empty_km,
-            issued: s.issued,
-        };
-        Ok((s.obs, s.reward, s.done, info))
+        ep.step(&action)
+            .map(outcome)
+            .map_err(|e| PyRuntimeError::new_err(chain(&e)))
     }
 
     /// Runs a baseline rebalancer (`nr`, `plus-one`) for one step instead of the policy.
@@ -139,24 +127,12 @@ impl Sim {
                 )));
             }
         };
-        let ep = self
-            .episode
-            .as_mut()
-            .ok_or_else(|| PyRuntimeError::new_err("call reset() before step()"))?;
-        if ep.is_done() {
-            return Err(PyRuntimeError::new_err("the day is over; call reset()"));
-        }
+        let ep = self.running()?;
         let mut rng = fleetrl::sim::SimRng::seed_from_u64(0);
         let action = reb.decide(ep.observation(), &mut rng);
-        let s = ep
-            .step_with(action)
-            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
-        let info = Info {
-            wait_cost: s.wait_cost,
-            empty_km: s.empty_km,
-            issued: s.issued,
-        };
-        Ok((s.obs, s.reward, s.done, info))
+        ep.step_with(action)
+            .map(outcome)
+            .map_err(|e| PyRuntimeError::new_err(chain(&e)))
     }
 
     /// The day's KPIs so far as JSON (`fleetrl eval`'s per-run report).
@@ -220,6 +196,29 @@ impl Sim {
             .horizon_min
             .div_ceil(self.spec.sim.rebalance_interval_min)
     }
+}
+
+impl Sim {
+    /// The episode between reset() and its last step.
+    fn running(&mut self) -> PyResult<&mut Episode> {
+        let ep = self
+            .episode
+            .as_mut()
+            .ok_or_else(|| PyRuntimeError::new_err("call reset() before step()"))?;
+        if ep.is_done() {
+            return Err(PyRuntimeError::new_err("the day is over; call reset()"));
+        }
+        Ok(ep)
+    }
+}
+
+fn outcome(s: policy::Step) -> (Vec<f32>, f64, bool, Info) {
+    let info = Info {
+        wait_cost: s.wait_cost,
+        empty_km: s.empty_km,
+        issued: s.issued,
+    };
+    (s.obs, s.reward, s.done, info)
 }
 
 #[derive(IntoPyObject)]
