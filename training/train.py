@@ -5,7 +5,7 @@ actor and critic as an RLlib RLModule); evaluation against the no-rebalancing ba
 training loop with checkpoints, metrics CSV and learning curve; ONNX export with the metadata
 the Rust side checks. The design of observation, action and reward: training/README.md.
 
-    scripts/train                              # the shipped policy's run (defaults below)
+    scripts/train --export models/policy.onnx  # the shipped policy's run (defaults below)
     scripts/train --iterations 1 --smoke       # seconds; what the tests run
 
 A run lives in ``<out_dir>/<run_name>/`` (run name = scenario, size and seed): ``checkpoint/``
@@ -53,9 +53,9 @@ class Args:
     """Weight of empty km in the cost (wait + cost_lambda x empty km); 0 is the paper's."""
     seed: int = 0
     """Seed of RLlib, torch, and every env's day sequence."""
-    iterations: int = 400
+    iterations: int = 5_000
     """PPO iterations (each samples train_batch_size env steps)."""
-    time_limit_min: float = 0.0
+    time_limit_min: float = 85.0
     """Stop after this many minutes of training (0: no limit); the best policy is kept."""
     env_runners: int = 2
     """Parallel env-runner processes (0 samples in the driver)."""
