@@ -49,15 +49,8 @@ impl RebalancerKind {
         Self::Rl,
     ];
 
-    pub const ALL: [RebalancerKind; 7] = [
-        Self::Nr,
-        Self::Rr,
-        Self::SarStar,
-        Self::TSar,
-        Self::PlusOne,
-        Self::Mcf,
-        Self::McfOracle,
-    ];
+    /// The rebalancers `fleetrl eval` runs by default: every one but `rl`, which needs a model.
+    pub const ALL: &'static [RebalancerKind] = Self::KNOWN.split_at(7).0;
 
     pub fn name(self) -> &'static str {
         match self {

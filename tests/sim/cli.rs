@@ -184,8 +184,10 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
     assert!(stderr.contains("trained on chicago-loop"), "{stderr}");
     assert!(stderr.contains("transfer"), "{stderr}");
 
-    let no_runtime = fleetrl()
-        .args([
+    // The rl rebalancer's own errors: no ONNX Runtime configured, no model file.
+    let rl_error = |model: &str, ort: Option<&str>| {
+        let mut cmd = fleetrl();
+        cmd.args([
             "eval",
             "--trips",
             "100",
@@ -194,32 +196,20 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
             "--seeds",
             "1",
         ])
-        .args(["--model", model])
-        .env("ORT_DYLIB_PATH", "")
-        .output()
-        .unwrap();
-    assert!(!no_runtime.status.success());
-    let err = String::from_utf8_lossy(&no_runtime.stderr);
+        .args(["--model", model]);
+        if let Some(v) = ort {
+            cmd.env("ORT_DYLIB_PATH", v);
+        }
+        let out = cmd.output().unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let err = rl_error(model, Some(""));
     assert!(
         err.contains("set ORT_DYLIB_PATH") && err.contains("scripts/setup-ort"),
         "{err}"
     );
-
-    let no_model = fleetrl()
-        .args([
-            "eval",
-            "--trips",
-            "100",
-            "--rebalancers",
-            "rl",
-            "--seeds",
-            "1",
-        ])
-        .args(["--model", "/nonexistent/policy.onnx"])
-        .output()
-        .unwrap();
-    assert!(!no_model.status.success());
-    let err = String::from_utf8_lossy(&no_model.stderr);
+    let err = rl_error("/nonexistent/policy.onnx", None);
     assert!(
         err.contains("/nonexistent/policy.onnx") && err.contains("no such file"),
         "{err}"
