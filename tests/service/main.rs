@@ -500,3 +500,42 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     );
     s.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
+    let mut cfg = config(None, "wall.jsonl");
+    cfg.clock = Clock::Wall;
+    cfg.rebalance_interval_s = 1;
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    // No snapshot yet: the ticks pass without advice.
+    tokio::time::sleep(Duration::from_millis(1200)).await;
+    assert_eq!(c.get("/v1/advice/latest").await.0, 404);
+    // Fresh snapshots (now): the next boundary advises from them.
+    let now = || {
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64()
+    };
+    let mut latest = Value::Null;
+    for _ in 0..40 {
+        let (st, v) = c.post("/v1/snapshots", &snapshot(now(), 30, 3)).await;
+        assert_eq!(st, 202, "{v}");
+        assert!(
+            v["advice_id"].is_null(),
+            "the wall clock decides, not the snapshot"
+        );
+        let (st, body) = c.get("/v1/advice/latest").await;
+        if st == 200 {
+            latest = serde_json::from_str(&body).unwrap();
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(latest["free_vehicles"], 20, "{latest}");
+    let interval = latest["interval"].as_i64().unwrap();
+    assert_eq!(latest["advice_id"], format!("fleetrl-interval-{interval}"));
+    assert!((interval as f64 - now()).abs() < 5.0);
+    s.stop().await.unwrap();
+}
