@@ -140,7 +140,7 @@ impl Metrics {
             .expect("valid"),
             http_seconds: HistogramVec::new(
                 HistogramOpts::new("fleetrl_http_request_seconds", "HTTP request duration")
-                    .buckets(prometheus::exponential_buckets(1e-4, 4.0, 9).expect("valid")),
+                    .buckets(prometheus::exponential_buckets(1e-4, 2.0, 14).expect("valid")),
                 &["route"],
             )
             .expect("valid"),
