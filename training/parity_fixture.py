@@ -38,7 +38,10 @@ def observations(env: FleetEnv, days: int = 1, random: int = 8, seed: int = 0) -
     return np.concatenate([np.stack(rows), x]).astype(np.float32)
 
 
-def write(model: Path, out: Path, obs: np.ndarray, torch_actions: np.ndarray | None = None) -> None:
+def write(
+    model: Path, out: Path, obs: np.ndarray, torch_actions: np.ndarray | None = None
+) -> np.ndarray:
+    """Writes the fixture; returns ONNX Runtime's actions."""
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
@@ -50,6 +53,7 @@ def write(model: Path, out: Path, obs: np.ndarray, torch_actions: np.ndarray | N
             case["torch"] = torch_actions[i].tolist()
         cases.append(case)
     out.write_text(json.dumps({"model": model.name, "cases": cases}) + "\n")
+    return actions
 
 
 def main() -> None:

@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
@@ -285,7 +284,6 @@ def code_version() -> str:
 
 def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: dict) -> None:
     import onnx
-    import onnxruntime as ort
 
     actor = copy.deepcopy(actor).cpu().eval()
     sim = env.sim
@@ -321,20 +319,13 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
     onnx.checker.check_model(model, full_check=True)
     onnx.save(model, str(path))
     tmp.unlink()
-    # Parity: ONNX Runtime and PyTorch give the same action on random observations.
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(args.seed)
-    x = rng.uniform(0, 3, size=(64, obs_len)).astype(np.float32)
-    x[:, -1] = rng.uniform(0, 1, size=64)
-    got = session.run(["action"], {"obs": x})[0]
+    # Parity: ONNX Runtime and PyTorch give the same action on a real day's observations and 64
+    # random ones; the same cases are the fixture the Rust side checks (tests/sim/policy.rs).
+    obs = parity_fixture.observations(env, random=64, seed=args.seed)
     with torch.no_grad():
-        want = actor(torch.as_tensor(x)).numpy()
+        want = actor(torch.as_tensor(obs)).numpy()
+    got = parity_fixture.write(path, path.with_suffix(".parity.json"), obs, want)
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
-    # The fixture the Rust side checks itself against (tests/sim/policy.rs).
-    obs = parity_fixture.observations(env)
-    with torch.no_grad():
-        torch_actions = actor(torch.as_tensor(obs)).numpy()
-    parity_fixture.write(path, path.with_suffix(".parity.json"), obs, torch_actions)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -382,7 +373,6 @@ def main() -> None:
         "vehicles": args.vehicles,
         "lambda_": args.cost_lambda,
     }
-    gym.register("fleetrl/Rebalance-v0", entry_point=FleetEnv)
     probe = FleetEnv(env_config)
     nx, ny = probe.sim.grid_shape
     config = (

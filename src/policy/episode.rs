@@ -118,7 +118,7 @@ impl Episode {
             None => {
                 self.done = true;
                 let r = self.sim.report();
-                let empty_km = r.empty_km() - self.empty_km_seen();
+                let empty_km = r.empty_km() - self.sim.empty_km_observed();
                 (self.sim.interval_wait_cost(), empty_km.max(0.0))
             }
         };
@@ -131,10 +131,6 @@ impl Episode {
             issued,
             done: self.done,
         })
-    }
-
-    fn empty_km_seen(&self) -> f64 {
-        self.sim.empty_km_observed()
     }
 
     /// The day's KPIs (complete once [`is_done`](Self::is_done)).

@@ -61,16 +61,9 @@ pub fn action_len(cells: usize) -> usize {
 
 /// The observation vector (see the module docs).
 pub fn encode(obs: &Observation) -> Vec<f32> {
-    let mut out = Vec::with_capacity(obs_len(obs.free_vehicles.as_slice().len()));
-    encode_into(obs, &mut out);
-    out
-}
-
-/// [`encode`] into a reused buffer (cleared first).
-pub fn encode_into(obs: &Observation, out: &mut Vec<f32>) {
     let cells = obs.free_vehicles.as_slice().len();
     let scale = cells as f32 / obs.fleet_size.max(1) as f32;
-    out.clear();
+    let mut out = Vec::with_capacity(obs_len(cells));
     for grid in [&obs.free_vehicles, &obs.waiting_requests] {
         out.extend(
             grid.as_slice()
@@ -79,6 +72,7 @@ pub fn encode_into(obs: &Observation, out: &mut Vec<f32>) {
         );
     }
     out.push(obs.time_of_day);
+    out
 }
 
 /// The rebalancing requests per cell for a policy output `action` (see the module docs).

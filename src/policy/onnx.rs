@@ -5,7 +5,7 @@
 //! [`OnnxPolicy::load`] refuses a file whose layout (observation and action encoding) differs
 //! from this build's, and [`OnnxPolicy::check_grid`] one made for another grid.
 
-use super::{LAYOUT_VERSION, action_len, decode, encode_into, obs_len};
+use super::{LAYOUT_VERSION, action_len, decode, encode, obs_len};
 use crate::geom::BBox;
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
 use crate::sim::SimRng;
@@ -271,9 +271,7 @@ impl OnnxPolicy {
     /// # Errors
     /// As [`act`](Self::act).
     pub fn decide(&self, obs: &Observation) -> Result<crate::grid::CountGrid, Error> {
-        let mut buf = Vec::new();
-        encode_into(obs, &mut buf);
-        Ok(decode(&self.act(&buf)?, obs))
+        Ok(decode(&self.act(&encode(obs))?, obs))
     }
 }
 
@@ -349,7 +347,6 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
 /// [`failures`](Self::failures).
 pub struct LearnedRebalancer {
     policy: Arc<OnnxPolicy>,
-    buf: Vec<f32>,
     failures: u64,
     last_error: Option<String>,
 }
@@ -358,7 +355,6 @@ impl LearnedRebalancer {
     pub fn new(policy: Arc<OnnxPolicy>) -> Self {
         Self {
             policy,
-            buf: Vec::new(),
             failures: 0,
             last_error: None,
         }
@@ -379,9 +375,8 @@ impl Rebalancer for LearnedRebalancer {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        encode_into(obs, &mut self.buf);
-        match self.policy.act(&self.buf) {
-            Ok(action) => RebalanceAction::Cells(decode(&action, obs)),
+        match self.policy.decide(obs) {
+            Ok(counts) => RebalanceAction::Cells(counts),
             Err(e) => {
                 self.failures += 1;
                 self.last_error = Some(e.to_string());

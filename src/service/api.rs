@@ -6,7 +6,6 @@
 //! the wrong shape 422 `invalid_field`.
 
 use super::App;
-use super::delivery;
 use super::state::{self, Advice, Snapshot};
 use axum::Router;
 use axum::body::{Body, Bytes};
@@ -328,7 +327,7 @@ async fn post_advice(
     state::validate(&snap, app.limits())?;
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
-    let interval = app.aggregates_interval_of(snap.time);
+    let interval = state::interval_index(snap.time, app.cfg.rebalance_interval_s as f64);
     let advice = app.compute(&obs, format!("on-demand-{n}"), interval)?;
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
     Ok(axum::Json(OnDemand {
@@ -354,18 +353,23 @@ struct Paused {
     paused: bool,
 }
 
+fn set_paused(app: &App, paused: bool) -> axum::Json<Paused> {
+    app.paused.store(paused, Ordering::SeqCst);
+    app.metrics.paused.set(paused as i64);
+    if paused {
+        tracing::warn!("kill switch on: no advice will be issued");
+    } else {
+        tracing::info!("kill switch off");
+    }
+    axum::Json(Paused { paused })
+}
+
 async fn pause(State(app): State<Arc<App>>) -> axum::Json<Paused> {
-    app.paused.store(true, Ordering::SeqCst);
-    app.metrics.paused.set(1);
-    tracing::warn!("kill switch on: no advice will be issued");
-    axum::Json(Paused { paused: true })
+    set_paused(&app, true)
 }
 
 async fn resume(State(app): State<Arc<App>>) -> axum::Json<Paused> {
-    app.paused.store(false, Ordering::SeqCst);
-    app.metrics.paused.set(0);
-    tracing::info!("kill switch off");
-    axum::Json(Paused { paused: false })
+    set_paused(&app, false)
 }
 
 #[derive(Serialize)]
@@ -375,12 +379,16 @@ struct ModelView {
     loaded_at: f64,
 }
 
-async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
+fn model_view(app: &App) -> axum::Json<ModelView> {
     let (policy, loaded_at) = app.model();
     axum::Json(ModelView {
         info: policy.info().clone(),
         loaded_at,
     })
+}
+
+async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
+    model_view(&app)
 }
 
 #[derive(serde::Deserialize)]
@@ -403,11 +411,7 @@ async fn reload_model(State(app): State<Arc<App>>, body: Body) -> ApiResult<axum
     match app.load_model(&path) {
         Ok(()) => {
             app.metrics.model_reloads.with_label_values(&["ok"]).inc();
-            let (policy, loaded_at) = app.model();
-            Ok(axum::Json(ModelView {
-                info: policy.info().clone(),
-                loaded_at,
-            }))
+            Ok(model_view(&app))
         }
         Err(e) => {
             app.metrics
@@ -421,16 +425,5 @@ async fn reload_model(State(app): State<Arc<App>>, body: Body) -> ApiResult<axum
                 format!("{e:#}; the previous model keeps serving"),
             ))
         }
-    }
-}
-
-/// Shared by the loop and the handlers: records the advice and queues its delivery.
-pub(super) fn record_issued(app: &App, advice: &Advice) {
-    app.audit.record("issued", advice, None, None, None);
-    *app.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
-    if let Some(outbox) = &app.outbox
-        && let Some(old) = outbox.push(advice.clone(), &app.metrics)
-    {
-        delivery::drop_advice(&old, "outbox_full", 0, None, &app.metrics, &app.audit);
     }
 }

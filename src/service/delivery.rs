@@ -100,7 +100,6 @@ pub struct DeliveryConfig {
     pub timeout: Duration,
     pub retry_initial: Duration,
     pub retry_max: Duration,
-    pub capacity: usize,
     /// Whether `expires_at` is wall-clock time (the wall clock) or snapshot time (replays:
     /// only a newer advice makes one stale).
     pub wall_clock_expiry: bool,

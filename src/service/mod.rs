@@ -104,10 +104,7 @@ impl App {
             }
         };
         let area = Area::new(bbox, info.nx, info.ny);
-        let check = (!cfg.allow_transfer).then_some((bbox, 1e-4));
-        policy
-            .check_grid(info.nx, info.ny, check)
-            .map_err(model_err)?;
+        fits(&cfg, &policy, &area).map_err(model_err)?;
         let audit = Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
             path: cfg
                 .audit_log
@@ -253,8 +250,7 @@ impl App {
     /// model keeps serving.
     fn load_model(&self, path: &Path) -> Result<(), crate::policy::onnx::Error> {
         let policy = OnnxPolicy::load(path, self.cfg.onnxruntime.as_deref())?;
-        let check = (!self.cfg.allow_transfer).then_some((self.area.bbox, 1e-4));
-        policy.check_grid(self.area.grid.nx(), self.area.grid.ny(), check)?;
+        fits(&self.cfg, &policy, &self.area)?;
         {
             let mut m = self.model.write().unwrap_or_else(|p| p.into_inner());
             *m = Loaded {
@@ -266,10 +262,6 @@ impl App {
         self.publish_model_info();
         tracing::info!(path = %path.display(), "model reloaded");
         Ok(())
-    }
-
-    fn aggregates_interval_of(&self, time: f64) -> i64 {
-        (time / self.cfg.rebalance_interval_s as f64).floor() as i64
     }
 
     fn compute(
@@ -309,7 +301,13 @@ impl App {
         self.metrics
             .rebalancing_requests_last
             .set(advice.requests.len() as i64);
-        api::record_issued(self, &advice);
+        self.audit.record("issued", &advice, None, None, None);
+        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
+        if let Some(outbox) = &self.outbox
+            && let Some(old) = outbox.push(advice.clone(), &self.metrics)
+        {
+            delivery::drop_advice(&old, "outbox_full", 0, None, &self.metrics, &self.audit);
+        }
         tracing::info!(
             advice = %advice.advice_id,
             requests = advice.requests.len(),
@@ -337,6 +335,13 @@ impl App {
             tracing::error!(interval, message = %e.message, "advice failed");
         }
     }
+}
+
+/// Whether `policy` may serve `area`: the same grid shape, and the same box unless the config
+/// allows transfer.
+fn fits(cfg: &Config, policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Error> {
+    let check = (!cfg.allow_transfer).then_some((area.bbox, 1e-4));
+    policy.check_grid(area.grid.nx(), area.grid.ny(), check)
 }
 
 /// A running service: its address, and a handle to stop it.
@@ -388,7 +393,6 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             timeout: Duration::from_secs_f64(app.cfg.delivery_timeout_s),
             retry_initial: Duration::from_secs_f64(app.cfg.retry_initial_s),
             retry_max: Duration::from_secs_f64(app.cfg.retry_max_s),
-            capacity: app.cfg.outbox_capacity,
             wall_clock_expiry: app.clock() == Clock::Wall,
         };
         tokio::spawn(delivery::run(

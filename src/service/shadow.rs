@@ -246,15 +246,8 @@ pub fn replay(
     policy: &OnnxPolicy,
     rules: AdviceRules,
 ) -> Result<ShadowReport, Error> {
-    let start = std::time::Instant::now();
     let day = source.day(spec.trips, spec.seed);
     let area = area_of(&day)?;
-    let cfg = Config {
-        vehicles: spec.vehicles,
-        seed: spec.seed,
-        rebalance_interval_min: (rules.interval_s / 60) as u32,
-        ..Config::default()
-    };
     let limits = Limits {
         max_vehicles: usize::MAX,
         max_requests: usize::MAX,
@@ -277,15 +270,47 @@ pub fn replay(
             counts: Some(a.counts),
         })
     };
-    let day_out = simulate_day(&day, cfg.clone(), DAY_START, &mut service, &mut || true)?
-        .expect("a day that is never stopped finishes");
-    let counterfactual = Simulator::new(&day, cfg)?.run(&mut NoRebalance)?;
-    Ok(ShadowReport {
-        policy: Kpis::of(&day_out.report),
+    let report = shadow_day(
+        &day,
+        spec,
+        rules.interval_s,
+        DAY_START,
+        &mut service,
+        &mut || true,
+    )?;
+    Ok(report.expect("a day that is never stopped finishes"))
+}
+
+/// One shadow day of `spec` ([`simulate_day`] with `service`), then the same day without
+/// rebalancing, and the report of both. `None` when `pace` stopped it.
+///
+/// # Errors
+/// As [`simulate_day`].
+pub fn shadow_day(
+    day: &Scenario,
+    spec: &ShadowSpec,
+    interval_s: u64,
+    time_base: f64,
+    service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
+    pace: &mut dyn FnMut() -> bool,
+) -> Result<Option<ShadowReport>, Error> {
+    let start = std::time::Instant::now();
+    let cfg = Config {
+        vehicles: spec.vehicles,
+        seed: spec.seed,
+        rebalance_interval_min: (interval_s / 60) as u32,
+        ..Config::default()
+    };
+    let Some(out) = simulate_day(day, cfg.clone(), time_base, service, pace)? else {
+        return Ok(None);
+    };
+    let counterfactual = Simulator::new(day, cfg)?.run(&mut NoRebalance)?;
+    Ok(Some(ShadowReport {
+        policy: Kpis::of(&out.report),
         counterfactual: Kpis::of(&counterfactual),
-        snapshots: day_out.snapshots,
-        advice: day_out.advice,
-        observation_mismatches: day_out.mismatches,
+        snapshots: out.snapshots,
+        advice: out.advice,
+        observation_mismatches: out.mismatches,
         wall_s: start.elapsed().as_secs_f64(),
-    })
+    }))
 }

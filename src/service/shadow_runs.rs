@@ -10,12 +10,10 @@
 //! day is recorded as run `live-<day>` with its counterfactual, and sets the shadow KPI gauges.
 
 use super::api::{ApiError, json_body};
-use super::shadow::{self, DAY_START, Error, Kpis, Served, ShadowReport, ShadowSpec};
+use super::shadow::{self, DAY_START, Error, Served, ShadowReport, ShadowSpec};
 use super::{App, state};
 use crate::eval::ScenarioSource;
-use crate::rebalance::NoRebalance;
 use crate::scenario;
-use crate::sim::{Config, Simulator};
 use axum::body::Body;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
@@ -255,12 +253,6 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         };
         let started = super::delivery::unix_now();
         let day = source.day(trips, spec.seed);
-        let cfg = Config {
-            vehicles,
-            seed: spec.seed,
-            rebalance_interval_min: (app.cfg.rebalance_interval_s / 60) as u32,
-            ..Config::default()
-        };
         // The simulated clock is local time: the service's time of day must match it.
         let base = DAY_START + d as f64 * 86_400.0 - app.cfg.utc_offset_min as f64 * 60.0;
         app.reset_aggregates();
@@ -286,21 +278,12 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             }
             !stop.load(Ordering::SeqCst)
         };
-        let Some(out) = shadow::simulate_day(&day, cfg.clone(), base, &mut service, &mut pace)
-            .map_err(|e| e.to_string())?
+        let interval_s = app.cfg.rebalance_interval_s;
+        let Some(report) =
+            shadow::shadow_day(&day, &spec, interval_s, base, &mut service, &mut pace)
+                .map_err(|e| e.to_string())?
         else {
             return Ok(());
-        };
-        let counterfactual = Simulator::new(&day, cfg)
-            .and_then(|mut s| s.run(&mut NoRebalance))
-            .map_err(|e| e.to_string())?;
-        let report = ShadowReport {
-            policy: Kpis::of(&out.report),
-            counterfactual: Kpis::of(&counterfactual),
-            snapshots: out.snapshots,
-            advice: out.advice,
-            observation_mismatches: out.mismatches,
-            wall_s: super::delivery::unix_now() - started,
         };
         publish(app, &report);
         tracing::info!(

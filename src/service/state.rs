@@ -249,10 +249,6 @@ impl Aggregates {
         }
     }
 
-    pub fn interval_of(&self, time: f64) -> i64 {
-        (time / self.interval_s).floor() as i64
-    }
-
     /// Time of the latest snapshot.
     pub fn time(&self) -> Option<f64> {
         self.time
@@ -277,7 +273,7 @@ impl Aggregates {
                 format!("time {} is older than the latest snapshot's ({t})", s.time),
             ));
         }
-        let interval = self.interval_of(s.time);
+        let interval = interval_index(s.time, self.interval_s);
         let (free, mut outside) = free_vehicles(s, area);
         self.free = free;
         self.fleet = s.vehicles.len() as u32;
@@ -286,9 +282,7 @@ impl Aggregates {
         if self.interval.is_some_and(|k| interval > k) {
             closed = Some(self.observe_at(interval));
         }
-        if self.interval != Some(interval) {
-            self.interval = Some(interval);
-        }
+        self.interval = Some(interval);
         for r in &s.requests {
             match area.cell_of(r.lat, r.lon) {
                 Some(c) => {
@@ -313,21 +307,16 @@ impl Aggregates {
     /// The observation at the start of interval `interval` from the latest snapshot, and a
     /// fresh `R_t` for the interval that starts (the wall clock's decision).
     pub fn observe_at(&mut self, interval: i64) -> Observation {
-        let start = interval as f64 * self.interval_s;
-        let local = (start + self.utc_offset_s).rem_euclid(86_400.0);
         let empty = CountGrid::zeros(self.requests.nx(), self.requests.ny());
         let requests = std::mem::replace(&mut self.requests, empty);
         self.seen.clear();
         self.interval = Some(interval);
-        Observation {
-            minute: (local / 60.0) as u32,
-            time_of_day: (local / 86_400.0) as f32,
-            free_vehicles: self.free.clone(),
-            waiting_requests: requests,
-            fleet_size: self.fleet,
-            interval_wait_cost: 0.0,
-            interval_empty_km: 0.0,
-        }
+        observation(
+            interval as f64 * self.interval_s + self.utc_offset_s,
+            self.free.clone(),
+            requests,
+            self.fleet,
+        )
     }
 }
 
@@ -342,17 +331,28 @@ pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Obse
             None => outside += 1,
         }
     }
-    let local = (s.time + utc_offset_min as f64 * 60.0).rem_euclid(86_400.0);
-    let obs = Observation {
-        minute: (local / 60.0) as u32,
-        time_of_day: (local / 86_400.0) as f32,
+    let local = s.time + utc_offset_min as f64 * 60.0;
+    let fleet = s.vehicles.len() as u32;
+    (observation(local, free, requests, fleet), outside)
+}
+
+/// The policy's observation at local Unix time `local_s` (its time of day is what counts).
+fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -> Observation {
+    let of_day = local_s.rem_euclid(86_400.0);
+    Observation {
+        minute: (of_day / 60.0) as u32,
+        time_of_day: (of_day / 86_400.0) as f32,
         free_vehicles: free,
         waiting_requests: requests,
-        fleet_size: s.vehicles.len() as u32,
+        fleet_size: fleet,
         interval_wait_cost: 0.0,
         interval_empty_km: 0.0,
-    };
-    (obs, outside)
+    }
+}
+
+/// The rebalance interval a Unix time falls in: `floor(time / interval_s)`.
+pub fn interval_index(time: f64, interval_s: f64) -> i64 {
+    (time / interval_s).floor() as i64
 }
 
 /// A position.
