@@ -1,5 +1,6 @@
 //! Hot paths of the policy and the service: one ONNX decision (encode, inference, decode), and
-//! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice.
+//! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice,
+//! and that advice written as JSON.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -85,6 +86,15 @@ fn service(c: &mut Criterion) {
                 .requests
                 .len()
         })
+    });
+    g.bench_function("advice_to_json", |b| {
+        let rules = AdviceRules {
+            max_fraction: 1.0,
+            seed: 0,
+            interval_s: 3600,
+        };
+        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0).unwrap();
+        b.iter(|| serde_json::to_vec(black_box(&advice)).unwrap().len())
     });
     g.finish();
 }

@@ -140,7 +140,10 @@ impl Metrics {
             .expect("valid"),
             http_seconds: HistogramVec::new(
                 HistogramOpts::new("fleetrl_http_request_seconds", "HTTP request duration")
-                    .buckets(prometheus::exponential_buckets(1e-4, 2.0, 14).expect("valid")),
+                    .buckets(vec![
+                        1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
+                        1.0, 2.5, 5.0,
+                    ]),
                 &["route"],
             )
             .expect("valid"),

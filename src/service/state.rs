@@ -286,7 +286,8 @@ impl Aggregates {
         for r in &s.requests {
             match area.cell_of(r.lat, r.lon) {
                 Some(c) => {
-                    if self.seen.insert(r.id.clone()) {
+                    if !self.seen.contains(r.id.as_str()) {
+                        self.seen.insert(r.id.clone());
                         self.requests.add(c, 1);
                     }
                 }
