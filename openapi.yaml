@@ -153,10 +153,10 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
   /v1/shadow/runs:
     post:
-      summary: Replay a day of a bundled scenario through the service's snapshot and advice path, with and without rebalancing.
+      summary: Replay a day (a bundled scenario's, or the demand recorded from live snapshots) through the service's snapshot and advice path, with and without rebalancing.
       description: |
         One run at a time; poll `GET /v1/shadow/runs/{id}`. Trips and vehicles default to the
-        model's training size.
+        model's training size (see ShadowRunRequest for recorded demand).
       security: [{bearer: []}]
       requestBody:
         required: true
@@ -200,7 +200,7 @@ components:
         snapshot_too_large (413), unsupported_media_type (415), invalid_field (422),
         invalid_time (422), invalid_coordinates (422), duplicate_id (422), model_rejected (422),
         inference_failed (500), timeout (503), draining (503), unknown_scenario (422),
-        shadow_busy (409), no_such_run (404).
+        shadow_busy (409), no_such_run (404), no_recorded_demand (422).
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -250,6 +250,9 @@ components:
         lon: {type: number, minimum: -180, maximum: 180}
         passengers: {type: integer, minimum: 1, maximum: 255}
         requested_at: {type: number, minimum: 0, description: "Unix seconds, no later than the snapshot's time."}
+        destination:
+          description: "Where the rider goes, if the operator shares it. Optional; without it the request is recorded but cannot be replayed (recorded-demand shadow runs skip it as no_destination)."
+          allOf: [{$ref: "#/components/schemas/Position"}]
     SnapshotAccepted:
       type: object
       required: [accepted, interval, free_vehicles, interval_requests, outside_area, advice_id]
@@ -337,20 +340,45 @@ components:
     ShadowRunRequest:
       type: object
       additionalProperties: false
-      required: [scenario]
+      description: |
+        `demand: scenario` (the default) replays `trips` sampled from the bundled scenario's day;
+        `scenario` is required. `demand: recorded` replays one local day (`day`, default: the
+        latest) of the waiting requests the service recorded from ingested snapshots, on the
+        network of `scenario` (default: the model's training scenario), with `vehicles`
+        (default: the largest fleet a snapshot of that day reported); `trips` is refused there.
+        Errors: invalid_field (422: missing scenario, `trips` or a bad `day` with recorded
+        demand, `day` with scenario demand), unknown_scenario (422), no_recorded_demand (422:
+        nothing recorded on that day), shadow_busy (409).
       properties:
         scenario: {type: string, enum: [synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan]}
+        demand: {type: string, enum: [scenario, recorded], default: scenario}
+        day: {type: string, format: date, description: "Recorded demand: the local day (utc_offset_min), YYYY-MM-DD."}
         trips: {type: integer, minimum: 1, maximum: 1000000}
         vehicles: {type: integer, minimum: 1, maximum: 100000}
         seed: {type: integer, minimum: 0}
     ShadowSpec:
       type: object
-      required: [scenario, trips, vehicles, seed]
+      required: [scenario, demand, trips, vehicles, seed]
       properties:
         scenario: {type: string}
-        trips: {type: integer}
+        demand: {type: string, enum: [scenario, recorded]}
+        trips: {type: integer, description: "With recorded demand, the day's recorded requests."}
         vehicles: {type: integer}
         seed: {type: integer}
+        day: {type: string, format: date, description: "Recorded demand only."}
+    RecordedDay:
+      type: object
+      description: What a recorded-demand replay made of the day's requests.
+      required: [day, requests, replayed, skipped, fleet]
+      properties:
+        day: {type: string, format: date}
+        requests: {type: integer, description: "Requests recorded on that day."}
+        replayed: {type: integer, description: "Of them, replayed as trips."}
+        skipped:
+          type: object
+          description: "The others, by reason: no_destination, outside_area (an end outside the network's grid)."
+          additionalProperties: {type: integer}
+        fleet: {type: integer, description: "The largest fleet a snapshot of that day reported."}
     ShadowRun:
       type: object
       required: [id, status, spec, started_at, finished_at, report, error]
@@ -364,6 +392,9 @@ components:
           nullable: true
           allOf: [{$ref: "#/components/schemas/ShadowReport"}]
         error: {type: string, nullable: true}
+        recorded:
+          description: Recorded demand only, once the run has finished.
+          allOf: [{$ref: "#/components/schemas/RecordedDay"}]
     ShadowReport:
       type: object
       required: [policy, counterfactual, snapshots, advice, observation_mismatches, wall_s]

@@ -132,6 +132,17 @@ pub enum RequestKind {
     Rebalancing,
 }
 
+/// A customer request waiting for assignment ([`Simulator::waiting_customers`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WaitingCustomer {
+    pub id: RequestId,
+    pub origin: NodeId,
+    pub destination: NodeId,
+    /// Request time, seconds from midnight.
+    pub time_s: f64,
+    pub passengers: u8,
+}
+
 /// What happened, for traces and the determinism hash.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Event {
@@ -928,8 +939,8 @@ impl Simulator {
         self.net.locate(from, to, self.fleet.leg_start_s[v], now_s)
     }
 
-    /// Customer requests waiting for assignment now: id, origin, request time (s), passengers.
-    pub fn waiting_customers(&self) -> impl Iterator<Item = (RequestId, NodeId, f64, u8)> + '_ {
+    /// Customer requests waiting for assignment now, in the order they joined the queue.
+    pub fn waiting_customers(&self) -> impl Iterator<Item = WaitingCustomer> + '_ {
         self.waiting
             .iter()
             .map(|&r| r as usize)
@@ -937,13 +948,12 @@ impl Simulator {
                 self.req.kind[r] == RequestKind::Customer
                     && self.req.status[r] == RequestStatus::Waiting
             })
-            .map(|r| {
-                (
-                    RequestId(r as u32),
-                    self.req.origin[r],
-                    self.req.time_s[r],
-                    self.req.passengers[r],
-                )
+            .map(|r| WaitingCustomer {
+                id: RequestId(r as u32),
+                origin: self.req.origin[r],
+                destination: self.req.destination[r],
+                time_s: self.req.time_s[r],
+                passengers: self.req.passengers[r],
             })
     }
 

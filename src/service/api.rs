@@ -80,7 +80,7 @@ pub const ROUTES: [(&str, &str); 12] = [
 ];
 
 /// Every error `code` the API answers with; openapi.yaml lists them.
-pub const ERROR_CODES: [&str; 20] = [
+pub const ERROR_CODES: [&str; 21] = [
     "malformed_json",
     "unauthorized",
     "not_found",
@@ -101,6 +101,7 @@ pub const ERROR_CODES: [&str; 20] = [
     "unknown_scenario",
     "shadow_busy",
     "no_such_run",
+    "no_recorded_demand",
 ];
 
 pub fn router(app: Arc<App>) -> Router {

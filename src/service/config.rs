@@ -84,6 +84,9 @@ pub struct Config {
     pub request_timeout_s: f64,
     /// Seed of the disaggregation (G^-1) positions; each interval mixes in its index.
     pub seed: u64,
+    /// Waiting requests kept from ingested snapshots for `demand: recorded` shadow runs (the
+    /// oldest go first beyond it; 0 records nothing). About 100 bytes each.
+    pub record_capacity: usize,
 }
 
 impl Default for Config {
@@ -113,6 +116,7 @@ impl Default for Config {
             max_requests: 50_000,
             request_timeout_s: 10.0,
             seed: 0,
+            record_capacity: 500_000,
         }
     }
 }

@@ -13,6 +13,8 @@ pub struct Metrics {
     pub snapshot_vehicles: Histogram,
     pub snapshot_requests: Histogram,
     pub outside_area: IntCounter,
+    pub recorded: IntCounter,
+    pub recorded_evicted: IntCounter,
     pub ingest_seconds: Histogram,
     pub inference_seconds: Histogram,
     pub advice: IntCounterVec,
@@ -60,6 +62,16 @@ impl Metrics {
             outside_area: IntCounter::new(
                 "fleetrl_points_outside_area_total",
                 "Vehicles and requests outside the service area (not counted)",
+            )
+            .expect("valid"),
+            recorded: IntCounter::new(
+                "fleetrl_recorded_requests_total",
+                "Distinct waiting requests recorded from snapshots for recorded-demand replays",
+            )
+            .expect("valid"),
+            recorded_evicted: IntCounter::new(
+                "fleetrl_recorded_requests_evicted_total",
+                "Recorded requests dropped, oldest first, to stay within record_capacity",
             )
             .expect("valid"),
             ingest_seconds: secs(
@@ -163,6 +175,8 @@ impl Metrics {
         reg(Box::new(m.snapshot_vehicles.clone()));
         reg(Box::new(m.snapshot_requests.clone()));
         reg(Box::new(m.outside_area.clone()));
+        reg(Box::new(m.recorded.clone()));
+        reg(Box::new(m.recorded_evicted.clone()));
         reg(Box::new(m.ingest_seconds.clone()));
         reg(Box::new(m.inference_seconds.clone()));
         reg(Box::new(m.advice.clone()));

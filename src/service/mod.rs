@@ -17,6 +17,7 @@ pub mod api;
 pub mod config;
 pub mod delivery;
 pub mod metrics;
+pub mod recorded;
 pub mod shadow;
 pub mod shadow_runs;
 pub mod state;
@@ -78,6 +79,7 @@ pub struct App {
     draining: AtomicBool,
     on_demand: AtomicU64,
     shadow: shadow_runs::Registry,
+    recorder: Mutex<recorded::Recorder>,
 }
 
 impl App {
@@ -133,6 +135,10 @@ impl App {
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
             shadow: shadow_runs::Registry::default(),
+            recorder: Mutex::new(recorded::Recorder::new(
+                cfg.record_capacity,
+                cfg.utc_offset_min,
+            )),
             cfg,
         };
         app.publish_model_info();
@@ -203,6 +209,13 @@ impl App {
         self.metrics
             .outside_area
             .inc_by(ingested.outside_area as u64);
+        let (added, evicted) = self
+            .recorder
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .observe(snap);
+        self.metrics.recorded.inc_by(added as u64);
+        self.metrics.recorded_evicted.inc_by(evicted as u64);
         self.metrics
             .ingest_seconds
             .observe(start.elapsed().as_secs_f64());

@@ -42,13 +42,31 @@ pub enum Error {
     Policy(#[from] crate::policy::onnx::Error),
 }
 
+/// Whose demand a shadow run replays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Demand {
+    /// The bundled scenario's, `trips` sampled from its day.
+    #[default]
+    Scenario,
+    /// One local day of the requests the service recorded from live snapshots
+    /// ([`super::recorded`]), on the scenario's network.
+    Recorded,
+}
+
 /// What to replay.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ShadowSpec {
+    /// The bundled scenario: its day, or with recorded demand its network.
     pub scenario: String,
+    #[serde(default)]
+    pub demand: Demand,
     pub trips: usize,
     pub vehicles: usize,
     pub seed: u64,
+    /// Recorded demand: the local day, `YYYY-MM-DD`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub day: Option<String>,
 }
 
 /// The KPIs a shadow run reports for each side.
@@ -88,7 +106,8 @@ pub struct ShadowReport {
     pub wall_s: f64,
 }
 
-fn snapshot_of(sim: &Simulator, proj: &Projection, time: f64) -> Snapshot {
+/// The simulator's state at Unix `time`, for a day that starts at Unix `time_base`.
+fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) -> Snapshot {
     let net = sim.network();
     let vehicles = (0..sim.vehicle_count())
         .map(|v| {
@@ -109,14 +128,19 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time: f64) -> Snapshot {
         .collect();
     let requests = sim
         .waiting_customers()
-        .map(|(r, origin, time_s, passengers)| {
-            let ll = proj.unproject(net.point(origin));
+        .map(|w| {
+            let ll = proj.unproject(net.point(w.origin));
+            let dest = proj.unproject(net.point(w.destination));
             state::WaitingRequest {
-                id: format!("r{}", r.0),
+                id: format!("r{}", w.id.0),
                 lat: ll.lat,
                 lon: ll.lon,
-                passengers,
-                requested_at: (DAY_START + time_s).min(time),
+                passengers: w.passengers,
+                requested_at: (time_base + w.time_s).min(time),
+                destination: Some(state::Position {
+                    lat: dest.lat,
+                    lon: dest.lon,
+                }),
             }
         })
         .collect();
@@ -173,7 +197,7 @@ pub fn simulate_day(
                 return;
             }
             let time = time_base + sim.minute() as f64 * 60.0 - 0.5;
-            if let Err(e) = service(&snapshot_of(sim, &proj, time)) {
+            if let Err(e) = service(&snapshot_of(sim, &proj, time_base, time)) {
                 failed = Some(e);
             }
             snapshots += 1;
@@ -186,7 +210,7 @@ pub fn simulate_day(
         }
         let Some(sim_obs) = step else { break };
         let time = time_base + sim.minute() as f64 * 60.0;
-        let served = service(&snapshot_of(&sim, &proj, time))?;
+        let served = service(&snapshot_of(&sim, &proj, time_base, time))?;
         snapshots += 1;
         if let Some(obs) = &served.observation
             && (obs.free_vehicles != sim_obs.free_vehicles
@@ -246,8 +270,20 @@ pub fn replay(
     policy: &OnnxPolicy,
     rules: AdviceRules,
 ) -> Result<ShadowReport, Error> {
-    let day = source.day(spec.trips, spec.seed);
-    let area = area_of(&day)?;
+    replay_day(&source.day(spec.trips, spec.seed), spec, policy, rules)
+}
+
+/// [`replay`] of a given day (`spec` gives its fleet and seed).
+///
+/// # Errors
+/// As [`replay`].
+pub fn replay_day(
+    day: &Scenario,
+    spec: &ShadowSpec,
+    policy: &OnnxPolicy,
+    rules: AdviceRules,
+) -> Result<ShadowReport, Error> {
+    let area = area_of(day)?;
     let limits = Limits {
         max_vehicles: usize::MAX,
         max_requests: usize::MAX,
@@ -271,7 +307,7 @@ pub fn replay(
         })
     };
     let report = shadow_day(
-        &day,
+        day,
         spec,
         rules.interval_s,
         DAY_START,

@@ -1,8 +1,10 @@
 //! Shadow runs over HTTP (`POST /v1/shadow/runs`, `GET /v1/shadow/runs/{id}`) and the live
 //! shadow mode (`dispatcher = "sim:<scenario>"`), both on [`super::shadow`].
 //!
-//! A replay job runs one day of a bundled scenario through the service's snapshot and advice
-//! functions, and the same day without rebalancing; one job at a time, on a blocking thread.
+//! A replay job runs one day through the service's snapshot and advice functions, and the same
+//! day without rebalancing; one job at a time, on a blocking thread. The day is a bundled
+//! scenario's, or one local day of the demand the service recorded from live snapshots
+//! ([`super::recorded`]) on a bundled scenario's network.
 //! The live mode makes the simulator the operator of this very service: its snapshots go
 //! through [`App::ingest`], the same call `POST /v1/snapshots` makes, and the advice the
 //! service issues goes back to the simulator's dispatcher; day after day (seeds `seed`,
@@ -10,8 +12,10 @@
 //! day is recorded as run `live-<day>` with its counterfactual, and sets the shadow KPI gauges.
 
 use super::api::{ApiError, json_body};
-use super::shadow::{self, DAY_START, Error, Served, ShadowReport, ShadowSpec};
+use super::recorded::{self, RecordedDay};
+use super::shadow::{self, DAY_START, Demand, Error, Served, ShadowReport, ShadowSpec};
 use super::{App, state};
+use crate::demand::Scenario;
 use crate::eval::ScenarioSource;
 use crate::scenario;
 use axum::body::Body;
@@ -33,6 +37,9 @@ pub struct Run {
     pub finished_at: Option<f64>,
     pub report: Option<ShadowReport>,
     pub error: Option<String>,
+    /// Recorded demand: what the replay made of the day's requests.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorded: Option<RecordedDay>,
 }
 
 #[derive(Default)]
@@ -112,10 +119,17 @@ fn size(app: &App, trips: Option<usize>, vehicles: Option<usize>) -> (usize, usi
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunRequest {
-    scenario: String,
+    scenario: Option<String>,
+    #[serde(default)]
+    demand: Demand,
+    day: Option<String>,
     trips: Option<usize>,
     vehicles: Option<usize>,
     seed: Option<u64>,
+}
+
+fn unprocessable(code: &'static str, message: String) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, code, message)
 }
 
 pub async fn post_run(
@@ -124,23 +138,51 @@ pub async fn post_run(
     body: Body,
 ) -> Result<(StatusCode, axum::Json<Run>), ApiError> {
     let req: RunRequest = json_body(&app, &headers, body).await?;
-    if !scenario::NAMES.contains(&req.scenario.as_str()) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
+    let (policy, _) = app.model();
+    let name = match (&req.scenario, req.demand) {
+        (Some(s), _) => s.clone(),
+        // Recorded demand replays on the network the model was trained on.
+        (None, Demand::Recorded) => policy.info().scenario.clone(),
+        (None, Demand::Scenario) => {
+            return Err(unprocessable(
+                "invalid_field",
+                "scenario is required (unless demand is recorded)".into(),
+            ));
+        }
+    };
+    if !scenario::NAMES.contains(&name.as_str()) {
+        return Err(unprocessable(
             "unknown_scenario",
             format!(
-                "unknown scenario {:?}; available: {}",
-                req.scenario,
+                "unknown scenario {name:?}; available: {}",
                 scenario::NAMES.join(", ")
             ),
         ));
     }
-    let (trips, vehicles) = size(&app, req.trips, req.vehicles);
+    let recorded = match req.demand {
+        Demand::Scenario if req.day.is_some() => {
+            return Err(unprocessable(
+                "invalid_field",
+                "day is for recorded demand only".into(),
+            ));
+        }
+        Demand::Scenario => None,
+        Demand::Recorded => Some(recorded_day(&app, &req)?),
+    };
+    let (trips, vehicles) = match &recorded {
+        None => size(&app, req.trips, req.vehicles),
+        Some(day) => {
+            let fleet = (day.fleet > 0).then_some(day.fleet);
+            (
+                day.requests.len(),
+                size(&app, None, req.vehicles.or(fleet)).1,
+            )
+        }
+    };
     if !(1..=1_000_000).contains(&trips) || !(1..=100_000).contains(&vehicles) {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
+        return Err(unprocessable(
             "invalid_field",
-            "trips must be within 1..=1000000 and vehicles within 1..=100000",
+            "trips must be within 1..=1000000 and vehicles within 1..=100000".into(),
         ));
     }
     if app.shadow.busy.swap(true, Ordering::SeqCst) {
@@ -155,25 +197,36 @@ pub async fn post_run(
         id: id.clone(),
         status: "running",
         spec: ShadowSpec {
-            scenario: req.scenario,
+            scenario: name,
+            demand: req.demand,
             trips,
             vehicles,
             seed: req.seed.unwrap_or(0),
+            day: recorded.as_ref().map(|d| recorded::date_of(d.day)),
         },
         started_at: super::delivery::unix_now(),
         finished_at: None,
         report: None,
         error: None,
+        recorded: None,
     };
     app.shadow.put(run.clone());
     let app2 = Arc::clone(&app);
     let mut done = run.clone();
     tokio::task::spawn_blocking(move || {
-        let (policy, _) = app2.model();
-        let result = app2.shadow.source(&done.spec.scenario).and_then(|src| {
-            shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
-                .map_err(|e| e.to_string())
-        });
+        let result = app2
+            .shadow
+            .source(&done.spec.scenario)
+            .and_then(|src| match &recorded {
+                None => shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
+                    .map_err(|e| e.to_string()),
+                Some(day) => {
+                    let (report, summary) =
+                        replay_recorded(src.as_ref(), day, &done.spec, &policy, app2.rules());
+                    done.recorded = Some(summary);
+                    report
+                }
+            });
         done.finished_at = Some(super::delivery::unix_now());
         match result {
             Ok(report) => {
@@ -191,6 +244,83 @@ pub async fn post_run(
         app2.shadow.busy.store(false, Ordering::SeqCst);
     });
     Ok((StatusCode::ACCEPTED, axum::Json(run)))
+}
+
+/// The recorded day a request names (default: the latest one recorded).
+fn recorded_day(app: &App, req: &RunRequest) -> Result<recorded::Day, ApiError> {
+    if req.trips.is_some() {
+        return Err(unprocessable(
+            "invalid_field",
+            "trips is not for recorded demand: the day's recorded requests are replayed".into(),
+        ));
+    }
+    let rec = app.recorder.lock().unwrap_or_else(|p| p.into_inner());
+    let day = match &req.day {
+        Some(d) => recorded::parse_date(d).ok_or_else(|| {
+            unprocessable(
+                "invalid_field",
+                format!("day {d:?} is not a YYYY-MM-DD date"),
+            )
+        })?,
+        None => rec.latest_day().ok_or_else(|| {
+            unprocessable(
+                "no_recorded_demand",
+                "no requests recorded yet: POST /v1/snapshots with waiting requests first".into(),
+            )
+        })?,
+    };
+    let day = rec.day(day);
+    if day.requests.is_empty() {
+        return Err(unprocessable(
+            "no_recorded_demand",
+            format!(
+                "no requests recorded on {} ({} recorded in all)",
+                recorded::date_of(day.day),
+                rec.len()
+            ),
+        ));
+    }
+    Ok(day)
+}
+
+/// One recorded day as trips on `source`'s network, replayed.
+fn replay_recorded(
+    source: &dyn ScenarioSource,
+    day: &recorded::Day,
+    spec: &ShadowSpec,
+    policy: &crate::policy::OnnxPolicy,
+    rules: state::AdviceRules,
+) -> (Result<ShadowReport, String>, RecordedDay) {
+    let base = source.day(1, spec.seed);
+    let Some(proj) = base.network.projection() else {
+        let message = format!("{}: {}", spec.scenario, Error::NoProjection);
+        return (Err(message), empty_summary(day));
+    };
+    let (trips, summary) = day.trips(&base.network, &base.grid, proj);
+    if trips.is_empty() {
+        let message = format!(
+            "none of the {} requests recorded on {} can be replayed (skipped: {:?})",
+            summary.requests, summary.day, summary.skipped
+        );
+        return (Err(message), summary);
+    }
+    let name = format!("recorded {} on {}", summary.day, spec.scenario);
+    let result = Scenario::new(name, Arc::clone(&base.network), base.grid, trips)
+        .map_err(|e| format!("the recorded day is not a valid scenario: {e}"))
+        .and_then(|scenario| {
+            shadow::replay_day(&scenario, spec, policy, rules).map_err(|e| e.to_string())
+        });
+    (result, summary)
+}
+
+fn empty_summary(day: &recorded::Day) -> RecordedDay {
+    RecordedDay {
+        day: recorded::date_of(day.day),
+        requests: day.requests.len(),
+        replayed: 0,
+        skipped: BTreeMap::new(),
+        fleet: day.fleet,
+    }
 }
 
 pub async fn get_run(
@@ -247,9 +377,11 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
     for d in 0u64.. {
         let spec = ShadowSpec {
             scenario: name.to_string(),
+            demand: Demand::Scenario,
             trips,
             vehicles,
             seed: app.cfg.seed + d,
+            day: None,
         };
         let started = super::delivery::unix_now();
         let day = source.day(trips, spec.seed);
@@ -300,6 +432,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             finished_at: Some(super::delivery::unix_now()),
             report: Some(report),
             error: None,
+            recorded: None,
         });
     }
     Ok(())

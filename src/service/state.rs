@@ -82,6 +82,10 @@ pub struct WaitingRequest {
     pub passengers: u8,
     /// Unix seconds.
     pub requested_at: f64,
+    /// Where the rider goes, when the operator shares it: recorded demand needs it to be
+    /// replayed (`POST /v1/shadow/runs` with `demand: recorded`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub destination: Option<Position>,
 }
 
 /// One fleet snapshot: every vehicle and every request waiting for assignment, at `time`.
@@ -177,6 +181,9 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ));
         }
         coords("request", &r.id, r.lat, r.lon)?;
+        if let Some(d) = r.destination {
+            coords("request destination of", &r.id, d.lat, d.lon)?;
+        }
         if r.passengers == 0 {
             return Err(refuse(
                 "invalid_field",

@@ -3,10 +3,12 @@
 
 use fleetrl::eval::{self, EvalSpec, RebalancerKind};
 use fleetrl::policy::OnnxPolicy;
+use fleetrl::policy::onnx::LearnedRebalancer;
+use fleetrl::rebalance::NoRebalance;
 use fleetrl::scenario;
-use fleetrl::service::shadow::{self, Kpis, ShadowSpec};
+use fleetrl::service::shadow::{self, Demand, Kpis, ShadowSpec};
 use fleetrl::service::state::AdviceRules;
-use fleetrl::sim::Config;
+use fleetrl::sim::{Config, Simulator};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -22,9 +24,11 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
     .unwrap();
     let spec = ShadowSpec {
         scenario: "chicago-loop".into(),
+        demand: Demand::Scenario,
         trips: 15_000,
         vehicles: 250,
         seed: 3,
+        day: None,
     };
     let rules = AdviceRules {
         max_fraction: 1.0,
@@ -175,5 +179,225 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
     );
     let (st, _) = c.get("/v1/shadow/runs/run-99").await;
     assert_eq!(st, 404);
+    s.stop().await.unwrap();
+}
+
+/// The operator's day, as its snapshots told it (with destinations), replayed from what the
+/// service recorded: the same trips as the scenario's day, so the same KPIs as `fleetrl eval`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recorded_demand_replays_the_operators_day() {
+    let mut cfg = super::config(None, "recorded.jsonl");
+    cfg.max_body_bytes = 4 << 20;
+    cfg.max_vehicles = 1_000;
+    cfg.max_requests = 5_000;
+    let s = fleetrl::service::start(cfg, false).await.unwrap();
+    let c = super::Client::new(&s);
+    let (st, v) = c
+        .post(
+            "/v1/shadow/runs",
+            &serde_json::json!({"demand": "recorded"}),
+        )
+        .await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (422, Some("no_recorded_demand")),
+        "{v}"
+    );
+
+    // The operator: chicago-loop's day for seed 7, without rebalancing, one snapshot per
+    // simulated minute (and one after each rebalance minute's dispatch) over HTTP.
+    let url = format!("http://{}/v1/snapshots", s.addr);
+    let handle = tokio::runtime::Handle::current();
+    let posted = tokio::task::spawn_blocking(move || {
+        let loaded = scenario::load(
+            "chicago-loop",
+            &scenario::default_data_dir(),
+            scenario::Options::default(),
+        )
+        .unwrap();
+        let day = loaded.source.day(15_000, 7);
+        // What the operator's snapshots can show: a request of the day's last minute would
+        // join the queue at minute 1440, when the day is over.
+        let shown: Vec<_> = day
+            .trips()
+            .iter()
+            .filter(|t| fleetrl::sim::activation_minute(t.time_s) < 1440)
+            .copied()
+            .collect();
+        let shown = fleetrl::demand::Scenario::new(
+            "shown",
+            std::sync::Arc::clone(&day.network),
+            day.grid,
+            shown,
+        )
+        .unwrap();
+        let http = reqwest::Client::new();
+        let mut posted = 0u64;
+        let mut operator = |snap: &fleetrl::service::state::Snapshot| {
+            let resp = handle.block_on(http.post(&url).bearer_auth(super::TOKEN).json(snap).send());
+            let status = resp.unwrap().status().as_u16();
+            assert_eq!(status, 202, "snapshot at {} refused", snap.time);
+            posted += 1;
+            Ok(shadow::Served::default())
+        };
+        let sim = Config {
+            vehicles: 250,
+            seed: 7,
+            ..Config::default()
+        };
+        shadow::simulate_day(&day, sim, shadow::DAY_START, &mut operator, &mut || true)
+            .unwrap()
+            .unwrap();
+        (posted, shown)
+    })
+    .await
+    .unwrap();
+    let (posted, shown) = posted;
+    assert_eq!(posted, 1440 + 24);
+    let seen = shown.trips().len();
+    assert!(seen > 14_950, "{seen} requests shown");
+    assert_eq!(
+        c.metric("fleetrl_recorded_requests_total").await,
+        seen as f64,
+        "every request shown is recorded once"
+    );
+
+    let req = serde_json::json!({"demand": "recorded", "day": "2026-01-01", "seed": 7});
+    let (st, v) = c.post("/v1/shadow/runs", &req).await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(v["spec"]["scenario"], "chicago-loop", "the model's network");
+    assert_eq!(v["spec"]["trips"], seen);
+    assert_eq!(
+        v["spec"]["vehicles"], 250,
+        "the fleet the snapshots reported"
+    );
+    let run = wait_for_run(&c, v["id"].as_str().unwrap()).await;
+    assert_eq!(run["status"], "done", "{run}");
+    assert_eq!(run["recorded"]["requests"], seen);
+    assert_eq!(run["recorded"]["replayed"], seen);
+    assert_eq!(run["recorded"]["skipped"], serde_json::json!({}));
+    // The same trips, the same fleet, the same seed: the same KPIs, with and without advice.
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
+    let policy = Arc::new(OnnxPolicy::load(&model, None).unwrap());
+    let sim = Config {
+        vehicles: 250,
+        seed: 7,
+        ..Config::default()
+    };
+    let nr = Simulator::new(&shown, sim.clone())
+        .unwrap()
+        .run(&mut NoRebalance)
+        .unwrap();
+    let rl = Simulator::new(&shown, sim)
+        .unwrap()
+        .run(&mut LearnedRebalancer::new(policy))
+        .unwrap();
+    assert_eq!(kpis(&run["report"]["counterfactual"]), Kpis::of(&nr));
+    assert_eq!(kpis(&run["report"]["policy"]), Kpis::of(&rl));
+    assert!(rl.rebalancing_issued > 0);
+    s.stop().await.unwrap();
+}
+
+async fn wait_for_run(c: &super::Client, id: &str) -> serde_json::Value {
+    let mut run = serde_json::Value::Null;
+    for _ in 0..800 {
+        let (_, body) = c.get(&format!("/v1/shadow/runs/{id}")).await;
+        run = serde_json::from_str(&body).unwrap();
+        if run["status"] != "running" {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
+    }
+    run
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
+    let s = fleetrl::service::start(super::config(None, "recorded-bad.jsonl"), false)
+        .await
+        .unwrap();
+    let c = super::Client::new(&s);
+    let t = super::T0;
+    let vehicle = serde_json::json!({"id": "v1", "lat": 41.88, "lon": -87.63, "status": "free", "capacity": 4});
+    let a = serde_json::json!({"id": "a", "lat": 41.88, "lon": -87.63, "passengers": 1,
+        "requested_at": t - 20.0, "destination": {"lat": 41.90, "lon": -87.65}});
+    let b = serde_json::json!({"id": "b", "lat": 41.88, "lon": -87.64, "passengers": 2,
+        "requested_at": t - 10.0});
+    let far = serde_json::json!({"id": "c", "lat": 41.88, "lon": -87.62, "passengers": 1,
+        "requested_at": t - 5.0, "destination": {"lat": 40.0, "lon": -88.5}});
+    let bad = serde_json::json!({"id": "d", "lat": 41.88, "lon": -87.62, "passengers": 1,
+        "requested_at": t - 5.0, "destination": {"lat": 95.0, "lon": -87.6}});
+    let snap = |time: f64, requests: Vec<&serde_json::Value>| serde_json::json!({"time": time, "vehicles": [vehicle], "requests": requests});
+    let (st, v) = c.post("/v1/snapshots", &snap(t, vec![&a, &bad])).await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (422, Some("invalid_coordinates")),
+        "{v}"
+    );
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("destination"),
+        "{v}"
+    );
+    let (st, _) = c.post("/v1/snapshots", &snap(t, vec![&a, &b])).await;
+    assert_eq!(st, 202);
+    let (st, _) = c
+        .post("/v1/snapshots", &snap(t + 60.0, vec![&a, &far]))
+        .await;
+    assert_eq!(st, 202);
+    assert_eq!(c.metric("fleetrl_recorded_requests_total").await, 3.0);
+
+    for (body, code) in [
+        (
+            serde_json::json!({"demand": "recorded", "trips": 10}),
+            "invalid_field",
+        ),
+        (
+            serde_json::json!({"demand": "recorded", "day": "2025-02-30"}),
+            "invalid_field",
+        ),
+        (
+            serde_json::json!({"demand": "recorded", "day": "2025-12-14"}),
+            "no_recorded_demand",
+        ),
+        (
+            serde_json::json!({"demand": "recorded", "scenario": "atlantis"}),
+            "unknown_scenario",
+        ),
+        (serde_json::json!({"demand": "elsewhere"}), "invalid_field"),
+        (
+            serde_json::json!({"scenario": "chicago-loop", "day": "2025-12-13"}),
+            "invalid_field",
+        ),
+        (serde_json::json!({"trips": 10}), "invalid_field"),
+    ] {
+        let (st, v) = c.post("/v1/shadow/runs", &body).await;
+        assert_eq!(
+            (st, v["error"]["code"].as_str()),
+            (422, Some(code)),
+            "{body}: {v}"
+        );
+    }
+
+    // T0 is 2025-12-13T08:00Z; the latest recorded day is the default.
+    let (st, v) = c
+        .post(
+            "/v1/shadow/runs",
+            &serde_json::json!({"demand": "recorded", "vehicles": 3}),
+        )
+        .await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(v["spec"]["day"], "2025-12-13");
+    let run = wait_for_run(&c, v["id"].as_str().unwrap()).await;
+    assert_eq!(run["status"], "done", "{run}");
+    assert_eq!(
+        run["recorded"],
+        serde_json::json!({"day": "2025-12-13", "requests": 3, "replayed": 1,
+            "skipped": {"no_destination": 1, "outside_area": 1}, "fleet": 1})
+    );
+    assert_eq!(run["report"]["counterfactual"]["requests"], 1);
+    assert_eq!(run["report"]["counterfactual"]["served"], 1);
     s.stop().await.unwrap();
 }

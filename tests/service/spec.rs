@@ -69,11 +69,16 @@ fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
     let all: BTreeSet<&str> = service::api::ERROR_CODES.iter().copied().collect();
     assert_eq!(in_spec, all, "error codes missing from openapi.yaml");
     // And the code uses no code outside the list: every string literal given as a code.
-    for file in ["api.rs", "state.rs", "mod.rs"] {
+    for file in ["api.rs", "state.rs", "mod.rs", "shadow_runs.rs"] {
         let src =
             std::fs::read_to_string(format!("{}/src/service/{file}", env!("CARGO_MANIFEST_DIR")))
                 .unwrap();
-        for marker in ["StatusCode::", "refuse(\n            \"", "refuse(\""] {
+        for marker in [
+            "StatusCode::",
+            "refuse(\n            \"",
+            "refuse(\"",
+            "unprocessable(",
+        ] {
             for chunk in src.split(marker).skip(1) {
                 let Some(rest) = chunk.split_once('"').map(|(_, r)| r) else {
                     continue;
@@ -83,7 +88,9 @@ fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
                 let is_code = code.chars().all(|c| c.is_ascii_lowercase() || c == '_')
                     && !code.is_empty()
                     && prefix.len() < 60
-                    && (prefix.contains(',') || marker.starts_with("refuse"));
+                    && (prefix.contains(',')
+                        || marker.starts_with("refuse")
+                        || marker.starts_with("unprocessable"));
                 if is_code {
                     assert!(
                         all.contains(code),
@@ -146,6 +153,34 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
     check("Position", &advice["requests"][0]["origin"]);
     let (_, v) = c.post("/v1/advice", &snapshot(T0 + 3700.0, 30, 5)).await;
     check("OnDemandAdvice", &v);
+    // A replay of the recorded day: its requests have no destinations, so it fails, and says
+    // why in its recorded summary.
+    let (st, v) = c
+        .post(
+            "/v1/shadow/runs",
+            &serde_json::json!({"demand": "recorded"}),
+        )
+        .await;
+    assert_eq!(st, 202, "{v}");
+    check("ShadowRun", &v);
+    check("ShadowSpec", &v["spec"]);
+    let id = v["id"].as_str().unwrap().to_string();
+    let mut run = Value::Null;
+    for _ in 0..400 {
+        let (_, body) = c.get(&format!("/v1/shadow/runs/{id}")).await;
+        run = serde_json::from_str(&body).unwrap();
+        if run["status"] != "running" {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
+    }
+    assert_eq!(run["status"], "failed", "{run}");
+    assert!(
+        run["error"].as_str().unwrap().contains("no_destination"),
+        "{run}"
+    );
+    check("ShadowRun", &run);
+    check("RecordedDay", &run["recorded"]);
     let (_, v) = c.post_raw("/v1/pause", vec![], Some(TOKEN)).await;
     check("Paused", &v);
     let (_, v) = c

@@ -1,0 +1,340 @@
+//! Demand recorded from live snapshots, so a shadow run can replay the operator's own day.
+//!
+//! Every distinct waiting request an ingested snapshot carries is kept once, at its first
+//! sighting: origin, destination (when the snapshot gives one), passengers, request time. The
+//! store is bounded (`record_capacity`): beyond it the oldest request goes, and is counted. A
+//! replay takes one local day of it, snaps origins and destinations to the shadow network's
+//! nearest nodes (as the request importers do) and turns it into the simulator's trips. A request that cannot become a trip is skipped and counted with
+//! its reason: `no_destination` (the snapshot gave none) or `outside_area` (an end outside the
+//! network's grid).
+
+use super::state::{Position, Snapshot};
+use crate::demand::{DAY_S, Trip};
+use crate::geom::{LatLon, Projection};
+use crate::grid::{Grid, Snapper};
+use crate::network::RoadNetwork;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashSet, VecDeque};
+
+/// One request as first seen.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Recorded {
+    pub id: String,
+    /// Unix seconds.
+    pub requested_at: f64,
+    pub origin: Position,
+    pub destination: Option<Position>,
+    pub passengers: u8,
+}
+
+/// What a replay made of one recorded day.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RecordedDay {
+    /// Local date, `YYYY-MM-DD`.
+    pub day: String,
+    /// Requests recorded on that day.
+    pub requests: usize,
+    /// Of them, replayed as trips.
+    pub replayed: usize,
+    /// The others, by reason.
+    pub skipped: BTreeMap<&'static str, usize>,
+    /// The largest fleet a snapshot of that day reported.
+    pub fleet: usize,
+}
+
+/// The recorded requests, oldest first.
+#[derive(Debug)]
+pub struct Recorder {
+    capacity: usize,
+    utc_offset_s: f64,
+    ids: HashSet<String>,
+    requests: VecDeque<Recorded>,
+    evicted: u64,
+    fleet_by_day: BTreeMap<i64, usize>,
+}
+
+impl Recorder {
+    /// Keeps at most `capacity` requests (0 records nothing); days are local at `utc_offset_min`.
+    pub fn new(capacity: usize, utc_offset_min: i32) -> Self {
+        Self {
+            capacity,
+            utc_offset_s: utc_offset_min as f64 * 60.0,
+            ids: HashSet::new(),
+            requests: VecDeque::new(),
+            evicted: 0,
+            fleet_by_day: BTreeMap::new(),
+        }
+    }
+
+    /// Records the requests of a validated snapshot not seen before; returns how many, and how
+    /// many old ones made room for them.
+    pub fn observe(&mut self, s: &Snapshot) -> (usize, usize) {
+        if self.capacity == 0 {
+            return (0, 0);
+        }
+        let fleet = self.fleet_by_day.entry(self.day_of(s.time)).or_insert(0);
+        *fleet = (*fleet).max(s.vehicles.len());
+        let (mut added, mut evicted) = (0, 0);
+        for r in &s.requests {
+            if self.ids.contains(r.id.as_str()) {
+                continue;
+            }
+            if self.requests.len() == self.capacity
+                && let Some(old) = self.requests.pop_front()
+            {
+                self.ids.remove(&old.id);
+                evicted += 1;
+            }
+            self.ids.insert(r.id.clone());
+            self.requests.push_back(Recorded {
+                id: r.id.clone(),
+                requested_at: r.requested_at,
+                origin: Position {
+                    lat: r.lat,
+                    lon: r.lon,
+                },
+                destination: r.destination,
+                passengers: r.passengers,
+            });
+            added += 1;
+        }
+        self.evicted += evicted as u64;
+        (added, evicted)
+    }
+
+    pub fn len(&self) -> usize {
+        self.requests.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.requests.is_empty()
+    }
+
+    /// Requests dropped to stay within the capacity, ever.
+    pub fn evicted(&self) -> u64 {
+        self.evicted
+    }
+
+    /// The local day (days since 1970-01-01) of Unix time `t`.
+    pub fn day_of(&self, t: f64) -> i64 {
+        ((t + self.utc_offset_s) / DAY_S).floor() as i64
+    }
+
+    /// The local day of the latest recorded request.
+    pub fn latest_day(&self) -> Option<i64> {
+        self.requests
+            .iter()
+            .map(|r| r.requested_at)
+            .max_by(f64::total_cmp)
+            .map(|t| self.day_of(t))
+    }
+
+    /// Unix time of the local midnight that starts `day`.
+    pub fn day_start(&self, day: i64) -> f64 {
+        day as f64 * DAY_S - self.utc_offset_s
+    }
+
+    /// A copy of local day `day`'s requests, in the order they were first seen.
+    pub fn day(&self, day: i64) -> Day {
+        Day {
+            day,
+            start: self.day_start(day),
+            fleet: self.fleet_by_day.get(&day).copied().unwrap_or(0),
+            requests: self
+                .requests
+                .iter()
+                .filter(|r| self.day_of(r.requested_at) == day)
+                .cloned()
+                .collect(),
+        }
+    }
+}
+
+/// One local day of recorded requests.
+#[derive(Clone, Debug)]
+pub struct Day {
+    /// Days since 1970-01-01.
+    pub day: i64,
+    /// Unix time of its local midnight.
+    pub start: f64,
+    /// The largest fleet a snapshot of the day reported.
+    pub fleet: usize,
+    pub requests: Vec<Recorded>,
+}
+
+impl Day {
+    /// The day's trips on `network` (WGS84 through `proj`), in the order the requests were
+    /// first seen, and what became of each request.
+    pub fn trips(
+        &self,
+        network: &RoadNetwork,
+        grid: &Grid,
+        proj: Projection,
+    ) -> (Vec<Trip>, RecordedDay) {
+        let snapper = Snapper::new(*grid, network);
+        let mut trips = Vec::new();
+        let mut summary = RecordedDay {
+            day: date_of(self.day),
+            requests: 0,
+            replayed: 0,
+            skipped: BTreeMap::new(),
+            fleet: self.fleet,
+        };
+        let point = |p: Position| {
+            let xy = proj.project(LatLon {
+                lat: p.lat,
+                lon: p.lon,
+            });
+            grid.cell_of(xy).map(|_| xy)
+        };
+        for r in &self.requests {
+            summary.requests += 1;
+            let Some(dest) = r.destination else {
+                *summary.skipped.entry("no_destination").or_default() += 1;
+                continue;
+            };
+            let (Some(o), Some(d)) = (point(r.origin), point(dest)) else {
+                *summary.skipped.entry("outside_area").or_default() += 1;
+                continue;
+            };
+            trips.push(Trip {
+                time_s: (r.requested_at - self.start).clamp(0.0, DAY_S - 1e-3),
+                origin: snapper.nearest(o),
+                destination: snapper.nearest(d),
+                passengers: r.passengers,
+            });
+            summary.replayed += 1;
+        }
+        (trips, summary)
+    }
+}
+
+/// `YYYY-MM-DD` of a day counted from 1970-01-01 (proleptic Gregorian; H. Hinnant's
+/// `civil_from_days`).
+pub fn date_of(day: i64) -> String {
+    let z = day + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}")
+}
+
+/// The day (from 1970-01-01) of a `YYYY-MM-DD` date; `None` unless it is a real date.
+pub fn parse_date(s: &str) -> Option<i64> {
+    let mut parts = s.split('-');
+    let (y, m, d) = (parts.next()?, parts.next()?, parts.next()?);
+    if parts.next().is_some() || y.len() != 4 || m.len() != 2 || d.len() != 2 {
+        return None;
+    }
+    let (y, m, d): (i64, i64, i64) = (y.parse().ok()?, m.parse().ok()?, d.parse().ok()?);
+    if !(1..=12).contains(&m) || !(1..=31).contains(&d) {
+        return None;
+    }
+    // H. Hinnant's `days_from_civil`, then a round trip to refuse 2026-02-30 and the like.
+    let y2 = if m <= 2 { y - 1 } else { y };
+    let era = y2.div_euclid(400);
+    let yoe = y2.rem_euclid(400);
+    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let day = era * 146_097 + doe - 719_468;
+    (date_of(day) == s).then_some(day)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::state::{Vehicle, VehicleStatus, WaitingRequest};
+
+    fn request(id: &str, t: f64, dest: Option<(f64, f64)>) -> WaitingRequest {
+        WaitingRequest {
+            id: id.into(),
+            lat: 41.88,
+            lon: -87.63,
+            passengers: 2,
+            requested_at: t,
+            destination: dest.map(|(lat, lon)| Position { lat, lon }),
+        }
+    }
+
+    fn snapshot(time: f64, vehicles: usize, requests: Vec<WaitingRequest>) -> Snapshot {
+        let vehicle = |i: usize| Vehicle {
+            id: format!("v{i}"),
+            lat: 41.88,
+            lon: -87.63,
+            status: VehicleStatus::Free,
+            capacity: 4,
+        };
+        Snapshot {
+            time,
+            vehicles: (0..vehicles).map(vehicle).collect(),
+            requests,
+        }
+    }
+
+    #[test]
+    fn dates_round_trip_and_bad_ones_are_refused() {
+        assert_eq!(date_of(0), "1970-01-01");
+        assert_eq!(date_of(20_454), "2026-01-01");
+        assert_eq!(date_of(-1), "1969-12-31");
+        assert_eq!(date_of(11_016), "2000-02-29");
+        for day in [-700_000, -1, 0, 59, 60, 11_016, 20_454, 2_932_896] {
+            assert_eq!(parse_date(&date_of(day)), Some(day));
+        }
+        for bad in [
+            "2026-02-30",
+            "2026-13-01",
+            "2026-1-01",
+            "26-01-01",
+            "2026-01-01x",
+            "",
+        ] {
+            assert_eq!(parse_date(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn each_request_is_recorded_once_at_first_sight_and_the_oldest_make_room() {
+        let mut rec = Recorder::new(3, 0);
+        let t0 = 1_767_225_600.0; // 2026-01-01T00:00Z
+        let a = request("a", t0 + 10.0, Some((41.9, -87.62)));
+        let (added, evicted) = rec.observe(&snapshot(t0 + 60.0, 5, vec![a.clone()]));
+        assert_eq!((added, evicted), (1, 0));
+        // Seen again, with another position: still the first sighting.
+        let mut a2 = a.clone();
+        a2.lat = 41.0;
+        let b = request("b", t0 + 70.0, None);
+        assert_eq!(rec.observe(&snapshot(t0 + 120.0, 7, vec![a2, b])), (1, 0));
+        assert_eq!(rec.requests[0].origin.lat, 41.88);
+        let c = request("c", t0 + 130.0, None);
+        let d = request("d", t0 + 140.0, None);
+        assert_eq!(rec.observe(&snapshot(t0 + 180.0, 6, vec![c, d])), (2, 1));
+        assert_eq!(rec.len(), 3);
+        assert_eq!(rec.evicted(), 1);
+        let ids: Vec<&str> = rec.requests.iter().map(|r| r.id.as_str()).collect();
+        assert_eq!(ids, ["b", "c", "d"]);
+        // "a" left the store, so it is new again.
+        assert_eq!(rec.observe(&snapshot(t0 + 240.0, 6, vec![a])), (1, 1));
+        assert_eq!(rec.fleet_by_day.get(&20_454), Some(&7));
+
+        let mut off = Recorder::new(0, 0);
+        assert_eq!(
+            off.observe(&snapshot(t0, 1, vec![request("x", t0, None)])),
+            (0, 0)
+        );
+        assert!(off.is_empty());
+    }
+
+    #[test]
+    fn days_are_local() {
+        // UTC-6: 2026-01-02T03:00Z is still 2026-01-01 locally.
+        let rec = Recorder::new(10, -360);
+        let t = 1_767_225_600.0 + 86_400.0 + 3.0 * 3600.0;
+        assert_eq!(date_of(rec.day_of(t)), "2026-01-01");
+        assert_eq!(rec.day_start(rec.day_of(t)), 1_767_225_600.0 + 6.0 * 3600.0);
+    }
+}
