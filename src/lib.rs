@@ -35,3 +35,16 @@ pub mod rebalance;
 pub mod scenario;
 pub mod service;
 pub mod sim;
+
+/// An error and its sources, `outer: inner: ...`: one line for logs, HTTP messages and Python
+/// exceptions, which have no other way to show the chain.
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
+}

@@ -72,14 +72,7 @@ impl Registry {
             &scenario::default_data_dir(),
             scenario::Options::default(),
         )
-        .map_err(|e| {
-            format!(
-                "{e}: {}",
-                std::error::Error::source(&e)
-                    .map(|s| s.to_string())
-                    .unwrap_or_default()
-            )
-        })?;
+        .map_err(|e| crate::error_chain(&e))?;
         let source: Arc<dyn ScenarioSource> = Arc::from(loaded.source);
         self.sources
             .lock()

@@ -47,7 +47,7 @@ impl Sim {
         }
         let dir = data_dir.unwrap_or_else(scenario::default_data_dir);
         let loaded = scenario::load(scenario, &dir, scenario::Options::default())
-            .map_err(|e| PyValueError::new_err(chain(&e)))?;
+            .map_err(|e| PyValueError::new_err(fleetrl::error_chain(&e)))?;
         let trips = trips.unwrap_or(loaded.default_trips);
         let vehicles = vehicles.unwrap_or(loaded.default_vehicles);
         if trips == 0 || vehicles == 0 {
@@ -93,7 +93,7 @@ impl Sim {
     /// observation.
     fn reset(&mut self, seed: u64) -> PyResult<Vec<f32>> {
         let ep = Episode::start(self.source.as_ref(), &self.spec, seed)
-            .map_err(|e| PyRuntimeError::new_err(chain(&e)))?;
+            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))?;
         let obs = ep.obs().to_vec();
         self.episode = Some(ep);
         Ok(obs)
@@ -112,7 +112,7 @@ impl Sim {
         }
         ep.step(&action)
             .map(outcome)
-            .map_err(|e| PyRuntimeError::new_err(chain(&e)))
+            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))
     }
 
     /// Runs a baseline rebalancer (`nr`, `plus-one`) for one step instead of the policy.
@@ -132,7 +132,7 @@ impl Sim {
         let action = reb.decide(ep.observation(), &mut rng);
         ep.step_with(action)
             .map(outcome)
-            .map_err(|e| PyRuntimeError::new_err(chain(&e)))
+            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))
     }
 
     /// The day's KPIs so far as JSON (`fleetrl eval`'s per-run report).
@@ -226,17 +226,6 @@ struct Info {
     wait_cost: f64,
     empty_km: f64,
     issued: usize,
-}
-
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        s.push_str(": ");
-        s.push_str(&c.to_string());
-        cur = c.source();
-    }
-    s
 }
 
 #[pymodule]
