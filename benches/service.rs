@@ -1,6 +1,6 @@
 //! Hot paths of the policy and the service: one ONNX decision (encode, inference, decode), and
 //! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice,
-//! and that advice written as JSON.
+//! that advice written as JSON, and a snapshot's waiting requests through the demand recorder.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -86,6 +86,11 @@ fn service(c: &mut Criterion) {
                 .requests
                 .len()
         })
+    });
+    g.bench_function("record_requests (1,000 waiting, all seen before)", |b| {
+        let mut rec = fleetrl::service::recorded::Recorder::new(500_000, 0);
+        rec.observe(&snap);
+        b.iter(|| rec.observe(black_box(&snap)))
     });
     g.bench_function("advice_to_json", |b| {
         let rules = AdviceRules {

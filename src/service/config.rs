@@ -85,7 +85,7 @@ pub struct Config {
     /// Seed of the disaggregation (G^-1) positions; each interval mixes in its index.
     pub seed: u64,
     /// Waiting requests kept from ingested snapshots for `demand: recorded` shadow runs (the
-    /// oldest go first beyond it; 0 records nothing). About 100 bytes each.
+    /// oldest go first beyond it; 0 records nothing). About 150 bytes each.
     pub record_capacity: usize,
 }
 

@@ -126,13 +126,16 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
             }
         })
         .collect();
+    // Request ids name the day too: the simulator counts requests from 0 every day, and an
+    // operator's ids are unique across days (the recorded demand relies on it).
+    let day = (time_base / 86_400.0).round() as i64;
     let requests = sim
         .waiting_customers()
         .map(|w| {
             let ll = proj.unproject(net.point(w.origin));
             let dest = proj.unproject(net.point(w.destination));
             state::WaitingRequest {
-                id: format!("r{}", w.id.0),
+                id: format!("r{day}-{}", w.id.0),
                 lat: ll.lat,
                 lon: ll.lon,
                 passengers: w.passengers,
