@@ -224,7 +224,7 @@ components:
       type: object
       required: [time, vehicles]
       properties:
-        time: {type: number, minimum: 0, description: "Unix seconds."}
+        time: {type: number, minimum: 0, maximum: 253402300799, description: "Unix seconds. With clock = wall, more than 300 s ahead of the service's clock is invalid_time (422)."}
         vehicles:
           type: array
           items: {$ref: "#/components/schemas/Vehicle"}
@@ -236,7 +236,7 @@ components:
       type: object
       required: [id, lat, lon, status, capacity]
       properties:
-        id: {type: string, minLength: 1, description: "Unique within the snapshot."}
+        id: {type: string, minLength: 1, maxLength: 128, description: "Unique within the snapshot."}
         lat: {type: number, minimum: -90, maximum: 90}
         lon: {type: number, minimum: -180, maximum: 180}
         status: {type: string, enum: [free, occupied]}
@@ -245,14 +245,19 @@ components:
       type: object
       required: [id, lat, lon, passengers, requested_at]
       properties:
-        id: {type: string, minLength: 1, description: "Unique within the snapshot; the same id across snapshots is the same request."}
+        id: {type: string, minLength: 1, maxLength: 128, description: "Unique within the snapshot; the same id across snapshots (and days) is the same request."}
         lat: {type: number, minimum: -90, maximum: 90}
         lon: {type: number, minimum: -180, maximum: 180}
         passengers: {type: integer, minimum: 1, maximum: 255}
         requested_at: {type: number, minimum: 0, description: "Unix seconds, no later than the snapshot's time."}
         destination:
-          description: "Where the rider goes, if the operator shares it. Optional; without it the request is recorded but cannot be replayed (recorded-demand shadow runs skip it as no_destination)."
-          allOf: [{$ref: "#/components/schemas/Position"}]
+          type: object
+          nullable: true
+          description: "Where the rider goes, if the operator shares it. Optional; without it the request is recorded but cannot be replayed (recorded-demand shadow runs skip it as no_destination). Out-of-range values are invalid_coordinates (422)."
+          required: [lat, lon]
+          properties:
+            lat: {type: number, minimum: -90, maximum: 90}
+            lon: {type: number, minimum: -180, maximum: 180}
     SnapshotAccepted:
       type: object
       required: [accepted, interval, free_vehicles, interval_requests, outside_area, advice_id]
@@ -350,7 +355,7 @@ components:
         demand, `day` with scenario demand), unknown_scenario (422), no_recorded_demand (422:
         nothing recorded on that day), shadow_busy (409).
       properties:
-        scenario: {type: string, enum: [synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan]}
+        scenario: {type: string, enum: [chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan], description: "The synthetic city has no map (WGS84) and cannot be replayed here."}
         demand: {type: string, enum: [scenario, recorded], default: scenario}
         day: {type: string, format: date, description: "Recorded demand: the local day (utc_offset_min), YYYY-MM-DD."}
         trips: {type: integer, minimum: 1, maximum: 1000000}
@@ -369,16 +374,18 @@ components:
     RecordedDay:
       type: object
       description: What a recorded-demand replay made of the day's requests.
-      required: [day, requests, replayed, skipped, fleet]
+      required: [day, requests, replayed, skipped, fleet, evicted, in_progress]
       properties:
         day: {type: string, format: date}
         requests: {type: integer, description: "Requests recorded on that day."}
         replayed: {type: integer, description: "Of them, replayed as trips."}
         skipped:
           type: object
-          description: "The others, by reason: no_destination, outside_area (an end outside the network's grid)."
+          description: "The others, by reason: no_destination, outside_area (an end outside the network's grid), too_many_passengers (more than the simulated vehicles' 4 seats)."
           additionalProperties: {type: integer}
         fleet: {type: integer, description: "The largest fleet a snapshot of that day reported."}
+        evicted: {type: integer, description: "Requests of that day dropped to stay within record_capacity before the replay: the replay lacks them."}
+        in_progress: {type: boolean, description: "No snapshot after the day's end was seen: the replay has only its start."}
     ShadowRun:
       type: object
       required: [id, status, spec, started_at, finished_at, report, error]

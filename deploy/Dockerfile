@@ -1,7 +1,7 @@
 # fleetrl serve, with the ONNX Runtime library. Build from the repository root:
 #   docker build -f deploy/Dockerfile -t fleetrl .
 # Run (the token from a secret, never baked in):
-#   docker run -p 8080:8080 -e FLEETRL_TOKEN=... -e FLEETRL_DISPATCHER_URL=http://... fleetrl
+#   docker run -p 8080:8080 -e FLEETRL_TOKEN=... -e FLEETRL_DISPATCHER=http://... fleetrl
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
@@ -35,5 +35,6 @@ ENV ORT_DYLIB_PATH=/opt/onnxruntime/libonnxruntime.so \
 RUN mkdir -p /var/lib/fleetrl && chown 65532:65532 /var/lib/fleetrl
 USER 65532:65532
 EXPOSE 8080
-HEALTHCHECK --interval=10s --timeout=2s CMD ["/bin/sh", "-c", "exec 3<>/dev/tcp/127.0.0.1/8080"]
+# bash (Essential in Debian, unlike curl) speaks just enough HTTP: healthy while /readyz is 200.
+HEALTHCHECK --interval=10s --timeout=2s CMD ["bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8080 && printf 'GET /readyz HTTP/1.0\\r\\n\\r\\n' >&3 && head -n 1 <&3 | grep -q ' 200 '"]
 ENTRYPOINT ["fleetrl", "serve", "--config", "/etc/fleetrl/fleetrl.toml", "--log-json"]

@@ -284,8 +284,12 @@ fn run_serve(a: ServeArgs) -> Result<()> {
     } else {
         log.init();
     }
-    let cfg =
+    let mut cfg =
         fleetrl::service::config::Config::load(a.config.as_deref(), |k| std::env::var(k).ok())?;
+    if let Some(d) = a.dispatcher {
+        cfg.dispatcher = d;
+        cfg.validate().context("--dispatcher")?;
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

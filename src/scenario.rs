@@ -20,6 +20,15 @@ pub const NAMES: [&str; 5] = [
     "manhattan",
 ];
 
+/// The scenarios in WGS84 (all but the synthetic city, which is in metres): what the service's
+/// shadow mode and replay jobs can run.
+pub const ON_A_MAP: [&str; 4] = [
+    "chicago-loop",
+    "chicago-loop-saturday",
+    "chicago-loop-tuesday",
+    "manhattan",
+];
+
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("unknown scenario {name:?}; available: {}", NAMES.join(", "))]

@@ -226,7 +226,11 @@ impl Config {
         Ok(cfg)
     }
 
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks every value (what [`Config::load`] does last).
+    ///
+    /// # Errors
+    /// The first value out of range.
+    pub fn validate(&self) -> Result<(), Error> {
         let bad = |m: &str| Err(Error::Invalid(m.to_string()));
         if self.rebalance_interval_s == 0 || 86_400 % self.rebalance_interval_s != 0 {
             return bad("rebalance_interval_s must divide a day (e.g. 900, 1800, 3600)");
@@ -259,11 +263,11 @@ impl Config {
             return bad("bbox must be [min_lat, min_lon, max_lat, max_lon] with min < max");
         }
         if let Target::Sim(name) = self.target()
-            && !crate::scenario::NAMES.contains(&name)
+            && !crate::scenario::ON_A_MAP.contains(&name)
         {
             return Err(Error::Invalid(format!(
-                "dispatcher = \"sim:{name}\": unknown scenario; available: {}",
-                crate::scenario::NAMES.join(", ")
+                "dispatcher = \"sim:{name}\": shadow mode needs a scenario on a map; available: {}",
+                crate::scenario::ON_A_MAP.join(", ")
             )));
         }
         if self.target() == Target::Invalid {

@@ -59,6 +59,9 @@ pub enum Error {
     Serve(#[source] std::io::Error),
 }
 
+/// How far ahead of this machine's clock a snapshot's time may be, with the wall clock.
+pub const MAX_CLOCK_SKEW_S: f64 = 300.0;
+
 struct Loaded {
     policy: Arc<OnnxPolicy>,
     path: PathBuf,
@@ -118,7 +121,10 @@ impl App {
         let metrics = Arc::new(Metrics::new());
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
-        let aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
+        let mut aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
+        if cfg.clock == Clock::Wall && !matches!(cfg.target(), config::Target::Sim(_)) {
+            aggregates = aggregates.wall_clock();
+        }
         let app = Self {
             area,
             metrics,
@@ -182,10 +188,12 @@ impl App {
         snap: &Snapshot,
     ) -> Result<(state::Ingested, Option<Observation>, Option<Advice>), ApiError> {
         let start = std::time::Instant::now();
-        let result = state::validate(snap, self.limits()).and_then(|()| {
-            let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
-            agg.ingest(snap, &self.area)
-        });
+        let result = state::validate(snap, self.limits())
+            .and_then(|()| self.check_clock(snap.time))
+            .and_then(|()| {
+                let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
+                agg.ingest(snap, &self.area)
+            });
         let (ingested, closed) = match result {
             Ok(x) => x,
             Err(e) => {
@@ -226,6 +234,22 @@ impl App {
             advice = self.issue(obs, ingested.interval)?;
         }
         Ok((ingested, closed, advice))
+    }
+
+    /// With the wall clock, a snapshot from the future (beyond [`MAX_CLOCK_SKEW_S`]) is refused:
+    /// accepted, it would make every later real snapshot stale.
+    fn check_clock(&self, time: f64) -> Result<(), state::Refusal> {
+        let now = delivery::unix_now();
+        if self.clock() == Clock::Wall && time > now + MAX_CLOCK_SKEW_S {
+            return Err(state::Refusal {
+                code: "invalid_time",
+                message: format!(
+                    "time {time} is {:.0} s ahead of this machine's clock ({now:.0}); more than {MAX_CLOCK_SKEW_S} s is refused (is the operator's clock right?)",
+                    time - now
+                ),
+            });
+        }
+        Ok(())
     }
 
     /// Starts the aggregates afresh (a new simulated day in shadow mode).

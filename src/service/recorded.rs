@@ -5,8 +5,9 @@
 //! store is bounded (`record_capacity`): beyond it the oldest request goes, and is counted. A
 //! replay takes one local day of it, snaps origins and destinations to the shadow network's
 //! nearest nodes (as the request importers do) and turns it into the simulator's trips. A request that cannot become a trip is skipped and counted with
-//! its reason: `no_destination` (the snapshot gave none) or `outside_area` (an end outside the
-//! network's grid).
+//! its reason: `no_destination` (the snapshot gave none), `outside_area` (an end outside the
+//! network's grid) or `too_many_passengers` (more than a simulated vehicle seats). A day that
+//! lost requests to the capacity, or is not over yet, says so in its summary.
 
 use super::state::{Position, Snapshot};
 use crate::demand::{DAY_S, Trip};
@@ -15,11 +16,12 @@ use crate::grid::{Grid, Snapper};
 use crate::network::RoadNetwork;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::sync::Arc;
 
 /// One request as first seen.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Recorded {
-    pub id: String,
+    pub id: Arc<str>,
     /// Unix seconds.
     pub requested_at: f64,
     pub origin: Position,
@@ -40,6 +42,18 @@ pub struct RecordedDay {
     pub skipped: BTreeMap<&'static str, usize>,
     /// The largest fleet a snapshot of that day reported.
     pub fleet: usize,
+    /// Requests of that day dropped before the replay to stay within `record_capacity`: the
+    /// replay lacks them.
+    pub evicted: usize,
+    /// The latest snapshot was taken before the day ended: the replay has only its start.
+    pub in_progress: bool,
+}
+
+/// What the recorder knows of one local day besides its requests.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct DayStats {
+    fleet: usize,
+    evicted: usize,
 }
 
 /// The recorded requests, oldest first.
@@ -47,10 +61,11 @@ pub struct RecordedDay {
 pub struct Recorder {
     capacity: usize,
     utc_offset_s: f64,
-    ids: HashSet<String>,
+    ids: HashSet<Arc<str>>,
     requests: VecDeque<Recorded>,
     evicted: u64,
-    fleet_by_day: BTreeMap<i64, usize>,
+    days: BTreeMap<i64, DayStats>,
+    latest_snapshot: Option<f64>,
 }
 
 impl Recorder {
@@ -62,7 +77,8 @@ impl Recorder {
             ids: HashSet::new(),
             requests: VecDeque::new(),
             evicted: 0,
-            fleet_by_day: BTreeMap::new(),
+            days: BTreeMap::new(),
+            latest_snapshot: None,
         }
     }
 
@@ -72,8 +88,9 @@ impl Recorder {
         if self.capacity == 0 {
             return (0, 0);
         }
-        let fleet = self.fleet_by_day.entry(self.day_of(s.time)).or_insert(0);
-        *fleet = (*fleet).max(s.vehicles.len());
+        self.latest_snapshot = Some(self.latest_snapshot.map_or(s.time, |t| t.max(s.time)));
+        let day = self.days.entry(self.day_of(s.time)).or_default();
+        day.fleet = day.fleet.max(s.vehicles.len());
         let (mut added, mut evicted) = (0, 0);
         for r in &s.requests {
             if self.ids.contains(r.id.as_str()) {
@@ -83,11 +100,14 @@ impl Recorder {
                 && let Some(old) = self.requests.pop_front()
             {
                 self.ids.remove(&old.id);
+                let old_day = self.day_of(old.requested_at);
+                self.days.entry(old_day).or_default().evicted += 1;
                 evicted += 1;
             }
-            self.ids.insert(r.id.clone());
+            let id: Arc<str> = Arc::from(r.id.as_str());
+            self.ids.insert(Arc::clone(&id));
             self.requests.push_back(Recorded {
-                id: r.id.clone(),
+                id,
                 requested_at: r.requested_at,
                 origin: Position {
                     lat: r.lat,
@@ -99,6 +119,12 @@ impl Recorder {
             added += 1;
         }
         self.evicted += evicted as u64;
+        // Forget what is known of days older than every request kept.
+        if evicted > 0
+            && let Some(first) = self.requests.front().map(|r| self.day_of(r.requested_at))
+        {
+            self.days = self.days.split_off(&first);
+        }
         (added, evicted)
     }
 
@@ -136,10 +162,14 @@ impl Recorder {
 
     /// A copy of local day `day`'s requests, in the order they were first seen.
     pub fn day(&self, day: i64) -> Day {
+        let stats = self.days.get(&day).copied().unwrap_or_default();
+        let end = self.day_start(day + 1);
         Day {
             day,
             start: self.day_start(day),
-            fleet: self.fleet_by_day.get(&day).copied().unwrap_or(0),
+            fleet: stats.fleet,
+            evicted: stats.evicted,
+            in_progress: self.latest_snapshot.is_none_or(|t| t < end),
             requests: self
                 .requests
                 .iter()
@@ -159,26 +189,41 @@ pub struct Day {
     pub start: f64,
     /// The largest fleet a snapshot of the day reported.
     pub fleet: usize,
+    /// Its requests dropped to stay within the capacity.
+    pub evicted: usize,
+    /// No snapshot after the day's end has been seen.
+    pub in_progress: bool,
     pub requests: Vec<Recorded>,
 }
 
 impl Day {
-    /// The day's trips on `network` (WGS84 through `proj`), in the order the requests were
-    /// first seen, and what became of each request.
+    /// What the day is before any replay: every request, none replayed yet.
+    pub fn summary(&self) -> RecordedDay {
+        RecordedDay {
+            day: date_of(self.day),
+            requests: self.requests.len(),
+            replayed: 0,
+            skipped: BTreeMap::new(),
+            fleet: self.fleet,
+            evicted: self.evicted,
+            in_progress: self.in_progress,
+        }
+    }
+
+    /// The day's trips on `network` (WGS84 through `proj`) for vehicles of `seats`, in the
+    /// order the requests were first seen, and what became of each request.
     pub fn trips(
         &self,
         network: &RoadNetwork,
         grid: &Grid,
         proj: Projection,
+        seats: u8,
     ) -> (Vec<Trip>, RecordedDay) {
         let snapper = Snapper::new(*grid, network);
         let mut trips = Vec::new();
         let mut summary = RecordedDay {
-            day: date_of(self.day),
             requests: 0,
-            replayed: 0,
-            skipped: BTreeMap::new(),
-            fleet: self.fleet,
+            ..self.summary()
         };
         let point = |p: Position| {
             let xy = proj.project(LatLon {
@@ -189,6 +234,10 @@ impl Day {
         };
         for r in &self.requests {
             summary.requests += 1;
+            if r.passengers > seats {
+                *summary.skipped.entry("too_many_passengers").or_default() += 1;
+                continue;
+            }
             let Some(dest) = r.destination else {
                 *summary.skipped.entry("no_destination").or_default() += 1;
                 continue;
@@ -315,11 +364,15 @@ mod tests {
         assert_eq!(rec.observe(&snapshot(t0 + 180.0, 6, vec![c, d])), (2, 1));
         assert_eq!(rec.len(), 3);
         assert_eq!(rec.evicted(), 1);
-        let ids: Vec<&str> = rec.requests.iter().map(|r| r.id.as_str()).collect();
+        let ids: Vec<&str> = rec.requests.iter().map(|r| &*r.id).collect();
         assert_eq!(ids, ["b", "c", "d"]);
         // "a" left the store, so it is new again.
         assert_eq!(rec.observe(&snapshot(t0 + 240.0, 6, vec![a])), (1, 1));
-        assert_eq!(rec.fleet_by_day.get(&20_454), Some(&7));
+        assert_eq!(rec.days[&20_454].fleet, 7);
+        assert_eq!(rec.days[&20_454].evicted, 2);
+        assert_eq!(rec.day(20_454).evicted, 2);
+        assert!(rec.day(20_454).in_progress);
+        assert!(!rec.day(20_453).in_progress);
 
         let mut off = Recorder::new(0, 0);
         assert_eq!(

@@ -22,7 +22,7 @@ use axum::body::Body;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -42,9 +42,12 @@ pub struct Run {
     pub recorded: Option<RecordedDay>,
 }
 
+/// Runs kept for `GET /v1/shadow/runs/{id}`; beyond it the oldest is forgotten.
+const KEPT_RUNS: usize = 256;
+
 #[derive(Default)]
 pub struct Registry {
-    runs: Mutex<BTreeMap<String, Run>>,
+    runs: Mutex<(BTreeMap<String, Run>, VecDeque<String>)>,
     next: AtomicU64,
     busy: AtomicBool,
     sources: Mutex<HashMap<String, Arc<dyn ScenarioSource>>>,
@@ -52,10 +55,16 @@ pub struct Registry {
 
 impl Registry {
     fn put(&self, run: Run) {
-        self.runs
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(run.id.clone(), run);
+        let mut guard = self.runs.lock().unwrap_or_else(|p| p.into_inner());
+        let (runs, order) = &mut *guard;
+        if runs.insert(run.id.clone(), run.clone()).is_none() {
+            order.push_back(run.id);
+            while order.len() > KEPT_RUNS {
+                if let Some(old) = order.pop_front() {
+                    runs.remove(&old);
+                }
+            }
+        }
     }
 
     fn source(&self, name: &str) -> Result<Arc<dyn ScenarioSource>, String> {
@@ -143,46 +152,50 @@ pub async fn post_run(
             ));
         }
     };
-    if !scenario::NAMES.contains(&name.as_str()) {
+    if !scenario::ON_A_MAP.contains(&name.as_str()) {
         return Err(unprocessable(
             "unknown_scenario",
             format!(
-                "unknown scenario {name:?}; available: {}",
-                scenario::NAMES.join(", ")
+                "no scenario {name:?} on a map; available: {}",
+                scenario::ON_A_MAP.join(", ")
             ),
         ));
     }
-    let recorded = match req.demand {
+    match req.demand {
         Demand::Scenario if req.day.is_some() => {
             return Err(unprocessable(
                 "invalid_field",
                 "day is for recorded demand only".into(),
             ));
         }
+        Demand::Recorded if req.trips.is_some() => {
+            return Err(unprocessable(
+                "invalid_field",
+                "trips is not for recorded demand: the day's recorded requests are replayed".into(),
+            ));
+        }
+        _ => {}
+    }
+    // From here on this request holds the one shadow slot; dropping `busy` frees it.
+    let busy = Busy::take(&app)?;
+    let recorded = match req.demand {
         Demand::Scenario => None,
         Demand::Recorded => Some(recorded_day(&app, &req)?),
     };
     let (trips, vehicles) = match &recorded {
         None => size(&app, req.trips, req.vehicles),
         Some(day) => {
-            let fleet = (day.fleet > 0).then_some(day.fleet);
+            let fleet = (day.fleet > 0).then_some(day.fleet.min(MAX_VEHICLES));
             (
                 day.requests.len(),
                 size(&app, None, req.vehicles.or(fleet)).1,
             )
         }
     };
-    if !(1..=1_000_000).contains(&trips) || !(1..=100_000).contains(&vehicles) {
+    if !(1..=1_000_000).contains(&trips) || !(1..=MAX_VEHICLES).contains(&vehicles) {
         return Err(unprocessable(
             "invalid_field",
-            "trips must be within 1..=1000000 and vehicles within 1..=100000".into(),
-        ));
-    }
-    if app.shadow.busy.swap(true, Ordering::SeqCst) {
-        return Err(ApiError::new(
-            StatusCode::CONFLICT,
-            "shadow_busy",
-            "a shadow run is in progress; one runs at a time",
+            format!("trips must be within 1..=1000000 and vehicles within 1..={MAX_VEHICLES}"),
         ));
     }
     let id = format!("run-{}", app.shadow.next.fetch_add(1, Ordering::SeqCst));
@@ -207,19 +220,24 @@ pub async fn post_run(
     let app2 = Arc::clone(&app);
     let mut done = run.clone();
     tokio::task::spawn_blocking(move || {
-        let result = app2
-            .shadow
-            .source(&done.spec.scenario)
-            .and_then(|src| match &recorded {
-                None => shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
-                    .map_err(|e| e.to_string()),
-                Some(day) => {
-                    let (report, summary) =
-                        replay_recorded(src.as_ref(), day, &done.spec, &policy, app2.rules());
-                    done.recorded = Some(summary);
-                    report
-                }
-            });
+        let _busy = busy;
+        done.recorded = recorded.as_ref().map(recorded::Day::summary);
+        let work = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            app2.shadow
+                .source(&done.spec.scenario)
+                .and_then(|src| match &recorded {
+                    None => shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
+                        .map_err(|e| e.to_string()),
+                    Some(day) => {
+                        let (report, summary) =
+                            replay_recorded(src.as_ref(), day, &done.spec, &policy, app2.rules());
+                        done.recorded = Some(summary);
+                        report
+                    }
+                })
+        }));
+        let result =
+            work.unwrap_or_else(|_| Err("the shadow run panicked (a bug; see the log)".into()));
         done.finished_at = Some(super::delivery::unix_now());
         match result {
             Ok(report) => {
@@ -234,19 +252,37 @@ pub async fn post_run(
             }
         }
         app2.shadow.put(done);
-        app2.shadow.busy.store(false, Ordering::SeqCst);
     });
     Ok((StatusCode::ACCEPTED, axum::Json(run)))
 }
 
+/// Largest fleet of a shadow run.
+const MAX_VEHICLES: usize = 100_000;
+
+/// The one shadow slot, held from a run's request to its end (also when it fails or panics).
+struct Busy(Arc<App>);
+
+impl Busy {
+    fn take(app: &Arc<App>) -> Result<Self, ApiError> {
+        if app.shadow.busy.swap(true, Ordering::SeqCst) {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "shadow_busy",
+                "a shadow run is in progress; one runs at a time",
+            ));
+        }
+        Ok(Self(Arc::clone(app)))
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        self.0.shadow.busy.store(false, Ordering::SeqCst);
+    }
+}
+
 /// The recorded day a request names (default: the latest one recorded).
 fn recorded_day(app: &App, req: &RunRequest) -> Result<recorded::Day, ApiError> {
-    if req.trips.is_some() {
-        return Err(unprocessable(
-            "invalid_field",
-            "trips is not for recorded demand: the day's recorded requests are replayed".into(),
-        ));
-    }
     let rec = app.recorder.lock().unwrap_or_else(|p| p.into_inner());
     let day = match &req.day {
         Some(d) => recorded::parse_date(d).ok_or_else(|| {
@@ -287,9 +323,10 @@ fn replay_recorded(
     let base = source.day(1, spec.seed);
     let Some(proj) = base.network.projection() else {
         let message = format!("{}: {}", spec.scenario, Error::NoProjection);
-        return (Err(message), empty_summary(day));
+        return (Err(message), day.summary());
     };
-    let (trips, summary) = day.trips(&base.network, &base.grid, proj);
+    let seats = crate::sim::Config::default().capacity;
+    let (trips, summary) = day.trips(&base.network, &base.grid, proj, seats);
     if trips.is_empty() {
         let message = format!(
             "none of the {} requests recorded on {} can be replayed (skipped: {:?})",
@@ -306,22 +343,12 @@ fn replay_recorded(
     (result, summary)
 }
 
-fn empty_summary(day: &recorded::Day) -> RecordedDay {
-    RecordedDay {
-        day: recorded::date_of(day.day),
-        requests: day.requests.len(),
-        replayed: 0,
-        skipped: BTreeMap::new(),
-        fleet: day.fleet,
-    }
-}
-
 pub async fn get_run(
     State(app): State<Arc<App>>,
     Path(id): Path<String>,
 ) -> Result<axum::Json<Run>, ApiError> {
     let runs = app.shadow.runs.lock().unwrap_or_else(|p| p.into_inner());
-    runs.get(&id).cloned().map(axum::Json).ok_or_else(|| {
+    runs.0.get(&id).cloned().map(axum::Json).ok_or_else(|| {
         ApiError::new(
             StatusCode::NOT_FOUND,
             "no_such_run",

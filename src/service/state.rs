@@ -109,6 +109,12 @@ fn refuse(code: &'static str, message: String) -> Refusal {
     Refusal { code, message }
 }
 
+/// Longest vehicle or request id, bytes.
+pub const MAX_ID_BYTES: usize = 128;
+
+/// Latest snapshot time accepted: 9999-12-31T23:59:59Z.
+pub const MAX_TIME: f64 = 253_402_300_799.0;
+
 /// Limits a snapshot must respect.
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
@@ -134,10 +140,13 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ),
         ));
     }
-    if !(s.time.is_finite() && s.time >= 0.0) {
+    if !(s.time.is_finite() && (0.0..=MAX_TIME).contains(&s.time)) {
         return Err(refuse(
             "invalid_time",
-            format!("time must be Unix seconds, got {}", s.time),
+            format!(
+                "time must be Unix seconds (before the year 10000; milliseconds instead of seconds?), got {}",
+                s.time
+            ),
         ));
     }
     let coords = |what: &str, id: &str, lat: f64, lon: f64| {
@@ -152,8 +161,14 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     };
     let mut ids = HashSet::with_capacity(s.vehicles.len());
     for v in &s.vehicles {
-        if v.id.is_empty() {
-            return Err(refuse("invalid_field", "a vehicle has an empty id".into()));
+        if v.id.is_empty() || v.id.len() > MAX_ID_BYTES {
+            return Err(refuse(
+                "invalid_field",
+                format!(
+                    "a vehicle id must be 1 to {MAX_ID_BYTES} bytes, got {}",
+                    v.id.len()
+                ),
+            ));
         }
         if !ids.insert(v.id.as_str()) {
             return Err(refuse(
@@ -171,8 +186,14 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     }
     let mut ids = HashSet::with_capacity(s.requests.len());
     for r in &s.requests {
-        if r.id.is_empty() {
-            return Err(refuse("invalid_field", "a request has an empty id".into()));
+        if r.id.is_empty() || r.id.len() > MAX_ID_BYTES {
+            return Err(refuse(
+                "invalid_field",
+                format!(
+                    "a request id must be 1 to {MAX_ID_BYTES} bytes, got {}",
+                    r.id.len()
+                ),
+            ));
         }
         if !ids.insert(r.id.as_str()) {
             return Err(refuse(
@@ -232,6 +253,9 @@ pub struct Ingested {
 /// `V_t` and `R_t` as training defined them (see `fleetrl::sim`).
 #[derive(Clone, Debug)]
 pub struct Aggregates {
+    /// Whether a snapshot's own time closes intervals (the snapshot clock); with the wall clock
+    /// only [`Aggregates::observe_at`] does.
+    by_snapshot_time: bool,
     interval_s: f64,
     utc_offset_s: f64,
     interval: Option<i64>,
@@ -245,6 +269,7 @@ pub struct Aggregates {
 impl Aggregates {
     pub fn new(area: &Area, interval_s: u64, utc_offset_min: i32) -> Self {
         Self {
+            by_snapshot_time: true,
             interval_s: interval_s as f64,
             utc_offset_s: utc_offset_min as f64 * 60.0,
             interval: None,
@@ -254,6 +279,14 @@ impl Aggregates {
             seen: HashSet::new(),
             requests: area.grid.zeros(),
         }
+    }
+
+    /// Intervals close only when the wall clock says so ([`Aggregates::observe_at`]): a
+    /// snapshot stamped just past a boundary that arrives before the tick adds to the interval
+    /// that is ending, and one stamped just before it that arrives after adds to the new one.
+    pub fn wall_clock(mut self) -> Self {
+        self.by_snapshot_time = false;
+        self
     }
 
     /// Time of the latest snapshot.
@@ -286,10 +319,12 @@ impl Aggregates {
         self.fleet = s.vehicles.len() as u32;
         self.time = Some(s.time);
         let mut closed = None;
-        if self.interval.is_some_and(|k| interval > k) {
-            closed = Some(self.observe_at(interval));
+        if self.by_snapshot_time {
+            if self.interval.is_some_and(|k| interval > k) {
+                closed = Some(self.observe_at(interval));
+            }
+            self.interval = Some(interval);
         }
-        self.interval = Some(interval);
         for r in &s.requests {
             match area.cell_of(r.lat, r.lon) {
                 Some(c) => {
@@ -464,4 +499,73 @@ pub fn advise(
         requests,
         model: policy.info().code_version.clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(time: f64, requests: &[(&str, f64, f64)]) -> Snapshot {
+        Snapshot {
+            time,
+            vehicles: vec![Vehicle {
+                id: "v".into(),
+                lat: 41.88,
+                lon: -87.63,
+                status: VehicleStatus::Free,
+                capacity: 4,
+            }],
+            requests: requests
+                .iter()
+                .map(|&(id, lat, lon)| WaitingRequest {
+                    id: id.into(),
+                    lat,
+                    lon,
+                    passengers: 1,
+                    requested_at: time,
+                    destination: None,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_snapshot_clock_closes_intervals_and_the_wall_clock_leaves_it_to_the_tick() {
+        let area = Area::new([41.86, -87.69, 41.93, -87.60], 5, 5);
+        let t0 = 1_765_612_800.0; // an hour boundary
+        let (a, b) = (("a", 41.87, -87.68), ("b", 41.92, -87.61));
+        // Snapshot clock: the first snapshot past the boundary closes the interval with `a`,
+        // and `b` starts the next one.
+        let mut agg = Aggregates::new(&area, 3600, 0);
+        agg.ingest(&snapshot(t0 + 10.0, &[a]), &area).unwrap();
+        let (_, closed) = agg.ingest(&snapshot(t0 + 3601.0, &[b]), &area).unwrap();
+        let closed = closed.expect("the boundary was crossed");
+        assert_eq!(closed.waiting_requests.total(), 1);
+        assert_eq!(agg.observe_at(2).waiting_requests.total(), 1);
+        // Wall clock: a snapshot stamped past the boundary before the tick closes nothing; the
+        // tick sees both requests.
+        let mut agg = Aggregates::new(&area, 3600, 0).wall_clock();
+        agg.ingest(&snapshot(t0 + 10.0, &[a]), &area).unwrap();
+        let (_, closed) = agg.ingest(&snapshot(t0 + 3601.0, &[b]), &area).unwrap();
+        assert!(closed.is_none());
+        let obs = agg.observe_at(interval_index(t0, 3600.0) + 1);
+        assert_eq!(obs.waiting_requests.total(), 2);
+        assert_eq!(obs.free_vehicles.total(), 1);
+        assert_eq!(agg.observe_at(0).waiting_requests.total(), 0, "a fresh R_t");
+    }
+
+    #[test]
+    fn ids_and_times_have_bounds() {
+        let limits = Limits {
+            max_vehicles: 10,
+            max_requests: 10,
+        };
+        let long = "x".repeat(MAX_ID_BYTES + 1);
+        let s = snapshot(1.0e9, &[(long.as_str(), 41.9, -87.6)]);
+        assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
+        let ok = "x".repeat(MAX_ID_BYTES);
+        assert!(validate(&snapshot(1.0e9, &[(ok.as_str(), 41.9, -87.6)]), limits).is_ok());
+        let far = snapshot(1.0e12 * 1000.0, &[]);
+        assert_eq!(validate(&far, limits).unwrap_err().code, "invalid_time");
+    }
 }

@@ -325,6 +325,8 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
         "requested_at": t - 10.0});
     let far = serde_json::json!({"id": "c", "lat": 41.88, "lon": -87.62, "passengers": 1,
         "requested_at": t - 5.0, "destination": {"lat": 40.0, "lon": -88.5}});
+    let six = serde_json::json!({"id": "e", "lat": 41.88, "lon": -87.62, "passengers": 6,
+        "requested_at": t - 5.0, "destination": {"lat": 41.90, "lon": -87.65}});
     let bad = serde_json::json!({"id": "d", "lat": 41.88, "lon": -87.62, "passengers": 1,
         "requested_at": t - 5.0, "destination": {"lat": 95.0, "lon": -87.6}});
     let snap = |time: f64, requests: Vec<&serde_json::Value>| serde_json::json!({"time": time, "vehicles": [vehicle], "requests": requests});
@@ -344,10 +346,10 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
     let (st, _) = c.post("/v1/snapshots", &snap(t, vec![&a, &b])).await;
     assert_eq!(st, 202);
     let (st, _) = c
-        .post("/v1/snapshots", &snap(t + 60.0, vec![&a, &far]))
+        .post("/v1/snapshots", &snap(t + 60.0, vec![&a, &far, &six]))
         .await;
     assert_eq!(st, 202);
-    assert_eq!(c.metric("fleetrl_recorded_requests_total").await, 3.0);
+    assert_eq!(c.metric("fleetrl_recorded_requests_total").await, 4.0);
 
     for (body, code) in [
         (
@@ -394,8 +396,9 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
     assert_eq!(run["status"], "done", "{run}");
     assert_eq!(
         run["recorded"],
-        serde_json::json!({"day": "2025-12-13", "requests": 3, "replayed": 1,
-            "skipped": {"no_destination": 1, "outside_area": 1}, "fleet": 1})
+        serde_json::json!({"day": "2025-12-13", "requests": 4, "replayed": 1,
+            "skipped": {"no_destination": 1, "outside_area": 1, "too_many_passengers": 1},
+            "fleet": 1, "evicted": 0, "in_progress": true})
     );
     assert_eq!(run["report"]["counterfactual"]["requests"], 1);
     assert_eq!(run["report"]["counterfactual"]["served"], 1);

@@ -215,3 +215,28 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
         "{err}"
     );
 }
+
+#[test]
+fn serve_checks_its_dispatcher_flag_before_anything_else() {
+    for (flag, expected) in [
+        (
+            "ftp://dispatch.example",
+            "dispatcher must be an http:// or https:// URL",
+        ),
+        ("sim:synthetic", "shadow mode needs a scenario on a map"),
+        ("sim:atlantis", "shadow mode needs a scenario on a map"),
+    ] {
+        let out = fleetrl()
+            .args(["serve", "--dispatcher", flag])
+            .env_remove("FLEETRL_DISPATCHER")
+            .env("FLEETRL_MODEL", "/nonexistent/policy.onnx")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success());
+        assert!(
+            err.contains("--dispatcher") && err.contains(expected),
+            "{flag}: {err}"
+        );
+    }
+}
