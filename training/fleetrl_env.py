@@ -12,6 +12,8 @@ service and ``fleetrl eval --rebalancers rl`` agree by construction; see trainin
 
 Each reset draws the day's seed (demand sample and initial fleet) from the env's generator, at
 or above ``TRAIN_SEED_BASE`` so training days never coincide with the evaluation seeds 0..99.
+With ``scales`` (a list of ``(trips, vehicles)``), each reset first draws which size the day
+has, so one policy learns from several fleet sizes.
 """
 
 from __future__ import annotations
@@ -27,23 +29,26 @@ DEFAULT_CONFIG = {
     "trips": 15_000,
     "vehicles": 250,
     "lambda_": 0.0,
+    "scales": None,
 }
 
 
 class FleetEnv(gym.Env):
-    """``config`` keys: scenario, trips, vehicles, lambda_ (see DEFAULT_CONFIG)."""
+    """``config`` keys: scenario, trips, vehicles, lambda_, scales (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, config: dict | None = None):
         cfg = {**DEFAULT_CONFIG, **dict(config or {})}
         self.config = cfg
-        self.sim = fleetrl_sim.Sim(
-            cfg["scenario"],
-            trips=int(cfg["trips"]),
-            vehicles=int(cfg["vehicles"]),
-            lambda_=float(cfg["lambda_"]),
-        )
+        sizes = cfg["scales"] or [(cfg["trips"], cfg["vehicles"])]
+        self.sims = [
+            fleetrl_sim.Sim(
+                cfg["scenario"], trips=int(t), vehicles=int(v), lambda_=float(cfg["lambda_"])
+            )
+            for t, v in sizes
+        ]
+        self.sim = self.sims[0]
         cells = self.sim.grid_shape[0] * self.sim.grid_shape[1]
         high = np.full(self.sim.obs_len, fleetrl_sim.OBS_CLIP, dtype=np.float32)
         high[2 * cells] = 1.0
@@ -55,6 +60,8 @@ class FleetEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if len(self.sims) > 1:
+            self.sim = self.sims[int(self.np_random.integers(len(self.sims)))]
         self.day_seed = int(self.np_random.integers(TRAIN_SEED_BASE, 2**31))
         if options and "day_seed" in options:
             self.day_seed = int(options["day_seed"])

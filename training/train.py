@@ -48,6 +48,8 @@ class Args:
     """Trips per training day."""
     vehicles: int = 250
     """Fleet size."""
+    scales: str = ""
+    """Train on several sizes, e.g. 15000x250,150493x2500 (each day draws one); validates each."""
     cost_lambda: float = 0.0
     """Weight of empty km in the cost (wait + cost_lambda x empty km); 0 is the paper's."""
     seed: int = 0
@@ -123,6 +125,22 @@ def parse_args() -> Args:
             eval_days=2,
         )
     return args
+
+
+def parse_scales(args: Args) -> list[tuple[int, int]]:
+    """``--scales`` as (trips, vehicles) pairs; without it, just ``--trips x --vehicles``."""
+    if not args.scales:
+        return [(args.trips, args.vehicles)]
+    sizes = []
+    for part in args.scales.split(","):
+        try:
+            t, v = (int(x) for x in part.lower().split("x"))
+        except ValueError:
+            raise SystemExit(f"--scales: {part!r} is not TRIPSxVEHICLES (e.g. 15000x250)") from None
+        if t < 1 or v < 1:
+            raise SystemExit(f"--scales: {part!r} needs at least one trip and one vehicle")
+        sizes.append((t, v))
+    return sizes
 
 
 def _field_doc(name: str) -> str:
@@ -310,6 +328,7 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         "fleetrl.scenario": args.scenario,
         "fleetrl.trips": str(args.trips),
         "fleetrl.vehicles": str(args.vehicles),
+        "fleetrl.scales": args.scales,
         "fleetrl.cost_lambda": str(args.cost_lambda),
         "fleetrl.seed": str(args.seed),
         "fleetrl.code_version": code_version(),
@@ -335,7 +354,8 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
 
 def main() -> None:
     args = parse_args()
-    run_name = f"{args.scenario}-{args.trips}x{args.vehicles}-seed{args.seed}"
+    sizes = parse_scales(args)
+    run_name = f"{args.scenario}-{'+'.join(f'{t}x{v}' for t, v in sizes)}-seed{args.seed}"
     run_dir = Path(args.out_dir) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     print(f"run {run_name} -> {run_dir}", flush=True)
@@ -373,7 +393,11 @@ def main() -> None:
         "vehicles": args.vehicles,
         "lambda_": args.cost_lambda,
     }
-    probe = FleetEnv(env_config)
+    # One probe env per size for validation; the first is also the export's reference.
+    probes = [FleetEnv({**env_config, "trips": t, "vehicles": v}) for t, v in sizes]
+    probe = probes[0]
+    if len(sizes) > 1:
+        env_config["scales"] = sizes
     nx, ny = probe.sim.grid_shape
     config = (
         PPOConfig()
@@ -412,11 +436,15 @@ def main() -> None:
     elif args.fresh:
         (run_dir / "metrics.csv").unlink(missing_ok=True)
 
-    if state["nr_wait"] is None:
-        state["nr_wait"] = float(
-            np.mean([run_day(probe, 100 + d, "nr") for d in range(args.eval_days)])
-        )
-    print(f"validation days: NR mean wait {state['nr_wait']:.2f} min", flush=True)
+    if state.get("nr_waits") is None:
+        state["nr_waits"] = [
+            float(np.mean([run_day(p, 100 + d, "nr") for d in range(args.eval_days)]))
+            for p in probes
+        ]
+        state["nr_wait"] = state["nr_waits"][0]
+    if state.get("best_score") is None and state["best_wait"] is not None:
+        state["best_score"] = state["best_wait"] / state["nr_wait"]  # a run from before scales
+    print(f"validation days: NR mean wait {state['nr_waits']} min at {sizes}", flush=True)
 
     metrics_path = run_dir / "metrics.csv"
     fields = [
@@ -447,10 +475,17 @@ def main() -> None:
         last = it == args.iterations or out_of_time
         if it % args.eval_every == 0 or last:
             actor = algo.get_module().actor
-            wait = evaluate(probe, actor, args.eval_days)
+            waits = [evaluate(p, actor, args.eval_days) for p in probes]
+            # Model selection: mean wait relative to NR, averaged over the sizes.
+            score = float(
+                np.mean([w / max(n, 1e-9) for w, n in zip(waits, state["nr_waits"], strict=True)])
+            )
+            wait = waits[0]
             val = f"{wait:.4f}"
-            if state["best_wait"] is None or wait < state["best_wait"]:
+            if state.get("best_score") is None or score < state["best_score"]:
+                state["best_score"] = score
                 state["best_wait"] = wait
+                state["best_waits"] = waits
                 state["best_iteration"] = it
                 extra = {
                     "iteration": it,
@@ -468,8 +503,9 @@ def main() -> None:
         print(
             f"iter {it:4d}  steps {steps:8d}  {state['train_s']:7.0f} s  return {ret:8.3f}"
             + (
-                f"  val wait {float(val):.2f} (NR {state['nr_wait']:.2f},"
-                f" best {state['best_wait']:.2f})"
+                f"  val wait {' '.join(f'{w:.2f}' for w in waits)}"
+                f" (NR {' '.join(f'{n:.2f}' for n in state['nr_waits'])};"
+                f" score {score:.3f}, best {state['best_score']:.3f})"
                 if val
                 else ""
             ),

@@ -71,3 +71,17 @@ def test_bad_arguments_are_clear_errors():
     env.reset(options={"day_seed": 1})
     with pytest.raises(ValueError, match="needs 26"):
         env.sim.step([0.0] * 3)
+
+
+def test_with_scales_each_day_draws_one_of_the_sizes():
+    env = FleetEnv({**SMALL, "scales": [(1_500, 25), (3_000, 50)]})
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    sizes = set()
+    env.reset(seed=3)
+    for day in range(8):
+        steps, ret, wait = run(env, 10 + day, action)
+        report = json.loads(env.sim.report_json())
+        fleet = {1_500: 25, 3_000: 50}[report["requests"]]
+        assert ret == pytest.approx(-wait / fleet), "the reward is per vehicle of the day's fleet"
+        sizes.add(report["requests"])
+    assert sizes == {1_500, 3_000}
