@@ -159,23 +159,28 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ))
         }
     };
-    let mut ids = HashSet::with_capacity(s.vehicles.len());
-    for v in &s.vehicles {
-        if v.id.is_empty() || v.id.len() > MAX_ID_BYTES {
+    // Ids: 1 to MAX_ID_BYTES bytes, each once per snapshot.
+    fn unique<'a>(what: &str, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<(), Refusal> {
+        if id.is_empty() || id.len() > MAX_ID_BYTES {
             return Err(refuse(
                 "invalid_field",
                 format!(
-                    "a vehicle id must be 1 to {MAX_ID_BYTES} bytes, got {}",
-                    v.id.len()
+                    "a {what} id must be 1 to {MAX_ID_BYTES} bytes, got {}",
+                    id.len()
                 ),
             ));
         }
-        if !ids.insert(v.id.as_str()) {
+        if !seen.insert(id) {
             return Err(refuse(
                 "duplicate_id",
-                format!("vehicle id {:?} appears more than once", v.id),
+                format!("{what} id {id:?} appears more than once"),
             ));
         }
+        Ok(())
+    }
+    let mut ids = HashSet::with_capacity(s.vehicles.len());
+    for v in &s.vehicles {
+        unique("vehicle", &v.id, &mut ids)?;
         coords("vehicle", &v.id, v.lat, v.lon)?;
         if v.capacity == 0 {
             return Err(refuse(
@@ -186,21 +191,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     }
     let mut ids = HashSet::with_capacity(s.requests.len());
     for r in &s.requests {
-        if r.id.is_empty() || r.id.len() > MAX_ID_BYTES {
-            return Err(refuse(
-                "invalid_field",
-                format!(
-                    "a request id must be 1 to {MAX_ID_BYTES} bytes, got {}",
-                    r.id.len()
-                ),
-            ));
-        }
-        if !ids.insert(r.id.as_str()) {
-            return Err(refuse(
-                "duplicate_id",
-                format!("request id {:?} appears more than once", r.id),
-            ));
-        }
+        unique("request", &r.id, &mut ids)?;
         coords("request", &r.id, r.lat, r.lon)?;
         if let Some(d) = r.destination {
             coords("request destination of", &r.id, d.lat, d.lon)?;

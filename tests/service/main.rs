@@ -89,6 +89,20 @@ impl Client {
         (resp.status().as_u16(), resp.text().await.unwrap())
     }
 
+    /// `GET /v1/shadow/runs/{id}` until the run is no longer `running` (20 s at most).
+    pub async fn finished_run(&self, id: &str) -> Value {
+        let mut run = Value::Null;
+        for _ in 0..800 {
+            let (_, body) = self.get(&format!("/v1/shadow/runs/{id}")).await;
+            run = serde_json::from_str(&body).unwrap();
+            if run["status"] != "running" {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+        run
+    }
+
     pub async fn metric(&self, name_and_labels: &str) -> f64 {
         let (_, text) = self.get("/metrics").await;
         text.lines()

@@ -143,15 +143,7 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
     assert_eq!(st, 202, "{v}");
     let id = v["id"].as_str().unwrap().to_string();
     assert_eq!(v["status"], "running");
-    let mut run = serde_json::Value::Null;
-    for _ in 0..400 {
-        let (_, body) = c.get(&format!("/v1/shadow/runs/{id}")).await;
-        run = serde_json::from_str(&body).unwrap();
-        if run["status"] != "running" {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
-    }
+    let run = c.finished_run(&id).await;
     assert_eq!(run["status"], "done", "{run}");
     let (nr, rl) = eval_day(1500, 25, 2);
     assert_eq!(kpis(&run["report"]["policy"]), rl);
@@ -271,7 +263,7 @@ async fn recorded_demand_replays_the_operators_day() {
         v["spec"]["vehicles"], 250,
         "the fleet the snapshots reported"
     );
-    let run = wait_for_run(&c, v["id"].as_str().unwrap()).await;
+    let run = c.finished_run(v["id"].as_str().unwrap()).await;
     assert_eq!(run["status"], "done", "{run}");
     assert_eq!(run["recorded"]["requests"], seen);
     assert_eq!(run["recorded"]["replayed"], seen);
@@ -296,19 +288,6 @@ async fn recorded_demand_replays_the_operators_day() {
     assert_eq!(kpis(&run["report"]["policy"]), Kpis::of(&rl));
     assert!(rl.rebalancing_issued > 0);
     s.stop().await.unwrap();
-}
-
-async fn wait_for_run(c: &super::Client, id: &str) -> serde_json::Value {
-    let mut run = serde_json::Value::Null;
-    for _ in 0..800 {
-        let (_, body) = c.get(&format!("/v1/shadow/runs/{id}")).await;
-        run = serde_json::from_str(&body).unwrap();
-        if run["status"] != "running" {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
-    }
-    run
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -392,7 +371,7 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
         .await;
     assert_eq!(st, 202, "{v}");
     assert_eq!(v["spec"]["day"], "2025-12-13");
-    let run = wait_for_run(&c, v["id"].as_str().unwrap()).await;
+    let run = c.finished_run(v["id"].as_str().unwrap()).await;
     assert_eq!(run["status"], "done", "{run}");
     assert_eq!(
         run["recorded"],

@@ -165,15 +165,7 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
     check("ShadowRun", &v);
     check("ShadowSpec", &v["spec"]);
     let id = v["id"].as_str().unwrap().to_string();
-    let mut run = Value::Null;
-    for _ in 0..400 {
-        let (_, body) = c.get(&format!("/v1/shadow/runs/{id}")).await;
-        run = serde_json::from_str(&body).unwrap();
-        if run["status"] != "running" {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(25)).await;
-    }
+    let run = c.finished_run(&id).await;
     assert_eq!(run["status"], "failed", "{run}");
     assert!(
         run["error"].as_str().unwrap().contains("no_destination"),
