@@ -89,8 +89,8 @@ fn service(c: &mut Criterion) {
     });
     g.bench_function("record_requests (1,000 waiting, all seen before)", |b| {
         let mut rec = fleetrl::service::recorded::Recorder::new(500_000, 0);
-        rec.observe(&snap);
-        b.iter(|| rec.observe(black_box(&snap)))
+        rec.observe(&snap).unwrap();
+        b.iter(|| rec.observe(black_box(&snap)).unwrap())
     });
     g.bench_function("advice_to_json", |b| {
         let rules = AdviceRules {

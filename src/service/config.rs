@@ -87,6 +87,9 @@ pub struct Config {
     /// Waiting requests kept from ingested snapshots for `demand: recorded` shadow runs (the
     /// oldest go first beyond it; 0 records nothing). About 150 bytes each.
     pub record_capacity: usize,
+    /// JSONL file the recorded demand is appended to and read back from at start (none: memory
+    /// only, lost on restart).
+    pub record_log: Option<PathBuf>,
 }
 
 impl Default for Config {
@@ -117,6 +120,7 @@ impl Default for Config {
             request_timeout_s: 10.0,
             seed: 0,
             record_capacity: 500_000,
+            record_log: None,
         }
     }
 }

@@ -15,6 +15,8 @@ pub struct Metrics {
     pub outside_area: IntCounter,
     pub recorded: IntCounter,
     pub recorded_evicted: IntCounter,
+    pub record_log_skipped: IntCounter,
+    pub record_log_errors: IntCounter,
     pub ingest_seconds: Histogram,
     pub inference_seconds: Histogram,
     pub advice: IntCounterVec,
@@ -72,6 +74,16 @@ impl Metrics {
             recorded_evicted: IntCounter::new(
                 "fleetrl_recorded_requests_evicted_total",
                 "Recorded requests dropped, oldest first, to stay within record_capacity",
+            )
+            .expect("valid"),
+            record_log_skipped: IntCounter::new(
+                "fleetrl_record_log_skipped_lines_total",
+                "Lines of the record log that did not parse when it was read back (skipped)",
+            )
+            .expect("valid"),
+            record_log_errors: IntCounter::new(
+                "fleetrl_record_log_write_errors_total",
+                "Failed appends to the record log (the requests stay recorded in memory)",
             )
             .expect("valid"),
             ingest_seconds: secs(
@@ -177,6 +189,8 @@ impl Metrics {
         reg(Box::new(m.outside_area.clone()));
         reg(Box::new(m.recorded.clone()));
         reg(Box::new(m.recorded_evicted.clone()));
+        reg(Box::new(m.record_log_skipped.clone()));
+        reg(Box::new(m.record_log_errors.clone()));
         reg(Box::new(m.ingest_seconds.clone()));
         reg(Box::new(m.inference_seconds.clone()));
         reg(Box::new(m.advice.clone()));

@@ -50,6 +50,11 @@ pub enum Error {
         path: String,
         source: std::io::Error,
     },
+    #[error("opening the record log {path}")]
+    RecordLog {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("listening on {addr}")]
     Bind {
         addr: String,
@@ -119,6 +124,28 @@ impl App {
             source,
         })?;
         let metrics = Arc::new(Metrics::new());
+        let recorder = match &cfg.record_log {
+            None => recorded::Recorder::new(cfg.record_capacity, cfg.utc_offset_min),
+            Some(path) => {
+                let (rec, report) =
+                    recorded::Recorder::with_log(cfg.record_capacity, cfg.utc_offset_min, path)
+                        .map_err(|source| Error::RecordLog {
+                            path: path.display().to_string(),
+                            source,
+                        })?;
+                if report.skipped > 0 {
+                    tracing::warn!(
+                        path = %path.display(),
+                        skipped = report.skipped,
+                        lines = ?report.skipped_lines,
+                        "record log: lines that do not parse were skipped"
+                    );
+                }
+                metrics.record_log_skipped.inc_by(report.skipped as u64);
+                tracing::info!(requests = rec.len(), path = %path.display(), "recorded demand read back");
+                rec
+            }
+        };
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
         let mut aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
@@ -141,10 +168,7 @@ impl App {
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
             shadow: shadow_runs::Registry::default(),
-            recorder: Mutex::new(recorded::Recorder::new(
-                cfg.record_capacity,
-                cfg.utc_offset_min,
-            )),
+            recorder: Mutex::new(recorder),
             cfg,
         };
         app.publish_model_info();
@@ -217,13 +241,22 @@ impl App {
         self.metrics
             .outside_area
             .inc_by(ingested.outside_area as u64);
-        let (added, evicted) = self
+        match self
             .recorder
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .observe(snap);
-        self.metrics.recorded.inc_by(added as u64);
-        self.metrics.recorded_evicted.inc_by(evicted as u64);
+            .observe(snap)
+        {
+            Ok((added, evicted)) => {
+                self.metrics.recorded.inc_by(added as u64);
+                self.metrics.recorded_evicted.inc_by(evicted as u64);
+            }
+            // The snapshot itself is fine: it is kept in memory and served; only the log lags.
+            Err(e) => {
+                self.metrics.record_log_errors.inc();
+                tracing::error!(error = %e, "writing the record log failed");
+            }
+        }
         self.metrics
             .ingest_seconds
             .observe(start.elapsed().as_secs_f64());

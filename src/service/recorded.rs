@@ -8,15 +8,48 @@
 //! its reason: `no_destination` (the snapshot gave none), `outside_area` (an end outside the
 //! network's grid) or `too_many_passengers` (more than a simulated vehicle seats). A day that
 //! lost requests to the capacity, or is not over yet, says so in its summary.
+//!
+//! With `record_log`, what is recorded is also appended to a JSONL file, one line per new
+//! request (`{"request": {...}}`) and per new largest fleet of a day (`{"fleet": {...}}`), and a
+//! restart reads it back (the newest `record_capacity` requests), so a restart loses nothing. A
+//! line that does not parse is skipped and counted, never fatal.
 
 use super::state::{Position, Snapshot};
 use crate::demand::{DAY_S, Trip};
 use crate::geom::{LatLon, Projection};
 use crate::grid::{Grid, Snapper};
 use crate::network::RoadNetwork;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::io::{BufRead, Write};
+use std::path::Path;
 use std::sync::Arc;
+
+/// One line of the record log.
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum LogLine {
+    Request {
+        id: String,
+        requested_at: f64,
+        origin: Position,
+        destination: Option<Position>,
+        passengers: u8,
+    },
+    Fleet {
+        day: i64,
+        vehicles: usize,
+    },
+}
+
+/// What reading a record log found.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LogReport {
+    pub lines: usize,
+    /// Lines that did not parse (skipped), and the first few of their line numbers.
+    pub skipped: usize,
+    pub skipped_lines: Vec<usize>,
+}
 
 /// One request as first seen.
 #[derive(Clone, Debug, PartialEq)]
@@ -66,6 +99,7 @@ pub struct Recorder {
     evicted: u64,
     days: BTreeMap<i64, DayStats>,
     latest_snapshot: Option<f64>,
+    log: Option<std::io::BufWriter<std::fs::File>>,
 }
 
 impl Recorder {
@@ -79,53 +113,151 @@ impl Recorder {
             evicted: 0,
             days: BTreeMap::new(),
             latest_snapshot: None,
+            log: None,
         }
     }
 
-    /// Records the requests of a validated snapshot not seen before; returns how many, and how
-    /// many old ones made room for them.
-    pub fn observe(&mut self, s: &Snapshot) -> (usize, usize) {
+    /// [`Recorder::new`], then reads `path` back if it exists and appends to it from then on.
+    ///
+    /// # Errors
+    /// The file cannot be read or opened for appending.
+    pub fn with_log(
+        capacity: usize,
+        utc_offset_min: i32,
+        path: &Path,
+    ) -> std::io::Result<(Self, LogReport)> {
+        let mut rec = Self::new(capacity, utc_offset_min);
+        let mut report = LogReport::default();
+        if path.exists() {
+            let reader = std::io::BufReader::new(std::fs::File::open(path)?);
+            for (i, line) in reader.lines().enumerate() {
+                let line = line?;
+                if line.trim().is_empty() {
+                    continue;
+                }
+                report.lines += 1;
+                match serde_json::from_str::<LogLine>(&line) {
+                    Ok(LogLine::Request {
+                        id,
+                        requested_at,
+                        origin,
+                        destination,
+                        passengers,
+                    }) if requested_at.is_finite() => {
+                        rec.insert(Recorded {
+                            id: Arc::from(id.as_str()),
+                            requested_at,
+                            origin,
+                            destination,
+                            passengers,
+                        });
+                    }
+                    Ok(LogLine::Fleet { day, vehicles }) => {
+                        let d = rec.days.entry(day).or_default();
+                        d.fleet = d.fleet.max(vehicles);
+                    }
+                    _ => {
+                        report.skipped += 1;
+                        if report.skipped_lines.len() < 5 {
+                            report.skipped_lines.push(i + 1);
+                        }
+                    }
+                }
+            }
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)?;
+        rec.log = Some(std::io::BufWriter::new(file));
+        Ok((rec, report))
+    }
+
+    /// Keeps `r` unless its id is known; returns whether it was new and how many old requests
+    /// made room for it.
+    fn insert(&mut self, r: Recorded) -> (bool, usize) {
+        if self.capacity == 0 || self.ids.contains(&r.id) {
+            return (false, 0);
+        }
+        let mut evicted = 0;
+        if self.requests.len() == self.capacity
+            && let Some(old) = self.requests.pop_front()
+        {
+            self.ids.remove(&old.id);
+            let old_day = self.day_of(old.requested_at);
+            self.days.entry(old_day).or_default().evicted += 1;
+            evicted = 1;
+        }
+        self.ids.insert(Arc::clone(&r.id));
+        self.requests.push_back(r);
+        self.evicted += evicted as u64;
+        if evicted > 0
+            && let Some(first) = self.requests.front().map(|r| self.day_of(r.requested_at))
+        {
+            // Forget what is known of days older than every request kept.
+            self.days = self.days.split_off(&first);
+        }
+        (true, evicted)
+    }
+
+    /// Records the requests of a validated snapshot not seen before (and appends them to the
+    /// log); returns how many, and how many old ones made room for them.
+    ///
+    /// # Errors
+    /// Writing the log; what was recorded in memory stays.
+    pub fn observe(&mut self, s: &Snapshot) -> std::io::Result<(usize, usize)> {
         if self.capacity == 0 {
-            return (0, 0);
+            return Ok((0, 0));
         }
         self.latest_snapshot = Some(self.latest_snapshot.map_or(s.time, |t| t.max(s.time)));
-        let day = self.days.entry(self.day_of(s.time)).or_default();
-        day.fleet = day.fleet.max(s.vehicles.len());
+        let day = self.day_of(s.time);
+        let stats = self.days.entry(day).or_default();
+        let mut lines = Vec::new();
+        if s.vehicles.len() > stats.fleet {
+            stats.fleet = s.vehicles.len();
+            lines.push(LogLine::Fleet {
+                day,
+                vehicles: s.vehicles.len(),
+            });
+        }
         let (mut added, mut evicted) = (0, 0);
         for r in &s.requests {
             if self.ids.contains(r.id.as_str()) {
                 continue;
             }
-            if self.requests.len() == self.capacity
-                && let Some(old) = self.requests.pop_front()
-            {
-                self.ids.remove(&old.id);
-                let old_day = self.day_of(old.requested_at);
-                self.days.entry(old_day).or_default().evicted += 1;
-                evicted += 1;
-            }
-            let id: Arc<str> = Arc::from(r.id.as_str());
-            self.ids.insert(Arc::clone(&id));
-            self.requests.push_back(Recorded {
-                id,
+            let origin = Position {
+                lat: r.lat,
+                lon: r.lon,
+            };
+            let (new, out) = self.insert(Recorded {
+                id: Arc::from(r.id.as_str()),
                 requested_at: r.requested_at,
-                origin: Position {
-                    lat: r.lat,
-                    lon: r.lon,
-                },
+                origin,
                 destination: r.destination,
                 passengers: r.passengers,
             });
-            added += 1;
+            added += usize::from(new);
+            evicted += out;
+            if new && self.log.is_some() {
+                lines.push(LogLine::Request {
+                    id: r.id.to_string(),
+                    requested_at: r.requested_at,
+                    origin,
+                    destination: r.destination,
+                    passengers: r.passengers,
+                });
+            }
         }
-        self.evicted += evicted as u64;
-        // Forget what is known of days older than every request kept.
-        if evicted > 0
-            && let Some(first) = self.requests.front().map(|r| self.day_of(r.requested_at))
+        if let Some(log) = &mut self.log
+            && !lines.is_empty()
         {
-            self.days = self.days.split_off(&first);
+            for line in &lines {
+                serde_json::to_writer(&mut *log, line)?;
+                log.write_all(b"\n")?;
+            }
+            log.flush()?;
         }
-        (added, evicted)
+        Ok((added, evicted))
     }
 
     pub fn len(&self) -> usize {
@@ -351,23 +483,34 @@ mod tests {
         let mut rec = Recorder::new(3, 0);
         let t0 = 1_767_225_600.0; // 2026-01-01T00:00Z
         let a = request("a", t0 + 10.0, Some((41.9, -87.62)));
-        let (added, evicted) = rec.observe(&snapshot(t0 + 60.0, 5, vec![a.clone()]));
+        let (added, evicted) = rec
+            .observe(&snapshot(t0 + 60.0, 5, vec![a.clone()]))
+            .unwrap();
         assert_eq!((added, evicted), (1, 0));
         // Seen again, with another position: still the first sighting.
         let mut a2 = a.clone();
         a2.lat = 41.0;
         let b = request("b", t0 + 70.0, None);
-        assert_eq!(rec.observe(&snapshot(t0 + 120.0, 7, vec![a2, b])), (1, 0));
+        assert_eq!(
+            rec.observe(&snapshot(t0 + 120.0, 7, vec![a2, b])).unwrap(),
+            (1, 0)
+        );
         assert_eq!(rec.requests[0].origin.lat, 41.88);
         let c = request("c", t0 + 130.0, None);
         let d = request("d", t0 + 140.0, None);
-        assert_eq!(rec.observe(&snapshot(t0 + 180.0, 6, vec![c, d])), (2, 1));
+        assert_eq!(
+            rec.observe(&snapshot(t0 + 180.0, 6, vec![c, d])).unwrap(),
+            (2, 1)
+        );
         assert_eq!(rec.len(), 3);
         assert_eq!(rec.evicted(), 1);
         let ids: Vec<&str> = rec.requests.iter().map(|r| &*r.id).collect();
         assert_eq!(ids, ["b", "c", "d"]);
         // "a" left the store, so it is new again.
-        assert_eq!(rec.observe(&snapshot(t0 + 240.0, 6, vec![a])), (1, 1));
+        assert_eq!(
+            rec.observe(&snapshot(t0 + 240.0, 6, vec![a])).unwrap(),
+            (1, 1)
+        );
         assert_eq!(rec.days[&20_454].fleet, 7);
         assert_eq!(rec.days[&20_454].evicted, 2);
         assert_eq!(rec.day(20_454).evicted, 2);
@@ -376,10 +519,49 @@ mod tests {
 
         let mut off = Recorder::new(0, 0);
         assert_eq!(
-            off.observe(&snapshot(t0, 1, vec![request("x", t0, None)])),
+            off.observe(&snapshot(t0, 1, vec![request("x", t0, None)]))
+                .unwrap(),
             (0, 0)
         );
         assert!(off.is_empty());
+    }
+
+    #[test]
+    fn the_log_brings_a_restart_back_to_what_was_recorded_and_skips_bad_lines() {
+        let path =
+            std::env::temp_dir().join(format!("fleetrl-record-{}.jsonl", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let t0 = 1_767_225_600.0;
+        let (mut rec, report) = Recorder::with_log(10, 0, &path).unwrap();
+        assert_eq!(report, LogReport::default());
+        let a = request("a", t0 + 10.0, Some((41.9, -87.62)));
+        let b = request("b", t0 + 20.0, None);
+        rec.observe(&snapshot(t0 + 60.0, 5, vec![a.clone()]))
+            .unwrap();
+        rec.observe(&snapshot(t0 + 120.0, 9, vec![a, b])).unwrap();
+        let before = rec.day(20_454);
+        drop(rec);
+        {
+            let mut f = std::fs::OpenOptions::new()
+                .append(true)
+                .open(&path)
+                .unwrap();
+            f.write_all(b"{\"request\": {\"id\": \"broken\"\n").unwrap();
+        }
+        let (rec, report) = Recorder::with_log(10, 0, &path).unwrap();
+        // 2 requests, 2 new largest fleets (5, then 9), 1 broken line (the 5th).
+        assert_eq!(
+            (report.lines, report.skipped, report.skipped_lines),
+            (5, 1, vec![5])
+        );
+        let after = rec.day(20_454);
+        assert_eq!(after.requests, before.requests);
+        assert_eq!(after.fleet, 9);
+        // Capacity still holds on reading: only the newest requests come back.
+        let (small, _) = Recorder::with_log(1, 0, &path).unwrap();
+        assert_eq!(small.len(), 1);
+        assert_eq!(&*small.requests[0].id, "b");
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]

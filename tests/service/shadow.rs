@@ -383,3 +383,56 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
     assert_eq!(run["report"]["counterfactual"]["served"], 1);
     s.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recorded_demand_survives_a_restart_through_the_record_log() {
+    let log = std::env::temp_dir().join(format!("fleetrl-record-{}.jsonl", std::process::id()));
+    let _ = std::fs::remove_file(&log);
+    let mut cfg = super::config(None, "restart.jsonl");
+    cfg.record_log = Some(log.clone());
+    let t = super::T0;
+    let s = fleetrl::service::start(cfg.clone(), false).await.unwrap();
+    let c = super::Client::new(&s);
+    for k in 0..3 {
+        let time = t + 60.0 * k as f64;
+        let requests: Vec<serde_json::Value> = (0..4)
+            .map(|i| {
+                serde_json::json!({"id": format!("q{k}-{i}"), "lat": 41.87 + 0.01 * i as f64,
+                    "lon": -87.65, "passengers": 1, "requested_at": time - 5.0,
+                    "destination": {"lat": 41.91, "lon": -87.62}})
+            })
+            .collect();
+        let vehicles: Vec<serde_json::Value> = (0..5 + k)
+            .map(|i| {
+                serde_json::json!({"id": format!("v{i}"), "lat": 41.88, "lon": -87.63,
+                "status": "free", "capacity": 4})
+            })
+            .collect();
+        let body = serde_json::json!({"time": time, "vehicles": vehicles, "requests": requests});
+        assert_eq!(c.post("/v1/snapshots", &body).await.0, 202);
+    }
+    let req = serde_json::json!({"demand": "recorded"});
+    let (_, v) = c.post("/v1/shadow/runs", &req).await;
+    let before = c.finished_run(v["id"].as_str().unwrap()).await;
+    assert_eq!(before["status"], "done", "{before}");
+    s.stop().await.unwrap();
+
+    let s = fleetrl::service::start(cfg, false).await.unwrap();
+    let c = super::Client::new(&s);
+    assert_eq!(
+        c.metric("fleetrl_record_log_skipped_lines_total").await,
+        0.0
+    );
+    let (_, v) = c.post("/v1/shadow/runs", &req).await;
+    let after = c.finished_run(v["id"].as_str().unwrap()).await;
+    assert_eq!(after["status"], "done", "{after}");
+    assert_eq!(after["recorded"]["requests"], 12);
+    assert_eq!(after["recorded"]["fleet"], 7);
+    assert_eq!(after["recorded"], before["recorded"]);
+    assert_eq!(
+        after["report"]["counterfactual"],
+        before["report"]["counterfactual"]
+    );
+    s.stop().await.unwrap();
+    let _ = std::fs::remove_file(&log);
+}
