@@ -151,6 +151,14 @@ pub enum Target<'a> {
 }
 
 impl Config {
+    /// The clock intervals follow: the simulated one in shadow mode, else `clock`.
+    pub fn effective_clock(&self) -> Clock {
+        match self.target() {
+            Target::Sim(_) => Clock::Snapshot,
+            _ => self.clock,
+        }
+    }
+
     pub fn target(&self) -> Target<'_> {
         let d = self.dispatcher.as_str();
         if d.starts_with("http://") || d.starts_with("https://") {

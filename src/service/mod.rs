@@ -149,7 +149,7 @@ impl App {
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
         let mut aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
-        if cfg.clock == Clock::Wall && !matches!(cfg.target(), config::Target::Sim(_)) {
+        if cfg.effective_clock() == Clock::Wall {
             aggregates = aggregates.wall_clock();
         }
         let app = Self {
@@ -185,12 +185,9 @@ impl App {
             .set(1.0);
     }
 
-    /// The clock intervals follow: the simulated one in shadow mode, else the configured one.
+    /// The clock intervals follow ([`Config::effective_clock`]).
     pub fn clock(&self) -> Clock {
-        match self.cfg.target() {
-            config::Target::Sim(_) => Clock::Snapshot,
-            _ => self.cfg.clock,
-        }
+        self.cfg.effective_clock()
     }
 
     fn rules(&self) -> state::AdviceRules {
