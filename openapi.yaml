@@ -320,7 +320,7 @@ components:
         path: {type: string}
     Model:
       type: object
-      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, properties, loaded_at]
+      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s]
       properties:
         path: {type: string}
         layout: {type: string}
@@ -338,10 +338,19 @@ components:
         vehicles: {type: string}
         seed: {type: string}
         code_version: {type: string}
+        rebalance_interval_min:
+          type: integer
+          nullable: true
+          description: "The interval the policy was trained for (fleetrl.rebalance_interval_min); null for models that do not record it (trained at 60)."
+        objective:
+          type: string
+          nullable: true
+          description: "The wait it was trained to minimise: pickup or assignment (fleetrl.objective)."
         properties:
           type: object
           additionalProperties: {type: string}
         loaded_at: {type: number}
+        rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
     ShadowRunRequest:
       type: object
       additionalProperties: false
@@ -371,6 +380,7 @@ components:
         vehicles: {type: integer}
         seed: {type: integer}
         day: {type: string, format: date, description: "Recorded demand only."}
+        objective: {type: string, enum: [pickup, assignment], description: "The wait the KPIs lead with (the service's objective)."}
     RecordedDay:
       type: object
       description: What a recorded-demand replay made of the day's requests.
@@ -414,12 +424,15 @@ components:
         wall_s: {type: number}
     Kpis:
       type: object
-      required: [requests, served, mean_wait_min, p95_wait_min, failed_rate, empty_km_share, rebalancing_issued]
+      required: [requests, served, objective, wait_min, mean_wait_min, pickup_wait_min, p95_wait_min, failed_rate, empty_km_share, rebalancing_issued]
       properties:
         requests: {type: integer}
         served: {type: integer}
-        mean_wait_min: {type: number}
-        p95_wait_min: {type: number}
+        objective: {type: string, enum: [pickup, assignment]}
+        wait_min: {type: number, description: "Mean wait of the objective, minutes."}
+        mean_wait_min: {type: number, description: "Mean wait for assignment (the paper's), minutes."}
+        pickup_wait_min: {type: number, description: "Mean wait until pick-up (failed requests until they failed), minutes."}
+        p95_wait_min: {type: number, description: "p95 of the objective's wait, minutes."}
         failed_rate: {type: number}
         empty_km_share: {type: number}
         rebalancing_issued: {type: integer}

@@ -126,6 +126,7 @@ fn mcf_plan(c: &mut Criterion) {
         waiting_requests: CountGrid::zeros(5, 5),
         fleet_size: 1_000,
         interval_wait_cost: 0.0,
+        interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
     };
     let target = CountGrid::from_vec(5, 5, target).unwrap();

@@ -8,9 +8,9 @@
 use crate::demand::synthetic::{self, DemandParams, NetworkParams};
 use crate::demand::{Scenario, Trip};
 use crate::grid::Grid;
-use crate::metrics::{RunReport, Spread};
+use crate::metrics::{Objective, RunReport, Spread};
 use crate::network::RoadNetwork;
-use crate::policy::{LearnedRebalancer, OnnxPolicy};
+use crate::policy::{LearnedRebalancer, OnnxPolicy, PriorRebalancer};
 use crate::rebalance::{
     MinCostFlow, NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar,
 };
@@ -34,11 +34,13 @@ pub enum RebalancerKind {
     McfOracle,
     /// The learned policy ([`crate::policy::OnnxPolicy`]); needs [`EvalSpec::policy`].
     Rl,
+    /// The learned policy's decoder at `a = 0` ([`crate::policy::PriorRebalancer`]).
+    RlPrior,
 }
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 8] = [
+    pub const KNOWN: [RebalancerKind; 9] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -47,6 +49,7 @@ impl RebalancerKind {
         Self::Mcf,
         Self::McfOracle,
         Self::Rl,
+        Self::RlPrior,
     ];
 
     /// The rebalancers `fleetrl eval` runs by default: every one but `rl`, which needs a model.
@@ -62,6 +65,7 @@ impl RebalancerKind {
             Self::Mcf => "mcf",
             Self::McfOracle => "mcf-oracle",
             Self::Rl => "rl",
+            Self::RlPrior => "rl-prior",
         }
     }
 
@@ -76,6 +80,7 @@ impl RebalancerKind {
             Self::Mcf => "MCF",
             Self::McfOracle => "MCF*",
             Self::Rl => "RL",
+            Self::RlPrior => "RL-prior",
         }
     }
 }
@@ -214,7 +219,9 @@ pub struct EvalSpec {
     pub sim: Config,
     /// RR's `N_rebal`; `None` = the fleet size.
     pub rr_max_requests: Option<u32>,
-    /// Weight of empty vehicle-km in the objective, passenger-minutes per km (0: the paper's).
+    /// Which wait is the objective: the headline column, `vs NR`, and `wait + lambda x km`.
+    pub objective: Objective,
+    /// Weight of empty vehicle-km in the objective, passenger-minutes per km (0: the wait alone).
     pub lambda: f64,
     /// The learned policy `rl` runs.
     pub policy: Option<Arc<OnnxPolicy>>,
@@ -225,18 +232,24 @@ pub struct EvalSpec {
 pub struct RebalancerResult {
     pub name: &'static str,
     pub label: &'static str,
-    /// Mean over seeds of the per-run mean wait (the paper's metric), minutes.
+    /// Mean over seeds of the per-run mean wait for assignment (the paper's metric), minutes.
     pub mean_wait_min: f64,
     pub mean_wait: Spread,
-    /// Change of `mean_wait_min` against NR, percent (when NR was evaluated).
+    /// Mean over seeds of the per-run mean wait of the objective, minutes (the headline).
+    pub objective_wait_min: f64,
+    /// Change of `objective_wait_min` against NR, percent (when NR was evaluated).
     pub change_vs_nr_pct: Option<f64>,
+    /// The p95 of the objective's wait.
     pub p95_wait_min: Spread,
     /// Passenger-minutes waiting for assignment (the paper's objective), per run.
     pub wait_cost_passenger_min: Spread,
+    /// Passenger-minutes from request to pick-up (the rider's), per run.
+    pub pickup_cost_passenger_min: Spread,
     /// Empty vehicle-km (to pick-ups and rebalancing), per run.
     pub empty_km: Spread,
-    /// `wait_cost_passenger_min + lambda * empty_km`, per run.
+    /// Objective's passenger-minutes `+ lambda * empty_km`, per run.
     pub objective: Spread,
+    /// Mean wait until pick-up (failed requests: until they failed), per run.
     pub pickup_wait_min: Spread,
     pub failed_rate: Spread,
     pub empty_km_share: Spread,
@@ -262,6 +275,7 @@ pub struct EvalReport {
     pub trips: usize,
     pub vehicles: usize,
     pub seeds: Vec<u64>,
+    pub objective: Objective,
     pub lambda: f64,
     pub wall_s: f64,
     pub rebalancers: Vec<RebalancerResult>,
@@ -299,6 +313,7 @@ fn build(
         RebalancerKind::PlusOne => Box::new(PlusOne),
         RebalancerKind::Mcf => Box::new(MinCostFlow::forecast_from(training, day, interval)),
         RebalancerKind::McfOracle => Box::new(MinCostFlow::oracle(day, interval)),
+        RebalancerKind::RlPrior => Box::new(PriorRebalancer),
         RebalancerKind::Rl => Box::new(LearnedRebalancer::new(Arc::clone(
             spec.policy.as_ref().expect("checked by evaluate"),
         ))),
@@ -370,15 +385,15 @@ pub fn evaluate(
         .rebalancers
         .iter()
         .zip(per_kind)
-        .map(|(&kind, per_seed)| summarize(kind, per_seed, spec.lambda))
+        .map(|(&kind, per_seed)| summarize(kind, per_seed, spec.objective, spec.lambda))
         .collect();
     if let Some(nr) = rebalancers
         .iter()
         .find(|r| r.name == "nr")
-        .map(|r| r.mean_wait_min)
+        .map(|r| r.objective_wait_min)
     {
         for r in &mut rebalancers {
-            r.change_vs_nr_pct = (nr > 0.0).then(|| 100.0 * (r.mean_wait_min - nr) / nr);
+            r.change_vs_nr_pct = (nr > 0.0).then(|| 100.0 * (r.objective_wait_min - nr) / nr);
         }
     }
     Ok(EvalReport {
@@ -386,25 +401,38 @@ pub fn evaluate(
         trips: spec.trips,
         vehicles: spec.sim.vehicles,
         seeds,
+        objective: spec.objective,
         lambda: spec.lambda,
         wall_s: start.elapsed().as_secs_f64(),
         rebalancers,
     })
 }
 
-fn summarize(kind: RebalancerKind, per_seed: Vec<SeedResult>, lambda: f64) -> RebalancerResult {
+fn summarize(
+    kind: RebalancerKind,
+    per_seed: Vec<SeedResult>,
+    objective: Objective,
+    lambda: f64,
+) -> RebalancerResult {
     let s = |f: fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
     let mean_wait = s(|r| r.mean_wait_min);
+    let by_objective =
+        |f: &dyn Fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
     RebalancerResult {
         name: kind.name(),
         label: kind.label(),
         mean_wait_min: mean_wait.mean,
         mean_wait,
+        objective_wait_min: by_objective(&|r| r.mean_wait(objective)).mean,
         change_vs_nr_pct: None,
-        p95_wait_min: s(|r| r.wait_min.p95),
+        p95_wait_min: by_objective(&|r| match objective {
+            Objective::Pickup => r.pickup_wait_min.p95,
+            Objective::Assignment => r.wait_min.p95,
+        }),
         wait_cost_passenger_min: s(|r| r.wait_cost_passenger_min),
+        pickup_cost_passenger_min: s(|r| r.pickup_cost_passenger_min),
         empty_km: s(RunReport::empty_km),
-        objective: Spread::of(per_seed.iter().map(|r| r.report.objective(lambda))),
+        objective: by_objective(&|r| r.objective(objective, lambda)),
         pickup_wait_min: s(|r| r.pickup_wait_min.mean),
         failed_rate: s(|r| r.failed_rate),
         empty_km_share: s(|r| r.empty_km_share),
@@ -431,47 +459,50 @@ pub fn thousands(n: usize) -> String {
 }
 
 impl EvalReport {
-    /// The per-rebalancer table printed by `fleetrl eval`.
+    /// The per-rebalancer table printed by `fleetrl eval`: the objective's wait first (with its
+    /// change against NR), the other wait beside it.
     pub fn table(&self) -> String {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "{}: {} trips / {} vehicles, {} seeds ({}..={}), {:.1} s",
+            "{}: {} trips / {} vehicles, {} seeds ({}..={}), objective {} ({}), {:.1} s",
             self.scenario,
             thousands(self.trips),
             thousands(self.vehicles),
             self.seeds.len(),
             self.seeds.first().copied().unwrap_or(0),
             self.seeds.last().copied().unwrap_or(0),
+            self.objective,
+            self.objective.describe(),
             self.wall_s
         );
+        let (first, second) = match self.objective {
+            Objective::Pickup => ("pick-up", "assign."),
+            Objective::Assignment => ("assign.", "pick-up"),
+        };
         let _ = writeln!(
             out,
-            "{:<10} {:>10} {:>8} {:>7} {:>8} {:>9} {:>8} {:>9} {:>15}",
-            "rebalancer",
-            "mean wait",
-            "vs NR",
-            "sd",
-            "p95",
-            "pick-up",
-            "failed",
-            "empty km",
-            "rebal served"
+            "{:<10} {:>9} {:>8} {:>7} {:>8} {:>9} {:>8} {:>9} {:>15}",
+            "rebalancer", first, "vs NR", "sd", "p95", second, "failed", "empty km", "rebal served"
         );
         for r in &self.rebalancers {
             let change = r
                 .change_vs_nr_pct
                 .map(|c| format!("{c:+.0}%"))
                 .unwrap_or_else(|| "-".into());
+            let (sd, other) = match self.objective {
+                Objective::Pickup => (r.pickup_wait_min.sd, r.mean_wait_min),
+                Objective::Assignment => (r.mean_wait.sd, r.pickup_wait_min.mean),
+            };
             let _ = writeln!(
                 out,
-                "{:<10} {:>10.2} {:>8} {:>7.2} {:>8.1} {:>9.2} {:>7.1}% {:>8.1}% {:>15}",
+                "{:<10} {:>9.2} {:>8} {:>7.2} {:>8.1} {:>9.2} {:>7.1}% {:>8.1}% {:>15}",
                 r.label,
-                r.mean_wait_min,
+                r.objective_wait_min,
                 if r.name == "nr" { "-".into() } else { change },
-                r.mean_wait.sd,
+                sd,
                 r.p95_wait_min.mean,
-                r.pickup_wait_min.mean,
+                other,
                 100.0 * r.failed_rate.mean,
                 100.0 * r.empty_km_share.mean,
                 format!(
@@ -486,20 +517,30 @@ impl EvalReport {
     /// Both terms of the multi-objective cost per rebalancer (means over seeds).
     pub fn objective_table(&self) -> String {
         let mut out = format!(
-            "objective = wait (passenger-min) + {} x empty km\n{:<10} {:>14} {:>12} {:>14}\n",
-            self.lambda, "rebalancer", "wait p-min", "empty km", "objective"
+            "objective = {} (passenger-min) + {} x empty km\n{:<10} {:>14} {:>12} {:>14}\n",
+            self.objective.describe(),
+            self.lambda,
+            "rebalancer",
+            "wait p-min",
+            "empty km",
+            "objective"
         );
         for r in &self.rebalancers {
+            let wait = match self.objective {
+                Objective::Pickup => r.pickup_cost_passenger_min.mean,
+                Objective::Assignment => r.wait_cost_passenger_min.mean,
+            };
             let _ = writeln!(
                 out,
                 "{:<10} {:>14.0} {:>12.0} {:>14.0}",
-                r.label, r.wait_cost_passenger_min.mean, r.empty_km.mean, r.objective.mean
+                r.label, wait, r.empty_km.mean, r.objective.mean
             );
         }
         out
     }
 
-    /// One row in the layout of the paper's Table I: mean wait (change vs NR) ± sd over seeds.
+    /// One row in the layout of the paper's Table I: the objective's mean wait (change vs NR)
+    /// ± sd over seeds.
     pub fn table_one_row(&self) -> String {
         let mut header = String::from("| scenario (trips/vehicles) |");
         let mut row = format!(
@@ -513,11 +554,11 @@ impl EvalReport {
                 ("nr", _) | (_, None) => String::new(),
                 (_, Some(c)) => format!(" ({c:+.0}%)"),
             };
-            let _ = write!(
-                row,
-                " {:.2}{} ± {:.2} |",
-                r.mean_wait_min, change, r.mean_wait.sd
-            );
+            let sd = match self.objective {
+                Objective::Pickup => r.pickup_wait_min.sd,
+                Objective::Assignment => r.mean_wait.sd,
+            };
+            let _ = write!(row, " {:.2}{} ± {:.2} |", r.objective_wait_min, change, sd);
         }
         let sep: String = header
             .split('|')

@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
 use fleetrl::demand::{chicago, import, zones};
 use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
+use fleetrl::metrics::Objective;
 use fleetrl::policy::OnnxPolicy;
 use fleetrl::scenario;
 use fleetrl::sim::Config;
@@ -142,8 +143,9 @@ struct EvalArgs {
     /// Fleet size (default: 100; 1300 for manhattan).
     #[arg(long)]
     vehicles: Option<usize>,
-    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle, and rl
-    /// (the learned policy of --model).
+    /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle, rl
+    /// (the learned policy of --model) and rl-prior (the policy's decoder at a = 0: what
+    /// training starts from).
     #[arg(
         long,
         default_value = "nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle",
@@ -185,8 +187,13 @@ struct EvalArgs {
     /// RR's N_rebal: at most this many random requests per step (default: the fleet size).
     #[arg(long)]
     rr_max: Option<u32>,
+    /// The wait the tables lead with and compare against NR: `pickup` (request to pick-up, the
+    /// rider's wait) or `assignment` (minutes waiting for assignment, the paper's). The JSON
+    /// always carries both (`pickup_wait_min`, `mean_wait_min`).
+    #[arg(long, default_value = "pickup")]
+    objective: Objective,
     /// Weight of empty vehicle-km in the reported objective (wait passenger-min + LAMBDA x
-    /// empty km); 0 is the paper's objective.
+    /// empty km); 0: the wait alone.
     #[arg(long, default_value_t = 0.0)]
     lambda: f64,
     /// Draw mean wait against empty-km share, one point per rebalancer, to this PNG.
@@ -452,6 +459,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             record_trace: false,
         },
         rr_max_requests: a.rr_max,
+        objective: a.objective,
         lambda: a.lambda,
         policy,
     };

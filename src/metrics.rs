@@ -1,11 +1,64 @@
 //! KPIs of a run and their spread over seeds.
 //!
 //! *Wait* is the paper's: minutes a request waited for assignment (failed requests count the
-//! minutes they waited), averaged over all requests. *Pick-up wait* is from request time to the
-//! vehicle's arrival, over served requests. Distances are vehicle-km by purpose; the empty share
-//! is (to pick-up + rebalancing) / all.
+//! minutes they waited), averaged over all requests. *Pick-up wait* is what the rider feels:
+//! from request time to the vehicle's arrival, a failed request counting the minutes it waited
+//! until it failed, averaged over all requests. Distances are vehicle-km by purpose; the empty
+//! share is (to pick-up + rebalancing) / all.
+//!
+//! [`Objective`] picks which wait is the cost (the reward in training, eval's headline column,
+//! `wait + lambda x empty km`).
 
 use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// Which wait the product minimises.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// The rider's wait: request to pick-up (failed requests: until they failed).
+    #[default]
+    Pickup,
+    /// The paper's: minutes waiting for assignment.
+    Assignment,
+}
+
+impl Objective {
+    pub const ALL: [Objective; 2] = [Objective::Pickup, Objective::Assignment];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Pickup => "pickup",
+            Objective::Assignment => "assignment",
+        }
+    }
+
+    /// What the wait is, for table headers and chart axes.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Objective::Pickup => "wait until pick-up",
+            Objective::Assignment => "wait for assignment",
+        }
+    }
+}
+
+impl fmt::Display for Objective {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Objective {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|o| o.name() == s)
+            .ok_or_else(|| format!("unknown objective {s:?}; known: pickup, assignment"))
+    }
+}
 
 /// Percentiles of a sample (nearest rank).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -49,10 +102,12 @@ pub struct RunReport {
     /// The paper's metric: mean minutes waiting for assignment, over all requests.
     pub mean_wait_min: f64,
     pub wait_min: Distribution,
-    /// Request to pick-up, served requests only.
+    /// Request to pick-up (failed requests: until they failed), over all closed requests.
     pub pickup_wait_min: Distribution,
     /// The paper's objective: passenger-minutes waiting for assignment.
     pub wait_cost_passenger_min: f64,
+    /// The rider's: passenger-minutes from request to pick-up (failed: until they failed).
+    pub pickup_cost_passenger_min: f64,
     pub km_occupied: f64,
     pub km_to_pickup: f64,
     pub km_rebalancing: f64,
@@ -64,7 +119,7 @@ pub struct RunReport {
     /// Per-request assignment waits, minutes (for CDFs).
     #[serde(skip)]
     pub waits_min: Vec<f32>,
-    /// Per-served-request pick-up waits, minutes.
+    /// Per-request pick-up waits (failed: until they failed), minutes.
     #[serde(skip)]
     pub pickup_waits_min: Vec<f32>,
 }
@@ -75,10 +130,26 @@ impl RunReport {
         self.km_to_pickup + self.km_rebalancing
     }
 
-    /// The multi-objective cost: passenger-minutes waiting for assignment plus `lambda` per
-    /// empty vehicle-km (`lambda` = 0 is the paper's objective).
-    pub fn objective(&self, lambda: f64) -> f64 {
-        self.wait_cost_passenger_min + lambda * self.empty_km()
+    /// Passenger-minutes of the chosen wait.
+    pub fn wait_cost(&self, objective: Objective) -> f64 {
+        match objective {
+            Objective::Pickup => self.pickup_cost_passenger_min,
+            Objective::Assignment => self.wait_cost_passenger_min,
+        }
+    }
+
+    /// Mean minutes of the chosen wait per request.
+    pub fn mean_wait(&self, objective: Objective) -> f64 {
+        match objective {
+            Objective::Pickup => self.pickup_wait_min.mean,
+            Objective::Assignment => self.mean_wait_min,
+        }
+    }
+
+    /// The multi-objective cost: passenger-minutes of the chosen wait plus `lambda` per empty
+    /// vehicle-km (`lambda` = 0: the wait alone).
+    pub fn objective(&self, objective: Objective, lambda: f64) -> f64 {
+        self.wait_cost(objective) + lambda * self.empty_km()
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -88,7 +159,7 @@ impl RunReport {
         failed: usize,
         waits_min: Vec<f32>,
         pickup_waits_min: Vec<f32>,
-        wait_cost: f64,
+        [wait_cost, pickup_cost]: [f64; 2],
         [km_occupied, km_to_pickup, km_rebalancing]: [f64; 3],
         [issued, served_rebal, expired]: [u64; 3],
         trace_hash: u64,
@@ -107,6 +178,7 @@ impl RunReport {
             wait_min: wait,
             pickup_wait_min: Distribution::of(&pickup_waits_min),
             wait_cost_passenger_min: wait_cost,
+            pickup_cost_passenger_min: pickup_cost,
             km_occupied,
             km_to_pickup,
             km_rebalancing,

@@ -2,6 +2,7 @@
 //! renders the same on any machine).
 
 use crate::eval::EvalReport;
+use crate::metrics::Objective;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
@@ -77,8 +78,8 @@ fn cdf(values: &mut [f32], max_points: usize) -> Vec<(f64, f64)> {
     out
 }
 
-/// Draws the per-request wait CDFs of every rebalancer (pooled over seeds): wait for
-/// assignment (the paper's metric) on the left, wait until pick-up on the right.
+/// Draws the per-request wait CDFs of every rebalancer (pooled over seeds): the objective's wait
+/// on the left (by default the wait until pick-up), the other on the right.
 ///
 /// # Errors
 /// [`Error::Draw`] when the file cannot be written.
@@ -93,10 +94,13 @@ pub fn wait_cdfs(report: &EvalReport, path: &Path) -> Result<(), Error> {
         .map_err(|e| err(&e))?;
     let panels = root.split_evenly((1, 2));
     type Field = fn(&crate::metrics::RunReport) -> &Vec<f32>;
-    let kinds: [(&str, Field); 2] = [
-        ("wait for assignment (min)", |r| &r.waits_min),
+    let mut kinds: [(&str, Field); 2] = [
         ("wait until pick-up (min)", |r| &r.pickup_waits_min),
+        ("wait for assignment (min)", |r| &r.waits_min),
     ];
+    if report.objective == Objective::Assignment {
+        kinds.swap(0, 1);
+    }
     for (panel, (xlabel, field)) in panels.iter().zip(kinds) {
         let curves: Vec<(String, Vec<(f64, f64)>)> = report
             .rebalancers
@@ -159,8 +163,8 @@ pub fn wait_cdfs(report: &EvalReport, path: &Path) -> Result<(), Error> {
     Ok(())
 }
 
-/// Mean wait for assignment against empty-km share, one point per rebalancer (means over seeds,
-/// bars of one standard deviation of the wait): the trade-off operators weigh.
+/// The objective's mean wait against empty-km share, one point per rebalancer (means over
+/// seeds, bars of one standard deviation of the wait): the trade-off operators weigh.
 ///
 /// # Errors
 /// [`Error::Draw`] when the file cannot be written.
@@ -171,11 +175,15 @@ pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
         .rebalancers
         .iter()
         .map(|r| {
+            let sd = match report.objective {
+                Objective::Pickup => r.pickup_wait_min.sd,
+                Objective::Assignment => r.mean_wait.sd,
+            };
             (
                 r.label,
                 100.0 * r.empty_km_share.mean,
-                r.mean_wait_min,
-                r.mean_wait.sd,
+                r.objective_wait_min,
+                sd,
             )
         })
         .collect();
@@ -199,7 +207,7 @@ pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
     chart
         .configure_mesh()
         .x_desc("empty vehicle-km share (%)")
-        .y_desc("mean wait for assignment (min)")
+        .y_desc(format!("mean {} (min)", report.objective.describe()))
         .label_style(("sans-serif", 15))
         .draw()
         .map_err(|e| err(&e))?;

@@ -27,7 +27,7 @@ use crate::dispatch::{
     Assignment, Dispatcher, FreeVehicles, GreedyNearest, PendingRequest, RequestId, VehicleId,
 };
 use crate::grid::{CellId, CountGrid, Grid, Snapper};
-use crate::metrics::RunReport;
+use crate::metrics::{Objective, RunReport};
 use crate::network::{Location, NodeId, RoadNetwork};
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
 use rand::seq::SliceRandom;
@@ -273,7 +273,10 @@ struct Counters {
     rebalancing_issued: u64,
     rebalancing_served: u64,
     rebalancing_expired: u64,
+    /// Passenger-minutes waiting for assignment (the paper's objective).
     wait_cost: f64,
+    /// Passenger-minutes from request to pick-up (or failure) of the closed requests.
+    pickup_cost: f64,
 }
 
 /// One simulated day. Drive it with [`run`](Self::run), or step by rebalance interval with
@@ -304,7 +307,13 @@ pub struct Simulator {
     waiting: Vec<u32>,
     /// R_t being accumulated: distinct customer requests waiting at some step of the interval.
     interval_requests: CountGrid,
+    /// Assignment wait (passenger-min) accrued since the last observation.
     interval_cost: f64,
+    /// Pick-up wait (passenger-min) of requests closed since the last observation, from the
+    /// later of their request time and `interval_start_s`.
+    interval_pickup_closed: f64,
+    /// When the current interval began (the last observation), seconds.
+    interval_start_s: f64,
     /// Empty metres driven up to the last observation (legs count when they end).
     empty_m_at_last_observation: f64,
 
@@ -423,6 +432,8 @@ impl Simulator {
             next_trip: 0,
             waiting: Vec::new(),
             interval_cost: 0.0,
+            interval_pickup_closed: 0.0,
+            interval_start_s: 0.0,
             empty_m_at_last_observation: 0.0,
             counters: Counters::default(),
             trace_hash: 0xcbf2_9ce4_8422_2325,
@@ -625,8 +636,8 @@ impl Simulator {
 
     fn end_minute(&mut self, t: u32) {
         let mut any_failed = false;
-        for &r in &self.waiting {
-            let r = r as usize;
+        for i in 0..self.waiting.len() {
+            let r = self.waiting[i] as usize;
             if self.req.kind[r] != RequestKind::Customer {
                 continue;
             }
@@ -636,6 +647,9 @@ impl Simulator {
             if self.req.wait_min[r] >= self.cfg.max_wait_min {
                 self.req.status[r] = RequestStatus::Failed;
                 any_failed = true;
+                // It waited until the end of this step.
+                let fail_s = failure_s(self.req.time_s[r], self.req.wait_min[r]);
+                self.close_pickup_wait(r, fail_s);
             }
         }
         if any_failed {
@@ -694,6 +708,7 @@ impl Simulator {
             }
         }
         let interval_wait_cost = std::mem::take(&mut self.interval_cost);
+        let interval_pickup_cost = self.take_interval_pickup_cost(t as f64 * 60.0);
         let empty_m = self.counters.m_to_pickup + self.counters.m_rebalancing;
         let interval_empty_km =
             (empty_m - std::mem::replace(&mut self.empty_m_at_last_observation, empty_m)) / 1000.0;
@@ -704,8 +719,43 @@ impl Simulator {
             waiting_requests,
             fleet_size: self.cfg.vehicles as u32,
             interval_wait_cost,
+            interval_pickup_cost,
             interval_empty_km,
         }
+    }
+
+    /// Adds a request's pick-up wait (request to `close_s`: its pick-up or its failure) to the
+    /// day's total, and the part of it after the last observation to the interval's.
+    fn close_pickup_wait(&mut self, r: usize, close_s: f64) {
+        let pass = self.req.passengers[r] as f64;
+        let from = self.req.time_s[r];
+        self.counters.pickup_cost += pass * (close_s - from) / 60.0;
+        self.interval_pickup_closed += pass * (close_s - from.max(self.interval_start_s)) / 60.0;
+    }
+
+    /// The pick-up wait accrued in `[interval_start_s, now_s]`: the requests closed in it, plus
+    /// the requests still open (waiting, or a vehicle on its way) up to `now_s`. Starts the next
+    /// interval at `now_s`. O(waiting + fleet).
+    fn take_interval_pickup_cost(&mut self, now_s: f64) -> f64 {
+        let from = self.interval_start_s;
+        let open = |r: usize| {
+            self.req.passengers[r] as f64 * (now_s - self.req.time_s[r].max(from)) / 60.0
+        };
+        let mut cost = std::mem::take(&mut self.interval_pickup_closed);
+        for &r in &self.waiting {
+            if self.req.kind[r as usize] == RequestKind::Customer {
+                cost += open(r as usize);
+            }
+        }
+        for v in 0..self.cfg.vehicles {
+            if self.fleet.status[v] == VehicleStatus::ToPickup
+                && self.req.kind[self.fleet.request[v] as usize] == RequestKind::Customer
+            {
+                cost += open(self.fleet.request[v] as usize);
+            }
+        }
+        self.interval_start_s = now_s;
+        cost
     }
 
     /// Empty km (to pick-ups, rebalancing) counted into observations so far.
@@ -713,9 +763,14 @@ impl Simulator {
         self.empty_m_at_last_observation / 1000.0
     }
 
-    /// The wait cost (passenger-minutes) accrued since the last observation.
-    pub fn interval_wait_cost(&self) -> f64 {
-        self.interval_cost
+    /// The wait cost (passenger-minutes) accrued since the last observation under
+    /// `objective`. Once the run is finished, that is the drain's share of the day's total
+    /// (every request is closed by then).
+    pub fn interval_wait_cost(&self, objective: Objective) -> f64 {
+        match objective {
+            Objective::Assignment => self.interval_cost,
+            Objective::Pickup => self.interval_pickup_closed,
+        }
     }
 
     fn dispatch_waiting(&mut self, t: u32) -> Result<(), Error> {
@@ -838,6 +893,7 @@ impl Simulator {
                 f.status[v] = VehicleStatus::Occupied;
                 self.req.status[r] = RequestStatus::Occupying;
                 self.req.pickup_s[r] = end_s;
+                self.close_pickup_wait(r, end_s);
                 self.record(Event::PickedUp {
                     time_s: end_s,
                     request,
@@ -983,8 +1039,12 @@ impl Simulator {
             if self.req.status[r] != RequestStatus::Pending {
                 waits.push(self.req.wait_min[r] as f32);
             }
-            if self.req.pickup_s[r].is_finite() {
-                pickup_waits.push(((self.req.pickup_s[r] - self.req.time_s[r]) / 60.0) as f32);
+            let close_s = match self.req.status[r] {
+                RequestStatus::Failed => failure_s(self.req.time_s[r], self.req.wait_min[r]),
+                _ => self.req.pickup_s[r],
+            };
+            if close_s.is_finite() {
+                pickup_waits.push(((close_s - self.req.time_s[r]) / 60.0) as f32);
             }
         }
         let c = &self.counters;
@@ -994,7 +1054,7 @@ impl Simulator {
             failed,
             waits,
             pickup_waits,
-            c.wait_cost,
+            [c.wait_cost, c.pickup_cost],
             [c.m_occupied, c.m_to_pickup, c.m_rebalancing].map(|m| m / 1000.0),
             [
                 c.rebalancing_issued,
@@ -1004,6 +1064,13 @@ impl Simulator {
             self.trace_hash,
         )
     }
+}
+
+/// When a request made at `time_s` that waited `wait_min` minutes for assignment failed: at the
+/// end of its last waiting step.
+#[inline]
+fn failure_s(time_s: f64, wait_min: u32) -> f64 {
+    (activation_minute(time_s) + wait_min) as f64 * 60.0
 }
 
 /// The step at which a request made at `time_s` joins the queue: the first minute boundary at or

@@ -6,14 +6,18 @@ service and ``fleetrl eval --rebalancers rl`` agree by construction; see trainin
 - observation: ``2 * cells + 1`` floats: free vehicles per cell and requests per cell over the
   previous interval, both as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time
   of day in ``[0, 1)``.
-- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share with
-  temperature ``ACTION_TEMPERATURE``) and the fraction of free vehicles to ask for, ``(a + 1) / 2``.
-- reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval.
+- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share around the
+  recent requests' shares, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing
+  requests, ``R_t``'s total times ``COUNT_RANGE ** a`` (at most the free vehicles).
+- reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval, the wait being
+  the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
+  paper's).
 
 Each reset draws the day's seed (demand sample and initial fleet) from the env's generator, at
 or above ``TRAIN_SEED_BASE`` so training days never coincide with the evaluation seeds 0..99.
-With ``scales`` (a list of ``(trips, vehicles)``), each reset first draws which size the day
-has, so one policy learns from several fleet sizes.
+With ``scales`` (a list of ``(trips, vehicles)`` or ``(scenario, trips, vehicles)``), each reset
+first draws which size (and city) the day has, so one policy learns from several fleet sizes and
+maps; they must share the grid shape.
 """
 
 from __future__ import annotations
@@ -29,12 +33,15 @@ DEFAULT_CONFIG = {
     "trips": 15_000,
     "vehicles": 250,
     "lambda_": 0.0,
+    "objective": "pickup",
+    "rebalance_interval_min": 60,
     "scales": None,
 }
 
 
 class FleetEnv(gym.Env):
-    """``config`` keys: scenario, trips, vehicles, lambda_, scales (see DEFAULT_CONFIG)."""
+    """``config`` keys: scenario, trips, vehicles, lambda_, objective, rebalance_interval_min,
+    scales (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -42,13 +49,22 @@ class FleetEnv(gym.Env):
         cfg = {**DEFAULT_CONFIG, **dict(config or {})}
         self.config = cfg
         sizes = cfg["scales"] or [(cfg["trips"], cfg["vehicles"])]
+        entries = [tuple(e) if len(e) == 3 else (cfg["scenario"], *e) for e in sizes]
         self.sims = [
             fleetrl_sim.Sim(
-                cfg["scenario"], trips=int(t), vehicles=int(v), lambda_=float(cfg["lambda_"])
+                scenario,
+                trips=int(t),
+                vehicles=int(v),
+                lambda_=float(cfg["lambda_"]),
+                rebalance_interval_min=int(cfg["rebalance_interval_min"]),
+                objective=cfg["objective"],
             )
-            for t, v in sizes
+            for scenario, t, v in entries
         ]
         self.sim = self.sims[0]
+        shapes = {s.grid_shape for s in self.sims}
+        if len(shapes) > 1:
+            raise ValueError(f"the scales' scenarios have different grids: {sorted(shapes)}")
         cells = self.sim.grid_shape[0] * self.sim.grid_shape[1]
         high = np.full(self.sim.obs_len, fleetrl_sim.OBS_CLIP, dtype=np.float32)
         high[2 * cells] = 1.0

@@ -46,6 +46,9 @@ def props(grid: str, **over: str) -> dict[str, str]:
         "fleetrl.vehicles": "0",
         "fleetrl.seed": "0",
         "fleetrl.code_version": "fixture",
+        "fleetrl.count_range": str(fleetrl_sim.COUNT_RANGE),
+        "fleetrl.objective": "pickup",
+        "fleetrl.rebalance_interval_min": "60",
     }
     p.update(over)
     return p

@@ -45,18 +45,26 @@ class Args:
     scenario: str = "chicago-loop"
     """Scenario to train on (one of fleetrl_sim.SCENARIOS)."""
     trips: int = 15_000
-    """Trips per training day."""
-    vehicles: int = 250
-    """Fleet size."""
-    scales: str = ""
-    """Train on several sizes, e.g. 15000x250,150493x2500 (each day draws one); validates each."""
+    """Trips per training day (without --scales)."""
+    vehicles: int = 1_000
+    """Fleet size (without --scales)."""
+    scales: str = "15000x1000,1500x100,15000x400"
+    """Train on several sizes and cities, [SCENARIO:]TRIPSxVEHICLES,... (each day draws one;
+    validates each; the scenario defaults to --scenario); empty: just --trips x --vehicles."""
+    actor: str = "percell"
+    """The actor: percell (convolutional to a preference per cell, a pooled head for the count;
+    transfers across maps) or paper (the paper's CNN with a fully connected head)."""
+    objective: str = "pickup"
+    """The wait in the reward: pickup (request to pick-up, the rider's) or assignment (paper's)."""
+    rebalance_interval_min: int = 60
+    """Minutes between rebalancing decisions (written to the model; the service uses it)."""
     cost_lambda: float = 0.0
-    """Weight of empty km in the cost (wait + cost_lambda x empty km); 0 is the paper's."""
+    """Weight of empty km in the cost (wait + cost_lambda x empty km); 0: the wait alone."""
     seed: int = 0
     """Seed of RLlib, torch, and every env's day sequence."""
     iterations: int = 5_000
     """PPO iterations (each samples train_batch_size env steps)."""
-    time_limit_min: float = 85.0
+    time_limit_min: float = 80.0
     """Stop after this many minutes of training (0: no limit); the best policy is kept."""
     env_runners: int = 2
     """Parallel env-runner processes (0 samples in the driver)."""
@@ -78,6 +86,8 @@ class Args:
     """PPO clip (the paper's)."""
     entropy_coeff: float = 0.0
     """Entropy bonus."""
+    log_std_init: float = -1.0
+    """Initial log-std of the Gaussian (std 0.37: a local search around the +1-like prior)."""
     eval_every: int = 5
     """Evaluate (and checkpoint) every this many iterations."""
     eval_days: int = 10
@@ -116,6 +126,8 @@ def parse_args() -> Args:
             args,
             trips=min(args.trips, 1_500),
             vehicles=min(args.vehicles, 25),
+            # The default mix is too big for a smoke run; an explicit --scales is kept.
+            scales="" if args.scales == Args.scales else args.scales,
             env_runners=0,
             envs_per_env_runner=1,
             train_batch_size=48,
@@ -127,19 +139,25 @@ def parse_args() -> Args:
     return args
 
 
-def parse_scales(args: Args) -> list[tuple[int, int]]:
-    """``--scales`` as (trips, vehicles) pairs; without it, just ``--trips x --vehicles``."""
+def parse_scales(args: Args) -> list[tuple[str, int, int]]:
+    """``--scales`` as (scenario, trips, vehicles); without it, just the one of ``--scenario``,
+    ``--trips`` and ``--vehicles``."""
     if not args.scales:
-        return [(args.trips, args.vehicles)]
+        return [(args.scenario, args.trips, args.vehicles)]
     sizes = []
     for part in args.scales.split(","):
+        scenario, _, size = part.strip().rpartition(":")
         try:
-            t, v = (int(x) for x in part.lower().split("x"))
+            t, v = (int(x) for x in size.lower().split("x"))
         except ValueError:
-            raise SystemExit(f"--scales: {part!r} is not TRIPSxVEHICLES (e.g. 15000x250)") from None
+            raise SystemExit(
+                f"--scales: {part!r} is not [SCENARIO:]TRIPSxVEHICLES (e.g. 15000x250)"
+            ) from None
         if t < 1 or v < 1:
             raise SystemExit(f"--scales: {part!r} needs at least one trip and one vehicle")
-        sizes.append((t, v))
+        if scenario and scenario not in fleetrl_sim.SCENARIOS:
+            raise SystemExit(f"--scales: unknown scenario {scenario!r} in {part!r}")
+        sizes.append((scenario or args.scenario, t, v))
     return sizes
 
 
@@ -205,6 +223,51 @@ class PaperNet(nn.Module):
         return self.head(torch.cat([v, r, obs[:, 2 * c :]], dim=1))
 
 
+class PerCellNet(nn.Module):
+    """The per-cell actor: the same weights decide every cell from its neighbourhood.
+
+    Input channels per cell: free vehicles, recent requests, and the time of day (broadcast).
+    Two 3x3 convolutions (zero padding: outside the grid nobody waits and nothing is free) give
+    16 features per cell; a 1x1 convolution turns them into the cell's preference. The count
+    (the action's last entry) comes from the features pooled over the grid (mean and max), the
+    grids' totals and the time, through FC 32. Nothing is tied to where a cell is, so a policy
+    learnt on one map acts by the same rules on another; the last layers start at zero, so the
+    untrained actor is the decoder's prior (a = 0).
+    """
+
+    def __init__(self, nx: int, ny: int, hidden: int = 16):
+        super().__init__()
+        self.nx, self.ny, self.cells = nx, ny, nx * ny
+        self.features = nn.Sequential(
+            nn.Conv2d(3, hidden, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(hidden, hidden, 3, padding=1),
+            nn.ReLU(),
+        )
+        self.preference = nn.Conv2d(hidden, 1, 1)
+        self.count = nn.Sequential(nn.Linear(2 * hidden + 3, 32), nn.ReLU(), nn.Linear(32, 1))
+        for last in (self.preference, self.count[-1]):
+            nn.init.zeros_(last.bias)
+            nn.init.normal_(last.weight, std=0.01)
+
+    def forward(self, obs):
+        c, b = self.cells, obs.shape[0]
+        grids = obs[:, : 2 * c].reshape(b, 2, self.ny, self.nx)
+        t = obs[:, 2 * c :].reshape(b, 1, 1, 1).expand(b, 1, self.ny, self.nx)
+        f = self.features(torch.cat([grids, t], dim=1))
+        pref = self.preference(f).reshape(b, c)
+        pooled = torch.cat(
+            [
+                f.mean(dim=(2, 3)),
+                f.amax(dim=(2, 3)),
+                grids.mean(dim=(2, 3)),
+                obs[:, 2 * c :],
+            ],
+            dim=1,
+        )
+        return torch.cat([pref, self.count(pooled)], dim=1)
+
+
 def make_rl_module_class():
     """The RLlib RLModule, built lazily so importing this file does not import Ray."""
     from ray.rllib.core.columns import Columns
@@ -215,11 +278,13 @@ def make_rl_module_class():
         def setup(self):
             nx, ny = self.model_config["grid"]
             act = self.action_space.shape[0]
-            self.actor = PaperNet(nx, ny, act)
+            kind = self.model_config.get("actor", "paper")
+            self.actor = PerCellNet(nx, ny) if kind == "percell" else PaperNet(nx, ny, act)
             self.critic = PaperNet(nx, ny, 1)
             self.log_std = nn.Parameter(torch.full((act,), self.model_config.get("log_std", -0.5)))
-            nn.init.zeros_(self.actor.head[-1].bias)
-            nn.init.normal_(self.actor.head[-1].weight, std=0.01)
+            if kind != "percell":  # PerCellNet starts its last layers at zero itself
+                nn.init.zeros_(self.actor.head[-1].bias)
+                nn.init.normal_(self.actor.head[-1].weight, std=0.01)
 
         def actor_mean(self, obs):
             return self.actor(obs)
@@ -241,7 +306,8 @@ def make_rl_module_class():
 
 
 def run_day(env: FleetEnv, day_seed: int, act) -> float:
-    """Mean wait (minutes) of one day, with ``act(obs) -> action`` or a baseline name."""
+    """Mean wait (minutes) of the env's objective over one day, with ``act(obs) -> action`` or a
+    baseline name."""
     obs, _ = env.reset(options={"day_seed": day_seed})
     done = False
     while not done:
@@ -249,7 +315,10 @@ def run_day(env: FleetEnv, day_seed: int, act) -> float:
             _, _, done, _ = env.sim.step_baseline(act)
         else:
             obs, _, done, _, _ = env.step(act(obs))
-    return json.loads(env.sim.report_json())["mean_wait_min"]
+    report = json.loads(env.sim.report_json())
+    if env.config["objective"] == "pickup":
+        return report["pickup_wait_min"]["mean"]
+    return report["mean_wait_min"]
 
 
 def evaluate(env: FleetEnv, actor: nn.Module, days: int) -> float:
@@ -322,12 +391,17 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         ),
         "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
         "fleetrl.action": (
-            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t) * exp(T*a_c); (a_last+1)/2 of free"
+            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t) * exp(T*a_c);"
+            " count = min(free, round(sum R_t * COUNT_RANGE^a_last))"
         ),
         "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
-        "fleetrl.scenario": args.scenario,
-        "fleetrl.trips": str(args.trips),
-        "fleetrl.vehicles": str(args.vehicles),
+        "fleetrl.count_range": str(fleetrl_sim.COUNT_RANGE),
+        "fleetrl.objective": args.objective,
+        "fleetrl.actor": args.actor,
+        "fleetrl.rebalance_interval_min": str(args.rebalance_interval_min),
+        "fleetrl.scenario": sim.scenario,
+        "fleetrl.trips": str(sim.trips),
+        "fleetrl.vehicles": str(sim.vehicles),
         "fleetrl.scales": args.scales,
         "fleetrl.cost_lambda": str(args.cost_lambda),
         "fleetrl.seed": str(args.seed),
@@ -355,7 +429,8 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
 def main() -> None:
     args = parse_args()
     sizes = parse_scales(args)
-    run_name = f"{args.scenario}-{'+'.join(f'{t}x{v}' for t, v in sizes)}-seed{args.seed}"
+    parts = [f"{t}x{v}" if sc == args.scenario else f"{sc}-{t}x{v}" for sc, t, v in sizes]
+    run_name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
     run_dir = Path(args.out_dir) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     print(f"run {run_name} -> {run_dir}", flush=True)
@@ -369,8 +444,11 @@ def main() -> None:
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.rllib.utils.metrics import (
         ENV_RUNNER_RESULTS,
+        ENV_RUNNER_SAMPLING_TIMER,
         EPISODE_RETURN_MEAN,
+        LEARNER_UPDATE_TIMER,
         NUM_ENV_STEPS_SAMPLED_LIFETIME,
+        TIMERS,
     )
 
     # Workers import fleetrl_env from training/ (and fleetrl_sim from the venv).
@@ -392,9 +470,13 @@ def main() -> None:
         "trips": args.trips,
         "vehicles": args.vehicles,
         "lambda_": args.cost_lambda,
+        "objective": args.objective,
+        "rebalance_interval_min": args.rebalance_interval_min,
     }
     # One probe env per size for validation; the first is also the export's reference.
-    probes = [FleetEnv({**env_config, "trips": t, "vehicles": v}) for t, v in sizes]
+    probes = [
+        FleetEnv({**env_config, "scenario": sc, "trips": t, "vehicles": v}) for sc, t, v in sizes
+    ]
     probe = probes[0]
     if len(sizes) > 1:
         env_config["scales"] = sizes
@@ -420,7 +502,8 @@ def main() -> None:
         )
         .rl_module(
             rl_module_spec=RLModuleSpec(
-                module_class=make_rl_module_class(), model_config={"grid": [nx, ny]}
+                module_class=make_rl_module_class(),
+                model_config={"grid": [nx, ny], "log_std": args.log_std_init, "actor": args.actor},
             )
         )
         .debugging(seed=args.seed)
@@ -454,6 +537,9 @@ def main() -> None:
         "episode_return_mean",
         "val_wait_min",
         "val_nr_wait_min",
+        "sample_s",
+        "learn_s",
+        "val_s",
     ]
     if not metrics_path.exists():
         with metrics_path.open("w", newline="") as f:
@@ -462,6 +548,11 @@ def main() -> None:
     start = time.time() - state["train_s"]
     while state["iteration"] < args.iterations:
         result = algo.train()
+        # Where the iteration's time went: sampling the env runners, the learner's SGD.
+        timers = result.get(TIMERS, {})
+        sample_s = float(timers.get(ENV_RUNNER_SAMPLING_TIMER, float("nan")))
+        learn_s = float(timers.get(LEARNER_UPDATE_TIMER, float("nan")))
+        val_start = time.time()
         state["iteration"] += 1
         state["train_s"] = time.time() - start
         it = state["iteration"]
@@ -496,12 +587,24 @@ def main() -> None:
                 export_onnx(actor, probe, args, run_dir / "policy.onnx", extra)
             algo.save_to_path(str(checkpoint.resolve()))
             state_path.write_text(json.dumps(state, indent=2))
+        val_s = time.time() - val_start
         with metrics_path.open("a", newline="") as f:
             csv.writer(f).writerow(
-                [it, steps, f"{state['train_s']:.1f}", f"{ret:.4f}", val, f"{state['nr_wait']:.4f}"]
+                [
+                    it,
+                    steps,
+                    f"{state['train_s']:.1f}",
+                    f"{ret:.4f}",
+                    val,
+                    f"{state['nr_wait']:.4f}",
+                    f"{sample_s:.2f}",
+                    f"{learn_s:.2f}",
+                    f"{val_s:.2f}",
+                ]
             )
         print(
-            f"iter {it:4d}  steps {steps:8d}  {state['train_s']:7.0f} s  return {ret:8.3f}"
+            f"iter {it:4d}  steps {steps:8d}  {state['train_s']:7.0f} s"
+            f" (sample {sample_s:.1f} s, learn {learn_s:.1f} s)  return {ret:8.3f}"
             + (
                 f"  val wait {' '.join(f'{w:.2f}' for w in waits)}"
                 f" (NR {' '.join(f'{n:.2f}' for n in state['nr_waits'])};"

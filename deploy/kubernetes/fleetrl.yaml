@@ -9,7 +9,6 @@ data:
     listen = "0.0.0.0:8080"
     model = "/opt/fleetrl/models/policy.onnx"
     clock = "wall"
-    rebalance_interval_s = 3600
     max_fraction = 1.0
     audit_log = "/var/lib/fleetrl/audit.jsonl"
 ---

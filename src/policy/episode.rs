@@ -3,7 +3,7 @@
 
 use super::{action_len, decode, encode, obs_len};
 use crate::eval::ScenarioSource;
-use crate::metrics::RunReport;
+use crate::metrics::{Objective, RunReport};
 use crate::rebalance::{Observation, RebalanceAction};
 use crate::sim::{self, Config, Simulator};
 
@@ -14,6 +14,8 @@ pub struct EpisodeSpec {
     pub trips: usize,
     /// Simulator settings; `seed` is replaced by each episode's.
     pub sim: Config,
+    /// Which wait is the cost.
+    pub objective: Objective,
     /// Weight of empty km in the cost (`wait + lambda x empty km`).
     pub lambda: f64,
 }
@@ -24,8 +26,9 @@ pub struct Step {
     /// The next observation; on the last step, the last one seen again.
     pub obs: Vec<f32>,
     /// `-(wait passenger-min + lambda x empty km) / fleet size` over the interval (on the last
-    /// step, including the drain after the horizon).
+    /// step, including the drain after the horizon), the wait being the spec's objective's.
     pub reward: f64,
+    /// Passenger-minutes of the objective's wait in the interval.
     pub wait_cost: f64,
     pub empty_km: f64,
     /// Rebalancing requests this step's action created.
@@ -37,6 +40,7 @@ pub struct Episode {
     sim: Simulator,
     last: Observation,
     obs: Vec<f32>,
+    objective: Objective,
     lambda: f64,
     done: bool,
 }
@@ -65,6 +69,7 @@ impl Episode {
             sim,
             last,
             obs,
+            objective: spec.objective,
             lambda: spec.lambda,
             done: false,
         })
@@ -110,7 +115,7 @@ impl Episode {
         let issued = self.sim.apply(action)?;
         let (wait_cost, empty_km) = match self.sim.advance()? {
             Some(next) => {
-                let costs = (next.interval_wait_cost, next.interval_empty_km);
+                let costs = (next.interval_cost(self.objective), next.interval_empty_km);
                 self.obs = encode(&next);
                 self.last = next;
                 costs
@@ -119,7 +124,10 @@ impl Episode {
                 self.done = true;
                 let r = self.sim.report();
                 let empty_km = r.empty_km() - self.sim.empty_km_observed();
-                (self.sim.interval_wait_cost(), empty_km.max(0.0))
+                (
+                    self.sim.interval_wait_cost(self.objective),
+                    empty_km.max(0.0),
+                )
             }
         };
         let fleet = self.sim.config().vehicles.max(1) as f64;

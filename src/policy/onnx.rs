@@ -59,6 +59,11 @@ pub struct ModelInfo {
     pub vehicles: String,
     pub seed: String,
     pub code_version: String,
+    /// The rebalance interval the policy was trained for (`fleetrl.rebalance_interval_min`);
+    /// `None` for models exported before it was recorded (they were trained at 60).
+    pub rebalance_interval_min: Option<u32>,
+    /// The wait it was trained to minimise (`fleetrl.objective`: `pickup` or `assignment`).
+    pub objective: Option<String>,
     /// Every `fleetrl.*` property, verbatim.
     pub properties: BTreeMap<String, String>,
 }
@@ -292,7 +297,11 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
     if layout != LAYOUT_VERSION {
         return Err(bad(
             "fleetrl.layout",
-            format!("{layout:?}; this build reads {LAYOUT_VERSION:?}"),
+            format!(
+                "{layout:?}; this build reads {LAYOUT_VERSION:?} (the action's meaning changed: \
+                 export the model again with this version's training/train.py, or use the \
+                 models/policy.onnx shipped with it)"
+            ),
         ));
     }
     for (key, want) in [
@@ -326,6 +335,20 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
         Some(s) => Some(four("fleetrl.bbox_latlon", s)?),
     };
     let opt = |key: &str| props.get(key).cloned().unwrap_or_default();
+    let rebalance_interval_min = match props.get("fleetrl.rebalance_interval_min") {
+        None => None,
+        Some(s) => Some(
+            s.parse::<u32>()
+                .ok()
+                .filter(|&m| m > 0 && 1440 % m == 0)
+                .ok_or_else(|| {
+                    bad(
+                        "fleetrl.rebalance_interval_min",
+                        format!("{s:?} is not a number of minutes that divides a day"),
+                    )
+                })?,
+        ),
+    };
     Ok(ModelInfo {
         path: path.to_string(),
         layout,
@@ -338,6 +361,8 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
         vehicles: opt("fleetrl.vehicles"),
         seed: opt("fleetrl.seed"),
         code_version: opt("fleetrl.code_version"),
+        rebalance_interval_min,
+        objective: props.get("fleetrl.objective").cloned(),
         properties: props,
     })
 }

@@ -17,6 +17,7 @@ pub use mcf::MinCostFlow;
 
 use crate::demand::{Scenario, Trip};
 use crate::grid::{CellId, CountGrid, Grid};
+use crate::metrics::Objective;
 use crate::network::{NodeId, RoadNetwork};
 use crate::sim::SimRng;
 use rand::RngExt;
@@ -34,11 +35,26 @@ pub struct Observation {
     /// `R_t`: distinct requests waiting at some step of the previous interval, per origin cell.
     pub waiting_requests: CountGrid,
     pub fleet_size: u32,
-    /// Passenger-minutes of waiting accrued since the previous rebalance step (the RL cost).
+    /// Passenger-minutes waiting for assignment accrued since the previous rebalance step.
     pub interval_wait_cost: f64,
+    /// Passenger-minutes waiting for pick-up accrued since the previous rebalance step: the
+    /// requests picked up or failed in it from the later of their request time and the
+    /// interval's start, and those still open up to now. The intervals sum to the day's total.
+    #[serde(default)]
+    pub interval_pickup_cost: f64,
     /// Empty vehicle-km (to pick-ups, rebalancing) of legs ended since the previous rebalance
     /// step: the second term of the multi-objective cost `wait + lambda x empty km`.
     pub interval_empty_km: f64,
+}
+
+impl Observation {
+    /// The interval's wait cost under `objective` (the RL cost).
+    pub fn interval_cost(&self, objective: Objective) -> f64 {
+        match objective {
+            Objective::Pickup => self.interval_pickup_cost,
+            Objective::Assignment => self.interval_wait_cost,
+        }
+    }
 }
 
 /// A rebalancing decision.
@@ -247,6 +263,7 @@ mod tests {
             waiting_requests: CountGrid::from_vec(2, 2, waiting).unwrap(),
             fleet_size: 10,
             interval_wait_cost: 0.0,
+            interval_pickup_cost: 0.0,
             interval_empty_km: 0.0,
         }
     }

@@ -328,7 +328,7 @@ async fn post_advice(
     state::validate(&snap, app.limits())?;
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
-    let interval = state::interval_index(snap.time, app.cfg.rebalance_interval_s as f64);
+    let interval = state::interval_index(snap.time, app.cfg.interval_s() as f64);
     let advice = app.compute(&obs, format!("on-demand-{n}"), interval)?;
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
     Ok(axum::Json(OnDemand {
@@ -378,6 +378,8 @@ struct ModelView {
     #[serde(flatten)]
     info: crate::policy::onnx::ModelInfo,
     loaded_at: f64,
+    /// The interval in effect: the config's, else the model's at start.
+    rebalance_interval_s: u64,
 }
 
 fn model_view(app: &App) -> axum::Json<ModelView> {
@@ -385,6 +387,7 @@ fn model_view(app: &App) -> axum::Json<ModelView> {
     axum::Json(ModelView {
         info: policy.info().clone(),
         loaded_at,
+        rebalance_interval_s: app.cfg.interval_s(),
     })
 }
 

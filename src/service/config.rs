@@ -2,6 +2,7 @@
 //! defaults. `fleetrl serve --config FILE` reads it; every key is documented in
 //! `deploy/fleetrl.toml`.
 
+use crate::metrics::Objective;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -50,8 +51,13 @@ pub struct Config {
     pub bbox: Option<[f64; 4]>,
     /// Accept a model trained on another box of the same grid shape (transfer).
     pub allow_transfer: bool,
-    /// Seconds between rebalancing decisions (the paper: 3600).
-    pub rebalance_interval_s: u64,
+    /// Seconds between rebalancing decisions; default: the model's interval
+    /// (`fleetrl.rebalance_interval_min`, 60 min for older models). Setting one that differs
+    /// from the model's is logged as a warning: the policy was trained for its own.
+    pub rebalance_interval_s: Option<u64>,
+    /// The wait the shadow KPIs lead with: `pickup` (request to pick-up, the rider's) or
+    /// `assignment` (the paper's). Both are reported either way.
+    pub objective: Objective,
     pub clock: Clock,
     /// Local time = UTC + this many minutes (the policy sees the local time of day).
     pub utc_offset_min: i32,
@@ -101,7 +107,8 @@ impl Default for Config {
             onnxruntime: None,
             bbox: None,
             allow_transfer: false,
-            rebalance_interval_s: 3600,
+            rebalance_interval_s: None,
+            objective: Objective::Pickup,
             clock: Clock::Wall,
             utc_offset_min: 0,
             max_fraction: 1.0,
@@ -126,7 +133,7 @@ impl Default for Config {
 }
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 12] = [
+pub const ENV_VARS: [&str; 13] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -139,6 +146,7 @@ pub const ENV_VARS: [&str; 12] = [
     "FLEETRL_AUDIT_LOG",
     "FLEETRL_SEED",
     "FLEETRL_ALLOW_TRANSFER",
+    "FLEETRL_OBJECTIVE",
 ];
 
 /// Who consumes the advice, from [`Config::dispatcher`].
@@ -151,6 +159,12 @@ pub enum Target<'a> {
 }
 
 impl Config {
+    /// Seconds between rebalancing decisions in effect: the configured ones, else 3600 (the
+    /// service resolves an unset interval to the model's at start, [`crate::service::App::new`]).
+    pub fn interval_s(&self) -> u64 {
+        self.rebalance_interval_s.unwrap_or(3600)
+    }
+
     /// The clock intervals follow: the simulated one in shadow mode, else `clock`.
     pub fn effective_clock(&self) -> Clock {
         match self.target() {
@@ -216,7 +230,7 @@ impl Config {
                     }
                 }
                 "FLEETRL_REBALANCE_INTERVAL_S" => {
-                    cfg.rebalance_interval_s = value.parse().map_err(|e| bad(format!("{e}")))?
+                    cfg.rebalance_interval_s = Some(value.parse().map_err(|e| bad(format!("{e}")))?)
                 }
                 "FLEETRL_UTC_OFFSET_MIN" => {
                     cfg.utc_offset_min = value.parse().map_err(|e| bad(format!("{e}")))?
@@ -231,6 +245,7 @@ impl Config {
                         _ => return Err(bad("expected true or false".into())),
                     }
                 }
+                "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
                 _ => unreachable!("every listed variable is handled"),
             }
         }
@@ -244,7 +259,9 @@ impl Config {
     /// The first value out of range.
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |m: &str| Err(Error::Invalid(m.to_string()));
-        if self.rebalance_interval_s == 0 || 86_400 % self.rebalance_interval_s != 0 {
+        if let Some(s) = self.rebalance_interval_s
+            && (s == 0 || 86_400 % s != 0)
+        {
             return bad("rebalance_interval_s must divide a day (e.g. 900, 1800, 3600)");
         }
         if !(self.max_fraction.is_finite() && (0.0..=1.0).contains(&self.max_fraction)) {

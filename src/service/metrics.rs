@@ -227,7 +227,9 @@ impl Metrics {
         }
         for run in ["policy", "counterfactual"] {
             for kpi in [
+                "wait_min",
                 "mean_wait_min",
+                "pickup_wait_min",
                 "p95_wait_min",
                 "failed_rate",
                 "empty_km_share",

@@ -64,6 +64,27 @@ pub enum Error {
     Serve(#[source] std::io::Error),
 }
 
+/// The rebalance interval in effect, seconds: the configured one, else the model's
+/// (`fleetrl.rebalance_interval_min`), else the paper's hour. A configured interval that differs
+/// from the model's is served, with a warning: the policy was trained for its own.
+pub fn resolve_interval(configured: Option<u64>, model: &crate::policy::onnx::ModelInfo) -> u64 {
+    let trained = model.rebalance_interval_min.map(|m| m as u64 * 60);
+    match (configured, trained) {
+        (Some(c), Some(t)) if c != t => {
+            tracing::warn!(
+                configured_s = c,
+                model_s = t,
+                model = %model.path,
+                "rebalance_interval_s overrides the interval the model was trained for"
+            );
+            c
+        }
+        (Some(c), _) => c,
+        (None, Some(t)) => t,
+        (None, None) => 3600,
+    }
+}
+
 /// How far ahead of this machine's clock a snapshot's time may be, with the wall clock.
 pub const MAX_CLOCK_SKEW_S: f64 = 300.0;
 
@@ -96,13 +117,14 @@ impl App {
     /// # Errors
     /// A model that does not load or does not fit the configured area; an audit log that
     /// cannot be opened.
-    pub fn new(cfg: Config) -> Result<Self, Error> {
+    pub fn new(mut cfg: Config) -> Result<Self, Error> {
         let model_err = |source| Error::Model {
             path: cfg.model.display().to_string(),
             source,
         };
         let policy = OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(model_err)?;
         let info = policy.info().clone();
+        cfg.rebalance_interval_s = Some(resolve_interval(cfg.rebalance_interval_s, &info));
         let bbox = match (cfg.bbox, info.bbox_latlon) {
             (Some(b), _) => b,
             (None, Some(b)) => b,
@@ -148,7 +170,7 @@ impl App {
         };
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
-        let mut aggregates = Aggregates::new(&area, cfg.rebalance_interval_s, cfg.utc_offset_min);
+        let mut aggregates = Aggregates::new(&area, cfg.interval_s(), cfg.utc_offset_min);
         if cfg.effective_clock() == Clock::Wall {
             aggregates = aggregates.wall_clock();
         }
@@ -194,7 +216,7 @@ impl App {
         state::AdviceRules {
             max_fraction: self.cfg.max_fraction,
             seed: self.cfg.seed,
-            interval_s: self.cfg.rebalance_interval_s,
+            interval_s: self.cfg.interval_s(),
         }
     }
 
@@ -284,11 +306,7 @@ impl App {
 
     /// Starts the aggregates afresh (a new simulated day in shadow mode).
     fn reset_aggregates(&self) {
-        let fresh = Aggregates::new(
-            &self.area,
-            self.cfg.rebalance_interval_s,
-            self.cfg.utc_offset_min,
-        );
+        let fresh = Aggregates::new(&self.area, self.cfg.interval_s(), self.cfg.utc_offset_min);
         *self.aggregates.lock().unwrap_or_else(|p| p.into_inner()) = fresh;
     }
 
@@ -391,7 +409,7 @@ impl App {
             let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
             let fresh = agg
                 .time()
-                .is_some_and(|t| delivery::unix_now() - t <= self.cfg.rebalance_interval_s as f64);
+                .is_some_and(|t| delivery::unix_now() - t <= self.cfg.interval_s() as f64);
             if !fresh {
                 tracing::warn!(interval, "no fresh snapshot: no advice for this interval");
                 return;
@@ -475,7 +493,7 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
         tokio::spawn(async move {
             loop {
                 let now = delivery::unix_now();
-                let every = app.cfg.rebalance_interval_s as f64;
+                let every = app.cfg.interval_s() as f64;
                 let next = ((now / every).floor() + 1.0) * every;
                 tokio::time::sleep(Duration::from_secs_f64((next - now).max(0.0))).await;
                 app.tick((next / every).round() as i64);

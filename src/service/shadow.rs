@@ -20,7 +20,7 @@ use crate::dispatch::VehicleId;
 use crate::eval::ScenarioSource;
 use crate::geom::Projection;
 use crate::grid::CountGrid;
-use crate::metrics::RunReport;
+use crate::metrics::{Objective, RunReport};
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
 use crate::rebalance::{NoRebalance, RebalanceAction};
@@ -67,14 +67,24 @@ pub struct ShadowSpec {
     /// Recorded demand: the local day, `YYYY-MM-DD`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub day: Option<String>,
+    /// The wait the KPIs lead with (the service's `objective`).
+    #[serde(default)]
+    pub objective: Objective,
 }
 
-/// The KPIs a shadow run reports for each side.
+/// The KPIs a shadow run reports for each side. `wait_min` and `p95_wait_min` are the
+/// objective's (the service's `objective`); both means are always there.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Kpis {
     pub requests: usize,
     pub served: usize,
+    pub objective: Objective,
+    /// Mean wait of the objective, minutes.
+    pub wait_min: f64,
+    /// Mean wait for assignment (the paper's), minutes.
     pub mean_wait_min: f64,
+    /// Mean wait until pick-up (the rider's; failed requests until they failed), minutes.
+    pub pickup_wait_min: f64,
     pub p95_wait_min: f64,
     pub failed_rate: f64,
     pub empty_km_share: f64,
@@ -82,12 +92,18 @@ pub struct Kpis {
 }
 
 impl Kpis {
-    pub fn of(r: &RunReport) -> Self {
+    pub fn of(r: &RunReport, objective: Objective) -> Self {
         Self {
             requests: r.requests,
             served: r.served,
+            objective,
+            wait_min: r.mean_wait(objective),
             mean_wait_min: r.mean_wait_min,
-            p95_wait_min: r.wait_min.p95,
+            pickup_wait_min: r.pickup_wait_min.mean,
+            p95_wait_min: match objective {
+                Objective::Pickup => r.pickup_wait_min.p95,
+                Objective::Assignment => r.wait_min.p95,
+            },
             failed_rate: r.failed_rate,
             empty_km_share: r.empty_km_share,
             rebalancing_issued: r.rebalancing_issued,
@@ -345,8 +361,8 @@ pub fn shadow_day(
     };
     let counterfactual = Simulator::new(day, cfg)?.run(&mut NoRebalance)?;
     Ok(Some(ShadowReport {
-        policy: Kpis::of(&out.report),
-        counterfactual: Kpis::of(&counterfactual),
+        policy: Kpis::of(&out.report, spec.objective),
+        counterfactual: Kpis::of(&counterfactual, spec.objective),
         snapshots: out.snapshots,
         advice: out.advice,
         observation_mismatches: out.mismatches,

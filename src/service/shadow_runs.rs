@@ -97,7 +97,9 @@ fn publish(app: &App, report: &ShadowReport) {
         ("counterfactual", &report.counterfactual),
     ] {
         for (kpi, v) in [
+            ("wait_min", k.wait_min),
             ("mean_wait_min", k.mean_wait_min),
+            ("pickup_wait_min", k.pickup_wait_min),
             ("p95_wait_min", k.p95_wait_min),
             ("failed_rate", k.failed_rate),
             ("empty_km_share", k.empty_km_share),
@@ -209,6 +211,7 @@ pub async fn post_run(
             vehicles,
             seed: req.seed.unwrap_or(0),
             day: recorded.as_ref().map(|d| recorded::date_of(d.day)),
+            objective: app.cfg.objective,
         },
         started_at: super::delivery::unix_now(),
         finished_at: None,
@@ -402,6 +405,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             vehicles,
             seed: app.cfg.seed + d,
             day: None,
+            objective: app.cfg.objective,
         };
         let started = super::delivery::unix_now();
         let day = source.day(trips, spec.seed);
@@ -430,7 +434,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             }
             !stop.load(Ordering::SeqCst)
         };
-        let interval_s = app.cfg.rebalance_interval_s;
+        let interval_s = app.cfg.interval_s();
         let Some(report) =
             shadow::shadow_day(&day, &spec, interval_s, base, &mut service, &mut pace)
                 .map_err(|e| e.to_string())?
@@ -440,8 +444,9 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         publish(app, &report);
         tracing::info!(
             day = d,
-            policy_wait = report.policy.mean_wait_min,
-            nr_wait = report.counterfactual.mean_wait_min,
+            objective = %report.policy.objective,
+            policy_wait = report.policy.wait_min,
+            nr_wait = report.counterfactual.wait_min,
             "shadow day done"
         );
         app.shadow.put(Run {

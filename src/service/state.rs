@@ -380,6 +380,7 @@ fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -
         waiting_requests: requests,
         fleet_size: fleet,
         interval_wait_cost: 0.0,
+        interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
     }
 }

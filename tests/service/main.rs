@@ -519,7 +519,7 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
 async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     let mut cfg = config(None, "wall.jsonl");
     cfg.clock = Clock::Wall;
-    cfg.rebalance_interval_s = 1;
+    cfg.rebalance_interval_s = Some(1);
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
     // No snapshot yet: the ticks pass without advice.

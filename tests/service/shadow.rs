@@ -29,6 +29,7 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
         vehicles: 250,
         seed: 3,
         day: None,
+        objective: fleetrl::metrics::Objective::Pickup,
     };
     let rules = AdviceRules {
         max_fraction: 1.0,
@@ -75,6 +76,7 @@ fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
                 ..Config::default()
             },
             rr_max_requests: None,
+            objective: fleetrl::metrics::Objective::Pickup,
             lambda: 0.0,
             policy: Some(policy),
         },
@@ -82,8 +84,14 @@ fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
     )
     .unwrap();
     (
-        Kpis::of(&eval.rebalancers[0].per_seed[0].report),
-        Kpis::of(&eval.rebalancers[1].per_seed[0].report),
+        Kpis::of(
+            &eval.rebalancers[0].per_seed[0].report,
+            fleetrl::metrics::Objective::Pickup,
+        ),
+        Kpis::of(
+            &eval.rebalancers[1].per_seed[0].report,
+            fleetrl::metrics::Objective::Pickup,
+        ),
     )
 }
 
@@ -284,8 +292,32 @@ async fn recorded_demand_replays_the_operators_day() {
         .unwrap()
         .run(&mut LearnedRebalancer::new(policy))
         .unwrap();
-    assert_eq!(kpis(&run["report"]["counterfactual"]), Kpis::of(&nr));
-    assert_eq!(kpis(&run["report"]["policy"]), Kpis::of(&rl));
+    // Everything the dispatcher decides is the same; the rider's wait agrees to 1e-5 relative
+    // (the recorded request times come back through Unix seconds and the recorder's day).
+    for (side, want) in [("counterfactual", &nr), ("policy", &rl)] {
+        let got = kpis(&run["report"][side]);
+        let want = Kpis::of(want, fleetrl::metrics::Objective::Pickup);
+        assert_eq!(
+            (
+                got.requests,
+                got.served,
+                got.mean_wait_min,
+                got.rebalancing_issued
+            ),
+            (
+                want.requests,
+                want.served,
+                want.mean_wait_min,
+                want.rebalancing_issued
+            ),
+            "{side}"
+        );
+        assert_eq!(got.empty_km_share, want.empty_km_share, "{side}");
+        assert!(
+            (got.pickup_wait_min - want.pickup_wait_min).abs() < 1e-5 * want.pickup_wait_min,
+            "{side}: {got:?} against {want:?}"
+        );
+    }
     assert!(rl.rebalancing_issued > 0);
     s.stop().await.unwrap();
 }

@@ -122,6 +122,7 @@ fn where_the_fleet_is_short_the_papers_ordering_holds() {
             ..Config::default()
         },
         rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
         lambda: 0.0,
         policy: None,
     };

@@ -61,14 +61,22 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
         assert!(r["per_seed"][0]["empty_km_share"].as_f64().unwrap() > 0.0);
     }
     assert!(rebs[0]["change_vs_nr_pct"].as_f64().unwrap().abs() < 1e-12);
-    // The objective adds 2 x empty km to the waiting passenger-minutes, run by run.
+    // The default objective is the rider's wait: the headline is the wait until pick-up, and
+    // both waits are there.
+    assert_eq!(v["objective"], "pickup");
+    for r in rebs {
+        let pickup = r["pickup_wait_min"]["mean"].as_f64().unwrap();
+        assert_eq!(r["objective_wait_min"].as_f64().unwrap(), pickup);
+        assert!(pickup >= r["mean_wait_min"].as_f64().unwrap());
+    }
+    // The objective adds 2 x empty km to the passenger-minutes waiting for pick-up, run by run.
     for r in rebs {
         let runs = r["per_seed"].as_array().unwrap();
         let expect: f64 = runs
             .iter()
             .map(|run| {
                 let f = |k: &str| run[k].as_f64().unwrap();
-                f("wait_cost_passenger_min") + 2.0 * (f("km_to_pickup") + f("km_rebalancing"))
+                f("pickup_cost_passenger_min") + 2.0 * (f("km_to_pickup") + f("km_rebalancing"))
             })
             .sum::<f64>()
             / runs.len() as f64;
@@ -79,7 +87,7 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
         );
     }
     assert!(
-        stdout.contains("objective = wait (passenger-min) + 2 x empty km"),
+        stdout.contains("objective = wait until pick-up (passenger-min) + 2 x empty km"),
         "{stdout}"
     );
     let trade = std::fs::read(&trade).unwrap();
@@ -116,6 +124,47 @@ fn bad_arguments_are_refused_with_a_clear_message() {
     let out = fleetrl().args(["eval", "--grid", "5by5"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("NXxNY"));
+
+    let out = fleetrl()
+        .args(["eval", "--objective", "fastest"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("known: pickup, assignment"), "{err}");
+}
+
+#[test]
+fn the_papers_objective_leads_with_the_wait_for_assignment() {
+    let dir = std::env::temp_dir().join(format!("fleetrl-cli-asg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("eval.json");
+    let out = fleetrl()
+        .args(["eval", "--trips", "300", "--vehicles", "10", "--seeds", "2"])
+        .args(["--rebalancers", "nr,sar-star", "--objective", "assignment"])
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        stdout.contains("objective assignment (wait for assignment)"),
+        "{stdout}"
+    );
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["objective"], "assignment");
+    for r in v["rebalancers"].as_array().unwrap() {
+        let f = |k: &str| r[k].as_f64().unwrap();
+        assert_eq!(f("objective_wait_min"), f("mean_wait_min"));
+        assert_eq!(r["objective"]["mean"], r["wait_cost_passenger_min"]["mean"]);
+        assert!(r["pickup_wait_min"]["mean"].as_f64().unwrap() >= f("mean_wait_min"));
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -2,6 +2,7 @@
 
 use crate::{line_scenario, trip};
 use fleetrl::dispatch::RequestId;
+use fleetrl::metrics::Objective;
 use fleetrl::network::NodeId;
 use fleetrl::rebalance::{NoRebalance, Observation, RebalanceAction, Rebalancer};
 use fleetrl::sim::{Config, Event, RequestStatus, SimRng, Simulator};
@@ -79,6 +80,11 @@ fn a_request_nobody_can_serve_in_time_fails_at_max_wait() {
     assert_eq!((r.served, r.failed), (1, 1));
     assert_eq!(r.waits_min, vec![0.0, 2.0]);
     assert_eq!(r.failed_rate, 0.5);
+    // The rider's wait counts the failed request until it failed, at the end of minute 2.
+    assert_eq!(r.pickup_waits_min, vec![3.0, 2.0]);
+    assert_eq!(r.pickup_cost_passenger_min, 5.0);
+    assert_eq!(r.mean_wait(Objective::Pickup), 2.5);
+    assert_eq!(r.mean_wait(Objective::Assignment), 1.0);
     assert!(trace.contains(&Event::Failed {
         minute: 2,
         request: RequestId(1)
@@ -213,8 +219,14 @@ fn observations_carry_both_cost_terms_of_their_interval() {
     let mut sim = Simulator::new(&scenario, cfg).unwrap();
     sim.place_fleet(&[NodeId(0)]).unwrap();
     let mut seen = Vec::new();
+    let mut pickup = Vec::new();
     while let Some(obs) = sim.advance().unwrap() {
         seen.push((obs.minute, obs.interval_wait_cost, obs.interval_empty_km));
+        pickup.push(obs.interval_cost(Objective::Pickup));
+        assert_eq!(
+            obs.interval_cost(Objective::Assignment),
+            obs.interval_wait_cost
+        );
         sim.apply(RebalanceAction::None).unwrap();
     }
     assert_eq!(seen[0], (0, 0.0, 0.0));
@@ -222,6 +234,20 @@ fn observations_carry_both_cost_terms_of_their_interval() {
     assert!((seen[1].2 - 0.2).abs() < 1e-9, "{seen:?}");
     // r1 joins at minute 4, is assigned at 6 (wait 2 minutes: ends of minutes 4 and 5).
     assert_eq!(seen[2], (6, 2.0, 0.0));
-    let total_wait: f64 = seen.iter().map(|s| s.1).sum::<f64>() + sim.interval_wait_cost();
+    let total_wait: f64 =
+        seen.iter().map(|s| s.1).sum::<f64>() + sim.interval_wait_cost(Objective::Assignment);
     assert_eq!(total_wait, sim.report().wait_cost_passenger_min);
+    // The rider's wait by interval: r0 is picked up at 180 s (3 min, all in the first
+    // interval); r1, requested at 200 s, is open until 360 s in the second (160 s) and picked
+    // up at 420 s in the third (60 s).
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+    assert!(close(pickup[0], 0.0) && close(pickup[1], 3.0), "{pickup:?}");
+    assert!(
+        close(pickup[2], 160.0 / 60.0) && close(pickup[3], 1.0),
+        "{pickup:?}"
+    );
+    let total: f64 = pickup.iter().sum::<f64>() + sim.interval_wait_cost(Objective::Pickup);
+    let report = sim.report();
+    assert!(close(total, report.pickup_cost_passenger_min));
+    assert!(close(report.pickup_cost_passenger_min, 3.0 + 220.0 / 60.0));
 }

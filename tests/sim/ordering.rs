@@ -14,6 +14,7 @@ fn sar_star_beats_no_rebalancing_which_beats_random_over_ten_seeds() {
         first_seed: 0,
         sim: Config::default(),
         rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Assignment,
         lambda: 0.0,
         policy: None,
     };

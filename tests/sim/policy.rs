@@ -127,6 +127,7 @@ fn the_rl_rebalancer_runs_in_an_evaluation_and_is_deterministic() {
             ..Config::default()
         },
         rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
         lambda: 0.0,
         policy: Some(policy),
     };

@@ -2,9 +2,11 @@
 
 use crate::small_synthetic;
 use fleetrl::dispatch::{BruteForceNearest, GreedyNearest, RequestId, VehicleId};
+use fleetrl::metrics::Objective;
 use fleetrl::rebalance::{NoRebalance, RandomRebalance, Rebalancer, SarStar};
 use fleetrl::sim::{Config, Event, RequestKind, RequestStatus, Simulator};
 use proptest::prelude::*;
+use rand::SeedableRng;
 use std::collections::HashMap;
 
 fn rebalancer(
@@ -101,6 +103,33 @@ proptest! {
         }
         // Vehicles do drive: with this much demand some are caught between nodes.
         prop_assert!(mid_edge > 0 || trips < 60);
+    }
+
+    #[test]
+    fn interval_costs_sum_to_the_day_under_both_objectives(
+        side in 3usize..6, trips in 20usize..300, vehicles in 1usize..30, seed in 0u64..1000,
+        kind in 0u8..3, interval in prop::sample::select(vec![5u32, 15, 60]),
+    ) {
+        let scenario = small_synthetic(side, trips, seed);
+        let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
+        let mut reb = rebalancer(kind, &scenario, interval);
+        let mut rng = fleetrl::sim::SimRng::seed_from_u64(seed);
+        let (mut pickup, mut assignment) = (0.0, 0.0);
+        while let Some(obs) = sim.advance().unwrap() {
+            prop_assert!(obs.interval_pickup_cost >= -1e-9);
+            // Nobody waits for pick-up less than for assignment.
+            prop_assert!(obs.interval_pickup_cost + 1e-9 >= obs.interval_wait_cost);
+            pickup += obs.interval_pickup_cost;
+            assignment += obs.interval_wait_cost;
+            let action = reb.decide(&obs, &mut rng);
+            sim.apply(action).unwrap();
+        }
+        pickup += sim.interval_wait_cost(Objective::Pickup);
+        assignment += sim.interval_wait_cost(Objective::Assignment);
+        let report = sim.report();
+        prop_assert!((pickup - report.pickup_cost_passenger_min).abs() < 1e-6 * (1.0 + pickup));
+        prop_assert_eq!(assignment, report.wait_cost_passenger_min);
+        prop_assert_eq!(report.pickup_waits_min.len(), trips);
     }
 
     #[test]

@@ -28,7 +28,7 @@ def run(env, seed, action):
     return steps, ret, wait
 
 
-def test_a_day_is_24_decisions_and_the_reward_is_the_wait_cost_per_vehicle():
+def test_a_day_is_24_decisions_and_the_reward_is_the_riders_wait_per_vehicle():
     env = FleetEnv(SMALL)
     action = np.zeros(env.action_space.shape, dtype=np.float32)
     steps, ret, wait = run(env, 7, action)
@@ -36,8 +36,22 @@ def test_a_day_is_24_decisions_and_the_reward_is_the_wait_cost_per_vehicle():
     assert wait > 0
     assert ret == pytest.approx(-wait / SMALL["vehicles"])
     report = json.loads(env.sim.report_json())
-    assert report["wait_cost_passenger_min"] == pytest.approx(wait)
+    # The default objective: passenger-minutes until pick-up, the intervals summing to the day.
+    assert report["pickup_cost_passenger_min"] == pytest.approx(wait)
+    assert report["pickup_cost_passenger_min"] > report["wait_cost_passenger_min"]
     assert report["requests"] == SMALL["trips"]
+
+
+def test_the_papers_objective_and_a_shorter_interval():
+    env = FleetEnv({**SMALL, "objective": "assignment", "rebalance_interval_min": 30})
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    steps, ret, wait = run(env, 7, action)
+    assert steps == 48
+    report = json.loads(env.sim.report_json())
+    assert report["wait_cost_passenger_min"] == pytest.approx(wait)
+    assert ret == pytest.approx(-wait / SMALL["vehicles"])
+    with pytest.raises(ValueError, match="known: pickup, assignment"):
+        FleetEnv({**SMALL, "objective": "fastest"})
 
 
 def test_the_same_seed_gives_the_same_day_and_another_seed_another():

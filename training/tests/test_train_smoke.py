@@ -35,7 +35,9 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v1"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v2"
+    assert props["fleetrl.objective"] == "pickup"
+    assert props["fleetrl.rebalance_interval_min"] == "60"
     assert props["fleetrl.grid"] == "5x5"
     assert props["fleetrl.scenario"] == "chicago-loop"
     assert props["fleetrl.trips"] == "1500" and props["fleetrl.vehicles"] == "25"

@@ -3,6 +3,7 @@
 //! crate ([`fleetrl::policy::Episode`]), so training and `fleetrl eval` run the same code.
 
 use fleetrl::eval::ScenarioSource;
+use fleetrl::metrics::Objective;
 use fleetrl::policy::{self, Episode, EpisodeSpec};
 use fleetrl::scenario;
 use fleetrl::sim::Config;
@@ -30,7 +31,8 @@ impl Sim {
     /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
     /// scenario's). `lambda_`: weight of empty km in the reward.
     #[new]
-    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30))]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
         trips: Option<usize>,
@@ -39,7 +41,9 @@ impl Sim {
         data_dir: Option<PathBuf>,
         rebalance_interval_min: u32,
         max_wait_min: u32,
+        objective: &str,
     ) -> PyResult<Self> {
+        let objective: Objective = objective.parse().map_err(PyValueError::new_err)?;
         if !(lambda_.is_finite() && lambda_ >= 0.0) {
             return Err(PyValueError::new_err(
                 "lambda_ must be a non-negative number",
@@ -75,6 +79,7 @@ impl Sim {
                 max_wait_min,
                 ..Config::default()
             },
+            objective,
             lambda: lambda_,
         };
         Ok(Self {
@@ -235,5 +240,6 @@ fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LAYOUT_VERSION", policy::LAYOUT_VERSION)?;
     m.add("OBS_CLIP", policy::OBS_CLIP)?;
     m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
+    m.add("COUNT_RANGE", policy::COUNT_RANGE)?;
     Ok(())
 }
