@@ -7,8 +7,9 @@
 //! exponential backoff. It gives up when the advice goes stale: when a newer advice exists or
 //! its interval is over (reason `stale`). Other 4xx answers are final (reason `rejected`).
 //! Every advice ends `delivered` or `dropped` with its reason, counted in the metrics and
-//! appended to the audit log; on shutdown the attempt in flight finishes and what is left is
-//! recorded as dropped (reason `shutdown`).
+//! appended to the audit log. On shutdown the attempt in flight finishes or times out (it is
+//! never started again), and it and everything still queued are recorded as dropped (reason
+//! `shutdown`) without another attempt: the exit waits for one attempt's timeout at most.
 
 use super::metrics::Metrics;
 use super::state::Advice;
@@ -206,33 +207,52 @@ async fn attempt(
 }
 
 /// The delivery worker: runs until `shutdown` is notified, then records what is left.
+///
+/// Once shutdown is signalled no attempt starts: the one in flight finishes or times out, and
+/// it (unless it was delivered) and every queued advice are dropped with reason `shutdown`.
+/// The check is explicit at each decision point rather than left to `select!`, which picks at
+/// random among ready branches (a stored wake-up from a queued advice could win over the
+/// shutdown and start another attempt).
 pub async fn run(
     cfg: DeliveryConfig,
     outbox: Arc<Outbox>,
     metrics: Arc<Metrics>,
     audit: Arc<Audit>,
-    mut shutdown: tokio::sync::watch::Receiver<bool>,
+    shutdown: tokio::sync::watch::Receiver<bool>,
 ) {
     let client = reqwest::Client::builder()
         .connect_timeout(cfg.timeout)
         .build()
         .expect("an HTTP client with default TLS");
+    let stopping = {
+        let rx = shutdown.clone();
+        move || *rx.borrow()
+    };
+    let mut stop_rx = shutdown;
     let mut stop = Box::pin(async move {
-        let _ = shutdown.wait_for(|s| *s).await;
+        let _ = stop_rx.wait_for(|s| *s).await;
     });
     'outer: loop {
+        if stopping() {
+            break;
+        }
         let advice = match outbox.pop(&metrics) {
             Some(a) => a,
             None => {
                 tokio::select! {
-                    _ = outbox.notify.notified() => continue,
+                    biased;
                     _ = &mut stop => break,
+                    _ = outbox.notify.notified() => continue,
                 }
             }
         };
         let mut delay = cfg.retry_initial;
         let mut attempts = 0u32;
         loop {
+            if stopping() {
+                drop_advice(&advice, "shutdown", attempts, None, &metrics, &audit);
+                break 'outer;
+            }
             if outbox.newest() > advice.interval
                 || (cfg.wall_clock_expiry && unix_now() >= advice.expires_at)
             {
@@ -261,14 +281,26 @@ pub async fn run(
                     continue 'outer;
                 }
                 Attempt::Retry(_, detail) => {
+                    if stopping() {
+                        drop_advice(
+                            &advice,
+                            "shutdown",
+                            attempts,
+                            Some(&detail),
+                            &metrics,
+                            &audit,
+                        );
+                        break 'outer;
+                    }
                     tracing::warn!(advice = %advice.advice_id, attempts, %detail, "delivery failed; retrying");
                     tokio::select! {
-                        _ = tokio::time::sleep(delay) => {}
-                        _ = outbox.notify.notified() => {}
+                        biased;
                         _ = &mut stop => {
                             drop_advice(&advice, "shutdown", attempts, Some(&detail), &metrics, &audit);
                             break 'outer;
                         }
+                        _ = tokio::time::sleep(delay) => {}
+                        _ = outbox.notify.notified() => {}
                     }
                     delay = (delay * 2).min(cfg.retry_max);
                 }

@@ -336,6 +336,16 @@ impl App {
     fn load_model(&self, path: &Path) -> Result<(), crate::policy::onnx::Error> {
         let policy = OnnxPolicy::load(path, self.cfg.onnxruntime.as_deref())?;
         fits(&self.cfg, &policy, &self.area)?;
+        if let Some(m) = policy.info().rebalance_interval_min
+            && m as u64 * 60 != self.cfg.interval_s()
+        {
+            tracing::warn!(
+                model_s = m as u64 * 60,
+                in_effect_s = self.cfg.interval_s(),
+                "the reloaded model was trained for another interval; the interval in effect \
+                 stays until a restart"
+            );
+        }
         {
             let mut m = self.model.write().unwrap_or_else(|p| p.into_inner());
             *m = Loaded {

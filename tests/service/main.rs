@@ -467,6 +467,58 @@ async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt() {
+    // Issue 16: the attempt in flight times out, the queued advice are dropped `shutdown`
+    // without being tried. Repeated: a stored wake-up used to race the shutdown and start the
+    // next attempt in about one run of two.
+    for run in 0..6 {
+        let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+        d.set(Mode::Slow(Duration::from_secs(30)));
+        let audit = format!("stall-{run}.jsonl");
+        let s = service::start(config(Some(d.url()), &audit), false)
+            .await
+            .unwrap();
+        let c = Client::new(&s);
+        // The first snapshot opens an interval; each later one closes the last and is advised.
+        c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+        let mut ids = Vec::new();
+        for k in 1..4 {
+            let (_, v) = c
+                .post("/v1/snapshots", &snapshot(T0 + k as f64 * 3600.0, 40, 5))
+                .await;
+            ids.push(v["advice_id"].as_str().unwrap().to_string());
+            if k == 1 {
+                eventually("the first attempt", async || d.seen() >= 1).await;
+            }
+        }
+        s.stop().await.unwrap();
+        assert_eq!(
+            d.seen(),
+            1,
+            "run {run}: only the attempt in flight was made"
+        );
+        let lines = audit_lines(&audit);
+        for (i, id) in ids.iter().enumerate() {
+            let fate: Vec<&Value> = lines
+                .iter()
+                .filter(|l| l["advice_id"] == id.as_str() && l["event"] != "issued")
+                .collect();
+            assert_eq!(fate.len(), 1, "run {run}, {id}: {fate:?}");
+            assert_eq!(
+                (fate[0]["event"].as_str(), fate[0]["reason"].as_str()),
+                (Some("dropped"), Some("shutdown")),
+                "run {run}, {id}"
+            );
+            assert_eq!(
+                fate[0]["attempts"],
+                if i == 0 { 1 } else { 0 },
+                "run {run}, {id}"
+            );
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let s = service::start(config(None, "model.jsonl"), false)
         .await
@@ -476,6 +528,10 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let before: Value = serde_json::from_str(&before).unwrap();
     assert_eq!(before["nx"], 5);
     assert_eq!(before["scenario"], "chicago-loop");
+    // No interval configured: the one the model was trained for.
+    assert_eq!(before["rebalance_interval_min"], 60);
+    assert_eq!(before["rebalance_interval_s"], 3600);
+    assert_eq!(before["objective"], "pickup");
     let fixtures = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/onnx/");
     for (file, want) in [
         ("grid_4x4.onnx", "4x4 grid"),
@@ -522,6 +578,16 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     cfg.rebalance_interval_s = Some(1);
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
+    // The configured interval overrides the model's 60 minutes (with a warning in the log).
+    let (_, model) = c.get("/v1/model").await;
+    let model: Value = serde_json::from_str(&model).unwrap();
+    assert_eq!(
+        (
+            &model["rebalance_interval_s"],
+            &model["rebalance_interval_min"]
+        ),
+        (&json!(1), &json!(60))
+    );
     // No snapshot yet: the ticks pass without advice.
     tokio::time::sleep(Duration::from_millis(1200)).await;
     assert_eq!(c.get("/v1/advice/latest").await.0, 404);
