@@ -132,6 +132,15 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Model"}
+  /v1/area:
+    get:
+      summary: The service area in use (bbox, FLEETRL_BBOX, else the model's training box), its grid, and the cells as GeoJSON polygons.
+      responses:
+        "200":
+          description: The area.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Area"}
   /v1/model/reload:
     post:
       summary: Load a model (the configured path, or `path`); a bad one is refused and the old keeps serving.
@@ -351,6 +360,54 @@ components:
           additionalProperties: {type: string}
         loaded_at: {type: number}
         rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
+    Area:
+      type: object
+      required: [bbox, nx, ny, model_bbox, transfer, cells]
+      properties:
+        bbox:
+          type: array
+          description: "[min_lat, min_lon, max_lat, max_lon] of the service area."
+          items: {type: number}
+        nx: {type: integer}
+        ny: {type: integer}
+        model_bbox:
+          type: array
+          nullable: true
+          description: "The box the model was trained on (GET /v1/model has the rest)."
+          items: {type: number}
+        transfer: {type: boolean, description: "The model was trained on another box and is applied unchanged."}
+        cells:
+          type: object
+          description: "GeoJSON FeatureCollection: one Polygon (WGS84, [lon, lat]) per cell, properties cell (the index of observations and advice, row-major from the south-west), ix, iy."
+          required: [type, features]
+          properties:
+            type: {type: string, enum: [FeatureCollection]}
+            features:
+              type: array
+              items:
+                type: object
+                required: [type, properties, geometry]
+                properties:
+                  type: {type: string, enum: [Feature]}
+                  properties:
+                    type: object
+                    required: [cell, ix, iy]
+                    properties:
+                      cell: {type: integer}
+                      ix: {type: integer}
+                      iy: {type: integer}
+                  geometry:
+                    type: object
+                    required: [type, coordinates]
+                    properties:
+                      type: {type: string, enum: [Polygon]}
+                      coordinates:
+                        type: array
+                        items:
+                          type: array
+                          items:
+                            type: array
+                            items: {type: number}
     ShadowRunRequest:
       type: object
       additionalProperties: false

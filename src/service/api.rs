@@ -64,7 +64,7 @@ impl From<state::Refusal> for ApiError {
 type ApiResult<T> = Result<T, ApiError>;
 
 /// Every (method, path) the router serves; openapi.yaml documents exactly these.
-pub const ROUTES: [(&str, &str); 12] = [
+pub const ROUTES: [(&str, &str); 13] = [
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -74,6 +74,7 @@ pub const ROUTES: [(&str, &str); 12] = [
     ("POST", "/v1/pause"),
     ("POST", "/v1/resume"),
     ("GET", "/v1/model"),
+    ("GET", "/v1/area"),
     ("POST", "/v1/model/reload"),
     ("POST", "/v1/shadow/runs"),
     ("GET", "/v1/shadow/runs/{id}"),
@@ -122,6 +123,7 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/metrics", get(metrics))
         .route("/v1/advice/latest", get(latest_advice))
         .route("/v1/model", get(get_model))
+        .route("/v1/area", get(get_area))
         .route("/v1/shadow/runs/{id}", get(super::shadow_runs::get_run))
         .merge(writes)
         .fallback(not_found)
@@ -393,6 +395,20 @@ fn model_view(app: &App) -> axum::Json<ModelView> {
 
 async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
     model_view(&app)
+}
+
+/// `GET /v1/area`: the service area in use, its grid, and the cells as GeoJSON.
+async fn get_area(State(app): State<Arc<App>>) -> axum::Json<serde_json::Value> {
+    let (policy, _) = app.model();
+    let a = &app.area;
+    axum::Json(serde_json::json!({
+        "bbox": a.bbox,
+        "nx": a.grid.nx(),
+        "ny": a.grid.ny(),
+        "model_bbox": policy.info().bbox_latlon,
+        "transfer": !super::trained_here(&policy, a),
+        "cells": a.cells_geojson(),
+    }))
 }
 
 #[derive(serde::Deserialize)]

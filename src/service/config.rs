@@ -36,6 +36,17 @@ pub enum Clock {
     Wall,
 }
 
+/// Who may call the write endpoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Auth {
+    /// A bearer token (`token`, `FLEETRL_TOKEN`); without one the service listens on loopback
+    /// only, with a warning.
+    Bearer,
+    /// No authentication, on purpose: any address, no token.
+    None,
+}
+
 #[derive(Clone, Debug, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
@@ -43,13 +54,16 @@ pub struct Config {
     pub listen: SocketAddr,
     /// Bearer token every write endpoint requires. Prefer `FLEETRL_TOKEN` to the file.
     pub token: Option<String>,
+    /// `bearer` (the default: a token, or loopback only) or `none` (open, on purpose).
+    pub auth: Auth,
     /// The ONNX policy.
     pub model: PathBuf,
     /// `libonnxruntime.so`; default `$ORT_DYLIB_PATH`.
     pub onnxruntime: Option<PathBuf>,
     /// Service area `[min_lat, min_lon, max_lat, max_lon]`; default: the model's training box.
     pub bbox: Option<[f64; 4]>,
-    /// Accept a model trained on another box of the same grid shape (transfer).
+    /// No longer needed: a model trained on another box of the same grid shape is always served
+    /// (transfer, the paper's point), with a notice in the log. Kept so older files parse.
     pub allow_transfer: bool,
     /// Seconds between rebalancing decisions; default: the model's interval
     /// (`fleetrl.rebalance_interval_min`, 60 min for older models). Setting one that differs
@@ -103,6 +117,7 @@ impl Default for Config {
         Self {
             listen: "127.0.0.1:8080".parse().expect("valid address"),
             token: None,
+            auth: Auth::Bearer,
             model: PathBuf::from("models/policy.onnx"),
             onnxruntime: None,
             bbox: None,
@@ -133,7 +148,7 @@ impl Default for Config {
 }
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 13] = [
+pub const ENV_VARS: [&str; 15] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -147,7 +162,12 @@ pub const ENV_VARS: [&str; 13] = [
     "FLEETRL_SEED",
     "FLEETRL_ALLOW_TRANSFER",
     "FLEETRL_OBJECTIVE",
+    "FLEETRL_BBOX",
+    "FLEETRL_AUTH",
 ];
+
+/// The keys that name files: relative paths in a config file are relative to its folder.
+const PATH_KEYS: [&str; 4] = ["model", "onnxruntime", "audit_log", "record_log"];
 
 /// Who consumes the advice, from [`Config::dispatcher`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -158,7 +178,44 @@ pub enum Target<'a> {
     Invalid,
 }
 
+/// `FLEETRL_BBOX`: `min_lat,min_lon,max_lat,max_lon` (brackets and spaces allowed).
+fn parse_bbox(s: &str) -> Result<[f64; 4], String> {
+    let v: Vec<f64> = s
+        .trim()
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| "expected four numbers: min_lat,min_lon,max_lat,max_lon".to_string())?;
+    <[f64; 4]>::try_from(v)
+        .map_err(|_| "expected four numbers: min_lat,min_lon,max_lat,max_lon".to_string())
+}
+
 impl Config {
+    /// Makes the relative file paths that `in_file` says came from the config file relative to
+    /// its folder `dir` (paths from defaults and `FLEETRL_*` stay relative to the working
+    /// directory, as on a command line).
+    fn resolve_paths(&mut self, dir: &Path, in_file: impl Fn(&str) -> bool) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = dir.join(&*p);
+            }
+        };
+        for key in PATH_KEYS {
+            if !in_file(key) {
+                continue;
+            }
+            match key {
+                "model" => fix(&mut self.model),
+                "onnxruntime" => self.onnxruntime.iter_mut().for_each(fix),
+                "audit_log" => self.audit_log.iter_mut().for_each(fix),
+                "record_log" => self.record_log.iter_mut().for_each(fix),
+                _ => unreachable!("every path key is handled"),
+            }
+        }
+    }
+
     /// Seconds between rebalancing decisions in effect: the configured ones, else 3600 (the
     /// service resolves an unset interval to the model's at start, [`crate::service::App::new`]).
     pub fn interval_s(&self) -> u64 {
@@ -198,10 +255,15 @@ impl Config {
                     path: path.display().to_string(),
                     source,
                 })?;
-                toml::from_str(&text).map_err(|e| Error::Parse {
+                let parse_err = |e: toml::de::Error| Error::Parse {
                     path: path.display().to_string(),
                     message: e.to_string(),
-                })?
+                };
+                let mut cfg: Config = toml::from_str(&text).map_err(parse_err)?;
+                let table: toml::Table = toml::from_str(&text).map_err(parse_err)?;
+                let dir = path.parent().unwrap_or(Path::new(""));
+                cfg.resolve_paths(dir, |key| table.contains_key(key));
+                cfg
             }
         };
         for var in ENV_VARS {
@@ -246,6 +308,14 @@ impl Config {
                     }
                 }
                 "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
+                "FLEETRL_BBOX" => cfg.bbox = Some(parse_bbox(&value).map_err(bad)?),
+                "FLEETRL_AUTH" => {
+                    cfg.auth = match value.as_str() {
+                        "bearer" => Auth::Bearer,
+                        "none" => Auth::None,
+                        _ => return Err(bad("expected bearer or none".into())),
+                    }
+                }
                 _ => unreachable!("every listed variable is handled"),
             }
         }
@@ -306,7 +376,21 @@ impl Config {
             return bad("shadow_speed must be a non-negative number (0: as fast as possible)");
         }
         if self.token.as_deref() == Some("") {
-            return bad("token must not be empty (leave it unset to disable auth)");
+            return bad("token must not be empty (set auth = \"none\" for an open service)");
+        }
+        match (self.auth, &self.token) {
+            (Auth::None, Some(_)) => {
+                return bad("auth = \"none\" and a token are both set: drop one of them");
+            }
+            (Auth::Bearer, None) if !self.listen.ip().is_loopback() => {
+                return Err(Error::Invalid(format!(
+                    "no token and listen = {} is not a loopback address: set token \
+                     (FLEETRL_TOKEN), listen on 127.0.0.1, or set auth = \"none\" \
+                     (FLEETRL_AUTH=none) to serve without authentication on purpose",
+                    self.listen
+                )));
+            }
+            _ => {}
         }
         Ok(())
     }
@@ -347,8 +431,72 @@ mod tests {
         let shipped = Config::load(Some(Path::new(example)), |_| None).unwrap();
         assert_eq!(format!("{shipped:?}"), format!("{:?}", Config::default()));
 
+        // Paths in the file are relative to its folder; defaults and variables are not.
+        std::fs::write(
+            &file,
+            "model = \"m/p.onnx\"\naudit_log = \"/abs/a.jsonl\"\n",
+        )
+        .unwrap();
+        let cfg = Config::load(Some(&file), |_| None).unwrap();
+        assert_eq!(cfg.model, dir.join("m/p.onnx"));
+        assert_eq!(cfg.audit_log.as_deref(), Some(Path::new("/abs/a.jsonl")));
+        let env = |k: &str| (k == "FLEETRL_MODEL").then(|| "x.onnx".to_string());
+        assert_eq!(
+            Config::load(Some(&file), env).unwrap().model,
+            Path::new("x.onnx")
+        );
+
+        // FLEETRL_BBOX sets the area; a bad one names the variable.
+        let env = |k: &str| (k == "FLEETRL_BBOX").then(|| "40.70, -74.02, 40.88,-73.91".into());
+        assert_eq!(
+            Config::load(None, env).unwrap().bbox,
+            Some([40.70, -74.02, 40.88, -73.91])
+        );
+        let env = |k: &str| (k == "FLEETRL_BBOX").then(|| "40.7,-74".to_string());
+        let err = Config::load(None, env).unwrap_err().to_string();
+        assert!(
+            err.contains("FLEETRL_BBOX") && err.contains("four numbers"),
+            "{err}"
+        );
+
         std::fs::write(&file, "colck = \"wall\"\n").unwrap();
         let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
         assert!(err.contains("unknown field `colck`"), "{err}");
+    }
+
+    #[test]
+    fn no_service_is_open_by_accident() {
+        let open = |listen: &str, token: Option<&str>, auth: Auth| Config {
+            listen: listen.parse().unwrap(),
+            token: token.map(String::from),
+            auth,
+            ..Config::default()
+        };
+        // No token: loopback only (the service warns at start), unless auth = "none".
+        assert!(
+            open("127.0.0.1:8080", None, Auth::Bearer)
+                .validate()
+                .is_ok()
+        );
+        assert!(open("[::1]:8080", None, Auth::Bearer).validate().is_ok());
+        let err = open("0.0.0.0:8080", None, Auth::Bearer)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("FLEETRL_TOKEN") && err.contains("auth = \"none\""),
+            "{err}"
+        );
+        assert!(
+            open("0.0.0.0:8080", Some("t"), Auth::Bearer)
+                .validate()
+                .is_ok()
+        );
+        assert!(open("0.0.0.0:8080", None, Auth::None).validate().is_ok());
+        let err = open("0.0.0.0:8080", Some("t"), Auth::None)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("both set"), "{err}");
     }
 }

@@ -131,12 +131,22 @@ impl App {
             (None, None) => {
                 return Err(model_err(crate::policy::onnx::Error::Incompatible {
                     path: info.path.clone(),
-                    message: "the model has no WGS84 box; set bbox in the config".into(),
+                    message: "the model has no WGS84 box to serve by default; set the service \
+                              area: bbox = [min_lat, min_lon, max_lat, max_lon] in the config \
+                              or FLEETRL_BBOX"
+                        .into(),
                 }));
             }
         };
         let area = Area::new(bbox, info.nx, info.ny);
-        fits(&cfg, &policy, &area).map_err(model_err)?;
+        fits(&policy, &area).map_err(model_err)?;
+        if cfg.token.is_none() && cfg.auth == config::Auth::Bearer {
+            tracing::warn!(
+                listen = %cfg.listen,
+                "NO TOKEN: every write endpoint is open to anyone who can reach this loopback \
+                 address; set token (FLEETRL_TOKEN) before exposing the service"
+            );
+        }
         let audit = Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
             path: cfg
                 .audit_log
@@ -335,7 +345,7 @@ impl App {
     /// model keeps serving.
     fn load_model(&self, path: &Path) -> Result<(), crate::policy::onnx::Error> {
         let policy = OnnxPolicy::load(path, self.cfg.onnxruntime.as_deref())?;
-        fits(&self.cfg, &policy, &self.area)?;
+        fits(&policy, &self.area)?;
         if let Some(m) = policy.info().rebalance_interval_min
             && m as u64 * 60 != self.cfg.interval_s()
         {
@@ -434,9 +444,29 @@ impl App {
 
 /// Whether `policy` may serve `area`: the same grid shape, and the same box unless the config
 /// allows transfer.
-fn fits(cfg: &Config, policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Error> {
-    let check = (!cfg.allow_transfer).then_some((area.bbox, 1e-4));
-    policy.check_grid(area.grid.nx(), area.grid.ny(), check)
+/// Whether `policy` can serve `area`: the same grid shape. A model trained on another box is
+/// served all the same (transfer, the paper's point), with a notice in the log.
+fn fits(policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Error> {
+    policy.check_grid(area.grid.nx(), area.grid.ny(), None)?;
+    if !trained_here(policy, area) {
+        let i = policy.info();
+        tracing::info!(
+            model = %i.path,
+            trained_on = %i.scenario,
+            model_bbox = ?i.bbox_latlon,
+            area_bbox = ?area.bbox,
+            "serving a model trained on another area (transfer): the policy is applied unchanged"
+        );
+    }
+    Ok(())
+}
+
+/// Whether the model's training box is the service area (to 1e-4 degrees, ~10 m).
+pub fn trained_here(policy: &OnnxPolicy, area: &Area) -> bool {
+    policy
+        .info()
+        .bbox_latlon
+        .is_some_and(|b| b.iter().zip(area.bbox).all(|(a, c)| (a - c).abs() <= 1e-4))
 }
 
 /// A running service: its address, and a handle to stop it.

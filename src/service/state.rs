@@ -47,6 +47,38 @@ impl Area {
         }
     }
 
+    /// The grid's cells as a GeoJSON `FeatureCollection` of WGS84 polygons (each cell's corners
+    /// unprojected, counter-clockwise from the south-west), with properties `cell` (the index
+    /// the observation and advice use), `ix` and `iy`.
+    pub fn cells_geojson(&self) -> serde_json::Value {
+        let features: Vec<serde_json::Value> = (0..self.grid.cell_count())
+            .map(|c| {
+                let id = CellId(c as u32);
+                let b = self.grid.cell_bounds(id);
+                let ring: Vec<[f64; 2]> = [
+                    (b.min.x, b.min.y),
+                    (b.max.x, b.min.y),
+                    (b.max.x, b.max.y),
+                    (b.min.x, b.max.y),
+                    (b.min.x, b.min.y),
+                ]
+                .iter()
+                .map(|&(x, y)| {
+                    let ll = self.projection.unproject(crate::geom::Point::new(x, y));
+                    [ll.lon, ll.lat]
+                })
+                .collect();
+                let (ix, iy) = self.grid.coords(id);
+                serde_json::json!({
+                    "type": "Feature",
+                    "properties": {"cell": c, "ix": ix, "iy": iy},
+                    "geometry": {"type": "Polygon", "coordinates": [ring]},
+                })
+            })
+            .collect();
+        serde_json::json!({"type": "FeatureCollection", "features": features})
+    }
+
     /// The cell of a position, `None` outside the area.
     pub fn cell_of(&self, lat: f64, lon: f64) -> Option<CellId> {
         self.grid

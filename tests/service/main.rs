@@ -519,6 +519,83 @@ async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operators_area_is_served_with_a_model_of_another_box() {
+    // The shipped policy was trained on the Chicago Loop; an operator in Manhattan sets its box.
+    let mut cfg = config(None, "area.jsonl");
+    let manhattan = [40.70, -74.02, 40.88, -73.91];
+    cfg.bbox = Some(manhattan);
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    let (st, body) = c.get("/v1/area").await;
+    assert_eq!(st, 200, "{body}");
+    let area: Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(area["bbox"], json!(manhattan));
+    assert_eq!(
+        (area["nx"].as_u64(), area["ny"].as_u64()),
+        (Some(5), Some(5))
+    );
+    assert_eq!(area["transfer"], true);
+    let (_, model) = c.get("/v1/model").await;
+    let model: Value = serde_json::from_str(&model).unwrap();
+    assert_eq!(
+        area["model_bbox"], model["bbox_latlon"],
+        "GET /v1/model keeps the training box"
+    );
+    let cells = area["cells"]["features"].as_array().unwrap();
+    assert_eq!(cells.len(), 25);
+    // Cell 0 is the south-west one; its ring starts at the area's south-west corner.
+    assert_eq!(cells[0]["properties"], json!({"cell": 0, "ix": 0, "iy": 0}));
+    let sw = &cells[0]["geometry"]["coordinates"][0][0];
+    assert!(
+        (sw[0].as_f64().unwrap() - manhattan[1]).abs() < 1e-9,
+        "{sw}"
+    );
+    assert!(
+        (sw[1].as_f64().unwrap() - manhattan[0]).abs() < 1e-9,
+        "{sw}"
+    );
+    let ne = &cells[24]["geometry"]["coordinates"][0][2];
+    assert!(
+        (ne[0].as_f64().unwrap() - manhattan[3]).abs() < 1e-9,
+        "{ne}"
+    );
+    assert!(
+        (ne[1].as_f64().unwrap() - manhattan[2]).abs() < 1e-9,
+        "{ne}"
+    );
+    // Manhattan vehicles and riders are aggregated and advised, not counted outside the area.
+    let manhattan_snapshot = |time: f64| {
+        let vehicles: Vec<Value> = (0..30)
+            .map(|i| {
+                json!({"id": format!("v{i}"), "lat": 40.72 + 0.005 * i as f64,
+                            "lon": -73.99 + 0.001 * i as f64, "status": "free", "capacity": 4})
+            })
+            .collect();
+        let requests: Vec<Value> = (0..6)
+            .map(|i| {
+                json!({"id": format!("r{time}-{i}"), "lat": 40.75 + 0.01 * i as f64,
+                            "lon": -73.98, "passengers": 1, "requested_at": time})
+            })
+            .collect();
+        json!({"time": time, "vehicles": vehicles, "requests": requests})
+    };
+    c.post("/v1/snapshots", &manhattan_snapshot(T0)).await;
+    let (st, v) = c
+        .post("/v1/snapshots", &manhattan_snapshot(T0 + 3600.0))
+        .await;
+    assert_eq!(st, 202, "{v}");
+    let (st, advice) = c.get("/v1/advice/latest").await;
+    assert_eq!(st, 200, "{advice}");
+    let advice: Value = serde_json::from_str(&advice).unwrap();
+    assert!(
+        !advice["requests"].as_array().unwrap().is_empty(),
+        "{advice}"
+    );
+    assert_eq!(c.metric("fleetrl_points_outside_area_total").await, 0.0);
+    s.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let s = service::start(config(None, "model.jsonl"), false)
         .await
