@@ -34,6 +34,7 @@ pub struct Metrics {
     pub http_requests: IntCounterVec,
     pub http_seconds: HistogramVec,
     pub shadow_kpi: GaugeVec,
+    pub shadow_mismatches: IntCounter,
     pub up: Gauge,
 }
 
@@ -179,6 +180,11 @@ impl Metrics {
                 &["run", "kpi"],
             )
             .expect("valid"),
+            shadow_mismatches: IntCounter::new(
+                "fleetrl_shadow_observation_mismatches_total",
+                "Shadow-mode intervals where the service's (V_t, R_t, t) differed from the simulator's",
+            )
+            .expect("valid"),
             up: Gauge::new("fleetrl_up", "1 while the service runs").expect("valid"),
         };
         let r = &m.registry;
@@ -208,6 +214,7 @@ impl Metrics {
         reg(Box::new(m.http_requests.clone()));
         reg(Box::new(m.http_seconds.clone()));
         reg(Box::new(m.shadow_kpi.clone()));
+        reg(Box::new(m.shadow_mismatches.clone()));
         reg(Box::new(m.up.clone()));
         // Labelled series exist from the start, so dashboards and alerts see zeros, not gaps.
         for result in ["accepted", "rejected"] {

@@ -62,6 +62,8 @@ pub enum Error {
     },
     #[error("serving HTTP")]
     Serve(#[source] std::io::Error),
+    #[error("shadow mode (dispatcher = \"sim:{scenario}\"): {message}")]
+    Shadow { scenario: String, message: String },
 }
 
 /// The rebalance interval in effect, seconds: the configured one, else the model's
@@ -125,10 +127,46 @@ impl App {
         let policy = OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(model_err)?;
         let info = policy.info().clone();
         cfg.rebalance_interval_s = Some(resolve_interval(cfg.rebalance_interval_s, &info));
-        let bbox = match (cfg.bbox, info.bbox_latlon) {
-            (Some(b), _) => b,
-            (None, Some(b)) => b,
-            (None, None) => {
+        // Shadow mode plays a bundled scenario: its area is the default, and one that does not
+        // cover the scenario's network would make every observation wrong.
+        let shadow = shadow_runs::Registry::default();
+        let shadow_area = match cfg.target() {
+            config::Target::Sim(name) => {
+                let source = shadow.source(name).map_err(|message| Error::Shadow {
+                    scenario: name.to_string(),
+                    message,
+                })?;
+                let area = shadow::area_of(&source.day(1, 0)).map_err(|e| Error::Shadow {
+                    scenario: name.to_string(),
+                    message: e.to_string(),
+                })?;
+                Some((name.to_string(), area.bbox))
+            }
+            _ => None,
+        };
+        if let (Some((name, sim)), Some(b)) = (&shadow_area, cfg.bbox)
+            && !(b[0] <= sim[0] + 1e-9
+                && b[1] <= sim[1] + 1e-9
+                && b[2] + 1e-9 >= sim[2]
+                && b[3] + 1e-9 >= sim[3])
+        {
+            return Err(Error::Shadow {
+                scenario: name.clone(),
+                message: format!(
+                    "bbox {b:?} does not cover the scenario's area {sim:?}: unset bbox \
+                     (FLEETRL_BBOX) to use the scenario's, or widen it"
+                ),
+            });
+        }
+        let bbox = match (
+            cfg.bbox,
+            shadow_area.as_ref().map(|s| s.1),
+            info.bbox_latlon,
+        ) {
+            (Some(b), _, _) => b,
+            (None, Some(b), _) => b,
+            (None, None, Some(b)) => b,
+            (None, None, None) => {
                 return Err(model_err(crate::policy::onnx::Error::Incompatible {
                     path: info.path.clone(),
                     message: "the model has no WGS84 box to serve by default; set the service \
@@ -199,7 +237,7 @@ impl App {
             paused: AtomicBool::new(false),
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
-            shadow: shadow_runs::Registry::default(),
+            shadow,
             recorder: Mutex::new(recorder),
             cfg,
         };

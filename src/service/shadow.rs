@@ -200,6 +200,7 @@ pub fn simulate_day(
     time_base: f64,
     service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
     pace: &mut dyn FnMut() -> bool,
+    mismatch: &mut dyn FnMut(u32),
 ) -> Result<Option<DayOutcome>, Error> {
     let proj = day.network.projection().ok_or(Error::NoProjection)?;
     let mut sim = Simulator::new(day, cfg)?;
@@ -238,6 +239,7 @@ pub fn simulate_day(
                 || obs.fleet_size != sim_obs.fleet_size)
         {
             mismatches += 1;
+            mismatch(sim.minute());
         }
         let action = match served.counts {
             Some(counts) => {
@@ -332,6 +334,12 @@ pub fn replay_day(
         DAY_START,
         &mut service,
         &mut || true,
+        &mut |minute| {
+            tracing::warn!(
+                minute,
+                "replay: the service's (V_t, R_t, t) differs from the simulator's"
+            )
+        },
     )?;
     Ok(report.expect("a day that is never stopped finishes"))
 }
@@ -348,6 +356,7 @@ pub fn shadow_day(
     time_base: f64,
     service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
     pace: &mut dyn FnMut() -> bool,
+    mismatch: &mut dyn FnMut(u32),
 ) -> Result<Option<ShadowReport>, Error> {
     let start = std::time::Instant::now();
     let cfg = Config {
@@ -356,7 +365,7 @@ pub fn shadow_day(
         rebalance_interval_min: (interval_s / 60) as u32,
         ..Config::default()
     };
-    let Some(out) = simulate_day(day, cfg.clone(), time_base, service, pace)? else {
+    let Some(out) = simulate_day(day, cfg.clone(), time_base, service, pace, mismatch)? else {
         return Ok(None);
     };
     let counterfactual = Simulator::new(day, cfg)?.run(&mut NoRebalance)?;

@@ -67,7 +67,11 @@ impl Registry {
         }
     }
 
-    fn source(&self, name: &str) -> Result<Arc<dyn ScenarioSource>, String> {
+    /// The bundled scenario `name`, loaded once and kept.
+    ///
+    /// # Errors
+    /// The scenario's loading error, as one line.
+    pub fn source(&self, name: &str) -> Result<Arc<dyn ScenarioSource>, String> {
         if let Some(s) = self
             .sources
             .lock()
@@ -435,9 +439,25 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             !stop.load(Ordering::SeqCst)
         };
         let interval_s = app.cfg.interval_s();
-        let Some(report) =
-            shadow::shadow_day(&day, &spec, interval_s, base, &mut service, &mut pace)
-                .map_err(|e| e.to_string())?
+        let mut mismatch = |minute: u32| {
+            app.metrics.shadow_mismatches.inc();
+            tracing::warn!(
+                day = d,
+                minute,
+                "shadow: the service's (V_t, R_t, t) differs from the simulator's; is the \
+                 service area (bbox) the scenario's?"
+            );
+        };
+        let Some(report) = shadow::shadow_day(
+            &day,
+            &spec,
+            interval_s,
+            base,
+            &mut service,
+            &mut pace,
+            &mut mismatch,
+        )
+        .map_err(|e| e.to_string())?
         else {
             return Ok(());
         };

@@ -140,6 +140,60 @@ async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_it() {
+    // sim:manhattan with nothing else set: the scenario's area, not the model's Chicago box.
+    let mut cfg = super::config(None, "live-nyc.jsonl");
+    cfg.dispatcher = "sim:manhattan".into();
+    cfg.shadow_speed = 0.0;
+    cfg.shadow_trips = Some(19_979);
+    cfg.shadow_vehicles = Some(500);
+    let s = fleetrl::service::start(cfg.clone(), false).await.unwrap();
+    let c = super::Client::new(&s);
+    let (_, area) = c.get("/v1/area").await;
+    let area: serde_json::Value = serde_json::from_str(&area).unwrap();
+    assert_eq!(area["transfer"], true, "{area}");
+    assert!(
+        (40.6..40.9).contains(&area["bbox"][0].as_f64().unwrap()),
+        "{area}"
+    );
+    let mut day = serde_json::Value::Null;
+    for _ in 0..600 {
+        let (st, body) = c.get("/v1/shadow/runs/live-0").await;
+        if st == 200 {
+            day = serde_json::from_str(&body).unwrap();
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    assert_eq!(day["status"], "done", "{day}");
+    assert_eq!(day["report"]["observation_mismatches"], 0, "{day}");
+    assert_eq!(
+        c.metric("fleetrl_shadow_observation_mismatches_total")
+            .await,
+        0.0
+    );
+    assert!(
+        day["report"]["policy"]["rebalancing_issued"]
+            .as_u64()
+            .unwrap()
+            > 0,
+        "{day}"
+    );
+    s.stop().await.unwrap();
+
+    // A configured area that misses the scenario's network is refused at start, by name.
+    cfg.bbox = Some([41.86, -87.69, 41.93, -87.60]);
+    let err = match fleetrl::service::start(cfg, false).await {
+        Ok(_) => panic!("a Chicago box for sim:manhattan must be refused"),
+        Err(e) => fleetrl::error_chain(&e),
+    };
+    assert!(
+        err.contains("does not cover") && err.contains("FLEETRL_BBOX"),
+        "{err}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replay_job_reports_policy_and_counterfactual() {
     let s = fleetrl::service::start(super::config(None, "jobs.jsonl"), false)
         .await
@@ -245,9 +299,16 @@ async fn recorded_demand_replays_the_operators_day() {
             seed: 7,
             ..Config::default()
         };
-        shadow::simulate_day(&day, sim, shadow::DAY_START, &mut operator, &mut || true)
-            .unwrap()
-            .unwrap();
+        shadow::simulate_day(
+            &day,
+            sim,
+            shadow::DAY_START,
+            &mut operator,
+            &mut || true,
+            &mut |_| {},
+        )
+        .unwrap()
+        .unwrap();
         (posted, shown)
     })
     .await
