@@ -362,7 +362,7 @@ components:
         rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
     Area:
       type: object
-      required: [bbox, nx, ny, model_bbox, transfer, cells]
+      required: [bbox, nx, ny, model_bbox, transfer, network, cells]
       properties:
         bbox:
           type: array
@@ -376,6 +376,14 @@ components:
           description: "The box the model was trained on (GET /v1/model has the rest)."
           items: {type: number}
         transfer: {type: boolean, description: "The model was trained on another box and is applied unchanged."}
+        network:
+          type: object
+          nullable: true
+          description: "The operator's road network (config network, FLEETRL_NETWORK) advice points snap to; null: they go to the origins of recent requests in their cell, uniform where there were none."
+          required: [path, nodes]
+          properties:
+            path: {type: string}
+            nodes: {type: integer}
         cells:
           type: object
           description: "GeoJSON FeatureCollection: one Polygon (WGS84, [lon, lat]) per cell, properties cell (the index of observations and advice, row-major from the south-west), ix, iy."

@@ -81,7 +81,7 @@ fn service(c: &mut Criterion) {
             let s: Snapshot = serde_json::from_str(black_box(&json)).unwrap();
             state::validate(&s, limits).unwrap();
             let (obs, _) = state::observe_snapshot(&s, &area, 0);
-            state::advise(&policy, &obs, &area, rules, "bench".into(), 0)
+            state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[])
                 .unwrap()
                 .requests
                 .len()
@@ -98,7 +98,7 @@ fn service(c: &mut Criterion) {
             seed: 0,
             interval_s: 3600,
         };
-        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0).unwrap();
+        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
         b.iter(|| serde_json::to_vec(black_box(&advice)).unwrap().len())
     });
     g.finish();

@@ -287,15 +287,24 @@ pub struct Snapper {
 impl Snapper {
     /// O(n log n) in network nodes.
     pub fn new(grid: Grid, network: &RoadNetwork) -> Self {
+        Self::from_points(grid, network.points().to_vec())
+    }
+
+    /// Over node positions in the grid's plane (node `i` at `points[i]`; the service projects
+    /// an operator's network into its own area's plane). O(n log n).
+    ///
+    /// # Panics
+    /// Without points.
+    pub fn from_points(grid: Grid, points: Vec<Point>) -> Self {
+        assert!(!points.is_empty(), "a snapper needs at least one node");
         let mut cell_nodes = vec![Vec::new(); grid.cell_count()];
-        for (i, &p) in network.points().iter().enumerate() {
+        for (i, &p) in points.iter().enumerate() {
             if let Some(c) = grid.cell_of(p) {
                 cell_nodes[c.idx()].push(NodeId(i as u32));
             }
         }
         let tree = RTree::bulk_load(
-            network
-                .points()
+            points
                 .iter()
                 .enumerate()
                 .map(|(i, p)| GeomWithData::new([p.x, p.y], i as u32))
@@ -304,7 +313,7 @@ impl Snapper {
         Self {
             grid,
             cell_nodes,
-            points: network.points().to_vec(),
+            points,
             tree,
         }
     }

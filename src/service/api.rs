@@ -331,7 +331,8 @@ async fn post_advice(
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
     let interval = state::interval_index(snap.time, app.cfg.interval_s() as f64);
-    let advice = app.compute(&obs, format!("on-demand-{n}"), interval)?;
+    let origins = app.area.origins_of(&snap);
+    let advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval)?;
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
     Ok(axum::Json(OnDemand {
         advice,
@@ -407,6 +408,9 @@ async fn get_area(State(app): State<Arc<App>>) -> axum::Json<serde_json::Value> 
         "ny": a.grid.ny(),
         "model_bbox": policy.info().bbox_latlon,
         "transfer": !super::trained_here(&policy, a),
+        "network": app.cfg.network.as_ref().zip(a.network.as_ref()).map(|(path, net)| {
+            serde_json::json!({"path": path.display().to_string(), "nodes": net.node_count()})
+        }),
         "cells": a.cells_geojson(),
     }))
 }

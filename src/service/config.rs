@@ -62,6 +62,9 @@ pub struct Config {
     pub onnxruntime: Option<PathBuf>,
     /// Service area `[min_lat, min_lon, max_lat, max_lon]`; default: the model's training box.
     pub bbox: Option<[f64; 4]>,
+    /// The operator's road network, OSMnx node-link JSON (the importer of `fleetrl eval
+    /// --network`): advice points snap to its nodes. Unset: they go where recent requests were.
+    pub network: Option<PathBuf>,
     /// No longer needed: a model trained on another box of the same grid shape is always served
     /// (transfer, the paper's point), with a notice in the log. Kept so older files parse.
     pub allow_transfer: bool,
@@ -121,6 +124,7 @@ impl Default for Config {
             model: PathBuf::from("models/policy.onnx"),
             onnxruntime: None,
             bbox: None,
+            network: None,
             allow_transfer: false,
             rebalance_interval_s: None,
             objective: Objective::Pickup,
@@ -148,7 +152,7 @@ impl Default for Config {
 }
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 15] = [
+pub const ENV_VARS: [&str; 16] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -164,10 +168,11 @@ pub const ENV_VARS: [&str; 15] = [
     "FLEETRL_OBJECTIVE",
     "FLEETRL_BBOX",
     "FLEETRL_AUTH",
+    "FLEETRL_NETWORK",
 ];
 
 /// The keys that name files: relative paths in a config file are relative to its folder.
-const PATH_KEYS: [&str; 4] = ["model", "onnxruntime", "audit_log", "record_log"];
+const PATH_KEYS: [&str; 5] = ["model", "onnxruntime", "audit_log", "record_log", "network"];
 
 /// Who consumes the advice, from [`Config::dispatcher`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -211,6 +216,7 @@ impl Config {
                 "onnxruntime" => self.onnxruntime.iter_mut().for_each(fix),
                 "audit_log" => self.audit_log.iter_mut().for_each(fix),
                 "record_log" => self.record_log.iter_mut().for_each(fix),
+                "network" => self.network.iter_mut().for_each(fix),
                 _ => unreachable!("every path key is handled"),
             }
         }
@@ -309,6 +315,7 @@ impl Config {
                 }
                 "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
                 "FLEETRL_BBOX" => cfg.bbox = Some(parse_bbox(&value).map_err(bad)?),
+                "FLEETRL_NETWORK" => cfg.network = Some(PathBuf::from(&value)),
                 "FLEETRL_AUTH" => {
                     cfg.auth = match value.as_str() {
                         "bearer" => Auth::Bearer,

@@ -62,6 +62,8 @@ pub enum Error {
     },
     #[error("serving HTTP")]
     Serve(#[source] std::io::Error),
+    #[error("the road network {path} (network, FLEETRL_NETWORK): {message}")]
+    Network { path: String, message: String },
     #[error("shadow mode (dispatcher = \"sim:{scenario}\"): {message}")]
     Shadow { scenario: String, message: String },
 }
@@ -176,7 +178,27 @@ impl App {
                 }));
             }
         };
-        let area = Area::new(bbox, info.nx, info.ny);
+        let mut area = Area::new(bbox, info.nx, info.ny);
+        if let Some(path) = &cfg.network {
+            let net_err = |message: String| Error::Network {
+                path: path.display().to_string(),
+                message,
+            };
+            let (network, report) = crate::demand::import::osmnx_network(path)
+                .map_err(|e| net_err(crate::error_chain(&e)))?;
+            let on_area = state::AreaNetwork::new(&network, &area).map_err(net_err)?;
+            let empty = (0..area.grid.cell_count())
+                .filter(|&c| on_area.nodes_in(crate::grid::CellId(c as u32)) == 0)
+                .count();
+            tracing::info!(
+                path = %path.display(),
+                nodes = on_area.node_count(),
+                cells_without_nodes = empty,
+                import = %report,
+                "advice snaps to the operator's road network"
+            );
+            area = area.with_network(on_area);
+        }
         fits(&policy, &area).map_err(model_err)?;
         if cfg.token.is_none() && cfg.auth == config::Auth::Bearer {
             tracing::warn!(
@@ -410,19 +432,23 @@ impl App {
     fn compute(
         &self,
         obs: &Observation,
+        origins: &[Vec<crate::geom::Point>],
         advice_id: String,
         interval: i64,
     ) -> Result<Advice, ApiError> {
         let (policy, _) = self.model();
         let start = std::time::Instant::now();
-        let advice = state::advise(&policy, obs, &self.area, self.rules(), advice_id, interval)
-            .map_err(|e| {
-                ApiError::new(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "inference_failed",
-                    e.to_string(),
-                )
-            })?;
+        let rules = self.rules();
+        let advice = state::advise(
+            &policy, obs, &self.area, rules, advice_id, interval, origins,
+        )
+        .map_err(|e| {
+            ApiError::new(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "inference_failed",
+                e.to_string(),
+            )
+        })?;
         self.metrics
             .inference_seconds
             .observe(start.elapsed().as_secs_f64());
@@ -436,7 +462,18 @@ impl App {
             tracing::info!(interval, "paused: no advice for this interval");
             return Ok(None);
         }
-        let advice = self.compute(obs, format!("fleetrl-interval-{interval}"), interval)?;
+        let origins = self
+            .aggregates
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .last_origins()
+            .to_vec();
+        let advice = self.compute(
+            obs,
+            &origins,
+            format!("fleetrl-interval-{interval}"),
+            interval,
+        )?;
         self.metrics.advice.with_label_values(&["loop"]).inc();
         self.metrics
             .rebalancing_requests

@@ -321,7 +321,15 @@ pub fn replay_day(
             return Ok(Served::default());
         };
         let id = format!("shadow-{}", ingested.interval);
-        let a = state::advise(policy, &obs, &area, rules, id, ingested.interval)?;
+        let a = state::advise(
+            policy,
+            &obs,
+            &area,
+            rules,
+            id,
+            ingested.interval,
+            agg.last_origins(),
+        )?;
         Ok(Served {
             observation: Some(obs),
             counts: Some(a.counts),

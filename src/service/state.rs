@@ -4,11 +4,12 @@
 //! layer holds a lock around it only for the duration of one call.
 
 use crate::geom::{BBox, LatLon, Point, Projection};
-use crate::grid::{CellId, CountGrid, Grid};
+use crate::grid::{CellId, CountGrid, Grid, Snapper};
+use crate::network::RoadNetwork;
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
 use crate::sim::SimRng;
-use rand::SeedableRng;
+use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 
@@ -23,6 +24,71 @@ pub struct Area {
     pub projection: Projection,
     /// `[min_lat, min_lon, max_lat, max_lon]`.
     pub bbox: [f64; 4],
+    /// The operator's road network (`network` in the config): advice points snap to its nodes.
+    pub network: Option<std::sync::Arc<AreaNetwork>>,
+}
+
+/// An operator's road network in the area's plane: its nodes' positions for `G^-1`'s snapping.
+pub struct AreaNetwork {
+    snapper: Snapper,
+    latlon: Vec<LatLon>,
+}
+
+impl std::fmt::Debug for AreaNetwork {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "AreaNetwork({} nodes)", self.latlon.len())
+    }
+}
+
+impl AreaNetwork {
+    /// The nodes of `network` (WGS84 through its projection), in `area`'s plane.
+    ///
+    /// # Errors
+    /// A network in metres without a projection, or one with no node inside the area.
+    pub fn new(network: &RoadNetwork, area: &Area) -> Result<Self, String> {
+        let proj = network
+            .projection()
+            .ok_or("the network has no WGS84 coordinates (it was made in metres)")?;
+        let latlon: Vec<LatLon> = network
+            .points()
+            .iter()
+            .map(|&p| proj.unproject(p))
+            .collect();
+        let points: Vec<Point> = latlon
+            .iter()
+            .map(|&ll| area.projection.project(ll))
+            .collect();
+        let inside = points
+            .iter()
+            .filter(|&&p| area.grid.cell_of(p).is_some())
+            .count();
+        if inside == 0 {
+            return Err(format!(
+                "none of its {} nodes is inside the service area {:?}",
+                points.len(),
+                area.bbox
+            ));
+        }
+        Ok(Self {
+            snapper: Snapper::from_points(area.grid, points),
+            latlon,
+        })
+    }
+
+    pub fn node_count(&self) -> usize {
+        self.latlon.len()
+    }
+
+    /// Nodes inside cell `c`.
+    pub fn nodes_in(&self, c: CellId) -> usize {
+        self.snapper.nodes_in(c).len()
+    }
+
+    /// The node for a point drawn in cell `c`: the nearest inside the cell, the nearest
+    /// anywhere when the cell has none (a river, a park).
+    pub fn snap(&self, c: CellId, p: Point) -> LatLon {
+        self.latlon[self.snapper.snap(c, p).idx()]
+    }
 }
 
 impl Area {
@@ -44,7 +110,14 @@ impl Area {
             grid,
             projection,
             bbox,
+            network: None,
         }
+    }
+
+    /// The same area with advice snapped to `network`'s nodes.
+    pub fn with_network(mut self, network: AreaNetwork) -> Self {
+        self.network = Some(std::sync::Arc::new(network));
+        self
     }
 
     /// The grid's cells as a GeoJSON `FeatureCollection` of WGS84 polygons (each cell's corners
@@ -87,6 +160,25 @@ impl Area {
 
     pub fn to_latlon(&self, p: Point) -> LatLon {
         self.projection.unproject(p)
+    }
+
+    pub fn to_plane(&self, lat: f64, lon: f64) -> Point {
+        self.projection.project(LatLon { lat, lon })
+    }
+
+    /// The origins of a snapshot's waiting requests per cell (at most [`ORIGINS_PER_CELL`]
+    /// each): where on-demand advice puts its points without a road network.
+    pub fn origins_of(&self, s: &Snapshot) -> Vec<Vec<Point>> {
+        let mut out = vec![Vec::new(); self.grid.cell_count()];
+        for r in &s.requests {
+            let p = self.to_plane(r.lat, r.lon);
+            if let Some(c) = self.grid.cell_of(p)
+                && out[c.idx()].len() < ORIGINS_PER_CELL
+            {
+                out[c.idx()].push(p);
+            }
+        }
+        out
     }
 }
 
@@ -287,7 +379,15 @@ pub struct Aggregates {
     fleet: u32,
     seen: HashSet<String>,
     requests: CountGrid,
+    /// Origins of the requests first seen this interval, per cell (at most
+    /// [`ORIGINS_PER_CELL`] each), and those of the last closed interval: where `G^-1` puts
+    /// advice without a road network.
+    origins: Vec<Vec<Point>>,
+    last_origins: Vec<Vec<Point>>,
 }
+
+/// Request origins kept per cell and interval for placing advice.
+pub const ORIGINS_PER_CELL: usize = 256;
 
 impl Aggregates {
     pub fn new(area: &Area, interval_s: u64, utc_offset_min: i32) -> Self {
@@ -301,7 +401,14 @@ impl Aggregates {
             fleet: 0,
             seen: HashSet::new(),
             requests: area.grid.zeros(),
+            origins: vec![Vec::new(); area.grid.cell_count()],
+            last_origins: vec![Vec::new(); area.grid.cell_count()],
         }
+    }
+
+    /// Origins of the requests of the last closed interval, per cell.
+    pub fn last_origins(&self) -> &[Vec<Point>] {
+        &self.last_origins
     }
 
     /// Intervals close only when the wall clock says so ([`Aggregates::observe_at`]): a
@@ -354,6 +461,10 @@ impl Aggregates {
                     if !self.seen.contains(r.id.as_str()) {
                         self.seen.insert(r.id.clone());
                         self.requests.add(c, 1);
+                        let cell = &mut self.origins[c.idx()];
+                        if cell.len() < ORIGINS_PER_CELL {
+                            cell.push(area.to_plane(r.lat, r.lon));
+                        }
                     }
                 }
                 None => outside += 1,
@@ -376,6 +487,8 @@ impl Aggregates {
         let empty = CountGrid::zeros(self.requests.nx(), self.requests.ny());
         let requests = std::mem::replace(&mut self.requests, empty);
         self.seen.clear();
+        let fresh = vec![Vec::new(); self.origins.len()];
+        self.last_origins = std::mem::replace(&mut self.origins, fresh);
         self.interval = Some(interval);
         observation(
             interval as f64 * self.interval_s + self.utc_offset_s,
@@ -466,7 +579,10 @@ pub struct AdviceRules {
 }
 
 /// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles, and
-/// disaggregates (G^-1, seeded by `seed` and the interval) into rebalancing requests.
+/// disaggregates (G^-1, seeded by `seed` and the interval) into rebalancing requests. Each
+/// point is drawn uniformly in its cell and then, with a road network, snapped to its nearest
+/// node in the cell (as the simulator does); without one it is the origin of a random recent
+/// request of the cell (`origins`, per cell: where riders were), uniform where there was none.
 ///
 /// # Errors
 /// The policy's inference error.
@@ -477,6 +593,7 @@ pub fn advise(
     rules: AdviceRules,
     advice_id: String,
     interval: i64,
+    origins: &[Vec<Point>],
 ) -> Result<Advice, crate::policy::onnx::Error> {
     let AdviceRules {
         max_fraction,
@@ -498,8 +615,14 @@ pub fn advise(
     let requests = points
         .into_iter()
         .enumerate()
-        .map(|(i, (_, p))| {
-            let ll = area.to_latlon(p);
+        .map(|(i, (c, p))| {
+            let ll = match (&area.network, origins.get(c.idx())) {
+                (Some(net), _) => net.snap(c, p),
+                (None, Some(seen)) if !seen.is_empty() => {
+                    area.to_latlon(seen[rng.random_range(0..seen.len())])
+                }
+                _ => area.to_latlon(p),
+            };
             let pos = Position {
                 lat: ll.lat,
                 lon: ll.lon,

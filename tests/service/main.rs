@@ -10,7 +10,7 @@ use dispatcher::{Dispatcher, Mode};
 use fleetrl::service::config::{Clock, Config};
 use fleetrl::service::{self, Running};
 use serde_json::{Value, json};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 const TOKEN: &str = "test-token-7f3a";
@@ -587,12 +587,78 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
     let (st, advice) = c.get("/v1/advice/latest").await;
     assert_eq!(st, 200, "{advice}");
     let advice: Value = serde_json::from_str(&advice).unwrap();
-    assert!(
-        !advice["requests"].as_array().unwrap().is_empty(),
-        "{advice}"
-    );
+    let requests = advice["requests"].as_array().unwrap();
+    assert!(!requests.is_empty(), "{advice}");
     assert_eq!(c.metric("fleetrl_points_outside_area_total").await, 0.0);
+    // Without a road network, advice goes where the riders of the interval were.
+    let riders: Vec<(f64, f64)> = manhattan_snapshot(T0)["requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["lat"].as_f64().unwrap(), r["lon"].as_f64().unwrap()))
+        .collect();
+    for r in requests {
+        let p = (
+            r["origin"]["lat"].as_f64().unwrap(),
+            r["origin"]["lon"].as_f64().unwrap(),
+        );
+        assert!(
+            riders
+                .iter()
+                .any(|q| (q.0 - p.0).abs() < 1e-9 && (q.1 - p.1).abs() < 1e-9),
+            "{p:?} is not a recent rider's origin"
+        );
+    }
     s.stop().await.unwrap();
+
+    // With the operator's road network, every advice point is one of its nodes.
+    let net = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan/manhattan_network.json");
+    let mut cfg = config(None, "area-net.jsonl");
+    cfg.bbox = Some(manhattan);
+    cfg.network = Some(net.clone());
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    let (_, area) = c.get("/v1/area").await;
+    let area: Value = serde_json::from_str(&area).unwrap();
+    assert!(area["network"]["nodes"].as_u64().unwrap() > 4_000, "{area}");
+    let graph: Value = serde_json::from_slice(&std::fs::read(&net).unwrap()).unwrap();
+    let key = |lat: f64, lon: f64| ((lat * 1e6).round() as i64, (lon * 1e6).round() as i64);
+    let nodes: std::collections::HashSet<(i64, i64)> = graph["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| key(n["y"].as_f64().unwrap(), n["x"].as_f64().unwrap()))
+        .collect();
+    c.post("/v1/snapshots", &manhattan_snapshot(T0)).await;
+    c.post("/v1/snapshots", &manhattan_snapshot(T0 + 3600.0))
+        .await;
+    let (_, advice) = c.get("/v1/advice/latest").await;
+    let advice: Value = serde_json::from_str(&advice).unwrap();
+    let requests = advice["requests"].as_array().unwrap();
+    assert!(!requests.is_empty(), "{advice}");
+    for r in requests {
+        let (lat, lon) = (
+            r["origin"]["lat"].as_f64().unwrap(),
+            r["origin"]["lon"].as_f64().unwrap(),
+        );
+        assert!(
+            nodes.contains(&key(lat, lon)),
+            "({lat}, {lon}) is not a node of the network"
+        );
+    }
+    s.stop().await.unwrap();
+
+    // A network that misses the area is refused at start, naming the key.
+    let mut cfg = config(None, "area-miss.jsonl");
+    cfg.network = Some(net);
+    let err = match service::start(cfg, false).await {
+        Ok(_) => panic!("Manhattan's network does not cover the Chicago box"),
+        Err(e) => fleetrl::error_chain(&e),
+    };
+    assert!(
+        err.contains("FLEETRL_NETWORK") && err.contains("none of its"),
+        "{err}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
