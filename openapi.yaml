@@ -5,10 +5,11 @@ info:
   description: |
     The fleetrl service: fleet snapshots in, rebalancing advice from the learned policy out to the
     operator's dispatcher. Every error is JSON `{"error": {"code", "message"}}` with a stable
-    `code`. Write endpoints need `Authorization: Bearer <token>` when the service has a token.
-    Bodies are JSON (`Content-Type: application/json` when a content type is sent) up to
-    `max_body_bytes`: a syntax error is 400 `malformed_json`, a body of the wrong shape or with a
-    value out of range 422. Any request slower than `request_timeout_s` is answered 503 `timeout`.
+    `code`. Write endpoints need `Authorization: Bearer <token>` (the scheme in any case) when
+    the service has a token. Bodies are JSON objects (`Content-Type: application/json` when a
+    content type is sent) up to `max_body_bytes`: a syntax error is 400 `malformed_json`; a body
+    that is not an object (an array, a string), of the wrong shape, or with a value out of range
+    (a number beyond f64, such as 1e309, included) 422 `invalid_field`. Any request slower than `request_timeout_s` is answered 503 `timeout`.
 servers:
   - url: http://localhost:8080
 security: []

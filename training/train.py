@@ -76,18 +76,18 @@ class Args:
     """SGD minibatch (the paper's)."""
     num_epochs: int = 10
     """SGD passes over each batch (the paper: 30; 10 here to fit 2 cores)."""
-    lr: float = 5e-4
+    lr: float = 3e-4
     """Adam learning rate."""
     gamma: float = 0.99
     """Discount (the paper's)."""
-    lambda_: float = 0.9
-    """GAE lambda (the paper: 1.0; 0.9 cuts the variance a day's later noise adds)."""
+    lambda_: float = 1.0
+    """GAE lambda (the paper's)."""
     clip_param: float = 0.3
     """PPO clip (the paper's)."""
     entropy_coeff: float = 0.0
     """Entropy bonus."""
-    log_std_init: float = -1.5
-    """Initial log-std of the Gaussian (std 0.22: a local search around the +1-like prior)."""
+    log_std_init: float = -1.0
+    """Initial log-std of the Gaussian (std 0.37: a local search around the +1-like prior)."""
     eval_every: int = 5
     """Evaluate (and checkpoint) every this many iterations."""
     eval_days: int = 10

@@ -169,10 +169,13 @@ async fn require_token(
     next: Next,
 ) -> Response {
     if let Some(token) = &app.cfg.token {
+        // The scheme is case-insensitive (RFC 9110, 11.1).
         let given = headers
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
+            .and_then(|v| v.split_once(' '))
+            .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+            .map(|(_, token)| token.trim_start());
         let ok = given.is_some_and(|g| constant_time_eq(g.as_bytes(), token.as_bytes()));
         if !ok {
             let message = if given.is_none() {
@@ -225,11 +228,29 @@ async fn read_limited(app: &App, body: Body) -> ApiResult<Bytes> {
     })
 }
 
+/// Parses a body that must be a JSON object into `T`: malformed JSON is 400, well-formed JSON
+/// of the wrong shape (an array, a number out of `f64`'s range, a bad field) 422. serde would
+/// take a JSON array for a struct (its fields in order); the API's bodies are objects only.
 fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
+    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
+    let value = serde_json::from_slice::<serde::de::IgnoredAny>(bytes);
+    if value.is_ok() && first != Some(&b'{') {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_field",
+            "the body must be a JSON object",
+        ));
+    }
     serde_json::from_slice(bytes).map_err(|e| {
         use serde_json::error::Category;
+        let out_of_range = e.to_string().starts_with("number out of range");
         match e.classify() {
             Category::Data => ApiError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_field",
+                e.to_string(),
+            ),
+            Category::Syntax if out_of_range => ApiError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "invalid_field",
                 e.to_string(),

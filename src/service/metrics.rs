@@ -137,7 +137,7 @@ impl Metrics {
             dropped: IntCounterVec::new(
                 Opts::new(
                     "fleetrl_advice_dropped_total",
-                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, paused)",
+                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown)",
                 ),
                 &["reason"],
             )
@@ -226,7 +226,7 @@ impl Metrics {
         for outcome in ["ok", "http_error", "timeout", "connect_error"] {
             m.delivery_attempts.with_label_values(&[outcome]);
         }
-        for reason in ["stale", "rejected", "outbox_full", "shutdown", "paused"] {
+        for reason in ["stale", "rejected", "outbox_full", "shutdown"] {
             m.dropped.with_label_values(&[reason]);
         }
         for result in ["ok", "refused"] {

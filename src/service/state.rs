@@ -234,7 +234,7 @@ fn refuse(code: &'static str, message: String) -> Refusal {
 }
 
 /// Longest vehicle or request id, bytes.
-pub const MAX_ID_BYTES: usize = 128;
+pub const MAX_ID_CHARS: usize = 128;
 
 /// Latest snapshot time accepted: 9999-12-31T23:59:59Z.
 pub const MAX_TIME: f64 = 253_402_300_799.0;
@@ -283,14 +283,16 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ))
         }
     };
-    // Ids: 1 to MAX_ID_BYTES bytes, each once per snapshot.
+    // Ids: 1 to MAX_ID_CHARS characters (as the spec's maxLength counts), each once per
+    // snapshot. The byte test first: 4 bytes per character at most.
     fn unique<'a>(what: &str, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<(), Refusal> {
-        if id.is_empty() || id.len() > MAX_ID_BYTES {
+        let too_long = id.len() > MAX_ID_CHARS && id.chars().count() > MAX_ID_CHARS;
+        if id.is_empty() || too_long {
             return Err(refuse(
                 "invalid_field",
                 format!(
-                    "a {what} id must be 1 to {MAX_ID_BYTES} bytes, got {}",
-                    id.len()
+                    "a {what} id must be 1 to {MAX_ID_CHARS} characters, got {}",
+                    id.chars().count()
                 ),
             ));
         }
@@ -707,11 +709,17 @@ mod tests {
             max_vehicles: 10,
             max_requests: 10,
         };
-        let long = "x".repeat(MAX_ID_BYTES + 1);
+        let long = "x".repeat(MAX_ID_CHARS + 1);
         let s = snapshot(1.0e9, &[(long.as_str(), 41.9, -87.6)]);
         assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
-        let ok = "x".repeat(MAX_ID_BYTES);
+        let ok = "x".repeat(MAX_ID_CHARS);
         assert!(validate(&snapshot(1.0e9, &[(ok.as_str(), 41.9, -87.6)]), limits).is_ok());
+        // Characters, not bytes: 128 x "é" (256 bytes) is a valid id, 129 are not.
+        let accents = "\u{e9}".repeat(MAX_ID_CHARS);
+        assert!(validate(&snapshot(1.0e9, &[(accents.as_str(), 41.9, -87.6)]), limits).is_ok());
+        let more = "\u{e9}".repeat(MAX_ID_CHARS + 1);
+        let s = snapshot(1.0e9, &[(more.as_str(), 41.9, -87.6)]);
+        assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
         let far = snapshot(1.0e12 * 1000.0, &[]);
         assert_eq!(validate(&far, limits).unwrap_err().code, "invalid_time");
     }

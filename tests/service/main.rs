@@ -178,10 +178,25 @@ async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
             .contains("not valid")
     );
 
+    // The scheme is case-insensitive: `bearer` works as `Bearer` does.
+    let resp = c
+        .http
+        .post(format!("{}/v1/snapshots", c.base))
+        .header("authorization", format!("bearer {TOKEN}"))
+        .header("content-type", "application/json")
+        .body(serde_json::to_vec(&snapshot(T0 - 3600.0, 20, 5)).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 202);
+
     let cases: Vec<(&str, Vec<u8>, u16, &str, &str)> = vec![
         ("malformed JSON", b"{\"time\": 1, ".to_vec(), 400, "malformed_json", "EOF"),
         ("NaN", b"{\"time\": NaN, \"vehicles\": []}".to_vec(), 400, "malformed_json", "line 1"),
-        ("inf", b"{\"time\": 1e999, \"vehicles\": []}".to_vec(), 400, "malformed_json", "out of range"),
+        // Well-formed JSON out of f64's range is a value problem, as other out-of-range values.
+        ("inf", b"{\"time\": 1e999, \"vehicles\": []}".to_vec(), 422, "invalid_field", "out of range"),
+        // serde would read an array as a struct's fields in order; bodies are objects only.
+        ("an array", br#"[1765612800, []]"#.to_vec(), 422, "invalid_field", "JSON object"),
         ("wrong type", br#"{"time": "noon", "vehicles": []}"#.to_vec(), 422, "invalid_field", "expected f64"),
         ("missing field", br#"{"vehicles": []}"#.to_vec(), 422, "invalid_field", "missing field `time`"),
         (
@@ -251,7 +266,7 @@ async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
     assert_eq!(
         c.metric("fleetrl_snapshots_total{result=\"accepted\"}")
             .await,
-        1.0
+        2.0
     );
     s.stop().await.unwrap();
 }
