@@ -105,6 +105,9 @@ pub struct Config {
     pub max_requests: usize,
     /// Seconds a request may take before the service answers 503.
     pub request_timeout_s: f64,
+    /// On SIGTERM, seconds `/readyz` answers 503 while the service keeps serving, before the
+    /// listener closes and requests in flight finish (a load balancer's time to stop sending).
+    pub drain_s: f64,
     /// Seed of the disaggregation (G^-1) positions; each interval mixes in its index.
     pub seed: u64,
     /// Waiting requests kept from ingested snapshots for `demand: recorded` shadow runs (the
@@ -144,6 +147,7 @@ impl Default for Config {
             max_vehicles: 50_000,
             max_requests: 50_000,
             request_timeout_s: 10.0,
+            drain_s: 2.0,
             seed: 0,
             record_capacity: 500_000,
             record_log: None,
@@ -353,6 +357,9 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::Invalid(format!("{name} must be a positive number")));
             }
+        }
+        if !(self.drain_s.is_finite() && (0.0..=300.0).contains(&self.drain_s)) {
+            return bad("drain_s must be within 0..=300 seconds");
         }
         if self.outbox_capacity == 0 {
             return bad("outbox_capacity must be at least 1");

@@ -633,7 +633,15 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             } else {
                 let _ = stop.wait_for(|s| *s).await;
             }
+            // Readiness answers 503 on the same port for `drain_s` while everything else is
+            // still served, so a load balancer stops sending before the listener closes.
             app2.draining.store(true, Ordering::SeqCst);
+            let drain = Duration::from_secs_f64(app2.cfg.drain_s);
+            tracing::info!(
+                drain_s = app2.cfg.drain_s,
+                "shutting down: /readyz answers 503"
+            );
+            tokio::time::sleep(drain).await;
             tracing::info!("shutting down: finishing requests in flight");
         };
         let served = axum::serve(listener, router)

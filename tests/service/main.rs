@@ -43,6 +43,7 @@ pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
         max_body_bytes: 256 << 10,
         max_vehicles: 500,
         max_requests: 500,
+        drain_s: 0.0,
         ..Config::default()
     }
 }
@@ -674,6 +675,30 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
         err.contains("FLEETRL_NETWORK") && err.contains("none of its"),
         "{err}"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn readiness_answers_503_on_the_same_port_while_draining() {
+    let mut cfg = config(None, "drain.jsonl");
+    cfg.drain_s = 1.5;
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    assert_eq!(c.get("/readyz").await.0, 200);
+    let stopping = tokio::spawn(s.stop());
+    // During the drain the same port still answers: not ready, yet alive and serving.
+    let mut seen = Vec::new();
+    for _ in 0..40 {
+        seen.push(c.get("/readyz").await.0);
+        if seen.last() == Some(&503) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(seen.last(), Some(&503), "{seen:?}");
+    assert_eq!(c.get("/healthz").await.0, 200);
+    let (st, _) = c.post("/v1/snapshots", &snapshot(T0, 10, 2)).await;
+    assert_eq!(st, 202, "writes are still served while draining");
+    stopping.await.unwrap().unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
