@@ -144,13 +144,15 @@ paths:
               schema: {$ref: "#/components/schemas/Area"}
   /v1/model/reload:
     post:
-      summary: Load a model (the configured path, or `path`); a bad one is refused and the old keeps serving.
+      summary: Load a model (the configured one, a file of the models folder by name, or an uploaded file); a bad one is refused and the old keeps serving.
       security: [{bearer: []}]
       requestBody:
         required: false
         content:
           application/json:
             schema: {$ref: "#/components/schemas/ReloadRequest"}
+          application/octet-stream:
+            schema: {type: string, format: binary, description: "An ONNX model exported by training/train.py; refusals say why."}
       responses:
         "200":
           description: The new model.
@@ -326,8 +328,9 @@ components:
     ReloadRequest:
       type: object
       additionalProperties: false
+      description: "No body (or no file): the configured model again. file: a plain file name in the service's models folder (models_dir). A missing, unreadable and refused file get the same answer."
       properties:
-        path: {type: string}
+        file: {type: string, nullable: true, minLength: 1}
     Model:
       type: object
       required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s]

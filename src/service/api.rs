@@ -439,36 +439,92 @@ async fn get_area(State(app): State<Arc<App>>) -> axum::Json<serde_json::Value> 
 #[derive(serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ReloadBody {
-    path: Option<String>,
+    /// A file name in the models folder; `None`: the configured model again.
+    file: Option<String>,
 }
 
-async fn reload_model(State(app): State<Arc<App>>, body: Body) -> ApiResult<axum::Json<ModelView>> {
+/// The one answer for a model asked for by name that did not load, whether it is missing,
+/// unreadable or refused: the answer must not tell a token holder which files exist.
+fn not_loadable(name: &str) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "model_rejected",
+        format!(
+            "{name:?} is not a model this service can load from its models folder (missing, \
+             unreadable or refused; the service log has the reason); the previous model keeps \
+             serving"
+        ),
+    )
+}
+
+fn refused(app: &App, e: &dyn std::fmt::Display) {
+    app.metrics
+        .model_reloads
+        .with_label_values(&["refused"])
+        .inc();
+    tracing::error!(error = %e, "model reload refused; the old model keeps serving");
+}
+
+/// `POST /v1/model/reload`: the configured model again (no body), a file of the models folder
+/// by name (`{"file": "x.onnx"}`), or an uploaded file (`Content-Type:
+/// application/octet-stream`, the ONNX bytes). Nothing else on the server's disk is reachable.
+async fn reload_model(
+    State(app): State<Arc<App>>,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<axum::Json<ModelView>> {
     let bytes = read_limited(&app, body).await?;
-    let req: ReloadBody = if bytes.iter().all(u8::is_ascii_whitespace) {
-        ReloadBody { path: None }
-    } else {
-        parse_json(&bytes)?
+    let upload = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/octet-stream"));
+    let rejected = |message: String| {
+        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "model_rejected", message)
     };
-    let path = req
-        .path
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| app.model_path());
-    match app.load_model(&path) {
-        Ok(()) => {
-            app.metrics.model_reloads.with_label_values(&["ok"]).inc();
-            Ok(model_view(&app))
+    if upload {
+        // The caller's own bytes: the reason can be told in full.
+        let path = app.upload_path();
+        let loaded = std::fs::write(&path, &bytes)
+            .map_err(|e| format!("storing the upload: {e}"))
+            .and_then(|()| app.load_model(&path).map_err(|e| format!("{e:#}")));
+        if let Err(e) = loaded {
+            refused(&app, &e);
+            let _ = std::fs::remove_file(&path);
+            return Err(rejected(format!(
+                "the uploaded model: {e}; the previous model keeps serving"
+            )));
         }
-        Err(e) => {
-            app.metrics
-                .model_reloads
-                .with_label_values(&["refused"])
-                .inc();
-            tracing::error!(error = %e, "model reload refused; the old model keeps serving");
-            Err(ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "model_rejected",
-                format!("{e:#}; the previous model keeps serving"),
-            ))
+    } else {
+        let req: ReloadBody = if bytes.iter().all(u8::is_ascii_whitespace) {
+            ReloadBody { file: None }
+        } else {
+            parse_json(&bytes)?
+        };
+        match req.file {
+            None => {
+                if let Err(e) = app.load_model(&app.cfg.model) {
+                    refused(&app, &e);
+                    return Err(rejected(format!("{e:#}; the previous model keeps serving")));
+                }
+            }
+            Some(name) => {
+                let path = app.models_file(&name).ok_or_else(|| {
+                    ApiError::new(
+                        StatusCode::UNPROCESSABLE_ENTITY,
+                        "invalid_field",
+                        format!(
+                            "file {name:?} must be a plain file name in the models folder (no \
+                             path separators, not hidden)"
+                        ),
+                    )
+                })?;
+                if let Err(e) = app.load_model(&path) {
+                    refused(&app, &e);
+                    return Err(not_loadable(&name));
+                }
+            }
         }
     }
+    app.metrics.model_reloads.with_label_values(&["ok"]).inc();
+    Ok(model_view(&app))
 }

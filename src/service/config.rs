@@ -58,6 +58,9 @@ pub struct Config {
     pub auth: Auth,
     /// The ONNX policy.
     pub model: PathBuf,
+    /// The folder `POST /v1/model/reload {"file": NAME}` loads from (by file name only); default:
+    /// the folder of `model`.
+    pub models_dir: Option<PathBuf>,
     /// `libonnxruntime.so`; default `$ORT_DYLIB_PATH`.
     pub onnxruntime: Option<PathBuf>,
     /// Service area `[min_lat, min_lon, max_lat, max_lon]`; default: the model's training box.
@@ -125,6 +128,7 @@ impl Default for Config {
             token: None,
             auth: Auth::Bearer,
             model: PathBuf::from("models/policy.onnx"),
+            models_dir: None,
             onnxruntime: None,
             bbox: None,
             network: None,
@@ -176,7 +180,14 @@ pub const ENV_VARS: [&str; 16] = [
 ];
 
 /// The keys that name files: relative paths in a config file are relative to its folder.
-const PATH_KEYS: [&str; 5] = ["model", "onnxruntime", "audit_log", "record_log", "network"];
+const PATH_KEYS: [&str; 6] = [
+    "model",
+    "models_dir",
+    "onnxruntime",
+    "audit_log",
+    "record_log",
+    "network",
+];
 
 /// Who consumes the advice, from [`Config::dispatcher`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -221,6 +232,7 @@ impl Config {
                 "audit_log" => self.audit_log.iter_mut().for_each(fix),
                 "record_log" => self.record_log.iter_mut().for_each(fix),
                 "network" => self.network.iter_mut().for_each(fix),
+                "models_dir" => self.models_dir.iter_mut().for_each(fix),
                 _ => unreachable!("every path key is handled"),
             }
         }

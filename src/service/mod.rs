@@ -94,7 +94,6 @@ pub const MAX_CLOCK_SKEW_S: f64 = 300.0;
 
 struct Loaded {
     policy: Arc<OnnxPolicy>,
-    path: PathBuf,
     loaded_at: f64,
 }
 
@@ -111,6 +110,7 @@ pub struct App {
     paused: AtomicBool,
     draining: AtomicBool,
     on_demand: AtomicU64,
+    uploads: AtomicU64,
     shadow: shadow_runs::Registry,
     recorder: Mutex<recorded::Recorder>,
 }
@@ -251,7 +251,6 @@ impl App {
             outbox,
             model: RwLock::new(Loaded {
                 policy: Arc::new(policy),
-                path: cfg.model.clone(),
                 loaded_at: delivery::unix_now(),
             }),
             aggregates: Mutex::new(aggregates),
@@ -259,6 +258,7 @@ impl App {
             paused: AtomicBool::new(false),
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
+            uploads: AtomicU64::new(0),
             shadow,
             recorder: Mutex::new(recorder),
             cfg,
@@ -393,12 +393,41 @@ impl App {
         (Arc::clone(&m.policy), m.loaded_at)
     }
 
-    fn model_path(&self) -> PathBuf {
-        self.model
-            .read()
-            .unwrap_or_else(|p| p.into_inner())
-            .path
-            .clone()
+    /// The folder `POST /v1/model/reload` loads files from by name: `models_dir`, else the
+    /// configured model's folder.
+    pub fn models_dir(&self) -> PathBuf {
+        self.cfg.models_dir.clone().unwrap_or_else(|| {
+            self.cfg
+                .model
+                .parent()
+                .map(Path::to_path_buf)
+                .unwrap_or_default()
+        })
+    }
+
+    /// `name` in the models folder, when it is a plain, visible file name whose real path
+    /// (symlinks followed) stays in the folder; `None` otherwise (the file may not exist: the
+    /// caller's load then fails like any other refusal).
+    fn models_file(&self, name: &str) -> Option<PathBuf> {
+        let plain = !name.is_empty()
+            && !name.starts_with('.')
+            && !name.contains(['/', '\\'])
+            && Path::new(name).file_name() == Some(std::ffi::OsStr::new(name));
+        if !plain {
+            return None;
+        }
+        let dir = self.models_dir();
+        let path = dir.join(name);
+        match (path.canonicalize(), dir.canonicalize()) {
+            (Ok(real), Ok(dir)) if !real.starts_with(&dir) => None,
+            _ => Some(path),
+        }
+    }
+
+    /// Where an uploaded model is kept: this process's temporary file (one at a time).
+    fn upload_path(&self) -> PathBuf {
+        let n = self.uploads.fetch_add(1, Ordering::SeqCst);
+        std::env::temp_dir().join(format!("fleetrl-upload-{}-{n}.onnx", std::process::id()))
     }
 
     /// Loads `path`, checks it against the area, and swaps it in; on any error the current
@@ -420,7 +449,6 @@ impl App {
             let mut m = self.model.write().unwrap_or_else(|p| p.into_inner());
             *m = Loaded {
                 policy: Arc::new(policy),
-                path: path.to_path_buf(),
                 loaded_at: delivery::unix_now(),
             };
         }

@@ -703,9 +703,9 @@ async fn readiness_answers_503_on_the_same_port_while_draining() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
-    let s = service::start(config(None, "model.jsonl"), false)
-        .await
-        .unwrap();
+    let mut cfg = config(None, "model.jsonl");
+    cfg.models_dir = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx"));
+    let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
     let (_, before) = c.get("/v1/model").await;
     let before: Value = serde_json::from_str(&before).unwrap();
@@ -715,23 +715,57 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     assert_eq!(before["rebalance_interval_min"], 60);
     assert_eq!(before["rebalance_interval_s"], 3600);
     assert_eq!(before["objective"], "pickup");
-    let fixtures = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/onnx/");
-    for (file, want) in [
-        ("grid_4x4.onnx", "4x4 grid"),
-        ("wrong_layout.onnx", "fleetrl.layout"),
-        ("missing.onnx", "no such file"),
-    ] {
-        let (st, v) = c
-            .post(
-                "/v1/model/reload",
-                &json!({"path": format!("{fixtures}{file}")}),
-            )
-            .await;
+    // By name, from the models folder only; missing and refused files get the same answer.
+    let mut answers = Vec::new();
+    for file in ["grid_4x4.onnx", "wrong_layout.onnx", "missing.onnx"] {
+        let (st, v) = c.post("/v1/model/reload", &json!({"file": file})).await;
         assert_eq!(
             (st, v["error"]["code"].as_str()),
             (422, Some("model_rejected")),
             "{file}: {v}"
         );
+        answers.push(
+            v["error"]["message"]
+                .as_str()
+                .unwrap()
+                .replace(file, "NAME"),
+        );
+    }
+    assert!(answers.iter().all(|a| *a == answers[0]), "{answers:?}");
+    // Nothing outside the folder is reachable, whatever the name.
+    for file in ["../../Cargo.toml", "/etc/passwd", ".hidden.onnx", ""] {
+        let (st, v) = c.post("/v1/model/reload", &json!({"file": file})).await;
+        assert_eq!(
+            (st, v["error"]["code"].as_str()),
+            (422, Some("invalid_field")),
+            "{file}: {v}"
+        );
+    }
+    let (st, v) = c
+        .post("/v1/model/reload", &json!({"path": "/etc/passwd"}))
+        .await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (422, Some("invalid_field")),
+        "{v}"
+    );
+    // An upload is the caller's own file: its refusal says why.
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx");
+    for (file, want) in [
+        ("grid_4x4.onnx", "4x4 grid"),
+        ("wrong_layout.onnx", "fleetrl.layout"),
+    ] {
+        let resp = c
+            .http
+            .post(format!("{}/v1/model/reload", c.base))
+            .bearer_auth(TOKEN)
+            .header("content-type", "application/octet-stream")
+            .body(std::fs::read(fixtures.join(file)).unwrap())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(resp.status().as_u16(), 422, "{file}");
+        let v: Value = resp.json().await.unwrap();
         assert!(
             v["error"]["message"].as_str().unwrap().contains(want),
             "{file}: {v}"
@@ -745,11 +779,29 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     assert_eq!(
         c.metric("fleetrl_model_reloads_total{result=\"refused\"}")
             .await,
-        3.0
+        5.0
     );
+    // A good file by name, and a good upload, are served.
+    let (st, v) = c
+        .post("/v1/model/reload", &json!({"file": "tiny_5x5.onnx"}))
+        .await;
+    assert_eq!((st, v["scenario"].as_str()), (200, Some("fixture")), "{v}");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
+    let resp = c
+        .http
+        .post(format!("{}/v1/model/reload", c.base))
+        .bearer_auth(TOKEN)
+        .header("content-type", "application/octet-stream")
+        .body(std::fs::read(shipped).unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status().as_u16(), 200);
+    let v: Value = resp.json().await.unwrap();
+    assert_eq!(v["scenario"], before["scenario"]);
     assert_eq!(
         c.metric("fleetrl_model_reloads_total{result=\"ok\"}").await,
-        1.0
+        3.0
     );
     s.stop().await.unwrap();
 }
