@@ -108,6 +108,11 @@ pub struct Config {
     pub max_requests: usize,
     /// Seconds a request may take before the service answers 503.
     pub request_timeout_s: f64,
+    /// Seconds a connection has to send a request's whole header, from its start and after each
+    /// response (keep-alive idle): slow and idle clients are closed.
+    pub header_timeout_s: f64,
+    /// Connections served at once; more are closed at accept (`fleetrl_http_connections_refused_total`).
+    pub max_connections: usize,
     /// On SIGTERM, seconds `/readyz` answers 503 while the service keeps serving, before the
     /// listener closes and requests in flight finish (a load balancer's time to stop sending).
     pub drain_s: f64,
@@ -152,6 +157,8 @@ impl Default for Config {
             max_requests: 50_000,
             request_timeout_s: 10.0,
             drain_s: 2.0,
+            header_timeout_s: 10.0,
+            max_connections: 1024,
             seed: 0,
             record_capacity: 500_000,
             record_log: None,
@@ -372,6 +379,12 @@ impl Config {
         }
         if !(self.drain_s.is_finite() && (0.0..=300.0).contains(&self.drain_s)) {
             return bad("drain_s must be within 0..=300 seconds");
+        }
+        if !(self.header_timeout_s.is_finite() && self.header_timeout_s > 0.0) {
+            return bad("header_timeout_s must be a positive number");
+        }
+        if self.max_connections == 0 {
+            return bad("max_connections must be at least 1");
         }
         if self.outbox_capacity == 0 {
             return bad("outbox_capacity must be at least 1");

@@ -35,6 +35,8 @@ pub struct Metrics {
     pub http_seconds: HistogramVec,
     pub shadow_kpi: GaugeVec,
     pub shadow_mismatches: IntCounter,
+    pub connections: IntGauge,
+    pub connections_refused: IntCounter,
     pub up: Gauge,
 }
 
@@ -185,6 +187,13 @@ impl Metrics {
                 "Shadow-mode intervals where the service's (V_t, R_t, t) differed from the simulator's",
             )
             .expect("valid"),
+            connections: IntGauge::new("fleetrl_http_connections", "HTTP connections open now")
+                .expect("valid"),
+            connections_refused: IntCounter::new(
+                "fleetrl_http_connections_refused_total",
+                "Connections closed at accept because max_connections were open",
+            )
+            .expect("valid"),
             up: Gauge::new("fleetrl_up", "1 while the service runs").expect("valid"),
         };
         let r = &m.registry;
@@ -215,6 +224,8 @@ impl Metrics {
         reg(Box::new(m.http_seconds.clone()));
         reg(Box::new(m.shadow_kpi.clone()));
         reg(Box::new(m.shadow_mismatches.clone()));
+        reg(Box::new(m.connections.clone()));
+        reg(Box::new(m.connections_refused.clone()));
         reg(Box::new(m.up.clone()));
         // Labelled series exist from the start, so dashboards and alerts see zeros, not gaps.
         for result in ["accepted", "rejected"] {

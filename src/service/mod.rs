@@ -599,6 +599,82 @@ impl Running {
     }
 }
 
+/// What bounds the connections: slow or idle clients and their number.
+struct ConnLimits {
+    /// A connection must deliver a request's whole header within this, from its start and from
+    /// the end of each response (keep-alive): slow and idle clients are closed.
+    header_timeout: Duration,
+    /// Connections served at once; beyond it new ones are closed at accept, and counted.
+    max_connections: usize,
+    /// After the shutdown signal, how long connections still in flight may take.
+    drain_timeout: Duration,
+}
+
+/// Serves `router` on `listener` until `shutdown` completes, with hyper's header-read timer
+/// (axum's own `serve` sets no timer, so a client that never finishes its headers would hold
+/// its connection forever) and a connection limit; then closes the listener, lets the
+/// connections in flight finish (up to `drain_timeout`) and returns.
+async fn serve(
+    listener: tokio::net::TcpListener,
+    router: axum::Router,
+    limits: ConnLimits,
+    metrics: &Metrics,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> Result<(), Error> {
+    use hyper_util::rt::{TokioExecutor, TokioIo, TokioTimer};
+    use hyper_util::server::conn::auto::Builder;
+    use hyper_util::server::graceful::GracefulShutdown;
+    use hyper_util::service::TowerToHyperService;
+    let graceful = GracefulShutdown::new();
+    let permits = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
+    let mut builder = Builder::new(TokioExecutor::new());
+    builder
+        .http1()
+        .timer(TokioTimer::new())
+        .header_read_timeout(limits.header_timeout);
+    builder.http2().timer(TokioTimer::new());
+    tokio::pin!(shutdown);
+    loop {
+        let stream = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok((stream, _)) => stream,
+                Err(e) => {
+                    // Out of file descriptors and the like: back off instead of spinning.
+                    tracing::warn!(error = %e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            () = &mut shutdown => break,
+        };
+        let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
+            metrics.connections_refused.inc();
+            drop(stream);
+            continue;
+        };
+        metrics.connections.inc();
+        let service = TowerToHyperService::new(router.clone());
+        let conn = builder
+            .serve_connection_with_upgrades(TokioIo::new(stream), service)
+            .into_owned();
+        let conn = graceful.watch(conn);
+        let gauge = metrics.connections.clone();
+        tokio::spawn(async move {
+            let _ = conn.await;
+            gauge.dec();
+            drop(permit);
+        });
+    }
+    drop(listener);
+    tokio::select! {
+        () = graceful.shutdown() => {}
+        () = tokio::time::sleep(limits.drain_timeout) => {
+            tracing::warn!("connections still open after the drain timeout; closing them");
+        }
+    }
+    Ok(())
+}
+
 /// Binds `cfg.listen` (port 0 picks one) and serves until [`Running::stop`] or, with
 /// `signals`, SIGINT/SIGTERM.
 ///
@@ -651,6 +727,12 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
     };
     let router = api::router(Arc::clone(&app));
     let app2 = Arc::clone(&app);
+    let metrics = Arc::clone(&app.metrics);
+    let limits = ConnLimits {
+        header_timeout: Duration::from_secs_f64(app.cfg.header_timeout_s),
+        max_connections: app.cfg.max_connections,
+        drain_timeout: Duration::from_secs_f64(app.cfg.request_timeout_s + 1.0),
+    };
     let task = tokio::spawn(async move {
         let wait = async move {
             if signals {
@@ -672,10 +754,7 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             tokio::time::sleep(drain).await;
             tracing::info!("shutting down: finishing requests in flight");
         };
-        let served = axum::serve(listener, router)
-            .with_graceful_shutdown(wait)
-            .await
-            .map_err(Error::Serve);
+        let served = serve(listener, router, limits, &metrics, wait).await;
         if let Some(t) = ticker {
             t.abort();
         }

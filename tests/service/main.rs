@@ -702,6 +702,94 @@ async fn readiness_answers_503_on_the_same_port_while_draining() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn half_open_connections_are_closed_and_bounded_while_others_are_served() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut cfg = config(None, "slow.jsonl");
+    cfg.header_timeout_s = 1.0;
+    cfg.max_connections = 400;
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    // 300 clients that start a request and never finish its header.
+    let mut slow = Vec::new();
+    for _ in 0..300 {
+        let mut t = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+        t.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: ")
+            .await
+            .unwrap();
+        slow.push(t);
+    }
+    // Normal requests keep being served meanwhile.
+    for k in 0..20 {
+        assert_eq!(c.get("/healthz").await.0, 200, "request {k}");
+        let (st, _) = c
+            .post("/v1/snapshots", &snapshot(T0 + k as f64, 10, 2))
+            .await;
+        assert_eq!(st, 202);
+    }
+    // Within the timeout (and a margin) the server has closed every one of them.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    for (i, t) in slow.iter_mut().enumerate() {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        let mut buf = [0u8; 512];
+        let closed = tokio::time::timeout(left, async {
+            loop {
+                match t.read(&mut buf).await {
+                    Ok(0) | Err(_) => return,
+                    Ok(_) => continue, // a 408 before the close
+                }
+            }
+        })
+        .await;
+        assert!(closed.is_ok(), "half-open connection {i} still open");
+    }
+    assert_eq!(
+        c.metric("fleetrl_http_connections_refused_total").await,
+        0.0
+    );
+    s.stop().await.unwrap();
+
+    // Beyond max_connections, new connections are closed at accept and counted.
+    let mut cfg = config(None, "limit.jsonl");
+    cfg.max_connections = 10;
+    let s = service::start(cfg, false).await.unwrap();
+    let mut idle = Vec::new();
+    for _ in 0..15 {
+        idle.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
+    }
+    let mut refused = 0;
+    for t in &mut idle {
+        let mut buf = [0u8; 1];
+        let read = tokio::time::timeout(Duration::from_millis(300), t.read(&mut buf)).await;
+        if matches!(read, Ok(Ok(0)) | Ok(Err(_))) {
+            refused += 1;
+        }
+    }
+    assert_eq!(refused, 5, "the connections past the limit are closed");
+    drop(idle);
+    let c = Client::new(&s);
+    let mut served = false;
+    for _ in 0..50 {
+        // The idle ones are gone: there is room again.
+        if c.http
+            .get(format!("{}/healthz", c.base))
+            .send()
+            .await
+            .is_ok()
+        {
+            served = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(served);
+    assert_eq!(
+        c.metric("fleetrl_http_connections_refused_total").await,
+        5.0
+    );
+    s.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let mut cfg = config(None, "model.jsonl");
     cfg.models_dir = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx"));
