@@ -94,6 +94,9 @@ pub struct Config {
     pub shadow_vehicles: Option<usize>,
     /// Seconds one delivery attempt may take.
     pub delivery_timeout_s: f64,
+    /// Seconds a timed-out attempt's request stays open, so that a late acceptance by the
+    /// dispatcher is seen and recorded (`delivered_late`).
+    pub late_grace_s: f64,
     /// First retry delay, doubled after each failure up to `retry_max_s`.
     pub retry_initial_s: f64,
     pub retry_max_s: f64,
@@ -148,6 +151,7 @@ impl Default for Config {
             shadow_trips: None,
             shadow_vehicles: None,
             delivery_timeout_s: 5.0,
+            late_grace_s: 30.0,
             retry_initial_s: 1.0,
             retry_max_s: 60.0,
             outbox_capacity: 16,
@@ -369,6 +373,7 @@ impl Config {
         }
         for (name, v) in [
             ("delivery_timeout_s", self.delivery_timeout_s),
+            ("late_grace_s", self.late_grace_s),
             ("retry_initial_s", self.retry_initial_s),
             ("retry_max_s", self.retry_max_s),
             ("request_timeout_s", self.request_timeout_s),

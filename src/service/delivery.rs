@@ -101,6 +101,8 @@ pub struct DeliveryConfig {
     pub timeout: Duration,
     pub retry_initial: Duration,
     pub retry_max: Duration,
+    /// How long a timed-out attempt's request stays open to see a late acceptance.
+    pub late_grace: Duration,
     /// Whether `expires_at` is wall-clock time (the wall clock) or snapshot time (replays:
     /// only a newer advice makes one stale).
     pub wall_clock_expiry: bool,
@@ -166,20 +168,59 @@ enum Attempt {
     Rejected(String),
 }
 
+/// One POST of `advice`. The worker waits `cfg.timeout` for the answer; past it the attempt
+/// counts as timed out, but the request stays open for `cfg.late_grace` more, so a dispatcher
+/// that accepts it late is seen: that is recorded (`delivered_late` in the audit log and
+/// `fleetrl_advice_delivered_late_total`) beside the advice's fate. The idempotency key lets
+/// the dispatcher discard the copies a retry then sends.
 async fn attempt(
     client: &reqwest::Client,
     cfg: &DeliveryConfig,
     advice: &Advice,
-    metrics: &Metrics,
+    attempt_no: u32,
+    metrics: &Arc<Metrics>,
+    audit: &Arc<Audit>,
 ) -> Attempt {
     let start = Instant::now();
-    let sent = client
+    let send = client
         .post(&cfg.url)
         .header("Idempotency-Key", &advice.advice_id)
-        .timeout(cfg.timeout)
+        .timeout(cfg.timeout + cfg.late_grace)
         .json(advice)
-        .send()
-        .await;
+        .send();
+    let mut call = tokio::spawn(send);
+    let sent = match tokio::time::timeout(cfg.timeout, &mut call).await {
+        Ok(joined) => joined.unwrap_or_else(|e| panic!("the delivery request panicked: {e}")),
+        Err(_) => {
+            let (metrics2, audit2, late) = (Arc::clone(metrics), Arc::clone(audit), advice.clone());
+            tokio::spawn(async move {
+                if let Ok(Ok(resp)) = call.await
+                    && resp.status().is_success()
+                {
+                    metrics2.delivered_late.inc();
+                    audit2.record(
+                        "delivered_late",
+                        &late,
+                        None,
+                        Some(attempt_no),
+                        Some("the dispatcher accepted this attempt after its timeout"),
+                    );
+                    tracing::warn!(advice = %late.advice_id, attempt_no, "the dispatcher accepted an attempt after its timeout");
+                }
+            });
+            metrics
+                .delivery_seconds
+                .observe(start.elapsed().as_secs_f64());
+            metrics
+                .delivery_attempts
+                .with_label_values(&["timeout"])
+                .inc();
+            return Attempt::Retry(
+                "timeout",
+                format!("no answer within {:.1} s", cfg.timeout.as_secs_f64()),
+            );
+        }
+    };
     metrics
         .delivery_seconds
         .observe(start.elapsed().as_secs_f64());
@@ -263,7 +304,7 @@ pub async fn run(
             if attempts > 1 {
                 metrics.delivery_retries.inc();
             }
-            match attempt(&client, &cfg, &advice, &metrics).await {
+            match attempt(&client, &cfg, &advice, attempts, &metrics, &audit).await {
                 Attempt::Delivered => {
                     metrics.delivered.inc();
                     audit.record("delivered", &advice, None, Some(attempts), None);

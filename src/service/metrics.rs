@@ -26,6 +26,7 @@ pub struct Metrics {
     pub delivery_attempts: IntCounterVec,
     pub delivery_retries: IntCounter,
     pub delivered: IntCounter,
+    pub delivered_late: IntCounter,
     pub dropped: IntCounterVec,
     pub outbox_depth: IntGauge,
     pub paused: IntGauge,
@@ -131,6 +132,11 @@ impl Metrics {
                 "Delivery attempts after the first, per advice",
             )
             .expect("valid"),
+            delivered_late: IntCounter::new(
+                "fleetrl_advice_delivered_late_total",
+                "Delivery attempts the dispatcher accepted after their timeout (the advice was being retried or dropped)",
+            )
+            .expect("valid"),
             delivered: IntCounter::new(
                 "fleetrl_advice_delivered_total",
                 "Advice the dispatcher acknowledged",
@@ -215,6 +221,7 @@ impl Metrics {
         reg(Box::new(m.delivery_attempts.clone()));
         reg(Box::new(m.delivery_retries.clone()));
         reg(Box::new(m.delivered.clone()));
+        reg(Box::new(m.delivered_late.clone()));
         reg(Box::new(m.dropped.clone()));
         reg(Box::new(m.outbox_depth.clone()));
         reg(Box::new(m.paused.clone()));

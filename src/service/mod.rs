@@ -697,6 +697,7 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             timeout: Duration::from_secs_f64(app.cfg.delivery_timeout_s),
             retry_initial: Duration::from_secs_f64(app.cfg.retry_initial_s),
             retry_max: Duration::from_secs_f64(app.cfg.retry_max_s),
+            late_grace: Duration::from_secs_f64(app.cfg.late_grace_s),
             wall_clock_expiry: app.clock() == Clock::Wall,
         };
         tokio::spawn(delivery::run(

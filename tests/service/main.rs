@@ -437,7 +437,9 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     for id in [&first, &second, &third] {
         let fate: Vec<&Value> = lines
             .iter()
-            .filter(|l| l["advice_id"] == **id && l["event"] != "issued")
+            .filter(|l| {
+                l["advice_id"] == **id && l["event"] != "issued" && l["event"] != "delivered_late"
+            })
             .collect();
         assert_eq!(fate.len(), 1, "{id}: {fate:?}");
         if *id == second {
@@ -517,7 +519,11 @@ async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt
         for (i, id) in ids.iter().enumerate() {
             let fate: Vec<&Value> = lines
                 .iter()
-                .filter(|l| l["advice_id"] == id.as_str() && l["event"] != "issued")
+                .filter(|l| {
+                    l["advice_id"] == id.as_str()
+                        && l["event"] != "issued"
+                        && l["event"] != "delivered_late"
+                })
                 .collect();
             assert_eq!(fate.len(), 1, "run {run}, {id}: {fate:?}");
             assert_eq!(
@@ -756,13 +762,23 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
     for _ in 0..15 {
         idle.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
     }
+    // Read all of them at once: the refused ones see the close, the others nothing.
+    let reads: Vec<_> = idle
+        .into_iter()
+        .map(|mut t| {
+            tokio::spawn(async move {
+                let mut buf = [0u8; 1];
+                let read = tokio::time::timeout(Duration::from_secs(2), t.read(&mut buf)).await;
+                (matches!(read, Ok(Ok(0)) | Ok(Err(_))), t)
+            })
+        })
+        .collect();
     let mut refused = 0;
-    for t in &mut idle {
-        let mut buf = [0u8; 1];
-        let read = tokio::time::timeout(Duration::from_millis(300), t.read(&mut buf)).await;
-        if matches!(read, Ok(Ok(0)) | Ok(Err(_))) {
-            refused += 1;
-        }
+    let mut idle = Vec::new();
+    for r in reads {
+        let (closed, t) = r.await.unwrap();
+        refused += usize::from(closed);
+        idle.push(t);
     }
     assert_eq!(refused, 5, "the connections past the limit are closed");
     drop(idle);
@@ -782,11 +798,54 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert!(served);
-    assert_eq!(
-        c.metric("fleetrl_http_connections_refused_total").await,
-        5.0
-    );
+    // At least the five; a retry of the request above may have met the limit too while the
+    // server was still noticing the closed ones.
+    assert!(c.metric("fleetrl_http_connections_refused_total").await >= 5.0);
     s.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_acceptance_is_recorded_beside_the_advices_fate() {
+    // The dispatcher takes the whole body and answers 200 after the attempt's timeout.
+    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    d.set(Mode::Slow(Duration::from_millis(900)));
+    let mut cfg = config(Some(d.url()), "late.jsonl");
+    cfg.delivery_timeout_s = 0.3;
+    cfg.retry_initial_s = 5.0;
+    let s = service::start(cfg, false).await.unwrap();
+    let c = Client::new(&s);
+    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let first = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the late acceptance", async || {
+        c.metric("fleetrl_advice_delivered_late_total").await == 1.0
+    })
+    .await;
+    assert_eq!(
+        d.delivered_keys(),
+        vec![first.clone()],
+        "the dispatcher did accept it"
+    );
+    // A newer advice makes the first stale while it waits to retry; then the dispatcher is well.
+    d.set(Mode::Ok);
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
+    let second = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the second delivered", async || {
+        d.delivered_keys().contains(&second)
+    })
+    .await;
+    s.stop().await.unwrap();
+    let lines = audit_lines("late.jsonl");
+    let events: Vec<(&str, Option<&str>)> = lines
+        .iter()
+        .filter(|l| l["advice_id"] == first.as_str() && l["event"] != "issued")
+        .map(|l| (l["event"].as_str().unwrap(), l["reason"].as_str()))
+        .collect();
+    assert_eq!(
+        events,
+        vec![("delivered_late", None), ("dropped", Some("stale"))],
+        "{lines:?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
