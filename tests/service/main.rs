@@ -90,6 +90,19 @@ impl Client {
         (resp.status().as_u16(), resp.text().await.unwrap())
     }
 
+    /// `GET /v1/shadow/runs/live-0` until the live shadow's first day is there (`polls` x 50 ms
+    /// at most); `Null` if it never came.
+    pub async fn first_live_day(&self, polls: usize) -> Value {
+        for _ in 0..polls {
+            let (st, body) = self.get("/v1/shadow/runs/live-0").await;
+            if st == 200 {
+                return serde_json::from_str(&body).unwrap();
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        Value::Null
+    }
+
     /// `GET /v1/shadow/runs/{id}` until the run is no longer `running` (20 s at most).
     pub async fn finished_run(&self, id: &str) -> Value {
         let mut run = Value::Null;

@@ -110,15 +110,7 @@ async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
     cfg.seed = 5;
     let s = fleetrl::service::start(cfg, false).await.unwrap();
     let c = super::Client::new(&s);
-    let mut day = serde_json::Value::Null;
-    for _ in 0..400 {
-        let (st, body) = c.get("/v1/shadow/runs/live-0").await;
-        if st == 200 {
-            day = serde_json::from_str(&body).unwrap();
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    }
+    let day = c.first_live_day(400).await;
     assert_eq!(day["status"], "done", "{day}");
     assert_eq!(day["report"]["observation_mismatches"], 0);
     assert_eq!(day["report"]["advice"], 24);
@@ -156,15 +148,7 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
         (40.6..40.9).contains(&area["bbox"][0].as_f64().unwrap()),
         "{area}"
     );
-    let mut day = serde_json::Value::Null;
-    for _ in 0..600 {
-        let (st, body) = c.get("/v1/shadow/runs/live-0").await;
-        if st == 200 {
-            day = serde_json::from_str(&body).unwrap();
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    }
+    let day = c.first_live_day(600).await;
     assert_eq!(day["status"], "done", "{day}");
     assert_eq!(day["report"]["observation_mismatches"], 0, "{day}");
     assert_eq!(

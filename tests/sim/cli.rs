@@ -2,6 +2,17 @@
 
 use std::process::Command;
 
+/// Runs `cmd`, asserts it succeeded (showing its stderr when not), returns its stdout.
+fn stdout_of(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
 fn fleetrl() -> Command {
     Command::new(env!("CARGO_BIN_EXE_fleetrl"))
 }
@@ -15,32 +26,19 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
         dir.join("cdf.png"),
         dir.join("trade.png"),
     );
-    let out = fleetrl()
-        .args([
-            "eval",
-            "--scenario",
-            "synthetic",
-            "--trips",
-            "300",
-            "--vehicles",
-            "20",
-        ])
-        .args(["--rebalancers", "nr,rr,sar-star,t-sar", "--seeds", "3"])
-        .arg("--json")
-        .arg(&json)
-        .arg("--plot")
-        .arg(&png)
-        .args(["--lambda", "2"])
-        .arg("--tradeoff-plot")
-        .arg(&trade)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = stdout_of(
+        fleetrl()
+            .args(["eval", "--scenario", "synthetic", "--trips", "300"])
+            .args(["--vehicles", "20", "--seeds", "3"])
+            .args(["--rebalancers", "nr,rr,sar-star,t-sar"])
+            .arg("--json")
+            .arg(&json)
+            .arg("--plot")
+            .arg(&png)
+            .args(["--lambda", "2"])
+            .arg("--tradeoff-plot")
+            .arg(&trade),
     );
-    let stdout = String::from_utf8(out.stdout).unwrap();
     for label in [
         "NR",
         "RR",
@@ -139,19 +137,13 @@ fn the_papers_objective_leads_with_the_wait_for_assignment() {
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-asg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let json = dir.join("eval.json");
-    let out = fleetrl()
-        .args(["eval", "--trips", "300", "--vehicles", "10", "--seeds", "2"])
-        .args(["--rebalancers", "nr,sar-star", "--objective", "assignment"])
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = stdout_of(
+        fleetrl()
+            .args(["eval", "--trips", "300", "--vehicles", "10", "--seeds", "2"])
+            .args(["--rebalancers", "nr,sar-star", "--objective", "assignment"])
+            .arg("--json")
+            .arg(&json),
     );
-    let stdout = String::from_utf8(out.stdout).unwrap();
     assert!(
         stdout.contains("objective assignment (wait for assignment)"),
         "{stdout}"
