@@ -44,19 +44,40 @@ struct AuditLine<'a> {
 impl Audit {
     /// Appends to `path` (created when missing); `None` keeps no log.
     ///
+    /// An advice is recorded `issued` before its delivery starts, so after a crash (SIGKILL,
+    /// power loss) the log names every advice whose outcome was never written: each gets a
+    /// `dropped` line with reason `crash` now, before anything else is appended. Returns the
+    /// log and how many were closed so.
+    ///
     /// # Errors
-    /// The file cannot be opened for appending.
-    pub fn open(path: Option<&Path>) -> std::io::Result<Self> {
-        let file = match path {
-            None => None,
-            Some(p) => Some(Mutex::new(
+    /// The file cannot be read or opened for appending.
+    pub fn open(path: Option<&Path>) -> std::io::Result<(Self, usize)> {
+        let Some(p) = path else {
+            return Ok((Self { file: None }, 0));
+        };
+        let open = open_outcomes(p)?;
+        let audit = Self {
+            file: Some(Mutex::new(
                 std::fs::OpenOptions::new()
                     .create(true)
                     .append(true)
                     .open(p)?,
             )),
         };
-        Ok(Self { file })
+        for (id, interval, requests) in &open {
+            audit.write(&AuditLine {
+                at: unix_now(),
+                event: "dropped",
+                advice_id: id,
+                interval: *interval,
+                requests: *requests,
+                reason: Some("crash"),
+                attempts: None,
+                detail: Some("the service stopped before this advice's outcome was recorded"),
+            });
+            tracing::warn!(advice = %id, "advice without an outcome after a crash: recorded dropped (crash)");
+        }
+        Ok((audit, open.len()))
     }
 
     pub fn record(
@@ -67,8 +88,7 @@ impl Audit {
         attempts: Option<u32>,
         detail: Option<&str>,
     ) {
-        let Some(file) = &self.file else { return };
-        let line = AuditLine {
+        self.write(&AuditLine {
             at: unix_now(),
             event,
             advice_id: &advice.advice_id,
@@ -77,14 +97,47 @@ impl Audit {
             reason,
             attempts,
             detail,
-        };
-        let mut text = serde_json::to_string(&line).expect("plain data");
+        });
+    }
+
+    fn write(&self, line: &AuditLine<'_>) {
+        let Some(file) = &self.file else { return };
+        let mut text = serde_json::to_string(line).expect("plain data");
         text.push('\n');
         let mut f = file.lock().unwrap_or_else(|p| p.into_inner());
         if let Err(e) = f.write_all(text.as_bytes()).and_then(|_| f.flush()) {
             tracing::error!(error = %e, "writing the audit log");
         }
     }
+}
+
+/// The advice of an existing audit log that were `issued` and never `delivered` or `dropped`,
+/// in order: `(id, interval, requests)`. Lines that do not parse (a torn last line) are skipped.
+fn open_outcomes(path: &Path) -> std::io::Result<Vec<(String, i64, usize)>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e),
+    };
+    let mut open: Vec<(String, i64, usize)> = Vec::new();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        let Some(id) = v["advice_id"].as_str() else {
+            continue;
+        };
+        match v["event"].as_str() {
+            Some("issued") => open.push((
+                id.to_string(),
+                v["interval"].as_i64().unwrap_or(0),
+                v["requests"].as_u64().unwrap_or(0) as usize,
+            )),
+            Some("delivered") | Some("dropped") => open.retain(|o| o.0 != id),
+            _ => {}
+        }
+    }
+    Ok(open)
 }
 
 pub fn unix_now() -> f64 {

@@ -145,7 +145,7 @@ impl Metrics {
             dropped: IntCounterVec::new(
                 Opts::new(
                     "fleetrl_advice_dropped_total",
-                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown)",
+                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, crash: found without an outcome in the audit log at start)",
                 ),
                 &["reason"],
             )
@@ -244,7 +244,7 @@ impl Metrics {
         for outcome in ["ok", "http_error", "timeout", "connect_error"] {
             m.delivery_attempts.with_label_values(&[outcome]);
         }
-        for reason in ["stale", "rejected", "outbox_full", "shutdown"] {
+        for reason in ["stale", "rejected", "outbox_full", "shutdown", "crash"] {
             m.dropped.with_label_values(&[reason]);
         }
         for result in ["ok", "refused"] {

@@ -207,15 +207,20 @@ impl App {
                  address; set token (FLEETRL_TOKEN) before exposing the service"
             );
         }
-        let audit = Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
-            path: cfg
-                .audit_log
-                .as_deref()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default(),
-            source,
-        })?;
+        let (audit, crashed) =
+            Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
+                path: cfg
+                    .audit_log
+                    .as_deref()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default(),
+                source,
+            })?;
         let metrics = Arc::new(Metrics::new());
+        metrics
+            .dropped
+            .with_label_values(&["crash"])
+            .inc_by(crashed as u64);
         let recorder = match &cfg.record_log {
             None => recorded::Recorder::new(cfg.record_capacity, cfg.utc_offset_min),
             Some(path) => {

@@ -861,6 +861,94 @@ async fn a_late_acceptance_is_recorded_beside_the_advices_fate() {
     );
 }
 
+/// The real `fleetrl serve` as a child process, its address read from its stderr.
+fn spawn_serve(dispatcher: &str, audit: &Path) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_fleetrl"))
+        .arg("serve")
+        .env("FLEETRL_LISTEN", "127.0.0.1:0")
+        .env("FLEETRL_TOKEN", TOKEN)
+        .env("FLEETRL_DISPATCHER", dispatcher)
+        .env("FLEETRL_CLOCK", "snapshot")
+        .env("FLEETRL_AUDIT_LOG", audit)
+        .env(
+            "FLEETRL_MODEL",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx"),
+        )
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("the service printed its address")
+            .unwrap();
+        if let Some(a) = line.split("serving on http://").nth(1) {
+            break a.trim().to_string();
+        }
+    };
+    // Keep draining its log so it never blocks on a full pipe.
+    std::thread::spawn(move || lines.for_each(drop));
+    (child, addr)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
+    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    d.set(Mode::Slow(Duration::from_secs(60)));
+    let audit = tmp("crash.jsonl");
+    let _ = std::fs::remove_file(&audit);
+    let (mut child, addr) = spawn_serve(&d.url(), &audit);
+    let c = Client {
+        http: reqwest::Client::new(),
+        base: format!("http://{addr}"),
+    };
+    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let first = v["advice_id"].as_str().unwrap().to_string();
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
+    let second = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the delivery in flight", async || d.seen() >= 1).await;
+    // SIGKILL mid-delivery: no chance to record anything.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = audit_lines("crash.jsonl");
+    assert!(before.iter().all(|l| l["event"] == "issued"), "{before:?}");
+    // The restart closes both advice in the log before it serves.
+    let (mut child, addr) = spawn_serve(&d.url(), &audit);
+    let lines = audit_lines("crash.jsonl");
+    for id in [&first, &second] {
+        let fate: Vec<&Value> = lines
+            .iter()
+            .filter(|l| l["advice_id"] == id.as_str() && l["event"] != "issued")
+            .collect();
+        assert_eq!(fate.len(), 1, "{id}: {lines:?}");
+        assert_eq!(
+            (fate[0]["event"].as_str(), fate[0]["reason"].as_str()),
+            (Some("dropped"), Some("crash")),
+            "{id}"
+        );
+    }
+    let c = Client {
+        http: reqwest::Client::new(),
+        base: format!("http://{addr}"),
+    };
+    assert_eq!(
+        c.metric("fleetrl_advice_dropped_total{reason=\"crash\"}")
+            .await,
+        2.0
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // A third start finds nothing left open.
+    let (mut child, _) = spawn_serve(&d.url(), &audit);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(audit_lines("crash.jsonl").len(), lines.len());
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let mut cfg = config(None, "model.jsonl");
