@@ -4,8 +4,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
-use fleetrl::demand::{chicago, import, zones};
-use fleetrl::eval::{self, EvalSpec, FileSource, RebalancerKind, ScenarioSource, SyntheticSource};
+use fleetrl::demand::{chicago, zones};
+use fleetrl::eval::{self, EvalSpec, RebalancerKind, ScenarioSource, SyntheticSource};
 use fleetrl::metrics::Objective;
 use fleetrl::policy::OnnxPolicy;
 use fleetrl::scenario;
@@ -386,27 +386,22 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             let Some(net_path) = &a.network else {
                 bail!("--scenario files needs --network FILE (OSMnx node-link JSON)");
             };
-            let (network, net_report) = import::osmnx_network(net_path)?;
-            eprintln!("network {}: {net_report}", net_path.display());
-            let grid = import::grid_over(&network, a.grid.0, a.grid.1);
-            let (trips, trip_report) = import::hive_requests(&trips_path, &network, &grid, 500.0)?;
-            eprintln!("requests {}: {trip_report}", trips_path.display());
-            for bad in &trip_report.examples {
-                eprintln!("  line {}, {}: {}", bad.line, bad.column, bad.reason);
+            let loaded = scenario::files(
+                net_path,
+                &trips_path,
+                a.grid.0,
+                a.grid.1,
+                a.tsar_training_trips,
+            )?;
+            for note in &loaded.notes {
+                eprintln!("{note}");
             }
-            let source = FileSource {
-                name: trips_path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| "files".into()),
-                network: Arc::new(network),
-                grid,
-                training_trips: a.tsar_training_trips.min(trips.len()),
-                training_pool: None,
-                trips,
-            };
-            let n = a.sample.unwrap_or(source.trips.len());
-            (Box::new(source), n, a.vehicles.unwrap_or(100))
+            let n = a.sample.unwrap_or(loaded.default_trips);
+            (
+                loaded.source,
+                n,
+                a.vehicles.unwrap_or(loaded.default_vehicles),
+            )
         }
         other => bail!(
             "unknown scenario {other:?}; available: synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan, files"

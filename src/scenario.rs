@@ -39,6 +39,8 @@ pub enum Error {
         data_dir: String,
         source: import::Error,
     },
+    #[error("an operator's files: {0}")]
+    Files(#[source] import::Error),
 }
 
 /// A loaded scenario and what the user should know about how it was built.
@@ -154,4 +156,50 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
             name: other.to_string(),
         }),
     }
+}
+
+/// An operator's own day: its road network (OSMnx node-link JSON) and requests (a HIVE-style
+/// CSV), on an `nx x ny` grid over the network's box; t-SAR's forecast is a sample of
+/// `training_trips` of the same day. The notes are the two import reports and the first bad
+/// rows. What `fleetrl eval --scenario files` and training on an operator's demand use.
+///
+/// # Errors
+/// A file that does not import (unreadable, no usable row).
+pub fn files(
+    network: &Path,
+    trips: &Path,
+    nx: usize,
+    ny: usize,
+    training_trips: usize,
+) -> Result<Loaded, Error> {
+    let (net, net_report) = import::osmnx_network(network).map_err(Error::Files)?;
+    let mut notes = vec![format!("network {}: {net_report}", network.display())];
+    let grid = import::grid_over(&net, nx, ny);
+    let (day, trip_report) =
+        import::hive_requests(trips, &net, &grid, 500.0).map_err(Error::Files)?;
+    notes.push(format!("requests {}: {trip_report}", trips.display()));
+    for bad in &trip_report.examples {
+        notes.push(format!(
+            "  line {}, {}: {}",
+            bad.line, bad.column, bad.reason
+        ));
+    }
+    let default_trips = day.len();
+    let source = crate::eval::FileSource {
+        name: trips
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "files".into()),
+        network: std::sync::Arc::new(net),
+        grid,
+        training_trips: training_trips.min(day.len()),
+        training_pool: None,
+        trips: day,
+    };
+    Ok(Loaded {
+        source: Box::new(source),
+        default_trips,
+        default_vehicles: 100,
+        notes,
+    })
 }

@@ -36,12 +36,15 @@ DEFAULT_CONFIG = {
     "objective": "pickup",
     "rebalance_interval_min": 60,
     "scales": None,
+    "network": None,
+    "trips_file": None,
 }
 
 
 class FleetEnv(gym.Env):
     """``config`` keys: scenario, trips, vehicles, lambda_, objective, rebalance_interval_min,
-    scales (see DEFAULT_CONFIG)."""
+    scales, and for scenario ``files`` an operator's ``network`` (OSMnx node-link JSON) and
+    ``trips_file`` (HIVE-style request CSV) (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -58,6 +61,11 @@ class FleetEnv(gym.Env):
                 lambda_=float(cfg["lambda_"]),
                 rebalance_interval_min=int(cfg["rebalance_interval_min"]),
                 objective=cfg["objective"],
+                **(
+                    {"network": cfg["network"], "trips_file": cfg["trips_file"]}
+                    if scenario == "files"
+                    else {}
+                ),
             )
             for scenario, t, v in entries
         ]

@@ -43,7 +43,11 @@ from fleetrl_env import FleetEnv  # noqa: E402
 @dataclass
 class Args:
     scenario: str = "chicago-loop"
-    """Scenario to train on (one of fleetrl_sim.SCENARIOS)."""
+    """Scenario to train on (one of fleetrl_sim.SCENARIOS; files: --network and --trips-file)."""
+    network: str = ""
+    """With --scenario files: the operator's road network, OSMnx node-link JSON."""
+    trips_file: str = ""
+    """With --scenario files: the operator's requests, a HIVE-style CSV (a day)."""
     trips: int = 15_000
     """Trips per training day (without --scales)."""
     vehicles: int = 1_000
@@ -137,6 +141,18 @@ def parse_args() -> Args:
             eval_days=2,
         )
     return args
+
+
+def check_files(args: Args) -> None:
+    """``--scenario files`` needs both files, and they must exist."""
+    uses_files = args.scenario == "files" or "files:" in args.scales
+    if not uses_files:
+        return
+    for flag, path in (("--network", args.network), ("--trips-file", args.trips_file)):
+        if not path:
+            raise SystemExit(f"--scenario files needs {flag} FILE")
+        if not Path(path).is_file():
+            raise SystemExit(f"{flag} {path!r}: no such file")
 
 
 def parse_scales(args: Args) -> list[tuple[str, int, int]]:
@@ -428,6 +444,7 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
 
 def main() -> None:
     args = parse_args()
+    check_files(args)
     sizes = parse_scales(args)
     parts = [f"{t}x{v}" if sc == args.scenario else f"{sc}-{t}x{v}" for sc, t, v in sizes]
     run_name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
@@ -472,6 +489,8 @@ def main() -> None:
         "lambda_": args.cost_lambda,
         "objective": args.objective,
         "rebalance_interval_min": args.rebalance_interval_min,
+        "network": str(Path(args.network).resolve()) if args.network else None,
+        "trips_file": str(Path(args.trips_file).resolve()) if args.trips_file else None,
     }
     # One probe env per size for validation; the first is also the export's reference.
     probes = [

@@ -58,3 +58,28 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     assert "resumed at iteration 1" in again.stdout
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert [r["iteration"] for r in rows] == ["1", "2"]
+
+
+def test_trains_on_an_operators_own_files(tmp_path):
+    fixtures = TRAINING.parent / "tests" / "fixtures"
+    done = train(
+        tmp_path,
+        "--iterations",
+        "1",
+        "--scenario",
+        "files",
+        "--network",
+        str(fixtures / "osmnx_midtown.json"),
+        "--trips-file",
+        str(fixtures / "hive_midtown.csv"),
+        "--vehicles",
+        "5",
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    model = onnx.load(str(tmp_path / "files-1500x5-seed0" / "policy.onnx"))
+    props = {p.key: p.value for p in model.metadata_props}
+    assert props["fleetrl.scenario"] == "files"
+    # Without the files it says what is missing, before anything starts.
+    missing = train(tmp_path, "--iterations", "1", "--scenario", "files")
+    assert missing.returncode != 0
+    assert "--scenario files needs --network FILE" in missing.stderr

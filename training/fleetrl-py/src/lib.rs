@@ -31,7 +31,7 @@ impl Sim {
     /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
     /// scenario's). `lambda_`: weight of empty km in the reward.
     #[new]
-    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup"))]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
@@ -42,6 +42,8 @@ impl Sim {
         rebalance_interval_min: u32,
         max_wait_min: u32,
         objective: &str,
+        network: Option<PathBuf>,
+        trips_file: Option<PathBuf>,
     ) -> PyResult<Self> {
         let objective: Objective = objective.parse().map_err(PyValueError::new_err)?;
         if !(lambda_.is_finite() && lambda_ >= 0.0) {
@@ -50,8 +52,22 @@ impl Sim {
             ));
         }
         let dir = data_dir.unwrap_or_else(scenario::default_data_dir);
-        let loaded = scenario::load(scenario, &dir, scenario::Options::default())
-            .map_err(|e| PyValueError::new_err(fleetrl::error_chain(&e)))?;
+        let loaded = match (scenario, &network, &trips_file) {
+            ("files", Some(net), Some(day)) => scenario::files(net, day, 5, 5, 1_500),
+            ("files", _, _) => {
+                return Err(PyValueError::new_err(
+                    "scenario \"files\" needs network= (OSMnx node-link JSON) and trips_file= \
+                     (a HIVE-style request CSV)",
+                ));
+            }
+            (_, None, None) => scenario::load(scenario, &dir, scenario::Options::default()),
+            _ => {
+                return Err(PyValueError::new_err(
+                    "network= and trips_file= are for scenario \"files\" only",
+                ));
+            }
+        }
+        .map_err(|e| PyValueError::new_err(fleetrl::error_chain(&e)))?;
         let trips = trips.unwrap_or(loaded.default_trips);
         let vehicles = vehicles.unwrap_or(loaded.default_vehicles);
         if trips == 0 || vehicles == 0 {
@@ -236,7 +252,9 @@ struct Info {
 #[pymodule]
 fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Sim>()?;
-    m.add("SCENARIOS", scenario::NAMES.to_vec())?;
+    let mut names = scenario::NAMES.to_vec();
+    names.push("files");
+    m.add("SCENARIOS", names)?;
     m.add("LAYOUT_VERSION", policy::LAYOUT_VERSION)?;
     m.add("OBS_CLIP", policy::OBS_CLIP)?;
     m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
