@@ -3,6 +3,7 @@
 //! on loopback ([`dispatcher`]) that records what it gets and fails on demand.
 
 mod dispatcher;
+mod fuzz;
 mod shadow;
 mod spec;
 
