@@ -424,18 +424,20 @@ components:
       type: object
       additionalProperties: false
       description: |
-        `demand: scenario` (the default) replays `trips` sampled from the bundled scenario's day;
-        `scenario` is required. `demand: recorded` replays one local day (`day`, default: the
+        `demand: scenario` (the default) replays `trips` sampled from the bundled scenario's day
+        (`scenario`, default: the one shadow mode plays, else the model's training scenario; an
+        empty body `{}` replays that). `demand: recorded` replays one local day (`day`, default: the
         latest) of the waiting requests the service recorded from ingested snapshots, on the
         network of `scenario` (default: the model's training scenario), with `vehicles`
         (default: the largest fleet a snapshot of that day reported); `trips` is refused there.
-        Errors: invalid_field (422: missing scenario, `trips` or a bad `day` with recorded
-        demand, `day` with scenario demand), unknown_scenario (422), no_recorded_demand (422:
+        Errors: invalid_field (422: `trips` or a bad `day` with recorded demand, `day` with
+        scenario demand), unknown_scenario (422: also a default that is not a bundled scenario
+        on a map), no_recorded_demand (422:
         nothing recorded on that day), shadow_busy (409).
       properties:
         scenario: {type: string, enum: [chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan], description: "The synthetic city has no map (WGS84) and cannot be replayed here."}
         demand: {type: string, enum: [scenario, recorded], default: scenario}
-        day: {type: string, format: date, description: "Recorded demand: the local day (utc_offset_min), YYYY-MM-DD."}
+        day: {type: string, nullable: true, format: date, description: "Recorded demand: the local day (utc_offset_min), YYYY-MM-DD; null or absent: the latest."}
         trips: {type: integer, minimum: 1, maximum: 1000000}
         vehicles: {type: integer, minimum: 1, maximum: 100000}
         seed: {type: integer, minimum: 0}

@@ -151,12 +151,11 @@ pub async fn post_run(
         (Some(s), _) => s.clone(),
         // Recorded demand replays on the network the model was trained on.
         (None, Demand::Recorded) => policy.info().scenario.clone(),
-        (None, Demand::Scenario) => {
-            return Err(unprocessable(
-                "invalid_field",
-                "scenario is required (unless demand is recorded)".into(),
-            ));
-        }
+        // No scenario: the one shadow mode plays, else the model's own.
+        (None, Demand::Scenario) => match app.cfg.target() {
+            super::config::Target::Sim(name) => name.to_string(),
+            _ => policy.info().scenario.clone(),
+        },
     };
     if !scenario::ON_A_MAP.contains(&name.as_str()) {
         return Err(unprocessable(

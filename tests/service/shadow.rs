@@ -217,6 +217,12 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
     );
     let (st, _) = c.get("/v1/shadow/runs/run-99").await;
     assert_eq!(st, 404);
+    // An empty body replays the model's own scenario at its training size.
+    let (st, v) = c.post("/v1/shadow/runs", &serde_json::json!({})).await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(v["spec"]["scenario"], "chicago-loop");
+    let run = c.finished_run(v["id"].as_str().unwrap()).await;
+    assert_eq!(run["status"], "done", "{run}");
     s.stop().await.unwrap();
 }
 
