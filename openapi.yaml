@@ -354,7 +354,7 @@ components:
         rebalance_interval_min:
           type: integer
           nullable: true
-          description: "The interval the policy was trained for (fleetrl.rebalance_interval_min); null for models that do not record it (trained at 60)."
+          description: "The interval the policy is meant to run at (fleetrl.rebalance_interval_min); null for models that do not record it (they ran at 60)."
         objective:
           type: string
           nullable: true

@@ -428,6 +428,15 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             info.seed,
             info.code_version
         );
+        if let Some(m) = info.rebalance_interval_min
+            && m != a.rebalance_interval_min
+        {
+            eprintln!(
+                "rl: the model is meant to run every {m} min; this run rebalances every {} min \
+                 (--rebalance-interval-min)",
+                a.rebalance_interval_min
+            );
+        }
         if !policy.trained_on_box(probe.grid.bbox()) {
             eprintln!(
                 "rl: this grid is not the training box; the policy is applied unchanged (transfer)"

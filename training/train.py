@@ -72,8 +72,9 @@ class Args:
     """Stop after this many minutes of training (0: no limit); the best policy is kept."""
     env_runners: int = 2
     """Parallel env-runner processes (0 samples in the driver)."""
-    envs_per_env_runner: int = 4
-    """Vectorized envs in each runner."""
+    envs_per_env_runner: int = 16
+    """Vectorized envs in each runner (16: RLlib's per-step work is shared by more days; the
+    shipped policy's run used 4)."""
     train_batch_size: int = 4_000
     """Env steps per iteration (the paper's horizon of 4000)."""
     minibatch_size: int = 128

@@ -59,8 +59,9 @@ pub struct ModelInfo {
     pub vehicles: String,
     pub seed: String,
     pub code_version: String,
-    /// The rebalance interval the policy was trained for (`fleetrl.rebalance_interval_min`);
-    /// `None` for models exported before it was recorded (they were trained at 60).
+    /// The rebalance interval the policy is meant to run at (`fleetrl.rebalance_interval_min`:
+    /// the training interval, or the one `training/set_interval.py` set after evaluating it
+    /// there); `None` for models exported before it was recorded (they ran at 60).
     pub rebalance_interval_min: Option<u32>,
     /// The wait it was trained to minimise (`fleetrl.objective`: `pickup` or `assignment`).
     pub objective: Option<String>,

@@ -70,7 +70,7 @@ pub enum Error {
 
 /// The rebalance interval in effect, seconds: the configured one, else the model's
 /// (`fleetrl.rebalance_interval_min`), else the paper's hour. A configured interval that differs
-/// from the model's is served, with a warning: the policy was trained for its own.
+/// from the model's is served, with a warning: the model was evaluated at its own.
 pub fn resolve_interval(configured: Option<u64>, model: &crate::policy::onnx::ModelInfo) -> u64 {
     let trained = model.rebalance_interval_min.map(|m| m as u64 * 60);
     match (configured, trained) {
@@ -79,7 +79,7 @@ pub fn resolve_interval(configured: Option<u64>, model: &crate::policy::onnx::Mo
                 configured_s = c,
                 model_s = t,
                 model = %model.path,
-                "rebalance_interval_s overrides the interval the model was trained for"
+                "rebalance_interval_s overrides the interval the model is meant to run at"
             );
             c
         }

@@ -45,6 +45,9 @@ pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
         max_vehicles: 500,
         max_requests: 500,
         drain_s: 0.0,
+        // The hour the tests' times and `fleetrl eval`'s default use (the shipped model is
+        // served every 30 min; the tests that check that set None).
+        rebalance_interval_s: Some(3600),
         ..Config::default()
     }
 }
@@ -953,6 +956,7 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let mut cfg = config(None, "model.jsonl");
+    cfg.rebalance_interval_s = None;
     cfg.models_dir = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx"));
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
@@ -960,9 +964,9 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let before: Value = serde_json::from_str(&before).unwrap();
     assert_eq!(before["nx"], 5);
     assert_eq!(before["scenario"], "chicago-loop");
-    // No interval configured: the one the model was trained for.
-    assert_eq!(before["rebalance_interval_min"], 60);
-    assert_eq!(before["rebalance_interval_s"], 3600);
+    // No interval configured: the model's own (the shipped one runs every 30 min).
+    assert_eq!(before["rebalance_interval_min"], 30);
+    assert_eq!(before["rebalance_interval_s"], 1800);
     assert_eq!(before["objective"], "pickup");
     // By name, from the models folder only; missing and refused files get the same answer.
     let mut answers = Vec::new();
@@ -1062,7 +1066,7 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     cfg.rebalance_interval_s = Some(1);
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
-    // The configured interval overrides the model's 60 minutes (with a warning in the log).
+    // The configured interval overrides the model's 30 minutes (with a warning in the log).
     let (_, model) = c.get("/v1/model").await;
     let model: Value = serde_json::from_str(&model).unwrap();
     assert_eq!(
@@ -1070,7 +1074,7 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
             &model["rebalance_interval_s"],
             &model["rebalance_interval_min"]
         ),
-        (&json!(1), &json!(60))
+        (&json!(1), &json!(30))
     );
     // No snapshot yet: the ticks pass without advice.
     tokio::time::sleep(Duration::from_millis(1200)).await;

@@ -435,7 +435,7 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
             serde_json::json!({"scenario": "chicago-loop", "day": "2025-12-13"}),
             "invalid_field",
         ),
-        (serde_json::json!({"trips": 10}), "invalid_field"),
+        (serde_json::json!({"trips": 0}), "invalid_field"),
     ] {
         let (st, v) = c.post("/v1/shadow/runs", &body).await;
         assert_eq!(
