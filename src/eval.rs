@@ -414,33 +414,31 @@ fn summarize(
     objective: Objective,
     lambda: f64,
 ) -> RebalancerResult {
-    let s = |f: fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
-    let mean_wait = s(|r| r.mean_wait_min);
-    let by_objective =
-        |f: &dyn Fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
+    let s = |f: &dyn Fn(&RunReport) -> f64| Spread::of(per_seed.iter().map(|r| f(&r.report)));
+    let mean_wait = s(&|r| r.mean_wait_min);
     RebalancerResult {
         name: kind.name(),
         label: kind.label(),
         mean_wait_min: mean_wait.mean,
         mean_wait,
-        objective_wait_min: by_objective(&|r| r.mean_wait(objective)).mean,
+        objective_wait_min: s(&|r| r.mean_wait(objective)).mean,
         change_vs_nr_pct: None,
-        p95_wait_min: by_objective(&|r| match objective {
+        p95_wait_min: s(&|r| match objective {
             Objective::Pickup => r.pickup_wait_min.p95,
             Objective::Assignment => r.wait_min.p95,
         }),
-        wait_cost_passenger_min: s(|r| r.wait_cost_passenger_min),
-        pickup_cost_passenger_min: s(|r| r.pickup_cost_passenger_min),
-        empty_km: s(RunReport::empty_km),
-        objective: by_objective(&|r| r.objective(objective, lambda)),
-        pickup_wait_min: s(|r| r.pickup_wait_min.mean),
-        failed_rate: s(|r| r.failed_rate),
-        empty_km_share: s(|r| r.empty_km_share),
-        km_occupied: s(|r| r.km_occupied),
-        km_to_pickup: s(|r| r.km_to_pickup),
-        km_rebalancing: s(|r| r.km_rebalancing),
-        rebalancing_issued: s(|r| r.rebalancing_issued as f64),
-        rebalancing_served: s(|r| r.rebalancing_served as f64),
+        wait_cost_passenger_min: s(&|r| r.wait_cost_passenger_min),
+        pickup_cost_passenger_min: s(&|r| r.pickup_cost_passenger_min),
+        empty_km: s(&RunReport::empty_km),
+        objective: s(&|r| r.objective(objective, lambda)),
+        pickup_wait_min: s(&|r| r.pickup_wait_min.mean),
+        failed_rate: s(&|r| r.failed_rate),
+        empty_km_share: s(&|r| r.empty_km_share),
+        km_occupied: s(&|r| r.km_occupied),
+        km_to_pickup: s(&|r| r.km_to_pickup),
+        km_rebalancing: s(&|r| r.km_rebalancing),
+        rebalancing_issued: s(&|r| r.rebalancing_issued as f64),
+        rebalancing_served: s(&|r| r.rebalancing_served as f64),
         per_seed,
     }
 }
