@@ -912,9 +912,10 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
     c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
+    // The first is in flight before the second is queued (else it would go stale first).
+    eventually("the delivery in flight", async || d.seen() >= 1).await;
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
     let second = v["advice_id"].as_str().unwrap().to_string();
-    eventually("the delivery in flight", async || d.seen() >= 1).await;
     // SIGKILL mid-delivery: no chance to record anything.
     child.kill().unwrap();
     child.wait().unwrap();
