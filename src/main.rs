@@ -417,7 +417,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
             .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
         let probe = source.day(1, 0);
-        policy.check_grid(probe.grid.nx(), probe.grid.ny(), None)?;
+        policy.check_grid(probe.grid.nx(), probe.grid.ny())?;
         let info = policy.info();
         eprintln!(
             "rl: {} (trained on {} {} trips / {} vehicles, seed {}, code {})",

@@ -210,41 +210,31 @@ impl OnnxPolicy {
         &self.info
     }
 
-    /// Checks the model against a grid of `nx x ny` cells. With `bbox_latlon`, the boxes must
-    /// also agree to within `tolerance_deg`.
+    /// Checks the model against a grid of `nx x ny` cells (a model trained on another box of
+    /// the same shape is served: transfer; [`trained_on_latlon`](Self::trained_on_latlon) says
+    /// whether it is that).
     ///
     /// # Errors
     /// [`Error::Incompatible`] naming what differs.
-    pub fn check_grid(
-        &self,
-        nx: usize,
-        ny: usize,
-        bbox_latlon: Option<([f64; 4], f64)>,
-    ) -> Result<(), Error> {
-        let incompatible = |message| Error::Incompatible {
-            path: self.info.path.clone(),
-            message,
-        };
+    pub fn check_grid(&self, nx: usize, ny: usize) -> Result<(), Error> {
         if (nx, ny) != (self.info.nx, self.info.ny) {
-            return Err(incompatible(format!(
-                "the model was trained on a {}x{} grid, this grid is {nx}x{ny}",
-                self.info.nx, self.info.ny
-            )));
-        }
-        if let Some((want, tol)) = bbox_latlon {
-            let Some(have) = self.info.bbox_latlon else {
-                return Err(incompatible(
-                    "the model's metadata has no WGS84 bounding box to check".into(),
-                ));
-            };
-            if want.iter().zip(have).any(|(a, b)| (a - b).abs() > tol) {
-                return Err(incompatible(format!(
-                    "the model's box (lat {:.5}..{:.5}, lon {:.5}..{:.5}) is not this grid's (lat {:.5}..{:.5}, lon {:.5}..{:.5})",
-                    have[0], have[2], have[1], have[3], want[0], want[2], want[1], want[3]
-                )));
-            }
+            return Err(Error::Incompatible {
+                path: self.info.path.clone(),
+                message: format!(
+                    "the model was trained on a {}x{} grid, this grid is {nx}x{ny}",
+                    self.info.nx, self.info.ny
+                ),
+            });
         }
         Ok(())
+    }
+
+    /// Whether the model's training box is `bbox` (`[min_lat, min_lon, max_lat, max_lon]`, to
+    /// 1e-4 degrees, ~10 m); `false` for a model without a WGS84 box.
+    pub fn trained_on_latlon(&self, bbox: [f64; 4]) -> bool {
+        self.info
+            .bbox_latlon
+            .is_some_and(|b| b.iter().zip(bbox).all(|(a, c)| (a - c).abs() <= 1e-4))
     }
 
     /// Whether the model's training box is `bbox` (metres, to within a metre).

@@ -446,7 +446,7 @@ impl App {
             tracing::warn!(
                 model_s = m as u64 * 60,
                 in_effect_s = self.cfg.interval_s(),
-                "the reloaded model was trained for another interval; the interval in effect \
+                "the reloaded model is meant to run at another interval; the interval in effect \
                  stays until a restart"
             );
         }
@@ -555,7 +555,7 @@ impl App {
 /// Whether `policy` can serve `area`: the same grid shape. A model trained on another box is
 /// served all the same (transfer, the paper's point), with a notice in the log.
 fn fits(policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Error> {
-    policy.check_grid(area.grid.nx(), area.grid.ny(), None)?;
+    policy.check_grid(area.grid.nx(), area.grid.ny())?;
     if !trained_here(policy, area) {
         let i = policy.info();
         tracing::info!(
@@ -571,10 +571,7 @@ fn fits(policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Err
 
 /// Whether the model's training box is the service area (to 1e-4 degrees, ~10 m).
 pub fn trained_here(policy: &OnnxPolicy, area: &Area) -> bool {
-    policy
-        .info()
-        .bbox_latlon
-        .is_some_and(|b| b.iter().zip(area.bbox).all(|(a, c)| (a - c).abs() <= 1e-4))
+    policy.trained_on_latlon(area.bbox)
 }
 
 /// A running service: its address, and a handle to stop it.

@@ -63,20 +63,18 @@ fn the_shipped_policy_acts_as_python_said_it_would() {
 #[test]
 fn a_model_is_checked_against_the_grid_it_serves() {
     let policy = load(&fixture("tiny_5x5.onnx")).unwrap();
-    policy.check_grid(5, 5, None).unwrap();
+    policy.check_grid(5, 5).unwrap();
     let chicago = [41.86, -87.69, 41.93, -87.60];
-    policy.check_grid(5, 5, Some((chicago, 1e-4))).unwrap();
-    let err = policy.check_grid(4, 5, None).unwrap_err().to_string();
+    assert!(policy.trained_on_latlon(chicago));
+    let err = policy.check_grid(4, 5).unwrap_err().to_string();
     assert!(err.contains("5x5 grid, this grid is 4x5"), "{err}");
+    // Another box of the same shape is not an error (transfer), but it is not the training box.
     let manhattan = [40.70, -74.02, 40.88, -73.91];
-    let err = policy
-        .check_grid(5, 5, Some((manhattan, 1e-4)))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("is not this grid's"), "{err}");
+    policy.check_grid(5, 5).unwrap();
+    assert!(!policy.trained_on_latlon(manhattan));
     let err = load(&fixture("grid_4x4.onnx"))
         .unwrap()
-        .check_grid(5, 5, None)
+        .check_grid(5, 5)
         .unwrap_err();
     assert!(matches!(err, Error::Incompatible { .. }), "{err}");
 }
