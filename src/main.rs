@@ -37,6 +37,49 @@ enum Command {
         #[command(subcommand)]
         command: NetworkCommand,
     },
+    /// The demand the service recorded (its `record_log`): list the days, or write one as a
+    /// request CSV to evaluate or train on (`eval --scenario files --trips FILE`,
+    /// `scripts/train --scenario files --trips-file FILE`).
+    Record {
+        #[command(subcommand)]
+        command: RecordCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum RecordCommand {
+    /// Every recorded day: requests, how many can be trips (those with a destination), fleet.
+    Days(RecordLogArgs),
+    /// One recorded day as a HIVE-style request CSV (request_id,o_lat,o_lon,d_lat,d_lon,
+    /// departure_time,passengers; local time), the file `fleetrl eval --scenario files` and
+    /// `scripts/train --scenario files` read. Requests without a destination are left out.
+    Export(RecordExportArgs),
+}
+
+#[derive(Args)]
+struct RecordLogArgs {
+    /// The service's config file: its `record_log` and `utc_offset_min` (FLEETRL_* variables
+    /// apply as for `serve`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The record log (JSONL); overrides the config's.
+    #[arg(long)]
+    record_log: Option<PathBuf>,
+    /// Local time = UTC + this many minutes (days are local); overrides the config's.
+    #[arg(long, allow_negative_numbers = true)]
+    utc_offset_min: Option<i32>,
+}
+
+#[derive(Args)]
+struct RecordExportArgs {
+    #[command(flatten)]
+    log: RecordLogArgs,
+    /// The local day, YYYY-MM-DD (default: the latest day that is over).
+    #[arg(long)]
+    day: Option<String>,
+    /// Output CSV file.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -270,6 +313,12 @@ fn main() -> std::process::ExitCode {
         Command::Network {
             command: NetworkCommand::Build(args),
         } => run_network_build(args),
+        Command::Record {
+            command: RecordCommand::Days(args),
+        } => run_record_days(&args),
+        Command::Record {
+            command: RecordCommand::Export(args),
+        } => run_record_export(&args),
     };
     // The error chain, one line, without a backtrace: these are the user's mistakes (a file
     // missing, a bad row count), not ours.
@@ -280,6 +329,97 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+fn open_record_log(a: &RecordLogArgs) -> Result<fleetrl::service::recorded::Recorder> {
+    let cfg = match &a.config {
+        Some(path) => {
+            fleetrl::service::config::Config::load(Some(path), |k| std::env::var(k).ok())?
+        }
+        None => fleetrl::service::config::Config::default(),
+    };
+    let Some(path) = a.record_log.clone().or(cfg.record_log) else {
+        bail!("no record log: pass --record-log FILE, or --config with record_log set");
+    };
+    let offset = a.utc_offset_min.unwrap_or(cfg.utc_offset_min);
+    let (rec, report) = fleetrl::service::recorded::Recorder::from_log(offset, &path)
+        .with_context(|| format!("reading the record log {}", path.display()))?;
+    eprintln!(
+        "{}: {} lines, {} requests{}",
+        path.display(),
+        report.lines,
+        rec.len(),
+        if report.skipped > 0 {
+            format!(
+                ", {} lines skipped (not a record; first at lines {:?})",
+                report.skipped, report.skipped_lines
+            )
+        } else {
+            String::new()
+        }
+    );
+    Ok(rec)
+}
+
+fn day_line(s: &fleetrl::service::recorded::RecordedDay) -> String {
+    let mut line = format!(
+        "{}  {:>8} requests  {:>8} with a destination  fleet {:>6}",
+        s.day, s.requests, s.replayed, s.fleet
+    );
+    if s.in_progress {
+        line.push_str("  (not over yet)");
+    }
+    if s.evicted > 0 {
+        line.push_str(&format!("  ({} dropped by record_capacity)", s.evicted));
+    }
+    line
+}
+
+fn run_record_days(a: &RecordLogArgs) -> Result<()> {
+    let rec = open_record_log(a)?;
+    for day in rec.days() {
+        let summary = rec.day(day).write_hive_csv(&mut std::io::sink())?;
+        println!("{}", day_line(&summary));
+    }
+    Ok(())
+}
+
+fn run_record_export(a: &RecordExportArgs) -> Result<()> {
+    use fleetrl::service::recorded;
+    let rec = open_record_log(&a.log)?;
+    let day = match &a.day {
+        Some(d) => recorded::parse_date(d)
+            .with_context(|| format!("--day {d:?}: expected a date, YYYY-MM-DD"))?,
+        None => *rec
+            .days()
+            .iter()
+            .rev()
+            .find(|&&d| !rec.day(d).in_progress)
+            .context("no recorded day is over yet; pass --day YYYY-MM-DD to export one anyway")?,
+    };
+    let day = rec.day(day);
+    if day.requests.is_empty() {
+        bail!(
+            "no requests recorded on {}; `fleetrl record days` lists the days",
+            recorded::date_of(day.day)
+        );
+    }
+    let file =
+        std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    let summary = day.write_hive_csv(&mut out)?;
+    std::io::Write::flush(&mut out).with_context(|| format!("writing {}", a.out.display()))?;
+    if summary.replayed == 0 {
+        let _ = std::fs::remove_file(&a.out);
+        bail!(
+            "{}: none of its {} requests has a destination, so none can be a trip",
+            summary.day,
+            summary.requests
+        );
+    }
+    eprintln!("{}", day_line(&summary));
+    println!("{} trips -> {}", summary.replayed, a.out.display());
+    Ok(())
 }
 
 fn run_serve(a: ServeArgs) -> Result<()> {

@@ -101,6 +101,9 @@ class Args:
     """Where runs are written."""
     export: str = ""
     """Also copy the best policy to this path at the end (e.g. models/policy.onnx)."""
+    init_from: str = ""
+    """Start the actor from this ONNX policy, e.g. models/policy.onnx (fine-tuning; the critic
+    and the log-std start fresh; same layout, actor and grid shape)."""
     fresh: bool = False
     """Start over even when the run has a checkpoint."""
     address: str = ""
@@ -373,6 +376,21 @@ def torch_export(net: nn.Module, obs_len: int, path: Path) -> None:
     )
 
 
+def init_from_label(path: str) -> str:
+    """What a fine-tuned model started from: the file's name and the run it came from."""
+    if not path:
+        return ""
+    import onnx
+
+    meta = {p.key: p.value for p in onnx.load(path).metadata_props}
+    origin = ", ".join(
+        f"{k} {meta[f'fleetrl.{k}']}"
+        for k in ("scales", "iteration", "code_version")
+        if meta.get(f"fleetrl.{k}")
+    )
+    return f"{Path(path).name} ({origin})" if origin else Path(path).name
+
+
 def code_version() -> str:
     try:
         out = subprocess.run(
@@ -422,6 +440,7 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         "fleetrl.scales": args.scales,
         "fleetrl.cost_lambda": str(args.cost_lambda),
         "fleetrl.seed": str(args.seed),
+        "fleetrl.init_from": init_from_label(args.init_from),
         "fleetrl.code_version": code_version(),
         **{f"fleetrl.{k}": str(v) for k, v in extra.items()},
     }
@@ -438,6 +457,67 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
     np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
 
 
+def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[str, np.ndarray]:
+    """The actor's weights in an exported policy (``--init-from``), by parameter name.
+
+    The export keeps torch's parameter names as the ONNX initializers' names (``actor.`` +
+    the parameter), so a policy file is also a checkpoint of its actor. Refuses a file of
+    another layout, actor or grid shape with a message that names the difference.
+    """
+    import onnx
+    from onnx import numpy_helper
+
+    if not path.is_file():
+        raise SystemExit(f"--init-from {str(path)!r}: no such file")
+    try:
+        model = onnx.load(str(path))
+    except Exception as e:  # onnx raises DecodeError and others for a file that is not a model
+        raise SystemExit(f"--init-from {str(path)!r}: not an ONNX model ({e})") from None
+    meta = {p.key: p.value for p in model.metadata_props}
+    want = {
+        "fleetrl.layout": fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.actor": actor,
+        "fleetrl.grid": f"{grid[0]}x{grid[1]}",
+    }
+    for key, value in want.items():
+        if meta.get(key) != value:
+            raise SystemExit(
+                f"--init-from {str(path)!r}: its {key} is {meta.get(key)!r}, this run's is"
+                f" {value!r} (--actor, --grid and the layout must match to fine-tune)"
+            )
+    return {
+        init.name.removeprefix("actor."): numpy_helper.to_array(init)
+        for init in model.graph.initializer
+        if init.name.startswith("actor.")
+    }
+
+
+def load_actor(algo, weights: dict[str, np.ndarray]) -> None:
+    """Put ``weights`` into the learner's actor and push them to every env runner."""
+    from ray.rllib.core import DEFAULT_MODULE_ID
+
+    state = algo.learner_group.get_weights()
+    module = state[DEFAULT_MODULE_ID]
+    have = {k.removeprefix("actor.") for k in module if k.startswith("actor.")}
+    if have != set(weights):
+        raise SystemExit(
+            f"--init-from: the file's actor has parameters {sorted(weights)},"
+            f" this run's {sorted(have)}"
+        )
+    for name, value in weights.items():
+        old = module[f"actor.{name}"]
+        if tuple(np.shape(old)) != value.shape:
+            raise SystemExit(
+                f"--init-from: parameter {name} is {value.shape} in the file,"
+                f" {tuple(np.shape(old))} in this run"
+            )
+        module[f"actor.{name}"] = torch.as_tensor(value) if torch.is_tensor(old) else value
+    algo.learner_group.set_weights(state)
+    algo.env_runner_group.sync_weights(
+        from_worker_or_learner_group=algo.learner_group, inference_only=True, timeout_seconds=60
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # Training loop.
 # ---------------------------------------------------------------------------------------------
@@ -449,6 +529,10 @@ def main() -> None:
     sizes = parse_scales(args)
     parts = [f"{t}x{v}" if sc == args.scenario else f"{sc}-{t}x{v}" for sc, t, v in sizes]
     run_name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
+    if args.rebalance_interval_min != 60:
+        run_name += f"-every{args.rebalance_interval_min}"
+    if args.init_from:
+        run_name += f"-from-{Path(args.init_from).stem}"
     run_dir = Path(args.out_dir) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     print(f"run {run_name} -> {run_dir}", flush=True)
@@ -501,6 +585,9 @@ def main() -> None:
     if len(sizes) > 1:
         env_config["scales"] = sizes
     nx, ny = probe.sim.grid_shape
+    init_weights = (
+        onnx_actor_weights(Path(args.init_from), args.actor, (nx, ny)) if args.init_from else None
+    )
     config = (
         PPOConfig()
         .environment(FleetEnv, env_config=env_config)
@@ -536,8 +623,12 @@ def main() -> None:
         algo.restore_from_path(str(checkpoint.resolve()))
         state = json.loads(state_path.read_text())
         print(f"resumed at iteration {state['iteration']}", flush=True)
-    elif args.fresh:
-        (run_dir / "metrics.csv").unlink(missing_ok=True)
+    else:
+        if args.fresh:
+            (run_dir / "metrics.csv").unlink(missing_ok=True)
+        if init_weights is not None:
+            load_actor(algo, init_weights)
+            print(f"actor initialised from {args.init_from}", flush=True)
 
     if state.get("nr_waits") is None:
         state["nr_waits"] = [

@@ -127,50 +127,86 @@ impl Recorder {
         path: &Path,
     ) -> std::io::Result<(Self, LogReport)> {
         let mut rec = Self::new(capacity, utc_offset_min);
-        let mut report = LogReport::default();
-        if path.exists() {
-            let reader = std::io::BufReader::new(std::fs::File::open(path)?);
-            for (i, line) in reader.lines().enumerate() {
-                let line = line?;
-                if line.trim().is_empty() {
-                    continue;
-                }
-                report.lines += 1;
-                match serde_json::from_str::<LogLine>(&line) {
-                    Ok(LogLine::Request {
-                        id,
-                        requested_at,
-                        origin,
-                        destination,
-                        passengers,
-                    }) if requested_at.is_finite() => {
-                        rec.insert(Recorded {
-                            id: Arc::from(id.as_str()),
-                            requested_at,
-                            origin,
-                            destination,
-                            passengers,
-                        });
-                    }
-                    Ok(LogLine::Fleet { day, vehicles }) => {
-                        let d = rec.days.entry(day).or_default();
-                        d.fleet = d.fleet.max(vehicles);
-                    }
-                    _ => {
-                        report.skipped += 1;
-                        if report.skipped_lines.len() < 5 {
-                            report.skipped_lines.push(i + 1);
-                        }
-                    }
-                }
-            }
-        }
+        let report = if path.exists() {
+            rec.read_log(path)?
+        } else {
+            LogReport::default()
+        };
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)?;
         rec.log = Some(std::io::BufWriter::new(file));
         Ok((rec, report))
+    }
+
+    /// Everything a record log holds, read only (nothing is appended): what `fleetrl record
+    /// export` reads, whatever the service's capacity was.
+    ///
+    /// # Errors
+    /// The file cannot be read.
+    pub fn from_log(utc_offset_min: i32, path: &Path) -> std::io::Result<(Self, LogReport)> {
+        let mut rec = Self::new(usize::MAX, utc_offset_min);
+        let report = rec.read_log(path)?;
+        Ok((rec, report))
+    }
+
+    /// Adds the lines of the log at `path`; bad lines are skipped and counted.
+    fn read_log(&mut self, path: &Path) -> std::io::Result<LogReport> {
+        let mut report = LogReport::default();
+        let reader = std::io::BufReader::new(std::fs::File::open(path)?);
+        for (i, line) in reader.lines().enumerate() {
+            let line = line?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            report.lines += 1;
+            match serde_json::from_str::<LogLine>(&line) {
+                Ok(LogLine::Request {
+                    id,
+                    requested_at,
+                    origin,
+                    destination,
+                    passengers,
+                }) if requested_at.is_finite() => {
+                    self.insert(Recorded {
+                        id: Arc::from(id.as_str()),
+                        requested_at,
+                        origin,
+                        destination,
+                        passengers,
+                    });
+                    // A log has no snapshot times; its latest request is the latest sign of life.
+                    self.latest_snapshot = Some(
+                        self.latest_snapshot
+                            .map_or(requested_at, |t| t.max(requested_at)),
+                    );
+                }
+                Ok(LogLine::Fleet { day, vehicles }) => {
+                    let d = self.days.entry(day).or_default();
+                    d.fleet = d.fleet.max(vehicles);
+                }
+                _ => {
+                    report.skipped += 1;
+                    if report.skipped_lines.len() < 5 {
+                        report.skipped_lines.push(i + 1);
+                    }
+                }
+            }
+        }
+        Ok(report)
+    }
+
+    /// The local days that have recorded requests, oldest first.
+    pub fn days(&self) -> Vec<i64> {
+        let mut days: Vec<i64> = self
+            .requests
+            .iter()
+            .map(|r| self.day_of(r.requested_at))
+            .collect();
+        days.sort_unstable();
+        days.dedup();
+        days
     }
 
     /// Keeps `r` unless its id is known; returns whether it was new and how many old requests
@@ -387,6 +423,54 @@ impl Day {
             summary.replayed += 1;
         }
         (trips, summary)
+    }
+}
+
+impl Day {
+    /// Writes the day as a HIVE-style request CSV (`request_id,o_lat,o_lon,d_lat,d_lon,
+    /// departure_time,passengers`, local time), the file `fleetrl eval --scenario files` and
+    /// `scripts/train --scenario files` read: how an operator trains on its own recorded
+    /// demand. Requests without a destination cannot be trips and are left out (counted in
+    /// the summary's `skipped`); the area is checked by the importer, against the network.
+    ///
+    /// # Errors
+    /// Writing to `out`.
+    pub fn write_hive_csv(&self, out: &mut impl Write) -> std::io::Result<RecordedDay> {
+        let mut summary = self.summary();
+        writeln!(
+            out,
+            "request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers"
+        )?;
+        let date = date_of(self.day);
+        for r in &self.requests {
+            let Some(d) = r.destination else {
+                *summary.skipped.entry("no_destination").or_default() += 1;
+                continue;
+            };
+            let t = (r.requested_at - self.start).clamp(0.0, DAY_S - 1e-3);
+            let (h, m, sec) = ((t / 3600.0) as u32, (t % 3600.0 / 60.0) as u32, t % 60.0);
+            writeln!(
+                out,
+                "{},{:.7},{:.7},{:.7},{:.7},{date} {h:02}:{m:02}:{sec:06.3},{}",
+                csv_field(&r.id),
+                r.origin.lat,
+                r.origin.lon,
+                d.lat,
+                d.lon,
+                r.passengers
+            )?;
+            summary.replayed += 1;
+        }
+        Ok(summary)
+    }
+}
+
+/// A CSV field, quoted when it holds a comma, a quote or a line break (ids are the operator's).
+fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\"")).into()
+    } else {
+        s.into()
     }
 }
 

@@ -281,3 +281,211 @@ fn serve_checks_its_dispatcher_flag_before_anything_else() {
         );
     }
 }
+
+/// The operator's recorded demand, as the service records it (the real `Recorder` and its log),
+/// becomes a request CSV with `fleetrl record export` that evaluates exactly like the day it
+/// was recorded from: the path to training on an operator's own demand.
+#[test]
+fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
+    use fleetrl::service::recorded::Recorder;
+    use fleetrl::service::state::{Position, Snapshot, Vehicle, VehicleStatus, WaitingRequest};
+
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let dir = std::env::temp_dir().join(format!("fleetrl-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (log, exported, source) = (
+        dir.join("record.jsonl"),
+        dir.join("day.csv"),
+        dir.join("source.csv"),
+    );
+    let _ = std::fs::remove_file(&log);
+    // New York in December: local = UTC - 5 h. 2014-12-21 00:00 local in Unix seconds.
+    let offset_min = -300;
+    let midnight = 16_425.0 * 86_400.0 + 300.0 * 60.0;
+    // The fixture's well-formed rows (both ends, a time on 2014-12-21, passengers), as the
+    // snapshots of a live day would carry them, plus a request without a destination.
+    let mut rdr = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_path(fixtures.join("hive_midtown.csv"))
+        .unwrap();
+    let mut rows = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.unwrap();
+        // Finite numbers only: the service refuses a snapshot with NaN before recording it.
+        let num = |i: usize| {
+            rec.get(i)
+                .and_then(|s| s.parse::<f64>().ok())
+                .filter(|x| x.is_finite())
+        };
+        let time = rec.get(5).and_then(|s| s.strip_prefix("2014-12-21 "));
+        let (Some(ol), Some(on), Some(dl), Some(dn), Some(time), Some(p)) =
+            (num(1), num(2), num(3), num(4), time, num(6))
+        else {
+            continue;
+        };
+        let hms: Vec<f64> = time.split(':').map(|x| x.parse().unwrap()).collect();
+        let t = hms[0] * 3600.0 + hms[1] * 60.0 + hms[2];
+        rows.push((rec.get(0).unwrap().to_string(), ol, on, dl, dn, t, p as u8));
+    }
+    rows.sort_by(|a, b| a.5.total_cmp(&b.5));
+    let mut csv_text =
+        String::from("request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers\n");
+    for (id, ol, on, dl, dn, t, p) in &rows {
+        let (h, m, s) = (*t as u32 / 3600, *t as u32 % 3600 / 60, *t as u32 % 60);
+        csv_text.push_str(&format!(
+            "{id},{ol},{on},{dl},{dn},2014-12-21 {h:02}:{m:02}:{s:02},{p}\n"
+        ));
+    }
+    std::fs::write(&source, csv_text).unwrap();
+    {
+        let (mut rec, _) = Recorder::with_log(100_000, offset_min, &log).unwrap();
+        let vehicles: Vec<Vehicle> = (0..5)
+            .map(|i| Vehicle {
+                id: format!("v{i}"),
+                lat: 40.755,
+                lon: -73.99,
+                status: VehicleStatus::Free,
+                capacity: 4,
+            })
+            .collect();
+        for (id, ol, on, dl, dn, t, p) in &rows {
+            let request = |id: String, destination| WaitingRequest {
+                id,
+                lat: *ol,
+                lon: *on,
+                passengers: *p,
+                requested_at: midnight + t,
+                destination,
+            };
+            let snapshot = Snapshot {
+                time: midnight + t + 20.0,
+                vehicles: vehicles.clone(),
+                requests: vec![
+                    request(id.clone(), Some(Position { lat: *dl, lon: *dn })),
+                    request(format!("{id}, no destination"), None),
+                ],
+            };
+            // Seen twice (two snapshots), recorded once.
+            rec.observe(&snapshot).unwrap();
+            rec.observe(&Snapshot {
+                time: snapshot.time + 60.0,
+                ..snapshot
+            })
+            .unwrap();
+        }
+        // The next morning's first request: 2014-12-21 is over.
+        let next = WaitingRequest {
+            id: "next-day".into(),
+            lat: 40.755,
+            lon: -73.99,
+            passengers: 1,
+            requested_at: midnight + 86_400.0 + 3_600.0,
+            destination: Some(Position {
+                lat: 40.75,
+                lon: -73.985,
+            }),
+        };
+        rec.observe(&Snapshot {
+            time: next.requested_at + 10.0,
+            vehicles: vehicles[..2].to_vec(),
+            requests: vec![next],
+        })
+        .unwrap();
+    }
+    let n = rows.len();
+    let record = |sub: &str| {
+        let mut cmd = fleetrl();
+        cmd.args(["record", sub, "--utc-offset-min", "-300", "--record-log"])
+            .arg(&log);
+        cmd
+    };
+    let days = stdout_of(&mut record("days"));
+    let lines: Vec<&str> = days.lines().collect();
+    assert_eq!(lines.len(), 2, "{days}");
+    assert!(lines[0].starts_with("2014-12-21"), "{days}");
+    let words = |line: &str| {
+        line.split_whitespace()
+            .map(String::from)
+            .collect::<Vec<_>>()
+    };
+    let (all, with) = ((2 * n).to_string(), n.to_string());
+    assert_eq!(
+        words(lines[0]),
+        [
+            "2014-12-21",
+            &all,
+            "requests",
+            &with,
+            "with",
+            "a",
+            "destination",
+            "fleet",
+            "5"
+        ]
+    );
+    assert!(
+        lines[1].starts_with("2014-12-22") && lines[1].contains("not over yet"),
+        "{days}"
+    );
+
+    // Without --day: the latest day that is over.
+    let out = stdout_of(record("export").arg("--out").arg(&exported));
+    assert!(out.contains(&format!("{n} trips")), "{out}");
+    let text = std::fs::read_to_string(&exported).unwrap();
+    assert_eq!(text.lines().count(), n + 1);
+    assert!(
+        text.lines()
+            .nth(1)
+            .unwrap()
+            .ends_with(",2014-12-21 00:15:00.000,1"),
+        "{text}"
+    );
+
+    let eval = |trips: &std::path::Path, json: &std::path::Path| {
+        stdout_of(
+            fleetrl()
+                .args([
+                    "eval",
+                    "--scenario",
+                    "files",
+                    "--vehicles",
+                    "5",
+                    "--seeds",
+                    "2",
+                ])
+                .args(["--rebalancers", "nr,rr"])
+                .arg("--network")
+                .arg(fixtures.join("osmnx_midtown.json"))
+                .arg("--trips")
+                .arg(trips)
+                .arg("--json")
+                .arg(json),
+        );
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(json).unwrap()).unwrap();
+        v["rebalancers"].clone()
+    };
+    let from_source = eval(&source, &dir.join("source.json"));
+    let from_record = eval(&exported, &dir.join("record.json"));
+    let served = from_source[0]["per_seed"][0]["requests"].as_u64().unwrap();
+    assert!(served >= 30 && served <= n as u64, "{from_source}");
+    assert_eq!(from_record, from_source);
+
+    // A day with nothing recorded, and a date that is not one, are refused by name.
+    let out = record("export")
+        .args(["--day", "2014-12-25", "--out"])
+        .arg(dir.join("none.csv"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no requests recorded on 2014-12-25"));
+    assert!(!dir.join("none.csv").exists());
+    let out = record("export")
+        .args(["--day", "21/12/2014", "--out"])
+        .arg(dir.join("none.csv"))
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected a date, YYYY-MM-DD"));
+    let out = fleetrl().args(["record", "days"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no record log: pass --record-log FILE"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

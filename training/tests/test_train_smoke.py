@@ -83,3 +83,34 @@ def test_trains_on_an_operators_own_files(tmp_path):
     missing = train(tmp_path, "--iterations", "1", "--scenario", "files")
     assert missing.returncode != 0
     assert "--scenario files needs --network FILE" in missing.stderr
+
+
+def test_fine_tunes_from_a_shipped_policy(tmp_path):
+    shipped = TRAINING.parent / "models" / "policy.onnx"
+    # At learning rate 0 the fine-tuned actor is the shipped one, weight for weight: the file's
+    # weights reached the learner (and the export), not a fresh initialisation.
+    done = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--lr", "0")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert f"actor initialised from {shipped}" in done.stdout
+    tuned = onnx.load(str(tmp_path / f"{RUN}-from-policy" / "policy.onnx"))
+
+    def weights(model):
+        return {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
+
+    source = weights(onnx.load(str(shipped)))
+    got = weights(tuned)
+    assert sorted(got) == sorted(source)
+    for name, value in source.items():
+        np.testing.assert_array_equal(got[name], value, err_msg=name)
+    props = {p.key: p.value for p in tuned.metadata_props}
+    assert props["fleetrl.init_from"].startswith("policy.onnx (")
+
+    # Another actor, or a file that is not a model, is refused before training starts.
+    paper = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--actor", "paper")
+    assert paper.returncode != 0
+    assert "its fleetrl.actor is 'percell', this run's is 'paper'" in paper.stderr
+    junk = tmp_path / "junk.onnx"
+    junk.write_text("not a model")
+    bad = train(tmp_path, "--iterations", "1", "--init-from", str(junk), "--fresh")
+    assert bad.returncode != 0
+    assert "not an ONNX model" in bad.stderr
