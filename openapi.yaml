@@ -261,7 +261,7 @@ components:
         lat: {type: number, minimum: -90, maximum: 90}
         lon: {type: number, minimum: -180, maximum: 180}
         passengers: {type: integer, minimum: 1, maximum: 255}
-        requested_at: {type: number, minimum: 0, description: "Unix seconds, no later than the snapshot's time."}
+        requested_at: {type: number, minimum: 0, description: "Unix seconds. A time later than the snapshot's (clocks that disagree) is taken as the snapshot's time and counted in fleetrl_requests_from_the_future_total; the snapshot is not refused."}
         destination:
           type: object
           nullable: true
@@ -421,26 +421,44 @@ components:
                             type: array
                             items: {type: number}
     ShadowRunRequest:
-      type: object
-      additionalProperties: false
       description: |
+        One of two kinds of replay, told apart by `demand`.
         `demand: scenario` (the default) replays `trips` sampled from the bundled scenario's day
         (`scenario`, default: the one shadow mode plays, else the model's training scenario; an
         empty body `{}` replays that). `demand: recorded` replays one local day (`day`, default: the
         latest) of the waiting requests the service recorded from ingested snapshots, on the
         network of `scenario` (default: the model's training scenario), with `vehicles`
-        (default: the largest fleet a snapshot of that day reported); `trips` is refused there.
-        Errors: invalid_field (422: `trips` or a bad `day` with recorded demand, `day` with
-        scenario demand), unknown_scenario (422: also a default that is not a bundled scenario
-        on a map), no_recorded_demand (422:
-        nothing recorded on that day), shadow_busy (409).
+        (default: the largest fleet a snapshot of that day reported); it takes no `trips`, and
+        scenario demand takes no `day`. A field given as null is as if absent (its default).
+        Errors: invalid_field (422: a field the kind does not take, a bad `day`),
+        unknown_scenario (422: also a default that is not a bundled scenario on a map),
+        no_recorded_demand (422: nothing recorded on that day), shadow_busy (409).
+      oneOf:
+        - {$ref: "#/components/schemas/ScenarioShadowRunRequest"}
+        - {$ref: "#/components/schemas/RecordedShadowRunRequest"}
+    ScenarioShadowRunRequest:
+      type: object
+      additionalProperties: false
       properties:
-        scenario: {type: string, enum: [chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan], description: "The synthetic city has no map (WGS84) and cannot be replayed here."}
-        demand: {type: string, enum: [scenario, recorded], default: scenario}
-        day: {type: string, nullable: true, format: date, description: "Recorded demand: the local day (utc_offset_min), YYYY-MM-DD; null or absent: the latest."}
-        trips: {type: integer, minimum: 1, maximum: 1000000}
-        vehicles: {type: integer, minimum: 1, maximum: 100000}
-        seed: {type: integer, minimum: 0}
+        demand: {type: string, enum: [scenario], default: scenario}
+        scenario: {nullable: true, allOf: [{$ref: "#/components/schemas/ShadowScenario"}]}
+        trips: {type: integer, nullable: true, minimum: 1, maximum: 1000000}
+        vehicles: {type: integer, nullable: true, minimum: 1, maximum: 100000}
+        seed: {type: integer, nullable: true, minimum: 0}
+    RecordedShadowRunRequest:
+      type: object
+      additionalProperties: false
+      required: [demand]
+      properties:
+        demand: {type: string, enum: [recorded]}
+        scenario: {nullable: true, allOf: [{$ref: "#/components/schemas/ShadowScenario"}]}
+        day: {type: string, nullable: true, format: date, description: "The local day (utc_offset_min), YYYY-MM-DD; null or absent: the latest."}
+        vehicles: {type: integer, nullable: true, minimum: 1, maximum: 100000}
+        seed: {type: integer, nullable: true, minimum: 0}
+    ShadowScenario:
+      type: string
+      enum: [chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan]
+      description: "The synthetic city has no map (WGS84) and cannot be replayed here."
     ShadowSpec:
       type: object
       required: [scenario, demand, trips, vehicles, seed]

@@ -316,13 +316,14 @@ async fn post_snapshot(
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<(StatusCode, axum::Json<SnapshotAccepted>)> {
-    let snap: Snapshot = match json_body(&app, &headers, body).await {
+    let mut snap: Snapshot = match json_body(&app, &headers, body).await {
         Ok(s) => s,
         Err(e) => {
             app.metrics.snapshots.with_label_values(&["rejected"]).inc();
             return Err(e);
         }
     };
+    app.clamp_future_requests(&mut snap);
     let (ingested, _, advice) = app.ingest(&snap)?;
     Ok((
         StatusCode::ACCEPTED,
@@ -347,7 +348,8 @@ async fn post_advice(
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<axum::Json<OnDemand>> {
-    let snap: Snapshot = json_body(&app, &headers, body).await?;
+    let mut snap: Snapshot = json_body(&app, &headers, body).await?;
+    app.clamp_future_requests(&mut snap);
     state::validate(&snap, app.limits())?;
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);

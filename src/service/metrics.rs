@@ -13,6 +13,7 @@ pub struct Metrics {
     pub snapshot_vehicles: Histogram,
     pub snapshot_requests: Histogram,
     pub outside_area: IntCounter,
+    pub future_requests: IntCounter,
     pub recorded: IntCounter,
     pub recorded_evicted: IntCounter,
     pub record_log_skipped: IntCounter,
@@ -68,6 +69,12 @@ impl Metrics {
             outside_area: IntCounter::new(
                 "fleetrl_points_outside_area_total",
                 "Vehicles and requests outside the service area (not counted)",
+            )
+            .expect("valid"),
+            future_requests: IntCounter::new(
+                "fleetrl_requests_from_the_future_total",
+                "Waiting requests stamped later than their snapshot's time (clock skew between the \
+                 operator's systems), taken as requested at the snapshot's time",
             )
             .expect("valid"),
             recorded: IntCounter::new(
@@ -208,6 +215,7 @@ impl Metrics {
         reg(Box::new(m.snapshot_vehicles.clone()));
         reg(Box::new(m.snapshot_requests.clone()));
         reg(Box::new(m.outside_area.clone()));
+        reg(Box::new(m.future_requests.clone()));
         reg(Box::new(m.recorded.clone()));
         reg(Box::new(m.recorded_evicted.clone()));
         reg(Box::new(m.record_log_skipped.clone()));

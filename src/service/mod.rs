@@ -295,6 +295,14 @@ impl App {
         }
     }
 
+    /// [`state::clamp_future_requests`], counted.
+    pub fn clamp_future_requests(&self, snap: &mut Snapshot) {
+        let n = state::clamp_future_requests(snap);
+        if n > 0 {
+            self.metrics.future_requests.inc_by(n as u64);
+        }
+    }
+
     /// One snapshot through validation and the aggregates (what `POST /v1/snapshots` does);
     /// with the snapshot clock, the first snapshot of an interval is advised. Returns what was
     /// ingested, the observation that closed an interval, and the advice issued for it.

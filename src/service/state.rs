@@ -222,6 +222,20 @@ pub struct Snapshot {
     pub requests: Vec<WaitingRequest>,
 }
 
+/// Takes a waiting request stamped later than its snapshot (the operator's clocks disagree by
+/// a little) as requested at the snapshot's time, so one skewed clock cannot lose a whole
+/// snapshot; returns how many were (`fleetrl_requests_from_the_future_total`).
+pub fn clamp_future_requests(s: &mut Snapshot) -> usize {
+    let mut n = 0;
+    for r in &mut s.requests {
+        if r.requested_at > s.time {
+            r.requested_at = s.time;
+            n += 1;
+        }
+    }
+    n
+}
+
 /// Why a snapshot was refused; `code` is stable, `message` for people.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Refusal {
@@ -328,12 +342,12 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
                 format!("request {:?}: passengers must be at least 1", r.id),
             ));
         }
-        if !(r.requested_at.is_finite() && r.requested_at >= 0.0 && r.requested_at <= s.time) {
+        if !(r.requested_at.is_finite() && r.requested_at >= 0.0) {
             return Err(refuse(
                 "invalid_time",
                 format!(
-                    "request {:?}: requested_at {} must be Unix seconds no later than the snapshot's time {}",
-                    r.id, r.requested_at, s.time
+                    "request {:?}: requested_at {} must be Unix seconds",
+                    r.id, r.requested_at
                 ),
             ));
         }

@@ -233,9 +233,9 @@ async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
             422, "invalid_coordinates", "95",
         ),
         (
-            "request after the snapshot",
-            br#"{"time": 10, "vehicles": [], "requests": [{"id": "r", "lat": 41.9, "lon": -87.6, "passengers": 1, "requested_at": 11}]}"#.to_vec(),
-            422, "invalid_time", "no later than",
+            "request before 1970",
+            br#"{"time": 10, "vehicles": [], "requests": [{"id": "r", "lat": 41.9, "lon": -87.6, "passengers": 1, "requested_at": -1}]}"#.to_vec(),
+            422, "invalid_time", "must be Unix seconds",
         ),
         ("huge body", vec![b' '; 300 << 10], 413, "body_too_large", "bytes"),
         (
@@ -285,6 +285,34 @@ async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
         c.metric("fleetrl_snapshots_total{result=\"accepted\"}")
             .await,
         2.0
+    );
+    s.stop().await.unwrap();
+}
+
+/// A request stamped after its snapshot (the operator's clocks disagree) is not a reason to lose
+/// the snapshot: it counts as waiting from the snapshot's time, and the skew is counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_from_the_future_is_taken_at_the_snapshots_time() {
+    let s = service::start(config(None, "future.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    let mut snap = snapshot(T0 + 10.0, 20, 3);
+    snap["requests"][0]["requested_at"] = json!(T0 + 12.5);
+    snap["requests"][2]["requested_at"] = json!(T0 + 3600.0);
+    let (st, v) = c.post("/v1/snapshots", &snap).await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(v["interval_requests"], 3, "{v}");
+    assert_eq!(
+        c.metric("fleetrl_requests_from_the_future_total").await,
+        2.0
+    );
+    // On-demand advice takes it the same way, and counts it again.
+    let (st, v) = c.post("/v1/advice", &snap).await;
+    assert_eq!(st, 200, "{v}");
+    assert_eq!(
+        c.metric("fleetrl_requests_from_the_future_total").await,
+        4.0
     );
     s.stop().await.unwrap();
 }
