@@ -324,7 +324,7 @@ async fn post_snapshot(
         }
     };
     app.clamp_future_requests(&mut snap);
-    let (ingested, _, advice) = app.ingest(&snap)?;
+    let (ingested, _, advice) = app.ingest(&snap, super::Source::Operator)?;
     Ok((
         StatusCode::ACCEPTED,
         axum::Json(SnapshotAccepted {

@@ -31,6 +31,13 @@ use delivery::{Audit, DeliveryConfig, Outbox};
 use metrics::Metrics;
 use state::{Advice, Aggregates, Area, Limits, Snapshot};
 use std::path::{Path, PathBuf};
+
+/// Where a snapshot comes from: the operator (over HTTP) or the shadow simulator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Source {
+    Operator,
+    Simulator,
+}
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
@@ -306,12 +313,15 @@ impl App {
     /// One snapshot through validation and the aggregates (what `POST /v1/snapshots` does);
     /// with the snapshot clock, the first snapshot of an interval is advised. Returns what was
     /// ingested, the observation that closed an interval, and the advice issued for it.
+    /// `Source::Operator` snapshots are also recorded (the operator's demand, for recorded
+    /// replays and training); the shadow simulator's are not: its demand is not the operator's.
     ///
     /// # Errors
     /// The snapshot's refusal, or an inference failure.
     pub fn ingest(
         &self,
         snap: &Snapshot,
+        source: Source,
     ) -> Result<(state::Ingested, Option<Observation>, Option<Advice>), ApiError> {
         let start = std::time::Instant::now();
         let result = state::validate(snap, self.limits())
@@ -343,12 +353,15 @@ impl App {
         self.metrics
             .outside_area
             .inc_by(ingested.outside_area as u64);
-        match self
-            .recorder
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .observe(snap)
-        {
+        let recorded = match source {
+            Source::Operator => self
+                .recorder
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .observe(snap),
+            Source::Simulator => Ok((0, 0)),
+        };
+        match recorded {
             Ok((added, evicted)) => {
                 self.metrics.recorded.inc_by(added as u64);
                 self.metrics.recorded_evicted.inc_by(evicted as u64);

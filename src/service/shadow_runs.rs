@@ -416,10 +416,12 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         let base = DAY_START + d as f64 * 86_400.0 - app.cfg.utc_offset_min as f64 * 60.0;
         app.reset_aggregates();
         let mut service = |s: &state::Snapshot| -> Result<Served, Error> {
-            let (_, observation, advice) = app.ingest(s).map_err(|e| Error::Refused {
-                code: e.code,
-                message: e.message,
-            })?;
+            let (_, observation, advice) =
+                app.ingest(s, super::Source::Simulator)
+                    .map_err(|e| Error::Refused {
+                        code: e.code,
+                        message: e.message,
+                    })?;
             Ok(Served {
                 observation,
                 counts: advice.map(|a| a.counts),

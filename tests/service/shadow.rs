@@ -128,6 +128,9 @@ async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
         .metric("fleetrl_shadow_kpi{kpi=\"mean_wait_min\",run=\"policy\"}")
         .await;
     assert!(wait > 0.0);
+    // The simulator's demand is not the operator's: nothing of it is recorded (it grew the
+    // recorder to record_capacity, and replays of "recorded" demand would replay simulations).
+    assert_eq!(c.metric("fleetrl_recorded_requests_total").await, 0.0);
     s.stop().await.unwrap();
 }
 
