@@ -10,6 +10,11 @@ info:
     content type is sent) up to `max_body_bytes`: a syntax error is 400 `malformed_json`; a body
     that is not an object (an array, a string), of the wrong shape, or with a value out of range
     (a number beyond f64, such as 1e309, included) 422 `invalid_field`. Any request slower than `request_timeout_s` is answered 503 `timeout`.
+    Snapshots (`POST /v1/snapshots`, `POST /v1/advice`) may instead be protobuf, a
+    `fleetrl.v1.Snapshot` of `proto/fleetrl.proto` with `Content-Type: application/x-protobuf`
+    (the same fields, meanings and limits; a body that does not decode is 400
+    `malformed_protobuf`); the answer is then protobuf too when `Accept: application/x-protobuf`
+    asks (`fleetrl.v1.SnapshotAccepted`, `fleetrl.v1.OnDemandAdvice`). Errors are JSON always.
 servers:
   - url: http://localhost:8080
 security: []
@@ -56,12 +61,16 @@ paths:
         content:
           application/json:
             schema: {$ref: "#/components/schemas/Snapshot"}
+          application/x-protobuf:
+            schema: {type: string, format: binary, description: "A fleetrl.v1.Snapshot (proto/fleetrl.proto)."}
       responses:
         "202":
           description: Accepted.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/SnapshotAccepted"}
+            application/x-protobuf:
+              schema: {type: string, format: binary, description: "A fleetrl.v1.SnapshotAccepted, when Accept asks for it."}
         "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -80,12 +89,16 @@ paths:
         content:
           application/json:
             schema: {$ref: "#/components/schemas/Snapshot"}
+          application/x-protobuf:
+            schema: {type: string, format: binary, description: "A fleetrl.v1.Snapshot (proto/fleetrl.proto)."}
       responses:
         "200":
           description: The advice.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/OnDemandAdvice"}
+            application/x-protobuf:
+              schema: {type: string, format: binary, description: "A fleetrl.v1.OnDemandAdvice, when Accept asks for it."}
         "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
@@ -207,7 +220,7 @@ components:
   responses:
     Error:
       description: |
-        An error. Codes: malformed_json (400), unauthorized (401), not_found (404),
+        An error. Codes: malformed_json (400), malformed_protobuf (400), unauthorized (401), not_found (404),
         method_not_allowed (405), no_advice (404), stale_snapshot (409), body_too_large (413),
         snapshot_too_large (413), unsupported_media_type (415), invalid_field (422),
         invalid_time (422), invalid_coordinates (422), duplicate_id (422), model_rejected (422),

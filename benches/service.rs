@@ -1,12 +1,16 @@
 //! Hot paths of the policy and the service: one ONNX decision (encode, inference, decode), and
 //! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice,
-//! that advice written as JSON, and a snapshot's waiting requests through the demand recorder.
+//! that advice written as JSON, and a snapshot's waiting requests through the demand recorder;
+//! the same snapshot as protobuf (proto/fleetrl.proto) decoded, and through parse + validate +
+//! aggregate, and the advice written as protobuf.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use fleetrl::policy::{self, OnnxPolicy};
+use fleetrl::service::proto::{self, pb};
 use fleetrl::service::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
+use prost::Message;
 use std::hint::black_box;
 use std::path::Path;
 
@@ -87,6 +91,21 @@ fn service(c: &mut Criterion) {
                 .len()
         })
     });
+    let bytes = proto::from_snapshot(&snap).encode_to_vec();
+    g.bench_function("protobuf_parse", |b| {
+        b.iter(|| {
+            proto::snapshot(pb::Snapshot::decode(black_box(bytes.as_slice())).unwrap()).unwrap()
+        })
+    });
+    g.bench_function("protobuf_parse_validate_aggregate", |b| {
+        let mut agg = Aggregates::new(&area, 3600, 0);
+        b.iter(|| {
+            let s = proto::snapshot(pb::Snapshot::decode(black_box(bytes.as_slice())).unwrap())
+                .unwrap();
+            state::validate(&s, limits).unwrap();
+            agg.ingest(&s, &area).unwrap()
+        })
+    });
     g.bench_function("record_requests (1,000 waiting, all seen before)", |b| {
         let mut rec = fleetrl::service::recorded::Recorder::new(500_000, 0);
         rec.observe(&snap).unwrap();
@@ -100,6 +119,15 @@ fn service(c: &mut Criterion) {
         };
         let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
         b.iter(|| serde_json::to_vec(black_box(&advice)).unwrap().len())
+    });
+    g.bench_function("advice_to_protobuf", |b| {
+        let rules = AdviceRules {
+            max_fraction: 1.0,
+            seed: 0,
+            interval_s: 3600,
+        };
+        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
+        b.iter(|| proto::advice(black_box(&advice)).encode_to_vec().len())
     });
     g.finish();
 }

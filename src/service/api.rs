@@ -3,9 +3,12 @@
 //! Errors are JSON `{"error": {"code", "message"}}` with a stable `code`. Every write endpoint
 //! needs `Authorization: Bearer <token>` when a token is configured. Bodies are read up to the
 //! configured limit, then parsed: a syntax error is 400 `malformed_json`, a well-formed body of
-//! the wrong shape 422 `invalid_field`.
+//! the wrong shape 422 `invalid_field`. Snapshots may also come as protobuf
+//! (`application/x-protobuf`, [`super::proto`]): a body that does not decode is 400
+//! `malformed_protobuf`, and the answer is protobuf when `Accept` asks for it.
 
 use super::App;
+use super::proto;
 use super::state::{self, Advice, Snapshot};
 use axum::Router;
 use axum::body::{Body, Bytes};
@@ -81,8 +84,9 @@ pub const ROUTES: [(&str, &str); 13] = [
 ];
 
 /// Every error `code` the API answers with; openapi.yaml lists them.
-pub const ERROR_CODES: [&str; 21] = [
+pub const ERROR_CODES: [&str; 22] = [
     "malformed_json",
+    "malformed_protobuf",
     "unauthorized",
     "not_found",
     "method_not_allowed",
@@ -217,6 +221,50 @@ pub(super) async fn json_body<T: DeserializeOwned>(
     parse_json(&bytes)
 }
 
+/// A snapshot body, JSON (the default) or protobuf by its `Content-Type`.
+async fn snapshot_body(app: &App, headers: &HeaderMap, body: Body) -> ApiResult<Snapshot> {
+    let ct = headers
+        .get(header::CONTENT_TYPE)
+        .map(|v| v.to_str().unwrap_or("").to_ascii_lowercase());
+    match ct.as_deref() {
+        None => parse_json(&read_limited(app, body).await?),
+        Some(t) if t.starts_with("application/json") => parse_json(&read_limited(app, body).await?),
+        Some(t) if t.starts_with(proto::CONTENT_TYPE) => {
+            let bytes = read_limited(app, body).await?;
+            let message = <proto::pb::Snapshot as prost::Message>::decode(bytes).map_err(|e| {
+                ApiError::new(
+                    StatusCode::BAD_REQUEST,
+                    "malformed_protobuf",
+                    format!("not a fleetrl.v1.Snapshot (proto/fleetrl.proto): {e}"),
+                )
+            })?;
+            Ok(proto::snapshot(message)?)
+        }
+        Some(_) => Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send the snapshot as application/json or application/x-protobuf",
+        )),
+    }
+}
+
+/// Whether the client asks for protobuf answers (`Accept: application/x-protobuf`).
+fn wants_protobuf(headers: &HeaderMap) -> bool {
+    headers
+        .get_all(header::ACCEPT)
+        .iter()
+        .any(|v| v.to_str().unwrap_or("").contains(proto::CONTENT_TYPE))
+}
+
+fn protobuf(status: StatusCode, message: &impl prost::Message) -> Response {
+    (
+        status,
+        [(header::CONTENT_TYPE, proto::CONTENT_TYPE)],
+        message.encode_to_vec(),
+    )
+        .into_response()
+}
+
 async fn read_limited(app: &App, body: Body) -> ApiResult<Bytes> {
     let limit = app.cfg.max_body_bytes;
     axum::body::to_bytes(body, limit).await.map_err(|_| {
@@ -315,8 +363,8 @@ async fn post_snapshot(
     State(app): State<Arc<App>>,
     headers: HeaderMap,
     body: Body,
-) -> ApiResult<(StatusCode, axum::Json<SnapshotAccepted>)> {
-    let mut snap: Snapshot = match json_body(&app, &headers, body).await {
+) -> ApiResult<Response> {
+    let mut snap = match snapshot_body(&app, &headers, body).await {
         Ok(s) => s,
         Err(e) => {
             app.metrics.snapshots.with_label_values(&["rejected"]).inc();
@@ -325,14 +373,22 @@ async fn post_snapshot(
     };
     app.clamp_future_requests(&mut snap);
     let (ingested, _, advice) = app.ingest(&snap, super::Source::Operator)?;
+    let advice_id = advice.map(|a| a.advice_id);
+    if wants_protobuf(&headers) {
+        return Ok(protobuf(
+            StatusCode::ACCEPTED,
+            &proto::accepted(&ingested, advice_id),
+        ));
+    }
     Ok((
         StatusCode::ACCEPTED,
         axum::Json(SnapshotAccepted {
             accepted: true,
             ingested,
-            advice_id: advice.map(|a| a.advice_id),
+            advice_id,
         }),
-    ))
+    )
+        .into_response())
 }
 
 #[derive(Serialize)]
@@ -347,8 +403,8 @@ async fn post_advice(
     State(app): State<Arc<App>>,
     headers: HeaderMap,
     body: Body,
-) -> ApiResult<axum::Json<OnDemand>> {
-    let mut snap: Snapshot = json_body(&app, &headers, body).await?;
+) -> ApiResult<Response> {
+    let mut snap = snapshot_body(&app, &headers, body).await?;
     app.clamp_future_requests(&mut snap);
     state::validate(&snap, app.limits())?;
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
@@ -357,11 +413,21 @@ async fn post_advice(
     let origins = app.area.origins_of(&snap);
     let advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval)?;
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
+    let paused = app.paused.load(Ordering::SeqCst);
+    if wants_protobuf(&headers) {
+        let answer = proto::pb::OnDemandAdvice {
+            advice: Some(proto::advice(&advice)),
+            outside_area: outside as u64,
+            paused,
+        };
+        return Ok(protobuf(StatusCode::OK, &answer));
+    }
     Ok(axum::Json(OnDemand {
         advice,
         outside_area: outside,
-        paused: app.paused.load(Ordering::SeqCst),
-    }))
+        paused,
+    })
+    .into_response())
 }
 
 async fn latest_advice(State(app): State<Arc<App>>) -> ApiResult<axum::Json<Advice>> {

@@ -17,6 +17,7 @@ pub mod api;
 pub mod config;
 pub mod delivery;
 pub mod metrics;
+pub mod proto;
 pub mod recorded;
 pub mod shadow;
 pub mod shadow_runs;

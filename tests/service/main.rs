@@ -4,6 +4,7 @@
 
 mod dispatcher;
 mod fuzz;
+mod proto;
 mod shadow;
 mod spec;
 

@@ -1,0 +1,226 @@
+//! The binary snapshot format (proto/fleetrl.proto) through the real service: the same answers
+//! as JSON, protobuf answers when asked, clear refusals, and no panic or 5xx whatever bytes come.
+
+use super::{Client, T0, TOKEN, config, snapshot};
+use axum::body::Body;
+use axum::http::Request;
+use fleetrl::service::proto::{self, pb};
+use fleetrl::service::state::Snapshot;
+use fleetrl::service::{self, App, api};
+use prost::Message;
+use rand::{RngExt, SeedableRng};
+use serde_json::Value;
+use std::sync::Arc;
+use tower::ServiceExt;
+
+async fn post_pb(c: &Client, path: &str, body: Vec<u8>, accept_pb: bool) -> (u16, Vec<u8>, String) {
+    let mut req = c
+        .http
+        .post(format!("{}{path}", c.base))
+        .header("content-type", "application/x-protobuf")
+        .bearer_auth(TOKEN)
+        .body(body);
+    if accept_pb {
+        req = req.header("accept", "application/x-protobuf");
+    }
+    let resp = req.send().await.unwrap();
+    let status = resp.status().as_u16();
+    let ct = resp
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    (status, resp.bytes().await.unwrap().to_vec(), ct)
+}
+
+fn encoded(v: &Value) -> Vec<u8> {
+    let s: Snapshot = serde_json::from_value(v.clone()).unwrap();
+    proto::from_snapshot(&s).encode_to_vec()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn protobuf_snapshots_get_the_same_answers_as_json() {
+    // Two services fed the same snapshots, one in JSON and one in protobuf.
+    let (sj, sp) = (
+        service::start(config(None, "pb-json.jsonl"), false)
+            .await
+            .unwrap(),
+        service::start(config(None, "pb-proto.jsonl"), false)
+            .await
+            .unwrap(),
+    );
+    let (cj, cp) = (Client::new(&sj), Client::new(&sp));
+    for (k, t) in [T0 + 10.0, T0 + 70.0, T0 + 3610.0].into_iter().enumerate() {
+        let mut snap = snapshot(t, 40, 12);
+        snap["requests"][0]["destination"] = serde_json::json!({"lat": 41.9, "lon": -87.62});
+        let (st, want) = cj.post("/v1/snapshots", &snap).await;
+        assert_eq!(st, 202, "{want}");
+        let (st, bytes, ct) = post_pb(&cp, "/v1/snapshots", encoded(&snap), true).await;
+        assert_eq!(
+            (st, ct.as_str()),
+            (202, "application/x-protobuf"),
+            "snapshot {k}"
+        );
+        let got = pb::SnapshotAccepted::decode(bytes.as_slice()).unwrap();
+        assert!(got.accepted);
+        assert_eq!(got.interval, want["interval"].as_i64().unwrap());
+        assert_eq!(got.free_vehicles, want["free_vehicles"].as_u64().unwrap());
+        assert_eq!(
+            got.interval_requests,
+            want["interval_requests"].as_u64().unwrap()
+        );
+        assert_eq!(got.outside_area, want["outside_area"].as_u64().unwrap());
+        assert_eq!(got.advice_id.as_deref(), want["advice_id"].as_str());
+    }
+    // The third snapshot opened an interval: both issued the same advice for it.
+    let (_, latest_j) = cj.get("/v1/advice/latest").await;
+    let (_, latest_p) = cp.get("/v1/advice/latest").await;
+    let (latest_j, latest_p): (Value, Value) = (
+        serde_json::from_str(&latest_j).unwrap(),
+        serde_json::from_str(&latest_p).unwrap(),
+    );
+    assert!(!latest_j["requests"].as_array().unwrap().is_empty());
+    assert_eq!(latest_j, latest_p);
+
+    // On-demand advice: protobuf in, protobuf out, the JSON answer's content.
+    let snap = snapshot(T0 + 3700.0, 40, 12);
+    let (_, want) = cj.post("/v1/advice", &snap).await;
+    let (st, bytes, _) = post_pb(&cp, "/v1/advice", encoded(&snap), true).await;
+    assert_eq!(st, 200);
+    let got = pb::OnDemandAdvice::decode(bytes.as_slice()).unwrap();
+    let advice = got.advice.unwrap();
+    assert_eq!(got.outside_area, want["outside_area"].as_u64().unwrap());
+    assert_eq!(
+        advice.counts,
+        serde_json::from_value::<Vec<u32>>(want["counts"].clone()).unwrap()
+    );
+    assert_eq!(
+        advice.requests.len(),
+        want["requests"].as_array().unwrap().len()
+    );
+    for (g, w) in advice
+        .requests
+        .iter()
+        .zip(want["requests"].as_array().unwrap())
+    {
+        let o = g.origin.unwrap();
+        assert_eq!(
+            (o.lat, o.lon),
+            (
+                w["origin"]["lat"].as_f64().unwrap(),
+                w["origin"]["lon"].as_f64().unwrap()
+            )
+        );
+        assert_eq!(g.passengers, 0);
+    }
+    // Without Accept: protobuf in, JSON out.
+    let (st, bytes, ct) = post_pb(&cp, "/v1/advice", encoded(&snap), false).await;
+    assert_eq!((st, ct.as_str()), (200, "application/json"));
+    let v: Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(v["counts"], want["counts"]);
+    sj.stop().await.unwrap();
+    sp.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_protobuf_is_refused_with_a_json_error() {
+    let s = service::start(config(None, "pb-bad.jsonl"), false)
+        .await
+        .unwrap();
+    let c = Client::new(&s);
+    let code = |b: &[u8]| {
+        let v: Value = serde_json::from_slice(b).unwrap();
+        (
+            v["error"]["code"].as_str().unwrap().to_string(),
+            v["error"]["message"].as_str().unwrap().to_string(),
+        )
+    };
+    let (st, b, _) = post_pb(&c, "/v1/snapshots", vec![0xff, 0xff, 0xff], true).await;
+    assert_eq!(st, 400);
+    assert_eq!(code(&b).0, "malformed_protobuf");
+    let base: Snapshot = serde_json::from_value(snapshot(T0, 3, 1)).unwrap();
+    let mut m = proto::from_snapshot(&base);
+    m.vehicles[0].status = 0;
+    let (st, b, _) = post_pb(&c, "/v1/snapshots", m.encode_to_vec(), true).await;
+    assert_eq!(st, 422);
+    assert!(code(&b).1.contains("VEHICLE_STATUS_FREE"), "{:?}", code(&b));
+    let mut m = proto::from_snapshot(&base);
+    m.requests[0].passengers = 300;
+    let (st, b, _) = post_pb(&c, "/v1/advice", m.encode_to_vec(), true).await;
+    assert_eq!((st, code(&b).0.as_str()), (422, "invalid_field"));
+    assert!(code(&b).1.contains("passengers 300 is above 255"));
+    // The JSON path's validation applies: an NaN position is invalid_coordinates.
+    let mut m = proto::from_snapshot(&base);
+    m.vehicles[1].lat = f64::NAN;
+    let (st, b, _) = post_pb(&c, "/v1/snapshots", m.encode_to_vec(), true).await;
+    assert_eq!((st, code(&b).0.as_str()), (422, "invalid_coordinates"));
+    s.stop().await.unwrap();
+}
+
+/// Encoded snapshots with bytes flipped, cut, repeated or inserted, through the real router:
+/// never a panic or a 5xx (`FLEETRL_FUZZ_CASES`, as the JSON fuzz).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mutated_protobuf_never_panics_or_5xx() {
+    let cases: usize = std::env::var("FLEETRL_FUZZ_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100_000)
+        / 5;
+    let app = Arc::new(App::new(config(None, "pb-fuzz.jsonl")).unwrap());
+    let router = api::router(Arc::clone(&app));
+    let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(12);
+    let mut by_status = std::collections::BTreeMap::<u16, usize>::new();
+    for k in 0..cases {
+        let v = snapshot(
+            T0 + 60.0 * k as f64,
+            rng.random_range(0..6),
+            rng.random_range(0..4),
+        );
+        let mut b = encoded(&v);
+        let len = b.len().max(1);
+        match rng.random_range(0..5) {
+            0 => {}
+            1 => {
+                for _ in 0..rng.random_range(1..4) {
+                    let i = rng.random_range(0..len);
+                    if let Some(x) = b.get_mut(i) {
+                        *x = rng.random();
+                    }
+                }
+            }
+            2 => b.truncate(rng.random_range(0..len)),
+            3 => {
+                let i = rng.random_range(0..len).min(b.len());
+                let junk: Vec<u8> = (0..rng.random_range(1..16)).map(|_| rng.random()).collect();
+                b.splice(i..i, junk);
+            }
+            _ => {
+                let i = rng.random_range(0..len).min(b.len());
+                let j = (i + rng.random_range(0..40)).min(b.len());
+                let span = b[i..j].to_vec();
+                b.splice(j..j, span);
+            }
+        }
+        let path = if k % 3 == 0 {
+            "/v1/advice"
+        } else {
+            "/v1/snapshots"
+        };
+        let req = Request::post(path)
+            .header("content-type", "application/x-protobuf")
+            .header("accept", "application/x-protobuf")
+            .header("authorization", format!("Bearer {TOKEN}"))
+            .body(Body::from(b.clone()))
+            .unwrap();
+        let status = router.clone().oneshot(req).await.unwrap().status();
+        assert!(!status.is_server_error(), "case {k}: {status} for {b:?}");
+        *by_status.entry(status.as_u16()).or_default() += 1;
+    }
+    println!("{cases} protobuf bodies: {by_status:?}");
+    // The mix reached the accepting paths too (a mutated time far ahead makes later snapshots
+    // stale, 409, so most accepted ones are on-demand advice).
+    let accepted =
+        by_status.get(&202).copied().unwrap_or(0) + by_status.get(&200).copied().unwrap_or(0);
+    assert!(accepted > cases / 20, "{by_status:?}");
+    assert!(by_status.keys().any(|&s| s == 400) && by_status.keys().any(|&s| s == 422));
+}
