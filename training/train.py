@@ -107,7 +107,10 @@ class Args:
     fresh: bool = False
     """Start over even when the run has a checkpoint."""
     address: str = ""
-    """Ray cluster address (e.g. ray://head:10001); empty: a local Ray on this machine."""
+    """Ray cluster address (the head's GCS, head:6379, or ray://head:10001); empty: a local Ray."""
+    env_runner_resource: str = ""
+    """A custom Ray resource each env runner needs (one unit), to place them on the nodes that
+    have it (ray start --resources '{"NAME": N}'); empty: anywhere."""
     smoke: bool = False
     """Tiny settings for tests: small batch, one epoch, two validation days."""
 
@@ -136,7 +139,8 @@ def parse_args() -> Args:
             vehicles=min(args.vehicles, 25),
             # The default mix is too big for a smoke run; an explicit --scales is kept.
             scales="" if args.scales == Args.scales else args.scales,
-            env_runners=0,
+            # On a cluster the runners are the point; locally the driver samples alone.
+            env_runners=args.env_runners if args.address else 0,
             envs_per_env_runner=1,
             train_batch_size=48,
             minibatch_size=24,
@@ -595,6 +599,9 @@ def main() -> None:
             num_env_runners=args.env_runners,
             num_envs_per_env_runner=args.envs_per_env_runner,
             rollout_fragment_length="auto",
+            custom_resources_per_env_runner=(
+                {args.env_runner_resource: 1} if args.env_runner_resource else {}
+            ),
         )
         .training(
             lr=args.lr,
@@ -616,6 +623,11 @@ def main() -> None:
         .debugging(seed=args.seed)
     )
     algo = config.build_algo()
+    if args.env_runners > 0:
+        nodes = algo.env_runner_group.foreach_env_runner(
+            lambda _: ray.get_runtime_context().get_node_id(), local_env_runner=False
+        )
+        print(f"env runners on nodes: {sorted(set(nodes))}", flush=True)
     checkpoint = run_dir / "checkpoint"
     state_path = run_dir / "run.json"
     state = {"iteration": 0, "best_wait": None, "nr_wait": None, "train_s": 0.0}
