@@ -14,9 +14,8 @@
 //! case) share its routing table.
 
 use crate::geom::{BBox, Point, Projection};
-use petgraph::algo::{dijkstra, kosaraju_scc};
+use petgraph::algo::kosaraju_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
-use petgraph::visit::{EdgeRef, Reversed};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -270,17 +269,7 @@ impl NetworkBuilder {
             *slot = p as u8;
         }
 
-        let mut graph: DiGraph<(), u32> = DiGraph::with_capacity(n, edges.len());
-        for _ in 0..n {
-            graph.add_node(());
-        }
-        for e in 0..edges.len() {
-            graph.add_edge(
-                NodeIndex::new(edge_from[e] as usize),
-                NodeIndex::new(edge_to[e] as usize),
-                e as u32,
-            );
-        }
+        let inc = InEdges::new(n, &edge_from, &edge_to);
 
         let mut routes: Vec<Vec<u8>> = Vec::new();
         let mut route_times: Vec<usize> = Vec::new(); // profile that each route table was built for
@@ -292,7 +281,7 @@ impl NetworkBuilder {
             let r = match shared {
                 Some(r) => r,
                 None => {
-                    routes.push(next_hop_table(&graph, &out_start, &edge_to, times));
+                    routes.push(next_hop_table(&inc, &out_start, &edge_to, times));
                     route_times.push(p);
                     routes.len() - 1
                 }
@@ -328,41 +317,120 @@ fn is_uniform_scaling(a: &[f32], b: &[f32]) -> bool {
         .all(|(&x, &y)| ((x as f64) * k - y as f64).abs() <= 1e-6 * y as f64)
 }
 
-/// Next-hop table for one time profile: one Dijkstra per target on the reversed graph.
-fn next_hop_table(
-    graph: &DiGraph<(), u32>,
+/// The in-edges of every node, as CSR (for Dijkstra towards a target).
+struct InEdges {
+    start: Vec<u32>,
+    from: Vec<u32>,
+    edge: Vec<u32>,
+}
+
+impl InEdges {
+    fn new(n: usize, edge_from: &[u32], edge_to: &[u32]) -> Self {
+        let mut start = vec![0u32; n + 1];
+        for &v in edge_to {
+            start[v as usize + 1] += 1;
+        }
+        for i in 0..n {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let (mut from, mut edge) = (vec![0u32; edge_to.len()], vec![0u32; edge_to.len()]);
+        for (k, (&u, &v)) in edge_from.iter().zip(edge_to).enumerate() {
+            let slot = fill[v as usize] as usize;
+            from[slot] = u;
+            edge[slot] = k as u32;
+            fill[v as usize] += 1;
+        }
+        Self { start, from, edge }
+    }
+}
+
+/// Shortest times from every node to `target` under `times`, into `dist` (infinite where
+/// unreachable): Dijkstra on the reversed graph over plain arrays, a binary heap with lazy
+/// deletion. The same sums as petgraph's `dijkstra` (each path's time added from the target
+/// outwards), without its hash map: about 4x faster here.
+fn times_to(target: usize, inc: &InEdges, times: &[f32], dist: &mut [f64], heap: &mut Heap) {
+    dist.fill(f64::INFINITY);
+    heap.clear();
+    dist[target] = 0.0;
+    heap.push(MinScored(0.0, target as u32));
+    while let Some(MinScored(d, v)) = heap.pop() {
+        let v = v as usize;
+        if d > dist[v] {
+            continue;
+        }
+        for i in inc.start[v] as usize..inc.start[v + 1] as usize {
+            let u = inc.from[i] as usize;
+            let nd = d + times[inc.edge[i] as usize] as f64;
+            if nd < dist[u] {
+                dist[u] = nd;
+                heap.push(MinScored(nd, u as u32));
+            }
+        }
+    }
+}
+
+type Heap = std::collections::BinaryHeap<MinScored>;
+
+/// A heap entry ordered by smallest time first.
+#[derive(Clone, Copy, PartialEq)]
+struct MinScored(f64, u32);
+
+impl Eq for MinScored {}
+
+impl PartialOrd for MinScored {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for MinScored {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
+    }
+}
+
+/// The next hop of every node towards `target`, given every node's time to it: the out-edge
+/// (its rank among the node's out-edges) minimising its time plus the time from its head.
+fn next_hops(
+    target: usize,
     out_start: &[u32],
     edge_to: &[u32],
     times: &[f32],
+    dist: &[f64],
 ) -> Vec<u8> {
+    let n = out_start.len() - 1;
+    (0..n)
+        .map(|u| {
+            if u == target {
+                return NO_HOP;
+            }
+            let (lo, hi) = (out_start[u] as usize, out_start[u + 1] as usize);
+            let mut best = (f64::INFINITY, NO_HOP);
+            for k in lo..hi {
+                let c = times[k] as f64 + dist[edge_to[k] as usize];
+                if c < best.0 {
+                    best = (c, (k - lo) as u8);
+                }
+            }
+            best.1
+        })
+        .collect()
+}
+
+/// Next-hop table for one time profile: one Dijkstra per target on the reversed graph, the
+/// targets in parallel.
+fn next_hop_table(inc: &InEdges, out_start: &[u32], edge_to: &[u32], times: &[f32]) -> Vec<u8> {
     let n = out_start.len() - 1;
     let columns: Vec<Vec<u8>> = (0..n)
         .into_par_iter()
-        .map(|target| {
-            let dist = dijkstra(Reversed(graph), NodeIndex::new(target), None, |e| {
-                times[*e.weight() as usize] as f64
-            });
-            let mut dist_v = vec![f64::INFINITY; n];
-            for (node, d) in dist {
-                dist_v[node.index()] = d;
-            }
-            (0..n)
-                .map(|u| {
-                    if u == target {
-                        return NO_HOP;
-                    }
-                    let (lo, hi) = (out_start[u] as usize, out_start[u + 1] as usize);
-                    let mut best = (f64::INFINITY, NO_HOP);
-                    for k in lo..hi {
-                        let c = times[k] as f64 + dist_v[edge_to[k] as usize];
-                        if c < best.0 {
-                            best = (c, (k - lo) as u8);
-                        }
-                    }
-                    best.1
-                })
-                .collect()
-        })
+        .map_init(
+            || (vec![f64::INFINITY; n], Heap::new()),
+            |(dist, heap), target| {
+                times_to(target, inc, times, dist, heap);
+                next_hops(target, out_start, edge_to, times, dist)
+            },
+        )
         .collect();
     columns.concat()
 }
@@ -581,6 +649,106 @@ impl RoadNetwork {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The next-hop tables as petgraph's Dijkstra gave them before the array version: the
+    /// reference the built tables must equal, hop for hop.
+    fn reference_tables(net: &RoadNetwork) -> Vec<Vec<u8>> {
+        use petgraph::algo::dijkstra;
+        use petgraph::visit::{EdgeRef, Reversed};
+        let n = net.node_count();
+        let mut graph: DiGraph<(), u32> = DiGraph::with_capacity(n, net.edge_count());
+        for _ in 0..n {
+            graph.add_node(());
+        }
+        for e in 0..net.edge_count() {
+            graph.add_edge(
+                NodeIndex::new(net.edge_from[e] as usize),
+                NodeIndex::new(net.edge_to[e] as usize),
+                e as u32,
+            );
+        }
+        let mut out = vec![Vec::new(); net.routes.len()];
+        for (p, &r) in net.profile_route.iter().enumerate() {
+            if !out[r as usize].is_empty() {
+                continue;
+            }
+            let times = &net.profile_times[p];
+            let mut table = Vec::with_capacity(n * n);
+            for target in 0..n {
+                let found = dijkstra(Reversed(&graph), NodeIndex::new(target), None, |e| {
+                    times[*e.weight() as usize] as f64
+                });
+                let mut dist = vec![f64::INFINITY; n];
+                for (node, d) in found {
+                    dist[node.index()] = d;
+                }
+                table.extend(next_hops(
+                    target,
+                    &net.out_start,
+                    &net.edge_to,
+                    times,
+                    &dist,
+                ));
+            }
+            out[r as usize] = table;
+        }
+        out
+    }
+
+    /// A strongly connected `side x side` lattice (both directions) with a few diagonals, each
+    /// edge's time drawn per hour: ties and detours of every kind.
+    fn random_lattice(side: usize, seed: u64) -> RoadNetwork {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut b = NetworkBuilder::new();
+        let ids: Vec<NodeId> = (0..side * side)
+            .map(|i| {
+                b.add_node(Point::new(
+                    (i % side) as f64 * 100.0,
+                    (i / side) as f64 * 100.0,
+                ))
+            })
+            .collect();
+        let mut time = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+            // Whole seconds from a small range: many equal-time paths.
+            let base: [f32; 24] = std::array::from_fn(|_| rng.random_range(1..6) as f32 * 10.0);
+            EdgeTime::Hourly(base)
+        };
+        for y in 0..side {
+            for x in 0..side {
+                let i = y * side + x;
+                let mut link = |j: usize, rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+                    b.add_edge(ids[i], ids[j], 100.0, time(rng));
+                    b.add_edge(ids[j], ids[i], 100.0, time(rng));
+                };
+                if x + 1 < side {
+                    link(i + 1, &mut rng);
+                }
+                if y + 1 < side {
+                    link(i + side, &mut rng);
+                }
+                if x + 1 < side && y + 1 < side && rng.random_bool(0.3) {
+                    link(i + side + 1, &mut rng);
+                }
+            }
+        }
+        b.build().unwrap()
+    }
+
+    #[test]
+    fn routing_tables_equal_petgraphs_dijkstra_hop_for_hop() {
+        for seed in 0..4 {
+            let net = random_lattice(9, seed);
+            assert!(net.routing_tables() > 1);
+            assert_eq!(net.routes, reference_tables(&net), "lattice seed {seed}");
+        }
+        // The bundled networks, when the data is there (it ships in the repository).
+        let data = crate::scenario::default_data_dir();
+        for path in ["manhattan/manhattan_network.json"] {
+            let (net, _) = crate::demand::import::osmnx_network(&data.join(path)).unwrap();
+            assert_eq!(net.routes, reference_tables(&net), "{path}");
+        }
+    }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.
     pub(crate) fn line() -> RoadNetwork {
