@@ -709,7 +709,7 @@ mod tests {
                 ))
             })
             .collect();
-        let mut time = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+        let time = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
             // Whole seconds from a small range: many equal-time paths.
             let base: [f32; 24] = std::array::from_fn(|_| rng.random_range(1..6) as f32 * 10.0);
             EdgeTime::Hourly(base)
@@ -742,12 +742,11 @@ mod tests {
             assert!(net.routing_tables() > 1);
             assert_eq!(net.routes, reference_tables(&net), "lattice seed {seed}");
         }
-        // The bundled networks, when the data is there (it ships in the repository).
+        // The bundled Manhattan network (it ships in the repository).
         let data = crate::scenario::default_data_dir();
-        for path in ["manhattan/manhattan_network.json"] {
-            let (net, _) = crate::demand::import::osmnx_network(&data.join(path)).unwrap();
-            assert_eq!(net.routes, reference_tables(&net), "{path}");
-        }
+        let path = data.join("manhattan/manhattan_network.json");
+        let (net, _) = crate::demand::import::osmnx_network(&path).unwrap();
+        assert_eq!(net.routes, reference_tables(&net), "the Manhattan network");
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.
