@@ -7,12 +7,13 @@
 
 use crate::demand::synthetic::{self, DemandParams, NetworkParams};
 use crate::demand::{Scenario, Trip};
-use crate::grid::Grid;
+use crate::grid::{CountGrid, Grid};
 use crate::metrics::{Objective, RunReport, Spread};
 use crate::network::RoadNetwork;
 use crate::policy::{LearnedRebalancer, OnnxPolicy, PriorRebalancer};
 use crate::rebalance::{
-    MinCostFlow, NoRebalance, PlusOne, RandomRebalance, Rebalancer, SarStar, TSar,
+    MinCostFlow, NoRebalance, Observation, PlusOne, RandomRebalance, RebalanceAction, Rebalancer,
+    SarStar, TSar,
 };
 use crate::sim::{self, Config, SimRng, Simulator};
 use rand::SeedableRng;
@@ -324,6 +325,86 @@ fn build(
     }
 }
 
+/// One rebalancing decision of a day, per cell: what the rebalancer saw (`V_t`, `R_t`) and the
+/// rebalancing requests it asked for (the paper's spatial figures; `fleetrl eval --heatmap`).
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Minutes from midnight.
+    pub minute: u32,
+    pub free_vehicles: CountGrid,
+    pub waiting_requests: CountGrid,
+    pub rebalancing: CountGrid,
+}
+
+/// A rebalancer that records every decision of the one it wraps.
+struct Recording<'a> {
+    inner: Box<dyn Rebalancer>,
+    day: &'a Scenario,
+    frames: Vec<Frame>,
+}
+
+impl Rebalancer for Recording<'_> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction {
+        let action = self.inner.decide(obs, rng);
+        let (nx, ny) = (obs.free_vehicles.nx(), obs.free_vehicles.ny());
+        let rebalancing = match &action {
+            RebalanceAction::None => CountGrid::zeros(nx, ny),
+            RebalanceAction::Cells(c) => c.clone(),
+            RebalanceAction::Nodes(nodes) => {
+                let mut c = CountGrid::zeros(nx, ny);
+                for &n in nodes {
+                    c.add(self.day.grid.cell_of_clamped(self.day.network.point(n)), 1);
+                }
+                c
+            }
+        };
+        self.frames.push(Frame {
+            minute: obs.minute,
+            free_vehicles: obs.free_vehicles.clone(),
+            waiting_requests: obs.waiting_requests.clone(),
+            rebalancing,
+        });
+        action
+    }
+}
+
+/// Every decision of `kind` over the day of `seed`, as [`Frame`]s.
+///
+/// # Errors
+/// [`Error::NoPolicy`] for `rl` without a policy, or the simulation's error.
+pub fn record_day(
+    source: &dyn ScenarioSource,
+    spec: &EvalSpec,
+    kind: RebalancerKind,
+    seed: u64,
+) -> Result<Vec<Frame>, Error> {
+    if kind == RebalancerKind::Rl && spec.policy.is_none() {
+        return Err(Error::NoPolicy);
+    }
+    let (day, training) = (source.day(spec.trips, seed), source.training_day(seed));
+    let mut rec = Recording {
+        inner: build(kind, &day, &training, spec),
+        day: &day,
+        frames: Vec::new(),
+    };
+    let cfg = Config {
+        seed,
+        ..spec.sim.clone()
+    };
+    Simulator::new(&day, cfg)
+        .and_then(|mut sim| sim.run(&mut rec))
+        .map_err(|source| Error::Sim {
+            seed,
+            rebalancer: kind.name(),
+            source,
+        })?;
+    Ok(rec.frames)
+}
+
 /// Runs every rebalancer on every seed. `progress` is called once per finished run.
 ///
 /// # Errors
@@ -565,5 +646,58 @@ impl EvalReport {
             .collect::<String>()
             + "|";
         format!("{header}\n{sep}\n{row}\n")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recorded_day_has_every_decision_and_what_was_asked() {
+        let source = SyntheticSource::new(NetworkParams::default(), 5, 5, 300);
+        let spec = EvalSpec {
+            trips: 3000,
+            rebalancers: vec![RebalancerKind::PlusOne],
+            seeds: 1,
+            first_seed: 0,
+            sim: Config {
+                vehicles: 100,
+                ..Config::default()
+            },
+            rr_max_requests: None,
+            objective: Objective::Pickup,
+            lambda: 0.0,
+            policy: None,
+        };
+        let frames = record_day(&source, &spec, RebalancerKind::Nr, 3).unwrap();
+        assert_eq!(frames.len(), 24);
+        assert!(frames.iter().all(|f| f.rebalancing.total() == 0));
+        assert_eq!(frames[10].minute, 600);
+        let plus = record_day(&source, &spec, RebalancerKind::PlusOne, 3).unwrap();
+        // +1 asks for one vehicle per recent request, in its cell, while the free ones last.
+        for f in &plus {
+            let (want, free) = (f.waiting_requests.total(), f.free_vehicles.total());
+            if want <= free {
+                assert_eq!(f.rebalancing, f.waiting_requests, "minute {}", f.minute);
+            } else {
+                assert!(
+                    f.rebalancing.total() <= free.max(1) + 25,
+                    "minute {}",
+                    f.minute
+                );
+            }
+        }
+        assert!(plus.iter().any(|f| f.rebalancing.total() > 0));
+        assert!(matches!(
+            record_day(&source, &spec, RebalancerKind::Rl, 3),
+            Err(Error::NoPolicy)
+        ));
+        // The heatmap picks the decision nearest each hour.
+        let at = crate::plot::frames_at(&plus, &[0, 12, 23]);
+        assert_eq!(
+            at.iter().map(|f| f.minute).collect::<Vec<_>>(),
+            [0, 720, 1380]
+        );
     }
 }

@@ -242,6 +242,18 @@ struct EvalArgs {
     /// Draw mean wait against empty-km share, one point per rebalancer, to this PNG.
     #[arg(long)]
     tradeoff_plot: Option<PathBuf>,
+    /// Draw the paper's spatial figures to this PNG: for the first seed and one rebalancer
+    /// (--heatmap-rebalancer), free vehicles V_t, requests R_t and the rebalancing requests per
+    /// cell at the decisions nearest --heatmap-hours.
+    #[arg(long)]
+    heatmap: Option<PathBuf>,
+    /// The rebalancer the heatmap shows (default: rl when evaluated, else the last of
+    /// --rebalancers).
+    #[arg(long)]
+    heatmap_rebalancer: Option<RebalancerKind>,
+    /// Hours of the day the heatmap shows, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "3,8,12,17,21")]
+    heatmap_hours: Vec<u32>,
     /// Seats per vehicle.
     #[arg(long, default_value_t = 4)]
     capacity: u8,
@@ -553,6 +565,16 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
     }
+    if a.heatmap.is_some()
+        && (a.heatmap_hours.is_empty() || a.heatmap_hours.iter().any(|&h| h > 23))
+    {
+        bail!("--heatmap-hours must be hours of the day, 0 to 23 (e.g. 3,8,12,17,21)");
+    }
+    if a.heatmap_rebalancer == Some(RebalancerKind::Rl)
+        && !a.rebalancers.contains(&RebalancerKind::Rl)
+    {
+        bail!("--heatmap-rebalancer rl needs rl among --rebalancers (it loads --model)");
+    }
     let policy = if a.rebalancers.contains(&RebalancerKind::Rl) {
         let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
             .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
@@ -631,6 +653,30 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
     if let Some(path) = &a.plot {
         fleetrl::plot::wait_cdfs(&report, path)?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(path) = &a.heatmap {
+        let kind = a.heatmap_rebalancer.unwrap_or_else(|| {
+            if a.rebalancers.contains(&RebalancerKind::Rl) {
+                RebalancerKind::Rl
+            } else {
+                *a.rebalancers
+                    .last()
+                    .expect("evaluate refused an empty list")
+            }
+        });
+        let frames = eval::record_day(source.as_ref(), &spec, kind, a.first_seed)?;
+        let shown = fleetrl::plot::frames_at(&frames, &a.heatmap_hours);
+        let title = format!(
+            "{}: {} trips / {} vehicles, {}, seed {}, every {} min",
+            report.scenario,
+            eval::thousands(report.trips),
+            eval::thousands(report.vehicles),
+            kind.name(),
+            a.first_seed,
+            a.rebalance_interval_min
+        );
+        fleetrl::plot::heatmap(&shown, &title, path)?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())

@@ -234,6 +234,114 @@ pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
     Ok(())
 }
 
+/// The frame (decision) nearest each of `hours` (hours of the day).
+pub fn frames_at(frames: &[crate::eval::Frame], hours: &[u32]) -> Vec<crate::eval::Frame> {
+    hours
+        .iter()
+        .filter_map(|&h| {
+            frames
+                .iter()
+                .min_by_key(|f| (f.minute as i64 - 60 * h as i64).abs())
+                .cloned()
+        })
+        .collect()
+}
+
+/// A white-to-`to` colour for `x / max`.
+fn shade(x: u32, max: u32, to: RGBColor) -> RGBColor {
+    let f = if max == 0 { 0.0 } else { x as f64 / max as f64 };
+    let mix = |c: u8| (255.0 - f * (255.0 - c as f64)).round() as u8;
+    RGBColor(mix(to.0), mix(to.1), mix(to.2))
+}
+
+/// The paper's spatial figures as small multiples: one row per frame (a decision at an hour of
+/// the day), columns `V_t` (free vehicles), `R_t` (requests of the interval before) and the
+/// rebalancing requests asked for, per cell of the grid (north up), each cell's count written
+/// in it; one colour scale per column over the rows.
+///
+/// # Errors
+/// [`Error::Draw`] when the file cannot be written.
+pub fn heatmap(frames: &[crate::eval::Frame], title: &str, path: &Path) -> Result<(), Error> {
+    register_font();
+    let err = |e: &dyn std::fmt::Display| draw_error(path, e);
+    let Some(first) = frames.first() else {
+        return Err(draw_error(path, &"no decision to draw"));
+    };
+    let (nx, ny) = (first.free_vehicles.nx(), first.free_vehicles.ny());
+    let columns: [(
+        &str,
+        RGBColor,
+        fn(&crate::eval::Frame) -> &crate::grid::CountGrid,
+    ); 3] = [
+        ("free vehicles V_t", RGBColor(31, 119, 180), |f| {
+            &f.free_vehicles
+        }),
+        (
+            "requests R_t (interval before)",
+            RGBColor(214, 39, 40),
+            |f| &f.waiting_requests,
+        ),
+        ("rebalancing requests", RGBColor(44, 160, 44), |f| {
+            &f.rebalancing
+        }),
+    ];
+    let cell = 44i32;
+    let (label_w, head_h, gap) = (70i32, 70i32, 24i32);
+    let panel_w = cell * nx as i32;
+    let panel_h = cell * ny as i32;
+    let width = label_w + 3 * (panel_w + gap);
+    let height = head_h + frames.len() as i32 * (panel_h + gap);
+    let root = BitMapBackend::new(path, (width as u32, height as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let font = |size: i32| ("sans-serif", size).into_font();
+    root.draw(&Text::new(title.to_string(), (10, 8), font(20)))
+        .map_err(|e| err(&e))?;
+    for (c, (name, color, get)) in columns.iter().enumerate() {
+        let max = frames
+            .iter()
+            .map(|f| get(f).as_slice().iter().copied().max().unwrap_or(0))
+            .max()
+            .unwrap_or(0);
+        let x0 = label_w + c as i32 * (panel_w + gap);
+        root.draw(&Text::new(
+            format!("{name} (max {max})"),
+            (x0, 40),
+            font(14),
+        ))
+        .map_err(|e| err(&e))?;
+        for (r, f) in frames.iter().enumerate() {
+            let y0 = head_h + r as i32 * (panel_h + gap);
+            if c == 0 {
+                let label = format!("{:02}:{:02}", f.minute / 60, f.minute % 60);
+                root.draw(&Text::new(label, (8, y0 + panel_h / 2 - 8), font(16)))
+                    .map_err(|e| err(&e))?;
+            }
+            let grid = get(f);
+            for iy in 0..ny {
+                for ix in 0..nx {
+                    let v = grid.as_slice()[iy * nx + ix];
+                    // Row 0 is the south: drawn at the bottom.
+                    let (px, py) = (x0 + ix as i32 * cell, y0 + (ny - 1 - iy) as i32 * cell);
+                    let rect = [(px, py), (px + cell - 1, py + cell - 1)];
+                    root.draw(&Rectangle::new(rect, shade(v, max, *color).filled()))
+                        .map_err(|e| err(&e))?;
+                    root.draw(&Rectangle::new(rect, RGBColor(200, 200, 200)))
+                        .map_err(|e| err(&e))?;
+                    let ink = if max > 0 && v * 2 > max { WHITE } else { BLACK };
+                    root.draw(&Text::new(
+                        v.to_string(),
+                        (px + 6, py + cell / 2 - 7),
+                        font(13).color(&ink),
+                    ))
+                    .map_err(|e| err(&e))?;
+                }
+            }
+        }
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -489,3 +489,55 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no record log: pass --record-log FILE"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--heatmap`: the paper's spatial figures, one row per chosen hour; bad hours are refused.
+#[test]
+fn eval_draws_the_spatial_heatmap_for_one_rebalancer() {
+    let dir = std::env::temp_dir().join(format!("fleetrl-heatmap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let png = dir.join("heat.png");
+    let size = |hours: &str| {
+        let _ = std::fs::remove_file(&png);
+        stdout_of(
+            fleetrl()
+                .args(["eval", "--scenario", "synthetic", "--trips", "2000"])
+                .args([
+                    "--vehicles",
+                    "100",
+                    "--seeds",
+                    "1",
+                    "--rebalancers",
+                    "nr,plus-one",
+                ])
+                .arg("--heatmap")
+                .arg(&png)
+                .args(["--heatmap-hours", hours]),
+        );
+        let bytes = std::fs::read(&png).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+        let be = |i: usize| u32::from_be_bytes(bytes[i..i + 4].try_into().unwrap());
+        (be(16), be(20))
+    };
+    let (w3, h3) = size("6,12,18");
+    let (w1, h1) = size("12");
+    assert_eq!(w3, w1, "three columns whatever the rows");
+    assert!(h3 > 2 * h1, "one row per hour: {h3} against {h1}");
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "synthetic",
+            "--trips",
+            "300",
+            "--seeds",
+            "1",
+        ])
+        .arg("--heatmap")
+        .arg(&png)
+        .args(["--heatmap-hours", "25"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("0 to 23"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
