@@ -168,6 +168,31 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
     );
     s.stop().await.unwrap();
 
+    // The Manhattan fine-tune (models/manhattan.onnx) serves the same city as its own: no
+    // transfer, its 30-minute interval, and a day with advice and 0 mismatches.
+    let mut own = cfg.clone();
+    own.model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/manhattan.onnx");
+    own.rebalance_interval_s = None;
+    let s = fleetrl::service::start(own, false).await.unwrap();
+    let c = super::Client::new(&s);
+    let (_, area) = c.get("/v1/area").await;
+    let area: serde_json::Value = serde_json::from_str(&area).unwrap();
+    assert_eq!(area["transfer"], false, "{area}");
+    let (_, model) = c.get("/v1/model").await;
+    let model: serde_json::Value = serde_json::from_str(&model).unwrap();
+    assert_eq!(model["rebalance_interval_s"], 1800, "{model}");
+    let day = c.first_live_day(600).await;
+    assert_eq!(day["status"], "done", "{day}");
+    assert_eq!(day["report"]["observation_mismatches"], 0, "{day}");
+    assert!(
+        day["report"]["policy"]["rebalancing_issued"]
+            .as_u64()
+            .unwrap()
+            > 0,
+        "{day}"
+    );
+    s.stop().await.unwrap();
+
     // A configured area that misses the scenario's network is refused at start, by name.
     cfg.bbox = Some([41.86, -87.69, 41.93, -87.60]);
     let err = match fleetrl::service::start(cfg, false).await {

@@ -225,6 +225,30 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
     assert!(stderr.contains("trained on chicago-loop"), "{stderr}");
     assert!(stderr.contains("transfer"), "{stderr}");
 
+    // The Manhattan fine-tune on its own city: no transfer notice, the model's interval.
+    let manhattan = concat!(env!("CARGO_MANIFEST_DIR"), "/models/manhattan.onnx");
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "manhattan",
+            "--trips",
+            "3000",
+            "--vehicles",
+            "300",
+        ])
+        .args(["--rebalancers", "rl", "--seeds", "1", "--model", manhattan])
+        .args(["--rebalance-interval-min", "30"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("trained on manhattan"), "{stderr}");
+    assert!(
+        !stderr.contains("transfer") && !stderr.contains("meant to run"),
+        "{stderr}"
+    );
+
     // The rl rebalancer's own errors: no ONNX Runtime configured, no model file.
     let rl_error = |model: &str, ort: Option<&str>| {
         let mut cmd = fleetrl();

@@ -25,11 +25,18 @@ fn load(path: &Path) -> Result<OnnxPolicy, Error> {
 }
 
 #[test]
-fn the_shipped_policy_acts_as_python_said_it_would() {
-    let policy = load(&repo("models/policy.onnx")).unwrap();
-    let fixture: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(repo("models/policy.parity.json")).unwrap())
-            .unwrap();
+fn the_shipped_policies_act_as_python_said_they_would() {
+    for name in ["policy", "manhattan"] {
+        shipped_policy_matches_its_fixture(name);
+    }
+}
+
+fn shipped_policy_matches_its_fixture(name: &str) {
+    let policy = load(&repo(&format!("models/{name}.onnx"))).unwrap();
+    let fixture: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo(&format!("models/{name}.parity.json"))).unwrap(),
+    )
+    .unwrap();
     let cases = fixture["cases"].as_array().unwrap();
     assert!(cases.len() >= 20, "real and random observations");
     let floats = |v: &serde_json::Value| -> Vec<f32> {
