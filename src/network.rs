@@ -348,14 +348,14 @@ impl InEdges {
 /// Shortest times from every node to `target` under `times`, into `dist` (infinite where
 /// unreachable): Dijkstra on the reversed graph over plain arrays, a binary heap with lazy
 /// deletion. The same sums as petgraph's `dijkstra` (each path's time added from the target
-/// outwards), without its hash map: about 4x faster here.
+/// outwards), without its hash map or float comparisons.
 fn times_to(target: usize, inc: &InEdges, times: &[f32], dist: &mut [f64], heap: &mut Heap) {
     dist.fill(f64::INFINITY);
     heap.clear();
     dist[target] = 0.0;
-    heap.push(MinScored(0.0, target as u32));
-    while let Some(MinScored(d, v)) = heap.pop() {
-        let v = v as usize;
+    heap.push(pack(0.0, target as u32));
+    while let Some(k) = heap.pop() {
+        let (d, v) = unpack(k);
         if d > dist[v] {
             continue;
         }
@@ -364,30 +364,29 @@ fn times_to(target: usize, inc: &InEdges, times: &[f32], dist: &mut [f64], heap:
             let nd = d + times[inc.edge[i] as usize] as f64;
             if nd < dist[u] {
                 dist[u] = nd;
-                heap.push(MinScored(nd, u as u32));
+                heap.push(pack(nd, u as u32));
             }
         }
     }
 }
 
-type Heap = std::collections::BinaryHeap<MinScored>;
+/// Dijkstra's queue: a min-heap of (time, node) packed in one integer. A non-negative `f64`'s
+/// bits order as the numbers do, so one `u128` comparison replaces a float comparison and a
+/// tie-break (a third less time than `f64::total_cmp` on Manhattan; a radix heap on the same
+/// keys was slower, the bits of nearby times differ too high up).
+type Heap = std::collections::BinaryHeap<std::cmp::Reverse<u128>>;
 
-/// A heap entry ordered by smallest time first.
-#[derive(Clone, Copy, PartialEq)]
-struct MinScored(f64, u32);
-
-impl Eq for MinScored {}
-
-impl PartialOrd for MinScored {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
+#[inline]
+fn pack(d: f64, node: u32) -> std::cmp::Reverse<u128> {
+    std::cmp::Reverse(((d.to_bits() as u128) << 32) | node as u128)
 }
 
-impl Ord for MinScored {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
-    }
+#[inline]
+fn unpack(k: std::cmp::Reverse<u128>) -> (f64, usize) {
+    (
+        f64::from_bits((k.0 >> 32) as u64),
+        (k.0 & 0xffff_ffff) as usize,
+    )
 }
 
 /// The next hop of every node towards `target`, given every node's time to it: the out-edge
