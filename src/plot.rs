@@ -234,6 +234,9 @@ pub fn tradeoff(report: &EvalReport, path: &Path) -> Result<(), Error> {
     Ok(())
 }
 
+/// One column of the heatmap: which grid of a frame it shows.
+type Layer = fn(&crate::eval::Frame) -> &crate::grid::CountGrid;
+
 /// The frame (decision) nearest each of `hours` (hours of the day).
 pub fn frames_at(frames: &[crate::eval::Frame], hours: &[u32]) -> Vec<crate::eval::Frame> {
     hours
@@ -268,19 +271,13 @@ pub fn heatmap(frames: &[crate::eval::Frame], title: &str, path: &Path) -> Resul
         return Err(draw_error(path, &"no decision to draw"));
     };
     let (nx, ny) = (first.free_vehicles.nx(), first.free_vehicles.ny());
-    let columns: [(
-        &str,
-        RGBColor,
-        fn(&crate::eval::Frame) -> &crate::grid::CountGrid,
-    ); 3] = [
+    let columns: [(&str, RGBColor, Layer); 3] = [
         ("free vehicles V_t", RGBColor(31, 119, 180), |f| {
             &f.free_vehicles
         }),
-        (
-            "requests R_t (interval before)",
-            RGBColor(214, 39, 40),
-            |f| &f.waiting_requests,
-        ),
+        ("requests R_t", RGBColor(214, 39, 40), |f| {
+            &f.waiting_requests
+        }),
         ("rebalancing requests", RGBColor(44, 160, 44), |f| {
             &f.rebalancing
         }),
