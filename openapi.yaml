@@ -19,6 +19,29 @@ servers:
   - url: http://localhost:8080
 security: []
 paths:
+  /ui:
+    get:
+      summary: The live map page (one self-contained HTML file; no external script, style, tile or font).
+      description: |
+        The service area's cells with the free vehicles, this interval's requests and the latest
+        advice per cell, over the road network's nodes (or the recent request origins); the
+        latest advice with their fates; the live shadow days. It polls `GET /v1/map` every two
+        seconds. Read-only, no token.
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html:
+              schema: {type: string}
+  /v1/map:
+    get:
+      summary: What the map page shows now (no token; aggregates only, nothing a token protects).
+      responses:
+        "200":
+          description: The state.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/MapState"}
   /healthz:
     get:
       summary: Liveness.
@@ -333,6 +356,52 @@ components:
           properties:
             outside_area: {type: integer}
             paused: {type: boolean}
+    MapState:
+      type: object
+      required: [time, interval_s, paused, free_vehicles, requests, advice, timeline, shadow_days, points, points_are]
+      properties:
+        time: {type: number, nullable: true, description: "Unix time of the latest snapshot; null before the first."}
+        interval_s: {type: integer}
+        paused: {type: boolean}
+        free_vehicles: {type: array, items: {type: integer}, description: "Per cell, row-major from the south-west: free vehicles of the latest snapshot (V_t)."}
+        requests: {type: array, items: {type: integer}, description: "Per cell: distinct requests seen waiting so far this interval (R_t in the making)."}
+        advice:
+          nullable: true
+          type: object
+          required: [advice_id, interval_start, counts, requests]
+          properties:
+            advice_id: {type: string}
+            interval_start: {type: number}
+            counts: {type: array, items: {type: integer}}
+            requests: {type: integer, description: "Rebalancing requests in it."}
+        timeline:
+          type: array
+          description: The latest 48 advice, oldest first, with their fates.
+          items:
+            type: object
+            required: [advice_id, interval, requests, outcome, reason, delivered_late]
+            properties:
+              advice_id: {type: string}
+              interval: {type: integer}
+              requests: {type: integer}
+              outcome: {type: string, enum: [issued, delivered, dropped]}
+              reason: {type: string, nullable: true}
+              delivered_late: {type: boolean}
+        shadow_days:
+          type: array
+          description: Finished live shadow days (at most 30), oldest first.
+          items:
+            type: object
+            required: [id, policy_wait_min, counterfactual_wait_min]
+            properties:
+              id: {type: string}
+              policy_wait_min: {type: number}
+              counterfactual_wait_min: {type: number}
+        points:
+          type: array
+          description: "[lat, lon] of the road network's nodes, or of the last interval's request origins (at most 2,000, sampled)."
+          items: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+        points_are: {type: string, enum: [network, origins, none]}
     Paused:
       type: object
       required: [paused]

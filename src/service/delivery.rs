@@ -24,7 +24,26 @@ use tokio::sync::Notify;
 /// The JSONL audit log: one line per event of an advice's life.
 pub struct Audit {
     file: Option<Mutex<std::fs::File>>,
+    /// The latest advice and their fates, newest last (the map page's timeline).
+    recent: Mutex<VecDeque<RecentAdvice>>,
 }
+
+/// One advice as the audit log last told of it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RecentAdvice {
+    pub advice_id: String,
+    pub interval: i64,
+    pub requests: usize,
+    /// `issued`, `delivered` or `dropped`.
+    pub outcome: String,
+    /// Why it was dropped.
+    pub reason: Option<String>,
+    /// The dispatcher accepted it after the attempt had been given up on.
+    pub delivered_late: bool,
+}
+
+/// Advice kept for [`Audit::recent`].
+pub const RECENT_ADVICE: usize = 48;
 
 #[derive(Serialize)]
 struct AuditLine<'a> {
@@ -53,10 +72,17 @@ impl Audit {
     /// The file cannot be read or opened for appending.
     pub fn open(path: Option<&Path>) -> std::io::Result<(Self, usize)> {
         let Some(p) = path else {
-            return Ok((Self { file: None }, 0));
+            return Ok((
+                Self {
+                    file: None,
+                    recent: Mutex::default(),
+                },
+                0,
+            ));
         };
         let open = open_outcomes(p)?;
         let audit = Self {
+            recent: Mutex::default(),
             file: Some(Mutex::new(
                 std::fs::OpenOptions::new()
                     .create(true)
@@ -100,7 +126,47 @@ impl Audit {
         });
     }
 
+    /// The latest [`RECENT_ADVICE`] advice with their fates, oldest first.
+    pub fn recent(&self) -> Vec<RecentAdvice> {
+        let recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
+        recent.iter().cloned().collect()
+    }
+
+    fn remember(&self, line: &AuditLine<'_>) {
+        let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
+        let known = recent
+            .iter_mut()
+            .rev()
+            .find(|r| r.advice_id == line.advice_id);
+        let entry = match known {
+            Some(e) => e,
+            None => {
+                if recent.len() == RECENT_ADVICE {
+                    recent.pop_front();
+                }
+                recent.push_back(RecentAdvice {
+                    advice_id: line.advice_id.to_string(),
+                    interval: line.interval,
+                    requests: line.requests,
+                    outcome: "issued".into(),
+                    reason: None,
+                    delivered_late: false,
+                });
+                recent.back_mut().expect("just pushed")
+            }
+        };
+        match line.event {
+            "delivered_late" => entry.delivered_late = true,
+            "issued" => {}
+            event => {
+                entry.outcome = event.to_string();
+                entry.reason = line.reason.map(str::to_string);
+            }
+        }
+    }
+
     fn write(&self, line: &AuditLine<'_>) {
+        self.remember(line);
         let Some(file) = &self.file else { return };
         let mut text = serde_json::to_string(line).expect("plain data");
         text.push('\n');

@@ -16,6 +16,7 @@
 pub mod api;
 pub mod config;
 pub mod delivery;
+pub mod map;
 pub mod metrics;
 pub mod proto;
 pub mod recorded;

@@ -54,6 +54,25 @@ pub struct Registry {
 }
 
 impl Registry {
+    /// The latest finished live shadow days (`live-N`), oldest first, at most `n`: id, the
+    /// policy's and the counterfactual's wait of the objective (minutes).
+    pub fn live_days(&self, n: usize) -> Vec<(String, f64, f64)> {
+        let guard = self.runs.lock().unwrap_or_else(|p| p.into_inner());
+        let (runs, order) = &*guard;
+        let mut days: Vec<(String, f64, f64)> = order
+            .iter()
+            .rev()
+            .filter(|id| id.starts_with("live-"))
+            .filter_map(|id| {
+                let r = runs.get(id)?.report.as_ref()?;
+                Some((id.clone(), r.policy.wait_min, r.counterfactual.wait_min))
+            })
+            .take(n)
+            .collect();
+        days.reverse();
+        days
+    }
+
     fn put(&self, run: Run) {
         let mut guard = self.runs.lock().unwrap_or_else(|p| p.into_inner());
         let (runs, order) = &mut *guard;

@@ -79,6 +79,11 @@ impl AreaNetwork {
         self.latlon.len()
     }
 
+    /// The nodes' positions.
+    pub fn latlon(&self) -> &[LatLon] {
+        &self.latlon
+    }
+
     /// Nodes inside cell `c`.
     pub fn nodes_in(&self, c: CellId) -> usize {
         self.snapper.nodes_in(c).len()
@@ -420,6 +425,11 @@ impl Aggregates {
             origins: vec![Vec::new(); area.grid.cell_count()],
             last_origins: vec![Vec::new(); area.grid.cell_count()],
         }
+    }
+
+    /// `V_t` of the latest snapshot and `R_t` so far this interval, per cell.
+    pub fn current(&self) -> (&CountGrid, &CountGrid) {
+        (&self.free, &self.requests)
     }
 
     /// Origins of the requests of the last closed interval, per cell.

@@ -7,6 +7,7 @@ mod fuzz;
 mod proto;
 mod shadow;
 mod spec;
+mod ui;
 
 use dispatcher::{Dispatcher, Mode};
 use fleetrl::service::config::{Clock, Config};

@@ -153,6 +153,21 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
     check("Position", &advice["requests"][0]["origin"]);
     let (_, v) = c.post("/v1/advice", &snapshot(T0 + 3700.0, 30, 5)).await;
     check("OnDemandAdvice", &v);
+    let (st, v) = c.get("/v1/map").await;
+    assert_eq!(st, 200);
+    let map: Value = serde_json::from_str(&v).unwrap();
+    check("MapState", &map);
+    assert_eq!(map["advice"]["advice_id"], advice["advice_id"]);
+    assert_eq!(map["free_vehicles"].as_array().unwrap().len(), 25);
+    assert_eq!(map["timeline"][0]["advice_id"], advice["advice_id"]);
+    assert_eq!(map["points_are"], "origins");
+    let (st, page) = c.get("/ui").await;
+    assert_eq!(st, 200);
+    // Self-contained: it polls the service and loads nothing from elsewhere.
+    assert!(page.contains("fetch(\"/v1/map\")"));
+    for external in ["src=\"http", "href=\"http", "url(http", "@import"] {
+        assert!(!page.contains(external), "{external}");
+    }
     // A replay of the recorded day: its requests have no destinations, so it fails, and says
     // why in its recorded summary.
     let (st, v) = c

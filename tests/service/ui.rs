@@ -1,0 +1,175 @@
+//! The map page in a real browser: headless Chromium (Debian's package; scripts/setup-chromium
+//! installs it, scripts/test passes its path in CHROMIUM) loads `/ui` from a service in shadow
+//! mode, and the page shows the advice: the DOM after the page's scripts ran, and screenshots.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn chromium() -> PathBuf {
+    if let Some(p) = std::env::var_os("CHROMIUM") {
+        return p.into();
+    }
+    let found = Command::new("sh")
+        .args(["-c", "command -v chromium"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    PathBuf::from(
+        found.expect("Chromium not found: run scripts/setup-chromium (scripts/test does)"),
+    )
+}
+
+/// Headless Chromium on `url`, scripts given `budget_ms` of virtual time; `args` add the output.
+fn browse(url: &str, budget_ms: u32, args: &[String]) -> std::process::Output {
+    let profile = std::env::temp_dir().join(format!("fleetrl-chromium-{}", std::process::id()));
+    Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--window-size=1280,900",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(format!("--virtual-time-budget={budget_ms}"))
+        .args(args)
+        .arg(url)
+        .output()
+        .expect("running chromium")
+}
+
+/// The advice panel's cells as the page drew them: (count, fill) per cell, and its advice id.
+fn advice_cells(dom: &str) -> (String, Vec<(u32, String)>) {
+    let start = dom.find("id=\"advice\"").expect("the advice panel");
+    let panel = &dom[start..dom[start..].find("</svg>").map_or(dom.len(), |e| start + e)];
+    let attr = |tag: &str, name: &str| -> Option<String> {
+        let i = tag.find(&format!("{name}=\""))? + name.len() + 2;
+        Some(tag[i..i + tag[i..].find('"')?].to_string())
+    };
+    let id = attr(panel, "data-advice-id").unwrap_or_default();
+    let cells = panel
+        .split("<polygon")
+        .skip(1)
+        .map(|tag| {
+            (
+                attr(tag, "data-count")
+                    .and_then(|c| c.parse().ok())
+                    .unwrap_or(0),
+                attr(tag, "fill").unwrap_or_default(),
+            )
+        })
+        .collect();
+    (id, cells)
+}
+
+fn decode_png(path: &std::path::Path) -> (u32, u32, Vec<[u8; 3]>) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let channels = info.color_type.samples();
+    let pixels = buf[..info.buffer_size()]
+        .chunks(channels)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    (info.width, info.height, pixels)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_map_page_shows_the_advice_in_a_real_browser() {
+    let mut cfg = super::config(None, "ui.jsonl");
+    cfg.dispatcher = "sim:chicago-loop".into();
+    cfg.shadow_speed = 600.0; // ten simulated minutes a second: a new advice every few seconds
+    cfg.shadow_trips = Some(15_000);
+    cfg.shadow_vehicles = Some(1_000);
+    (cfg.max_vehicles, cfg.max_requests) = (5_000, 5_000);
+    let s = fleetrl::service::start(cfg, false).await.unwrap();
+    let c = super::Client::new(&s);
+    let url = format!("{}/ui", c.base);
+
+    // Until the service has advised an interval with requests in it.
+    let mut advised = false;
+    for _ in 0..300 {
+        let (_, v) = c.get("/v1/map").await;
+        let v: serde_json::Value = serde_json::from_str(&v).unwrap();
+        if v["advice"]["requests"].as_u64().unwrap_or(0) > 0 {
+            advised = true;
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    assert!(advised, "no advice with rebalancing requests in 30 s");
+
+    // The page's DOM after its scripts fetched /v1/area and /v1/map and drew the panels.
+    let dump = |budget| {
+        let out = browse(&url, budget, &["--dump-dom".to_string()]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let first = dump(3_000);
+    let (id1, cells1) = advice_cells(&first);
+    assert_eq!(cells1.len(), 25, "a 5 x 5 grid");
+    assert!(!id1.is_empty(), "no advice id in the page");
+    assert!(
+        cells1.iter().map(|c| c.0).sum::<u32>() > 0,
+        "an empty advice drawn"
+    );
+    // Cells with more requests are drawn darker than empty ones.
+    let white = "rgb(255,255,255)";
+    assert!(cells1.iter().any(|c| c.0 > 0 && c.1 != white));
+    assert!(cells1.iter().filter(|c| c.0 == 0).all(|c| c.1 == white));
+
+    // A later advice: another id, and the cells' colours follow its counts.
+    let mut later = (id1.clone(), cells1.clone());
+    for _ in 0..40 {
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        later = advice_cells(&dump(1_000));
+        if later.0 != id1 && later.1 != cells1 {
+            break;
+        }
+    }
+    assert_ne!(later.0, id1, "the advice never changed");
+    let fills = |cells: &[(u32, String)]| cells.iter().map(|c| c.1.clone()).collect::<Vec<_>>();
+    assert_ne!(
+        fills(&later.1),
+        fills(&cells1),
+        "the colours did not change with the advice"
+    );
+
+    // A screenshot: not blank, and the advice's green is on it.
+    let png_path = std::env::temp_dir().join(format!("fleetrl-ui-{}.png", std::process::id()));
+    let out = browse(
+        &url,
+        3_000,
+        &[format!("--screenshot={}", png_path.display())],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (w, h, pixels) = decode_png(&png_path);
+    assert_eq!((w, h), (1280, 900));
+    let non_white = pixels.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
+    assert!(
+        non_white > pixels.len() / 50,
+        "a blank page: {non_white} non-white pixels"
+    );
+    let green = pixels
+        .iter()
+        .filter(|p| p[1] > p[0] + 30 && p[1] > p[2] + 30)
+        .count();
+    assert!(
+        green > 500,
+        "no advice colour on the screenshot ({green} green pixels)"
+    );
+    if let Some(keep) = std::env::var_os("FLEETRL_UI_SCREENSHOT") {
+        std::fs::copy(&png_path, keep).unwrap();
+    }
+    let _ = std::fs::remove_file(&png_path);
+    s.stop().await.unwrap();
+}
