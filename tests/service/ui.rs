@@ -140,29 +140,43 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
         "the colours did not change with the advice"
     );
 
-    // A screenshot: not blank, and the advice's green is on it.
+    // Screenshots: not blank, the advice's green on them, and its cells' colours change when
+    // the advice does.
     let png_path = std::env::temp_dir().join(format!("fleetrl-ui-{}.png", std::process::id()));
-    let out = browse(
-        &url,
-        3_000,
-        &[format!("--screenshot={}", png_path.display())],
-    );
+    let shot = || {
+        let out = browse(
+            &url,
+            3_000,
+            &[format!("--screenshot={}", png_path.display())],
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (w, h, pixels) = decode_png(&png_path);
+        assert_eq!((w, h), (1280, 900));
+        pixels
+    };
+    let is_green = |p: &[u8; 3]| p[1] > p[0] + 30 && p[1] > p[2] + 30;
+    // The box of the advice's green cells (the only green on the page).
+    let green_box = |pixels: &[[u8; 3]]| {
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for (i, p) in pixels.iter().enumerate() {
+            if is_green(p) {
+                let (x, y) = (i % 1280, i / 1280);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            }
+        }
+        (x0, y0, x1, y1)
+    };
+    let a = shot();
+    let non_white = a.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
     assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let (w, h, pixels) = decode_png(&png_path);
-    assert_eq!((w, h), (1280, 900));
-    let non_white = pixels.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
-    assert!(
-        non_white > pixels.len() / 50,
+        non_white > a.len() / 50,
         "a blank page: {non_white} non-white pixels"
     );
-    let green = pixels
-        .iter()
-        .filter(|p| p[1] > p[0] + 30 && p[1] > p[2] + 30)
-        .count();
+    let green = a.iter().filter(|p| is_green(p)).count();
     assert!(
         green > 500,
         "no advice colour on the screenshot ({green} green pixels)"
@@ -170,6 +184,30 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
     if let Some(keep) = std::env::var_os("FLEETRL_UI_SCREENSHOT") {
         std::fs::copy(&png_path, keep).unwrap();
     }
+    let mut changed = (0, 0);
+    for _ in 0..30 {
+        tokio::time::sleep(std::time::Duration::from_millis(700)).await;
+        let b = shot();
+        let (ax0, ay0, ax1, ay1) = green_box(&a);
+        let (bx0, by0, bx1, by1) = green_box(&b);
+        let (x0, y0, x1, y1) = (ax0.min(bx0), ay0.min(by0), ax1.max(bx1), ay1.max(by1));
+        let region = (x1.saturating_sub(x0) + 1) * (y1.saturating_sub(y0) + 1);
+        let differ = (y0..=y1)
+            .flat_map(|y| (x0..=x1).map(move |x| y * 1280 + x))
+            .filter(|&i| a[i] != b[i])
+            .count();
+        changed = (differ, region);
+        // A twentieth of the advice panel's pixels: its cells, not a dot or a digit.
+        if differ > region / 20 {
+            break;
+        }
+    }
+    assert!(
+        changed.0 > changed.1 / 20,
+        "the advice cells' colours did not change on the screenshots ({} of {} pixels)",
+        changed.0,
+        changed.1
+    );
     let _ = std::fs::remove_file(&png_path);
     s.stop().await.unwrap();
 }
