@@ -527,6 +527,7 @@ components:
         trips: {type: integer, nullable: true, minimum: 1, maximum: 1000000}
         vehicles: {type: integer, nullable: true, minimum: 1, maximum: 100000}
         seed: {type: integer, nullable: true, minimum: 0}
+        day: {type: string, nullable: true, enum: [null], description: "Null only (as if absent): scenario demand takes no day."}
     RecordedShadowRunRequest:
       type: object
       additionalProperties: false
@@ -537,6 +538,7 @@ components:
         day: {type: string, nullable: true, format: date, description: "The local day (utc_offset_min), YYYY-MM-DD; null or absent: the latest."}
         vehicles: {type: integer, nullable: true, minimum: 1, maximum: 100000}
         seed: {type: integer, nullable: true, minimum: 0}
+        trips: {type: integer, nullable: true, enum: [null], description: "Null only (as if absent): recorded demand replays the day's own requests."}
     ShadowScenario:
       type: string
       enum: [chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan]
