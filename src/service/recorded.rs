@@ -437,40 +437,40 @@ impl Day {
     /// Writing to `out`.
     pub fn write_hive_csv(&self, out: &mut impl Write) -> std::io::Result<RecordedDay> {
         let mut summary = self.summary();
-        writeln!(
-            out,
-            "request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers"
-        )?;
+        let mut w = csv::Writer::from_writer(out);
+        w.write_record([
+            "request_id",
+            "o_lat",
+            "o_lon",
+            "d_lat",
+            "d_lon",
+            "departure_time",
+            "passengers",
+        ])?;
         let date = date_of(self.day);
         for r in &self.requests {
             let Some(d) = r.destination else {
                 *summary.skipped.entry("no_destination").or_default() += 1;
                 continue;
             };
-            let t = (r.requested_at - self.start).clamp(0.0, DAY_S - 1e-3);
-            let (h, m, sec) = ((t / 3600.0) as u32, (t % 3600.0 / 60.0) as u32, t % 60.0);
-            writeln!(
-                out,
-                "{},{:.7},{:.7},{:.7},{:.7},{date} {h:02}:{m:02}:{sec:06.3},{}",
-                csv_field(&r.id),
-                r.origin.lat,
-                r.origin.lon,
-                d.lat,
-                d.lon,
-                r.passengers
-            )?;
+            // Whole milliseconds into the day, so the seconds never print as 60.000.
+            let ms = ((r.requested_at - self.start) * 1000.0)
+                .round()
+                .clamp(0.0, DAY_S * 1000.0 - 1.0) as u64;
+            let (h, m, sec, milli) = (ms / 3_600_000, ms / 60_000 % 60, ms / 1000 % 60, ms % 1000);
+            w.write_record([
+                r.id.to_string(),
+                format!("{:.7}", r.origin.lat),
+                format!("{:.7}", r.origin.lon),
+                format!("{:.7}", d.lat),
+                format!("{:.7}", d.lon),
+                format!("{date} {h:02}:{m:02}:{sec:02}.{milli:03}"),
+                r.passengers.to_string(),
+            ])?;
             summary.replayed += 1;
         }
+        w.flush()?;
         Ok(summary)
-    }
-}
-
-/// A CSV field, quoted when it holds a comma, a quote or a line break (ids are the operator's).
-fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\"")).into()
-    } else {
-        s.into()
     }
 }
 
@@ -539,6 +539,44 @@ mod tests {
             vehicles: (0..vehicles).map(vehicle).collect(),
             requests,
         }
+    }
+
+    #[test]
+    fn a_day_as_csv_quotes_the_operators_ids_and_keeps_times_valid() {
+        let at = |t: f64, dest: bool| Recorded {
+            id: Arc::from(if dest { "a,\"b\"" } else { "no-dest" }),
+            requested_at: 86_400.0 + t,
+            origin: Position {
+                lat: 40.75,
+                lon: -73.99,
+            },
+            destination: dest.then_some(Position {
+                lat: 40.76,
+                lon: -73.98,
+            }),
+            passengers: 2,
+        };
+        let day = Day {
+            day: 1,
+            start: 86_400.0,
+            fleet: 3,
+            evicted: 0,
+            in_progress: false,
+            requests: vec![at(59.9996, true), at(10.0, false), at(86_399.9999, true)],
+        };
+        let mut out = Vec::new();
+        let summary = day.write_hive_csv(&mut out).unwrap();
+        assert_eq!(summary.replayed, 2);
+        assert_eq!(summary.skipped.get("no_destination"), Some(&1));
+        let mut rdr = csv::Reader::from_reader(out.as_slice());
+        let rows: Vec<csv::StringRecord> = rdr.records().map(|r| r.unwrap()).collect();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(&rows[0][0], "a,\"b\"");
+        // 59.9996 s rounds to the next minute, never to "60.000" seconds; the day's last
+        // instant stays on the day.
+        assert_eq!(&rows[0][5], "1970-01-02 00:01:00.000");
+        assert_eq!(&rows[1][5], "1970-01-02 23:59:59.999");
+        assert_eq!((&rows[0][1], &rows[0][6]), ("40.7500000", "2"));
     }
 
     #[test]
