@@ -562,7 +562,7 @@ mod tests {
             fleet: 3,
             evicted: 0,
             in_progress: false,
-            requests: vec![at(59.9996, true), at(10.0, false), at(86_399.9999, true)],
+            requests: vec![at(59.9996, true), at(10.0, false), at(86_399.999_9, true)],
         };
         let mut out = Vec::new();
         let summary = day.write_hive_csv(&mut out).unwrap();
