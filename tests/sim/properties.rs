@@ -148,9 +148,18 @@ proptest! {
         prop_assert_eq!(h1, h2);
         prop_assert_eq!(t1, t2);
         let (h3, _) = run(seed + 1);
-        // Another seed starts the fleet elsewhere: a different run (the trace is long enough
-        // for a collision to be out of the question).
-        prop_assert_ne!(h1, h3);
+        // Another seed that starts the fleet elsewhere gives a different run (the trace is long
+        // enough for a collision to be out of the question). On the smallest cases two seeds can
+        // draw the same start (one vehicle on 9 nodes), and then the same run is right.
+        let starts = |seed: u64| {
+            let sim = Simulator::new(&scenario, config(vehicles, seed, 60)).unwrap();
+            (0..sim.vehicle_count())
+                .map(|v| sim.vehicle_location(fleetrl::dispatch::VehicleId(v as u32)).node)
+                .collect::<Vec<_>>()
+        };
+        if starts(seed) != starts(seed + 1) {
+            prop_assert_ne!(h1, h3);
+        }
     }
 
     #[test]
