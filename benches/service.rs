@@ -111,22 +111,16 @@ fn service(c: &mut Criterion) {
         rec.observe(&snap).unwrap();
         b.iter(|| rec.observe(black_box(&snap)).unwrap())
     });
+    let rules = AdviceRules {
+        max_fraction: 1.0,
+        seed: 0,
+        interval_s: 3600,
+    };
+    let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
     g.bench_function("advice_to_json", |b| {
-        let rules = AdviceRules {
-            max_fraction: 1.0,
-            seed: 0,
-            interval_s: 3600,
-        };
-        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
         b.iter(|| serde_json::to_vec(black_box(&advice)).unwrap().len())
     });
     g.bench_function("advice_to_protobuf", |b| {
-        let rules = AdviceRules {
-            max_fraction: 1.0,
-            seed: 0,
-            interval_s: 3600,
-        };
-        let advice = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &[]).unwrap();
         b.iter(|| proto::advice(black_box(&advice)).encode_to_vec().len())
     });
     g.finish();
