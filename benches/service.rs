@@ -7,12 +7,16 @@
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use fleetrl::policy::{self, OnnxPolicy};
+use fleetrl::policy::OnnxPolicy;
 use fleetrl::service::proto::{self, pb};
 use fleetrl::service::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
 use prost::Message;
 use std::hint::black_box;
 use std::path::Path;
+
+/// The binary's allocator (src/main.rs), so the figures are the service's.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn snapshot_json(time: f64, vehicles: usize, requests: usize) -> String {
     let mut s = format!("{{\"time\": {time}, \"vehicles\": [");
@@ -51,7 +55,7 @@ fn service(c: &mut Criterion) {
     let json = snapshot_json(1_765_612_800.0, 10_000, 1_000);
     let snap: Snapshot = serde_json::from_str(&json).unwrap();
     let (obs, _) = state::observe_snapshot(&snap, &area, 0);
-    let encoded = policy::encode(&obs);
+    let encoded = policy.layout().encode(&obs);
 
     let mut g = c.benchmark_group("policy");
     g.bench_function("onnx_inference", |b| {
@@ -93,6 +97,9 @@ fn service(c: &mut Criterion) {
     });
     let bytes = proto::from_snapshot(&snap).encode_to_vec();
     g.bench_function("protobuf_parse", |b| {
+        b.iter(|| proto::decode_snapshot(black_box(bytes.as_slice())).unwrap())
+    });
+    g.bench_function("protobuf_parse (prost messages, then converted)", |b| {
         b.iter(|| {
             proto::snapshot(pb::Snapshot::decode(black_box(bytes.as_slice())).unwrap()).unwrap()
         })
@@ -100,12 +107,30 @@ fn service(c: &mut Criterion) {
     g.bench_function("protobuf_parse_validate_aggregate", |b| {
         let mut agg = Aggregates::new(&area, 3600, 0);
         b.iter(|| {
-            let s = proto::snapshot(pb::Snapshot::decode(black_box(bytes.as_slice())).unwrap())
-                .unwrap();
+            let s = proto::decode_snapshot(black_box(bytes.as_slice())).unwrap();
             state::validate(&s, limits).unwrap();
             agg.ingest(&s, &area).unwrap()
         })
     });
+    g.bench_function(
+        "protobuf_on_demand_advice (decode, validate, observe, advise, encode)",
+        |b| {
+            let rules = AdviceRules {
+                max_fraction: 1.0,
+                seed: 0,
+                interval_s: 3600,
+            };
+            b.iter(|| {
+                let s = proto::decode_snapshot(black_box(bytes.as_slice())).unwrap();
+                state::validate(&s, limits).unwrap();
+                let (obs, _) = state::observe_snapshot(&s, &area, 0);
+                let origins = area.origins_of(&s);
+                let a = state::advise(&policy, &obs, &area, rules, "bench".into(), 0, &origins)
+                    .unwrap();
+                proto::advice(&a).encode_to_vec().len()
+            })
+        },
+    );
     g.bench_function("record_requests (1,000 waiting, all seen before)", |b| {
         let mut rec = fleetrl::service::recorded::Recorder::new(500_000, 0);
         rec.observe(&snap).unwrap();

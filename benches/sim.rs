@@ -128,6 +128,7 @@ fn mcf_plan(c: &mut Criterion) {
         interval_wait_cost: 0.0,
         interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
+        forecast: None,
     };
     let target = CountGrid::from_vec(5, 5, target).unwrap();
     c.bench_function("rebalance/mcf_plan_5x5", |b| {
@@ -135,16 +136,19 @@ fn mcf_plan(c: &mut Criterion) {
     });
 }
 
+/// The network built and routed to every node (all its next-hop columns, in parallel).
 fn network_build(c: &mut Criterion) {
     let mut g = c.benchmark_group("network_build");
     g.sample_size(10);
     for side in [10usize, 64] {
         g.bench_function(format!("{}nodes", side * side), |b| {
             b.iter(|| {
-                black_box(synthetic::network(NetworkParams {
+                let net = synthetic::network(NetworkParams {
                     side,
                     ..Default::default()
-                }))
+                });
+                net.prefetch((0..net.node_count() as u32).map(fleetrl::network::NodeId));
+                black_box(net.columns_computed())
             })
         });
     }

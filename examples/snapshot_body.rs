@@ -29,7 +29,7 @@ fn main() {
             .map(|i| {
                 let (lat, lon) = at(i, 7919, 104_729);
                 Vehicle {
-                    id: format!("veh-{i:06}"),
+                    id: format!("veh-{i:06}").into(),
                     lat,
                     lon,
                     status: if i % 3 == 0 {
@@ -45,7 +45,7 @@ fn main() {
             .map(|i| {
                 let (lat, lon) = at(i, 31, 17);
                 WaitingRequest {
-                    id: format!("req-{i:06}"),
+                    id: format!("req-{i:06}").into(),
                     lat,
                     lon,
                     passengers: 1,

@@ -12,8 +12,8 @@ use crate::metrics::{Objective, RunReport, Spread};
 use crate::network::RoadNetwork;
 use crate::policy::{LearnedRebalancer, OnnxPolicy, PriorRebalancer};
 use crate::rebalance::{
-    MinCostFlow, NoRebalance, Observation, PlusOne, RandomRebalance, RebalanceAction, Rebalancer,
-    SarStar, TSar,
+    Forecast, MinCostFlow, NoRebalance, Observation, PlusOne, RandomRebalance, RebalanceAction,
+    Rebalancer, SarStar, TSar,
 };
 use crate::sim::{self, Config, SimRng, Simulator};
 use rand::SeedableRng;
@@ -37,11 +37,14 @@ pub enum RebalancerKind {
     Rl,
     /// The learned policy's decoder at `a = 0` ([`crate::policy::PriorRebalancer`]).
     RlPrior,
+    /// The learned policy without a forecast (it reads `R_t` in its place): what the service
+    /// serves before it has recorded a day.
+    RlNoForecast,
 }
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 9] = [
+    pub const KNOWN: [RebalancerKind; 10] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -51,10 +54,16 @@ impl RebalancerKind {
         Self::McfOracle,
         Self::Rl,
         Self::RlPrior,
+        Self::RlNoForecast,
     ];
 
     /// The rebalancers `fleetrl eval` runs by default: every one but `rl`, which needs a model.
     pub const ALL: &'static [RebalancerKind] = Self::KNOWN.split_at(7).0;
+
+    /// Whether it runs the learned policy (and needs [`EvalSpec::policy`]).
+    pub fn needs_policy(self) -> bool {
+        matches!(self, Self::Rl | Self::RlNoForecast)
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -67,6 +76,7 @@ impl RebalancerKind {
             Self::McfOracle => "mcf-oracle",
             Self::Rl => "rl",
             Self::RlPrior => "rl-prior",
+            Self::RlNoForecast => "rl-no-forecast",
         }
     }
 
@@ -82,6 +92,7 @@ impl RebalancerKind {
             Self::McfOracle => "MCF*",
             Self::Rl => "RL",
             Self::RlPrior => "RL-prior",
+            Self::RlNoForecast => "RL-noF",
         }
     }
 }
@@ -314,8 +325,16 @@ fn build(
         RebalancerKind::PlusOne => Box::new(PlusOne),
         RebalancerKind::Mcf => Box::new(MinCostFlow::forecast_from(training, day, interval)),
         RebalancerKind::McfOracle => Box::new(MinCostFlow::oracle(day, interval)),
-        RebalancerKind::RlPrior => Box::new(PriorRebalancer),
-        RebalancerKind::Rl => Box::new(LearnedRebalancer::new(Arc::clone(
+        RebalancerKind::RlPrior => Box::new(PriorRebalancer {
+            forecast: Some(forecast(training, day, interval)),
+        }),
+        RebalancerKind::Rl => Box::new(
+            LearnedRebalancer::new(Arc::clone(
+                spec.policy.as_ref().expect("checked by evaluate"),
+            ))
+            .with_forecast(forecast(training, day, interval)),
+        ),
+        RebalancerKind::RlNoForecast => Box::new(LearnedRebalancer::new(Arc::clone(
             spec.policy.as_ref().expect("checked by evaluate"),
         ))),
         RebalancerKind::TSar => Box::new(
@@ -323,6 +342,11 @@ fn build(
                 .rescaled_for(training.trips().len(), day.trips().len()),
         ),
     }
+}
+
+/// The forecast the learned policy sees on `day`: t-SAR's, recorded on `training`.
+pub fn forecast(training: &Scenario, day: &Scenario, interval_min: u32) -> Forecast {
+    Forecast::record(training, interval_min).rescaled_for(training.trips().len(), day.trips().len())
 }
 
 /// One rebalancing decision of a day, per cell: what the rebalancer saw (`V_t`, `R_t`) and the
@@ -382,7 +406,7 @@ pub fn record_day(
     kind: RebalancerKind,
     seed: u64,
 ) -> Result<Vec<Frame>, Error> {
-    if kind == RebalancerKind::Rl && spec.policy.is_none() {
+    if kind.needs_policy() && spec.policy.is_none() {
         return Err(Error::NoPolicy);
     }
     let (day, training) = (source.day(spec.trips, seed), source.training_day(seed));
@@ -420,7 +444,7 @@ pub fn evaluate(
     if spec.seeds == 0 {
         return Err(Error::NoSeeds);
     }
-    if spec.rebalancers.contains(&RebalancerKind::Rl) && spec.policy.is_none() {
+    if spec.rebalancers.iter().any(|k| k.needs_policy()) && spec.policy.is_none() {
         return Err(Error::NoPolicy);
     }
     let start = std::time::Instant::now();

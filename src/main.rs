@@ -2,6 +2,11 @@
 //! the library.
 
 use anyhow::{Context, Result, bail};
+
+/// mimalloc: a snapshot of 10,000 vehicles makes ~11,000 small allocations (ids, vectors);
+/// glibc's allocator cost a third of decoding it.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use clap::{Args, Parser, Subcommand};
 use fleetrl::demand::synthetic::NetworkParams;
 use fleetrl::demand::{chicago, zones};
@@ -187,8 +192,9 @@ struct EvalArgs {
     #[arg(long)]
     vehicles: Option<usize>,
     /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle, rl
-    /// (the learned policy of --model) and rl-prior (the policy's decoder at a = 0: what
-    /// training starts from).
+    /// (the learned policy of --model, shown t-SAR's forecast), rl-no-forecast (the same
+    /// policy without one, as the service serves it before it has recorded a day) and
+    /// rl-prior (the policy's decoder at a = 0: what training starts from).
     #[arg(
         long,
         default_value = "nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle",
@@ -570,12 +576,16 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     {
         bail!("--heatmap-hours must be hours of the day, 0 to 23 (e.g. 3,8,12,17,21)");
     }
-    if a.heatmap_rebalancer == Some(RebalancerKind::Rl)
-        && !a.rebalancers.contains(&RebalancerKind::Rl)
+    if let Some(k) = a.heatmap_rebalancer
+        && k.needs_policy()
+        && !a.rebalancers.iter().any(|r| r.needs_policy())
     {
-        bail!("--heatmap-rebalancer rl needs rl among --rebalancers (it loads --model)");
+        bail!(
+            "--heatmap-rebalancer {} needs rl or rl-no-forecast among --rebalancers (it loads --model)",
+            k.name()
+        );
     }
-    let policy = if a.rebalancers.contains(&RebalancerKind::Rl) {
+    let policy = if a.rebalancers.iter().any(|k| k.needs_policy()) {
         let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
             .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
         let probe = source.day(1, 0);

@@ -1,23 +1,26 @@
 //! The road network: a directed graph of nodes in the local planar frame, edges with a travel
-//! time per hour of day, and shortest travel-time routes precomputed once.
+//! time per hour of day, and shortest travel-time routes.
 //!
 //! Layout is CSR (petgraph `Csr` style): the out-edges of node `u` are the edge ids
-//! `out_start[u]..out_start[u + 1]`. Routing is a next-hop table per distinct hourly time
-//! profile: `next[target * n + node]` is the offset, among `node`'s out-edges, of the first edge
-//! on a shortest travel-time path to `target`. A vehicle chooses its next edge at every node with
-//! the table of the hour it reaches that node, and traverses the edge in the time of the hour it
-//! enters it. Tables are built by petgraph's Dijkstra on the reversed graph, once per target, at
-//! build time (O(n (E log n)) per profile, in parallel); the hot loop only reads arrays.
+//! `out_start[u]..out_start[u + 1]`. Routing is a next-hop column per target and distinct
+//! hourly time profile: `column[node]` is the offset, among `node`'s out-edges, of the first
+//! edge on a shortest travel-time path to the target (the lowest offset among equally short
+//! ones). A vehicle chooses its next edge at every node with the column of the hour it reaches
+//! that node, and traverses the edge in the time of the hour it enters it. A column is one
+//! Dijkstra on the reversed graph (array heap, next hops kept while relaxing), computed the
+//! first time a target is driven to and kept; [`RoadNetwork::prefetch`] computes a day's
+//! targets in parallel before it starts. The hot loop only reads arrays.
 //!
-//! Memory: one byte per (target, node) pair per routing profile: 16 MB for 4,000 nodes. Profiles
-//! whose times are a uniform scaling of another's (a city-wide hourly speed factor, the common
-//! case) share its routing table.
+//! Memory: one byte per (target driven to, node) pair per routing profile: at most 16 MB for
+//! 4,000 nodes. Profiles whose times are a uniform scaling of another's (a city-wide hourly
+//! speed factor, the common case) share its columns.
 
 use crate::geom::{BBox, Point, Projection};
 use petgraph::algo::kosaraju_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
 
 /// Index of a node in a [`RoadNetwork`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -92,7 +95,7 @@ pub enum Error {
     },
 }
 
-/// Collects nodes and edges, then validates them and precomputes routes in [`build`](Self::build).
+/// Collects nodes and edges, then validates them in [`build`](Self::build).
 #[derive(Clone, Debug, Default)]
 pub struct NetworkBuilder {
     points: Vec<Point>,
@@ -269,20 +272,22 @@ impl NetworkBuilder {
             *slot = p as u8;
         }
 
-        let inc = InEdges::new(n, &edge_from, &edge_to);
+        let inc = InEdges::new(n, &edge_from, &edge_to, &out_start);
 
-        let mut routes: Vec<Vec<u8>> = Vec::new();
-        let mut route_times: Vec<usize> = Vec::new(); // profile that each route table was built for
+        let mut routes: Vec<Routes> = Vec::new();
         let mut profile_route = Vec::with_capacity(profile_times.len());
         for (p, times) in profile_times.iter().enumerate() {
-            let shared = route_times
+            let shared = routes
                 .iter()
-                .position(|&q| is_uniform_scaling(&profile_times[q], times));
+                .position(|r| is_uniform_scaling(&profile_times[r.profile], times));
             let r = match shared {
                 Some(r) => r,
                 None => {
-                    routes.push(next_hop_table(&inc, &out_start, &edge_to, times));
-                    route_times.push(p);
+                    routes.push(Routes {
+                        profile: p,
+                        times_in: inc.times_in(times),
+                        columns: (0..n).map(|_| OnceLock::new()).collect(),
+                    });
                     routes.len() - 1
                 }
             };
@@ -300,6 +305,7 @@ impl NetworkBuilder {
             hour_profile,
             profile_route,
             routes,
+            inc,
             projection: self.projection,
             bbox,
         })
@@ -318,14 +324,17 @@ fn is_uniform_scaling(a: &[f32], b: &[f32]) -> bool {
 }
 
 /// The in-edges of every node, as CSR (for Dijkstra towards a target).
+#[derive(Clone, Debug)]
 struct InEdges {
     start: Vec<u32>,
     from: Vec<u32>,
     edge: Vec<u32>,
+    /// The edge's offset among its tail's out-edges (the next hop it is).
+    offset: Vec<u8>,
 }
 
 impl InEdges {
-    fn new(n: usize, edge_from: &[u32], edge_to: &[u32]) -> Self {
+    fn new(n: usize, edge_from: &[u32], edge_to: &[u32], out_start: &[u32]) -> Self {
         let mut start = vec![0u32; n + 1];
         for &v in edge_to {
             start[v as usize + 1] += 1;
@@ -334,24 +343,48 @@ impl InEdges {
             start[i + 1] += start[i];
         }
         let mut fill = start.clone();
-        let (mut from, mut edge) = (vec![0u32; edge_to.len()], vec![0u32; edge_to.len()]);
+        let m = edge_to.len();
+        let (mut from, mut edge, mut offset) = (vec![0u32; m], vec![0u32; m], vec![0u8; m]);
         for (k, (&u, &v)) in edge_from.iter().zip(edge_to).enumerate() {
             let slot = fill[v as usize] as usize;
             from[slot] = u;
             edge[slot] = k as u32;
+            offset[slot] = (k as u32 - out_start[u as usize]) as u8;
             fill[v as usize] += 1;
         }
-        Self { start, from, edge }
+        Self {
+            start,
+            from,
+            edge,
+            offset,
+        }
+    }
+
+    /// `times` (per edge id) in in-edge order, so Dijkstra reads them in sequence.
+    fn times_in(&self, times: &[f32]) -> Box<[f32]> {
+        self.edge.iter().map(|&e| times[e as usize]).collect()
     }
 }
 
-/// Shortest times from every node to `target` under `times`, into `dist` (infinite where
-/// unreachable): Dijkstra on the reversed graph over plain arrays, a binary heap with lazy
-/// deletion. The same sums as petgraph's `dijkstra` (each path's time added from the target
-/// outwards), without its hash map or float comparisons.
-fn times_to(target: usize, inc: &InEdges, times: &[f32], dist: &mut [f64], heap: &mut Heap) {
-    dist.fill(f64::INFINITY);
+/// The next hop of every node towards `target` under `times` (the out-edge's offset among the
+/// node's out-edges; [`NO_HOP`] at the target and where it is unreachable): Dijkstra on the
+/// reversed graph over plain arrays, a binary heap with lazy deletion, the hop kept while
+/// relaxing. A node's hop is the out-edge minimising its time plus its head's time to the
+/// target, the lowest offset among equal ones: every candidate is relaxed from its settled head
+/// (sums added from the target outwards, as petgraph's `dijkstra` adds them), a smaller sum
+/// replaces the hop, an equal one with a lower offset too.
+fn column(
+    target: usize,
+    inc: &InEdges,
+    times_in: &[f32],
+    dist: &mut Vec<f64>,
+    heap: &mut Heap,
+) -> Box<[u8]> {
+    let n = inc.start.len() - 1;
+    dist.clear();
+    dist.resize(n, f64::INFINITY);
     heap.clear();
+    let mut hop = vec![NO_HOP; n].into_boxed_slice();
     dist[target] = 0.0;
     heap.push(pack(0.0, target as u32));
     while let Some(k) = heap.pop() {
@@ -359,15 +392,25 @@ fn times_to(target: usize, inc: &InEdges, times: &[f32], dist: &mut [f64], heap:
         if d > dist[v] {
             continue;
         }
-        for i in inc.start[v] as usize..inc.start[v + 1] as usize {
-            let u = inc.from[i] as usize;
-            let nd = d + times[inc.edge[i] as usize] as f64;
+        let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
+        for ((&u, &t), &offset) in inc.from[lo..hi]
+            .iter()
+            .zip(&times_in[lo..hi])
+            .zip(&inc.offset[lo..hi])
+        {
+            let u = u as usize;
+            let nd = d + t as f64;
             if nd < dist[u] {
                 dist[u] = nd;
+                hop[u] = offset;
                 heap.push(pack(nd, u as u32));
+            } else if nd == dist[u] && offset < hop[u] {
+                hop[u] = offset;
             }
         }
     }
+    hop[target] = NO_HOP;
+    hop
 }
 
 /// Dijkstra's queue: a min-heap of (time, node) packed in one integer. A non-negative `f64`'s
@@ -389,49 +432,21 @@ fn unpack(k: std::cmp::Reverse<u128>) -> (f64, usize) {
     )
 }
 
-/// The next hop of every node towards `target`, given every node's time to it: the out-edge
-/// (its rank among the node's out-edges) minimising its time plus the time from its head.
-fn next_hops(
-    target: usize,
-    out_start: &[u32],
-    edge_to: &[u32],
-    times: &[f32],
-    dist: &[f64],
-) -> Vec<u8> {
-    let n = out_start.len() - 1;
-    (0..n)
-        .map(|u| {
-            if u == target {
-                return NO_HOP;
-            }
-            let (lo, hi) = (out_start[u] as usize, out_start[u + 1] as usize);
-            let mut best = (f64::INFINITY, NO_HOP);
-            for k in lo..hi {
-                let c = times[k] as f64 + dist[edge_to[k] as usize];
-                if c < best.0 {
-                    best = (c, (k - lo) as u8);
-                }
-            }
-            best.1
-        })
-        .collect()
+/// The next-hop columns of one routing profile (the hours whose times are `profile`'s, up to
+/// a factor), each computed the first time it is needed.
+#[derive(Clone, Debug)]
+struct Routes {
+    /// The profile whose times the columns are computed with.
+    profile: usize,
+    /// Its times in in-edge order ([`InEdges::times_in`]).
+    times_in: Box<[f32]>,
+    columns: Box<[OnceLock<Box<[u8]>>]>,
 }
 
-/// Next-hop table for one time profile: one Dijkstra per target on the reversed graph, the
-/// targets in parallel.
-fn next_hop_table(inc: &InEdges, out_start: &[u32], edge_to: &[u32], times: &[f32]) -> Vec<u8> {
-    let n = out_start.len() - 1;
-    let columns: Vec<Vec<u8>> = (0..n)
-        .into_par_iter()
-        .map_init(
-            || (vec![f64::INFINITY; n], Heap::new()),
-            |(dist, heap), target| {
-                times_to(target, inc, times, dist, heap);
-                next_hops(target, out_start, edge_to, times, dist)
-            },
-        )
-        .collect();
-    columns.concat()
+thread_local! {
+    /// Dijkstra's scratch arrays, one set per thread.
+    static SCRATCH: std::cell::RefCell<(Vec<f64>, Heap)> =
+        const { std::cell::RefCell::new((Vec::new(), Heap::new())) };
 }
 
 const NO_HOP: u8 = u8::MAX;
@@ -479,7 +494,8 @@ pub struct RoadNetwork {
     profile_times: Vec<Vec<f32>>,
     hour_profile: [u8; 24],
     profile_route: Vec<u8>,
-    routes: Vec<Vec<u8>>,
+    routes: Vec<Routes>,
+    inc: InEdges,
     projection: Option<Projection>,
     bbox: BBox,
 }
@@ -535,18 +551,61 @@ impl RoadNetwork {
         self.profile_times[self.hour_profile[hour] as usize][e.idx()]
     }
 
-    /// Number of distinct routing tables (memory: `n * n` bytes each).
+    /// Number of distinct routing profiles (memory: `n` bytes per target driven to, each).
     pub fn routing_tables(&self) -> usize {
         self.routes.len()
+    }
+
+    /// Targets whose next-hop columns are computed so far, over all routing profiles.
+    pub fn columns_computed(&self) -> usize {
+        self.routes
+            .iter()
+            .map(|r| r.columns.iter().filter(|c| c.get().is_some()).count())
+            .sum()
+    }
+
+    /// The next-hop column of `target` for routing profile `route`, computed now if it is the
+    /// first time.
+    fn column(&self, route: usize, target: usize) -> &[u8] {
+        let r = &self.routes[route];
+        r.columns[target].get_or_init(|| {
+            SCRATCH
+                .with_borrow_mut(|(dist, heap)| column(target, &self.inc, &r.times_in, dist, heap))
+        })
+    }
+
+    /// The routing profile of `hour`.
+    #[inline]
+    fn route_of(&self, hour: usize) -> usize {
+        self.profile_route[self.hour_profile[hour] as usize] as usize
+    }
+
+    /// Computes the columns of `targets` not computed yet, for every routing profile, in
+    /// parallel: what a day will drive to (its trips' ends), before it starts, so the
+    /// simulation itself rarely stops to route.
+    pub fn prefetch(&self, targets: impl IntoIterator<Item = NodeId>) {
+        let mut wanted = vec![false; self.pos.len()];
+        for t in targets {
+            wanted[t.idx()] = true;
+        }
+        let jobs: Vec<(usize, usize)> = (0..self.routes.len())
+            .flat_map(|r| {
+                let wanted = &wanted;
+                (0..self.pos.len())
+                    .filter(move |&t| wanted[t] && self.routes[r].columns[t].get().is_none())
+                    .map(move |t| (r, t))
+            })
+            .collect();
+        jobs.into_par_iter().for_each(|(r, t)| {
+            self.column(r, t);
+        });
     }
 
     /// First edge of a shortest path from `node` to `target` under the times of `hour`;
     /// `None` when `node == target`.
     #[inline]
     pub fn next_edge(&self, node: NodeId, target: NodeId, hour: usize) -> Option<EdgeId> {
-        let n = self.pos.len();
-        let table = &self.routes[self.profile_route[self.hour_profile[hour] as usize] as usize];
-        let hop = table[target.idx() * n + node.idx()];
+        let hop = self.column(self.route_of(hour), target.idx())[node.idx()];
         (hop != NO_HOP).then(|| EdgeId(self.out_start[node.idx()] + hop as u32))
     }
 
@@ -554,7 +613,6 @@ impl RoadNetwork {
     /// of that hour, each edge at the time of the hour it is entered. O(edges on the path); the
     /// hour's tables are looked up again only when the drive crosses an hour boundary.
     pub fn drive(&self, from: NodeId, to: NodeId, start_s: f64) -> Drive {
-        let n = self.pos.len();
         let mut node = from.idx();
         let mut t = start_s;
         let mut length_m = 0.0;
@@ -566,8 +624,7 @@ impl RoadNetwork {
                 let hour = hour_of(t);
                 hour_end = ((t / 3600.0).floor() + 1.0) * 3600.0;
                 let profile = self.hour_profile[hour] as usize;
-                let table = &self.routes[self.profile_route[profile] as usize];
-                column = &table[to.idx() * n..(to.idx() + 1) * n];
+                column = self.column(self.profile_route[profile] as usize, to.idx());
                 times = &self.profile_times[profile];
             }
             let hop = column[node];
@@ -671,7 +728,8 @@ mod tests {
             if !out[r as usize].is_empty() {
                 continue;
             }
-            let times = &net.profile_times[p];
+            let times = &net.profile_times[net.routes[r as usize].profile];
+            assert!(is_uniform_scaling(times, &net.profile_times[p]));
             let mut table = Vec::with_capacity(n * n);
             for target in 0..n {
                 let found = dijkstra(Reversed(&graph), NodeIndex::new(target), None, |e| {
@@ -681,13 +739,22 @@ mod tests {
                 for (node, d) in found {
                     dist[node.index()] = d;
                 }
-                table.extend(next_hops(
-                    target,
-                    &net.out_start,
-                    &net.edge_to,
-                    times,
-                    &dist,
-                ));
+                // Each node's out-edge minimising its time plus its head's time to the target,
+                // the first (lowest offset) of equal ones.
+                table.extend((0..n).map(|u| {
+                    if u == target {
+                        return NO_HOP;
+                    }
+                    let (lo, hi) = (net.out_start[u] as usize, net.out_start[u + 1] as usize);
+                    let mut best = (f64::INFINITY, NO_HOP);
+                    for k in lo..hi {
+                        let c = times[k] as f64 + dist[net.edge_to[k] as usize];
+                        if c < best.0 {
+                            best = (c, (k - lo) as u8);
+                        }
+                    }
+                    best.1
+                }));
             }
             out[r as usize] = table;
         }
@@ -734,18 +801,50 @@ mod tests {
         b.build().unwrap()
     }
 
+    /// Every column of every routing profile, as one table per profile (target-major).
+    fn tables(net: &RoadNetwork) -> Vec<Vec<u8>> {
+        (0..net.routes.len())
+            .map(|r| {
+                (0..net.node_count())
+                    .flat_map(|t| net.column(r, t).to_vec())
+                    .collect()
+            })
+            .collect()
+    }
+
     #[test]
     fn routing_tables_equal_petgraphs_dijkstra_hop_for_hop() {
         for seed in 0..4 {
             let net = random_lattice(9, seed);
             assert!(net.routing_tables() > 1);
-            assert_eq!(net.routes, reference_tables(&net), "lattice seed {seed}");
+            assert_eq!(tables(&net), reference_tables(&net), "lattice seed {seed}");
         }
         // The bundled Manhattan network (it ships in the repository).
         let data = crate::scenario::default_data_dir();
         let path = data.join("manhattan/manhattan_network.json");
         let (net, _) = crate::demand::import::osmnx_network(&path).unwrap();
-        assert_eq!(net.routes, reference_tables(&net), "the Manhattan network");
+        assert_eq!(
+            tables(&net),
+            reference_tables(&net),
+            "the Manhattan network"
+        );
+    }
+
+    #[test]
+    fn columns_are_computed_when_first_driven_to_or_prefetched_and_agree() {
+        let net = random_lattice(7, 9);
+        assert_eq!(net.columns_computed(), 0, "building routes nothing");
+        let lazy = net.clone();
+        let d = lazy.drive(NodeId(0), NodeId(48), 8.0 * 3600.0 - 30.0);
+        assert!(lazy.columns_computed() >= 1);
+        // Prefetched in parallel, the same columns; every profile of the target is computed.
+        net.prefetch([NodeId(48), NodeId(3), NodeId(48)]);
+        assert_eq!(net.columns_computed(), 2 * net.routing_tables());
+        assert_eq!(net.drive(NodeId(0), NodeId(48), 8.0 * 3600.0 - 30.0), d);
+        for r in 0..net.routing_tables() {
+            assert_eq!(net.column(r, 48), lazy.column(r, 48));
+        }
+        assert_eq!(net.columns_computed(), 2 * net.routing_tables());
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.

@@ -372,6 +372,14 @@ impl Simulator {
             return Err(Error::Config("max_wait must be >= 1 minute".into()));
         }
         let net = Arc::clone(&scenario.network);
+        // Every trip drives to its origin (the pick-up) and its destination: their routes in
+        // parallel now, the rest (rebalancing points) when first driven to.
+        net.prefetch(
+            scenario
+                .trips()
+                .iter()
+                .flat_map(|t| [t.origin, t.destination]),
+        );
         let grid = scenario.grid;
         let snapper = Snapper::new(grid, &net);
         let node_cell = net
@@ -721,6 +729,7 @@ impl Simulator {
             interval_wait_cost,
             interval_pickup_cost,
             interval_empty_km,
+            forecast: None,
         }
     }
 

@@ -3,12 +3,14 @@
 Observation, action and reward are computed in Rust (``fleetrl::policy``), so this file, the
 service and ``fleetrl eval --rebalancers rl`` agree by construction; see training/README.md.
 
-- observation: ``2 * cells + 1`` floats: free vehicles per cell and requests per cell over the
-  previous interval, both as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time
-  of day in ``[0, 1)``.
-- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share around the
-  recent requests' shares, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing
-  requests, ``R_t``'s total times ``COUNT_RANGE ** a`` (at most the free vehicles).
+- observation (layout v3): ``3 * cells + 1`` floats: free vehicles per cell, requests per cell
+  over the previous interval and the forecast of the next interval's requests per cell (t-SAR's,
+  from another day; ``R_t`` again on the ``no_forecast_share`` of days without one), each as
+  ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time of day in ``[0, 1)``.
+- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share around a
+  prior of ``1 - FORECAST_WEIGHT`` of the recent requests' shares and ``FORECAST_WEIGHT`` of the
+  forecast's, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing requests, the
+  forecast's total times ``COUNT_RANGE ** a`` (at most the free vehicles).
 - reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval, the wait being
   the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
   paper's).
@@ -38,13 +40,14 @@ DEFAULT_CONFIG = {
     "scales": None,
     "network": None,
     "trips_file": None,
+    "no_forecast_share": 0.0,
 }
 
 
 class FleetEnv(gym.Env):
     """``config`` keys: scenario, trips, vehicles, lambda_, objective, rebalance_interval_min,
-    scales, and for scenario ``files`` an operator's ``network`` (OSMnx node-link JSON) and
-    ``trips_file`` (HIVE-style request CSV) (see DEFAULT_CONFIG)."""
+    scales, no_forecast_share, and for scenario ``files`` an operator's ``network`` (OSMnx
+    node-link JSON) and ``trips_file`` (HIVE-style request CSV) (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -61,6 +64,7 @@ class FleetEnv(gym.Env):
                 lambda_=float(cfg["lambda_"]),
                 rebalance_interval_min=int(cfg["rebalance_interval_min"]),
                 objective=cfg["objective"],
+                no_forecast_share=float(cfg["no_forecast_share"]),
                 **(
                     {"network": cfg["network"], "trips_file": cfg["trips_file"]}
                     if scenario == "files"
@@ -75,7 +79,7 @@ class FleetEnv(gym.Env):
             raise ValueError(f"the scales' scenarios have different grids: {sorted(shapes)}")
         cells = self.sim.grid_shape[0] * self.sim.grid_shape[1]
         high = np.full(self.sim.obs_len, fleetrl_sim.OBS_CLIP, dtype=np.float32)
-        high[2 * cells] = 1.0
+        high[fleetrl_sim.LAYOUT_GRIDS * cells] = 1.0
         self.observation_space = gym.spaces.Box(0.0, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(
             -1.0, 1.0, shape=(self.sim.action_len,), dtype=np.float32

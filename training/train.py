@@ -91,6 +91,9 @@ class Args:
     """PPO clip (the paper's)."""
     entropy_coeff: float = 0.0
     """Entropy bonus."""
+    no_forecast_share: float = 0.2
+    """Share of training days without a forecast (the policy then sees R_t in its place, as the
+    service does before it has recorded a day); the others carry t-SAR's forecast."""
     log_std_init: float = -1.0
     """Initial log-std of the Gaussian (std 0.37: a local search around the +1-like prior)."""
     eval_every: int = 5
@@ -103,7 +106,8 @@ class Args:
     """Also copy the best policy to this path at the end (e.g. models/policy.onnx)."""
     init_from: str = ""
     """Start the actor from this ONNX policy, e.g. models/policy.onnx (fine-tuning; the critic
-    and the log-std start fresh; same layout, actor and grid shape)."""
+    and the log-std start fresh; same actor and grid shape; a percell layout-v2 file gets zero
+    weights for v3's forecast channel, so it starts acting as it did)."""
     fresh: bool = False
     """Start over even when the run has a checkpoint."""
     address: str = ""
@@ -230,27 +234,34 @@ class GridEncoder(nn.Module):
 
 
 class PaperNet(nn.Module):
-    """Two grid encoders + time -> FC 128 -> ``out`` outputs."""
+    """One grid encoder per grid of the layout (V_t, R_t and in v3 the forecast) + time -> FC
+    128 -> ``out`` outputs."""
 
-    def __init__(self, nx: int, ny: int, out: int, hidden: int = 128):
+    def __init__(self, nx: int, ny: int, out: int, hidden: int = 128, grids: int | None = None):
         super().__init__()
         self.cells = nx * ny
+        self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
         self.free_vehicles = GridEncoder(nx, ny)
         self.waiting_requests = GridEncoder(nx, ny)
-        features = 2 * self.free_vehicles.out_features + 1
+        if self.grids == 3:
+            self.forecast = GridEncoder(nx, ny)
+        features = self.grids * self.free_vehicles.out_features + 1
         self.head = nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, out))
 
     def forward(self, obs):
         c = self.cells
-        v = self.free_vehicles(obs[:, :c])
-        r = self.waiting_requests(obs[:, c : 2 * c])
-        return self.head(torch.cat([v, r, obs[:, 2 * c :]], dim=1))
+        parts = [self.free_vehicles(obs[:, :c]), self.waiting_requests(obs[:, c : 2 * c])]
+        if self.grids == 3:
+            parts.append(self.forecast(obs[:, 2 * c : 3 * c]))
+        g = self.grids * c
+        return self.head(torch.cat([*parts, obs[:, g:]], dim=1))
 
 
 class PerCellNet(nn.Module):
     """The per-cell actor: the same weights decide every cell from its neighbourhood.
 
-    Input channels per cell: free vehicles, recent requests, and the time of day (broadcast).
+    Input channels per cell: free vehicles, recent requests, (layout v3) the forecast, and the
+    time of day (broadcast).
     Two 3x3 convolutions (zero padding: outside the grid nobody waits and nothing is free) give
     16 features per cell; a 1x1 convolution turns them into the cell's preference. The count
     (the action's last entry) comes from the features pooled over the grid (mean and max), the
@@ -259,25 +270,28 @@ class PerCellNet(nn.Module):
     untrained actor is the decoder's prior (a = 0).
     """
 
-    def __init__(self, nx: int, ny: int, hidden: int = 16):
+    def __init__(self, nx: int, ny: int, hidden: int = 16, grids: int | None = None):
         super().__init__()
         self.nx, self.ny, self.cells = nx, ny, nx * ny
+        self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
         self.features = nn.Sequential(
-            nn.Conv2d(3, hidden, 3, padding=1),
+            nn.Conv2d(self.grids + 1, hidden, 3, padding=1),
             nn.ReLU(),
             nn.Conv2d(hidden, hidden, 3, padding=1),
             nn.ReLU(),
         )
         self.preference = nn.Conv2d(hidden, 1, 1)
-        self.count = nn.Sequential(nn.Linear(2 * hidden + 3, 32), nn.ReLU(), nn.Linear(32, 1))
+        self.count = nn.Sequential(
+            nn.Linear(2 * hidden + self.grids + 1, 32), nn.ReLU(), nn.Linear(32, 1)
+        )
         for last in (self.preference, self.count[-1]):
             nn.init.zeros_(last.bias)
             nn.init.normal_(last.weight, std=0.01)
 
     def forward(self, obs):
-        c, b = self.cells, obs.shape[0]
-        grids = obs[:, : 2 * c].reshape(b, 2, self.ny, self.nx)
-        t = obs[:, 2 * c :].reshape(b, 1, 1, 1).expand(b, 1, self.ny, self.nx)
+        c, b, g = self.cells, obs.shape[0], self.grids
+        grids = obs[:, : g * c].reshape(b, g, self.ny, self.nx)
+        t = obs[:, g * c :].reshape(b, 1, 1, 1).expand(b, 1, self.ny, self.nx)
         f = self.features(torch.cat([grids, t], dim=1))
         pref = self.preference(f).reshape(b, c)
         pooled = torch.cat(
@@ -285,7 +299,7 @@ class PerCellNet(nn.Module):
                 f.mean(dim=(2, 3)),
                 f.amax(dim=(2, 3)),
                 grids.mean(dim=(2, 3)),
-                obs[:, 2 * c :],
+                obs[:, g * c :],
             ],
             dim=1,
         )
@@ -426,13 +440,16 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         if sim.bbox_latlon
         else "",
         "fleetrl.obs": (
-            f"V*cells/fleet, R*cells/fleet clipped to [0,{fleetrl_sim.OBS_CLIP}]; minute/1440"
+            "V*cells/fleet, R*cells/fleet, F*cells/fleet (forecast of the next interval's"
+            f" requests, R when none) clipped to [0,{fleetrl_sim.OBS_CLIP}]; minute/1440"
         ),
         "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
         "fleetrl.action": (
-            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t) * exp(T*a_c);"
-            " count = min(free, round(sum R_t * COUNT_RANGE^a_last))"
+            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t, F_t) * exp(T*a_c);"
+            " count = min(free, round(sum F_t * COUNT_RANGE^a_last))"
         ),
+        "fleetrl.forecast_weight": str(fleetrl_sim.FORECAST_WEIGHT),
+        "fleetrl.no_forecast_share": str(args.no_forecast_share),
         "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
         "fleetrl.count_range": str(fleetrl_sim.COUNT_RANGE),
         "fleetrl.objective": args.objective,
@@ -478,8 +495,14 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
     except Exception as e:  # onnx raises DecodeError and others for a file that is not a model
         raise SystemExit(f"--init-from {str(path)!r}: not an ONNX model ({e})") from None
     meta = {p.key: p.value for p in model.metadata_props}
+    # A percell v2 actor becomes a v3 one that ignores the forecast: zero weights for it.
+    migrate = (
+        meta.get("fleetrl.layout") == V2_LAYOUT
+        and fleetrl_sim.LAYOUT_VERSION == V3_LAYOUT
+        and actor == "percell"
+    )
     want = {
-        "fleetrl.layout": fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.layout": V2_LAYOUT if migrate else fleetrl_sim.LAYOUT_VERSION,
         "fleetrl.actor": actor,
         "fleetrl.grid": f"{grid[0]}x{grid[1]}",
     }
@@ -487,13 +510,41 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
         if meta.get(key) != value:
             raise SystemExit(
                 f"--init-from {str(path)!r}: its {key} is {meta.get(key)!r}, this run's is"
-                f" {value!r} (--actor, --grid and the layout must match to fine-tune)"
+                f" {value!r} (--actor, --grid and the layout must match to fine-tune; a"
+                f" percell {V2_LAYOUT} file is migrated)"
             )
-    return {
+    weights = {
         init.name.removeprefix("actor."): numpy_helper.to_array(init)
         for init in model.graph.initializer
         if init.name.startswith("actor.")
     }
+    if migrate:
+        weights = migrate_percell_v2(weights)
+    return weights
+
+
+V2_LAYOUT = "fleetrl-grid-v2"
+V3_LAYOUT = "fleetrl-grid-v3"
+
+
+def migrate_percell_v2(weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A v2 percell actor's weights for layout v3, acting exactly as before.
+
+    v3 adds the forecast grid after R_t: the first convolution gets an input channel (between
+    R_t and the time) with zero weights, and the count head a zero column for the forecast's
+    mean (between R_t's mean and the time). The v3 decoder's prior and count differ from v2's
+    where a forecast exists, so only the network is the same; training adapts it.
+    """
+    out = dict(weights)
+    conv = weights["features.0.weight"]  # [hidden, 3, k, k]: V, R, time
+    out["features.0.weight"] = np.concatenate(
+        [conv[:, :2], np.zeros_like(conv[:, :1]), conv[:, 2:]], axis=1
+    )
+    fc = weights["count.0.weight"]  # [32, 2*hidden + 3]: pooled, mean V, mean R, time
+    out["count.0.weight"] = np.concatenate(
+        [fc[:, :-1], np.zeros_like(fc[:, :1]), fc[:, -1:]], axis=1
+    )
+    return out
 
 
 def load_actor(algo, weights: dict[str, np.ndarray]) -> None:
@@ -580,10 +631,15 @@ def main() -> None:
         "rebalance_interval_min": args.rebalance_interval_min,
         "network": str(Path(args.network).resolve()) if args.network else None,
         "trips_file": str(Path(args.trips_file).resolve()) if args.trips_file else None,
+        "no_forecast_share": args.no_forecast_share,
     }
-    # One probe env per size for validation; the first is also the export's reference.
+    # One probe env per size for validation, with the forecast on every day as in `fleetrl
+    # eval`; the first is also the export's reference.
     probes = [
-        FleetEnv({**env_config, "scenario": sc, "trips": t, "vehicles": v}) for sc, t, v in sizes
+        FleetEnv(
+            {**env_config, "scenario": sc, "trips": t, "vehicles": v, "no_forecast_share": 0.0}
+        )
+        for sc, t, v in sizes
     ]
     probe = probes[0]
     if len(sizes) > 1:

@@ -4,7 +4,7 @@
 use super::{action_len, decode, encode, obs_len};
 use crate::eval::ScenarioSource;
 use crate::metrics::{Objective, RunReport};
-use crate::rebalance::{Observation, RebalanceAction};
+use crate::rebalance::{Forecast, Observation, RebalanceAction};
 use crate::sim::{self, Config, Simulator};
 
 /// What every episode of an env shares.
@@ -18,6 +18,22 @@ pub struct EpisodeSpec {
     pub objective: Objective,
     /// Weight of empty km in the cost (`wait + lambda x empty km`).
     pub lambda: f64,
+    /// Share of the days whose observations carry no forecast (the policy then reads `R_t`
+    /// in its place, as the service does before it has recorded a day); the others carry
+    /// t-SAR's forecast from the source's training day. Which days is a function of the seed.
+    pub no_forecast_share: f64,
+}
+
+impl EpisodeSpec {
+    /// Whether the day of `seed` goes without a forecast (`no_forecast_share` of the seeds).
+    pub fn without_forecast(&self, seed: u64) -> bool {
+        let u = (seed
+            .wrapping_add(0x9E37_79B9_7F4A_7C15)
+            .wrapping_mul(0xBF58_476D_1CE4_E5B9)
+            >> 11) as f64
+            / (1u64 << 53) as f64;
+        u < self.no_forecast_share
+    }
 }
 
 /// The outcome of one step.
@@ -38,6 +54,7 @@ pub struct Step {
 
 pub struct Episode {
     sim: Simulator,
+    forecast: Option<Forecast>,
     last: Observation,
     obs: Vec<f32>,
     objective: Objective,
@@ -61,12 +78,21 @@ impl Episode {
             ..spec.sim.clone()
         };
         let mut sim = Simulator::new(&day, cfg)?;
-        let last = sim
+        let forecast = (!spec.without_forecast(seed)).then(|| {
+            crate::eval::forecast(
+                &source.training_day(seed),
+                &day,
+                spec.sim.rebalance_interval_min,
+            )
+        });
+        let first = sim
             .advance()?
             .expect("a day with a horizon has a first rebalance step");
+        let last = fill(forecast.as_ref(), first);
         let obs = encode(&last);
         Ok(Self {
             sim,
+            forecast,
             last,
             obs,
             objective: spec.objective,
@@ -77,6 +103,11 @@ impl Episode {
 
     pub fn obs(&self) -> &[f32] {
         &self.obs
+    }
+
+    /// Whether this day's observations carry a forecast.
+    pub fn has_forecast(&self) -> bool {
+        self.forecast.is_some()
     }
 
     /// The raw observation behind [`obs`](Self::obs).
@@ -116,6 +147,7 @@ impl Episode {
         let (wait_cost, empty_km) = match self.sim.advance()? {
             Some(next) => {
                 let costs = (next.interval_cost(self.objective), next.interval_empty_km);
+                let next = fill(self.forecast.as_ref(), next);
                 self.obs = encode(&next);
                 self.last = next;
                 costs
@@ -144,5 +176,16 @@ impl Episode {
     /// The day's KPIs (complete once [`is_done`](Self::is_done)).
     pub fn report(&self) -> RunReport {
         self.sim.report()
+    }
+}
+
+/// `obs` with `forecast`'s entry for its minute.
+fn fill(forecast: Option<&Forecast>, obs: Observation) -> Observation {
+    match forecast {
+        Some(f) => Observation {
+            forecast: f.at(obs.minute),
+            ..obs
+        },
+        None => obs,
     }
 }

@@ -3,7 +3,7 @@
 //! `fleetrl eval --rebalancers rl` and the service all call these two functions, so the policy
 //! sees and acts the same everywhere. `training/README.md` gives the reasons for each choice.
 //!
-//! # Observation: `2 * cells + 1` floats
+//! # Observation (layout v3): `3 * cells + 1` floats
 //! Cells are row-major from the south-west corner (`iy * nx + ix`), as [`crate::grid::Grid`]
 //! numbers them.
 //! - `[0, cells)`: `V_t`, free vehicles per cell, as `V_c * cells / fleet`: 1.0 in every cell
@@ -11,29 +11,37 @@
 //! - `[cells, 2 cells)`: `R_t`, requests per cell over the previous interval, as
 //!   `R_c * cells / fleet`: requests per vehicle, so 1.5k trips on 100 vehicles and 150k on
 //!   10k look alike.
-//! - `[2 cells]`: time of day, `minute / 1440` in `[0, 1)`.
+//! - `[2 cells, 3 cells)`: `F_t`, the forecast of the next interval's requests per cell, scaled
+//!   like `R_t`: what t-SAR would ask for (its recording of another day, rescaled) in eval and
+//!   training, the recorded days' mean in the service; `R_t` again when there is none (a
+//!   persistence forecast).
+//! - `[3 cells]`: time of day, `minute / 1440` in `[0, 1)`.
 //!
-//! Both grids are clipped to [`OBS_CLIP`].
+//! The grids are clipped to [`OBS_CLIP`].
 //!
-//! # Action: `cells + 1` floats, each clipped to `[-1, 1]` (layout v2)
-//! - `[cells]`: how many rebalancing requests, relative to the recent demand: `round(R x
-//!   COUNT_RANGE^a)` where `R` is `R_t`'s total, so `a = 0` asks for one vehicle per recent
-//!   request (the +1 heuristic's count), `-1` for a quarter of that, `1` for four times it;
-//!   never more than the free vehicles.
-//! - `[0, cells)`: cell preferences relative to recent demand. The share of cell `c` is
-//!   proportional to `prior_c * exp(ACTION_TEMPERATURE * a_c)`, where the prior is the cell's share
-//!   of `R_t` mixed with [`PRIOR_UNIFORM`] of a uniform share (uniform when `R_t` is empty).
+//! # Action: `cells + 1` floats, each clipped to `[-1, 1]`
+//! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
+//!   COUNT_RANGE^a)` where `F` is `F_t`'s total, so `a = 0` asks for one vehicle per expected
+//!   request, `-1` for a quarter of that, `1` for four times it; never more than the free
+//!   vehicles.
+//! - `[0, cells)`: cell preferences relative to the demand. The share of cell `c` is
+//!   proportional to `prior_c * exp(ACTION_TEMPERATURE * a_c)`, where the prior is
+//!   [`FORECAST_WEIGHT`] of `F_t`'s share and the rest `R_t`'s, mixed with [`PRIOR_UNIFORM`] of
+//!   a uniform share (uniform when both are empty).
 //!
-//! At `a = 0` the policy is +1 (a request in the cell of every recent request) up to the 1 %
-//! uniform share: [`PriorRebalancer`], `rl-prior` in `fleetrl eval`. Training learns how far to
-//! deviate in count and in place (a residual policy: far fewer samples than learning the
-//! spatial pattern from nothing). The counts are split over the cells by their shares with
-//! largest remainder ([`CountGrid::apportion`]). Everything is relative to the fleet and to the
-//! recent demand, so one policy file serves 100 vehicles or 10,000, a 15- or a 60-minute
-//! interval.
+//! At `a = 0` the policy is a blend of +1 (a request in the cell of every recent request) and
+//! t-SAR (the forecast's requests): [`PriorRebalancer`], `rl-prior` in `fleetrl eval`; without
+//! a forecast it is +1 up to the 1 % uniform share. Training learns how far to deviate in count
+//! and in place (a residual policy: far fewer samples than learning the spatial pattern from
+//! nothing). The counts are split over the cells by their shares with largest remainder
+//! ([`CountGrid::apportion`]). Everything is relative to the fleet and to the demand, so one
+//! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
-//! Layout v1 (until 2026-12) asked for a fraction `(a + 1) / 2` of the free vehicles instead;
-//! a v1 model is refused with a message naming both layouts.
+//! # Older layouts
+//! [`Layout::V2`] (2026-12, `models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
+//! the count and prior from `R_t` alone. A v2 model is still served, in its own layout.
+//! Layout v1 (until 2026-12) asked for a fraction `(a + 1) / 2` of the free vehicles; a v1
+//! model is refused with a message naming the layouts this build reads.
 
 pub mod episode;
 pub mod onnx;
@@ -44,9 +52,114 @@ pub use onnx::{LearnedRebalancer, OnnxPolicy};
 use crate::grid::CountGrid;
 use crate::rebalance::Observation;
 
-/// Version of the observation and action layout above. The model's metadata names it; the
-/// service and `eval` refuse a model built for another.
-pub const LAYOUT_VERSION: &str = "fleetrl-grid-v2";
+/// The observation and action layouts a model can be built for. The model's metadata names
+/// its layout (`fleetrl.layout`); eval and the service run either.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Layout {
+    /// `V_t`, `R_t`, time; the prior follows `R_t` alone.
+    V2,
+    /// `V_t`, `R_t`, the forecast `F_t`, time; the prior follows `R_t` and `F_t`.
+    V3,
+}
+
+impl Layout {
+    /// The layout new models are trained for.
+    pub const CURRENT: Layout = Layout::V3;
+    /// Every layout this build runs, oldest first.
+    pub const ALL: [Layout; 2] = [Layout::V2, Layout::V3];
+
+    /// The name in the model's metadata.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Layout::V2 => "fleetrl-grid-v2",
+            Layout::V3 => "fleetrl-grid-v3",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Layout> {
+        Self::ALL.into_iter().find(|l| l.name() == s)
+    }
+
+    /// Grids in the observation (two in v2, three in v3).
+    pub const fn grids(self) -> usize {
+        match self {
+            Layout::V2 => 2,
+            Layout::V3 => 3,
+        }
+    }
+
+    /// Length of the observation vector of a grid of `cells` cells.
+    pub const fn obs_len(self, cells: usize) -> usize {
+        self.grids() * cells + 1
+    }
+
+    /// Length of the action vector of a grid of `cells` cells.
+    pub const fn action_len(self, cells: usize) -> usize {
+        cells + 1
+    }
+
+    /// The observation vector (see the module docs).
+    pub fn encode(self, obs: &Observation) -> Vec<f32> {
+        let cells = obs.free_vehicles.as_slice().len();
+        let scale = cells as f32 / obs.fleet_size.max(1) as f32;
+        let clip = |n: f32| (n * scale).clamp(0.0, OBS_CLIP);
+        let mut out = Vec::with_capacity(self.obs_len(cells));
+        for grid in [&obs.free_vehicles, &obs.waiting_requests] {
+            out.extend(grid.as_slice().iter().map(|&n| clip(n as f32)));
+        }
+        if self == Layout::V3 {
+            out.extend(forecast_or_recent(obs).into_iter().map(clip));
+        }
+        out.push(obs.time_of_day);
+        out
+    }
+
+    /// The rebalancing requests per cell for a policy output `action` (see the module docs).
+    /// Non-finite entries count as 0 (a neutral preference, half the free vehicles) so a
+    /// broken output cannot flood the dispatcher; callers that want to refuse them check first.
+    ///
+    /// # Panics
+    /// When `action` does not have `cells + 1` entries.
+    pub fn decode(self, action: &[f32], obs: &Observation) -> CountGrid {
+        let (nx, ny) = (obs.free_vehicles.nx(), obs.free_vehicles.ny());
+        let cells = nx * ny;
+        assert_eq!(
+            action.len(),
+            self.action_len(cells),
+            "one preference per cell plus a count"
+        );
+        let clip = |a: f32| {
+            if a.is_finite() {
+                a.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        };
+        let free = obs.free_vehicles.total();
+        let factor = (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp();
+        let basis = match self {
+            Layout::V2 => obs.waiting_requests.total() as f64,
+            Layout::V3 => forecast_or_recent(obs)
+                .iter()
+                .map(|&x| x.max(0.0) as f64)
+                .sum(),
+        };
+        let n = ((basis * factor).round() as u64).min(free);
+        let prior = match self {
+            Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
+            Layout::V3 => forecast_prior_shares(obs),
+        };
+        let weights: Vec<f64> = action[..cells]
+            .iter()
+            .zip(&prior)
+            .map(|(&a, &p)| p * ((ACTION_TEMPERATURE * clip(a)) as f64).exp())
+            .collect();
+        CountGrid::apportion(nx, ny, &weights, n)
+    }
+}
+
+/// Version of the layout new models are trained for (see [`Layout`]).
+pub const LAYOUT_VERSION: &str = Layout::CURRENT.name();
 /// Grids in the observation are clipped to `[0, OBS_CLIP]`.
 pub const OBS_CLIP: f32 = 10.0;
 /// Softmax temperature of the cell preferences: a preference of 1 against -1 weighs
@@ -61,76 +174,83 @@ pub const PRIOR_UNIFORM: f64 = 0.01;
 /// The count's range around `R_t`'s total: `a = -1` asks for a quarter of it, `a = 1` for four
 /// times it (capped by the free vehicles).
 pub const COUNT_RANGE: f64 = 4.0;
+/// Layout v3: the forecast's weight in the prior's demand share (the rest is `R_t`'s). Of 0,
+/// 0.3, 0.5, 0.7 and 1 (the decoder at `a = 0`, 5 seeds, every 30 min), 0.3 gave the lowest
+/// rider's wait on chicago-loop 1,500 / 100 and 15,000 / 1,000, its Tuesday, and Manhattan at
+/// 1,300 and 500 vehicles; 1 (the forecast alone) was worst on four of the five.
+pub const FORECAST_WEIGHT: f64 = 0.3;
 
-/// Length of the observation vector of an `nx x ny` grid.
+/// Length of the observation vector of an `nx x ny` grid, current layout.
 pub fn obs_len(cells: usize) -> usize {
-    2 * cells + 1
+    Layout::CURRENT.obs_len(cells)
 }
 
-/// Length of the action vector of an `nx x ny` grid.
+/// Length of the action vector of an `nx x ny` grid, current layout.
 pub fn action_len(cells: usize) -> usize {
-    cells + 1
+    Layout::CURRENT.action_len(cells)
 }
 
-/// The observation vector (see the module docs).
+/// The observation vector in the current layout.
 pub fn encode(obs: &Observation) -> Vec<f32> {
-    let cells = obs.free_vehicles.as_slice().len();
-    let scale = cells as f32 / obs.fleet_size.max(1) as f32;
-    let mut out = Vec::with_capacity(obs_len(cells));
-    for grid in [&obs.free_vehicles, &obs.waiting_requests] {
-        out.extend(
-            grid.as_slice()
-                .iter()
-                .map(|&n| (n as f32 * scale).clamp(0.0, OBS_CLIP)),
-        );
-    }
-    out.push(obs.time_of_day);
-    out
+    Layout::CURRENT.encode(obs)
 }
 
-/// The rebalancing requests per cell for a policy output `action` (see the module docs).
-/// Non-finite entries count as 0 (a neutral preference, half the free vehicles) so a broken
-/// output cannot flood the dispatcher; callers that want to refuse them check first.
+/// [`Layout::decode`] in the current layout.
 ///
 /// # Panics
 /// When `action` does not have `cells + 1` entries.
 pub fn decode(action: &[f32], obs: &Observation) -> CountGrid {
-    let (nx, ny) = (obs.free_vehicles.nx(), obs.free_vehicles.ny());
-    let cells = nx * ny;
-    assert_eq!(
-        action.len(),
-        action_len(cells),
-        "one preference per cell plus a count"
-    );
-    let clip = |a: f32| {
-        if a.is_finite() {
-            a.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        }
-    };
-    let free = obs.free_vehicles.total();
-    let recent = obs.waiting_requests.total();
-    let factor = (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp();
-    let n = ((recent as f64 * factor).round() as u64).min(free);
-    let prior = prior_shares(obs.waiting_requests.as_slice());
-    let weights: Vec<f64> = action[..cells]
-        .iter()
-        .zip(&prior)
-        .map(|(&a, &p)| p * ((ACTION_TEMPERATURE * clip(a)) as f64).exp())
-        .collect();
-    CountGrid::apportion(nx, ny, &weights, n)
+    Layout::CURRENT.decode(action, obs)
+}
+
+/// The forecast of the next interval's requests per cell, or `R_t` when there is none (a
+/// persistence forecast: the next interval like the last).
+pub fn forecast_or_recent(obs: &Observation) -> Vec<f32> {
+    match &obs.forecast {
+        Some(f) if f.len() == obs.waiting_requests.as_slice().len() => f.clone(),
+        _ => obs
+            .waiting_requests
+            .as_slice()
+            .iter()
+            .map(|&n| n as f32)
+            .collect(),
+    }
 }
 
 /// The decoder's prior over cells: the share of `R_t` mixed with [`PRIOR_UNIFORM`] of a
 /// uniform share (uniform when `R_t` is empty).
 pub fn prior_shares(requests: &[u32]) -> Vec<f64> {
-    let cells = requests.len();
-    let total = requests.iter().map(|&r| r as f64).sum::<f64>();
-    requests
+    let weights: Vec<f64> = requests.iter().map(|&r| r as f64).collect();
+    mix_uniform(&weights)
+}
+
+/// Layout v3's prior: `1 - FORECAST_WEIGHT` of `R_t`'s share and `FORECAST_WEIGHT` of the
+/// forecast's ([`forecast_or_recent`]), mixed with [`PRIOR_UNIFORM`] of a uniform share.
+pub fn forecast_prior_shares(obs: &Observation) -> Vec<f64> {
+    let recent = obs.waiting_requests.as_slice();
+    let forecast = forecast_or_recent(obs);
+    let share = |v: Vec<f64>| {
+        let total: f64 = v.iter().sum();
+        v.into_iter()
+            .map(move |x| if total > 0.0 { x / total } else { 0.0 })
+    };
+    let r = share(recent.iter().map(|&n| n as f64).collect());
+    let f = share(forecast.iter().map(|&x| (x as f64).max(0.0)).collect());
+    let weights: Vec<f64> = r
+        .zip(f)
+        .map(|(r, f)| (1.0 - FORECAST_WEIGHT) * r + FORECAST_WEIGHT * f)
+        .collect();
+    mix_uniform(&weights)
+}
+
+/// Shares proportional to `weights`, mixed with [`PRIOR_UNIFORM`] of a uniform share (uniform
+/// when every weight is 0).
+fn mix_uniform(weights: &[f64]) -> Vec<f64> {
+    let cells = weights.len();
+    let total: f64 = weights.iter().sum();
+    weights
         .iter()
-        .map(|&r| {
-            let w = r as f64;
+        .map(|&w| {
             if total > 0.0 {
                 (1.0 - PRIOR_UNIFORM) * w / total + PRIOR_UNIFORM / cells as f64
             } else {
@@ -141,9 +261,12 @@ pub fn prior_shares(requests: &[u32]) -> Vec<f64> {
 }
 
 /// The decoder at `a = 0`: what the learned policy starts from before training (`rl-prior` in
-/// `fleetrl eval`, the ablation that shows what training adds).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct PriorRebalancer;
+/// `fleetrl eval`, the ablation that shows what training adds), in the current layout, with
+/// the forecast the policy would see.
+#[derive(Clone, Debug, Default)]
+pub struct PriorRebalancer {
+    pub forecast: Option<crate::rebalance::Forecast>,
+}
 
 impl crate::rebalance::Rebalancer for PriorRebalancer {
     fn name(&self) -> &str {
@@ -155,6 +278,8 @@ impl crate::rebalance::Rebalancer for PriorRebalancer {
         obs: &Observation,
         _: &mut crate::sim::SimRng,
     ) -> crate::rebalance::RebalanceAction {
+        let filled = self.forecast.as_ref().map(|f| f.fill(obs));
+        let obs = filled.as_ref().unwrap_or(obs);
         let zeros = vec![0.0; action_len(obs.free_vehicles.as_slice().len())];
         crate::rebalance::RebalanceAction::Cells(decode(&zeros, obs))
     }
@@ -175,13 +300,20 @@ mod tests {
             interval_wait_cost: 0.0,
             interval_pickup_cost: 0.0,
             interval_empty_km: 0.0,
+            forecast: None,
         }
     }
 
     #[test]
     fn encoding_is_per_vehicle_so_scaled_fleets_look_alike() {
         let small = encode(&obs(vec![10, 0, 5, 5], vec![4, 0, 0, 100], 40));
-        assert_eq!(small, vec![1.0, 0.0, 0.5, 0.5, 0.4, 0.0, 0.0, 10.0, 0.25]);
+        let grids = [1.0, 0.0, 0.5, 0.5, 0.4, 0.0, 0.0, 10.0];
+        assert_eq!(small[..8], grids);
+        assert_eq!(small[12], 0.25);
+        assert_eq!(
+            Layout::V2.encode(&obs(vec![10, 0, 5, 5], vec![4, 0, 0, 100], 40))[..8],
+            grids
+        );
         let big = encode(&obs(vec![1000, 0, 500, 500], vec![400, 0, 0, 10_000], 4000));
         assert_eq!(small, big);
     }
@@ -195,7 +327,7 @@ mod tests {
         // 2.98, 0.01, 0.01, 1.0 -> largest remainder 3, 0, 0, 1.
         assert_eq!(decode(&[0.0; 5], &o).as_slice(), &[3, 0, 0, 1]);
         assert_eq!(
-            PriorRebalancer.decide(&o, &mut rng()),
+            PriorRebalancer::default().decide(&o, &mut rng()),
             RebalanceAction::Cells(decode(&[0.0; 5], &o))
         );
         // Count factor COUNT_RANGE^a: a = 1 asks for 16, a = -1 for 1 (4 / 4), a = 0.5 for 8.
@@ -218,6 +350,47 @@ mod tests {
         let c = decode(&[5.0, f32::NAN, -7.0, 0.0, 9.0], &o);
         assert_eq!(c.total(), 16);
         assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, f32::NAN], &o).total(), 4);
+    }
+
+    #[test]
+    fn layout_v3_adds_the_forecast_and_without_one_acts_as_v2() {
+        let mut o = obs(vec![10, 0, 5, 5], vec![3, 0, 0, 1], 40);
+        // No forecast: v3's third grid is R_t again, and the decoder is v2's.
+        let v2 = Layout::V2.encode(&o);
+        let v3 = Layout::V3.encode(&o);
+        assert_eq!(v3.len(), Layout::V3.obs_len(4));
+        assert_eq!(v3[..8], v2[..8]);
+        assert_eq!(v3[8..12], v2[4..8]);
+        assert_eq!(v3[12], v2[8]);
+        for a in [
+            [0.0; 5],
+            [0.5, -1.0, 1.0, 0.0, 0.7],
+            [-0.3, 0.2, 0.0, 1.0, -0.5],
+        ] {
+            assert_eq!(Layout::V3.decode(&a, &o), Layout::V2.decode(&a, &o));
+        }
+        // A forecast of 8 requests, all in the second cell: the channel shows it per vehicle,
+        // the count follows its total (8 at a = 0), and the prior gives the second cell
+        // 0.3 x 0.99 + 0.0025 = 0.2995 of the share: 2.40 of 8; the first 0.7 x 0.75 x 0.99 +
+        // 0.0025 = 0.522: 4.18; the last 0.176: 1.41 -> 4, 2, 0, 2 by largest remainder.
+        o.forecast = Some(vec![0.0, 8.0, 0.0, 0.0]);
+        let v3 = Layout::V3.encode(&o);
+        assert_eq!(v3[8..12], [0.0, 0.8, 0.0, 0.0]);
+        let c = Layout::V3.decode(&[0.0; 5], &o);
+        assert_eq!(c.as_slice(), &[4, 2, 0, 2]);
+        assert_eq!(
+            PriorRebalancer::default().decide(&o, &mut rng()),
+            RebalanceAction::Cells(c)
+        );
+        // v2 ignores it.
+        assert_eq!(Layout::V2.encode(&o), v2);
+        assert_eq!(Layout::V2.decode(&[0.0; 5], &o).as_slice(), &[3, 0, 0, 1]);
+        // A forecast of the wrong length is no forecast.
+        o.forecast = Some(vec![1.0; 3]);
+        assert_eq!(Layout::V3.encode(&o)[8..12], v2[4..8]);
+        assert_eq!(Layout::parse("fleetrl-grid-v3"), Some(Layout::V3));
+        assert_eq!(Layout::parse("fleetrl-grid-v1"), None);
+        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v3");
     }
 
     fn rng() -> crate::sim::SimRng {

@@ -5,8 +5,9 @@
 //! [`OnnxPolicy::load`] refuses a file whose layout (observation and action encoding) differs
 //! from this build's, and [`OnnxPolicy::check_grid`] one made for another grid.
 
-use super::{LAYOUT_VERSION, action_len, decode, encode, obs_len};
+use super::{LAYOUT_VERSION, Layout};
 use crate::geom::BBox;
+use crate::rebalance::Forecast;
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
 use crate::sim::SimRng;
 use ort::session::Session;
@@ -74,6 +75,7 @@ pub struct ModelInfo {
 pub struct OnnxPolicy {
     session: Mutex<Session>,
     info: ModelInfo,
+    layout: Layout,
 }
 
 /// The process's ONNX Runtime: the library path and environment, or why loading failed.
@@ -183,15 +185,28 @@ impl OnnxPolicy {
                 .filter_map(|k| meta.custom(&k).map(|v| (k, v)))
                 .collect::<BTreeMap<_, _>>()
         };
-        let info = parse_info(&path, properties)?;
+        let (info, layout) = parse_info(&path, properties)?;
         let policy = Self {
             session: Mutex::new(session),
             info,
+            layout,
         };
-        // One inference on zeros proves the output has the grid's action length.
+        // One inference on zeros proves the input and output fit the grid and the layout.
         let cells = policy.info.nx * policy.info.ny;
-        let out = policy.act(&vec![0.0; obs_len(cells)])?;
-        if out.len() != action_len(cells) {
+        let out =
+            policy
+                .act(&vec![0.0; layout.obs_len(cells)])
+                .map_err(|e| Error::Incompatible {
+                    path: policy.info.path.clone(),
+                    message: format!(
+                        "it does not take the {} floats of layout {} on a {}x{} grid: {e}",
+                        layout.obs_len(cells),
+                        layout.name(),
+                        policy.info.nx,
+                        policy.info.ny
+                    ),
+                })?;
+        if out.len() != layout.action_len(cells) {
             return Err(Error::Incompatible {
                 path: policy.info.path.clone(),
                 message: format!(
@@ -199,7 +214,7 @@ impl OnnxPolicy {
                     out.len(),
                     policy.info.nx,
                     policy.info.ny,
-                    action_len(cells)
+                    layout.action_len(cells)
                 ),
             });
         }
@@ -208,6 +223,11 @@ impl OnnxPolicy {
 
     pub fn info(&self) -> &ModelInfo {
         &self.info
+    }
+
+    /// The observation and action layout the model was built for.
+    pub fn layout(&self) -> Layout {
+        self.layout
     }
 
     /// Checks the model against a grid of `nx x ny` cells (a model trained on another box of
@@ -245,7 +265,7 @@ impl OnnxPolicy {
             .all(|(a, m)| (a - m).abs() < 1.0)
     }
 
-    /// The deterministic action for one observation vector ([`super::encode`]).
+    /// The deterministic action for one observation vector ([`Layout::encode`]).
     ///
     /// # Errors
     /// [`Error::Inference`] when ONNX Runtime fails or returns a non-finite action.
@@ -261,17 +281,18 @@ impl OnnxPolicy {
         Ok(action.to_vec())
     }
 
-    /// The rebalancing decision for an observation: [`super::encode`], [`act`](Self::act),
-    /// [`super::decode`].
+    /// The rebalancing decision for an observation in the model's layout: [`Layout::encode`],
+    /// [`act`](Self::act), [`Layout::decode`].
     ///
     /// # Errors
     /// As [`act`](Self::act).
     pub fn decide(&self, obs: &Observation) -> Result<crate::grid::CountGrid, Error> {
-        Ok(decode(&self.act(&encode(obs))?, obs))
+        let action = self.act(&self.layout.encode(obs))?;
+        Ok(self.layout.decode(&action, obs))
     }
 }
 
-fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, Error> {
+fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo, Layout), Error> {
     let get = |key: &str| -> Result<String, Error> {
         props.get(key).cloned().ok_or_else(|| Error::Metadata {
             path: path.to_string(),
@@ -285,16 +306,21 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
         message,
     };
     let layout = get("fleetrl.layout")?;
-    if layout != LAYOUT_VERSION {
+    let Some(kind) = Layout::parse(&layout) else {
+        let known: Vec<_> = Layout::ALL
+            .iter()
+            .map(|l| format!("{:?}", l.name()))
+            .collect();
         return Err(bad(
             "fleetrl.layout",
             format!(
-                "{layout:?}; this build reads {LAYOUT_VERSION:?} (the action's meaning changed: \
+                "{layout:?}; this build reads {} (the observation or action's meaning changed: \
                  export the model again with this version's training/train.py, or use the \
-                 models/policy.onnx shipped with it)"
+                 models/policy.onnx shipped with it, layout {LAYOUT_VERSION:?})",
+                known.join(" and ")
             ),
         ));
-    }
+    };
     for (key, want) in [
         ("fleetrl.obs_clip", super::OBS_CLIP),
         ("fleetrl.action_temperature", super::ACTION_TEMPERATURE),
@@ -340,7 +366,7 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
                 })?,
         ),
     };
-    Ok(ModelInfo {
+    let info = ModelInfo {
         path: path.to_string(),
         layout,
         nx,
@@ -355,7 +381,8 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
         rebalance_interval_min,
         objective: props.get("fleetrl.objective").cloned(),
         properties: props,
-    })
+    };
+    Ok((info, kind))
 }
 
 /// RL: the ONNX policy as a rebalancer. An inference failure (which [`OnnxPolicy::load`]'s
@@ -363,6 +390,7 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<ModelInfo, 
 /// [`failures`](Self::failures).
 pub struct LearnedRebalancer {
     policy: Arc<OnnxPolicy>,
+    forecast: Option<Forecast>,
     failures: u64,
     last_error: Option<String>,
 }
@@ -371,9 +399,17 @@ impl LearnedRebalancer {
     pub fn new(policy: Arc<OnnxPolicy>) -> Self {
         Self {
             policy,
+            forecast: None,
             failures: 0,
             last_error: None,
         }
+    }
+
+    /// Shows the policy `forecast` for each step whose observation has none (eval: the same
+    /// forecast t-SAR replays).
+    pub fn with_forecast(mut self, forecast: Forecast) -> Self {
+        self.forecast = Some(forecast);
+        self
     }
 
     pub fn failures(&self) -> u64 {
@@ -391,7 +427,8 @@ impl Rebalancer for LearnedRebalancer {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        match self.policy.decide(obs) {
+        let filled = self.forecast.as_ref().map(|f| f.fill(obs));
+        match self.policy.decide(filled.as_ref().unwrap_or(obs)) {
             Ok(counts) => RebalanceAction::Cells(counts),
             Err(e) => {
                 self.failures += 1;

@@ -45,6 +45,11 @@ pub struct Observation {
     /// Empty vehicle-km (to pick-ups, rebalancing) of legs ended since the previous rebalance
     /// step: the second term of the multi-objective cost `wait + lambda x empty km`.
     pub interval_empty_km: f64,
+    /// Expected requests per cell in the interval that starts now, from days other than this
+    /// one (a [`Forecast`]; the service's recorded days); `None`: no forecast (layout v3 then
+    /// reads `R_t` in its place). The simulator never fills it: it would be the future.
+    #[serde(default)]
+    pub forecast: Option<Vec<f32>>,
 }
 
 impl Observation {
@@ -179,17 +184,18 @@ impl Rebalancer for SarStar {
     }
 }
 
-/// t-SAR: SAR*'s matrices from a training scenario, replayed scaled by
-/// `target trips / training trips`.
+/// A forecast of every interval's requests per cell: SAR*'s matrices recorded on another day
+/// (the training day), scaled by `target trips / training trips`. t-SAR asks for it; the
+/// learned policy (layout v3) sees it.
 #[derive(Clone, Debug)]
-pub struct TSar {
+pub struct Forecast {
     /// One matrix per rebalance step of the day, in order.
     matrices: Vec<CountGrid>,
     interval_min: u32,
     scale: f64,
 }
 
-impl TSar {
+impl Forecast {
     /// Records SAR*'s per-cell matrix of every interval of `training` (what SAR* would ask for
     /// there: the origins of the next interval's trips, aggregated by `G`).
     pub fn record(training: &Scenario, rebalance_interval_min: u32) -> Self {
@@ -201,7 +207,7 @@ impl TSar {
         );
         Self {
             matrices,
-            interval_min: rebalance_interval_min,
+            interval_min: rebalance_interval_min.max(1),
             scale: 1.0,
         }
     }
@@ -215,6 +221,56 @@ impl TSar {
     pub fn matrices(&self) -> &[CountGrid] {
         &self.matrices
     }
+
+    /// The recorded matrix of the interval that starts at `minute`, unscaled.
+    fn matrix_at(&self, minute: u32) -> Option<&CountGrid> {
+        self.matrices.get((minute / self.interval_min) as usize)
+    }
+
+    /// Expected requests per cell in the interval that starts at `minute` (the scaled
+    /// matrix, unrounded); `None` past the recorded day.
+    pub fn at(&self, minute: u32) -> Option<Vec<f32>> {
+        self.matrix_at(minute).map(|m| {
+            m.as_slice()
+                .iter()
+                .map(|&n| (n as f64 * self.scale) as f32)
+                .collect()
+        })
+    }
+
+    /// `obs` with this forecast's entry for its minute, unless it has one already.
+    pub fn fill(&self, obs: &Observation) -> Observation {
+        let mut obs = obs.clone();
+        if obs.forecast.is_none() {
+            obs.forecast = self.at(obs.minute);
+        }
+        obs
+    }
+}
+
+/// t-SAR: SAR*'s matrices from a training scenario (a [`Forecast`]), replayed.
+#[derive(Clone, Debug)]
+pub struct TSar {
+    forecast: Forecast,
+}
+
+impl TSar {
+    /// Records SAR*'s per-cell matrix of every interval of `training` ([`Forecast::record`]).
+    pub fn record(training: &Scenario, rebalance_interval_min: u32) -> Self {
+        Self {
+            forecast: Forecast::record(training, rebalance_interval_min),
+        }
+    }
+
+    /// The same recording, rescaled for a scenario with `target_trips` trips.
+    pub fn rescaled_for(mut self, training_trips: usize, target_trips: usize) -> Self {
+        self.forecast = self.forecast.rescaled_for(training_trips, target_trips);
+        self
+    }
+
+    pub fn matrices(&self) -> &[CountGrid] {
+        self.forecast.matrices()
+    }
 }
 
 impl Rebalancer for TSar {
@@ -223,9 +279,8 @@ impl Rebalancer for TSar {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        let k = (obs.minute / self.interval_min) as usize;
-        match self.matrices.get(k) {
-            Some(m) => RebalanceAction::Cells(m.scaled(self.scale)),
+        match self.forecast.matrix_at(obs.minute) {
+            Some(m) => RebalanceAction::Cells(m.scaled(self.forecast.scale)),
             None => RebalanceAction::None,
         }
     }
@@ -265,6 +320,7 @@ mod tests {
             interval_wait_cost: 0.0,
             interval_pickup_cost: 0.0,
             interval_empty_km: 0.0,
+            forecast: None,
         }
     }
 

@@ -235,14 +235,14 @@ async fn snapshot_body(app: &App, headers: &HeaderMap, body: Body) -> ApiResult<
         Some(t) if t.starts_with("application/json") => parse_json(&read_limited(app, body).await?),
         Some(t) if t.starts_with(proto::CONTENT_TYPE) => {
             let bytes = read_limited(app, body).await?;
-            let message = <proto::pb::Snapshot as prost::Message>::decode(bytes).map_err(|e| {
-                ApiError::new(
+            proto::decode_snapshot(&bytes).map_err(|e| match e {
+                proto::Bad::Malformed(e) => ApiError::new(
                     StatusCode::BAD_REQUEST,
                     "malformed_protobuf",
                     format!("not a fleetrl.v1.Snapshot (proto/fleetrl.proto): {e}"),
-                )
-            })?;
-            Ok(proto::snapshot(message)?)
+                ),
+                proto::Bad::Refused(r) => r.into(),
+            })
         }
         Some(_) => Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -583,7 +583,9 @@ async fn reload_model(
             )));
         }
     } else {
-        let req: ReloadBody = if bytes.iter().all(u8::is_ascii_whitespace) {
+        // No body at all is the configured model; anything else must be the JSON object (a
+        // body of only whitespace is not JSON, and is refused as such).
+        let req: ReloadBody = if bytes.is_empty() {
             ReloadBody { file: None }
         } else {
             parse_json(&bytes)?

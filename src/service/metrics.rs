@@ -23,6 +23,7 @@ pub struct Metrics {
     pub advice: IntCounterVec,
     pub rebalancing_requests: Histogram,
     pub rebalancing_requests_last: IntGauge,
+    pub forecast_days: IntGauge,
     pub delivery_seconds: Histogram,
     pub delivery_attempts: IntCounterVec,
     pub delivery_retries: IntCounter,
@@ -119,6 +120,11 @@ impl Metrics {
             rebalancing_requests_last: IntGauge::new(
                 "fleetrl_rebalancing_requests_last",
                 "Rebalancing requests in the latest interval's advice",
+            )
+            .expect("valid"),
+            forecast_days: IntGauge::new(
+                "fleetrl_forecast_history",
+                "Recorded days the latest interval's demand forecast averages (0: none, the policy reads the last interval's requests instead)",
             )
             .expect("valid"),
             delivery_seconds: secs(
@@ -225,6 +231,7 @@ impl Metrics {
         reg(Box::new(m.advice.clone()));
         reg(Box::new(m.rebalancing_requests.clone()));
         reg(Box::new(m.rebalancing_requests_last.clone()));
+        reg(Box::new(m.forecast_days.clone()));
         reg(Box::new(m.delivery_seconds.clone()));
         reg(Box::new(m.delivery_attempts.clone()));
         reg(Box::new(m.delivery_retries.clone()));

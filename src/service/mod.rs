@@ -122,6 +122,9 @@ pub struct App {
     uploads: AtomicU64,
     shadow: shadow_runs::Registry,
     recorder: Mutex<recorded::Recorder>,
+    /// The recorded days' forecast of the latest interval asked for (one scan of the record
+    /// per interval, however many on-demand advice ask).
+    forecast: Mutex<Option<(i64, Option<recorded::RecordedForecast>)>>,
 }
 
 impl App {
@@ -252,6 +255,13 @@ impl App {
                 rec
             }
         };
+        if policy.layout() == crate::policy::Layout::V3 {
+            tracing::info!(
+                recorded_days = recorder.days().len(),
+                "the policy's forecast of each interval comes from the recorded days before it \
+                 (the latest 7); until a day is recorded it reads the last interval's requests"
+            );
+        }
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
         let mut aggregates = Aggregates::new(&area, cfg.interval_s(), cfg.utc_offset_min);
@@ -275,6 +285,7 @@ impl App {
             uploads: AtomicU64::new(0),
             shadow,
             recorder: Mutex::new(recorder),
+            forecast: Mutex::new(None),
             cfg,
         };
         app.publish_model_info();
@@ -485,6 +496,28 @@ impl App {
         Ok(())
     }
 
+    /// The forecast of interval `interval`'s requests per cell from the recorded days
+    /// ([`recorded::Recorder::forecast`]), computed once per interval.
+    fn forecast(&self, interval: i64) -> Option<recorded::RecordedForecast> {
+        let mut cache = self.forecast.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((i, f)) = &*cache
+            && *i == interval
+        {
+            return f.clone();
+        }
+        let interval_s = self.cfg.interval_s() as f64;
+        let f = self
+            .recorder
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .forecast(&self.area, interval as f64 * interval_s, interval_s);
+        self.metrics
+            .forecast_days
+            .set(f.as_ref().map_or(0, |f| f.days as i64));
+        *cache = Some((interval, f.clone()));
+        f
+    }
+
     fn compute(
         &self,
         obs: &Observation,
@@ -494,6 +527,11 @@ impl App {
     ) -> Result<Advice, ApiError> {
         let (policy, _) = self.model();
         let start = std::time::Instant::now();
+        let mut obs = obs.clone();
+        if obs.forecast.is_none() {
+            obs.forecast = self.forecast(interval).map(|f| f.per_cell);
+        }
+        let obs = &obs;
         let rules = self.rules();
         let advice = state::advise(
             &policy, obs, &self.area, rules, advice_id, interval, origins,

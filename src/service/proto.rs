@@ -5,6 +5,10 @@
 //! JSON.
 
 use super::state::{self, Advice, Position, Refusal, Snapshot};
+use compact_str::CompactString;
+use prost::DecodeError;
+use prost::bytes::Buf;
+use prost::encoding::{DecodeContext, WireType, check_wire_type, decode_key, decode_varint};
 
 /// The types of `proto/fleetrl.proto`.
 #[allow(clippy::all, clippy::pedantic, missing_docs)]
@@ -23,14 +27,14 @@ fn invalid(message: String) -> Refusal {
 }
 
 /// A decoded protobuf snapshot as the service's own, refusing what JSON's types would refuse:
-/// an unset or unknown vehicle status, capacities and passenger counts beyond 255. The ids move,
-/// nothing is copied.
+/// an unset or unknown vehicle status, capacities and passenger counts beyond 255. The
+/// reference [`decode_snapshot`] is tested against (the service decodes with that).
 ///
 /// # Errors
 /// `invalid_field`, naming the vehicle or request.
 pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
     let small = |what: &str, id: &str, field: &str, n: u32| {
-        u8::try_from(n).map_err(|_| invalid(format!("{what} {id:?}: {field} {n} is above 255")))
+        u8::try_from(n).map_err(|_| too_big(what, id, field, n))
     };
     let vehicles = s
         .vehicles
@@ -39,16 +43,11 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
             let status = match pb::VehicleStatus::try_from(v.status) {
                 Ok(pb::VehicleStatus::Free) => state::VehicleStatus::Free,
                 Ok(pb::VehicleStatus::Occupied) => state::VehicleStatus::Occupied,
-                _ => {
-                    return Err(invalid(format!(
-                        "vehicle {:?}: status must be VEHICLE_STATUS_FREE or VEHICLE_STATUS_OCCUPIED, got {}",
-                        v.id, v.status
-                    )));
-                }
+                _ => return Err(bad_status(&v.id, v.status)),
             };
             let capacity = small("vehicle", &v.id, "capacity", v.capacity)?;
             Ok(state::Vehicle {
-                id: v.id,
+                id: v.id.into(),
                 lat: v.lat,
                 lon: v.lon,
                 status,
@@ -62,7 +61,7 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
         .map(|r| {
             let passengers = small("request", &r.id, "passengers", r.passengers)?;
             Ok(state::WaitingRequest {
-                id: r.id,
+                id: r.id.into(),
                 lat: r.lat,
                 lon: r.lon,
                 passengers,
@@ -81,6 +80,227 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
     })
 }
 
+/// Why a protobuf body is not a snapshot: not a `fleetrl.v1.Snapshot` at all (400), or one
+/// with a value the service refuses (422, as [`snapshot`] would).
+#[derive(Debug)]
+pub enum Bad {
+    /// What is wrong with the bytes (prost's message, or the same words for a length past the
+    /// end or an id that is not UTF-8).
+    Malformed(String),
+    Refused(Refusal),
+}
+
+impl From<DecodeError> for Bad {
+    fn from(e: DecodeError) -> Self {
+        Bad::Malformed(e.to_string())
+    }
+}
+
+/// Decodes a `fleetrl.v1.Snapshot` body straight into the service's [`Snapshot`]: what
+/// `pb::Snapshot::decode` then [`snapshot`] give, without the intermediate messages or a heap
+/// string per id (ids up to 24 bytes stay inline). prost's wire primitives read every field;
+/// unknown fields are skipped, a repeated scalar keeps its last value, a repeated
+/// `destination` merges, as protobuf says. A malformed body is [`Bad::Malformed`] even when a
+/// value before the fault would be refused (as decoding first, then converting).
+///
+/// # Errors
+/// [`Bad::Malformed`] for what prost refuses to decode; [`Bad::Refused`] for a vehicle status
+/// other than free or occupied, a capacity or passenger count above 255 (the first vehicle's,
+/// else the first request's, as [`snapshot`] names them).
+pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
+    let ctx = DecodeContext::default();
+    let (vehicles, requests) = count_entries(buf);
+    let mut out = Snapshot {
+        time: 0.0,
+        vehicles: Vec::with_capacity(vehicles),
+        requests: Vec::with_capacity(requests),
+    };
+    let (mut bad_vehicle, mut bad_request) = (None, None);
+    while buf.has_remaining() {
+        let (tag, wire) = decode_key(&mut buf)?;
+        match tag {
+            1 => prost::encoding::double::merge(wire, &mut out.time, &mut buf, ctx.clone())?,
+            2 => {
+                let (v, bad) = decode_vehicle(&mut sub_message(wire, &mut buf)?, &ctx)?;
+                bad_vehicle = bad_vehicle.or(bad);
+                out.vehicles.push(v);
+            }
+            3 => {
+                let (r, bad) = decode_request(&mut sub_message(wire, &mut buf)?, &ctx)?;
+                bad_request = bad_request.or(bad);
+                out.requests.push(r);
+            }
+            _ => prost::encoding::skip_field(wire, tag, &mut buf, ctx.clone())?,
+        }
+    }
+    match bad_vehicle.or(bad_request) {
+        Some(refusal) => Err(Bad::Refused(refusal)),
+        None => Ok(out),
+    }
+}
+
+/// How many vehicles and requests a snapshot body holds (to allocate once: growing the vectors
+/// was a tenth of decoding), reading only the top-level keys and lengths; a count so far where
+/// the body turns out malformed (decoding then says why).
+fn count_entries(mut buf: &[u8]) -> (usize, usize) {
+    let (mut vehicles, mut requests) = (0, 0);
+    while buf.has_remaining() {
+        let Ok((tag, wire)) = decode_key(&mut buf) else {
+            break;
+        };
+        match (tag, sub_message(wire, &mut buf)) {
+            (2, Ok(_)) => vehicles += 1,
+            (3, Ok(_)) => requests += 1,
+            (_, Ok(_)) => {}
+            (_, Err(_)) if wire != WireType::LengthDelimited => {
+                if prost::encoding::skip_field(wire, tag, &mut buf, DecodeContext::default())
+                    .is_err()
+                {
+                    break;
+                }
+            }
+            (_, Err(_)) => break,
+        }
+    }
+    (vehicles, requests)
+}
+
+/// The bytes of a length-delimited field, advancing `buf` past them.
+fn sub_message<'a>(wire: WireType, buf: &mut &'a [u8]) -> Result<&'a [u8], Bad> {
+    check_wire_type(WireType::LengthDelimited, wire)?;
+    let len = decode_varint(buf)?;
+    if len > buf.len() as u64 {
+        return Err(Bad::Malformed(
+            "failed to decode Protobuf message: buffer underflow".into(),
+        ));
+    }
+    let (body, rest) = buf.split_at(len as usize);
+    *buf = rest;
+    Ok(body)
+}
+
+/// A string field as an inline-when-short id.
+fn id_field(wire: WireType, buf: &mut &[u8]) -> Result<CompactString, Bad> {
+    let bytes = sub_message(wire, buf)?;
+    std::str::from_utf8(bytes)
+        .map(CompactString::from)
+        .map_err(|_| {
+            Bad::Malformed(
+            "failed to decode Protobuf message: invalid string value: data is not UTF-8 encoded"
+                .into(),
+        )
+        })
+}
+
+fn decode_vehicle(
+    buf: &mut &[u8],
+    ctx: &DecodeContext,
+) -> Result<(state::Vehicle, Option<Refusal>), Bad> {
+    let (mut id, mut lat, mut lon, mut status, mut capacity) =
+        (CompactString::default(), 0.0, 0.0, 0i32, 0u32);
+    while buf.has_remaining() {
+        let (tag, wire) = decode_key(buf)?;
+        match tag {
+            1 => id = id_field(wire, buf)?,
+            2 => prost::encoding::double::merge(wire, &mut lat, buf, ctx.clone())?,
+            3 => prost::encoding::double::merge(wire, &mut lon, buf, ctx.clone())?,
+            4 => prost::encoding::int32::merge(wire, &mut status, buf, ctx.clone())?,
+            5 => prost::encoding::uint32::merge(wire, &mut capacity, buf, ctx.clone())?,
+            _ => prost::encoding::skip_field(wire, tag, buf, ctx.clone())?,
+        }
+    }
+    let mut refusal = None;
+    let status = match pb::VehicleStatus::try_from(status) {
+        Ok(pb::VehicleStatus::Free) => state::VehicleStatus::Free,
+        Ok(pb::VehicleStatus::Occupied) => state::VehicleStatus::Occupied,
+        _ => {
+            refusal = Some(bad_status(&id, status));
+            state::VehicleStatus::Free
+        }
+    };
+    let seats = match u8::try_from(capacity) {
+        Ok(c) => c,
+        Err(_) => {
+            refusal.get_or_insert_with(|| too_big("vehicle", &id, "capacity", capacity));
+            0
+        }
+    };
+    let v = state::Vehicle {
+        id,
+        lat,
+        lon,
+        status,
+        capacity: seats,
+    };
+    Ok((v, refusal))
+}
+
+fn decode_request(
+    buf: &mut &[u8],
+    ctx: &DecodeContext,
+) -> Result<(state::WaitingRequest, Option<Refusal>), Bad> {
+    let mut r = state::WaitingRequest {
+        id: CompactString::default(),
+        lat: 0.0,
+        lon: 0.0,
+        passengers: 0,
+        requested_at: 0.0,
+        destination: None,
+    };
+    let mut passengers = 0u32;
+    while buf.has_remaining() {
+        let (tag, wire) = decode_key(buf)?;
+        match tag {
+            1 => r.id = id_field(wire, buf)?,
+            2 => prost::encoding::double::merge(wire, &mut r.lat, buf, ctx.clone())?,
+            3 => prost::encoding::double::merge(wire, &mut r.lon, buf, ctx.clone())?,
+            4 => prost::encoding::uint32::merge(wire, &mut passengers, buf, ctx.clone())?,
+            5 => prost::encoding::double::merge(wire, &mut r.requested_at, buf, ctx.clone())?,
+            6 => {
+                let mut body = sub_message(wire, buf)?;
+                let d = r.destination.get_or_insert(Position { lat: 0.0, lon: 0.0 });
+                while body.has_remaining() {
+                    let (tag, wire) = decode_key(&mut body)?;
+                    match tag {
+                        1 => prost::encoding::double::merge(
+                            wire,
+                            &mut d.lat,
+                            &mut body,
+                            ctx.clone(),
+                        )?,
+                        2 => prost::encoding::double::merge(
+                            wire,
+                            &mut d.lon,
+                            &mut body,
+                            ctx.clone(),
+                        )?,
+                        _ => prost::encoding::skip_field(wire, tag, &mut body, ctx.clone())?,
+                    }
+                }
+            }
+            _ => prost::encoding::skip_field(wire, tag, buf, ctx.clone())?,
+        }
+    }
+    let refusal = match u8::try_from(passengers) {
+        Ok(p) => {
+            r.passengers = p;
+            None
+        }
+        Err(_) => Some(too_big("request", &r.id, "passengers", passengers)),
+    };
+    Ok((r, refusal))
+}
+
+fn bad_status(id: &str, status: i32) -> Refusal {
+    invalid(format!(
+        "vehicle {id:?}: status must be VEHICLE_STATUS_FREE or VEHICLE_STATUS_OCCUPIED, got {status}"
+    ))
+}
+
+fn too_big(what: &str, id: &str, field: &str, n: u32) -> Refusal {
+    invalid(format!("{what} {id:?}: {field} {n} is above 255"))
+}
+
 /// The JSON snapshot as protobuf (what a client sends; the tests and the benchmark use it).
 pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
     pb::Snapshot {
@@ -89,7 +309,7 @@ pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
             .vehicles
             .iter()
             .map(|v| pb::Vehicle {
-                id: v.id.clone(),
+                id: v.id.to_string(),
                 lat: v.lat,
                 lon: v.lon,
                 status: match v.status {
@@ -103,7 +323,7 @@ pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
             .requests
             .iter()
             .map(|r| pb::WaitingRequest {
-                id: r.id.clone(),
+                id: r.id.to_string(),
                 lat: r.lat,
                 lon: r.lon,
                 passengers: u32::from(r.passengers),

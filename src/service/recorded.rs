@@ -14,7 +14,7 @@
 //! restart reads it back (the newest `record_capacity` requests), so a restart loses nothing. A
 //! line that does not parse is skipped and counted, never fatal.
 
-use super::state::{Position, Snapshot};
+use super::state::{Area, Position, Snapshot};
 use crate::demand::{DAY_S, Trip};
 use crate::geom::{LatLon, Projection};
 use crate::grid::{Grid, Snapper};
@@ -348,6 +348,74 @@ impl Recorder {
     }
 }
 
+/// Days a forecast averages at most: the latest week.
+pub const FORECAST_DAYS: usize = 7;
+/// Requests the recorded days must have had before `start`'s time of day (on average) for the
+/// forecast to be rescaled by today's demand so far; with fewer it is used as recorded.
+pub const FORECAST_RESCALE_MIN: f64 = 50.0;
+
+/// The forecast of an interval's requests per cell from recorded days (layout v3's channel).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedForecast {
+    /// Expected requests per cell in the interval.
+    pub per_cell: Vec<f32>,
+    /// The recorded days it averages.
+    pub days: usize,
+    /// Today's requests so far over the days' mean at the same time of day (clamped to
+    /// `[0.25, 4]`; 1 before there is enough to compare).
+    pub scale: f64,
+}
+
+impl Recorder {
+    /// The requests per cell of `area` expected in `[start, start + interval_s)` (Unix
+    /// seconds): the mean over the latest [`FORECAST_DAYS`] earlier local days that have
+    /// requests of the same time-of-day window's counts, rescaled by how busy today is so far
+    /// against them. `None` when no earlier day is recorded (the policy then reads `R_t`).
+    pub fn forecast(&self, area: &Area, start: f64, interval_s: f64) -> Option<RecordedForecast> {
+        let today = self.day_of(start);
+        let since_midnight = start - self.day_start(today);
+        let mut days = self.days();
+        days.retain(|&d| d < today);
+        let days: Vec<i64> = days.into_iter().rev().take(FORECAST_DAYS).collect();
+        if days.is_empty() {
+            return None;
+        }
+        let cells = area.grid.cell_count();
+        let mut sums = vec![0.0f64; cells];
+        let (mut before_then, mut today_so_far) = (0.0f64, 0.0f64);
+        for r in &self.requests {
+            let day = self.day_of(r.requested_at);
+            let t = r.requested_at - self.day_start(day);
+            if day == today {
+                today_so_far += f64::from(t < since_midnight);
+                continue;
+            }
+            if !days.contains(&day) {
+                continue;
+            }
+            if t < since_midnight {
+                before_then += 1.0;
+            } else if t < since_midnight + interval_s
+                && let Some(c) = area.cell_of(r.origin.lat, r.origin.lon)
+            {
+                sums[c.idx()] += 1.0;
+            }
+        }
+        let n = days.len() as f64;
+        let typical_so_far = before_then / n;
+        let scale = if typical_so_far >= FORECAST_RESCALE_MIN {
+            (today_so_far / typical_so_far).clamp(0.25, 4.0)
+        } else {
+            1.0
+        };
+        Some(RecordedForecast {
+            per_cell: sums.iter().map(|&x| (x / n * scale) as f32).collect(),
+            days: days.len(),
+            scale,
+        })
+    }
+}
+
 /// One local day of recorded requests.
 #[derive(Clone, Debug)]
 pub struct Day {
@@ -528,7 +596,7 @@ mod tests {
 
     fn snapshot(time: f64, vehicles: usize, requests: Vec<WaitingRequest>) -> Snapshot {
         let vehicle = |i: usize| Vehicle {
-            id: format!("v{i}"),
+            id: format!("v{i}").into(),
             lat: 41.88,
             lon: -87.63,
             status: VehicleStatus::Free,
@@ -577,6 +645,75 @@ mod tests {
         assert_eq!(&rows[0][5], "1970-01-02 00:01:00.000");
         assert_eq!(&rows[1][5], "1970-01-02 23:59:59.999");
         assert_eq!((&rows[0][1], &rows[0][6]), ("40.7500000", "2"));
+    }
+
+    #[test]
+    fn the_forecast_averages_the_same_window_of_earlier_days_rescaled_by_today() {
+        let area = Area::new([41.86, -87.69, 41.93, -87.60], 5, 5);
+        let mut rec = Recorder::new(10_000, 0);
+        let at = |id: String, t: f64, lat: f64, lon: f64| WaitingRequest {
+            lat,
+            lon,
+            ..request(&id, t, None)
+        };
+        let (east, west) = ((41.89, -87.61), (41.89, -87.68));
+        let (c_east, c_west) = (
+            area.cell_of(east.0, east.1).unwrap().idx(),
+            area.cell_of(west.0, west.1).unwrap().idx(),
+        );
+        // Nothing recorded before today: no forecast.
+        let day = 86_400.0;
+        let eight = 8.0 * 3600.0;
+        assert_eq!(rec.forecast(&area, 10.0 * day + eight, 1800.0), None);
+        // Days 8 and 9: 100 requests before 08:00 each; in 08:00-08:30 day 8 has 6 in the
+        // east cell, day 9 has 2 there and 4 in the west one (and 08:30 is outside).
+        let mut reqs = Vec::new();
+        for d in [8.0, 9.0] {
+            for i in 0..100 {
+                reqs.push(at(
+                    format!("early-{d}-{i}"),
+                    d * day + i as f64 * 60.0,
+                    41.9,
+                    -87.65,
+                ));
+            }
+        }
+        // (name, count, time, place)
+        for (name, n, t, (lat, lon)) in [
+            ("e8", 6, 8.0 * day + eight, east),
+            ("e9", 2, 9.0 * day + eight + 60.0, east),
+            ("w9", 4, 9.0 * day + eight + 120.0, west),
+        ] {
+            for i in 0..n {
+                reqs.push(at(format!("{name}-{i}"), t + 10.0 * i as f64, lat, lon));
+            }
+        }
+        reqs.push(at(
+            "late".into(),
+            9.0 * day + eight + 1800.0,
+            west.0,
+            west.1,
+        ));
+        // Today (day 10): 50 requests before 08:00, half the usual.
+        for i in 0..50 {
+            reqs.push(at(
+                format!("today-{i}"),
+                10.0 * day + i as f64 * 60.0,
+                41.9,
+                -87.65,
+            ));
+        }
+        rec.observe(&snapshot(10.0 * day + eight, 1, reqs)).unwrap();
+        let f = rec.forecast(&area, 10.0 * day + eight, 1800.0).unwrap();
+        assert_eq!((f.days, f.scale), (2, 0.5));
+        // East: (6 + 2) / 2 x 0.5 = 2; west: 4 / 2 x 0.5 = 1; the rest 0.
+        assert_eq!(f.per_cell[c_east], 2.0);
+        assert_eq!(f.per_cell[c_west], 1.0);
+        assert_eq!(f.per_cell.iter().sum::<f32>(), 3.0);
+        // Early in the day (00:30), too little to compare yet: unscaled.
+        let f = rec.forecast(&area, 10.0 * day + 1800.0, 1800.0).unwrap();
+        assert_eq!(f.scale, 1.0);
+        assert_eq!(f.per_cell.iter().sum::<f32>(), 30.0);
     }
 
     #[test]

@@ -13,6 +13,10 @@
 //! as `fleetrl eval` does, so a shadow run and `fleetrl eval --rebalancers rl` give the same KPIs
 //! for the same seed. Every interval also compares the service's observation with the
 //! simulator's own (`observation_mismatches`, 0 when the two paths agree).
+//!
+//! The policy gets no forecast in a shadow run (its layout-v3 forecast grid reads `R_t`, as the
+//! live service does before it has recorded a day): the KPIs are `fleetrl eval`'s
+//! `rl-no-forecast`, a lower bound on what the service gives with history.
 
 use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot, VehicleStatus};
 use crate::demand::Scenario;
@@ -130,7 +134,7 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
             let id = VehicleId(v as u32);
             let ll = proj.unproject(sim.vehicle_location(id).point);
             state::Vehicle {
-                id: format!("v{v}"),
+                id: compact_str::format_compact!("v{v}"),
                 lat: ll.lat,
                 lon: ll.lon,
                 status: if sim.vehicle_status(id) == sim::VehicleStatus::Free {
@@ -151,7 +155,7 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
             let ll = proj.unproject(net.point(w.origin));
             let dest = proj.unproject(net.point(w.destination));
             state::WaitingRequest {
-                id: format!("r{day}-{}", w.id.0),
+                id: compact_str::format_compact!("r{day}-{}", w.id.0),
                 lat: ll.lat,
                 lon: ll.lon,
                 passengers: w.passengers,

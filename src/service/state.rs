@@ -9,9 +9,12 @@ use crate::network::RoadNetwork;
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
 use crate::sim::SimRng;
+use compact_str::CompactString;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
-use std::collections::HashSet;
+/// Hash sets of ids: foldhash (seeded per process), faster than the standard library's SipHash
+/// on short keys; a 10,000-vehicle snapshot hashes 11,000 ids to validate.
+type HashSet<T> = std::collections::HashSet<T, foldhash::fast::RandomState>;
 
 /// How far outside the box (degrees, ~1 cm) a point still counts as inside.
 pub const EDGE_TOLERANCE_DEG: f64 = 1e-7;
@@ -196,7 +199,7 @@ pub enum VehicleStatus {
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Vehicle {
-    pub id: String,
+    pub id: CompactString,
     pub lat: f64,
     pub lon: f64,
     pub status: VehicleStatus,
@@ -205,7 +208,7 @@ pub struct Vehicle {
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct WaitingRequest {
-    pub id: String,
+    pub id: CompactString,
     pub lat: f64,
     pub lon: f64,
     pub passengers: u8,
@@ -323,7 +326,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
         }
         Ok(())
     }
-    let mut ids = HashSet::with_capacity(s.vehicles.len());
+    let mut ids = HashSet::with_capacity_and_hasher(s.vehicles.len(), Default::default());
     for v in &s.vehicles {
         unique("vehicle", &v.id, &mut ids)?;
         coords("vehicle", &v.id, v.lat, v.lon)?;
@@ -334,7 +337,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ));
         }
     }
-    let mut ids = HashSet::with_capacity(s.requests.len());
+    let mut ids = HashSet::with_capacity_and_hasher(s.requests.len(), Default::default());
     for r in &s.requests {
         unique("request", &r.id, &mut ids)?;
         coords("request", &r.id, r.lat, r.lon)?;
@@ -398,7 +401,7 @@ pub struct Aggregates {
     time: Option<f64>,
     free: CountGrid,
     fleet: u32,
-    seen: HashSet<String>,
+    seen: HashSet<CompactString>,
     requests: CountGrid,
     /// Origins of the requests first seen this interval, per cell (at most
     /// [`ORIGINS_PER_CELL`] each), and those of the last closed interval: where `G^-1` puts
@@ -420,7 +423,7 @@ impl Aggregates {
             time: None,
             free: area.grid.zeros(),
             fleet: 0,
-            seen: HashSet::new(),
+            seen: HashSet::default(),
             requests: area.grid.zeros(),
             origins: vec![Vec::new(); area.grid.cell_count()],
             last_origins: vec![Vec::new(); area.grid.cell_count()],
@@ -553,6 +556,7 @@ fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -
         interval_wait_cost: 0.0,
         interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
+        forecast: None,
     }
 }
 

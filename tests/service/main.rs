@@ -54,6 +54,7 @@ pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
     }
 }
 
+#[derive(Clone)]
 pub struct Client {
     http: reqwest::Client,
     base: String,
@@ -317,6 +318,61 @@ async fn a_request_from_the_future_is_taken_at_the_snapshots_time() {
         4.0
     );
     s.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_day_is_the_next_days_forecast() {
+    const DAY: f64 = 86_400.0;
+    let s = service::start(config(None, "forecast.jsonl"), false)
+        .await
+        .unwrap();
+    let fresh = service::start(config(None, "forecast-fresh.jsonl"), false)
+        .await
+        .unwrap();
+    let (c, c0) = (Client::new(&s), Client::new(&fresh));
+    // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests).
+    let day = |c: &Client, start: f64| {
+        let c = c.clone();
+        async move {
+            for (t, m) in [(start, 5), (start + 3600.0, 40), (start + 7200.0, 5)] {
+                let (st, v) = c.post("/v1/snapshots", &snapshot(t, 60, m)).await;
+                assert_eq!(st, 202, "{v}");
+            }
+        }
+    };
+    day(&c, T0).await;
+    // The first day's advice had no earlier day to forecast from.
+    assert_eq!(c.metric("fleetrl_forecast_history").await, 0.0);
+    // Day 2 at 09:00: the policy sees day 1's 09:00-10:00, 40 requests, where the last
+    // interval had 5; an on-demand advice with 4 waiting asks for more than the same advice
+    // from a service with no recorded day.
+    let (st, _) = c.post("/v1/snapshots", &snapshot(T0 + DAY, 60, 5)).await;
+    assert_eq!(st, 202);
+    let at = snapshot(T0 + DAY + 3600.0, 60, 4);
+    let (st, v) = c.post("/v1/snapshots", &at).await;
+    assert_eq!(st, 202, "{v}");
+    assert!(v["advice_id"].is_string(), "{v}");
+    assert_eq!(c.metric("fleetrl_forecast_history").await, 1.0);
+    let total = |v: &Value| -> u64 {
+        v["counts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .sum()
+    };
+    let ask = snapshot(T0 + DAY + 3660.0, 60, 4);
+    let (st, with) = c.post("/v1/advice", &ask).await;
+    assert_eq!(st, 200, "{with}");
+    let (st, without) = c0.post("/v1/advice", &ask).await;
+    assert_eq!(st, 200, "{without}");
+    assert_eq!(c0.metric("fleetrl_forecast_history").await, 0.0);
+    assert!(
+        total(&with) > total(&without),
+        "with the forecast {with}, without {without}"
+    );
+    s.stop().await.unwrap();
+    fresh.stop().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1057,7 +1113,16 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     }
     let (_, after) = c.get("/v1/model").await;
     assert_eq!(before, serde_json::from_str::<Value>(&after).unwrap());
-    // Reloading the configured file works and is counted.
+    // A body of only whitespace is not JSON (found by schemathesis): refused, nothing loaded.
+    let (st, v) = c
+        .post_raw("/v1/model/reload", b"\r".to_vec(), Some(TOKEN))
+        .await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (400, Some("malformed_json")),
+        "{v}"
+    );
+    // Reloading the configured file (no body) works and is counted.
     let (st, v) = c.post_raw("/v1/model/reload", vec![], Some(TOKEN)).await;
     assert_eq!(st, 200, "{v}");
     assert_eq!(

@@ -170,6 +170,7 @@ async fn mutated_protobuf_never_panics_or_5xx() {
     let router = api::router(Arc::clone(&app));
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(12);
     let mut by_status = std::collections::BTreeMap::<u16, usize>::new();
+    let mut decoded = std::collections::BTreeMap::<bool, usize>::new();
     for k in 0..cases {
         let v = snapshot(
             T0 + 60.0 * k as f64,
@@ -201,6 +202,18 @@ async fn mutated_protobuf_never_panics_or_5xx() {
                 b.splice(j..j, span);
             }
         }
+        // The service's direct decoder agrees with prost's messages then the conversion: the
+        // same snapshot, the same refusal, or both malformed.
+        let want = match pb::Snapshot::decode(b.as_slice()) {
+            Err(_) => Err(None),
+            Ok(m) => proto::snapshot(m).map_err(|r| Some(r.message)),
+        };
+        let got = proto::decode_snapshot(&b).map_err(|e| match e {
+            proto::Bad::Malformed(_) => None,
+            proto::Bad::Refused(r) => Some(r.message),
+        });
+        assert_eq!(format!("{got:?}"), format!("{want:?}"), "case {k}: {b:?}");
+        *decoded.entry(got.is_ok()).or_default() += 1;
         let path = if k % 3 == 0 {
             "/v1/advice"
         } else {
@@ -216,7 +229,8 @@ async fn mutated_protobuf_never_panics_or_5xx() {
         assert!(!status.is_server_error(), "case {k}: {status} for {b:?}");
         *by_status.entry(status.as_u16()).or_default() += 1;
     }
-    println!("{cases} protobuf bodies: {by_status:?}");
+    println!("{cases} protobuf bodies: {by_status:?}; decoded: {decoded:?}");
+    assert!(decoded.get(&true) > Some(&(cases / 5)) && decoded.get(&false) > Some(&(cases / 5)));
     // The mix reached the accepting paths too (a mutated time far ahead makes later snapshots
     // stale, 409, so most accepted ones are on-demand advice).
     let accepted =

@@ -1,5 +1,6 @@
 //! A shadow run (the simulator as the operator, through the service's snapshot and advice path)
 //! reproduces `fleetrl eval`'s KPIs for the same seed, for the policy and the counterfactual.
+//! A shadow run has no recorded days, so its policy has no forecast: eval's `rl-no-forecast`.
 
 use fleetrl::eval::{self, EvalSpec, RebalancerKind};
 use fleetrl::policy::OnnxPolicy;
@@ -54,7 +55,7 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
     );
 }
 
-/// eval's NR and RL KPIs for one chicago-loop day.
+/// eval's NR and RL KPIs (without a forecast, as a shadow run has none) for one chicago-loop day.
 fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
     let policy = Arc::new(OnnxPolicy::load(&model, None).unwrap());
@@ -68,7 +69,7 @@ fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
         loaded.source.as_ref(),
         &EvalSpec {
             trips,
-            rebalancers: vec![RebalancerKind::Nr, RebalancerKind::Rl],
+            rebalancers: vec![RebalancerKind::Nr, RebalancerKind::RlNoForecast],
             seeds: 1,
             first_seed: seed,
             sim: Config {

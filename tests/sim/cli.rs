@@ -365,7 +365,7 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
         let (mut rec, _) = Recorder::with_log(100_000, offset_min, &log).unwrap();
         let vehicles: Vec<Vehicle> = (0..5)
             .map(|i| Vehicle {
-                id: format!("v{i}"),
+                id: format!("v{i}").into(),
                 lat: 40.755,
                 lon: -73.99,
                 status: VehicleStatus::Free,
@@ -374,7 +374,7 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
             .collect();
         for (id, ol, on, dl, dn, t, p) in &rows {
             let request = |id: String, destination| WaitingRequest {
-                id,
+                id: id.into(),
                 lat: *ol,
                 lon: *on,
                 passengers: *p,

@@ -63,8 +63,55 @@ fn shipped_policy_matches_its_fixture(name: &str) {
     assert!(worst < 1e-4, "largest difference from Python: {worst}");
     let info = policy.info();
     assert_eq!((info.nx, info.ny), (5, 5));
-    assert_eq!(info.layout, policy::LAYOUT_VERSION);
+    // The shipped policy is in this build's layout; manhattan.onnx stays in v2 (served as is).
+    let want = if name == "policy" {
+        policy::Layout::CURRENT
+    } else {
+        policy::Layout::V2
+    };
+    assert_eq!(info.layout, want.name());
+    assert_eq!(policy.layout(), want);
     assert!(info.bbox_latlon.is_some());
+}
+
+#[test]
+fn a_v2_model_is_served_in_its_layout_and_a_v3_one_reads_the_forecast() {
+    use fleetrl::grid::CountGrid;
+    use fleetrl::rebalance::Observation;
+    let v2 = load(&fixture("tiny_5x5_v2.onnx")).unwrap();
+    let v3 = load(&fixture("tiny_5x5.onnx")).unwrap();
+    assert_eq!(v2.layout(), policy::Layout::V2);
+    assert_eq!(v3.layout(), policy::Layout::V3);
+    let free: Vec<u32> = (0..25).map(|i| (i * 7 % 5) as u32).collect();
+    let recent: Vec<u32> = (0..25).map(|i| (i * 3 % 4) as u32).collect();
+    let obs = Observation {
+        minute: 480,
+        time_of_day: 480.0 / 1440.0,
+        free_vehicles: CountGrid::from_vec(5, 5, free).unwrap(),
+        waiting_requests: CountGrid::from_vec(5, 5, recent).unwrap(),
+        fleet_size: 60,
+        interval_wait_cost: 0.0,
+        interval_pickup_cost: 0.0,
+        interval_empty_km: 0.0,
+        forecast: None,
+    };
+    let with = Observation {
+        forecast: Some((0..25).map(|i| if i == 12 { 30.0 } else { 0.0 }).collect()),
+        ..obs.clone()
+    };
+    // v2 reads 51 floats and ignores the forecast.
+    assert_eq!(v2.act(&policy::Layout::V2.encode(&obs)).unwrap().len(), 26);
+    assert_eq!(v2.decide(&obs).unwrap(), v2.decide(&with).unwrap());
+    // v3 reads 76: the forecast changes the network's input, its output, and the decoder's
+    // count (30 expected requests, not R_t's).
+    let (a, b) = (
+        v3.act(&policy::Layout::V3.encode(&obs)).unwrap(),
+        v3.act(&policy::Layout::V3.encode(&with)).unwrap(),
+    );
+    assert_ne!(a, b);
+    assert_ne!(v3.decide(&obs).unwrap(), v3.decide(&with).unwrap());
+    // A 76-float observation is not a v2 model's input.
+    assert!(v2.act(&policy::Layout::V3.encode(&obs)).is_err());
 }
 
 #[test]
@@ -90,7 +137,14 @@ fn a_model_is_checked_against_the_grid_it_serves() {
 fn bad_model_files_are_refused_with_the_reason() {
     let cases = [
         ("no_metadata.onnx", "metadata fleetrl.layout: missing"),
-        ("wrong_layout.onnx", "\"fleetrl-grid-v0\"; this build reads"),
+        (
+            "wrong_layout.onnx",
+            "\"fleetrl-grid-v0\"; this build reads \"fleetrl-grid-v2\" and \"fleetrl-grid-v3\"",
+        ),
+        (
+            "layout_mismatch.onnx",
+            "does not take the 76 floats of layout fleetrl-grid-v3 on a 5x5 grid",
+        ),
         (
             "short_action.onnx",
             "its action has 10 entries; a 5x5 grid needs 26",
@@ -109,19 +163,20 @@ fn bad_model_files_are_refused_with_the_reason() {
     std::fs::remove_file(garbage).unwrap();
 }
 
+/// The synthetic city on an 8 x 8 lattice, 5 x 5 cells; t-SAR's days have `training_trips`.
+fn small_city(training_trips: usize) -> SyntheticSource {
+    let net = fleetrl::demand::synthetic::NetworkParams {
+        side: 8,
+        extent_m: 6000.0,
+        seed: 0,
+    };
+    SyntheticSource::new(net, 5, 5, training_trips)
+}
+
 #[test]
 fn the_rl_rebalancer_runs_in_an_evaluation_and_is_deterministic() {
     let policy = Arc::new(load(&fixture("tiny_5x5.onnx")).unwrap());
-    let source = SyntheticSource::new(
-        fleetrl::demand::synthetic::NetworkParams {
-            side: 8,
-            extent_m: 6000.0,
-            seed: 0,
-        },
-        5,
-        5,
-        500,
-    );
+    let source = small_city(500);
     let spec = EvalSpec {
         trips: 800,
         rebalancers: vec![RebalancerKind::Nr, RebalancerKind::Rl],
@@ -153,4 +208,61 @@ fn the_rl_rebalancer_runs_in_an_evaluation_and_is_deterministic() {
     };
     let err = eval::evaluate(&source, &no_policy, &|| {}).unwrap_err();
     assert!(err.to_string().contains("--model"), "{err}");
+}
+
+#[test]
+fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
+    use fleetrl::eval::ScenarioSource;
+    use fleetrl::policy::{Episode, EpisodeSpec, Layout};
+    use fleetrl::rebalance::{Forecast, PlusOne, RebalanceAction, Rebalancer};
+    let source = small_city(400);
+    let spec = |share: f64| EpisodeSpec {
+        trips: 1_200,
+        sim: Config {
+            vehicles: 30,
+            rebalance_interval_min: 60,
+            ..Config::default()
+        },
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        no_forecast_share: share,
+    };
+    let seed = 7;
+    let forecast = Forecast::record(&source.training_day(seed), 60).rescaled_for(400, 1_200);
+    let mut ep = Episode::start(&source, &spec(0.0), seed).unwrap();
+    assert!(ep.has_forecast());
+    assert_eq!(ep.obs_len(), Layout::V3.obs_len(25));
+    let mut rng = rand::SeedableRng::seed_from_u64(0);
+    for _ in 0..6 {
+        let obs = ep.observation().clone();
+        let want = forecast.at(obs.minute).unwrap();
+        assert_eq!(obs.forecast.as_deref(), Some(want.as_slice()));
+        // The third grid is the forecast per vehicle (x cells / fleet), clipped.
+        let scale = 25.0 / 30.0;
+        for (c, f) in want.iter().enumerate() {
+            assert_eq!(ep.obs()[50 + c], (f * scale).clamp(0.0, policy::OBS_CLIP));
+        }
+        let action = PlusOne.decide(&obs, &mut rng);
+        assert!(!ep.step_with(action).unwrap().done);
+    }
+    // Without a forecast, the third grid repeats R_t.
+    let ep = Episode::start(&source, &spec(1.0), seed).unwrap();
+    assert!(!ep.has_forecast());
+    assert_eq!(ep.obs()[25..50], ep.obs()[50..75]);
+    // The days without one are a function of the seed: about the share of them.
+    let half = spec(0.5);
+    let without = (0..400).filter(|&s| half.without_forecast(s)).count();
+    assert!((160..240).contains(&without), "{without} of 400");
+    assert_eq!(
+        (0..400)
+            .map(|s| half.without_forecast(s))
+            .collect::<Vec<_>>(),
+        (0..400)
+            .map(|s| spec(0.5).without_forecast(s))
+            .collect::<Vec<_>>()
+    );
+    assert!(matches!(
+        PlusOne.decide(ep.observation(), &mut rng),
+        RebalanceAction::Cells(_) | RebalanceAction::None
+    ));
 }

@@ -99,3 +99,26 @@ def test_with_scales_each_day_draws_one_of_the_sizes():
         assert ret == pytest.approx(-wait / fleet), "the reward is per vehicle of the day's fleet"
         sizes.add(report["requests"])
     assert sizes == {1_500, 3_000}
+
+
+def test_the_forecast_grid_is_t_sars_or_r_t_on_days_without_one():
+    cells = 25
+    assert fleetrl_sim.LAYOUT_GRIDS == 3
+    env = FleetEnv({**SMALL, "no_forecast_share": 0.0})
+    assert env.observation_space.shape == (3 * cells + 1,)
+    obs, _ = env.reset(options={"day_seed": 5})
+    assert env.sim.has_forecast
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    for _ in range(8):
+        obs, *_ = env.step(action)
+    # By 08:00 the forecast (another day, rescaled) is not the last interval's requests.
+    assert obs[2 * cells : 3 * cells].sum() > 0
+    assert not np.array_equal(obs[cells : 2 * cells], obs[2 * cells : 3 * cells])
+    blind = FleetEnv({**SMALL, "no_forecast_share": 1.0})
+    obs, _ = blind.reset(options={"day_seed": 5})
+    assert not blind.sim.has_forecast
+    for _ in range(8):
+        obs, *_ = blind.step(action)
+    np.testing.assert_array_equal(obs[cells : 2 * cells], obs[2 * cells : 3 * cells])
+    with pytest.raises(ValueError, match="no_forecast_share"):
+        fleetrl_sim.Sim("chicago-loop", no_forecast_share=1.5)

@@ -35,7 +35,7 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v2"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v3"
     assert props["fleetrl.objective"] == "pickup"
     assert props["fleetrl.rebalance_interval_min"] == "60"
     assert props["fleetrl.grid"] == "5x5"
@@ -104,6 +104,27 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
         np.testing.assert_array_equal(got[name], value, err_msg=name)
     props = {p.key: p.value for p in tuned.metadata_props}
     assert props["fleetrl.init_from"].startswith("policy.onnx (")
+
+    # A layout-v2 file (manhattan.onnx) is migrated: the v3 actor at learning rate 0 gives the
+    # v2 file's actions whatever the forecast grid holds.
+    v2 = TRAINING.parent / "models" / "manhattan.onnx"
+    assert {p.key: p.value for p in onnx.load(str(v2)).metadata_props}[
+        "fleetrl.layout"
+    ] == "fleetrl-grid-v2"
+    done = train(tmp_path, "--iterations", "1", "--init-from", str(v2), "--lr", "0", "--fresh")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    migrated = tmp_path / f"{RUN}-from-manhattan" / "policy.onnx"
+    rng = np.random.default_rng(0)
+    obs2 = rng.uniform(0, 3, size=(32, 51)).astype(np.float32)
+    obs2[:, 50] = rng.uniform(0, 1, size=32)
+    forecast = rng.uniform(0, 3, size=(32, 25)).astype(np.float32)
+    obs3 = np.concatenate([obs2[:, :50], forecast, obs2[:, 50:]], axis=1)
+    run = {
+        p: ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (v2, migrated)
+    }
+    want = run[v2].run(["action"], {"obs": obs2})[0]
+    got = run[migrated].run(["action"], {"obs": obs3})[0]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
     # Another actor, or a file that is not a model, is refused before training starts.
     paper = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--actor", "paper")

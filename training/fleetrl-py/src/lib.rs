@@ -31,7 +31,7 @@ impl Sim {
     /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
     /// scenario's). `lambda_`: weight of empty km in the reward.
     #[new]
-    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None))]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None, no_forecast_share=0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
@@ -44,7 +44,13 @@ impl Sim {
         objective: &str,
         network: Option<PathBuf>,
         trips_file: Option<PathBuf>,
+        no_forecast_share: f64,
     ) -> PyResult<Self> {
+        if !(0.0..=1.0).contains(&no_forecast_share) {
+            return Err(PyValueError::new_err(
+                "no_forecast_share must be between 0 and 1",
+            ));
+        }
         let objective: Objective = objective.parse().map_err(PyValueError::new_err)?;
         if !(lambda_.is_finite() && lambda_ >= 0.0) {
             return Err(PyValueError::new_err(
@@ -97,6 +103,7 @@ impl Sim {
             },
             objective,
             lambda: lambda_,
+            no_forecast_share,
         };
         Ok(Self {
             source: loaded.source,
@@ -154,6 +161,12 @@ impl Sim {
         ep.step_with(action)
             .map(outcome)
             .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))
+    }
+
+    /// Whether the current day's observations carry a forecast (see `no_forecast_share`).
+    #[getter]
+    fn has_forecast(&self) -> bool {
+        self.episode.as_ref().is_some_and(Episode::has_forecast)
     }
 
     /// The day's KPIs so far as JSON (`fleetrl eval`'s per-run report).
@@ -256,8 +269,10 @@ fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     names.push("files");
     m.add("SCENARIOS", names)?;
     m.add("LAYOUT_VERSION", policy::LAYOUT_VERSION)?;
+    m.add("LAYOUT_GRIDS", policy::Layout::CURRENT.grids())?;
     m.add("OBS_CLIP", policy::OBS_CLIP)?;
     m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
+    m.add("FORECAST_WEIGHT", policy::FORECAST_WEIGHT)?;
     m.add("COUNT_RANGE", policy::COUNT_RANGE)?;
     Ok(())
 }
