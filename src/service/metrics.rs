@@ -185,10 +185,11 @@ impl Metrics {
             )
             .expect("valid"),
             http_seconds: HistogramVec::new(
+                // Fine around 1 ms, where a 10,000-vehicle protobuf advice is (issue 14's p99).
                 HistogramOpts::new("fleetrl_http_request_seconds", "HTTP request duration")
                     .buckets(vec![
-                        1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5,
-                        1.0, 2.5, 5.0,
+                        1e-4, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1.25e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3, 4e-3,
+                        5e-3, 7.5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0,
                     ]),
                 &["route"],
             )
