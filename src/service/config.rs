@@ -127,6 +127,10 @@ pub struct Config {
     /// JSONL file the recorded demand is appended to and read back from at start (none: memory
     /// only, lost on restart).
     pub record_log: Option<PathBuf>,
+    /// Show a layout-v3 policy the recorded days' forecast of each interval; false: it reads
+    /// the last interval's requests in the forecast's place, as before any day is recorded
+    /// (for a week unlike the ones to come).
+    pub forecast: bool,
 }
 
 impl Default for Config {
@@ -165,13 +169,14 @@ impl Default for Config {
             max_connections: 1024,
             seed: 0,
             record_capacity: 500_000,
+            forecast: true,
             record_log: None,
         }
     }
 }
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 16] = [
+pub const ENV_VARS: [&str; 17] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -184,6 +189,7 @@ pub const ENV_VARS: [&str; 16] = [
     "FLEETRL_AUDIT_LOG",
     "FLEETRL_SEED",
     "FLEETRL_ALLOW_TRANSFER",
+    "FLEETRL_FORECAST",
     "FLEETRL_OBJECTIVE",
     "FLEETRL_BBOX",
     "FLEETRL_AUTH",
@@ -335,6 +341,13 @@ impl Config {
                 "FLEETRL_SEED" => cfg.seed = value.parse().map_err(|e| bad(format!("{e}")))?,
                 "FLEETRL_ALLOW_TRANSFER" => {
                     cfg.allow_transfer = match value.as_str() {
+                        "1" | "true" => true,
+                        "0" | "false" => false,
+                        _ => return Err(bad("expected true or false".into())),
+                    }
+                }
+                "FLEETRL_FORECAST" => {
+                    cfg.forecast = match value.as_str() {
                         "1" | "true" => true,
                         "0" | "false" => false,
                         _ => return Err(bad("expected true or false".into())),

@@ -255,7 +255,11 @@ impl App {
                 rec
             }
         };
-        if policy.layout() == crate::policy::Layout::V3 {
+        if policy.layout() == crate::policy::Layout::V3 && !cfg.forecast {
+            tracing::info!(
+                "forecast = false: the policy reads the last interval's requests in its forecast's place"
+            );
+        } else if policy.layout() == crate::policy::Layout::V3 {
             tracing::info!(
                 recorded_days = recorder.days().len(),
                 "the policy's forecast of each interval comes from the recorded days before it \
@@ -499,6 +503,9 @@ impl App {
     /// The forecast of interval `interval`'s requests per cell from the recorded days
     /// ([`recorded::Recorder::forecast`]), computed once per interval.
     fn forecast(&self, interval: i64) -> Option<recorded::RecordedForecast> {
+        if !self.cfg.forecast {
+            return None;
+        }
         let mut cache = self.forecast.lock().unwrap_or_else(|p| p.into_inner());
         if let Some((i, f)) = &*cache
             && *i == interval

@@ -329,7 +329,11 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     let fresh = service::start(config(None, "forecast-fresh.jsonl"), false)
         .await
         .unwrap();
-    let (c, c0) = (Client::new(&s), Client::new(&fresh));
+    // The same history as `s`, with the forecast switched off (`forecast = false`).
+    let mut cfg_off = config(None, "forecast-off.jsonl");
+    cfg_off.forecast = false;
+    let off = service::start(cfg_off, false).await.unwrap();
+    let (c, c0, c_off) = (Client::new(&s), Client::new(&fresh), Client::new(&off));
     // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests).
     let day = |c: &Client, start: f64| {
         let c = c.clone();
@@ -341,6 +345,7 @@ async fn a_recorded_day_is_the_next_days_forecast() {
         }
     };
     day(&c, T0).await;
+    day(&c_off, T0).await;
     // The first day's advice had no earlier day to forecast from.
     assert_eq!(c.metric("fleetrl_forecast_history").await, 0.0);
     // Day 2 at 09:00: the policy sees day 1's 09:00-10:00, 40 requests, where the last
@@ -371,8 +376,18 @@ async fn a_recorded_day_is_the_next_days_forecast() {
         total(&with) > total(&without),
         "with the forecast {with}, without {without}"
     );
+    // Switched off, the recorded day is not shown: the advice of a service without history.
+    c_off
+        .post("/v1/snapshots", &snapshot(T0 + DAY, 60, 5))
+        .await;
+    c_off.post("/v1/snapshots", &at).await;
+    let (st, blind) = c_off.post("/v1/advice", &ask).await;
+    assert_eq!(st, 200, "{blind}");
+    assert_eq!(blind["counts"], without["counts"]);
+    assert_eq!(c_off.metric("fleetrl_forecast_history").await, 0.0);
     s.stop().await.unwrap();
     fresh.stop().await.unwrap();
+    off.stop().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
