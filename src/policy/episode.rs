@@ -88,7 +88,10 @@ impl Episode {
         let first = sim
             .advance()?
             .expect("a day with a horizon has a first rebalance step");
-        let last = fill(forecast.as_ref(), first);
+        let last = match &forecast {
+            Some(f) => f.fill(first),
+            None => first,
+        };
         let obs = encode(&last);
         Ok(Self {
             sim,
@@ -147,7 +150,10 @@ impl Episode {
         let (wait_cost, empty_km) = match self.sim.advance()? {
             Some(next) => {
                 let costs = (next.interval_cost(self.objective), next.interval_empty_km);
-                let next = fill(self.forecast.as_ref(), next);
+                let next = match &self.forecast {
+                    Some(f) => f.fill(next),
+                    None => next,
+                };
                 self.obs = encode(&next);
                 self.last = next;
                 costs
@@ -176,16 +182,5 @@ impl Episode {
     /// The day's KPIs (complete once [`is_done`](Self::is_done)).
     pub fn report(&self) -> RunReport {
         self.sim.report()
-    }
-}
-
-/// `obs` with `forecast`'s entry for its minute.
-fn fill(forecast: Option<&Forecast>, obs: Observation) -> Observation {
-    match forecast {
-        Some(f) => Observation {
-            forecast: f.at(obs.minute),
-            ..obs
-        },
-        None => obs,
     }
 }

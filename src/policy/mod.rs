@@ -278,7 +278,7 @@ impl crate::rebalance::Rebalancer for PriorRebalancer {
         obs: &Observation,
         _: &mut crate::sim::SimRng,
     ) -> crate::rebalance::RebalanceAction {
-        let filled = self.forecast.as_ref().map(|f| f.fill(obs));
+        let filled = self.forecast.as_ref().map(|f| f.fill(obs.clone()));
         let obs = filled.as_ref().unwrap_or(obs);
         let zeros = vec![0.0; action_len(obs.free_vehicles.as_slice().len())];
         crate::rebalance::RebalanceAction::Cells(decode(&zeros, obs))

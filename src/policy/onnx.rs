@@ -427,7 +427,7 @@ impl Rebalancer for LearnedRebalancer {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        let filled = self.forecast.as_ref().map(|f| f.fill(obs));
+        let filled = self.forecast.as_ref().map(|f| f.fill(obs.clone()));
         match self.policy.decide(filled.as_ref().unwrap_or(obs)) {
             Ok(counts) => RebalanceAction::Cells(counts),
             Err(e) => {

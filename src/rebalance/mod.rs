@@ -239,8 +239,7 @@ impl Forecast {
     }
 
     /// `obs` with this forecast's entry for its minute, unless it has one already.
-    pub fn fill(&self, obs: &Observation) -> Observation {
-        let mut obs = obs.clone();
+    pub fn fill(&self, mut obs: Observation) -> Observation {
         if obs.forecast.is_none() {
             obs.forecast = self.at(obs.minute);
         }
