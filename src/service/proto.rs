@@ -117,6 +117,18 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
     };
     let (mut bad_vehicle, mut bad_request) = (None, None);
     while buf.has_remaining() {
+        if let Some((tag, mut body)) = fast_entry(&mut buf) {
+            if tag == 2 {
+                let (v, bad) = decode_vehicle(&mut body, &ctx)?;
+                bad_vehicle = bad_vehicle.or(bad);
+                out.vehicles.push(v);
+            } else {
+                let (r, bad) = decode_request(&mut body, &ctx)?;
+                bad_request = bad_request.or(bad);
+                out.requests.push(r);
+            }
+            continue;
+        }
         let (tag, wire) = decode_key(&mut buf)?;
         match tag {
             1 => prost::encoding::double::merge(wire, &mut out.time, &mut buf, ctx.clone())?,
@@ -145,6 +157,17 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
 fn count_entries(mut buf: &[u8]) -> (usize, usize) {
     let (mut vehicles, mut requests) = (0, 0);
     while buf.has_remaining() {
+        match fast_entry(&mut buf) {
+            Some((2, _)) => {
+                vehicles += 1;
+                continue;
+            }
+            Some(_) => {
+                requests += 1;
+                continue;
+            }
+            None => {}
+        }
         let Ok((tag, wire)) = decode_key(&mut buf) else {
             break;
         };
@@ -163,6 +186,27 @@ fn count_entries(mut buf: &[u8]) -> (usize, usize) {
         }
     }
     (vehicles, requests)
+}
+
+/// A top-level entry a well-formed encoder writes: key byte `0x12` (a vehicle) or `0x1A` (a
+/// request) and a length of one or two bytes that fits in `buf`, read without prost's
+/// generic key and varint decoding: `(tag, body)`, advancing `buf`; `None` for anything else.
+fn fast_entry<'a>(buf: &mut &'a [u8]) -> Option<(u32, &'a [u8])> {
+    let tag = match buf.first()? {
+        0x12 => 2,
+        0x1A => 3,
+        _ => return None,
+    };
+    let (len, skip) = match *buf.get(1)? {
+        b if b < 0x80 => (usize::from(b), 2),
+        b => match *buf.get(2)? {
+            c if c < 0x80 => (usize::from(b & 0x7F) | usize::from(c) << 7, 3),
+            _ => return None,
+        },
+    };
+    let body = buf.get(skip..skip + len)?;
+    *buf = &buf[skip + len..];
+    Some((tag, body))
 }
 
 /// The bytes of a length-delimited field, advancing `buf` past them.
@@ -192,10 +236,116 @@ fn id_field(wire: WireType, buf: &mut &[u8]) -> Result<CompactString, Bad> {
         })
 }
 
+/// A cursor over one message for the fast paths: each read is one expected key byte and its
+/// value, `None` on anything else (the general loop then reads the message).
+struct Fast<'a> {
+    b: &'a [u8],
+}
+
+impl<'a> Fast<'a> {
+    fn key(&mut self, key: u8) -> Option<()> {
+        let (&k, rest) = self.b.split_first()?;
+        (k == key).then(|| self.b = rest)
+    }
+
+    fn peek(&self, key: u8) -> bool {
+        self.b.first() == Some(&key)
+    }
+
+    fn double(&mut self, key: u8) -> Option<f64> {
+        self.key(key)?;
+        let (v, rest) = self.b.split_first_chunk::<8>()?;
+        self.b = rest;
+        Some(f64::from_le_bytes(*v))
+    }
+
+    /// A one-byte varint (0-127).
+    fn small(&mut self, key: u8) -> Option<u32> {
+        self.key(key)?;
+        let (&v, rest) = self.b.split_first()?;
+        self.b = rest;
+        (v < 0x80).then_some(u32::from(v))
+    }
+
+    /// A string or message of fewer than 128 bytes.
+    fn bytes(&mut self, key: u8) -> Option<&'a [u8]> {
+        self.key(key)?;
+        let (&len, rest) = self.b.split_first()?;
+        if len >= 0x80 || rest.len() < len as usize {
+            return None;
+        }
+        let (v, rest) = rest.split_at(len as usize);
+        self.b = rest;
+        Some(v)
+    }
+
+    fn id(&mut self) -> Option<CompactString> {
+        std::str::from_utf8(self.bytes(0x0A)?)
+            .ok()
+            .map(CompactString::from)
+    }
+}
+
+/// The vehicle a well-formed encoder writes (every field once, in order, short id, one-byte
+/// status and capacity), read key byte by key byte: a third of the instructions of prost's
+/// field loop, which reads everything else.
+fn fast_vehicle(b: &[u8]) -> Option<state::Vehicle> {
+    let mut f = Fast { b };
+    let id = f.id()?;
+    let lat = f.double(0x11)?;
+    let lon = f.double(0x19)?;
+    let status = match f.small(0x20)? {
+        1 => state::VehicleStatus::Free,
+        2 => state::VehicleStatus::Occupied,
+        _ => return None,
+    };
+    let capacity = f.small(0x28)? as u8;
+    f.b.is_empty().then_some(state::Vehicle {
+        id,
+        lat,
+        lon,
+        status,
+        capacity,
+    })
+}
+
+/// [`fast_vehicle`] for a request (its destination optional).
+fn fast_request(b: &[u8]) -> Option<state::WaitingRequest> {
+    let mut f = Fast { b };
+    let id = f.id()?;
+    let lat = f.double(0x11)?;
+    let lon = f.double(0x19)?;
+    let passengers = f.small(0x20)? as u8;
+    let requested_at = f.double(0x29)?;
+    let destination = if f.peek(0x32) {
+        let mut d = Fast { b: f.bytes(0x32)? };
+        let p = Position {
+            lat: d.double(0x09)?,
+            lon: d.double(0x11)?,
+        };
+        d.b.is_empty().then_some(p)?;
+        Some(p)
+    } else {
+        None
+    };
+    f.b.is_empty().then_some(state::WaitingRequest {
+        id,
+        lat,
+        lon,
+        passengers,
+        requested_at,
+        destination,
+    })
+}
+
 fn decode_vehicle(
     buf: &mut &[u8],
     ctx: &DecodeContext,
 ) -> Result<(state::Vehicle, Option<Refusal>), Bad> {
+    if let Some(v) = fast_vehicle(buf) {
+        *buf = &[];
+        return Ok((v, None));
+    }
     let (mut id, mut lat, mut lon, mut status, mut capacity) =
         (CompactString::default(), 0.0, 0.0, 0i32, 0u32);
     while buf.has_remaining() {
@@ -239,6 +389,10 @@ fn decode_request(
     buf: &mut &[u8],
     ctx: &DecodeContext,
 ) -> Result<(state::WaitingRequest, Option<Refusal>), Bad> {
+    if let Some(r) = fast_request(buf) {
+        *buf = &[];
+        return Ok((r, None));
+    }
     let mut r = state::WaitingRequest {
         id: CompactString::default(),
         lat: 0.0,

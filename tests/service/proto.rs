@@ -238,3 +238,93 @@ async fn mutated_protobuf_never_panics_or_5xx() {
     assert!(accepted > cases / 20, "{by_status:?}");
     assert!(by_status.keys().any(|&s| s == 400) && by_status.keys().any(|&s| s == 422));
 }
+
+/// The decoder reads what well-formed encoders write through a fast path and everything else
+/// through prost's field loop; at the edges between the two (one-byte values, 127- and 128-byte
+/// ids, lengths of one and two bytes, fields out of order, unknown fields, a destination twice)
+/// it gives what prost's messages then the conversion give.
+#[test]
+fn the_fast_path_and_prosts_field_loop_agree_at_their_edges() {
+    let decode = |b: &[u8]| {
+        proto::decode_snapshot(b).map_err(|e| match e {
+            proto::Bad::Malformed(_) => None,
+            proto::Bad::Refused(r) => Some(r.message),
+        })
+    };
+    let reference = |b: &[u8]| match pb::Snapshot::decode(b) {
+        Err(_) => Err(None),
+        Ok(m) => proto::snapshot(m).map_err(|r| Some(r.message)),
+    };
+    let vehicle = |id: String, status: i32, capacity: u32| pb::Vehicle {
+        id,
+        lat: 41.9,
+        lon: -87.63,
+        status,
+        capacity,
+    };
+    let request = |id: String, passengers: u32, destination: bool| pb::WaitingRequest {
+        id,
+        lat: 41.88,
+        lon: -87.64,
+        passengers,
+        requested_at: T0,
+        destination: destination.then_some(pb::Position {
+            lat: 41.9,
+            lon: -87.62,
+        }),
+    };
+    let mut bodies = Vec::new();
+    for (id_len, status, capacity, passengers) in [
+        (8, 1, 4, 1),
+        (127, 2, 127, 127),
+        (128, 1, 128, 128),
+        (300, 2, 4, 2),
+        (8, 0, 4, 1),
+        (8, 3, 255, 255),
+        (8, 1, 256, 1),
+        (8, 1, 0, 0),
+    ] {
+        for destination in [false, true] {
+            let m = pb::Snapshot {
+                time: T0,
+                vehicles: vec![
+                    vehicle("v".repeat(id_len), status, capacity),
+                    vehicle("é-1".into(), 1, 4),
+                ],
+                requests: vec![request("r".repeat(id_len), passengers, destination)],
+            };
+            bodies.push(m.encode_to_vec());
+        }
+    }
+    // Hand-written entries: fields out of order, an unknown field, a destination twice (it
+    // merges), a two-byte length of an entry in the fast path.
+    let v = vehicle("v1".into(), 1, 4).encode_to_vec();
+    let mut reordered = v[v.len() - 4..].to_vec();
+    reordered.extend_from_slice(&v[..v.len() - 4]);
+    let mut unknown = v.clone();
+    unknown.extend_from_slice(&[0x30, 0x07]);
+    let r = request("r1".into(), 1, true).encode_to_vec();
+    let mut twice = r.clone();
+    twice.extend_from_slice(&[0x32, 0x09, 0x09]);
+    twice.extend_from_slice(&1.5f64.to_le_bytes());
+    let long = vehicle("w".repeat(200), 2, 4).encode_to_vec();
+    for (key, body) in [
+        (0x12, reordered),
+        (0x12, unknown),
+        (0x1A, twice),
+        (0x12, long),
+    ] {
+        let mut b = vec![key];
+        prost::encoding::encode_varint(body.len() as u64, &mut b);
+        b.extend_from_slice(&body);
+        bodies.push(b);
+    }
+    for b in &bodies {
+        let got = decode(b);
+        assert_eq!(format!("{got:?}"), format!("{:?}", reference(b)), "{b:?}");
+    }
+    // Both kinds of answer came up: snapshots and refusals.
+    let results: Vec<_> = bodies.iter().map(|b| decode(b)).collect();
+    assert!(results.iter().any(Result::is_ok));
+    assert!(results.iter().any(|r| matches!(r, Err(Some(_)))));
+}
