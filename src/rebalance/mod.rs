@@ -238,12 +238,44 @@ impl Forecast {
         })
     }
 
-    /// `obs` with this forecast's entry for its minute, unless it has one already.
+    /// `obs` with this forecast's entry for its minute, unless it has one already, shrunk
+    /// toward `R_t` by the recorded requests behind it ([`shrink_forecast`]).
     pub fn fill(&self, mut obs: Observation) -> Observation {
-        if obs.forecast.is_none() {
-            obs.forecast = self.at(obs.minute);
+        if obs.forecast.is_none()
+            && let (Some(mut f), Some(m)) = (self.at(obs.minute), self.matrix_at(obs.minute))
+        {
+            shrink_forecast(&mut f, obs.waiting_requests.as_slice(), m.total() as f64);
+            obs.forecast = Some(f);
         }
         obs
+    }
+}
+
+/// Pseudo-requests per cell that `R_t` (the last interval's requests, a persistence
+/// forecast) counts for in [`shrink_forecast`]: a Laplace prior, one per cell.
+pub const FORECAST_PRIOR_PER_CELL: f64 = 1.0;
+
+/// Shrinks a forecast of the next interval's requests per cell toward `recent` (`R_t`) by the
+/// evidence behind it: `w F + (1 - w) R_t` with `w = m / (m + cells x`
+/// [`FORECAST_PRIOR_PER_CELL`]`)`, `m` the requests actually recorded in the window it was
+/// made from (before any rescaling; summed over the days it averages). A forecast rescaled
+/// from a few recorded trips is mostly noise in its cells (t-SAR's 1,500-trip recording holds
+/// ~8 trips for a night half-hour of the Manhattan day, each counting for 13); one that rests
+/// on weeks of an operator's demand is kept almost as it is. The learned policy sees the
+/// shrunk forecast everywhere (training, `fleetrl eval`, the service); t-SAR replays its
+/// recording unshrunk, as the paper's baseline does.
+pub fn shrink_forecast(forecast: &mut [f32], recent: &[u32], evidence: f64) {
+    if forecast.len() != recent.len() || forecast.is_empty() {
+        return;
+    }
+    let prior = FORECAST_PRIOR_PER_CELL * forecast.len() as f64;
+    let w = if evidence > 0.0 {
+        evidence / (evidence + prior)
+    } else {
+        0.0
+    };
+    for (f, &r) in forecast.iter_mut().zip(recent) {
+        *f = (w * f64::from(*f) + (1.0 - w) * f64::from(r)) as f32;
     }
 }
 
@@ -321,6 +353,25 @@ mod tests {
             interval_empty_km: 0.0,
             forecast: None,
         }
+    }
+
+    #[test]
+    fn a_forecast_is_shrunk_toward_recent_demand_by_the_requests_behind_it() {
+        // 4 cells: the prior counts 4 pseudo-requests. 4 recorded requests: half and half.
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0);
+        assert_eq!(f, vec![4.0, 1.0, 0.0, 1.0]);
+        // 396 recorded: 99 % the forecast.
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 396.0);
+        assert!((f[0] - 7.92).abs() < 1e-5 && (f[1] - 0.02).abs() < 1e-5);
+        // Nothing behind it: R_t. The wrong length: left alone.
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 0.0);
+        assert_eq!(f, vec![0.0, 2.0, 0.0, 2.0]);
+        let mut f = vec![8.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0);
+        assert_eq!(f, vec![8.0, 0.0]);
     }
 
     #[test]

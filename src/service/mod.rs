@@ -535,8 +535,16 @@ impl App {
         let (policy, _) = self.model();
         let start = std::time::Instant::now();
         let mut obs = obs.clone();
-        if obs.forecast.is_none() {
-            obs.forecast = self.forecast(interval).map(|f| f.per_cell);
+        if obs.forecast.is_none()
+            && let Some(f) = self.forecast(interval)
+        {
+            let mut per_cell = f.per_cell;
+            crate::rebalance::shrink_forecast(
+                &mut per_cell,
+                obs.waiting_requests.as_slice(),
+                f.evidence,
+            );
+            obs.forecast = Some(per_cell);
         }
         let obs = &obs;
         let rules = self.rules();

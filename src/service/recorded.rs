@@ -361,6 +361,9 @@ pub struct RecordedForecast {
     pub per_cell: Vec<f32>,
     /// The recorded days it averages.
     pub days: usize,
+    /// Requests recorded in the window over those days (its evidence: what
+    /// [`crate::rebalance::shrink_forecast`] weighs it by).
+    pub evidence: f64,
     /// Today's requests so far over the days' mean at the same time of day (clamped to
     /// `[0.25, 4]`; 1 before there is enough to compare).
     pub scale: f64,
@@ -411,6 +414,7 @@ impl Recorder {
         Some(RecordedForecast {
             per_cell: sums.iter().map(|&x| (x / n * scale) as f32).collect(),
             days: days.len(),
+            evidence: sums.iter().sum(),
             scale,
         })
     }
@@ -710,6 +714,8 @@ mod tests {
         assert_eq!(f.per_cell[c_east], 2.0);
         assert_eq!(f.per_cell[c_west], 1.0);
         assert_eq!(f.per_cell.iter().sum::<f32>(), 3.0);
+        // Its evidence: the 12 requests recorded in the window over the two days.
+        assert_eq!(f.evidence, 12.0);
         // Early in the day (00:30), too little to compare yet: unscaled.
         let f = rec.forecast(&area, 10.0 * day + 1800.0, 1800.0).unwrap();
         assert_eq!(f.scale, 1.0);

@@ -334,11 +334,13 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     cfg_off.forecast = false;
     let off = service::start(cfg_off, false).await.unwrap();
     let (c, c0, c_off) = (Client::new(&s), Client::new(&fresh), Client::new(&off));
-    // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests).
+    // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests at 09:09:30, 5 at
+    // 09:59:30: 45 recorded in the window, enough for the forecast to count for more than
+    // the last interval's requests: w = 45 / (45 + 25 cells)).
     let day = |c: &Client, start: f64| {
         let c = c.clone();
         async move {
-            for (t, m) in [(start, 5), (start + 3600.0, 40), (start + 7200.0, 5)] {
+            for (t, m) in [(start, 5), (start + 4200.0, 40), (start + 7200.0, 5)] {
                 let (st, v) = c.post("/v1/snapshots", &snapshot(t, 60, m)).await;
                 assert_eq!(st, 202, "{v}");
             }
@@ -348,7 +350,7 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     day(&c_off, T0).await;
     // The first day's advice had no earlier day to forecast from.
     assert_eq!(c.metric("fleetrl_forecast_history").await, 0.0);
-    // Day 2 at 09:00: the policy sees day 1's 09:00-10:00, 40 requests, where the last
+    // Day 2 at 09:00: the policy sees day 1's 09:00-10:00, 45 requests, where the last
     // interval had 5; an on-demand advice with 4 waiting asks for more than the same advice
     // from a service with no recorded day.
     let (st, _) = c.post("/v1/snapshots", &snapshot(T0 + DAY, 60, 5)).await;

@@ -235,8 +235,18 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
     let mut rng = rand::SeedableRng::seed_from_u64(0);
     for _ in 0..6 {
         let obs = ep.observation().clone();
-        let want = forecast.at(obs.minute).unwrap();
+        // t-SAR's matrix for the interval, shrunk toward R_t by the trips recorded in it.
+        let mut want = forecast.at(obs.minute).unwrap();
+        let recorded = forecast.matrices()[(obs.minute / 60) as usize].total();
+        fleetrl::rebalance::shrink_forecast(
+            &mut want,
+            obs.waiting_requests.as_slice(),
+            recorded as f64,
+        );
         assert_eq!(obs.forecast.as_deref(), Some(want.as_slice()));
+        if recorded > 0 && obs.waiting_requests.total() > 0 {
+            assert_ne!(want, forecast.at(obs.minute).unwrap(), "shrunk");
+        }
         // The third grid is the forecast per vehicle (x cells / fleet), clipped.
         let scale = 25.0 / 30.0;
         for (c, f) in want.iter().enumerate() {
