@@ -119,13 +119,11 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
     while buf.has_remaining() {
         if let Some((tag, mut body)) = fast_entry(&mut buf) {
             if tag == 2 {
-                let (v, bad) = decode_vehicle(&mut body, &ctx)?;
+                let bad = decode_vehicle(&mut body, &ctx, &mut out.vehicles)?;
                 bad_vehicle = bad_vehicle.or(bad);
-                out.vehicles.push(v);
             } else {
-                let (r, bad) = decode_request(&mut body, &ctx)?;
+                let bad = decode_request(&mut body, &ctx, &mut out.requests)?;
                 bad_request = bad_request.or(bad);
-                out.requests.push(r);
             }
             continue;
         }
@@ -133,14 +131,14 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
         match tag {
             1 => prost::encoding::double::merge(wire, &mut out.time, &mut buf, ctx.clone())?,
             2 => {
-                let (v, bad) = decode_vehicle(&mut sub_message(wire, &mut buf)?, &ctx)?;
+                let mut body = sub_message(wire, &mut buf)?;
+                let bad = decode_vehicle(&mut body, &ctx, &mut out.vehicles)?;
                 bad_vehicle = bad_vehicle.or(bad);
-                out.vehicles.push(v);
             }
             3 => {
-                let (r, bad) = decode_request(&mut sub_message(wire, &mut buf)?, &ctx)?;
+                let mut body = sub_message(wire, &mut buf)?;
+                let bad = decode_request(&mut body, &ctx, &mut out.requests)?;
                 bad_request = bad_request.or(bad);
-                out.requests.push(r);
             }
             _ => prost::encoding::skip_field(wire, tag, &mut buf, ctx.clone())?,
         }
@@ -243,15 +241,18 @@ struct Fast<'a> {
 }
 
 impl<'a> Fast<'a> {
+    #[inline(always)]
     fn key(&mut self, key: u8) -> Option<()> {
         let (&k, rest) = self.b.split_first()?;
         (k == key).then(|| self.b = rest)
     }
 
+    #[inline(always)]
     fn peek(&self, key: u8) -> bool {
         self.b.first() == Some(&key)
     }
 
+    #[inline(always)]
     fn double(&mut self, key: u8) -> Option<f64> {
         self.key(key)?;
         let (v, rest) = self.b.split_first_chunk::<8>()?;
@@ -260,6 +261,7 @@ impl<'a> Fast<'a> {
     }
 
     /// A one-byte varint (0-127).
+    #[inline(always)]
     fn small(&mut self, key: u8) -> Option<u32> {
         self.key(key)?;
         let (&v, rest) = self.b.split_first()?;
@@ -268,6 +270,7 @@ impl<'a> Fast<'a> {
     }
 
     /// A string or message of fewer than 128 bytes.
+    #[inline(always)]
     fn bytes(&mut self, key: u8) -> Option<&'a [u8]> {
         self.key(key)?;
         let (&len, rest) = self.b.split_first()?;
@@ -279,6 +282,7 @@ impl<'a> Fast<'a> {
         Some(v)
     }
 
+    #[inline(always)]
     fn id(&mut self) -> Option<CompactString> {
         std::str::from_utf8(self.bytes(0x0A)?)
             .ok()
@@ -289,7 +293,8 @@ impl<'a> Fast<'a> {
 /// The vehicle a well-formed encoder writes (every field once, in order, short id, one-byte
 /// status and capacity), read key byte by key byte: a third of the instructions of prost's
 /// field loop, which reads everything else.
-fn fast_vehicle(b: &[u8]) -> Option<state::Vehicle> {
+#[inline(always)]
+fn fast_vehicle(b: &[u8], out: &mut Vec<state::Vehicle>) -> Option<()> {
     let mut f = Fast { b };
     let id = f.id()?;
     let lat = f.double(0x11)?;
@@ -300,17 +305,20 @@ fn fast_vehicle(b: &[u8]) -> Option<state::Vehicle> {
         _ => return None,
     };
     let capacity = f.small(0x28)? as u8;
-    f.b.is_empty().then_some(state::Vehicle {
-        id,
-        lat,
-        lon,
-        status,
-        capacity,
+    f.b.is_empty().then(|| {
+        out.push(state::Vehicle {
+            id,
+            lat,
+            lon,
+            status,
+            capacity,
+        })
     })
 }
 
 /// [`fast_vehicle`] for a request (its destination optional).
-fn fast_request(b: &[u8]) -> Option<state::WaitingRequest> {
+#[inline(always)]
+fn fast_request(b: &[u8], out: &mut Vec<state::WaitingRequest>) -> Option<()> {
     let mut f = Fast { b };
     let id = f.id()?;
     let lat = f.double(0x11)?;
@@ -328,23 +336,26 @@ fn fast_request(b: &[u8]) -> Option<state::WaitingRequest> {
     } else {
         None
     };
-    f.b.is_empty().then_some(state::WaitingRequest {
-        id,
-        lat,
-        lon,
-        passengers,
-        requested_at,
-        destination,
+    f.b.is_empty().then(|| {
+        out.push(state::WaitingRequest {
+            id,
+            lat,
+            lon,
+            passengers,
+            requested_at,
+            destination,
+        })
     })
 }
 
+/// Decodes one vehicle onto `out`; the refusal its values earn, if any.
 fn decode_vehicle(
     buf: &mut &[u8],
     ctx: &DecodeContext,
-) -> Result<(state::Vehicle, Option<Refusal>), Bad> {
-    if let Some(v) = fast_vehicle(buf) {
-        *buf = &[];
-        return Ok((v, None));
+    out: &mut Vec<state::Vehicle>,
+) -> Result<Option<Refusal>, Bad> {
+    if fast_vehicle(buf, out).is_some() {
+        return Ok(None);
     }
     let (mut id, mut lat, mut lon, mut status, mut capacity) =
         (CompactString::default(), 0.0, 0.0, 0i32, 0u32);
@@ -375,23 +386,23 @@ fn decode_vehicle(
             0
         }
     };
-    let v = state::Vehicle {
+    out.push(state::Vehicle {
         id,
         lat,
         lon,
         status,
         capacity: seats,
-    };
-    Ok((v, refusal))
+    });
+    Ok(refusal)
 }
 
 fn decode_request(
     buf: &mut &[u8],
     ctx: &DecodeContext,
-) -> Result<(state::WaitingRequest, Option<Refusal>), Bad> {
-    if let Some(r) = fast_request(buf) {
-        *buf = &[];
-        return Ok((r, None));
+    out: &mut Vec<state::WaitingRequest>,
+) -> Result<Option<Refusal>, Bad> {
+    if fast_request(buf, out).is_some() {
+        return Ok(None);
     }
     let mut r = state::WaitingRequest {
         id: CompactString::default(),
@@ -442,7 +453,8 @@ fn decode_request(
         }
         Err(_) => Some(too_big("request", &r.id, "passengers", passengers)),
     };
-    Ok((r, refusal))
+    out.push(r);
+    Ok(refusal)
 }
 
 fn bad_status(id: &str, status: i32) -> Refusal {
