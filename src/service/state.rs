@@ -15,6 +15,8 @@ use serde::{Deserialize, Serialize};
 /// Hash sets of ids: foldhash (seeded per process), faster than the standard library's SipHash
 /// on short keys; a 10,000-vehicle snapshot hashes 11,000 ids to validate.
 type HashSet<T> = std::collections::HashSet<T, foldhash::fast::RandomState>;
+use hashbrown::HashTable;
+use std::hash::BuildHasher;
 
 /// How far outside the box (degrees, ~1 cm) a point still counts as inside.
 pub const EDGE_TOLERANCE_DEG: f64 = 1e-7;
@@ -307,7 +309,17 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     };
     // Ids: 1 to MAX_ID_CHARS characters (as the spec's maxLength counts), each once per
     // snapshot. The byte test first: 4 bytes per character at most.
-    fn unique<'a>(what: &str, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<(), Refusal> {
+    // The ids seen so far are kept as indices (4 bytes a slot, not a 16-byte `&str`): the
+    // table of a 10,000-vehicle snapshot stays small enough for the cache, where inserting
+    // into a set of `&str` was a fifth of ingesting it (`perf`).
+    fn unique<'a>(
+        what: &str,
+        i: usize,
+        id: &str,
+        id_of: impl Fn(usize) -> &'a str,
+        seen: &mut HashTable<u32>,
+        hasher: &foldhash::fast::RandomState,
+    ) -> Result<(), Refusal> {
         let too_long = id.len() > MAX_ID_CHARS && id.chars().count() > MAX_ID_CHARS;
         if id.is_empty() || too_long {
             return Err(refuse(
@@ -318,17 +330,34 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
                 ),
             ));
         }
-        if !seen.insert(id) {
-            return Err(refuse(
+        let hash = |id: &str| hasher.hash_one(id);
+        match seen.entry(
+            hash(id),
+            |&j| id_of(j as usize) == id,
+            |&j| hash(id_of(j as usize)),
+        ) {
+            hashbrown::hash_table::Entry::Occupied(_) => Err(refuse(
                 "duplicate_id",
                 format!("{what} id {id:?} appears more than once"),
-            ));
+            )),
+            hashbrown::hash_table::Entry::Vacant(slot) => {
+                slot.insert(i as u32);
+                Ok(())
+            }
         }
-        Ok(())
     }
-    let mut ids = HashSet::with_capacity_and_hasher(s.vehicles.len(), Default::default());
-    for v in &s.vehicles {
-        unique("vehicle", &v.id, &mut ids)?;
+    // Randomly seeded, as std's sets are, so ids cannot be chosen to collide.
+    let hasher = foldhash::fast::RandomState::default();
+    let mut ids = HashTable::with_capacity(s.vehicles.len());
+    for (i, v) in s.vehicles.iter().enumerate() {
+        unique(
+            "vehicle",
+            i,
+            &v.id,
+            |j| &s.vehicles[j].id,
+            &mut ids,
+            &hasher,
+        )?;
         coords("vehicle", &v.id, v.lat, v.lon)?;
         if v.capacity == 0 {
             return Err(refuse(
@@ -337,9 +366,16 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             ));
         }
     }
-    let mut ids = HashSet::with_capacity_and_hasher(s.requests.len(), Default::default());
-    for r in &s.requests {
-        unique("request", &r.id, &mut ids)?;
+    let mut ids = HashTable::with_capacity(s.requests.len());
+    for (i, r) in s.requests.iter().enumerate() {
+        unique(
+            "request",
+            i,
+            &r.id,
+            |j| &s.requests[j].id,
+            &mut ids,
+            &hasher,
+        )?;
         coords("request", &r.id, r.lat, r.lon)?;
         if let Some(d) = r.destination {
             coords("request destination of", &r.id, d.lat, d.lon)?;
@@ -750,5 +786,54 @@ mod tests {
         assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
         let far = snapshot(1.0e12 * 1000.0, &[]);
         assert_eq!(validate(&far, limits).unwrap_err().code, "invalid_time");
+    }
+
+    fn limits() -> Limits {
+        Limits {
+            max_vehicles: 50_000,
+            max_requests: 50_000,
+        }
+    }
+
+    fn vehicle(id: String) -> Vehicle {
+        Vehicle {
+            id: id.into(),
+            lat: 41.88,
+            lon: -87.63,
+            status: VehicleStatus::Free,
+            capacity: 4,
+        }
+    }
+
+    fn request(id: String) -> WaitingRequest {
+        WaitingRequest {
+            id: id.into(),
+            lat: 41.88,
+            lon: -87.63,
+            passengers: 1,
+            requested_at: 1.0,
+            destination: None,
+        }
+    }
+
+    #[test]
+    fn every_id_once_per_kind_and_the_first_repeat_is_named() {
+        let mut s = Snapshot {
+            time: 10.0,
+            vehicles: (0..20_000).map(|i| vehicle(format!("v{i}"))).collect(),
+            requests: (0..5_000).map(|i| request(format!("v{i}"))).collect(),
+        };
+        // A vehicle and a request may share an id; 20,000 distinct ids pass.
+        validate(&s, limits()).unwrap();
+        // The repeat of vehicle 12,345 at the end is named, not the first one.
+        s.vehicles.push(vehicle("v12345".into()));
+        s.vehicles.push(vehicle("v7".into()));
+        let e = validate(&s, limits()).unwrap_err();
+        assert_eq!(e.code, "duplicate_id");
+        assert!(e.message.contains("vehicle id \"v12345\""), "{}", e.message);
+        s.vehicles.truncate(20_000);
+        s.requests.insert(2_000, request("v4999".into()));
+        let e = validate(&s, limits()).unwrap_err();
+        assert!(e.message.contains("request id \"v4999\""), "{}", e.message);
     }
 }
