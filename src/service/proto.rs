@@ -291,8 +291,9 @@ impl<'a> Fast<'a> {
 }
 
 /// The vehicle a well-formed encoder writes (every field once, in order, short id, one-byte
-/// status and capacity), read key byte by key byte: a third of the instructions of prost's
-/// field loop, which reads everything else.
+/// status and capacity), read key byte by key byte and pushed onto `out` in place (returning it
+/// by value stalled on stack copies); `None`, with nothing pushed, for anything else, which
+/// prost's field loop then reads.
 #[inline(always)]
 fn fast_vehicle(b: &[u8], out: &mut Vec<state::Vehicle>) -> Option<()> {
     let mut f = Fast { b };
