@@ -155,10 +155,43 @@ fn network_build(c: &mut Criterion) {
     g.finish();
 }
 
+/// Driving a shortest path whose column is held: from the kept store (a slice) and from a
+/// bounded one (its least-recently-used bookkeeping: a lock, a stamp, an `Arc`).
+fn drive(c: &mut Criterion) {
+    let mut g = c.benchmark_group("drive");
+    let kept = synthetic::network(NetworkParams {
+        side: 64,
+        ..Default::default()
+    });
+    let n = kept.node_count();
+    let bounded = kept.clone().with_routing_memory(64 * n);
+    let pairs: Vec<(u32, u32)> = (0..64u32)
+        .map(|i| (i * 61 % n as u32, i * 4093 % n as u32))
+        .collect();
+    for (name, net) in [("kept", &kept), ("bounded", &bounded)] {
+        net.prefetch(pairs.iter().map(|&(_, t)| fleetrl::network::NodeId(t)));
+        g.bench_function(format!("64_paths_{name}"), |b| {
+            b.iter(|| {
+                let mut s = 0.0;
+                for &(f, t) in &pairs {
+                    let d = net.drive(
+                        fleetrl::network::NodeId(f),
+                        fleetrl::network::NodeId(t),
+                        8.0 * 3600.0,
+                    );
+                    s += d.end_s;
+                }
+                black_box(s)
+            })
+        });
+    }
+    g.finish();
+}
+
 // No plots: criterion's charts need system fonts this machine does not have.
 criterion_group! {
     name = benches;
     config = Criterion::default().without_plots();
-    targets = day, free_index, grid_ops, mcf_plan, network_build
+    targets = day, free_index, grid_ops, mcf_plan, network_build, drive
 }
 criterion_main!(benches);

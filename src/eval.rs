@@ -119,6 +119,15 @@ pub trait ScenarioSource: Send + Sync {
     fn day(&self, trips: usize, seed: u64) -> Scenario;
     /// The day t-SAR records its forecast on (another day than `day(_, seed)`).
     fn training_day(&self, seed: u64) -> Scenario;
+    /// Lets the network hold at most `bytes` of routes ([`RoadNetwork::with_routing_memory`]);
+    /// call it before the first day.
+    fn set_routing_memory(&mut self, bytes: usize);
+    /// The road network every day runs on.
+    fn network(&self) -> &RoadNetwork;
+}
+
+fn with_routing_memory(net: &Arc<RoadNetwork>, bytes: usize) -> Arc<RoadNetwork> {
+    Arc::new((**net).clone().with_routing_memory(bytes))
 }
 
 /// The synthetic city: one network, a new day of demand per seed.
@@ -163,6 +172,14 @@ impl ScenarioSource for SyntheticSource {
 
     fn training_day(&self, seed: u64) -> Scenario {
         self.day(self.training_trips, seed + TRAINING_DAY_OFFSET)
+    }
+
+    fn set_routing_memory(&mut self, bytes: usize) {
+        self.network = with_routing_memory(&self.network, bytes);
+    }
+
+    fn network(&self) -> &RoadNetwork {
+        &self.network
     }
 }
 
@@ -217,6 +234,14 @@ impl ScenarioSource for FileSource {
     fn training_day(&self, seed: u64) -> Scenario {
         let pool = self.training_pool.as_deref().unwrap_or(&self.trips);
         self.sample_from(pool, self.training_trips, seed + TRAINING_DAY_OFFSET)
+    }
+
+    fn set_routing_memory(&mut self, bytes: usize) {
+        self.network = with_routing_memory(&self.network, bytes);
+    }
+
+    fn network(&self) -> &RoadNetwork {
+        &self.network
     }
 }
 

@@ -283,6 +283,12 @@ struct EvalArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Memory for routes (next-hop columns, one byte per node per target), MiB. A network
+    /// whose columns do not all fit (over ~23,000 nodes at the default) keeps the most recently
+    /// used and routes each minute's pick-ups and drop-offs just before them: the same run, in
+    /// bounded memory.
+    #[arg(long, default_value_t = 512)]
+    routing_memory_mb: usize,
 }
 
 /// `--trips`: a count or a request file.
@@ -569,6 +575,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if trips == 0 {
         bail!("--trips must be at least 1");
     }
+    if a.routing_memory_mb == 0 {
+        bail!("--routing-memory-mb must be at least 1");
+    }
+    let mut source = source;
+    source.set_routing_memory(a.routing_memory_mb << 20);
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
     }
@@ -647,6 +658,16 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let report = eval::evaluate(source.as_ref(), &spec, &|| bar.inc(1))?;
+    let net = source.network();
+    if !net.keeps_every_column() {
+        eprintln!(
+            "routing: {} of the network's {} nodes held as targets at the end, {} routed in all (dropped ones again when next needed; --routing-memory-mb {})",
+            eval::thousands(net.columns_computed()),
+            eval::thousands(net.node_count()),
+            eval::thousands(net.columns_routed()),
+            a.routing_memory_mb
+        );
+    }
     bar.finish_and_clear();
     print!("{}", report.table());
     println!();

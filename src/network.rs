@@ -13,14 +13,18 @@
 //!
 //! Memory: one byte per (target driven to, node) pair per routing profile: at most 16 MB for
 //! 4,000 nodes. Profiles whose times are a uniform scaling of another's (a city-wide hourly
-//! speed factor, the common case) share its columns.
+//! speed factor, the common case) share its columns. A network whose columns would not all fit
+//! its routing memory ([`DEFAULT_ROUTING_MEMORY`], [`RoadNetwork::with_routing_memory`]) keeps
+//! the most recently used ones and computes a dropped one again when it is next needed: the
+//! same routes in bounded memory, for more Dijkstras ([`RoadNetwork::columns_routed`]).
 
 use crate::geom::{BBox, Point, Projection};
 use petgraph::algo::kosaraju_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Index of a node in a [`RoadNetwork`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -286,13 +290,14 @@ impl NetworkBuilder {
                     routes.push(Routes {
                         profile: p,
                         times_in: inc.times_in(times),
-                        columns: (0..n).map(|_| OnceLock::new()).collect(),
+                        columns: Columns::new(n, n),
                     });
                     routes.len() - 1
                 }
             };
             profile_route.push(r as u8);
         }
+        set_routing_memory(&mut routes, n, DEFAULT_ROUTING_MEMORY);
 
         let bbox = BBox::around(self.points.iter().copied()).expect("n > 0");
         Ok(RoadNetwork {
@@ -309,6 +314,14 @@ impl NetworkBuilder {
             projection: self.projection,
             bbox,
         })
+    }
+}
+
+/// Gives every profile's columns an equal share of `bytes` (all of them kept when they fit).
+fn set_routing_memory(routes: &mut [Routes], n: usize, bytes: usize) {
+    let cap = bytes / n / routes.len().max(1);
+    for r in routes {
+        r.columns = Columns::new(n, cap);
     }
 }
 
@@ -440,7 +453,163 @@ struct Routes {
     profile: usize,
     /// Its times in in-edge order ([`InEdges::times_in`]).
     times_in: Box<[f32]>,
-    columns: Box<[OnceLock<Box<[u8]>>]>,
+    columns: Columns,
+}
+
+/// Routing memory a network may hold in next-hop columns unless told otherwise
+/// ([`RoadNetwork::with_routing_memory`]): 512 MiB, every column of a network of up to ~23,000
+/// nodes (one routing profile).
+pub const DEFAULT_ROUTING_MEMORY: usize = 512 << 20;
+
+/// Where a routing profile's columns live.
+#[derive(Debug)]
+enum Columns {
+    /// Every column kept once computed: all of them fit the routing memory.
+    Kept(Box<[OnceLock<Box<[u8]>>]>),
+    /// At most `cap` columns kept, the least recently used dropped first (a network whose
+    /// n x n bytes exceed the routing memory). A dropped column is computed again when next
+    /// needed, so routes are the same either way; only time is lost.
+    Bounded(Bounded),
+}
+
+impl Columns {
+    fn new(n: usize, cap: usize) -> Self {
+        if cap >= n {
+            Columns::Kept((0..n).map(|_| OnceLock::new()).collect())
+        } else {
+            Columns::Bounded(Bounded::new(n, cap.max(1)))
+        }
+    }
+
+    fn resident(&self) -> usize {
+        match self {
+            Columns::Kept(c) => c.iter().filter(|c| c.get().is_some()).count(),
+            Columns::Bounded(b) => b.resident.load(Ordering::Relaxed),
+        }
+    }
+
+    fn is_resident(&self, target: usize) -> bool {
+        match self {
+            Columns::Kept(c) => c[target].get().is_some(),
+            Columns::Bounded(b) => b.slot(target).is_some(),
+        }
+    }
+}
+
+impl Clone for Columns {
+    /// A clone starts with no columns computed (they are a cache).
+    fn clone(&self) -> Self {
+        match self {
+            Columns::Kept(c) => Columns::Kept(c.clone()),
+            Columns::Bounded(b) => Columns::Bounded(Bounded::new(b.slots.len(), b.cap)),
+        }
+    }
+}
+
+/// A column borrowed from a [`Columns::Kept`] store or shared out of a bounded one.
+enum Column<'a> {
+    Kept(&'a [u8]),
+    Shared(Arc<[u8]>),
+}
+
+impl std::ops::Deref for Column<'_> {
+    type Target = [u8];
+
+    #[inline]
+    fn deref(&self) -> &[u8] {
+        match self {
+            Column::Kept(c) => c,
+            Column::Shared(c) => c,
+        }
+    }
+}
+
+/// A target's column in a [`Bounded`] store, when held.
+type Slot = Mutex<Option<Arc<[u8]>>>;
+
+/// A least-recently-used cache of columns, one slot per target.
+#[derive(Debug)]
+struct Bounded {
+    slots: Box<[Slot]>,
+    /// `clock` at the slot's last use.
+    used: Box<[AtomicU64]>,
+    clock: AtomicU64,
+    resident: AtomicUsize,
+    /// Columns computed so far, recomputed ones included.
+    computed: AtomicUsize,
+    cap: usize,
+    /// Held by the one thread evicting at a time.
+    evicting: Mutex<()>,
+}
+
+impl Bounded {
+    fn new(n: usize, cap: usize) -> Self {
+        Self {
+            slots: (0..n).map(|_| Mutex::new(None)).collect(),
+            used: (0..n).map(|_| AtomicU64::new(0)).collect(),
+            clock: AtomicU64::new(0),
+            resident: AtomicUsize::new(0),
+            computed: AtomicUsize::new(0),
+            cap,
+            evicting: Mutex::new(()),
+        }
+    }
+
+    fn slot(&self, target: usize) -> Option<Arc<[u8]>> {
+        self.slots[target]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// The column of `target`, computed with `compute` when it is not kept.
+    fn get(&self, target: usize, compute: impl FnOnce() -> Box<[u8]>) -> Arc<[u8]> {
+        let stamp = self.clock.fetch_add(1, Ordering::Relaxed) + 1;
+        self.used[target].store(stamp, Ordering::Relaxed);
+        if let Some(c) = self.slot(target) {
+            return c;
+        }
+        let c: Arc<[u8]> = compute().into();
+        self.computed.fetch_add(1, Ordering::Relaxed);
+        {
+            let mut slot = self.slots[target].lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(kept) = slot.as_ref() {
+                return Arc::clone(kept);
+            }
+            *slot = Some(Arc::clone(&c));
+        }
+        if self.resident.fetch_add(1, Ordering::Relaxed) + 1 > self.cap {
+            self.evict();
+        }
+        c
+    }
+
+    /// Drops the least recently used columns down to 7/8 of `cap` (so evictions come in
+    /// batches: one scan of the slots per `cap / 8` columns computed).
+    fn evict(&self) {
+        let Ok(_one) = self.evicting.try_lock() else {
+            return;
+        };
+        let keep = self.cap - self.cap / 8;
+        let mut kept: Vec<(u64, u32)> = (0..self.slots.len())
+            .filter(|&t| self.slot(t).is_some())
+            .map(|t| (self.used[t].load(Ordering::Relaxed), t as u32))
+            .collect();
+        if kept.len() <= keep {
+            return;
+        }
+        let drop = kept.len() - keep;
+        kept.select_nth_unstable(drop - 1);
+        for &(_, t) in &kept[..drop] {
+            let taken = self.slots[t as usize]
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take();
+            if taken.is_some() {
+                self.resident.fetch_sub(1, Ordering::Relaxed);
+            }
+        }
+    }
 }
 
 thread_local! {
@@ -556,22 +725,55 @@ impl RoadNetwork {
         self.routes.len()
     }
 
-    /// Targets whose next-hop columns are computed so far, over all routing profiles.
-    pub fn columns_computed(&self) -> usize {
+    /// The same network holding at most `bytes` of next-hop columns (default
+    /// [`DEFAULT_ROUTING_MEMORY`]), with none computed yet. Below `n x n` bytes per routing
+    /// profile the least recently used columns are dropped and computed again when next
+    /// needed: the same routes in less memory, at the cost of time.
+    pub fn with_routing_memory(mut self, bytes: usize) -> Self {
+        let n = self.pos.len();
+        set_routing_memory(&mut self.routes, n, bytes);
+        self
+    }
+
+    /// Whether every column, once computed, is kept (the network's columns fit its routing
+    /// memory). When not, prefetch what is about to be driven to, not a whole day.
+    pub fn keeps_every_column(&self) -> bool {
         self.routes
             .iter()
-            .map(|r| r.columns.iter().filter(|c| c.get().is_some()).count())
+            .all(|r| matches!(r.columns, Columns::Kept(_)))
+    }
+
+    /// Targets whose next-hop columns are held now, over all routing profiles.
+    pub fn columns_computed(&self) -> usize {
+        self.routes.iter().map(|r| r.columns.resident()).sum()
+    }
+
+    /// Columns computed so far over all routing profiles, those dropped and computed again
+    /// counted each time (with every column kept, [`columns_computed`](Self::columns_computed)).
+    pub fn columns_routed(&self) -> usize {
+        self.routes
+            .iter()
+            .map(|r| match &r.columns {
+                Columns::Kept(_) => r.columns.resident(),
+                Columns::Bounded(b) => b.computed.load(Ordering::Relaxed),
+            })
             .sum()
     }
 
-    /// The next-hop column of `target` for routing profile `route`, computed now if it is the
-    /// first time.
-    fn column(&self, route: usize, target: usize) -> &[u8] {
-        let r = &self.routes[route];
-        r.columns[target].get_or_init(|| {
-            SCRATCH
-                .with_borrow_mut(|(dist, heap)| column(target, &self.inc, &r.times_in, dist, heap))
-        })
+    /// The next-hop column of `target` for routing profile `route`, computed now if it is not
+    /// held.
+    fn column(&self, route: usize, target: usize) -> Column<'_> {
+        let compute = || self.compute_column(route, target);
+        match &self.routes[route].columns {
+            Columns::Kept(c) => Column::Kept(c[target].get_or_init(compute)),
+            Columns::Bounded(b) => Column::Shared(b.get(target, compute)),
+        }
+    }
+
+    /// One Dijkstra: the column of `target` for routing profile `route`.
+    fn compute_column(&self, route: usize, target: usize) -> Box<[u8]> {
+        let times_in = &self.routes[route].times_in;
+        SCRATCH.with_borrow_mut(|(dist, heap)| column(target, &self.inc, times_in, dist, heap))
     }
 
     /// The routing profile of `hour`.
@@ -580,22 +782,33 @@ impl RoadNetwork {
         self.profile_route[self.hour_profile[hour] as usize] as usize
     }
 
-    /// Computes the columns of `targets` not computed yet, for every routing profile, in
-    /// parallel: what a day will drive to (its trips' ends), before it starts, so the
-    /// simulation itself rarely stops to route.
+    /// Computes the columns of `targets` not held yet, for every routing profile, in
+    /// parallel: what a day will drive to (its trips' ends) before it starts, so the
+    /// simulation itself rarely stops to route; with bounded routing memory, what the next
+    /// minutes drive to (it also marks the held ones as just used).
     pub fn prefetch(&self, targets: impl IntoIterator<Item = NodeId>) {
-        let mut wanted = vec![false; self.pos.len()];
-        for t in targets {
-            wanted[t.idx()] = true;
-        }
+        let mut wanted: Vec<u32> = targets.into_iter().map(|t| t.0).collect();
+        wanted.sort_unstable();
+        wanted.dedup();
         let jobs: Vec<(usize, usize)> = (0..self.routes.len())
             .flat_map(|r| {
                 let wanted = &wanted;
-                (0..self.pos.len())
-                    .filter(move |&t| wanted[t] && self.routes[r].columns[t].get().is_none())
+                let columns = &self.routes[r].columns;
+                wanted
+                    .iter()
+                    .map(|&t| t as usize)
+                    .filter(move |&t| {
+                        matches!(columns, Columns::Bounded(_)) || !columns.is_resident(t)
+                    })
                     .map(move |t| (r, t))
             })
             .collect();
+        if jobs.len() < 2 {
+            for (r, t) in jobs {
+                self.column(r, t);
+            }
+            return;
+        }
         jobs.into_par_iter().for_each(|(r, t)| {
             self.column(r, t);
         });
@@ -613,21 +826,50 @@ impl RoadNetwork {
     /// of that hour, each edge at the time of the hour it is entered. O(edges on the path); the
     /// hour's tables are looked up again only when the drive crosses an hour boundary.
     pub fn drive(&self, from: NodeId, to: NodeId, start_s: f64) -> Drive {
+        // One walk per store, so the hot loop indexes a plain slice.
+        let first = self.routes.first().map(|r| &r.columns);
+        if let Some(Columns::Bounded(_)) = first {
+            self.drive_with(from, start_s, |r| match &self.routes[r].columns {
+                Columns::Bounded(b) => b.get(to.idx(), || self.compute_column(r, to.idx())),
+                Columns::Kept(_) => unreachable!("every profile has the same store"),
+            })
+        } else {
+            self.drive_with(from, start_s, |r| match &self.routes[r].columns {
+                Columns::Kept(c) => &**c[to.idx()].get_or_init(|| self.compute_column(r, to.idx())),
+                Columns::Bounded(_) => unreachable!("every profile has the same store"),
+            })
+        }
+    }
+
+    /// [`drive`](Self::drive) with the target's column of a routing profile from `column_of`.
+    #[inline]
+    fn drive_with<C: std::ops::Deref<Target = [u8]>>(
+        &self,
+        from: NodeId,
+        start_s: f64,
+        mut column_of: impl FnMut(usize) -> C,
+    ) -> Drive {
         let mut node = from.idx();
         let mut t = start_s;
         let mut length_m = 0.0;
         let mut edges = 0;
         let mut hour_end = f64::NEG_INFINITY;
-        let (mut column, mut times): (&[u8], &[f32]) = (&[], &[]);
+        let mut column: Option<C> = None;
+        let mut times: &[f32] = &[];
+        let mut route = usize::MAX;
         loop {
             if t >= hour_end {
                 let hour = hour_of(t);
                 hour_end = ((t / 3600.0).floor() + 1.0) * 3600.0;
                 let profile = self.hour_profile[hour] as usize;
-                column = self.column(self.profile_route[profile] as usize, to.idx());
+                let r = self.profile_route[profile] as usize;
+                if r != route {
+                    column = Some(column_of(r));
+                    route = r;
+                }
                 times = &self.profile_times[profile];
             }
-            let hop = column[node];
+            let hop = column.as_deref().expect("set in the first iteration")[node];
             if hop == NO_HOP {
                 break;
             }
@@ -842,9 +1084,64 @@ mod tests {
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
         assert_eq!(net.drive(NodeId(0), NodeId(48), 8.0 * 3600.0 - 30.0), d);
         for r in 0..net.routing_tables() {
-            assert_eq!(net.column(r, 48), lazy.column(r, 48));
+            assert_eq!(*net.column(r, 48), *lazy.column(r, 48));
         }
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
+    }
+
+    #[test]
+    fn bounded_routing_memory_drives_the_same_routes_in_a_few_columns() {
+        use rand::{RngExt, SeedableRng};
+        let kept = random_lattice(9, 4);
+        let (n, profiles) = (kept.node_count(), kept.routing_tables());
+        assert!(kept.keeps_every_column());
+        assert!(
+            kept.clone()
+                .with_routing_memory(n * n * profiles)
+                .keeps_every_column()
+        );
+        // Room for 5 columns per profile of the 81 targets.
+        let bounded = kept.clone().with_routing_memory(5 * n * profiles);
+        assert!(!bounded.keeps_every_column());
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
+        for _ in 0..400 {
+            let (from, to) = (
+                NodeId(rng.random_range(0..n as u32)),
+                NodeId(rng.random_range(0..n as u32)),
+            );
+            let start_s = rng.random_range(0.0..86_400.0);
+            assert_eq!(
+                bounded.drive(from, to, start_s),
+                kept.drive(from, to, start_s)
+            );
+            assert_eq!(
+                bounded.path(from, to, start_s),
+                kept.path(from, to, start_s)
+            );
+            assert_eq!(
+                bounded.locate(from, to, start_s, start_s + 200.0),
+                kept.locate(from, to, start_s, start_s + 200.0)
+            );
+            assert!(bounded.columns_computed() <= 5 * profiles);
+        }
+        // The least recently used go first: a target just driven to is still held.
+        bounded.prefetch([NodeId(7)]);
+        for t in [1, 2, 3] {
+            bounded.drive(NodeId(0), NodeId(t), 0.0);
+        }
+        for r in 0..profiles {
+            let Columns::Bounded(b) = &bounded.routes[r].columns else {
+                panic!("bounded");
+            };
+            assert!(b.slot(7).is_some());
+            if r == bounded.route_of(0) {
+                assert!(b.slot(3).is_some());
+            }
+        }
+        // A clone starts empty, with the same bound.
+        let fresh = bounded.clone();
+        assert_eq!(fresh.columns_computed(), 0);
+        assert!(!fresh.keeps_every_column());
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.

@@ -284,6 +284,9 @@ struct Counters {
 pub struct Simulator {
     cfg: Config,
     net: Arc<RoadNetwork>,
+    /// Route each dispatch's pick-ups and each minute's drop-offs just before them (the
+    /// network cannot keep every column), rather than the whole day's trips up front.
+    prefetch_each_dispatch: bool,
     grid: Grid,
     snapper: Snapper,
     node_cell: Vec<CellId>,
@@ -373,13 +376,19 @@ impl Simulator {
         }
         let net = Arc::clone(&scenario.network);
         // Every trip drives to its origin (the pick-up) and its destination: their routes in
-        // parallel now, the rest (rebalancing points) when first driven to.
-        net.prefetch(
-            scenario
-                .trips()
-                .iter()
-                .flat_map(|t| [t.origin, t.destination]),
-        );
+        // parallel now, the rest (rebalancing points) when first driven to. A network whose
+        // columns do not all fit its routing memory routes a dispatch's pick-ups
+        // ([`Self::dispatch`]) and a minute's drop-offs ([`Self::process_legs`]) just before
+        // them instead.
+        let prefetch_each_dispatch = !net.keeps_every_column();
+        if !prefetch_each_dispatch {
+            net.prefetch(
+                scenario
+                    .trips()
+                    .iter()
+                    .flat_map(|t| [t.origin, t.destination]),
+            );
+        }
         let grid = scenario.grid;
         let snapper = Snapper::new(grid, &net);
         let node_cell = net
@@ -423,6 +432,7 @@ impl Simulator {
             interval_requests: grid.zeros(),
             cfg,
             net,
+            prefetch_each_dispatch,
             grid,
             snapper,
             node_cell,
@@ -805,6 +815,12 @@ impl Simulator {
         if ids.is_empty() || self.n_free == 0 {
             return Ok(());
         }
+        if self.prefetch_each_dispatch {
+            // At most one request per free vehicle is assigned.
+            let origin = &self.req.origin;
+            self.net
+                .prefetch(ids.iter().take(self.n_free).map(|&r| origin[r as usize]));
+        }
         self.pending.clear();
         for &r in ids {
             let r = r as usize;
@@ -880,6 +896,19 @@ impl Simulator {
 
     /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
     fn process_legs(&mut self, now_s: f64) {
+        if self.prefetch_each_dispatch {
+            // The drop-offs of the pick-ups about to happen, routed together.
+            let (f, destination) = (&self.fleet, &self.req.destination);
+            self.net.prefetch(
+                self.legs
+                    .iter()
+                    .filter(|Reverse((bits, v))| {
+                        f64::from_bits(*bits) <= now_s
+                            && f.status[*v as usize] == VehicleStatus::ToPickup
+                    })
+                    .map(|Reverse((_, v))| destination[f.request[*v as usize] as usize]),
+            );
+        }
         while let Some(&Reverse((bits, v))) = self.legs.peek() {
             let end_s = f64::from_bits(bits);
             if end_s > now_s {

@@ -133,6 +133,61 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 }
 
 #[test]
+fn a_network_over_its_routing_memory_runs_the_same_day() {
+    // 1,600 nodes: 2.4 MiB of columns, over a 1 MiB routing memory.
+    let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |memory_mb: &str| {
+        let json = dir.join(format!("eval-{memory_mb}.json"));
+        let out = fleetrl()
+            .args(["eval", "--lattice-side", "40", "--extent-m", "12000"])
+            .args(["--trips", "2000", "--vehicles", "60", "--seeds", "2"])
+            .args([
+                "--rebalancers",
+                "nr,rr,sar-star",
+                "--routing-memory-mb",
+                memory_mb,
+            ])
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        v.as_object_mut().unwrap().remove("wall_s");
+        (v, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (kept, kept_err) = run("512");
+    let (bounded, bounded_err) = run("1");
+    assert!(!kept_err.contains("routing:"), "{kept_err}");
+    assert!(
+        bounded_err.contains("of the network's 1,600 nodes held as targets at the end"),
+        "{bounded_err}"
+    );
+    assert!(
+        kept["rebalancers"][0]["per_seed"]
+            .as_array()
+            .is_some_and(|r| r.len() == 2)
+    );
+    assert_eq!(kept, bounded);
+
+    let out = fleetrl()
+        .args(["eval", "--routing-memory-mb", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--routing-memory-mb must be at least 1")
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn the_papers_objective_leads_with_the_wait_for_assignment() {
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-asg-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

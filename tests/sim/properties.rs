@@ -178,4 +178,27 @@ proptest! {
         prop_assert_eq!(fast.trace_hash, slow.trace_hash);
         prop_assert_eq!(fast, slow);
     }
+
+    #[test]
+    fn bounded_routing_memory_gives_the_same_run(
+        side in 4usize..8, trips in 50usize..400, vehicles in 1usize..40, seed in 0u64..1000,
+        kind in 0u8..3, columns in 1usize..6,
+    ) {
+        // A network that keeps only a few next-hop columns routes each dispatch just before
+        // it, drops and recomputes columns all day, and must drive exactly the same day.
+        let scenario = small_synthetic(side, trips, seed);
+        let mut bounded = scenario.clone();
+        let n = scenario.network.node_count();
+        let net = (*scenario.network).clone().with_routing_memory(columns * n);
+        prop_assert!(!net.keeps_every_column());
+        bounded.network = std::sync::Arc::new(net);
+        let run = |scenario: &fleetrl::demand::Scenario| {
+            let mut sim = Simulator::new(scenario, config(vehicles, seed, 15)).unwrap();
+            sim.run(rebalancer(kind, scenario, 15).as_mut()).unwrap()
+        };
+        let (kept, small) = (run(&scenario), run(&bounded));
+        prop_assert!(bounded.network.columns_computed() <= columns);
+        prop_assert_eq!(kept.trace_hash, small.trace_hash);
+        prop_assert_eq!(kept, small);
+    }
 }
