@@ -285,8 +285,8 @@ struct EvalArgs {
     threads: Option<usize>,
     /// Memory for routes (next-hop columns, one byte per node per target), MiB. A network
     /// whose columns do not all fit (over ~23,000 nodes at the default) keeps the most recently
-    /// used and routes each minute's pick-ups and drop-offs just before them: the same run, in
-    /// bounded memory.
+    /// used, packed (2 bits a hop on a lattice), and routes each minute's pick-ups and
+    /// drop-offs just before them: the same run in bounded memory, for some recomputing.
     #[arg(long, default_value_t = 512)]
     routing_memory_mb: usize,
 }

@@ -15,8 +15,9 @@
 //! 4,000 nodes. Profiles whose times are a uniform scaling of another's (a city-wide hourly
 //! speed factor, the common case) share its columns. A network whose columns would not all fit
 //! its routing memory ([`DEFAULT_ROUTING_MEMORY`], [`RoadNetwork::with_routing_memory`]) keeps
-//! the most recently used ones and computes a dropped one again when it is next needed: the
-//! same routes in bounded memory, for more Dijkstras ([`RoadNetwork::columns_routed`]).
+//! the most recently used ones, packed at as few bits a hop as its largest out-degree needs,
+//! and computes a dropped one again when it is next needed: the same routes in bounded memory,
+//! for more Dijkstras ([`RoadNetwork::columns_routed`]).
 
 use crate::geom::{BBox, Point, Projection};
 use petgraph::algo::kosaraju_scc;
@@ -290,14 +291,14 @@ impl NetworkBuilder {
                     routes.push(Routes {
                         profile: p,
                         times_in: inc.times_in(times),
-                        columns: Columns::new(n, n),
+                        columns: Columns::new(n, usize::MAX, 0),
                     });
                     routes.len() - 1
                 }
             };
             profile_route.push(r as u8);
         }
-        set_routing_memory(&mut routes, n, DEFAULT_ROUTING_MEMORY);
+        set_routing_memory(&mut routes, &out_start, DEFAULT_ROUTING_MEMORY);
 
         let bbox = BBox::around(self.points.iter().copied()).expect("n > 0");
         Ok(RoadNetwork {
@@ -318,10 +319,16 @@ impl NetworkBuilder {
 }
 
 /// Gives every profile's columns an equal share of `bytes` (all of them kept when they fit).
-fn set_routing_memory(routes: &mut [Routes], n: usize, bytes: usize) {
-    let cap = bytes / n / routes.len().max(1);
+fn set_routing_memory(routes: &mut [Routes], out_start: &[u32], bytes: usize) {
+    let n = out_start.len() - 1;
+    let max_degree = out_start
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as usize)
+        .max()
+        .unwrap_or(0);
+    let share = bytes / routes.len().max(1);
     for r in routes {
-        r.columns = Columns::new(n, cap);
+        r.columns = Columns::new(n, share, max_degree);
     }
 }
 
@@ -457,8 +464,8 @@ struct Routes {
 }
 
 /// Routing memory a network may hold in next-hop columns unless told otherwise
-/// ([`RoadNetwork::with_routing_memory`]): 512 MiB, every column of a network of up to ~23,000
-/// nodes (one routing profile).
+/// ([`RoadNetwork::with_routing_memory`]): 512 MiB, every byte column of a network of up to
+/// ~23,000 nodes (one routing profile); over that, packed columns.
 pub const DEFAULT_ROUTING_MEMORY: usize = 512 << 20;
 
 /// Where a routing profile's columns live.
@@ -473,12 +480,14 @@ enum Columns {
 }
 
 impl Columns {
-    fn new(n: usize, cap: usize) -> Self {
-        if cap >= n {
-            Columns::Kept((0..n).map(|_| OnceLock::new()).collect())
-        } else {
-            Columns::Bounded(Bounded::new(n, cap.max(1)))
+    /// A store for `n` targets in `bytes`, the nodes of at most `max_degree` out-edges.
+    fn new(n: usize, bytes: usize, max_degree: usize) -> Self {
+        if bytes / n >= n {
+            return Columns::Kept((0..n).map(|_| OnceLock::new()).collect());
         }
+        let shift = Packed::shift_for(max_degree);
+        let cap = (bytes / Packed::bytes(n, shift)).clamp(1, n);
+        Columns::Bounded(Bounded::new(n, cap, shift))
     }
 
     fn resident(&self) -> usize {
@@ -501,7 +510,7 @@ impl Clone for Columns {
     fn clone(&self) -> Self {
         match self {
             Columns::Kept(c) => Columns::Kept(c.clone()),
-            Columns::Bounded(b) => Columns::Bounded(Bounded::new(b.slots.len(), b.cap)),
+            Columns::Bounded(b) => Columns::Bounded(Bounded::new(b.slots.len(), b.cap, b.shift)),
         }
     }
 }
@@ -509,18 +518,90 @@ impl Clone for Columns {
 /// A column borrowed from a [`Columns::Kept`] store or shared out of a bounded one.
 enum Column<'a> {
     Kept(&'a [u8]),
-    Shared(Arc<[u8]>),
+    Packed(Packed),
 }
 
-impl std::ops::Deref for Column<'_> {
-    type Target = [u8];
+/// Where a column's hops are read from in [`RoadNetwork::drive`]'s walk.
+trait Hops {
+    /// The hop of `node` ([`NO_HOP`] at the target).
+    fn hop(&self, node: usize) -> u8;
+}
 
+impl Hops for &[u8] {
     #[inline]
-    fn deref(&self) -> &[u8] {
+    fn hop(&self, node: usize) -> u8 {
+        self[node]
+    }
+}
+
+impl Hops for Column<'_> {
+    #[inline]
+    fn hop(&self, node: usize) -> u8 {
         match self {
-            Column::Kept(c) => c,
-            Column::Shared(c) => c,
+            Column::Kept(c) => c[node],
+            Column::Packed(c) => c.hop(node),
         }
+    }
+}
+
+impl Column<'_> {
+    /// Every hop, one byte each.
+    #[cfg(test)]
+    fn to_vec(&self, n: usize) -> Vec<u8> {
+        (0..n).map(|v| self.hop(v)).collect()
+    }
+}
+
+/// A column of a bounded store: `bits` (1, 2, 4 or 8: enough for the network's largest
+/// out-degree) per hop, the target's own [`NO_HOP`] implied, so a lattice's column takes a
+/// quarter of the bytes and a store holds four times as many.
+#[derive(Clone, Debug)]
+struct Packed {
+    data: Arc<[u8]>,
+    /// log2 of the bits per hop.
+    shift: u32,
+    target: usize,
+}
+
+impl Packed {
+    /// log2 of the bits per hop for nodes of at most `max_degree` out-edges.
+    fn shift_for(max_degree: usize) -> u32 {
+        match max_degree {
+            0..=2 => 0,
+            3..=4 => 1,
+            5..=16 => 2,
+            _ => 3,
+        }
+    }
+
+    /// Bytes of a packed column of `n` hops.
+    fn bytes(n: usize, shift: u32) -> usize {
+        (n << shift).div_ceil(8)
+    }
+
+    fn pack(hops: &[u8], shift: u32) -> Arc<[u8]> {
+        let bits = 1u32 << shift;
+        let mask = ((1u16 << bits) - 1) as u8;
+        hops.chunks(8 >> shift)
+            .map(|c| {
+                c.iter().enumerate().fold(0u8, |byte, (i, &h)| {
+                    byte | ((h & mask) << (i as u32 * bits))
+                })
+            })
+            .collect()
+    }
+}
+
+impl Hops for Packed {
+    #[inline]
+    fn hop(&self, node: usize) -> u8 {
+        if node == self.target {
+            return NO_HOP;
+        }
+        let bits = 1u32 << self.shift;
+        let per = 8 >> self.shift;
+        let byte = self.data[node / per];
+        (byte >> ((node % per) as u32 * bits)) & ((1u16 << bits) - 1) as u8
     }
 }
 
@@ -538,13 +619,16 @@ struct Bounded {
     /// Columns computed so far, recomputed ones included.
     computed: AtomicUsize,
     cap: usize,
+    /// log2 of the bits per hop ([`Packed`]).
+    shift: u32,
     /// Held by the one thread evicting at a time.
     evicting: Mutex<()>,
 }
 
 impl Bounded {
-    fn new(n: usize, cap: usize) -> Self {
+    fn new(n: usize, cap: usize, shift: u32) -> Self {
         Self {
+            shift,
             slots: (0..n).map(|_| Mutex::new(None)).collect(),
             used: (0..n).map(|_| AtomicU64::new(0)).collect(),
             clock: AtomicU64::new(0),
@@ -562,26 +646,32 @@ impl Bounded {
             .clone()
     }
 
-    /// The column of `target`, computed with `compute` when it is not kept.
-    fn get(&self, target: usize, compute: impl FnOnce() -> Box<[u8]>) -> Arc<[u8]> {
+    /// The column of `target`, computed with `compute` (one hop byte per node) and packed
+    /// when it is not held.
+    fn get(&self, target: usize, compute: impl FnOnce() -> Box<[u8]>) -> Packed {
+        let packed = |data| Packed {
+            data,
+            shift: self.shift,
+            target,
+        };
         let stamp = self.clock.fetch_add(1, Ordering::Relaxed) + 1;
         self.used[target].store(stamp, Ordering::Relaxed);
         if let Some(c) = self.slot(target) {
-            return c;
+            return packed(c);
         }
-        let c: Arc<[u8]> = compute().into();
+        let c = Packed::pack(&compute(), self.shift);
         self.computed.fetch_add(1, Ordering::Relaxed);
         {
             let mut slot = self.slots[target].lock().unwrap_or_else(|e| e.into_inner());
             if let Some(kept) = slot.as_ref() {
-                return Arc::clone(kept);
+                return packed(Arc::clone(kept));
             }
             *slot = Some(Arc::clone(&c));
         }
         if self.resident.fetch_add(1, Ordering::Relaxed) + 1 > self.cap {
             self.evict();
         }
-        c
+        packed(c)
     }
 
     /// Drops the least recently used columns down to 7/8 of `cap` (so evictions come in
@@ -730,8 +820,7 @@ impl RoadNetwork {
     /// profile the least recently used columns are dropped and computed again when next
     /// needed: the same routes in less memory, at the cost of time.
     pub fn with_routing_memory(mut self, bytes: usize) -> Self {
-        let n = self.pos.len();
-        set_routing_memory(&mut self.routes, n, bytes);
+        set_routing_memory(&mut self.routes, &self.out_start, bytes);
         self
     }
 
@@ -766,7 +855,7 @@ impl RoadNetwork {
         let compute = || self.compute_column(route, target);
         match &self.routes[route].columns {
             Columns::Kept(c) => Column::Kept(c[target].get_or_init(compute)),
-            Columns::Bounded(b) => Column::Shared(b.get(target, compute)),
+            Columns::Bounded(b) => Column::Packed(b.get(target, compute)),
         }
     }
 
@@ -818,7 +907,9 @@ impl RoadNetwork {
     /// `None` when `node == target`.
     #[inline]
     pub fn next_edge(&self, node: NodeId, target: NodeId, hour: usize) -> Option<EdgeId> {
-        let hop = self.column(self.route_of(hour), target.idx())[node.idx()];
+        let hop = self
+            .column(self.route_of(hour), target.idx())
+            .hop(node.idx());
         (hop != NO_HOP).then(|| EdgeId(self.out_start[node.idx()] + hop as u32))
     }
 
@@ -843,7 +934,7 @@ impl RoadNetwork {
 
     /// [`drive`](Self::drive) with the target's column of a routing profile from `column_of`.
     #[inline]
-    fn drive_with<C: std::ops::Deref<Target = [u8]>>(
+    fn drive_with<C: Hops>(
         &self,
         from: NodeId,
         start_s: f64,
@@ -869,7 +960,10 @@ impl RoadNetwork {
                 }
                 times = &self.profile_times[profile];
             }
-            let hop = column.as_deref().expect("set in the first iteration")[node];
+            let hop = column
+                .as_ref()
+                .expect("set in the first iteration")
+                .hop(node);
             if hop == NO_HOP {
                 break;
             }
@@ -1048,7 +1142,7 @@ mod tests {
         (0..net.routes.len())
             .map(|r| {
                 (0..net.node_count())
-                    .flat_map(|t| net.column(r, t).to_vec())
+                    .flat_map(|t| net.column(r, t).to_vec(net.node_count()))
                     .collect()
             })
             .collect()
@@ -1084,7 +1178,7 @@ mod tests {
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
         assert_eq!(net.drive(NodeId(0), NodeId(48), 8.0 * 3600.0 - 30.0), d);
         for r in 0..net.routing_tables() {
-            assert_eq!(*net.column(r, 48), *lazy.column(r, 48));
+            assert_eq!(net.column(r, 48).to_vec(49), lazy.column(r, 48).to_vec(49));
         }
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
     }
@@ -1100,9 +1194,14 @@ mod tests {
                 .with_routing_memory(n * n * profiles)
                 .keeps_every_column()
         );
-        // Room for 5 columns per profile of the 81 targets.
+        // Room for 5 byte columns per profile of the 81 targets: 9 of 4 bits (the lattice's
+        // diagonals give nodes up to 8 out-edges).
         let bounded = kept.clone().with_routing_memory(5 * n * profiles);
         assert!(!bounded.keeps_every_column());
+        let Columns::Bounded(b) = &bounded.routes[0].columns else {
+            panic!("bounded");
+        };
+        assert_eq!((b.cap, b.shift), (9, 2), "405 bytes, 41 a column");
         let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
         for _ in 0..400 {
             let (from, to) = (
@@ -1122,7 +1221,7 @@ mod tests {
                 bounded.locate(from, to, start_s, start_s + 200.0),
                 kept.locate(from, to, start_s, start_s + 200.0)
             );
-            assert!(bounded.columns_computed() <= 5 * profiles);
+            assert!(bounded.columns_computed() <= 9 * profiles);
         }
         // The least recently used go first: a target just driven to is still held.
         bounded.prefetch([NodeId(7)]);
@@ -1142,6 +1241,38 @@ mod tests {
         let fresh = bounded.clone();
         assert_eq!(fresh.columns_computed(), 0);
         assert!(!fresh.keeps_every_column());
+    }
+
+    #[test]
+    fn packed_columns_read_back_every_hop() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(2);
+        for (max_degree, shift) in [
+            (1, 0),
+            (2, 0),
+            (3, 1),
+            (4, 1),
+            (5, 2),
+            (16, 2),
+            (17, 3),
+            (254, 3),
+        ] {
+            assert_eq!(Packed::shift_for(max_degree), shift);
+            for n in [1usize, 7, 8, 9, 100] {
+                let target = n / 2;
+                let mut hops: Vec<u8> = (0..n)
+                    .map(|_| rng.random_range(0..max_degree as u8))
+                    .collect();
+                hops[target] = NO_HOP;
+                let p = Packed {
+                    data: Packed::pack(&hops, shift),
+                    shift,
+                    target,
+                };
+                assert_eq!(p.data.len(), Packed::bytes(n, shift));
+                assert_eq!((0..n).map(|v| p.hop(v)).collect::<Vec<_>>(), hops);
+            }
+        }
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.

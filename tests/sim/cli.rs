@@ -134,13 +134,14 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 
 #[test]
 fn a_network_over_its_routing_memory_runs_the_same_day() {
-    // 1,600 nodes: 2.4 MiB of columns, over a 1 MiB routing memory.
+    // 6,400 nodes: 39 MiB of byte columns, over a 1 MiB routing memory, which holds 655 of
+    // them packed at 2 bits a hop.
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let run = |memory_mb: &str| {
         let json = dir.join(format!("eval-{memory_mb}.json"));
         let out = fleetrl()
-            .args(["eval", "--lattice-side", "40", "--extent-m", "12000"])
+            .args(["eval", "--lattice-side", "80", "--extent-m", "12000"])
             .args(["--trips", "2000", "--vehicles", "60", "--seeds", "2"])
             .args([
                 "--rebalancers",
@@ -166,7 +167,7 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
     let (bounded, bounded_err) = run("1");
     assert!(!kept_err.contains("routing:"), "{kept_err}");
     assert!(
-        bounded_err.contains("of the network's 1,600 nodes held as targets at the end"),
+        bounded_err.contains("of the network's 6,400 nodes held as targets at the end"),
         "{bounded_err}"
     );
     assert!(

@@ -197,7 +197,8 @@ proptest! {
             sim.run(rebalancer(kind, scenario, 15).as_mut()).unwrap()
         };
         let (kept, small) = (run(&scenario), run(&bounded));
-        prop_assert!(bounded.network.columns_computed() <= columns);
+        // Packed at 2 bits a hop (4 out-edges at most), four columns to a byte column's room.
+        prop_assert!(bounded.network.columns_computed() <= 4 * columns);
         prop_assert_eq!(kept.trace_hash, small.trace_hash);
         prop_assert_eq!(kept, small);
     }
