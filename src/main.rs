@@ -575,11 +575,13 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if trips == 0 {
         bail!("--trips must be at least 1");
     }
-    if a.routing_memory_mb == 0 {
-        bail!("--routing-memory-mb must be at least 1");
-    }
+    let Some(routing_memory) = a.routing_memory_mb.checked_mul(1 << 20).filter(|&b| b > 0) else {
+        bail!(
+            "--routing-memory-mb must be at least 1 (and a number of MiB this machine can address)"
+        );
+    };
     let mut source = source;
-    source.set_routing_memory(a.routing_memory_mb << 20);
+    source.set_routing_memory(routing_memory);
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
     }
@@ -661,11 +663,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let net = source.network();
     if !net.keeps_every_column() {
         eprintln!(
-            "routing: {} of the network's {} nodes held as targets at the end, {} routed in all (dropped ones again when next needed; --routing-memory-mb {})",
-            eval::thousands(net.columns_computed()),
+            "routing: the network's {} nodes did not all fit --routing-memory-mb {} as targets: {} columns routed in all (a dropped one again when next needed), {} held at the end",
             eval::thousands(net.node_count()),
+            a.routing_memory_mb,
             eval::thousands(net.columns_routed()),
-            a.routing_memory_mb
+            eval::thousands(net.columns_computed())
         );
     }
     bar.finish_and_clear();

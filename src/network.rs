@@ -471,11 +471,12 @@ pub const DEFAULT_ROUTING_MEMORY: usize = 512 << 20;
 /// Where a routing profile's columns live.
 #[derive(Debug)]
 enum Columns {
-    /// Every column kept once computed: all of them fit the routing memory.
+    /// Every column kept once computed: all of them fit the routing memory (`n x n` bytes per
+    /// routing profile: ~23,000 nodes at the default, one profile).
     Kept(Box<[OnceLock<Box<[u8]>>]>),
     /// At most `cap` columns kept, the least recently used dropped first (a network whose
-    /// n x n bytes exceed the routing memory). A dropped column is computed again when next
-    /// needed, so routes are the same either way; only time is lost.
+    /// n x n bytes exceed the routing memory), packed ([`Packed`]). A dropped column is
+    /// computed again when next needed, so routes are the same either way; only time is lost.
     Bounded(Bounded),
 }
 
@@ -506,7 +507,7 @@ impl Columns {
 }
 
 impl Clone for Columns {
-    /// A clone starts with no columns computed (they are a cache).
+    /// A kept store's clone holds the columns computed so far; a bounded one's starts empty.
     fn clone(&self) -> Self {
         match self {
             Columns::Kept(c) => Columns::Kept(c.clone()),
@@ -661,26 +662,27 @@ impl Bounded {
         }
         let c = Packed::pack(&compute(), self.shift);
         self.computed.fetch_add(1, Ordering::Relaxed);
-        {
+        let resident = {
+            // Counted under the slot's lock, as `evict` uncounts what it takes.
             let mut slot = self.slots[target].lock().unwrap_or_else(|e| e.into_inner());
             if let Some(kept) = slot.as_ref() {
                 return packed(Arc::clone(kept));
             }
             *slot = Some(Arc::clone(&c));
-        }
-        if self.resident.fetch_add(1, Ordering::Relaxed) + 1 > self.cap {
+            self.resident.fetch_add(1, Ordering::Relaxed) + 1
+        };
+        if resident > self.cap {
             self.evict();
         }
         packed(c)
     }
 
     /// Drops the least recently used columns down to 7/8 of `cap` (so evictions come in
-    /// batches: one scan of the slots per `cap / 8` columns computed).
+    /// batches: one scan of the slots per `cap / 8` columns computed). One thread at a time;
+    /// the next finds the count already down and returns.
     fn evict(&self) {
-        let Ok(_one) = self.evicting.try_lock() else {
-            return;
-        };
-        let keep = self.cap - self.cap / 8;
+        let _one = self.evicting.lock().unwrap_or_else(|e| e.into_inner());
+        let keep = self.cap - (self.cap / 8).max(1);
         let mut kept: Vec<(u64, u32)> = (0..self.slots.len())
             .filter(|&t| self.slot(t).is_some())
             .map(|t| (self.used[t].load(Ordering::Relaxed), t as u32))

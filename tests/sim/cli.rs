@@ -167,7 +167,7 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
     let (bounded, bounded_err) = run("1");
     assert!(!kept_err.contains("routing:"), "{kept_err}");
     assert!(
-        bounded_err.contains("of the network's 6,400 nodes held as targets at the end"),
+        bounded_err.contains("the network's 6,400 nodes did not all fit --routing-memory-mb 1"),
         "{bounded_err}"
     );
     assert!(
@@ -184,6 +184,14 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
     assert!(!out.status.success());
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("--routing-memory-mb must be at least 1")
+    );
+    let out = fleetrl()
+        .args(["eval", "--routing-memory-mb", &u64::MAX.to_string()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("a number of MiB this machine can address")
     );
     std::fs::remove_dir_all(&dir).ok();
 }
