@@ -19,7 +19,9 @@ Each reset draws the day's seed (demand sample and initial fleet) from the env's
 or above ``TRAIN_SEED_BASE`` so training days never coincide with the evaluation seeds 0..99.
 With ``scales`` (a list of ``(trips, vehicles)`` or ``(scenario, trips, vehicles)``), each reset
 first draws which size (and city) the day has, so one policy learns from several fleet sizes and
-maps; they must share the grid shape.
+maps; they must share the grid shape. ``reward_scales`` (one factor per size) multiplies each
+size's reward, so sizes whose costs differ by orders of magnitude weigh alike (train.py's
+``--reward-norm nr``).
 """
 
 from __future__ import annotations
@@ -41,13 +43,15 @@ DEFAULT_CONFIG = {
     "network": None,
     "trips_file": None,
     "no_forecast_share": 0.0,
+    "reward_scales": None,
 }
 
 
 class FleetEnv(gym.Env):
     """``config`` keys: scenario, trips, vehicles, lambda_, objective, rebalance_interval_min,
-    scales, no_forecast_share, and for scenario ``files`` an operator's ``network`` (OSMnx
-    node-link JSON) and ``trips_file`` (HIVE-style request CSV) (see DEFAULT_CONFIG)."""
+    scales, no_forecast_share, reward_scales, and for scenario ``files`` an operator's
+    ``network`` (OSMnx node-link JSON) and ``trips_file`` (HIVE-style request CSV) (see
+    DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -74,6 +78,15 @@ class FleetEnv(gym.Env):
             for scenario, t, v in entries
         ]
         self.sim = self.sims[0]
+        self.reward_scales = [float(x) for x in (cfg["reward_scales"] or [1.0] * len(self.sims))]
+        if len(self.reward_scales) != len(self.sims) or not all(
+            np.isfinite(x) and x > 0 for x in self.reward_scales
+        ):
+            raise ValueError(
+                f"reward_scales needs one positive factor per size ({len(self.sims)}), "
+                f"got {cfg['reward_scales']}"
+            )
+        self.reward_scale = self.reward_scales[0]
         shapes = {s.grid_shape for s in self.sims}
         if len(shapes) > 1:
             raise ValueError(f"the scales' scenarios have different grids: {sorted(shapes)}")
@@ -89,7 +102,8 @@ class FleetEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if len(self.sims) > 1:
-            self.sim = self.sims[int(self.np_random.integers(len(self.sims)))]
+            k = int(self.np_random.integers(len(self.sims)))
+            self.sim, self.reward_scale = self.sims[k], self.reward_scales[k]
         self.day_seed = int(self.np_random.integers(TRAIN_SEED_BASE, 2**31))
         if options and "day_seed" in options:
             self.day_seed = int(options["day_seed"])
@@ -99,4 +113,5 @@ class FleetEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         obs, reward, done, info = self.sim.step(action.tolist())
-        return np.asarray(obs, dtype=np.float32), float(reward), done, False, info
+        reward = float(reward) * self.reward_scale
+        return np.asarray(obs, dtype=np.float32), reward, done, False, info

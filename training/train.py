@@ -37,7 +37,7 @@ sys.path.insert(0, str(TRAINING_DIR))
 import fleetrl_sim  # noqa: E402
 
 import parity_fixture  # noqa: E402
-from fleetrl_env import FleetEnv  # noqa: E402
+from fleetrl_env import TRAIN_SEED_BASE, FleetEnv  # noqa: E402
 
 
 @dataclass
@@ -91,6 +91,11 @@ class Args:
     """PPO clip (the paper's)."""
     entropy_coeff: float = 0.0
     """Entropy bonus."""
+    reward_norm: str = "none"
+    """How the sizes' rewards weigh: none (per vehicle as they are: a saturated size's costs
+    dwarf the others') or nr (each size's divided by no rebalancing's day cost per vehicle
+    there, on 3 training days, times the sizes' mean: a day without rebalancing returns the
+    same at every size)."""
     no_forecast_share: float = 0.2
     """Share of training days without a forecast (the policy then sees R_t in its place, as the
     service does before it has recorded a day); the others carry t-SAR's forecast."""
@@ -359,6 +364,30 @@ def run_day(env: FleetEnv, day_seed: int, act) -> float:
     return report["mean_wait_min"]
 
 
+def nr_day_return(env: FleetEnv, day_seed: int) -> float:
+    """The env's return over one day without rebalancing."""
+    env.reset(options={"day_seed": day_seed})
+    total, done = 0.0, False
+    while not done:
+        _, reward, done, _ = env.sim.step_baseline("nr")
+        total += reward
+    return total
+
+
+def reward_scales(probes: list[FleetEnv], norm: str) -> list[float] | None:
+    """``--reward-norm``'s factor per size (None: none), from NR on training days 1000..1002."""
+    if norm == "none" or len(probes) < 2:
+        return None
+    if norm != "nr":
+        raise SystemExit(f"--reward-norm: {norm!r} is not none or nr")
+    costs = [
+        -float(np.mean([nr_day_return(p, TRAIN_SEED_BASE + d) for d in range(3)])) for p in probes
+    ]
+    if min(costs) <= 0:
+        return None  # nobody waits without rebalancing: nothing to weigh
+    return [float(np.mean(costs)) / c for c in costs]
+
+
 def evaluate(env: FleetEnv, actor: nn.Module, days: int) -> float:
     def act(obs):
         with torch.no_grad():
@@ -450,6 +479,7 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         ),
         "fleetrl.forecast_weight": str(fleetrl_sim.FORECAST_WEIGHT),
         "fleetrl.no_forecast_share": str(args.no_forecast_share),
+        "fleetrl.reward_norm": args.reward_norm,
         "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
         "fleetrl.count_range": str(fleetrl_sim.COUNT_RANGE),
         "fleetrl.objective": args.objective,
@@ -644,6 +674,10 @@ def main() -> None:
     probe = probes[0]
     if len(sizes) > 1:
         env_config["scales"] = sizes
+    scales = reward_scales(probes, args.reward_norm)
+    if scales is not None:
+        env_config["reward_scales"] = scales
+        print(f"reward scales ({args.reward_norm}): {[round(x, 4) for x in scales]}", flush=True)
     nx, ny = probe.sim.grid_shape
     init_weights = (
         onnx_actor_weights(Path(args.init_from), args.actor, (nx, ny)) if args.init_from else None

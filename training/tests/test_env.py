@@ -101,6 +101,39 @@ def test_with_scales_each_day_draws_one_of_the_sizes():
     assert sizes == {1_500, 3_000}
 
 
+def test_reward_scales_weigh_each_size_and_nr_norm_levels_their_no_rebalancing_days():
+    scales = [(1_500, 25), (3_000, 50)]
+    env = FleetEnv({**SMALL, "scales": scales, "reward_scales": [2.0, 0.5]})
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    env.reset(seed=3)
+    seen = set()
+    for day in range(8):
+        _, ret, wait = run(env, 10 + day, action)
+        trips = json.loads(env.sim.report_json())["requests"]
+        fleet, factor = {1_500: (25, 2.0), 3_000: (50, 0.5)}[trips]
+        assert ret == pytest.approx(-wait / fleet * factor)
+        seen.add(trips)
+    assert seen == {1_500, 3_000}
+    for bad in ([1.0], [1.0, 0.0], [1.0, float("nan")]):
+        with pytest.raises(ValueError, match="reward_scales needs one positive factor per size"):
+            FleetEnv({**SMALL, "scales": scales, "reward_scales": bad})
+
+    # train.py's --reward-norm nr: a day without rebalancing returns the same at every size.
+    from train import TRAIN_SEED_BASE, nr_day_return, reward_scales
+
+    probes = [
+        FleetEnv({**SMALL, "trips": t, "vehicles": v}) for t, v in [(1_500, 25), (1_500, 100)]
+    ]
+    factors = reward_scales(probes, "nr")
+    assert reward_scales(probes, "none") is None
+    assert factors[0] < factors[1], "the short fleet's costs are the larger"
+    returns = [
+        f * np.mean([nr_day_return(p, TRAIN_SEED_BASE + d) for d in range(3)])
+        for f, p in zip(factors, probes, strict=True)
+    ]
+    assert returns[0] == pytest.approx(returns[1])
+
+
 def test_the_forecast_grid_is_t_sars_or_r_t_on_days_without_one():
     cells = 25
     assert fleetrl_sim.LAYOUT_GRIDS == 3
