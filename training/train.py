@@ -616,6 +616,8 @@ def main() -> None:
     run_name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
     if args.rebalance_interval_min != 60:
         run_name += f"-every{args.rebalance_interval_min}"
+    if args.reward_norm != "none":
+        run_name += f"-norm-{args.reward_norm}"
     if args.init_from:
         run_name += f"-from-{Path(args.init_from).stem}"
     run_dir = Path(args.out_dir) / run_name
