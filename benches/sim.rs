@@ -155,8 +155,9 @@ fn network_build(c: &mut Criterion) {
     g.finish();
 }
 
-/// Driving a shortest path whose column is held: from the kept store (a slice) and from a
-/// bounded one (its least-recently-used bookkeeping: a lock, a stamp, an `Arc`).
+/// Driving shortest paths on the 64 x 64 lattice: along a held column (two slices read a
+/// hop), and searched (A* with landmarks from the target until the start is settled, a
+/// network whose columns do not fit its routing memory).
 fn drive(c: &mut Criterion) {
     let mut g = c.benchmark_group("drive");
     let kept = synthetic::network(NetworkParams {
@@ -164,12 +165,12 @@ fn drive(c: &mut Criterion) {
         ..Default::default()
     });
     let n = kept.node_count();
-    let bounded = kept.clone().with_routing_memory(64 * n);
+    let searching = kept.clone().with_routing_memory(64 * n);
     let pairs: Vec<(u32, u32)> = (0..64u32)
         .map(|i| (i * 61 % n as u32, i * 4093 % n as u32))
         .collect();
-    for (name, net) in [("kept", &kept), ("bounded", &bounded)] {
-        net.prefetch(pairs.iter().map(|&(_, t)| fleetrl::network::NodeId(t)));
+    kept.prefetch(pairs.iter().map(|&(_, t)| fleetrl::network::NodeId(t)));
+    for (name, net) in [("kept", &kept), ("searched", &searching)] {
         g.bench_function(format!("64_paths_{name}"), |b| {
             b.iter(|| {
                 let mut s = 0.0;

@@ -284,10 +284,11 @@ struct EvalArgs {
     #[arg(long)]
     threads: Option<usize>,
     /// Memory for routes (next-hop columns, one byte per node per target), MiB. A network
-    /// whose columns do not all fit (over ~23,000 nodes at the default) keeps the most recently
-    /// used, packed (2 bits a hop on a lattice), and routes each minute's pick-ups and
-    /// drop-offs just before them: the same run in bounded memory, for some recomputing.
-    #[arg(long, default_value_t = 512)]
+    /// whose columns do not all fit (over ~8,000 nodes at the default) keeps none: each drive
+    /// searches its own route (A* with landmarks, 256 bytes a node), a dispatch's pick-ups and
+    /// a minute's drop-offs in parallel: the same run, faster on large networks, in a fraction
+    /// of the memory.
+    #[arg(long, default_value_t = fleetrl::network::DEFAULT_ROUTING_MEMORY >> 20)]
     routing_memory_mb: usize,
 }
 
@@ -663,11 +664,12 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let net = source.network();
     if !net.keeps_every_column() {
         eprintln!(
-            "routing: the network's {} nodes did not all fit --routing-memory-mb {} as targets: {} columns routed in all (a dropped one again when next needed), {} held at the end",
+            "routing: the network's {} nodes' columns did not fit --routing-memory-mb {}: each drive searched its own route (A* over {} MB of landmarks): {} searches, {} nodes settled a search",
             eval::thousands(net.node_count()),
             a.routing_memory_mb,
-            eval::thousands(net.columns_routed()),
-            eval::thousands(net.columns_computed())
+            net.landmark_bytes().div_ceil(1 << 20),
+            eval::thousands(net.searches()),
+            eval::thousands(net.nodes_settled() / net.searches().max(1)),
         );
     }
     bar.finish_and_clear();

@@ -2,30 +2,35 @@
 //! time per hour of day, and shortest travel-time routes.
 //!
 //! Layout is CSR (petgraph `Csr` style): the out-edges of node `u` are the edge ids
-//! `out_start[u]..out_start[u + 1]`. Routing is a next-hop column per target and distinct
-//! hourly time profile: `column[node]` is the offset, among `node`'s out-edges, of the first
-//! edge on a shortest travel-time path to the target (the lowest offset among equally short
-//! ones). A vehicle chooses its next edge at every node with the column of the hour it reaches
-//! that node, and traverses the edge in the time of the hour it enters it. A column is one
-//! Dijkstra on the reversed graph (array heap, next hops kept while relaxing), computed the
-//! first time a target is driven to and kept; [`RoadNetwork::prefetch`] computes a day's
-//! targets in parallel before it starts. The hot loop only reads arrays.
+//! `out_start[u]..out_start[u + 1]`. A route is a next hop per node and target (and distinct
+//! hourly time profile): the offset, among the node's out-edges, of the first edge on a
+//! shortest travel-time path to the target (the lowest offset among equally short ones). A
+//! vehicle chooses its next edge at every node with the hops of the hour it reaches that node,
+//! and traverses the edge in the time of the hour it enters it.
 //!
-//! Memory: one byte per (target driven to, node) pair per routing profile: at most 16 MB for
-//! 4,000 nodes. Profiles whose times are a uniform scaling of another's (a city-wide hourly
-//! speed factor, the common case) share its columns. A network whose columns would not all fit
-//! its routing memory ([`DEFAULT_ROUTING_MEMORY`], [`RoadNetwork::with_routing_memory`]) keeps
-//! the most recently used ones, packed at as few bits a hop as its largest out-degree needs,
-//! and computes a dropped one again when it is next needed: the same routes in bounded memory,
-//! for more Dijkstras ([`RoadNetwork::columns_routed`]).
+//! Where the hops come from depends on the network's routing memory
+//! ([`DEFAULT_ROUTING_MEMORY`], [`RoadNetwork::with_routing_memory`]):
+//! - **Columns**, when every target's fits (one byte per node and target, per routing
+//!   profile): a column is one Dijkstra on the reversed graph (array heap, next hops kept
+//!   while relaxing), computed the first time a target is driven to and kept;
+//!   [`RoadNetwork::prefetch`] computes a day's targets in parallel before it starts. The hot
+//!   loop only reads arrays.
+//! - **Searches**, when they do not: each drive searches from its target back to its start,
+//!   A* over the reversed graph with landmark bounds (ALT), and stops once the start is
+//!   settled. Every node of the route is settled before the start, with the hop its column
+//!   would hold (the bound is shrunk so that a node whose hop ties another's is settled after
+//!   it), so the routes are the same; memory is the landmarks' (`32 x 2 x 4` bytes per node).
+//!
+//! Profiles whose times are a uniform scaling of another's (a city-wide hourly speed factor,
+//! the common case) share its routes.
 
 use crate::geom::{BBox, Point, Projection};
 use petgraph::algo::kosaraju_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 
 /// Index of a node in a [`RoadNetwork`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -291,15 +296,13 @@ impl NetworkBuilder {
                     routes.push(Routes {
                         profile: p,
                         times_in: inc.times_in(times),
-                        columns: Columns::new(n, usize::MAX, 0),
+                        store: Store::columns(n),
                     });
                     routes.len() - 1
                 }
             };
             profile_route.push(r as u8);
         }
-        set_routing_memory(&mut routes, &out_start, DEFAULT_ROUTING_MEMORY);
-
         let bbox = BBox::around(self.points.iter().copied()).expect("n > 0");
         Ok(RoadNetwork {
             pos: self.points,
@@ -314,21 +317,10 @@ impl NetworkBuilder {
             inc,
             projection: self.projection,
             bbox,
-        })
-    }
-}
-
-/// Gives every profile's columns an equal share of `bytes` (all of them kept when they fit).
-fn set_routing_memory(routes: &mut [Routes], out_start: &[u32], bytes: usize) {
-    let n = out_start.len() - 1;
-    let max_degree = out_start
-        .windows(2)
-        .map(|w| (w[1] - w[0]) as usize)
-        .max()
-        .unwrap_or(0);
-    let share = bytes / routes.len().max(1);
-    for r in routes {
-        r.columns = Columns::new(n, share, max_degree);
+            searches: Counter::default(),
+            settled: Counter::default(),
+        }
+        .with_routing_memory(DEFAULT_ROUTING_MEMORY))
     }
 }
 
@@ -452,255 +444,203 @@ fn unpack(k: std::cmp::Reverse<u128>) -> (f64, usize) {
     )
 }
 
-/// The next-hop columns of one routing profile (the hours whose times are `profile`'s, up to
-/// a factor), each computed the first time it is needed.
+/// The next hops of one routing profile (the hours whose times are `profile`'s, up to a
+/// factor).
 #[derive(Clone, Debug)]
 struct Routes {
-    /// The profile whose times the columns are computed with.
+    /// The profile whose times the routes are computed with.
     profile: usize,
     /// Its times in in-edge order ([`InEdges::times_in`]).
     times_in: Box<[f32]>,
-    columns: Columns,
+    store: Store,
 }
 
 /// Routing memory a network may hold in next-hop columns unless told otherwise
-/// ([`RoadNetwork::with_routing_memory`]): 512 MiB, every byte column of a network of up to
-/// ~23,000 nodes (one routing profile); over that, packed columns.
-pub const DEFAULT_ROUTING_MEMORY: usize = 512 << 20;
+/// ([`RoadNetwork::with_routing_memory`]): 64 MiB, every column of a network of up to 8,192
+/// nodes (one routing profile); over that, each drive searches its own route. That is where
+/// searching starts to pay on the synthetic lattice's 150,000-trip day: level at 8,100 nodes
+/// (2.2 s against 2.3 s with columns), 1.7x faster at 16,384 (4.5-4.8 s against 8.0 s), and
+/// 1.8x slower at 4,096 (1.4 s against 0.77 s).
+pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 
-/// Where a routing profile's columns live.
-#[derive(Debug)]
-enum Columns {
+/// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
+/// node (16.8 MB at 65,536 nodes). On the 256 x 256 lattice's day, 16 landmarks settled 1,190
+/// nodes a search and 32 settled 920 (8 active either way).
+pub const LANDMARKS: usize = 32;
+
+/// Landmarks a search bounds with: those whose bounds between its two ends are the best. Each
+/// costs two loads per node discovered: on the 256 x 256 lattice's day 4 of 32 settled 1,217
+/// nodes a search, 8 settled 920 and 12 settled 834, 8 the fastest.
+pub const ACTIVE_LANDMARKS: usize = 8;
+
+/// Where a routing profile's next hops come from.
+#[derive(Clone, Debug)]
+enum Store {
     /// Every column kept once computed: all of them fit the routing memory (`n x n` bytes per
-    /// routing profile: ~23,000 nodes at the default, one profile).
-    Kept(Box<[OnceLock<Box<[u8]>>]>),
-    /// At most `cap` columns kept, the least recently used dropped first (a network whose
-    /// n x n bytes exceed the routing memory), packed ([`Packed`]). A dropped column is
-    /// computed again when next needed, so routes are the same either way; only time is lost.
-    Bounded(Bounded),
+    /// routing profile: 8,192 nodes at the default, one profile).
+    Columns(Box<[OnceLock<Box<[u8]>>]>),
+    /// No columns: each drive searches from its target back to where it starts, A* over the
+    /// reversed graph with landmark bounds ([`Landmarks`]), and stops once the start is
+    /// settled. The nodes of the route are settled first, each with the hop its column would
+    /// hold, so the route is the same; memory is the landmarks' and one search's scratch.
+    Search(Arc<Landmarks>),
 }
 
-impl Columns {
-    /// A store for `n` targets in `bytes`, the nodes of at most `max_degree` out-edges.
-    fn new(n: usize, bytes: usize, max_degree: usize) -> Self {
-        if bytes / n >= n {
-            return Columns::Kept((0..n).map(|_| OnceLock::new()).collect());
-        }
-        let shift = Packed::shift_for(max_degree);
-        let cap = (bytes / Packed::bytes(n, shift)).clamp(1, n);
-        Columns::Bounded(Bounded::new(n, cap, shift))
+impl Store {
+    fn columns(n: usize) -> Self {
+        Store::Columns((0..n).map(|_| OnceLock::new()).collect())
     }
 
     fn resident(&self) -> usize {
         match self {
-            Columns::Kept(c) => c.iter().filter(|c| c.get().is_some()).count(),
-            Columns::Bounded(b) => b.resident.load(Ordering::Relaxed),
-        }
-    }
-
-    fn is_resident(&self, target: usize) -> bool {
-        match self {
-            Columns::Kept(c) => c[target].get().is_some(),
-            Columns::Bounded(b) => b.slot(target).is_some(),
+            Store::Columns(c) => c.iter().filter(|c| c.get().is_some()).count(),
+            Store::Search(_) => 0,
         }
     }
 }
 
-impl Clone for Columns {
-    /// A kept store's clone holds the columns computed so far; a bounded one's starts empty.
-    fn clone(&self) -> Self {
-        match self {
-            Columns::Kept(c) => Columns::Kept(c.clone()),
-            Columns::Bounded(b) => Columns::Bounded(Bounded::new(b.slots.len(), b.cap, b.shift)),
-        }
-    }
-}
-
-/// A column borrowed from a [`Columns::Kept`] store or shared out of a bounded one.
-enum Column<'a> {
-    Kept(&'a [u8]),
-    Packed(Packed),
-}
-
-/// Where a column's hops are read from in [`RoadNetwork::drive`]'s walk.
-trait Hops {
-    /// The hop of `node` ([`NO_HOP`] at the target).
-    fn hop(&self, node: usize) -> u8;
-}
-
-impl Hops for &[u8] {
-    #[inline]
-    fn hop(&self, node: usize) -> u8 {
-        self[node]
-    }
-}
-
-impl Hops for Column<'_> {
-    #[inline]
-    fn hop(&self, node: usize) -> u8 {
-        match self {
-            Column::Kept(c) => c[node],
-            Column::Packed(c) => c.hop(node),
-        }
-    }
-}
-
-impl Column<'_> {
-    /// Every hop, one byte each.
-    #[cfg(test)]
-    fn to_vec(&self, n: usize) -> Vec<u8> {
-        (0..n).map(|v| self.hop(v)).collect()
-    }
-}
-
-/// A column of a bounded store: `bits` (1, 2, 4 or 8: enough for the network's largest
-/// out-degree) per hop, the target's own [`NO_HOP`] implied, so a lattice's column takes a
-/// quarter of the bytes and a store holds four times as many.
-#[derive(Clone, Debug)]
-struct Packed {
-    data: Arc<[u8]>,
-    /// log2 of the bits per hop.
-    shift: u32,
-    target: usize,
-}
-
-impl Packed {
-    /// log2 of the bits per hop for nodes of at most `max_degree` out-edges.
-    fn shift_for(max_degree: usize) -> u32 {
-        match max_degree {
-            0..=2 => 0,
-            3..=4 => 1,
-            5..=16 => 2,
-            _ => 3,
-        }
-    }
-
-    /// Bytes of a packed column of `n` hops.
-    fn bytes(n: usize, shift: u32) -> usize {
-        (n << shift).div_ceil(8)
-    }
-
-    fn pack(hops: &[u8], shift: u32) -> Arc<[u8]> {
-        let bits = 1u32 << shift;
-        let mask = ((1u16 << bits) - 1) as u8;
-        hops.chunks(8 >> shift)
-            .map(|c| {
-                c.iter().enumerate().fold(0u8, |byte, (i, &h)| {
-                    byte | ((h & mask) << (i as u32 * bits))
-                })
-            })
-            .collect()
-    }
-}
-
-impl Hops for Packed {
-    #[inline]
-    fn hop(&self, node: usize) -> u8 {
-        if node == self.target {
-            return NO_HOP;
-        }
-        let bits = 1u32 << self.shift;
-        let per = 8 >> self.shift;
-        let byte = self.data[node / per];
-        (byte >> ((node % per) as u32 * bits)) & ((1u16 << bits) - 1) as u8
-    }
-}
-
-/// A target's column in a [`Bounded`] store, when held.
-type Slot = Mutex<Option<Arc<[u8]>>>;
-
-/// A least-recently-used cache of columns, one slot per target.
+/// Shortest times from and to a few landmarks, the lower bounds of A* (ALT, Goldberg and
+/// Harrelson 2005): by the triangle inequality the time from a start `s` to a node `u` is at
+/// least `d(L, u) - d(L, s)` and `d(s, L) - d(u, L)` for every landmark `L`.
 #[derive(Debug)]
-struct Bounded {
-    slots: Box<[Slot]>,
-    /// `clock` at the slot's last use.
-    used: Box<[AtomicU64]>,
-    clock: AtomicU64,
-    resident: AtomicUsize,
-    /// Columns computed so far, recomputed ones included.
-    computed: AtomicUsize,
-    cap: usize,
-    /// log2 of the bits per hop ([`Packed`]).
-    shift: u32,
-    /// Held by the one thread evicting at a time.
-    evicting: Mutex<()>,
+struct Landmarks {
+    k: usize,
+    /// Per landmark `i` and node `u`, the time from the landmark to `u`, then from `u` to it:
+    /// `dist[(i * n + u) * 2..][..2]` (landmark-major: a search's neighbours share cache
+    /// lines), rounded down to `f32` (half the memory a search reads).
+    dist: Box<[f32]>,
+    /// The bound's factor, just below 1 (see [`Landmarks::new`]), or 0 where the network's
+    /// times leave no margin: the search is then plain Dijkstra.
+    shrink: f64,
 }
 
-impl Bounded {
-    fn new(n: usize, cap: usize, shift: u32) -> Self {
-        Self {
-            shift,
-            slots: (0..n).map(|_| Mutex::new(None)).collect(),
-            used: (0..n).map(|_| AtomicU64::new(0)).collect(),
-            clock: AtomicU64::new(0),
-            resident: AtomicUsize::new(0),
-            computed: AtomicUsize::new(0),
-            cap,
-            evicting: Mutex::new(()),
-        }
-    }
-
-    fn slot(&self, target: usize) -> Option<Arc<[u8]>> {
-        self.slots[target]
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
-    }
-
-    /// The column of `target`, computed with `compute` (one hop byte per node) and packed
-    /// when it is not held.
-    fn get(&self, target: usize, compute: impl FnOnce() -> Box<[u8]>) -> Packed {
-        let packed = |data| Packed {
-            data,
-            shift: self.shift,
-            target,
+impl Landmarks {
+    /// `k` landmarks chosen farthest first (each the node of the largest round-trip time to
+    /// the nearest one chosen, the first the farthest from node 0; ties to the lowest id), with
+    /// their times under `times` (per edge id) and `times_in` (the same, in in-edge order).
+    fn new(
+        k: usize,
+        out_start: &[u32],
+        edge_to: &[u32],
+        inc: &InEdges,
+        times: &[f32],
+        times_in: &[f32],
+    ) -> Self {
+        let n = out_start.len() - 1;
+        let k = k.min(n);
+        let both = |l: usize| {
+            rayon::join(
+                || distances(l, out_start, edge_to, times),
+                || distances(l, &inc.start, &inc.from, times_in),
+            )
         };
-        let stamp = self.clock.fetch_add(1, Ordering::Relaxed) + 1;
-        self.used[target].store(stamp, Ordering::Relaxed);
-        if let Some(c) = self.slot(target) {
-            return packed(c);
-        }
-        let c = Packed::pack(&compute(), self.shift);
-        self.computed.fetch_add(1, Ordering::Relaxed);
-        let resident = {
-            // Counted under the slot's lock, as `evict` uncounts what it takes.
-            let mut slot = self.slots[target].lock().unwrap_or_else(|e| e.into_inner());
-            if let Some(kept) = slot.as_ref() {
-                return packed(Arc::clone(kept));
-            }
-            *slot = Some(Arc::clone(&c));
-            self.resident.fetch_add(1, Ordering::Relaxed) + 1
+        let (from0, to0) = both(0);
+        let mut nearest: Vec<f64> = from0.iter().zip(&to0).map(|(a, b)| a + b).collect();
+        let mut dist = vec![0.0f32; n * 2 * k].into_boxed_slice();
+        let mut longest: f64 = 0.0;
+        let down = |d: f64| {
+            let x = d as f32;
+            if x as f64 > d { x.next_down() } else { x }
         };
-        if resident > self.cap {
-            self.evict();
-        }
-        packed(c)
-    }
-
-    /// Drops the least recently used columns down to 7/8 of `cap` (so evictions come in
-    /// batches: one scan of the slots per `cap / 8` columns computed). One thread at a time;
-    /// the next finds the count already down and returns.
-    fn evict(&self) {
-        let _one = self.evicting.lock().unwrap_or_else(|e| e.into_inner());
-        let keep = self.cap - (self.cap / 8).max(1);
-        let mut kept: Vec<(u64, u32)> = (0..self.slots.len())
-            .filter(|&t| self.slot(t).is_some())
-            .map(|t| (self.used[t].load(Ordering::Relaxed), t as u32))
-            .collect();
-        if kept.len() <= keep {
-            return;
-        }
-        let drop = kept.len() - keep;
-        kept.select_nth_unstable(drop - 1);
-        for &(_, t) in &kept[..drop] {
-            let taken = self.slots[t as usize]
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .take();
-            if taken.is_some() {
-                self.resident.fetch_sub(1, Ordering::Relaxed);
+        for i in 0..k {
+            let l = (0..n)
+                .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
+                .expect("n > 0");
+            let (from, to) = both(l);
+            for u in 0..n {
+                dist[(i * n + u) * 2] = down(from[u]);
+                dist[(i * n + u) * 2 + 1] = down(to[u]);
+                nearest[u] = nearest[u].min(from[u] + to[u]);
+                longest = longest.max(from[u]).max(to[u]);
             }
         }
+        // Exactness: a node whose hop ties another's (the same time to the target through
+        // either) must be settled after it, so across every edge the bound must fall by less
+        // than the edge's time. Rounded down to f32, the times are up to one f32 step of the
+        // longest low, which a bound shrunk by `margin` absorbs: `margin x` the shortest edge
+        // is twice that step, twice over (and far above f64's rounding).
+        let min_time = times.iter().copied().fold(f32::INFINITY, f32::min) as f64;
+        let step = longest * f32::EPSILON as f64;
+        let margin = 4.0 * step / min_time + 1.0 / (1u64 << 20) as f64;
+        let shrink = if margin < 0.5 { 1.0 - margin } else { 0.0 };
+        Self { k, dist, shrink }
+    }
+
+    /// Bytes held.
+    fn bytes(&self) -> usize {
+        self.dist.len() * std::mem::size_of::<f32>()
+    }
+}
+
+/// Shortest times from `source` to every node over the CSR `start`/`adj` with weights `w` in
+/// the same order (the out-edges for times from it, the in-edges for times to it).
+fn distances(source: usize, start: &[u32], adj: &[u32], w: &[f32]) -> Vec<f64> {
+    let n = start.len() - 1;
+    let mut dist = vec![f64::INFINITY; n];
+    let mut heap = Heap::new();
+    dist[source] = 0.0;
+    heap.push(pack(0.0, source as u32));
+    while let Some(key) = heap.pop() {
+        let (d, v) = unpack(key);
+        if d > dist[v] {
+            continue;
+        }
+        let (lo, hi) = (start[v] as usize, start[v + 1] as usize);
+        for (&u, &t) in adj[lo..hi].iter().zip(&w[lo..hi]) {
+            let nd = d + t as f64;
+            if nd < dist[u as usize] {
+                dist[u as usize] = nd;
+                heap.push(pack(nd, u));
+            }
+        }
+    }
+    dist
+}
+
+/// One search's arrays, reused by the next on the same thread: what a node holds is current
+/// when its stamp is the search's `round`, so starting one costs nothing.
+#[derive(Debug, Default)]
+struct Search {
+    round: u32,
+    /// Per node, together: one cache line holds what a search reads of it.
+    nodes: Vec<SearchNode>,
+    heap: Heap,
+    /// The active landmarks: each one's first slot in [`Landmarks::dist`], the start's time
+    /// from it and to it.
+    active: Vec<(usize, f64, f64)>,
+}
+
+/// A node in a [`Search`]: current when `round` is the search's.
+#[derive(Clone, Copy, Debug, Default)]
+struct SearchNode {
+    round: u32,
+    closed: bool,
+    hop: u8,
+    /// Time to the target so far.
+    g: f64,
+    /// The bound on the time from the start.
+    h: f64,
+}
+
+impl Search {
+    fn begin(&mut self, n: usize) {
+        if self.nodes.len() < n || self.round == u32::MAX {
+            self.round = 0;
+            self.nodes = vec![SearchNode::default(); n];
+        }
+        self.round += 1;
+        self.heap.clear();
+    }
+
+    /// The hop of `node`, settled in the last search.
+    #[inline]
+    fn hop(&self, node: usize) -> u8 {
+        let x = &self.nodes[node];
+        debug_assert!(
+            x.round == self.round && x.closed,
+            "a node of the route is settled"
+        );
+        x.hop
     }
 }
 
@@ -708,6 +648,18 @@ thread_local! {
     /// Dijkstra's scratch arrays, one set per thread.
     static SCRATCH: std::cell::RefCell<(Vec<f64>, Heap)> =
         const { std::cell::RefCell::new((Vec::new(), Heap::new())) };
+    /// A searching network's scratch, one per thread.
+    static SEARCH: std::cell::RefCell<Search> = std::cell::RefCell::new(Search::default());
+}
+
+/// Searches run, over a network and its clones' own (a clone starts from 0).
+#[derive(Debug, Default)]
+struct Counter(AtomicUsize);
+
+impl Clone for Counter {
+    fn clone(&self) -> Self {
+        Counter::default()
+    }
 }
 
 const NO_HOP: u8 = u8::MAX;
@@ -759,6 +711,8 @@ pub struct RoadNetwork {
     inc: InEdges,
     projection: Option<Projection>,
     bbox: BBox,
+    searches: Counter,
+    settled: Counter,
 }
 
 impl RoadNetwork {
@@ -818,53 +772,183 @@ impl RoadNetwork {
     }
 
     /// The same network holding at most `bytes` of next-hop columns (default
-    /// [`DEFAULT_ROUTING_MEMORY`]), with none computed yet. Below `n x n` bytes per routing
-    /// profile the least recently used columns are dropped and computed again when next
-    /// needed: the same routes in less memory, at the cost of time.
+    /// [`DEFAULT_ROUTING_MEMORY`]), with none computed yet. When its columns (`n x n` bytes
+    /// per routing profile) do not fit, it keeps none: each drive searches its own route
+    /// (A* with [`LANDMARKS`] landmarks, chosen and timed now), the same routes in
+    /// `O(n x landmarks)` memory.
     pub fn with_routing_memory(mut self, bytes: usize) -> Self {
-        set_routing_memory(&mut self.routes, &self.out_start, bytes);
+        let n = self.node_count();
+        let fits = bytes / self.routes.len().max(1) / n >= n;
+        for r in 0..self.routes.len() {
+            self.routes[r].store = if fits {
+                Store::columns(n)
+            } else {
+                let times = &self.profile_times[self.routes[r].profile];
+                Store::Search(Arc::new(Landmarks::new(
+                    LANDMARKS,
+                    &self.out_start,
+                    &self.edge_to,
+                    &self.inc,
+                    times,
+                    &self.routes[r].times_in,
+                )))
+            };
+        }
+        self.searches = Counter::default();
+        self.settled = Counter::default();
         self
     }
 
-    /// Whether every column, once computed, is kept (the network's columns fit its routing
-    /// memory). When not, prefetch what is about to be driven to, not a whole day.
+    /// Whether the network keeps a next-hop column per target (they fit its routing memory);
+    /// when not, it searches each drive's route, and a caller with many drives at once should
+    /// run them in parallel.
     pub fn keeps_every_column(&self) -> bool {
         self.routes
             .iter()
-            .all(|r| matches!(r.columns, Columns::Kept(_)))
+            .all(|r| matches!(r.store, Store::Columns(_)))
     }
 
     /// Targets whose next-hop columns are held now, over all routing profiles.
     pub fn columns_computed(&self) -> usize {
-        self.routes.iter().map(|r| r.columns.resident()).sum()
+        self.routes.iter().map(|r| r.store.resident()).sum()
     }
 
-    /// Columns computed so far over all routing profiles, those dropped and computed again
-    /// counted each time (with every column kept, [`columns_computed`](Self::columns_computed)).
-    pub fn columns_routed(&self) -> usize {
+    /// Searches run so far by a network that does not keep columns (one per drive and routing
+    /// profile it crosses into).
+    pub fn searches(&self) -> usize {
+        self.searches.0.load(Ordering::Relaxed)
+    }
+
+    /// Nodes settled by those searches, in all.
+    pub fn nodes_settled(&self) -> usize {
+        self.settled.0.load(Ordering::Relaxed)
+    }
+
+    /// Bytes of the landmarks a searching network holds (0 for one that keeps columns).
+    pub fn landmark_bytes(&self) -> usize {
         self.routes
             .iter()
-            .map(|r| match &r.columns {
-                Columns::Kept(_) => r.columns.resident(),
-                Columns::Bounded(b) => b.computed.load(Ordering::Relaxed),
+            .map(|r| match &r.store {
+                Store::Search(l) => l.bytes(),
+                Store::Columns(_) => 0,
             })
             .sum()
     }
 
     /// The next-hop column of `target` for routing profile `route`, computed now if it is not
     /// held.
-    fn column(&self, route: usize, target: usize) -> Column<'_> {
-        let compute = || self.compute_column(route, target);
-        match &self.routes[route].columns {
-            Columns::Kept(c) => Column::Kept(c[target].get_or_init(compute)),
-            Columns::Bounded(b) => Column::Packed(b.get(target, compute)),
-        }
+    fn column<'a>(
+        &self,
+        columns: &'a [OnceLock<Box<[u8]>>],
+        route: usize,
+        target: usize,
+    ) -> &'a [u8] {
+        columns[target].get_or_init(|| self.compute_column(route, target))
     }
 
     /// One Dijkstra: the column of `target` for routing profile `route`.
     fn compute_column(&self, route: usize, target: usize) -> Box<[u8]> {
         let times_in = &self.routes[route].times_in;
         SCRATCH.with_borrow_mut(|(dist, heap)| column(target, &self.inc, times_in, dist, heap))
+    }
+
+    /// Searches the reversed graph from `target` under routing profile `route` until `start`
+    /// is settled, leaving every node of the route from `start` settled in `s` with its hop.
+    fn search(
+        &self,
+        landmarks: &Landmarks,
+        route: usize,
+        target: usize,
+        start: usize,
+        s: &mut Search,
+    ) {
+        self.searches.0.fetch_add(1, Ordering::Relaxed);
+        let n = self.node_count();
+        s.begin(n);
+        let (round, k, shrink) = (s.round, landmarks.k, landmarks.shrink);
+        let lm = &landmarks.dist;
+        // The landmarks that bound the time from `start` to `target` best (ALT's active
+        // ones): each bound costs a few loads and compares per node discovered.
+        let at = |u: usize, i: usize| {
+            let j = (i * n + u) * 2;
+            (lm[j] as f64, lm[j + 1] as f64)
+        };
+        let pair = |u: usize, i: usize| {
+            let ((fs, ts), (fu, tu)) = (at(start, i), at(u, i));
+            (fu - fs).max(ts - tu)
+        };
+        let mut best: Vec<(f64, usize)> = (0..k).map(|i| (pair(target, i), i)).collect();
+        best.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        s.active.clear();
+        for &(_, i) in best.iter().take(ACTIVE_LANDMARKS) {
+            let (fs, ts) = at(start, i);
+            s.active.push((i * n * 2, fs, ts));
+        }
+        let active = &s.active;
+        // A lower bound on the time from `start` to `u`.
+        let bound = |u: usize| {
+            let mut h: f64 = 0.0;
+            for &(first, fs, ts) in active {
+                let j = first + u * 2;
+                let x = (lm[j] as f64 - fs).max(ts - lm[j + 1] as f64);
+                if x > h {
+                    h = x;
+                }
+            }
+            h * shrink
+        };
+        let times_in = &self.routes[route].times_in;
+        let inc = &self.inc;
+        let nodes = &mut s.nodes;
+        let h = bound(target);
+        nodes[target] = SearchNode {
+            round,
+            closed: false,
+            hop: NO_HOP,
+            g: 0.0,
+            h,
+        };
+        s.heap.push(pack(h, target as u32));
+        let mut settled = 0;
+        while let Some(key) = s.heap.pop() {
+            let (_, v) = unpack(key);
+            if nodes[v].closed {
+                continue;
+            }
+            nodes[v].closed = true;
+            settled += 1;
+            if v == start {
+                break;
+            }
+            let gv = nodes[v].g;
+            let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
+            for ((&u, &t), &offset) in inc.from[lo..hi]
+                .iter()
+                .zip(&times_in[lo..hi])
+                .zip(&inc.offset[lo..hi])
+            {
+                let x = &mut nodes[u as usize];
+                let nd = gv + t as f64;
+                if x.round != round {
+                    let h = bound(u as usize);
+                    *x = SearchNode {
+                        round,
+                        closed: false,
+                        hop: offset,
+                        g: nd,
+                        h,
+                    };
+                    s.heap.push(pack(nd + h, u));
+                } else if nd < x.g {
+                    x.g = nd;
+                    x.hop = offset;
+                    s.heap.push(pack(nd + x.h, u));
+                } else if nd == x.g && offset < x.hop {
+                    x.hop = offset;
+                }
+            }
+        }
+        self.settled.0.fetch_add(settled, Ordering::Relaxed);
     }
 
     /// The routing profile of `hour`.
@@ -875,8 +959,8 @@ impl RoadNetwork {
 
     /// Computes the columns of `targets` not held yet, for every routing profile, in
     /// parallel: what a day will drive to (its trips' ends) before it starts, so the
-    /// simulation itself rarely stops to route; with bounded routing memory, what the next
-    /// minutes drive to (it also marks the held ones as just used).
+    /// simulation itself rarely stops to route. Nothing for a network that searches each
+    /// drive.
     pub fn prefetch(&self, targets: impl IntoIterator<Item = NodeId>) {
         let mut wanted: Vec<u32> = targets.into_iter().map(|t| t.0).collect();
         wanted.sort_unstable();
@@ -884,70 +968,76 @@ impl RoadNetwork {
         let jobs: Vec<(usize, usize)> = (0..self.routes.len())
             .flat_map(|r| {
                 let wanted = &wanted;
-                let columns = &self.routes[r].columns;
+                let store = &self.routes[r].store;
                 wanted
                     .iter()
                     .map(|&t| t as usize)
-                    .filter(move |&t| {
-                        matches!(columns, Columns::Bounded(_)) || !columns.is_resident(t)
+                    .filter(move |&t| match store {
+                        Store::Columns(c) => c[t].get().is_none(),
+                        Store::Search(_) => false,
                     })
                     .map(move |t| (r, t))
             })
             .collect();
-        if jobs.len() < 2 {
-            for (r, t) in jobs {
-                self.column(r, t);
+        let compute = |(r, t): (usize, usize)| {
+            if let Store::Columns(c) = &self.routes[r].store {
+                self.column(c, r, t);
             }
-            return;
+        };
+        if jobs.len() < 2 {
+            jobs.into_iter().for_each(compute);
+        } else {
+            jobs.into_par_iter().for_each(compute);
         }
-        jobs.into_par_iter().for_each(|(r, t)| {
-            self.column(r, t);
-        });
     }
 
     /// First edge of a shortest path from `node` to `target` under the times of `hour`;
     /// `None` when `node == target`.
-    #[inline]
     pub fn next_edge(&self, node: NodeId, target: NodeId, hour: usize) -> Option<EdgeId> {
-        let hop = self
-            .column(self.route_of(hour), target.idx())
-            .hop(node.idx());
-        (hop != NO_HOP).then(|| EdgeId(self.out_start[node.idx()] + hop as u32))
+        if node == target {
+            return None;
+        }
+        let r = self.route_of(hour);
+        let hop = match &self.routes[r].store {
+            Store::Columns(c) => self.column(c, r, target.idx())[node.idx()],
+            Store::Search(l) => SEARCH.with_borrow_mut(|s| {
+                self.search(l, r, target.idx(), node.idx(), s);
+                s.hop(node.idx())
+            }),
+        };
+        Some(EdgeId(self.out_start[node.idx()] + hop as u32))
     }
 
     /// Drives the shortest path from `from` to `to` leaving at `start_s`: at each node the route
-    /// of that hour, each edge at the time of the hour it is entered. O(edges on the path); the
-    /// hour's tables are looked up again only when the drive crosses an hour boundary.
+    /// of that hour, each edge at the time of the hour it is entered. O(edges on the path) with
+    /// columns (the hour's column is looked up again only when the drive crosses an hour
+    /// boundary); a searching network adds one search per routing profile the drive is in.
     pub fn drive(&self, from: NodeId, to: NodeId, start_s: f64) -> Drive {
-        // One walk per store, so the hot loop indexes a plain slice.
-        let first = self.routes.first().map(|r| &r.columns);
-        if let Some(Columns::Bounded(_)) = first {
-            self.drive_with(from, start_s, |r| match &self.routes[r].columns {
-                Columns::Bounded(b) => b.get(to.idx(), || self.compute_column(r, to.idx())),
-                Columns::Kept(_) => unreachable!("every profile has the same store"),
-            })
-        } else {
-            self.drive_with(from, start_s, |r| match &self.routes[r].columns {
-                Columns::Kept(c) => &**c[to.idx()].get_or_init(|| self.compute_column(r, to.idx())),
-                Columns::Bounded(_) => unreachable!("every profile has the same store"),
-            })
+        if self.keeps_every_column() {
+            return self.drive_kept(from, to, start_s);
         }
+        let mut drive = Drive {
+            end_s: start_s,
+            length_m: 0.0,
+            edges: 0,
+        };
+        self.walk(from, to, start_s, |e, _, dt| {
+            drive.end_s += dt;
+            drive.length_m += self.edge_len_m[e.idx()] as f64;
+            drive.edges += 1;
+            true
+        });
+        drive
     }
 
-    /// [`drive`](Self::drive) with the target's column of a routing profile from `column_of`.
-    #[inline]
-    fn drive_with<C: Hops>(
-        &self,
-        from: NodeId,
-        start_s: f64,
-        mut column_of: impl FnMut(usize) -> C,
-    ) -> Drive {
+    /// [`drive`](Self::drive) over kept columns: the hot loop reads two plain arrays.
+    fn drive_kept(&self, from: NodeId, to: NodeId, start_s: f64) -> Drive {
         let mut node = from.idx();
         let mut t = start_s;
         let mut length_m = 0.0;
         let mut edges = 0;
         let mut hour_end = f64::NEG_INFINITY;
-        let mut column: Option<C> = None;
+        let mut column: &[u8] = &[];
         let mut times: &[f32] = &[];
         let mut route = usize::MAX;
         loop {
@@ -957,15 +1047,15 @@ impl RoadNetwork {
                 let profile = self.hour_profile[hour] as usize;
                 let r = self.profile_route[profile] as usize;
                 if r != route {
-                    column = Some(column_of(r));
+                    let Store::Columns(c) = &self.routes[r].store else {
+                        unreachable!("every profile has the same store");
+                    };
+                    column = self.column(c, r, to.idx());
                     route = r;
                 }
                 times = &self.profile_times[profile];
             }
-            let hop = column
-                .as_ref()
-                .expect("set in the first iteration")
-                .hop(node);
+            let hop = column[node];
             if hop == NO_HOP {
                 break;
             }
@@ -982,55 +1072,85 @@ impl RoadNetwork {
         }
     }
 
+    /// Walks the route [`drive`](Self::drive) takes, calling `visit(edge, entered_s, time_s)`
+    /// for each edge in order until it returns `false`.
+    fn walk(
+        &self,
+        from: NodeId,
+        to: NodeId,
+        start_s: f64,
+        mut visit: impl FnMut(EdgeId, f64, f64) -> bool,
+    ) {
+        let (mut node, mut t) = (from.idx(), start_s);
+        // The hour as `drive_kept` reads it: again once `t` reaches the end of the last.
+        let (mut hour, mut hour_end, mut route) = (0, f64::NEG_INFINITY, usize::MAX);
+        SEARCH.with_borrow_mut(|s| {
+            while node != to.idx() {
+                if t >= hour_end {
+                    hour = hour_of(t);
+                    hour_end = ((t / 3600.0).floor() + 1.0) * 3600.0;
+                }
+                let r = self.route_of(hour);
+                let hop = match &self.routes[r].store {
+                    Store::Columns(c) => self.column(c, r, to.idx())[node],
+                    Store::Search(l) => {
+                        if r != route {
+                            self.search(l, r, to.idx(), node, s);
+                            route = r;
+                        }
+                        s.hop(node)
+                    }
+                };
+                let e = EdgeId(self.out_start[node] + hop as u32);
+                let dt = self.edge_time_s(e, hour) as f64;
+                if !visit(e, t, dt) {
+                    return;
+                }
+                t += dt;
+                node = self.edge_to[e.idx()] as usize;
+            }
+        });
+    }
+
     /// Where a vehicle that left `from` for `to` at `start_s` is at `at_s` (the same walk as
     /// [`drive`](Self::drive), stopped part-way). O(edges on the path).
     pub fn locate(&self, from: NodeId, to: NodeId, start_s: f64, at_s: f64) -> Location {
-        let mut node = from;
-        let mut t = start_s;
-        let mut driven_m = 0.0;
-        while at_s > t {
-            let hour = hour_of(t);
-            let Some(e) = self.next_edge(node, to, hour) else {
-                break;
-            };
-            let dt = self.edge_time_s(e, hour) as f64;
-            let len = self.edge_len_m[e.idx()] as f64;
-            if at_s < t + dt {
-                let frac = (at_s - t) / dt;
-                let (a, b) = (
-                    self.pos[node.idx()],
-                    self.pos[self.edge_to[e.idx()] as usize],
-                );
-                return Location {
-                    edge: Some(e),
-                    node,
-                    frac,
-                    point: a.lerp(b, frac),
-                    driven_m: driven_m + len * frac,
-                };
-            }
-            t += dt;
-            driven_m += len;
-            node = NodeId(self.edge_to[e.idx()]);
-        }
-        Location {
+        let mut here = Location {
             edge: None,
-            node,
+            node: from,
             frac: 0.0,
-            point: self.pos[node.idx()],
-            driven_m,
-        }
+            point: self.pos[from.idx()],
+            driven_m: 0.0,
+        };
+        self.walk(from, to, start_s, |e, entered_s, dt| {
+            if at_s <= entered_s {
+                return false;
+            }
+            let len = self.edge_len_m[e.idx()] as f64;
+            if at_s < entered_s + dt {
+                let frac = (at_s - entered_s) / dt;
+                let (a, b) = (here.point, self.pos[self.edge_to[e.idx()] as usize]);
+                here.edge = Some(e);
+                here.frac = frac;
+                here.point = a.lerp(b, frac);
+                here.driven_m += len * frac;
+                return false;
+            }
+            here.node = NodeId(self.edge_to[e.idx()]);
+            here.point = self.pos[here.node.idx()];
+            here.driven_m += len;
+            true
+        });
+        here
     }
 
     /// The edges of the route [`drive`](Self::drive) takes. O(edges on the path).
     pub fn path(&self, from: NodeId, to: NodeId, start_s: f64) -> Vec<EdgeId> {
         let mut out = Vec::new();
-        let (mut node, mut t) = (from, start_s);
-        while let Some(e) = self.next_edge(node, to, hour_of(t)) {
-            t += self.edge_time_s(e, hour_of(t)) as f64;
-            node = NodeId(self.edge_to[e.idx()]);
+        self.walk(from, to, start_s, |e, _, _| {
             out.push(e);
-        }
+            true
+        });
         out
     }
 
@@ -1102,6 +1222,16 @@ mod tests {
     /// A strongly connected `side x side` lattice (both directions) with a few diagonals, each
     /// edge's time drawn per hour: ties and detours of every kind.
     fn random_lattice(side: usize, seed: u64) -> RoadNetwork {
+        use rand::RngExt;
+        lattice_with(side, seed, |rng| rng.random_range(1..6) as f32 * 10.0)
+    }
+
+    /// [`random_lattice`]'s shape with each edge's hourly time drawn by `time`.
+    fn lattice_with(
+        side: usize,
+        seed: u64,
+        mut time: impl FnMut(&mut rand::rngs::Xoshiro256PlusPlus) -> f32,
+    ) -> RoadNetwork {
         use rand::{RngExt, SeedableRng};
         let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
         let mut b = NetworkBuilder::new();
@@ -1113,17 +1243,16 @@ mod tests {
                 ))
             })
             .collect();
-        let time = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
-            // Whole seconds from a small range: many equal-time paths.
-            let base: [f32; 24] = std::array::from_fn(|_| rng.random_range(1..6) as f32 * 10.0);
+        let mut hourly = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+            let base: [f32; 24] = std::array::from_fn(|_| time(rng));
             EdgeTime::Hourly(base)
         };
         for y in 0..side {
             for x in 0..side {
                 let i = y * side + x;
                 let mut link = |j: usize, rng: &mut rand::rngs::Xoshiro256PlusPlus| {
-                    b.add_edge(ids[i], ids[j], 100.0, time(rng));
-                    b.add_edge(ids[j], ids[i], 100.0, time(rng));
+                    b.add_edge(ids[i], ids[j], 100.0, hourly(rng));
+                    b.add_edge(ids[j], ids[i], 100.0, hourly(rng));
                 };
                 if x + 1 < side {
                     link(i + 1, &mut rng);
@@ -1144,10 +1273,18 @@ mod tests {
         (0..net.routes.len())
             .map(|r| {
                 (0..net.node_count())
-                    .flat_map(|t| net.column(r, t).to_vec(net.node_count()))
+                    .flat_map(|t| column_of(net, r, t))
                     .collect()
             })
             .collect()
+    }
+
+    /// The column of `target` for routing profile `r`, computed if need be.
+    fn column_of(net: &RoadNetwork, r: usize, target: usize) -> Vec<u8> {
+        let Store::Columns(c) = &net.routes[r].store else {
+            panic!("a network that keeps columns");
+        };
+        net.column(c, r, target).to_vec()
     }
 
     #[test]
@@ -1180,101 +1317,109 @@ mod tests {
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
         assert_eq!(net.drive(NodeId(0), NodeId(48), 8.0 * 3600.0 - 30.0), d);
         for r in 0..net.routing_tables() {
-            assert_eq!(net.column(r, 48).to_vec(49), lazy.column(r, 48).to_vec(49));
+            assert_eq!(column_of(&net, r, 48), column_of(&lazy, r, 48));
         }
         assert_eq!(net.columns_computed(), 2 * net.routing_tables());
     }
 
-    #[test]
-    fn bounded_routing_memory_drives_the_same_routes_in_a_few_columns() {
+    /// `searching` drives, paths, locates and takes the first edges as `kept` does, from and
+    /// to random nodes at random times.
+    fn assert_same_routes(kept: &RoadNetwork, searching: &RoadNetwork, pairs: usize, seed: u64) {
         use rand::{RngExt, SeedableRng};
-        let kept = random_lattice(9, 4);
-        let (n, profiles) = (kept.node_count(), kept.routing_tables());
-        assert!(kept.keeps_every_column());
-        assert!(
-            kept.clone()
-                .with_routing_memory(n * n * profiles)
-                .keeps_every_column()
-        );
-        // Room for 5 byte columns per profile of the 81 targets: 9 of 4 bits (the lattice's
-        // diagonals give nodes up to 8 out-edges).
-        let bounded = kept.clone().with_routing_memory(5 * n * profiles);
-        assert!(!bounded.keeps_every_column());
-        let Columns::Bounded(b) = &bounded.routes[0].columns else {
-            panic!("bounded");
-        };
-        assert_eq!((b.cap, b.shift), (9, 2), "405 bytes, 41 a column");
-        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(1);
-        for _ in 0..400 {
+        assert!(kept.keeps_every_column() && !searching.keeps_every_column());
+        let n = kept.node_count() as u32;
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(seed);
+        for _ in 0..pairs {
             let (from, to) = (
-                NodeId(rng.random_range(0..n as u32)),
-                NodeId(rng.random_range(0..n as u32)),
+                NodeId(rng.random_range(0..n)),
+                NodeId(rng.random_range(0..n)),
             );
             let start_s = rng.random_range(0.0..86_400.0);
+            let drive = kept.drive(from, to, start_s);
             assert_eq!(
-                bounded.drive(from, to, start_s),
-                kept.drive(from, to, start_s)
+                searching.drive(from, to, start_s),
+                drive,
+                "{from:?} -> {to:?}"
             );
             assert_eq!(
-                bounded.path(from, to, start_s),
+                searching.path(from, to, start_s),
                 kept.path(from, to, start_s)
             );
+            let at_s = start_s + rng.random_range(0.0..=drive.end_s - start_s);
             assert_eq!(
-                bounded.locate(from, to, start_s, start_s + 200.0),
-                kept.locate(from, to, start_s, start_s + 200.0)
+                searching.locate(from, to, start_s, at_s),
+                kept.locate(from, to, start_s, at_s)
             );
-            assert!(bounded.columns_computed() <= 9 * profiles);
+            let hour = rng.random_range(0..24);
+            assert_eq!(
+                searching.next_edge(from, to, hour),
+                kept.next_edge(from, to, hour)
+            );
         }
-        // The least recently used go first: a target just driven to is still held.
-        bounded.prefetch([NodeId(7)]);
-        for t in [1, 2, 3] {
-            bounded.drive(NodeId(0), NodeId(t), 0.0);
-        }
-        for r in 0..profiles {
-            let Columns::Bounded(b) = &bounded.routes[r].columns else {
-                panic!("bounded");
-            };
-            assert!(b.slot(7).is_some());
-            if r == bounded.route_of(0) {
-                assert!(b.slot(3).is_some());
-            }
-        }
-        // A clone starts empty, with the same bound.
-        let fresh = bounded.clone();
-        assert_eq!(fresh.columns_computed(), 0);
-        assert!(!fresh.keeps_every_column());
+        assert!(searching.searches() > 0);
+        assert_eq!(
+            searching.columns_computed(),
+            0,
+            "a searching network keeps no columns"
+        );
+    }
+
+    /// The network that searches each drive: routing memory one byte short of its columns.
+    fn searching(net: &RoadNetwork) -> RoadNetwork {
+        let n = net.node_count();
+        net.clone()
+            .with_routing_memory(n * n * net.routing_tables() - 1)
     }
 
     #[test]
-    fn packed_columns_read_back_every_hop() {
-        use rand::{RngExt, SeedableRng};
-        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(2);
-        for (max_degree, shift) in [
-            (1, 0),
-            (2, 0),
-            (3, 1),
-            (4, 1),
-            (5, 2),
-            (16, 2),
-            (17, 3),
-            (254, 3),
-        ] {
-            assert_eq!(Packed::shift_for(max_degree), shift);
-            for n in [1usize, 7, 8, 9, 100] {
-                let target = n / 2;
-                let mut hops: Vec<u8> = (0..n)
-                    .map(|_| rng.random_range(0..max_degree as u8))
-                    .collect();
-                hops[target] = NO_HOP;
-                let p = Packed {
-                    data: Packed::pack(&hops, shift),
-                    shift,
-                    target,
+    fn a_network_over_its_routing_memory_searches_the_same_routes() {
+        use rand::RngExt;
+        // Whole tens of seconds (ties everywhere), several routing profiles.
+        for seed in 0..3 {
+            let kept = random_lattice(9 + seed as usize, seed);
+            assert!(kept.routing_tables() > 1);
+            let n = kept.node_count();
+            assert!(
+                kept.clone()
+                    .with_routing_memory(n * n * kept.routing_tables())
+                    .keeps_every_column()
+            );
+            let searched = searching(&kept);
+            for r in &searched.routes {
+                let Store::Search(l) = &r.store else {
+                    panic!("searching");
                 };
-                assert_eq!(p.data.len(), Packed::bytes(n, shift));
-                assert_eq!((0..n).map(|v| p.hop(v)).collect::<Vec<_>>(), hops);
+                assert_eq!(l.k, LANDMARKS.min(kept.node_count()));
+                assert!(l.shrink > 0.99, "a margin the times allow: {}", l.shrink);
             }
+            assert_same_routes(&kept, &searched, 600, seed);
         }
+        // Float times: nearly no ties, some hops of a hair's difference.
+        let kept = lattice_with(11, 7, |rng| rng.random_range(3.0f32..40.0));
+        assert_same_routes(&kept, &searching(&kept), 600, 7);
+        // Edges of a microsecond beside edges of an hour: no margin, so plain Dijkstra.
+        let kept = lattice_with(8, 8, |rng| {
+            if rng.random_bool(0.5) {
+                1e-6
+            } else {
+                rng.random_range(1..4) as f32 * 1200.0
+            }
+        });
+        let dijkstra = searching(&kept);
+        let Store::Search(l) = &dijkstra.routes[0].store else {
+            panic!("searching");
+        };
+        assert_eq!(l.shrink, 0.0);
+        assert_same_routes(&kept, &dijkstra, 400, 8);
+        // The bundled Manhattan network.
+        let data = crate::scenario::default_data_dir();
+        let path = data.join("manhattan/manhattan_network.json");
+        let (kept, _) = crate::demand::import::osmnx_network(&path).unwrap();
+        assert_same_routes(&kept, &searching(&kept), 300, 9);
+        // A clone counts its own searches.
+        let fresh = dijkstra.clone();
+        assert_eq!(fresh.searches(), 0);
+        assert!(!fresh.keeps_every_column());
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.

@@ -28,10 +28,11 @@ use crate::dispatch::{
 };
 use crate::grid::{CellId, CountGrid, Grid, Snapper};
 use crate::metrics::{Objective, RunReport};
-use crate::network::{Location, NodeId, RoadNetwork};
+use crate::network::{Drive, Location, NodeId, RoadNetwork};
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -284,9 +285,11 @@ struct Counters {
 pub struct Simulator {
     cfg: Config,
     net: Arc<RoadNetwork>,
-    /// Route each dispatch's pick-ups and each minute's drop-offs just before them (the
-    /// network cannot keep every column), rather than the whole day's trips up front.
-    prefetch_each_dispatch: bool,
+    /// The network searches each drive's route (it keeps no columns): a dispatch's pick-ups
+    /// and a minute's drop-offs are driven together, in parallel, just before their legs start.
+    drive_ahead: bool,
+    /// Those drives: (vehicle, target, start time bits, drive), by vehicle.
+    ahead: Vec<(u32, NodeId, u64, Drive)>,
     grid: Grid,
     snapper: Snapper,
     node_cell: Vec<CellId>,
@@ -376,12 +379,11 @@ impl Simulator {
         }
         let net = Arc::clone(&scenario.network);
         // Every trip drives to its origin (the pick-up) and its destination: their routes in
-        // parallel now, the rest (rebalancing points) when first driven to. A network whose
-        // columns do not all fit its routing memory routes a dispatch's pick-ups
-        // ([`Self::dispatch`]) and a minute's drop-offs ([`Self::process_legs`]) just before
-        // them instead.
-        let prefetch_each_dispatch = !net.keeps_every_column();
-        if !prefetch_each_dispatch {
+        // parallel now, the rest (rebalancing points) when first driven to. A network that
+        // searches each drive drives a dispatch's pick-ups ([`Self::dispatch`]) and a minute's
+        // drop-offs ([`Self::process_legs`]) in parallel just before them instead.
+        let drive_ahead = !net.keeps_every_column();
+        if !drive_ahead {
             net.prefetch(
                 scenario
                     .trips()
@@ -432,7 +434,8 @@ impl Simulator {
             interval_requests: grid.zeros(),
             cfg,
             net,
-            prefetch_each_dispatch,
+            drive_ahead,
+            ahead: Vec::new(),
             grid,
             snapper,
             node_cell,
@@ -815,12 +818,6 @@ impl Simulator {
         if ids.is_empty() || self.n_free == 0 {
             return Ok(());
         }
-        if self.prefetch_each_dispatch {
-            // At most one request per free vehicle is assigned.
-            let origin = &self.req.origin;
-            self.net
-                .prefetch(ids.iter().take(self.n_free).map(|&r| origin[r as usize]));
-        }
         self.pending.clear();
         for &r in ids {
             let r = r as usize;
@@ -835,6 +832,16 @@ impl Simulator {
             .dispatch(&self.pending, &mut self.free, &mut self.assignments);
         let assignments = std::mem::take(&mut self.assignments);
         let now_s = t as f64 * 60.0;
+        if self.drive_ahead {
+            // Checked below; a broken assignment is refused there, not driven.
+            let (req, fleet) = (&self.req, &self.fleet);
+            let legs = assignments.iter().filter_map(|a| {
+                let (r, v) = (a.request.idx(), a.vehicle.idx());
+                (r < req.origin.len() && v < fleet.node.len())
+                    .then(|| (v as u32, fleet.node[v], req.origin[r], now_s))
+            });
+            self.drive_ahead_of(legs.collect());
+        }
         for a in &assignments {
             let (r, v) = (a.request.idx(), a.vehicle.idx());
             let broken = |what: String| Error::Dispatcher {
@@ -880,13 +887,37 @@ impl Simulator {
             });
         }
         self.assignments = assignments;
+        self.ahead.clear();
         // Zero-length legs (vehicle already there) complete now.
         self.process_legs(now_s);
         Ok(())
     }
 
+    /// Drives `legs` (vehicle, from, to, start) in parallel into [`Self::ahead`].
+    fn drive_ahead_of(&mut self, legs: Vec<(u32, NodeId, NodeId, f64)>) {
+        let net = &self.net;
+        let drive = |&(v, from, to, start_s): &(u32, NodeId, NodeId, f64)| {
+            (v, to, start_s.to_bits(), net.drive(from, to, start_s))
+        };
+        self.ahead = if legs.len() < 2 {
+            legs.iter().map(drive).collect()
+        } else {
+            legs.par_iter().map(drive).collect()
+        };
+        self.ahead.sort_unstable_by_key(|a| a.0);
+    }
+
     fn start_leg(&mut self, v: usize, target: NodeId, start_s: f64) {
-        let drive = self.net.drive(self.fleet.node[v], target, start_s);
+        let ahead = self
+            .ahead
+            .binary_search_by_key(&(v as u32), |a| a.0)
+            .ok()
+            .map(|i| self.ahead[i])
+            .filter(|&(_, to, start, _)| to == target && start == start_s.to_bits());
+        let drive = match ahead {
+            Some((_, _, _, drive)) => drive,
+            None => self.net.drive(self.fleet.node[v], target, start_s),
+        };
         self.fleet.leg_target[v] = target;
         self.fleet.leg_start_s[v] = start_s;
         self.fleet.leg_end_s[v] = drive.end_s;
@@ -896,18 +927,22 @@ impl Simulator {
 
     /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
     fn process_legs(&mut self, now_s: f64) {
-        if self.prefetch_each_dispatch {
-            // The drop-offs of the pick-ups about to happen, routed together.
+        if self.drive_ahead {
+            // The drop-offs of the pick-ups about to happen, driven together.
             let (f, destination) = (&self.fleet, &self.req.destination);
-            self.net.prefetch(
-                self.legs
-                    .iter()
-                    .filter(|Reverse((bits, v))| {
-                        f64::from_bits(*bits) <= now_s
-                            && f.status[*v as usize] == VehicleStatus::ToPickup
-                    })
-                    .map(|Reverse((_, v))| destination[f.request[*v as usize] as usize]),
-            );
+            let legs = self
+                .legs
+                .iter()
+                .filter(|Reverse((bits, v))| {
+                    f64::from_bits(*bits) <= now_s
+                        && f.status[*v as usize] == VehicleStatus::ToPickup
+                })
+                .map(|&Reverse((bits, v))| {
+                    let to = destination[f.request[v as usize] as usize];
+                    (v, f.leg_target[v as usize], to, f64::from_bits(bits))
+                });
+            let legs = legs.collect();
+            self.drive_ahead_of(legs);
         }
         while let Some(&Reverse((bits, v))) = self.legs.peek() {
             let end_s = f64::from_bits(bits);
@@ -917,6 +952,7 @@ impl Simulator {
             self.legs.pop();
             self.end_leg(v as usize, end_s);
         }
+        self.ahead.clear();
     }
 
     fn end_leg(&mut self, v: usize, end_s: f64) {

@@ -134,8 +134,7 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 
 #[test]
 fn a_network_over_its_routing_memory_runs_the_same_day() {
-    // 6,400 nodes: 39 MiB of byte columns, over a 1 MiB routing memory, which holds 655 of
-    // them packed at 2 bits a hop.
+    // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches.
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let run = |memory_mb: &str| {
@@ -167,7 +166,9 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
     let (bounded, bounded_err) = run("1");
     assert!(!kept_err.contains("routing:"), "{kept_err}");
     assert!(
-        bounded_err.contains("the network's 6,400 nodes did not all fit --routing-memory-mb 1"),
+        bounded_err.contains(
+            "the network's 6,400 nodes' columns did not fit --routing-memory-mb 1: each drive searched its own route"
+        ),
         "{bounded_err}"
     );
     assert!(

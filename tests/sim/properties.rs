@@ -180,26 +180,27 @@ proptest! {
     }
 
     #[test]
-    fn bounded_routing_memory_gives_the_same_run(
+    fn a_searching_network_gives_the_same_run(
         side in 4usize..8, trips in 50usize..400, vehicles in 1usize..40, seed in 0u64..1000,
-        kind in 0u8..3, columns in 1usize..6,
+        kind in 0u8..3, short in 1usize..6,
     ) {
-        // A network that keeps only a few next-hop columns routes each dispatch just before
-        // it, drops and recomputes columns all day, and must drive exactly the same day.
+        // A network whose columns do not fit its routing memory searches each drive's route
+        // (a dispatch's and a minute's drives in parallel, just before them), and must drive
+        // exactly the same day.
         let scenario = small_synthetic(side, trips, seed);
-        let mut bounded = scenario.clone();
+        let mut searching = scenario.clone();
         let n = scenario.network.node_count();
-        let net = (*scenario.network).clone().with_routing_memory(columns * n);
+        let net = (*scenario.network).clone().with_routing_memory(n * n - short);
         prop_assert!(!net.keeps_every_column());
-        bounded.network = std::sync::Arc::new(net);
+        searching.network = std::sync::Arc::new(net);
         let run = |scenario: &fleetrl::demand::Scenario| {
             let mut sim = Simulator::new(scenario, config(vehicles, seed, 15)).unwrap();
             sim.run(rebalancer(kind, scenario, 15).as_mut()).unwrap()
         };
-        let (kept, small) = (run(&scenario), run(&bounded));
-        // Packed at 2 bits a hop (4 out-edges at most), four columns to a byte column's room.
-        prop_assert!(bounded.network.columns_computed() <= 4 * columns);
-        prop_assert_eq!(kept.trace_hash, small.trace_hash);
-        prop_assert_eq!(kept, small);
+        let (kept, searched) = (run(&scenario), run(&searching));
+        prop_assert_eq!(searching.network.columns_computed(), 0);
+        prop_assert!(searching.network.searches() > 0);
+        prop_assert_eq!(kept.trace_hash, searched.trace_hash);
+        prop_assert_eq!(kept, searched);
     }
 }
