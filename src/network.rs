@@ -910,15 +910,23 @@ impl RoadNetwork {
         };
         s.heap.push(pack(h, target as u32));
         let mut settled = 0;
+        let mut stop = f64::INFINITY;
         while let Some(key) = s.heap.pop() {
-            let (_, v) = unpack(key);
+            let (f, v) = unpack(key);
+            if f > stop {
+                break;
+            }
             if nodes[v].closed {
                 continue;
             }
             nodes[v].closed = true;
             settled += 1;
             if v == start {
-                break;
+                // A node keyed as the start may still relax it with an equal time (an edge
+                // so short that f64 rounding absorbs it: plain Dijkstra, no margin), as the
+                // column's Dijkstra would: settle those too.
+                stop = f;
+                continue;
             }
             let gv = nodes[v].g;
             let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
@@ -1334,7 +1342,12 @@ mod tests {
                 NodeId(rng.random_range(0..n)),
                 NodeId(rng.random_range(0..n)),
             );
-            let start_s = rng.random_range(0.0..86_400.0);
+            // Half just before an hour's end (the route may change mid-drive), past 24 h too.
+            let start_s = if rng.random_bool(0.5) {
+                (rng.random_range(1..27) as f64 * 3600.0 - rng.random_range(0.0..200.0)).max(0.0)
+            } else {
+                rng.random_range(0.0..100_000.0)
+            };
             let drive = kept.drive(from, to, start_s);
             assert_eq!(
                 searching.drive(from, to, start_s),
@@ -1397,6 +1410,11 @@ mod tests {
         // Float times: nearly no ties, some hops of a hair's difference.
         let kept = lattice_with(11, 7, |rng| rng.random_range(3.0f32..40.0));
         assert_same_routes(&kept, &searching(&kept), 600, 7);
+        // Times from 0.01 s to 1,000 s: a margin near its limit.
+        let kept = lattice_with(12, 200, |rng| {
+            (10f32.powf(rng.random_range(0.0..5.0))).round().max(1.0) * 0.01
+        });
+        assert_same_routes(&kept, &searching(&kept), 600, 10);
         // Edges of a microsecond beside edges of an hour: no margin, so plain Dijkstra.
         let kept = lattice_with(8, 8, |rng| {
             if rng.random_bool(0.5) {
@@ -1420,6 +1438,50 @@ mod tests {
         let fresh = dijkstra.clone();
         assert_eq!(fresh.searches(), 0);
         assert!(!fresh.keeps_every_column());
+    }
+
+    #[test]
+    fn a_threads_search_scratch_serves_networks_of_any_size_and_wraps_its_rounds() {
+        let (big, small) = (random_lattice(14, 1), random_lattice(5, 2));
+        let (big_s, small_s) = (searching(&big), searching(&small));
+        let same = |kept: &RoadNetwork, searched: &RoadNetwork, i: u32| {
+            let n = kept.node_count() as u32;
+            let (from, to, t) = (NodeId(i % n), NodeId(i * 7 % n), i as f64 * 431.0);
+            assert_eq!(searched.path(from, to, t), kept.path(from, to, t));
+        };
+        for i in 0..200 {
+            same(&big, &big_s, i);
+            same(&small, &small_s, i);
+        }
+        SEARCH.with_borrow_mut(|s| s.round = u32::MAX - 3);
+        for i in 0..50 {
+            same(&small, &small_s, i);
+        }
+    }
+
+    #[test]
+    fn a_tie_that_rounding_absorbs_at_the_start_takes_the_columns_hop() {
+        // 0 -> 1 takes 1e-30 s, so 0 -> 1 -> 2 and 0 -> 2 are both 1 s in f64 and node 1 is
+        // keyed as node 0: the lower offset (via 1) wins, in the column and in the search.
+        let mut b = NetworkBuilder::new();
+        for i in 0..3 {
+            b.add_node(Point::new(i as f64, 0.0));
+        }
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1e-30));
+        b.add_edge(NodeId(0), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(1), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(2), NodeId(0), 1.0, EdgeTime::Constant(1.0));
+        let kept = b.build().unwrap();
+        let searched = searching(&kept);
+        assert_eq!(
+            kept.path(NodeId(0), NodeId(2), 0.0),
+            vec![EdgeId(0), EdgeId(2)]
+        );
+        assert_eq!(
+            searched.path(NodeId(0), NodeId(2), 0.0),
+            kept.path(NodeId(0), NodeId(2), 0.0)
+        );
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.
