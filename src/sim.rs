@@ -887,7 +887,6 @@ impl Simulator {
             });
         }
         self.assignments = assignments;
-        self.ahead.clear();
         // Zero-length legs (vehicle already there) complete now.
         self.process_legs(now_s);
         Ok(())
