@@ -193,7 +193,8 @@ struct EvalArgs {
     vehicles: Option<usize>,
     /// Comma-separated rebalancers: nr, rr, sar-star, t-sar, plus-one, mcf, mcf-oracle, rl
     /// (the learned policy of --model, shown t-SAR's forecast, shrunk toward the last
-    /// interval's requests by the trips it rests on), rl-no-forecast (the same
+    /// interval's requests by the trips it rests on and the free vehicles that can cover
+    /// it), rl-no-forecast (the same
     /// policy without one, as the service serves it before it has recorded a day) and
     /// rl-prior (the policy's decoder at a = 0: what training starts from).
     #[arg(

@@ -14,7 +14,8 @@
 //! - `[2 cells, 3 cells)`: `F_t`, the forecast of the next interval's requests per cell, scaled
 //!   like `R_t`: what t-SAR would ask for (its recording of another day, rescaled) in eval and
 //!   training, the recorded days' mean in the service, either shrunk toward `R_t` by the
-//!   requests it rests on ([`crate::rebalance::shrink_forecast`]); `R_t` again when there is
+//!   requests it rests on and the free vehicles that can cover it
+//!   ([`crate::rebalance::shrink_forecast`]); `R_t` again when there is
 //!   none (a persistence forecast).
 //! - `[3 cells]`: time of day, `minute / 1440` in `[0, 1)`.
 //!

@@ -239,12 +239,18 @@ impl Forecast {
     }
 
     /// `obs` with this forecast's entry for its minute, unless it has one already, shrunk
-    /// toward `R_t` by the recorded requests behind it ([`shrink_forecast`]).
+    /// toward `R_t` by the recorded requests behind it and the free vehicles that can meet it
+    /// ([`shrink_forecast`]).
     pub fn fill(&self, mut obs: Observation) -> Observation {
         if obs.forecast.is_none()
             && let (Some(mut f), Some(m)) = (self.at(obs.minute), self.matrix_at(obs.minute))
         {
-            shrink_forecast(&mut f, obs.waiting_requests.as_slice(), m.total() as f64);
+            shrink_forecast(
+                &mut f,
+                obs.waiting_requests.as_slice(),
+                m.total() as f64,
+                obs.free_vehicles.total(),
+            );
             obs.forecast = Some(f);
         }
         obs
@@ -255,25 +261,40 @@ impl Forecast {
 /// forecast) counts for in [`shrink_forecast`]: a Laplace prior, one per cell.
 pub const FORECAST_PRIOR_PER_CELL: f64 = 1.0;
 
-/// Shrinks a forecast of the next interval's requests per cell toward `recent` (`R_t`) by the
-/// evidence behind it: `w F + (1 - w) R_t` with `w = m / (m + cells x`
-/// [`FORECAST_PRIOR_PER_CELL`]`)`, `m` the requests actually recorded in the window it was
-/// made from (before any rescaling; summed over the days it averages). A forecast rescaled
-/// from a few recorded trips is mostly noise in its cells (t-SAR's 1,500-trip recording holds
-/// ~8 trips for a night half-hour of the Manhattan day, each counting for 13); one that rests
-/// on weeks of an operator's demand is kept almost as it is. The learned policy sees the
-/// shrunk forecast everywhere (training, `fleetrl eval`, the service); t-SAR replays its
-/// recording unshrunk, as the paper's baseline does.
-pub fn shrink_forecast(forecast: &mut [f32], recent: &[u32], evidence: f64) {
+/// Shrinks a forecast of the next interval's requests per cell toward `recent` (`R_t`):
+/// `w F + (1 - w) R_t` with `w = m / (m + cells x` [`FORECAST_PRIOR_PER_CELL`]`) x min(1,
+/// free / sum F)`.
+///
+/// - **The evidence behind it**: `m` is the requests actually recorded in the window it was
+///   made from (before any rescaling; summed over the days it averages). A forecast rescaled
+///   from a few recorded trips is mostly noise in its cells (t-SAR's 1,500-trip recording
+///   holds ~8 trips for a night half-hour of the Manhattan day, each counting for 13); one
+///   that rests on weeks of an operator's demand is kept almost as it is.
+/// - **The supply that can meet it**: `free` is the free vehicles now. Where they are fewer
+///   than the requests expected, the forecast counts for the share of them they can cover:
+///   riders are already waiting (the backlog `R_t` shows), and the few free vehicles are
+///   better spent near them than on where another day's demand would appear. With as many
+///   free vehicles as expected requests, or more, it counts in full.
+///
+/// The learned policy sees the shrunk forecast everywhere (training, `fleetrl eval`, the
+/// service); t-SAR replays its recording unshrunk, as the paper's baseline does.
+pub fn shrink_forecast(forecast: &mut [f32], recent: &[u32], evidence: f64, free: u64) {
     if forecast.len() != recent.len() || forecast.is_empty() {
         return;
     }
     let prior = FORECAST_PRIOR_PER_CELL * forecast.len() as f64;
-    let w = if evidence > 0.0 {
+    let trust = if evidence > 0.0 {
         evidence / (evidence + prior)
     } else {
         0.0
     };
+    let expected: f64 = forecast.iter().map(|&f| f64::from(f).max(0.0)).sum();
+    let cover = if expected > 0.0 {
+        (free as f64 / expected).min(1.0)
+    } else {
+        1.0
+    };
+    let w = trust * cover;
     for (f, &r) in forecast.iter_mut().zip(recent) {
         *f = (w * f64::from(*f) + (1.0 - w) * f64::from(r)) as f32;
     }
@@ -357,21 +378,42 @@ mod tests {
 
     #[test]
     fn a_forecast_is_shrunk_toward_recent_demand_by_the_requests_behind_it() {
-        // 4 cells: the prior counts 4 pseudo-requests. 4 recorded requests: half and half.
+        // 4 cells: the prior counts 4 pseudo-requests. 4 recorded requests: half and half
+        // (8 free vehicles cover the 8 expected requests).
         let mut f = vec![8.0, 0.0, 0.0, 0.0];
-        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0);
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 8);
         assert_eq!(f, vec![4.0, 1.0, 0.0, 1.0]);
         // 396 recorded: 99 % the forecast.
         let mut f = vec![8.0, 0.0, 0.0, 0.0];
-        shrink_forecast(&mut f, &[0, 2, 0, 2], 396.0);
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 396.0, 100);
         assert!((f[0] - 7.92).abs() < 1e-5 && (f[1] - 0.02).abs() < 1e-5);
         // Nothing behind it: R_t. The wrong length: left alone.
         let mut f = vec![8.0, 0.0, 0.0, 0.0];
-        shrink_forecast(&mut f, &[0, 2, 0, 2], 0.0);
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 0.0, 8);
         assert_eq!(f, vec![0.0, 2.0, 0.0, 2.0]);
         let mut f = vec![8.0, 0.0];
-        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0);
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 8);
         assert_eq!(f, vec![8.0, 0.0]);
+    }
+
+    #[test]
+    fn a_forecast_counts_for_the_share_of_it_the_free_vehicles_cover() {
+        // 8 expected requests, 4 recorded (trust 1/2). 2 free vehicles cover a quarter of
+        // them: the forecast weighs 1/8, R_t 7/8.
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 2);
+        assert_eq!(f, vec![1.0, 1.75, 0.0, 1.75]);
+        // None free: R_t alone. More free than expected: the same as exactly as many.
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 0);
+        assert_eq!(f, vec![0.0, 2.0, 0.0, 2.0]);
+        let mut f = vec![8.0, 0.0, 0.0, 0.0];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 1_000);
+        assert_eq!(f, vec![4.0, 1.0, 0.0, 1.0]);
+        // An empty forecast: nothing to cover, R_t by its trust.
+        let mut f = vec![0.0; 4];
+        shrink_forecast(&mut f, &[0, 2, 0, 2], 4.0, 0);
+        assert_eq!(f, vec![0.0, 1.0, 0.0, 1.0]);
     }
 
     #[test]

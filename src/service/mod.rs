@@ -543,6 +543,7 @@ impl App {
                 &mut per_cell,
                 obs.waiting_requests.as_slice(),
                 f.evidence,
+                obs.free_vehicles.total(),
             );
             obs.forecast = Some(per_cell);
         }

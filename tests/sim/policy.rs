@@ -235,13 +235,15 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
     let mut rng = rand::SeedableRng::seed_from_u64(0);
     for _ in 0..6 {
         let obs = ep.observation().clone();
-        // t-SAR's matrix for the interval, shrunk toward R_t by the trips recorded in it.
+        // t-SAR's matrix for the interval, shrunk toward R_t by the trips recorded in it and
+        // the free vehicles.
         let mut want = forecast.at(obs.minute).unwrap();
         let recorded = forecast.matrices()[(obs.minute / 60) as usize].total();
         fleetrl::rebalance::shrink_forecast(
             &mut want,
             obs.waiting_requests.as_slice(),
             recorded as f64,
+            obs.free_vehicles.total(),
         );
         assert_eq!(obs.forecast.as_deref(), Some(want.as_slice()));
         if recorded > 0 && obs.waiting_requests.total() > 0 {
