@@ -19,7 +19,8 @@
 //!   A* over the reversed graph with landmark bounds (ALT), and stops once the start is
 //!   settled. Every node of the route is settled before the start, with the hop its column
 //!   would hold (the bound is shrunk so that a node whose hop ties another's is settled after
-//!   it), so the routes are the same; memory is the landmarks' (`32 x 2 x 4` bytes per node).
+//!   it), so the routes are the same; memory is the landmarks' (`32 x 2 x 4` bytes per node,
+//!   one row a node, read whole: the bound takes every landmark, eight at a time).
 //!
 //! Profiles whose times are a uniform scaling of another's (a city-wide hourly speed factor,
 //! the common case) share its routes.
@@ -95,6 +96,8 @@ pub enum Error {
     BadTime { edge: usize, hour: usize, time: f32 },
     #[error("node {node} has {degree} outgoing edges; at most 254 are supported")]
     DegreeTooHigh { node: usize, degree: usize },
+    #[error("the network has {nodes} nodes; at most {MAX_NODES} are supported")]
+    TooManyNodes { nodes: usize },
     #[error(
         "the network is not strongly connected: {components} components, the largest holds {largest} of {nodes} nodes (keep only it with NetworkBuilder::keep_largest_strongly_connected)"
     )]
@@ -201,6 +204,9 @@ impl NetworkBuilder {
         if n == 0 {
             return Err(Error::Empty);
         }
+        if n > MAX_NODES {
+            return Err(Error::TooManyNodes { nodes: n });
+        }
         for (i, p) in self.points.iter().enumerate() {
             if !p.is_finite() {
                 return Err(Error::BadNode {
@@ -295,7 +301,7 @@ impl NetworkBuilder {
                 None => {
                     routes.push(Routes {
                         profile: p,
-                        times_in: inc.times_in(times),
+                        arcs: inc.arcs(times),
                         store: Store::columns(n),
                     });
                     routes.len() - 1
@@ -376,6 +382,40 @@ impl InEdges {
     fn times_in(&self, times: &[f32]) -> Box<[f32]> {
         self.edge.iter().map(|&e| times[e as usize]).collect()
     }
+
+    /// The in-edges as Dijkstra towards a target reads them, with `times` (per edge id).
+    fn arcs(&self, times: &[f32]) -> Box<[InArc]> {
+        (self.from.iter().zip(&self.offset).zip(&self.edge))
+            .map(|((&from, &offset), &e)| InArc {
+                tail_hop: from << 8 | offset as u32,
+                time: times[e as usize],
+            })
+            .collect()
+    }
+}
+
+/// Nodes a network may have: an in-arc packs its tail in 24 bits.
+pub const MAX_NODES: usize = (1 << 24) - 1;
+
+/// An in-edge of a node for a search towards a target: its tail and the hop the edge is
+/// there (its offset among the tail's out-edges), packed, and its time: 8 bytes, a node's
+/// in-edges in one cache line.
+#[derive(Clone, Copy, Debug)]
+struct InArc {
+    tail_hop: u32,
+    time: f32,
+}
+
+impl InArc {
+    #[inline]
+    fn tail(self) -> usize {
+        (self.tail_hop >> 8) as usize
+    }
+
+    #[inline]
+    fn hop(self) -> u8 {
+        self.tail_hop as u8
+    }
 }
 
 /// The next hop of every node towards `target` under `times` (the out-edge's offset among the
@@ -388,7 +428,7 @@ impl InEdges {
 fn column(
     target: usize,
     inc: &InEdges,
-    times_in: &[f32],
+    arcs: &[InArc],
     dist: &mut Vec<f64>,
     heap: &mut Heap,
 ) -> Box<[u8]> {
@@ -405,13 +445,9 @@ fn column(
             continue;
         }
         let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
-        for ((&u, &t), &offset) in inc.from[lo..hi]
-            .iter()
-            .zip(&times_in[lo..hi])
-            .zip(&inc.offset[lo..hi])
-        {
-            let u = u as usize;
-            let nd = d + t as f64;
+        for &a in &arcs[lo..hi] {
+            let (u, offset) = (a.tail(), a.hop());
+            let nd = d + a.time as f64;
             if nd < dist[u] {
                 dist[u] = nd;
                 hop[u] = offset;
@@ -450,8 +486,8 @@ fn unpack(k: std::cmp::Reverse<u128>) -> (f64, usize) {
 struct Routes {
     /// The profile whose times the routes are computed with.
     profile: usize,
-    /// Its times in in-edge order ([`InEdges::times_in`]).
-    times_in: Box<[f32]>,
+    /// The in-edges with its times ([`InEdges::arcs`]).
+    arcs: Box<[InArc]>,
     store: Store,
 }
 
@@ -459,19 +495,16 @@ struct Routes {
 /// ([`RoadNetwork::with_routing_memory`]): 64 MiB, every column of a network of up to 8,192
 /// nodes (one routing profile); over that, each drive searches its own route. That is where
 /// searching starts to pay on the synthetic lattice's 150,000-trip day: level at 8,100 nodes
-/// (2.2 s against 2.3 s with columns), 1.7x faster at 16,384 (4.5-4.8 s against 8.0 s), and
-/// 1.8x slower at 4,096 (1.4 s against 0.77 s).
+/// (2.1-2.2 s searched, 2.2 s with columns), 2.3x faster at 16,384 (3.5 s against 8.0 s), and
+/// 1.7x slower at 4,096 (1.3 s against 0.74 s). (On the Manhattan day, 20,000 trips on 4,197
+/// nodes, searching is faster, 0.29-0.33 s against 0.40-0.44 s: fewer trips a node.)
 pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
-/// node (16.8 MB at 65,536 nodes). On the 256 x 256 lattice's day, 16 landmarks settled 1,190
-/// nodes a search and 32 settled 920 (8 active either way).
+/// node (16.8 MB at 65,536 nodes), every one bounding every search. On the 256 x 256
+/// lattice's day a search settles 837 nodes with the 32 (session 9's 8 best of 32 settled 918,
+/// 8 best of 16 1,190).
 pub const LANDMARKS: usize = 32;
-
-/// Landmarks a search bounds with: those whose bounds between its two ends are the best. Each
-/// costs two loads per node discovered: on the 256 x 256 lattice's day 4 of 32 settled 1,217
-/// nodes a search, 8 settled 920 and 12 settled 834, 8 the fastest.
-pub const ACTIVE_LANDMARKS: usize = 8;
 
 /// Where a routing profile's next hops come from.
 #[derive(Clone, Debug)]
@@ -504,15 +537,20 @@ impl Store {
 /// least `d(L, u) - d(L, s)` and `d(s, L) - d(u, L)` for every landmark `L`.
 #[derive(Debug)]
 struct Landmarks {
+    /// Landmarks per row, a multiple of [`LANES`] (the padding's times are 0: a bound of 0).
     k: usize,
-    /// Per landmark `i` and node `u`, the time from the landmark to `u`, then from `u` to it:
-    /// `dist[(i * n + u) * 2..][..2]` (landmark-major: a search's neighbours share cache
-    /// lines), rounded down to `f32` (half the memory a search reads).
+    /// Per node `u`, a row of `2 k`: the times from each landmark to `u`, then from `u` to
+    /// each (`dist[u * 2 k..][..k]`, `dist[u * 2 k + k..][..k]`), rounded down to `f32`. A
+    /// search reads one row per node it discovers, 256 bytes for 32 landmarks, and bounds
+    /// with all of them.
     dist: Box<[f32]>,
     /// The bound's factor, just below 1 (see [`Landmarks::new`]), or 0 where the network's
     /// times leave no margin: the search is then plain Dijkstra.
-    shrink: f64,
+    shrink: f32,
 }
+
+/// Landmarks a bound takes at a time (a row is a whole number of these).
+const LANES: usize = 8;
 
 impl Landmarks {
     /// `k` landmarks chosen farthest first (each the node of the largest round-trip time to
@@ -527,7 +565,8 @@ impl Landmarks {
         times_in: &[f32],
     ) -> Self {
         let n = out_start.len() - 1;
-        let k = k.min(n);
+        let chosen = k.min(n);
+        let k = chosen.div_ceil(LANES) * LANES;
         let both = |l: usize| {
             rayon::join(
                 || distances(l, out_start, edge_to, times),
@@ -538,31 +577,33 @@ impl Landmarks {
         let mut nearest: Vec<f64> = from0.iter().zip(&to0).map(|(a, b)| a + b).collect();
         let mut dist = vec![0.0f32; n * 2 * k].into_boxed_slice();
         let mut longest: f64 = 0.0;
-        let down = |d: f64| {
-            let x = d as f32;
-            if x as f64 > d { x.next_down() } else { x }
-        };
-        for i in 0..k {
+        for i in 0..chosen {
             let l = (0..n)
                 .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
                 .expect("n > 0");
             let (from, to) = both(l);
             for u in 0..n {
-                dist[(i * n + u) * 2] = down(from[u]);
-                dist[(i * n + u) * 2 + 1] = down(to[u]);
+                dist[u * 2 * k + i] = f32_down(from[u]);
+                dist[u * 2 * k + k + i] = f32_down(to[u]);
                 nearest[u] = nearest[u].min(from[u] + to[u]);
                 longest = longest.max(from[u]).max(to[u]);
             }
         }
         // Exactness: a node whose hop ties another's (the same time to the target through
         // either) must be settled after it, so across every edge the bound must fall by less
-        // than the edge's time. Rounded down to f32, the times are up to one f32 step of the
-        // longest low, which a bound shrunk by `margin` absorbs: `margin x` the shortest edge
-        // is twice that step, twice over (and far above f64's rounding).
+        // than the edge's time. The bound is computed in f32 from times rounded down to f32:
+        // each term is up to two f32 steps of the longest time off (the rounding down, the
+        // subtraction), the shrunk bound rounded once more, so its difference across an edge
+        // is up to five steps high. A bound shrunk by `margin` absorbs them: `margin x` the
+        // shortest edge is ten steps, twice over (and far above f64's rounding).
         let min_time = times.iter().copied().fold(f32::INFINITY, f32::min) as f64;
         let step = longest * f32::EPSILON as f64;
-        let margin = 4.0 * step / min_time + 1.0 / (1u64 << 20) as f64;
-        let shrink = if margin < 0.5 { 1.0 - margin } else { 0.0 };
+        let margin = 10.0 * step / min_time + 1.0 / (1u64 << 20) as f64;
+        let shrink = if margin < 0.5 {
+            (1.0 - margin) as f32
+        } else {
+            0.0
+        };
         Self { k, dist, shrink }
     }
 
@@ -570,6 +611,13 @@ impl Landmarks {
     fn bytes(&self) -> usize {
         self.dist.len() * std::mem::size_of::<f32>()
     }
+}
+
+/// `d` as the largest `f32` at or below it.
+#[inline]
+fn f32_down(d: f64) -> f32 {
+    let x = d as f32;
+    if x as f64 > d { x.next_down() } else { x }
 }
 
 /// Shortest times from `source` to every node over the CSR `start`/`adj` with weights `w` in
@@ -601,32 +649,33 @@ fn distances(source: usize, start: &[u32], adj: &[u32], w: &[f32]) -> Vec<f64> {
 /// when its stamp is the search's `round`, so starting one costs nothing.
 #[derive(Debug, Default)]
 struct Search {
-    round: u32,
-    /// Per node, together: one cache line holds what a search reads of it.
+    round: u16,
+    /// Per node, together: four to a cache line.
     nodes: Vec<SearchNode>,
+    /// (A 4-ary heap, dary_heap's, was within the noise of this binary one.)
     heap: Heap,
-    /// The active landmarks: each one's first slot in [`Landmarks::dist`], the start's time
-    /// from it and to it.
-    active: Vec<(usize, f64, f64)>,
 }
 
-/// A node in a [`Search`]: current when `round` is the search's.
+/// A node in a [`Search`]: current when `round` is the search's. 16 bytes: four to a cache
+/// line.
 #[derive(Clone, Copy, Debug, Default)]
 struct SearchNode {
-    round: u32,
-    closed: bool,
-    hop: u8,
     /// Time to the target so far.
     g: f64,
-    /// The bound on the time from the start.
-    h: f64,
+    /// The bound on the time from the start, rounded down to `f32`.
+    h: f32,
+    round: u16,
+    closed: bool,
+    hop: u8,
 }
 
 impl Search {
     fn begin(&mut self, n: usize) {
-        if self.nodes.len() < n || self.round == u32::MAX {
+        if self.nodes.len() < n || self.round == u16::MAX {
+            let len = n.max(self.nodes.len());
             self.round = 0;
-            self.nodes = vec![SearchNode::default(); n];
+            self.nodes.clear();
+            self.nodes.resize(len, SearchNode::default());
         }
         self.round += 1;
         self.heap.clear();
@@ -790,7 +839,7 @@ impl RoadNetwork {
                     &self.edge_to,
                     &self.inc,
                     times,
-                    &self.routes[r].times_in,
+                    &self.inc.times_in(times),
                 )))
             };
         }
@@ -848,8 +897,8 @@ impl RoadNetwork {
 
     /// One Dijkstra: the column of `target` for routing profile `route`.
     fn compute_column(&self, route: usize, target: usize) -> Box<[u8]> {
-        let times_in = &self.routes[route].times_in;
-        SCRATCH.with_borrow_mut(|(dist, heap)| column(target, &self.inc, times_in, dist, heap))
+        let arcs = &self.routes[route].arcs;
+        SCRATCH.with_borrow_mut(|(dist, heap)| column(target, &self.inc, arcs, dist, heap))
     }
 
     /// Searches the reversed graph from `target` under routing profile `route` until `start`
@@ -867,37 +916,34 @@ impl RoadNetwork {
         s.begin(n);
         let (round, k, shrink) = (s.round, landmarks.k, landmarks.shrink);
         let lm = &landmarks.dist;
-        // The landmarks that bound the time from `start` to `target` best (ALT's active
-        // ones): each bound costs a few loads and compares per node discovered.
-        let at = |u: usize, i: usize| {
-            let j = (i * n + u) * 2;
-            (lm[j] as f64, lm[j + 1] as f64)
-        };
-        let pair = |u: usize, i: usize| {
-            let ((fs, ts), (fu, tu)) = (at(start, i), at(u, i));
-            (fu - fs).max(ts - tu)
-        };
-        let mut best: Vec<(f64, usize)> = (0..k).map(|i| (pair(target, i), i)).collect();
-        best.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        s.active.clear();
-        for &(_, i) in best.iter().take(ACTIVE_LANDMARKS) {
-            let (fs, ts) = at(start, i);
-            s.active.push((i * n * 2, fs, ts));
-        }
-        let active = &s.active;
-        // A lower bound on the time from `start` to `u`.
+        let (fs, ts) = lm[start * 2 * k..][..2 * k].split_at(k);
+        // A lower bound on the time from `start` to `u`: the best of every landmark's, a row
+        // of `LANES` at a time (SIMD).
         let bound = |u: usize| {
-            let mut h: f64 = 0.0;
-            for &(first, fs, ts) in active {
-                let j = first + u * 2;
-                let x = (lm[j] as f64 - fs).max(ts - lm[j + 1] as f64);
-                if x > h {
-                    h = x;
+            let (fu, tu) = lm[u * 2 * k..][..2 * k].split_at(k);
+            let mut best = [0.0f32; LANES];
+            let rows = fu
+                .as_chunks::<LANES>()
+                .0
+                .iter()
+                .zip(tu.as_chunks::<LANES>().0);
+            for ((fu, tu), (fs, ts)) in rows.zip(
+                fs.as_chunks::<LANES>()
+                    .0
+                    .iter()
+                    .zip(ts.as_chunks::<LANES>().0),
+            ) {
+                for j in 0..LANES {
+                    let x = fu[j] - fs[j];
+                    let y = ts[j] - tu[j];
+                    let x = if y > x { y } else { x };
+                    best[j] = if x > best[j] { x } else { best[j] };
                 }
             }
+            let h = best.iter().fold(0.0f32, |h, &x| if x > h { x } else { h });
             h * shrink
         };
-        let times_in = &self.routes[route].times_in;
+        let arcs = &self.routes[route].arcs;
         let inc = &self.inc;
         let nodes = &mut s.nodes;
         let h = bound(target);
@@ -908,7 +954,7 @@ impl RoadNetwork {
             g: 0.0,
             h,
         };
-        s.heap.push(pack(h, target as u32));
+        s.heap.push(pack(h as f64, target as u32));
         let mut settled = 0;
         let mut stop = f64::INFINITY;
         while let Some(key) = s.heap.pop() {
@@ -930,15 +976,12 @@ impl RoadNetwork {
             }
             let gv = nodes[v].g;
             let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
-            for ((&u, &t), &offset) in inc.from[lo..hi]
-                .iter()
-                .zip(&times_in[lo..hi])
-                .zip(&inc.offset[lo..hi])
-            {
-                let x = &mut nodes[u as usize];
-                let nd = gv + t as f64;
+            for &a in &arcs[lo..hi] {
+                let (u, offset) = (a.tail(), a.hop());
+                let x = &mut nodes[u];
+                let nd = gv + a.time as f64;
                 if x.round != round {
-                    let h = bound(u as usize);
+                    let h = bound(u);
                     *x = SearchNode {
                         round,
                         closed: false,
@@ -946,11 +989,11 @@ impl RoadNetwork {
                         g: nd,
                         h,
                     };
-                    s.heap.push(pack(nd + h, u));
+                    s.heap.push(pack(nd + h as f64, u as u32));
                 } else if nd < x.g {
                     x.g = nd;
                     x.hop = offset;
-                    s.heap.push(pack(nd + x.h, u));
+                    s.heap.push(pack(nd + x.h as f64, u as u32));
                 } else if nd == x.g && offset < x.hop {
                     x.hop = offset;
                 }
@@ -1453,7 +1496,7 @@ mod tests {
             same(&big, &big_s, i);
             same(&small, &small_s, i);
         }
-        SEARCH.with_borrow_mut(|s| s.round = u32::MAX - 3);
+        SEARCH.with_borrow_mut(|s| s.round = u16::MAX - 3);
         for i in 0..50 {
             same(&small, &small_s, i);
         }
@@ -1579,6 +1622,19 @@ mod tests {
         let mut b = NetworkBuilder::new();
         b.add_node(Point::new(f64::NAN, 0.0));
         assert!(matches!(b.build(), Err(Error::BadNode { node: 0, .. })));
+        // An in-arc packs its tail in 24 bits: one node more is refused before anything else.
+        let mut b = NetworkBuilder::new();
+        for _ in 0..=MAX_NODES {
+            b.add_node(Point::new(0.0, 0.0));
+        }
+        let e = b.build().unwrap_err();
+        assert_eq!(
+            e,
+            Error::TooManyNodes {
+                nodes: MAX_NODES + 1
+            }
+        );
+        assert!(e.to_string().contains("at most 16777215"), "{e}");
     }
 
     #[test]
