@@ -119,15 +119,61 @@ pub trait ScenarioSource: Send + Sync {
     fn day(&self, trips: usize, seed: u64) -> Scenario;
     /// The day t-SAR records its forecast on (another day than `day(_, seed)`).
     fn training_day(&self, seed: u64) -> Scenario;
-    /// Lets the network hold at most `bytes` of routes ([`RoadNetwork::with_routing_memory`]);
-    /// call it before the first day.
-    fn set_routing_memory(&mut self, bytes: usize);
+    /// Sets how the network routes ([`Routing`]) within `bytes` of next-hop columns, for a
+    /// run of about `trips` trips; call it before the first day.
+    fn set_routing(&mut self, routing: Routing, bytes: usize, trips: usize);
     /// The road network every day runs on.
     fn network(&self) -> &RoadNetwork;
 }
 
-fn with_routing_memory(net: &Arc<RoadNetwork>, bytes: usize) -> Arc<RoadNetwork> {
-    Arc::new((**net).clone().with_routing_memory(bytes))
+/// How an evaluation's network routes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Routing {
+    /// Next-hop columns where they fit and the run is long enough to repay them
+    /// ([`RoadNetwork::with_routing_for`]), else each drive searched.
+    Auto,
+    /// Next-hop columns where they fit ([`RoadNetwork::with_routing_memory`]).
+    Columns,
+    /// Each drive searched.
+    Search,
+}
+
+impl Routing {
+    pub const ALL: [Routing; 3] = [Routing::Auto, Routing::Columns, Routing::Search];
+
+    /// The name `--routing` takes.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Routing::Auto => "auto",
+            Routing::Columns => "columns",
+            Routing::Search => "search",
+        }
+    }
+}
+
+impl std::str::FromStr for Routing {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| format!("unknown routing {s:?}; known: auto, columns, search"))
+    }
+}
+
+fn with_routing(
+    net: &Arc<RoadNetwork>,
+    routing: Routing,
+    bytes: usize,
+    trips: usize,
+) -> Arc<RoadNetwork> {
+    let net = (**net).clone();
+    Arc::new(match routing {
+        Routing::Auto => net.with_routing_for(bytes, trips),
+        Routing::Columns => net.with_routing_memory(bytes),
+        Routing::Search => net.with_columns(false),
+    })
 }
 
 /// The synthetic city: one network, a new day of demand per seed.
@@ -174,8 +220,8 @@ impl ScenarioSource for SyntheticSource {
         self.day(self.training_trips, seed + TRAINING_DAY_OFFSET)
     }
 
-    fn set_routing_memory(&mut self, bytes: usize) {
-        self.network = with_routing_memory(&self.network, bytes);
+    fn set_routing(&mut self, routing: Routing, bytes: usize, trips: usize) {
+        self.network = with_routing(&self.network, routing, bytes, trips);
     }
 
     fn network(&self) -> &RoadNetwork {
@@ -236,8 +282,8 @@ impl ScenarioSource for FileSource {
         self.sample_from(pool, self.training_trips, seed + TRAINING_DAY_OFFSET)
     }
 
-    fn set_routing_memory(&mut self, bytes: usize) {
-        self.network = with_routing_memory(&self.network, bytes);
+    fn set_routing(&mut self, routing: Routing, bytes: usize, trips: usize) {
+        self.network = with_routing(&self.network, routing, bytes, trips);
     }
 
     fn network(&self) -> &RoadNetwork {

@@ -291,6 +291,12 @@ struct EvalArgs {
     /// of the memory.
     #[arg(long, default_value_t = fleetrl::network::DEFAULT_ROUTING_MEMORY >> 20)]
     routing_memory_mb: usize,
+    /// How routes are found, the same routes either way: `auto` keeps columns where they fit
+    /// --routing-memory-mb and the run drives at least 16 trips a node (trips x seeds x
+    /// rebalancers; a column is one Dijkstra, repaid by the drives to its target), else
+    /// searches each drive; `columns` keeps them wherever they fit; `search` always searches.
+    #[arg(long, default_value = "auto")]
+    routing: eval::Routing,
 }
 
 /// `--trips`: a count or a request file.
@@ -583,7 +589,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         );
     };
     let mut source = source;
-    source.set_routing_memory(routing_memory);
+    let planned_trips = trips
+        .saturating_mul(a.seeds as usize)
+        .saturating_mul(a.rebalancers.len());
+    source.set_routing(a.routing, routing_memory, planned_trips);
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
     }
@@ -664,10 +673,24 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let report = eval::evaluate(source.as_ref(), &spec, &|| bar.inc(1))?;
     let net = source.network();
     if !net.keeps_every_column() {
+        let why = if a.routing == eval::Routing::Search {
+            "--routing search".to_string()
+        } else if !net.columns_fit(routing_memory) {
+            format!(
+                "the network's {} nodes' columns did not fit --routing-memory-mb {}",
+                eval::thousands(net.node_count()),
+                a.routing_memory_mb
+            )
+        } else {
+            format!(
+                "the run's {} trips are fewer than {} a node, {} (--routing columns keeps them)",
+                eval::thousands(planned_trips),
+                fleetrl::network::COLUMN_TRIPS_PER_NODE,
+                eval::thousands(net.columns_pay_from())
+            )
+        };
         eprintln!(
-            "routing: the network's {} nodes' columns did not fit --routing-memory-mb {}: each drive searched its own route (A* over {} MB of landmarks): {} searches, {} nodes settled a search",
-            eval::thousands(net.node_count()),
-            a.routing_memory_mb,
+            "routing: {why}: each drive searched its own route (A* over {} MB of landmarks): {} searches, {} nodes settled a search",
             net.landmark_bytes().div_ceil(1 << 20),
             eval::thousands(net.searches()),
             eval::thousands(net.nodes_settled() / net.searches().max(1)),

@@ -500,6 +500,12 @@ struct Routes {
 /// nodes, searching is faster, 0.29-0.33 s against 0.40-0.44 s: fewer trips a node.)
 pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 
+/// Trips a node from which a run keeps columns that fit ([`RoadNetwork::with_routing_for`]):
+/// the two are level at ~18 on the synthetic lattice's day (8,100 nodes, 150,000 trips: 2.1-2.2
+/// s searched, 2.2 s with columns); at 37 (4,096 nodes) columns are 1.7x faster, and at 4.8
+/// (the Manhattan day, 19,979 trips on 4,197 nodes) searching is 1.3x faster.
+pub const COLUMN_TRIPS_PER_NODE: usize = 16;
+
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
 /// node (16.8 MB at 65,536 nodes), every one bounding every search. On the 256 x 256
 /// lattice's day a search settles 837 nodes with the 32 (session 9's 8 best of 32 settled 918,
@@ -820,16 +826,41 @@ impl RoadNetwork {
         self.routes.len()
     }
 
+    /// Whether every next-hop column (`n x n` bytes per routing profile) fits in `bytes`.
+    pub fn columns_fit(&self, bytes: usize) -> bool {
+        let n = self.node_count();
+        bytes / self.routes.len().max(1) / n >= n
+    }
+
     /// The same network holding at most `bytes` of next-hop columns (default
     /// [`DEFAULT_ROUTING_MEMORY`]), with none computed yet. When its columns (`n x n` bytes
     /// per routing profile) do not fit, it keeps none: each drive searches its own route
     /// (A* with [`LANDMARKS`] landmarks, chosen and timed now), the same routes in
     /// `O(n x landmarks)` memory.
-    pub fn with_routing_memory(mut self, bytes: usize) -> Self {
+    pub fn with_routing_memory(self, bytes: usize) -> Self {
+        let columns = self.columns_fit(bytes);
+        self.with_columns(columns)
+    }
+
+    /// [`with_routing_memory`](Self::with_routing_memory) for a run that will drive about
+    /// `trips` trips on this network: it keeps columns only when they fit and the run has at
+    /// least [`COLUMN_TRIPS_PER_NODE`] trips a node. A column is a Dijkstra over the whole
+    /// network, repaid only by the drives to its target; a short run searches each drive.
+    pub fn with_routing_for(self, bytes: usize, trips: usize) -> Self {
+        let columns = self.columns_fit(bytes) && trips >= self.columns_pay_from();
+        self.with_columns(columns)
+    }
+
+    /// Trips from which a run keeps columns ([`with_routing_for`](Self::with_routing_for)).
+    pub fn columns_pay_from(&self) -> usize {
+        COLUMN_TRIPS_PER_NODE.saturating_mul(self.node_count())
+    }
+
+    /// The same network with every column kept (`true`) or each drive searched.
+    pub fn with_columns(mut self, columns: bool) -> Self {
         let n = self.node_count();
-        let fits = bytes / self.routes.len().max(1) / n >= n;
         for r in 0..self.routes.len() {
-            self.routes[r].store = if fits {
+            self.routes[r].store = if columns {
                 Store::columns(n)
             } else {
                 let times = &self.profile_times[self.routes[r].profile];
@@ -1425,6 +1456,29 @@ mod tests {
         let n = net.node_count();
         net.clone()
             .with_routing_memory(n * n * net.routing_tables() - 1)
+    }
+
+    #[test]
+    fn a_run_keeps_columns_only_when_they_fit_and_it_drives_enough_to_repay_them() {
+        let net = random_lattice(6, 3);
+        let (n, r) = (net.node_count(), net.routing_tables());
+        let fit = n * n * r;
+        assert!(net.columns_fit(fit) && !net.columns_fit(fit - 1));
+        assert_eq!(net.columns_pay_from(), COLUMN_TRIPS_PER_NODE * n);
+        let many = COLUMN_TRIPS_PER_NODE * n;
+        assert!(net.clone().with_routing_for(fit, many).keeps_every_column());
+        assert!(
+            !net.clone()
+                .with_routing_for(fit, many - 1)
+                .keeps_every_column()
+        );
+        assert!(
+            !net.clone()
+                .with_routing_for(fit - 1, usize::MAX)
+                .keeps_every_column()
+        );
+        assert!(!net.clone().with_columns(false).keeps_every_column());
+        assert!(net.clone().with_routing_memory(fit).keeps_every_column());
     }
 
     #[test]

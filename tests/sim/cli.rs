@@ -133,21 +133,19 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 }
 
 #[test]
-fn a_network_over_its_routing_memory_runs_the_same_day() {
-    // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches.
+fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
+    // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches. The
+    // run drives 2,000 trips x 2 seeds x 3 rebalancers = 12,000 trips, fewer than 16 a node:
+    // `auto` searches too, whatever the memory; `columns` keeps them.
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let run = |memory_mb: &str| {
-        let json = dir.join(format!("eval-{memory_mb}.json"));
+    let run = |memory_mb: &str, routing: &str| {
+        let json = dir.join(format!("eval-{memory_mb}-{routing}.json"));
         let out = fleetrl()
             .args(["eval", "--lattice-side", "80", "--extent-m", "12000"])
             .args(["--trips", "2000", "--vehicles", "60", "--seeds", "2"])
-            .args([
-                "--rebalancers",
-                "nr,rr,sar-star",
-                "--routing-memory-mb",
-                memory_mb,
-            ])
+            .args(["--rebalancers", "nr,rr,sar-star"])
+            .args(["--routing-memory-mb", memory_mb, "--routing", routing])
             .arg("--json")
             .arg(&json)
             .output()
@@ -162,8 +160,10 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
         v.as_object_mut().unwrap().remove("wall_s");
         (v, String::from_utf8_lossy(&out.stderr).into_owned())
     };
-    let (kept, kept_err) = run("512");
-    let (bounded, bounded_err) = run("1");
+    let (kept, kept_err) = run("512", "columns");
+    let (bounded, bounded_err) = run("1", "auto");
+    let (short, short_err) = run("512", "auto");
+    let (searched, searched_err) = run("512", "search");
     assert!(!kept_err.contains("routing:"), "{kept_err}");
     assert!(
         bounded_err.contains(
@@ -172,12 +172,34 @@ fn a_network_over_its_routing_memory_runs_the_same_day() {
         "{bounded_err}"
     );
     assert!(
+        short_err.contains(
+            "routing: the run's 12,000 trips are fewer than 16 a node, 102,400 (--routing columns keeps them): each drive searched its own route"
+        ),
+        "{short_err}"
+    );
+    assert!(
+        searched_err.contains("routing: --routing search: each drive searched"),
+        "{searched_err}"
+    );
+    assert!(
         kept["rebalancers"][0]["per_seed"]
             .as_array()
             .is_some_and(|r| r.len() == 2)
     );
     assert_eq!(kept, bounded);
+    assert_eq!(kept, short);
+    assert_eq!(kept, searched);
 
+    let out = fleetrl()
+        .args(["eval", "--routing", "fastest"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("known: auto, columns, search"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = fleetrl()
         .args(["eval", "--routing-memory-mb", "0"])
         .output()
