@@ -355,6 +355,7 @@ pub struct SeedResult {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub scenario: String,
+    /// Trips a day ran (all of a recorded day's when fewer than asked for).
     pub trips: usize,
     pub vehicles: usize,
     pub seeds: Vec<u64>,
@@ -574,7 +575,9 @@ pub fn evaluate(
     }
     Ok(EvalReport {
         scenario: source.name().to_string(),
-        trips: spec.trips,
+        // What each day ran: the trips asked for, or all of a recorded day's when it has
+        // fewer (the Manhattan file's 19,979 requests keep 18,843 inside the network's area).
+        trips: days.first().map_or(spec.trips, |(d, _)| d.trips().len()),
         vehicles: spec.sim.vehicles,
         seeds,
         objective: spec.objective,

@@ -496,14 +496,15 @@ struct Routes {
 /// nodes (one routing profile); over that, each drive searches its own route. That is where
 /// searching starts to pay on the synthetic lattice's 150,000-trip day: level at 8,100 nodes
 /// (2.1-2.2 s searched, 2.2 s with columns), 2.3x faster at 16,384 (3.5 s against 8.0 s), and
-/// 1.7x slower at 4,096 (1.3 s against 0.74 s). (On the Manhattan day, 20,000 trips on 4,197
-/// nodes, searching is faster, 0.29-0.33 s against 0.40-0.44 s: fewer trips a node.)
+/// 1.7x slower at 4,096 (1.3 s against 0.74 s). Whether a run that fits them keeps them is
+/// [`COLUMN_TRIPS_PER_NODE`]'s rule.
 pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 
 /// Trips a node from which a run keeps columns that fit ([`RoadNetwork::with_routing_for`]):
 /// the two are level at ~18 on the synthetic lattice's day (8,100 nodes, 150,000 trips: 2.1-2.2
-/// s searched, 2.2 s with columns); at 37 (4,096 nodes) columns are 1.7x faster, and at 4.8
-/// (the Manhattan day, 19,979 trips on 4,197 nodes) searching is 1.3x faster.
+/// s searched, 2.2 s with columns); at 37 (4,096 nodes) columns are 1.7x faster, and at 4.5
+/// (the Manhattan day, 18,843 trips on 4,197 nodes) searching is 1.2-1.4x faster (0.27-0.36 s
+/// against 0.38-0.44 s).
 pub const COLUMN_TRIPS_PER_NODE: usize = 16;
 
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per

@@ -652,3 +652,23 @@ fn eval_draws_the_spatial_heatmap_for_one_rebalancer() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("0 to 23"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_recorded_day_with_fewer_trips_than_asked_reports_what_it_ran() {
+    // The Manhattan file holds 19,979 requests; 18,843 end inside the network's area.
+    let dir = std::env::temp_dir().join(format!("fleetrl-cli-fewer-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("eval.json");
+    let stdout = stdout_of(
+        fleetrl()
+            .args(["eval", "--scenario", "manhattan", "--trips", "50000"])
+            .args(["--vehicles", "300", "--seeds", "1", "--rebalancers", "nr"])
+            .arg("--json")
+            .arg(&json),
+    );
+    assert!(stdout.contains("| 18,843 / 300 |"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["trips"], 18_843);
+    assert_eq!(v["rebalancers"][0]["per_seed"][0]["requests"], 18_843);
+    std::fs::remove_dir_all(&dir).ok();
+}
