@@ -424,7 +424,9 @@ impl InArc {
 /// relaxing. A node's hop is the out-edge minimising its time plus its head's time to the
 /// target, the lowest offset among equal ones: every candidate is relaxed from its settled head
 /// (sums added from the target outwards, as petgraph's `dijkstra` adds them), a smaller sum
-/// replaces the hop, an equal one with a lower offset too.
+/// replaces the hop, an equal one with a lower offset too, unless its head is no nearer the
+/// target than the node (an edge so short that f64 rounding absorbs it): a hop always leads
+/// to a node settled earlier, so no route can loop.
 fn column(
     target: usize,
     inc: &InEdges,
@@ -452,7 +454,7 @@ fn column(
                 dist[u] = nd;
                 hop[u] = offset;
                 heap.push(pack(nd, u as u32));
-            } else if nd == dist[u] && offset < hop[u] {
+            } else if nd == dist[u] && d < nd && offset < hop[u] {
                 hop[u] = offset;
             }
         }
@@ -602,7 +604,11 @@ impl Landmarks {
         // each term is up to two f32 steps of the longest time off (the rounding down, the
         // subtraction), the shrunk bound rounded once more, so its difference across an edge
         // is up to five steps high. A bound shrunk by `margin` absorbs them: `margin x` the
-        // shortest edge is ten steps, twice over (and far above f64's rounding).
+        // shortest edge is ten steps, twice over (and far above f64's rounding). (Where every
+        // time is subnormal in f32 the product's rounding is larger than a step and the bound
+        // only non-strictly consistent; the keys and sums are then exact in f64, the search
+        // settles every node keyed as the start, and a tie updates a settled node's hop, so
+        // the routes are still the columns': checked in review, session 10.)
         let min_time = times.iter().copied().fold(f32::INFINITY, f32::min) as f64;
         let step = longest * f32::EPSILON as f64;
         let margin = 10.0 * step / min_time + 1.0 / (1u64 << 20) as f64;
@@ -1026,7 +1032,7 @@ impl RoadNetwork {
                     x.g = nd;
                     x.hop = offset;
                     s.heap.push(pack(nd + x.h as f64, u as u32));
-                } else if nd == x.g && offset < x.hop {
+                } else if nd == x.g && gv < nd && offset < x.hop {
                     x.hop = offset;
                 }
             }
@@ -1560,7 +1566,8 @@ mod tests {
     #[test]
     fn a_tie_that_rounding_absorbs_at_the_start_takes_the_columns_hop() {
         // 0 -> 1 takes 1e-30 s, so 0 -> 1 -> 2 and 0 -> 2 are both 1 s in f64 and node 1 is
-        // keyed as node 0: the lower offset (via 1) wins, in the column and in the search.
+        // keyed as node 0. Node 1 is no nearer the target than node 0, so the lower offset
+        // (via 1) does not take the tie: 0 -> 2 directly, in the column and in the search.
         let mut b = NetworkBuilder::new();
         for i in 0..3 {
             b.add_node(Point::new(i as f64, 0.0));
@@ -1572,14 +1579,35 @@ mod tests {
         b.add_edge(NodeId(2), NodeId(0), 1.0, EdgeTime::Constant(1.0));
         let kept = b.build().unwrap();
         let searched = searching(&kept);
-        assert_eq!(
-            kept.path(NodeId(0), NodeId(2), 0.0),
-            vec![EdgeId(0), EdgeId(2)]
-        );
+        assert_eq!(kept.path(NodeId(0), NodeId(2), 0.0), vec![EdgeId(1)]);
         assert_eq!(
             searched.path(NodeId(0), NodeId(2), 0.0),
             kept.path(NodeId(0), NodeId(2), 0.0)
         );
+    }
+
+    #[test]
+    fn ties_that_rounding_absorbs_both_ways_cannot_make_a_route_loop() {
+        // 0 <-> 1 take 1e-30 s each way, so in f64 both are 1 s from node 2: were an equal sum
+        // with a lower offset to take the hop whatever its head, 0 would hop to 1 and 1 to 0,
+        // and a drive from either would never arrive (found in review, session 10).
+        let mut b = NetworkBuilder::new();
+        for i in 0..3 {
+            b.add_node(Point::new(i as f64, 0.0));
+        }
+        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1e-30));
+        b.add_edge(NodeId(0), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Constant(1e-30));
+        b.add_edge(NodeId(1), NodeId(2), 1.0, EdgeTime::Constant(1.0));
+        b.add_edge(NodeId(2), NodeId(0), 1.0, EdgeTime::Constant(1.0));
+        let kept = b.build().unwrap();
+        let searched = searching(&kept);
+        for from in [NodeId(0), NodeId(1)] {
+            let path = kept.path(from, NodeId(2), 0.0);
+            assert_eq!(path.len(), 1, "{from:?}: {path:?}");
+            assert_eq!(kept.drive(from, NodeId(2), 0.0).end_s, 1.0);
+            assert_eq!(searched.path(from, NodeId(2), 0.0), path);
+        }
     }
 
     /// 0 -> 1 -> 2 and back, 100 m apart, 60 s and 120 s per edge.
