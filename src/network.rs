@@ -1563,21 +1563,30 @@ mod tests {
         }
     }
 
+    /// Three nodes 1 m apart with `edges` (from, to, seconds), in that order.
+    fn three_nodes(edges: &[(u32, u32, f32)]) -> RoadNetwork {
+        let mut b = NetworkBuilder::new();
+        for i in 0..3 {
+            b.add_node(Point::new(i as f64, 0.0));
+        }
+        for &(from, to, t) in edges {
+            b.add_edge(NodeId(from), NodeId(to), 1.0, EdgeTime::Constant(t));
+        }
+        b.build().unwrap()
+    }
+
     #[test]
     fn a_tie_that_rounding_absorbs_at_the_start_takes_the_columns_hop() {
         // 0 -> 1 takes 1e-30 s, so 0 -> 1 -> 2 and 0 -> 2 are both 1 s in f64 and node 1 is
         // keyed as node 0. Node 1 is no nearer the target than node 0, so the lower offset
         // (via 1) does not take the tie: 0 -> 2 directly, in the column and in the search.
-        let mut b = NetworkBuilder::new();
-        for i in 0..3 {
-            b.add_node(Point::new(i as f64, 0.0));
-        }
-        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1e-30));
-        b.add_edge(NodeId(0), NodeId(2), 1.0, EdgeTime::Constant(1.0));
-        b.add_edge(NodeId(1), NodeId(2), 1.0, EdgeTime::Constant(1.0));
-        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Constant(1.0));
-        b.add_edge(NodeId(2), NodeId(0), 1.0, EdgeTime::Constant(1.0));
-        let kept = b.build().unwrap();
+        let kept = three_nodes(&[
+            (0, 1, 1e-30),
+            (0, 2, 1.0),
+            (1, 2, 1.0),
+            (1, 0, 1.0),
+            (2, 0, 1.0),
+        ]);
         let searched = searching(&kept);
         assert_eq!(kept.path(NodeId(0), NodeId(2), 0.0), vec![EdgeId(1)]);
         assert_eq!(
@@ -1591,16 +1600,13 @@ mod tests {
         // 0 <-> 1 take 1e-30 s each way, so in f64 both are 1 s from node 2: were an equal sum
         // with a lower offset to take the hop whatever its head, 0 would hop to 1 and 1 to 0,
         // and a drive from either would never arrive (found in review, session 10).
-        let mut b = NetworkBuilder::new();
-        for i in 0..3 {
-            b.add_node(Point::new(i as f64, 0.0));
-        }
-        b.add_edge(NodeId(0), NodeId(1), 1.0, EdgeTime::Constant(1e-30));
-        b.add_edge(NodeId(0), NodeId(2), 1.0, EdgeTime::Constant(1.0));
-        b.add_edge(NodeId(1), NodeId(0), 1.0, EdgeTime::Constant(1e-30));
-        b.add_edge(NodeId(1), NodeId(2), 1.0, EdgeTime::Constant(1.0));
-        b.add_edge(NodeId(2), NodeId(0), 1.0, EdgeTime::Constant(1.0));
-        let kept = b.build().unwrap();
+        let kept = three_nodes(&[
+            (0, 1, 1e-30),
+            (0, 2, 1.0),
+            (1, 0, 1e-30),
+            (1, 2, 1.0),
+            (2, 0, 1.0),
+        ]);
         let searched = searching(&kept);
         for from in [NodeId(0), NodeId(1)] {
             let path = kept.path(from, NodeId(2), 0.0);
