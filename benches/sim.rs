@@ -157,7 +157,8 @@ fn network_build(c: &mut Criterion) {
 
 /// Driving shortest paths on the 64 x 64 lattice: along a held column (two slices read a
 /// hop), and searched (A* with landmarks from the target until the start is settled, a
-/// network whose columns do not fit its routing memory).
+/// network whose columns do not fit its routing memory); and searched on the 256 x 256
+/// lattice.
 fn drive(c: &mut Criterion) {
     let mut g = c.benchmark_group("drive");
     let kept = synthetic::network(NetworkParams {
@@ -186,6 +187,32 @@ fn drive(c: &mut Criterion) {
             })
         });
     }
+    // The 65,536-node lattice (30 km across, the city-scale target's), each drive searched: 64
+    // trips of the synthetic day (its demand's ends), whose landmarks and search state no
+    // longer fit a core's caches.
+    let big = synthetic::network(NetworkParams {
+        side: 256,
+        extent_m: 30_000.0,
+        ..Default::default()
+    });
+    let trips = synthetic::demand(
+        &big,
+        30_000.0,
+        DemandParams {
+            trips: 64,
+            ..Default::default()
+        },
+    );
+    let big = big.with_routing_memory(0);
+    g.bench_function("64_trips_65536_nodes_searched", |b| {
+        b.iter(|| {
+            let mut s = 0.0;
+            for t in &trips {
+                s += big.drive(t.origin, t.destination, t.time_s).end_s;
+            }
+            black_box(s)
+        })
+    });
     g.finish();
 }
 

@@ -20,7 +20,10 @@
 //!   settled. Every node of the route is settled before the start, with the hop its column
 //!   would hold (the bound is shrunk so that a node whose hop ties another's is settled after
 //!   it), so the routes are the same; memory is the landmarks' (`32 x 2 x 4` bytes per node,
-//!   one row a node, read whole: the bound takes every landmark, eight at a time).
+//!   four cache lines a node, read whole: the bound takes every landmark, eight at a time).
+//!   The search is bound by memory, not arithmetic, so it asks for a node's lines and
+//!   in-edges as soon as it reaches the node, and for the lines of the next node's
+//!   in-neighbours as soon as its queue says which node is next.
 //!
 //! Profiles whose times are a uniform scaling of another's (a city-wide hourly speed factor,
 //! the common case) share its routes.
@@ -512,7 +515,9 @@ pub const COLUMN_TRIPS_PER_NODE: usize = 16;
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
 /// node (16.8 MB at 65,536 nodes), every one bounding every search. On the 256 x 256
 /// lattice's day a search settles 837 nodes with the 32 (session 9's 8 best of 32 settled 918,
-/// 8 best of 16 1,190).
+/// 8 best of 16 1,190). With 16, 48, 64 or 96 a search of that lattice settled 31 % more, 11,
+/// 19 and 26 % fewer nodes, and none was faster (16 level, 48-96 7-30 % slower; session
+/// 11): a bound costs about what its lines cost to fetch.
 pub const LANDMARKS: usize = 32;
 
 /// Where a routing profile's next hops come from.
@@ -546,16 +551,27 @@ impl Store {
 /// least `d(L, u) - d(L, s)` and `d(s, L) - d(u, L)` for every landmark `L`.
 #[derive(Debug)]
 struct Landmarks {
-    /// Landmarks per row, a multiple of [`LANES`] (the padding's times are 0: a bound of 0).
+    /// Landmarks, a multiple of [`LANES`] (the padding's times are 0: a bound of 0).
     k: usize,
-    /// Per node `u`, a row of `2 k`: the times from each landmark to `u`, then from `u` to
-    /// each (`dist[u * 2 k..][..k]`, `dist[u * 2 k + k..][..k]`), rounded down to `f32`. A
-    /// search reads one row per node it discovers, 256 bytes for 32 landmarks, and bounds
-    /// with all of them.
-    dist: Box<[f32]>,
+    /// Per node `u`, `k / LANES` cache lines, one per group of [`LANES`] landmarks: the
+    /// times from each of the group's landmarks to `u` and from `u` to each, rounded down to
+    /// `f32` (`lines[u * k / LANES + g]`). A search reads a node's lines once, when it
+    /// discovers it, and bounds with every landmark, eight at a time.
+    lines: Box<[Line]>,
     /// The bound's factor, just below 1 (see [`Landmarks::new`]), or 0 where the network's
     /// times leave no margin: the search is then plain Dijkstra.
     shrink: f32,
+    /// Whether the margin covers [`Near`] keys' rounding (not where the times are subnormal
+    /// in f32 or there is no margin: keys are then exact).
+    near: bool,
+}
+
+/// A node's times from and to one group of [`LANES`] landmarks: one cache line.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct Line {
+    from: [f32; LANES],
+    to: [f32; LANES],
 }
 
 /// Landmarks a bound takes at a time (a row is a whole number of these).
@@ -584,7 +600,8 @@ impl Landmarks {
         };
         let (from0, to0) = both(0);
         let mut nearest: Vec<f64> = from0.iter().zip(&to0).map(|(a, b)| a + b).collect();
-        let mut dist = vec![0.0f32; n * 2 * k].into_boxed_slice();
+        let groups = k / LANES;
+        let mut lines = vec![Line::default(); n * groups].into_boxed_slice();
         let mut longest: f64 = 0.0;
         for i in 0..chosen {
             let l = (0..n)
@@ -592,8 +609,9 @@ impl Landmarks {
                 .expect("n > 0");
             let (from, to) = both(l);
             for u in 0..n {
-                dist[u * 2 * k + i] = f32_down(from[u]);
-                dist[u * 2 * k + k + i] = f32_down(to[u]);
+                let line = &mut lines[u * groups + i / LANES];
+                line.from[i % LANES] = f32_down(from[u]);
+                line.to[i % LANES] = f32_down(to[u]);
                 nearest[u] = nearest[u].min(from[u] + to[u]);
                 longest = longest.max(from[u]).max(to[u]);
             }
@@ -604,9 +622,11 @@ impl Landmarks {
         // each term is up to two f32 steps of the longest time off (the rounding down, the
         // subtraction), the shrunk bound rounded once more, so its difference across an edge
         // is up to five steps high. A bound shrunk by `margin` absorbs them: `margin x` the
-        // shortest edge is ten steps, twice over (and far above f64's rounding). (Where every
-        // time is subnormal in f32 the product's rounding is larger than a step and the bound
-        // only non-strictly consistent; the keys and sums are then exact in f64, the search
+        // shortest edge is ten steps, twice over (and far above f64's rounding, and the
+        // queue's: a [`Near`] key rounds a time of up to twice the longest down by less than
+        // `2^-27` of the longest, a sixteenth of a step). (Where every time is subnormal in
+        // f32 the product's rounding is larger than a step and the bound only non-strictly
+        // consistent; the sums are then exact in f64, the keys too (not [`Near`]), the search
         // settles every node keyed as the start, and a tie updates a settled node's hop, so
         // the routes are still the columns': checked in review, session 10.)
         let min_time = times.iter().copied().fold(f32::INFINITY, f32::min) as f64;
@@ -617,13 +637,32 @@ impl Landmarks {
         } else {
             0.0
         };
-        Self { k, dist, shrink }
+        let near = shrink > 0.0 && longest >= f32::MIN_POSITIVE as f64;
+        Self {
+            k,
+            lines,
+            shrink,
+            near,
+        }
     }
 
     /// Bytes held.
     fn bytes(&self) -> usize {
-        self.dist.len() * std::mem::size_of::<f32>()
+        std::mem::size_of_val(&*self.lines)
     }
+}
+
+/// Asks for the cache line of `x` (a hint: no effect on results; none off x86-64).
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: a prefetch never faults, and `x` is a valid reference anyway.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
 }
 
 /// `d` as the largest `f32` at or below it.
@@ -665,8 +704,62 @@ struct Search {
     round: u16,
     /// Per node, together: four to a cache line.
     nodes: Vec<SearchNode>,
-    /// (A 4-ary heap, dary_heap's, was within the noise of this binary one.)
-    heap: Heap,
+    /// The queue of a search with landmark bounds: 8-byte keys ([`Near`]). (A 4-ary heap,
+    /// dary_heap's, was within the noise of a binary one.)
+    near: std::collections::BinaryHeap<Near>,
+    /// The queue where the bound's margin does not cover [`Near`]'s rounding: exact keys.
+    exact: Heap,
+}
+
+/// A search's queue key: a node and its time (`f64`, non-negative), ordered by time, then
+/// node.
+trait Key: Ord + Copy {
+    fn new(time: f64, node: u32) -> Self;
+    fn time(self) -> f64;
+    fn node(self) -> usize;
+}
+
+impl Key for std::cmp::Reverse<u128> {
+    #[inline]
+    fn new(time: f64, node: u32) -> Self {
+        pack(time, node)
+    }
+
+    #[inline]
+    fn time(self) -> f64 {
+        unpack(self).0
+    }
+
+    #[inline]
+    fn node(self) -> usize {
+        unpack(self).1
+    }
+}
+
+/// A key in 8 bytes: the time's `f64` bits with the low 24 (of the mantissa's 52) replaced by
+/// the node ([`MAX_NODES`]), so the time is rounded down by less than `2^-28` of itself.
+/// Cheaper to move and compare than [`pack`]'s 16 bytes; exact enough wherever the landmark
+/// bound's margin holds ([`Landmarks::new`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+struct Near(std::cmp::Reverse<u64>);
+
+impl Key for Near {
+    #[inline]
+    fn new(time: f64, node: u32) -> Self {
+        Near(std::cmp::Reverse(
+            (time.to_bits() & !0xff_ffff) | node as u64,
+        ))
+    }
+
+    #[inline]
+    fn time(self) -> f64 {
+        f64::from_bits(self.0.0 & !0xff_ffff)
+    }
+
+    #[inline]
+    fn node(self) -> usize {
+        (self.0.0 & 0xff_ffff) as usize
+    }
 }
 
 /// A node in a [`Search`]: current when `round` is the search's. 16 bytes: four to a cache
@@ -691,7 +784,8 @@ impl Search {
             self.nodes.resize(len, SearchNode::default());
         }
         self.round += 1;
-        self.heap.clear();
+        self.near.clear();
+        self.exact.clear();
     }
 
     /// The hop of `node`, settled in the last search.
@@ -950,30 +1044,62 @@ impl RoadNetwork {
         s: &mut Search,
     ) {
         self.searches.0.fetch_add(1, Ordering::Relaxed);
-        let n = self.node_count();
-        s.begin(n);
-        let (round, k, shrink) = (s.round, landmarks.k, landmarks.shrink);
-        let lm = &landmarks.dist;
-        let (fs, ts) = lm[start * 2 * k..][..2 * k].split_at(k);
-        // A lower bound on the time from `start` to `u`: the best of every landmark's, a row
-        // of `LANES` at a time (SIMD).
+        s.begin(self.node_count());
+        let settled = if landmarks.near {
+            self.search_with(
+                landmarks,
+                route,
+                target,
+                start,
+                s.round,
+                &mut s.nodes,
+                &mut s.near,
+            )
+        } else {
+            self.search_with(
+                landmarks,
+                route,
+                target,
+                start,
+                s.round,
+                &mut s.nodes,
+                &mut s.exact,
+            )
+        };
+        self.settled.0.fetch_add(settled, Ordering::Relaxed);
+    }
+
+    /// [`search`](Self::search) with queue keys `K`; returns the nodes settled.
+    ///
+    /// Memory, not arithmetic, bounds it on a large network, so it asks for what it will read
+    /// before it reads it: a node's landmark lines and in-edges when the node is first reached,
+    /// and the landmark lines of the next node's in-neighbours as soon as the queue says which
+    /// node is next (one settle ahead). On the 256 x 256 lattice, with 8-byte keys ([`Near`]),
+    /// that took a quarter off a search (session 11; the README has the measurements).
+    #[allow(clippy::too_many_arguments)]
+    fn search_with<K: Key>(
+        &self,
+        landmarks: &Landmarks,
+        route: usize,
+        target: usize,
+        start: usize,
+        round: u16,
+        nodes: &mut [SearchNode],
+        heap: &mut std::collections::BinaryHeap<K>,
+    ) -> usize {
+        let (groups, shrink) = (landmarks.k / LANES, landmarks.shrink);
+        let lines = &landmarks.lines;
+        let lines_of = |u: usize| &lines[u * groups..][..groups];
+        let at_start = lines_of(start);
+        // A lower bound on the time from `start` to `u`: the best of every landmark's, a line
+        // of `LANES` at a time (SIMD: lane `j` of four arrays at once).
+        #[allow(clippy::needless_range_loop)]
         let bound = |u: usize| {
-            let (fu, tu) = lm[u * 2 * k..][..2 * k].split_at(k);
             let mut best = [0.0f32; LANES];
-            let rows = fu
-                .as_chunks::<LANES>()
-                .0
-                .iter()
-                .zip(tu.as_chunks::<LANES>().0);
-            for ((fu, tu), (fs, ts)) in rows.zip(
-                fs.as_chunks::<LANES>()
-                    .0
-                    .iter()
-                    .zip(ts.as_chunks::<LANES>().0),
-            ) {
+            for (a, b) in lines_of(u).iter().zip(at_start) {
                 for j in 0..LANES {
-                    let x = fu[j] - fs[j];
-                    let y = ts[j] - tu[j];
+                    let x = a.from[j] - b.from[j];
+                    let y = b.to[j] - a.to[j];
                     let x = if y > x { y } else { x };
                     best[j] = if x > best[j] { x } else { best[j] };
                 }
@@ -983,7 +1109,7 @@ impl RoadNetwork {
         };
         let arcs = &self.routes[route].arcs;
         let inc = &self.inc;
-        let nodes = &mut s.nodes;
+        let in_arcs = |v: usize| &arcs[inc.start[v] as usize..inc.start[v + 1] as usize];
         let h = bound(target);
         nodes[target] = SearchNode {
             round,
@@ -992,11 +1118,11 @@ impl RoadNetwork {
             g: 0.0,
             h,
         };
-        s.heap.push(pack(h as f64, target as u32));
+        heap.push(K::new(h as f64, target as u32));
         let mut settled = 0;
         let mut stop = f64::INFINITY;
-        while let Some(key) = s.heap.pop() {
-            let (f, v) = unpack(key);
+        while let Some(key) = heap.pop() {
+            let (f, v) = (key.time(), key.node());
             if f > stop {
                 break;
             }
@@ -1013,31 +1139,57 @@ impl RoadNetwork {
                 continue;
             }
             let gv = nodes[v].g;
-            let (lo, hi) = (inc.start[v] as usize, inc.start[v + 1] as usize);
-            for &a in &arcs[lo..hi] {
+            // Nodes reached first now: bounded once all of this node's in-edges are read, so
+            // their lines' fetches overlap.
+            let mut fresh = [0u32; 8];
+            let mut n_fresh = 0;
+            for &a in in_arcs(v) {
                 let (u, offset) = (a.tail(), a.hop());
                 let x = &mut nodes[u];
                 let nd = gv + a.time as f64;
                 if x.round != round {
-                    let h = bound(u);
                     *x = SearchNode {
                         round,
                         closed: false,
                         hop: offset,
                         g: nd,
-                        h,
+                        h: f32::NAN,
                     };
-                    s.heap.push(pack(nd + h as f64, u as u32));
+                    lines_of(u).iter().for_each(prefetch);
+                    prefetch(&arcs[inc.start[u] as usize]);
+                    if n_fresh < fresh.len() {
+                        fresh[n_fresh] = u as u32;
+                        n_fresh += 1;
+                    } else {
+                        x.h = bound(u);
+                        heap.push(K::new(nd + x.h as f64, u as u32));
+                    }
                 } else if nd < x.g {
                     x.g = nd;
                     x.hop = offset;
-                    s.heap.push(pack(nd + x.h as f64, u as u32));
+                    // (Not yet bounded: queued below with its time as it then is.)
+                    if !x.h.is_nan() {
+                        heap.push(K::new(nd + x.h as f64, u as u32));
+                    }
                 } else if nd == x.g && gv < nd && offset < x.hop {
                     x.hop = offset;
                 }
             }
+            for &u in &fresh[..n_fresh] {
+                let u = u as usize;
+                let h = bound(u);
+                nodes[u].h = h;
+                heap.push(K::new(nodes[u].g + h as f64, u as u32));
+            }
+            // The next node settled (unless its key is stale) reaches its in-neighbours:
+            // fetch their lines now.
+            if let Some(&next) = heap.peek() {
+                for a in in_arcs(next.node()) {
+                    lines_of(a.tail()).iter().for_each(prefetch);
+                }
+            }
         }
-        self.settled.0.fetch_add(settled, Ordering::Relaxed);
+        settled
     }
 
     /// The routing profile of `hour`.
@@ -1508,6 +1660,7 @@ mod tests {
                 };
                 assert_eq!(l.k, LANDMARKS.min(kept.node_count()));
                 assert!(l.shrink > 0.99, "a margin the times allow: {}", l.shrink);
+                assert!(l.near, "8-byte keys where the margin covers them");
             }
             assert_same_routes(&kept, &searched, 600, seed);
         }
@@ -1532,7 +1685,16 @@ mod tests {
             panic!("searching");
         };
         assert_eq!(l.shrink, 0.0);
+        assert!(!l.near, "exact keys without a margin");
         assert_same_routes(&kept, &dijkstra, 400, 8);
+        // Every time subnormal in f32: a bound only non-strictly consistent, so exact keys.
+        let kept = lattice_with(9, 11, |rng| rng.random_range(1..6) as f32 * 1e-40);
+        let subnormal = searching(&kept);
+        let Store::Search(l) = &subnormal.routes[0].store else {
+            panic!("searching");
+        };
+        assert!(l.shrink > 0.0 && !l.near, "{} {}", l.shrink, l.near);
+        assert_same_routes(&kept, &subnormal, 400, 11);
         // The bundled Manhattan network.
         let data = crate::scenario::default_data_dir();
         let path = data.join("manhattan/manhattan_network.json");

@@ -23,6 +23,7 @@ use crate::network::{EdgeTime, NetworkBuilder, NodeId, RoadNetwork};
 use rand::distr::weighted::WeightedIndex;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
+use rayon::prelude::*;
 use std::sync::Arc;
 
 /// Relative trip volume by hour of day: Chicago TNP (ride-hail) trips by hour, February 2019
@@ -155,21 +156,11 @@ pub fn hotspot(extent_m: f64, time_s: f64) -> Point {
 fn node_weights(
     net: &RoadNetwork,
     extent_m: f64,
+    core: &[f64],
     spot: Point,
     p: &DemandParams,
 ) -> WeightedIndex<f64> {
-    let kernel = |centre: Point, sigma_m: f64| -> Vec<f64> {
-        let k: Vec<f64> = net
-            .points()
-            .iter()
-            .map(|q| (-q.distance2(centre) / (2.0 * sigma_m * sigma_m)).exp())
-            .collect();
-        let sum: f64 = k.iter().sum::<f64>().max(f64::MIN_POSITIVE);
-        k.into_iter().map(|x| x / sum).collect()
-    };
-    let centre = Point::new(extent_m / 2.0, extent_m / 2.0);
-    let core = kernel(centre, p.core_sigma * extent_m);
-    let hot = kernel(spot, p.hotspot_sigma * extent_m);
+    let hot = kernel(net, spot, p.hotspot_sigma * extent_m);
     let uniform = (1.0 - p.core_share - p.hotspot_share).max(0.0) / net.node_count() as f64;
     WeightedIndex::new(
         core.iter()
@@ -179,26 +170,46 @@ fn node_weights(
     .expect("weights are positive")
 }
 
-/// A day of trips on `net` (any network whose nodes lie in `0..extent_m` squared).
+/// A Gaussian kernel over the nodes around `centre` (standard deviation `sigma_m`), summing
+/// to 1.
+fn kernel(net: &RoadNetwork, centre: Point, sigma_m: f64) -> Vec<f64> {
+    let k: Vec<f64> = net
+        .points()
+        .iter()
+        .map(|q| (-q.distance2(centre) / (2.0 * sigma_m * sigma_m)).exp())
+        .collect();
+    let sum: f64 = k.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    k.into_iter().map(|x| x / sum).collect()
+}
+
 pub fn demand(net: &RoadNetwork, extent_m: f64, p: DemandParams) -> Vec<Trip> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(p.seed ^ 0x6465_6d61_6e64_0000);
     let hours = WeightedIndex::new(HOURLY_PROFILE).expect("positive profile");
     // Hotspots move continuously; sampling weights are refreshed every 15 minutes.
     let slots = 96;
     let slot_s = DAY_S / slots as f64;
+    // The core's kernel once, the hotspots' in parallel (each the same sums in the same order
+    // wherever it runs).
+    let core = kernel(
+        net,
+        Point::new(extent_m / 2.0, extent_m / 2.0),
+        p.core_sigma * extent_m,
+    );
     let origin_w: Vec<_> = (0..slots)
+        .into_par_iter()
         .map(|s| {
             let c = hotspot(extent_m, (s as f64 + 0.5) * slot_s);
-            node_weights(net, extent_m, c, &p)
+            node_weights(net, extent_m, &core, c, &p)
         })
         .collect();
     let dest_w: Vec<_> = (0..slots)
+        .into_par_iter()
         .map(|s| {
             let ahead = hotspot(
                 extent_m,
                 (s as f64 + 0.5) * slot_s + p.dest_offset_h * 3600.0,
             );
-            node_weights(net, extent_m, ahead, &p)
+            node_weights(net, extent_m, &core, ahead, &p)
         })
         .collect();
     let passengers = WeightedIndex::new([70.0, 20.0, 7.0, 3.0]).expect("positive");
