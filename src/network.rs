@@ -1045,26 +1045,11 @@ impl RoadNetwork {
     ) {
         self.searches.0.fetch_add(1, Ordering::Relaxed);
         s.begin(self.node_count());
+        let (round, nodes) = (s.round, &mut s.nodes);
         let settled = if landmarks.near {
-            self.search_with(
-                landmarks,
-                route,
-                target,
-                start,
-                s.round,
-                &mut s.nodes,
-                &mut s.near,
-            )
+            self.search_with(landmarks, route, target, start, round, nodes, &mut s.near)
         } else {
-            self.search_with(
-                landmarks,
-                route,
-                target,
-                start,
-                s.round,
-                &mut s.nodes,
-                &mut s.exact,
-            )
+            self.search_with(landmarks, route, target, start, round, nodes, &mut s.exact)
         };
         self.settled.0.fetch_add(settled, Ordering::Relaxed);
     }
