@@ -743,22 +743,27 @@ impl Key for std::cmp::Reverse<u128> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 struct Near(std::cmp::Reverse<u64>);
 
+impl Near {
+    /// The key's bits that hold the node: every node id fits them ([`MAX_NODES`]).
+    const NODE: u64 = MAX_NODES as u64;
+}
+
 impl Key for Near {
     #[inline]
     fn new(time: f64, node: u32) -> Self {
         Near(std::cmp::Reverse(
-            (time.to_bits() & !0xff_ffff) | node as u64,
+            (time.to_bits() & !Self::NODE) | node as u64,
         ))
     }
 
     #[inline]
     fn time(self) -> f64 {
-        f64::from_bits(self.0.0 & !0xff_ffff)
+        f64::from_bits(self.0.0 & !Self::NODE)
     }
 
     #[inline]
     fn node(self) -> usize {
-        (self.0.0 & 0xff_ffff) as usize
+        (self.0.0 & Self::NODE) as usize
     }
 }
 

@@ -182,6 +182,7 @@ fn kernel(net: &RoadNetwork, centre: Point, sigma_m: f64) -> Vec<f64> {
     k.into_iter().map(|x| x / sum).collect()
 }
 
+/// A day of trips on `net` (any network whose nodes lie in `0..extent_m` squared).
 pub fn demand(net: &RoadNetwork, extent_m: f64, p: DemandParams) -> Vec<Trip> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(p.seed ^ 0x6465_6d61_6e64_0000);
     let hours = WeightedIndex::new(HOURLY_PROFILE).expect("positive profile");
