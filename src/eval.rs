@@ -158,7 +158,10 @@ impl std::str::FromStr for Routing {
         Self::ALL
             .into_iter()
             .find(|r| r.name() == s)
-            .ok_or_else(|| format!("unknown routing {s:?}; known: auto, columns, search"))
+            .ok_or_else(|| {
+                let known = Self::ALL.map(Routing::name).join(", ");
+                format!("unknown routing {s:?}; known: {known}")
+            })
     }
 }
 
