@@ -514,10 +514,10 @@ pub const COLUMN_TRIPS_PER_NODE: usize = 16;
 
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
 /// node (16.8 MB at 65,536 nodes), every one bounding every search. On the 256 x 256
-/// lattice's day a search settles 837 nodes with the 32 (session 9's 8 best of 32 settled 918,
-/// 8 best of 16 1,190). With 16, 48, 64 or 96 a search of that lattice settled 31 % more, 11,
-/// 19 and 26 % fewer nodes, and none was faster (16 level, 48-96 7-30 % slower; session
-/// 11): a bound costs about what its lines cost to fetch.
+/// lattice's day a search settles 717 nodes with the 32 (837 with session 10's f32 bound;
+/// session 9's 8 best of 32 settled 918, 8 best of 16 1,190). With 16, 48, 64 or 96 a search
+/// of that lattice settled 31 % more, 11, 19 and 26 % fewer nodes, and none was faster (16
+/// level, 48-96 7-30 % slower; session 11): a bound costs about what its lines cost to fetch.
 pub const LANDMARKS: usize = 32;
 
 /// Where a routing profile's next hops come from.
@@ -548,19 +548,25 @@ impl Store {
 
 /// Shortest times from and to a few landmarks, the lower bounds of A* (ALT, Goldberg and
 /// Harrelson 2005): by the triangle inequality the time from a start `s` to a node `u` is at
-/// least `d(L, u) - d(L, s)` and `d(s, L) - d(u, L)` for every landmark `L`.
+/// least `d(L, u) - d(L, s)` and `d(s, L) - d(u, L)` for every landmark `L`. The times are
+/// held as whole quanta (fixed point), so a bound is integer arithmetic, exact but for each
+/// time's rounding down to a quantum.
 #[derive(Debug)]
 struct Landmarks {
     /// Landmarks, a multiple of [`LANES`] (the padding's times are 0: a bound of 0).
     k: usize,
     /// Per node `u`, `k / LANES` cache lines, one per group of [`LANES`] landmarks: the
-    /// times from each of the group's landmarks to `u` and from `u` to each, rounded down to
-    /// `f32` (`lines[u * k / LANES + g]`). A search reads a node's lines once, when it
-    /// discovers it, and bounds with every landmark, eight at a time.
+    /// times from each of the group's landmarks to `u` and from `u` to each, in whole
+    /// [`quantum`](Self::quantum)s rounded down (`lines[u * k / LANES + g]`). A search reads a
+    /// node's lines once, when it discovers it, and bounds with every landmark, eight at a
+    /// time.
     lines: Box<[Line]>,
+    /// Seconds in a quantum of `lines`: a power of two, so that the longest time is at most
+    /// `2^30` quanta (differences fit an `i32`).
+    quantum: f64,
     /// The bound's factor, just below 1 (see [`Landmarks::new`]), or 0 where the network's
     /// times leave no margin: the search is then plain Dijkstra.
-    shrink: f32,
+    shrink: f64,
     /// Whether the margin covers [`Near`] keys' rounding (not where the times are subnormal
     /// in f32 or there is no margin: keys are then exact).
     near: bool,
@@ -570,8 +576,8 @@ struct Landmarks {
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(64))]
 struct Line {
-    from: [f32; LANES],
-    to: [f32; LANES],
+    from: [i32; LANES],
+    to: [i32; LANES],
 }
 
 /// Landmarks a bound takes at a time (a row is a whole number of these).
@@ -600,6 +606,19 @@ impl Landmarks {
         };
         let (from0, to0) = both(0);
         let mut nearest: Vec<f64> = from0.iter().zip(&to0).map(|(a, b)| a + b).collect();
+        // No time between two nodes is longer than through node 0: the quantum from that.
+        let longest_0 = |d: &[f64]| d.iter().copied().fold(0.0, f64::max);
+        let reach = longest_0(&from0) + longest_0(&to0);
+        let max_quanta = (1u64 << 30) as f64;
+        let mut quantum = if reach > 0.0 {
+            (reach / max_quanta).log2().ceil().exp2()
+        } else {
+            1.0
+        };
+        while reach / quantum > max_quanta {
+            quantum *= 2.0;
+        }
+        let quanta = |d: f64| (d / quantum).floor() as i32;
         let groups = k / LANES;
         let mut lines = vec![Line::default(); n * groups].into_boxed_slice();
         let mut longest: f64 = 0.0;
@@ -610,39 +629,35 @@ impl Landmarks {
             let (from, to) = both(l);
             for u in 0..n {
                 let line = &mut lines[u * groups + i / LANES];
-                line.from[i % LANES] = f32_down(from[u]);
-                line.to[i % LANES] = f32_down(to[u]);
+                line.from[i % LANES] = quanta(from[u]);
+                line.to[i % LANES] = quanta(to[u]);
                 nearest[u] = nearest[u].min(from[u] + to[u]);
                 longest = longest.max(from[u]).max(to[u]);
             }
         }
         // Exactness: a node whose hop ties another's (the same time to the target through
         // either) must be settled after it, so across every edge the bound must fall by less
-        // than the edge's time. The bound is computed in f32 from times rounded down to f32:
-        // each term is up to two f32 steps of the longest time off (the rounding down, the
-        // subtraction), the shrunk bound rounded once more, so its difference across an edge
-        // is up to five steps high. A bound shrunk by `margin` absorbs them: `margin x` the
-        // shortest edge is ten steps, twice over (and far above f64's rounding, and the
-        // queue's: a [`Near`] key rounds a time of up to twice the longest down by less than
-        // `2^-27` of the longest, a sixteenth of a step). (Where every time is subnormal in
-        // f32 the product's rounding is larger than a step and the bound only non-strictly
-        // consistent; the sums are then exact in f64, the keys too (not [`Near`]), the search
-        // settles every node keyed as the start, and a tie updates a settled node's hop, so
-        // the routes are still the columns': checked in review, session 10.)
+        // than the edge's time, by more than the queue keys' rounding. Across an edge of time
+        // `c` a true bound falls by at most `c` (the triangle inequality). A stored time is
+        // rounded down by less than a quantum, so each term of a bound (a difference of two)
+        // is less than a quantum off, and so is the bound, computed in exact integers; across
+        // the edge it falls by less than `c + 2 quanta`, shrunk by less than `(1 - margin) x`
+        // that. A [`Near`] key rounds a time of up to twice the longest down by less than
+        // `2^-27` of the longest. So `margin x` the shortest edge must exceed two quanta and
+        // that rounding: it is twice that (and `2^-20` more, far above f64's rounding of the
+        // sums). Session 10's bound, in f32, needed ten f32 steps of the longest time: a
+        // margin 55 times as wide on the 256 x 256 lattice, whose search settled 19 % more
+        // nodes (session 12).
         let min_time = times.iter().copied().fold(f32::INFINITY, f32::min) as f64;
-        let step = longest * f32::EPSILON as f64;
-        let margin = 10.0 * step / min_time + 1.0 / (1u64 << 20) as f64;
-        let shrink = if margin < 0.5 {
-            (1.0 - margin) as f32
-        } else {
-            0.0
-        };
-        let near = shrink > 0.0 && longest >= f32::MIN_POSITIVE as f64;
+        let key_rounding = longest / (1u64 << 27) as f64;
+        let margin = 2.0 * (2.0 * quantum + key_rounding) / min_time + 1.0 / (1u64 << 20) as f64;
+        let shrink = if margin < 0.5 { 1.0 - margin } else { 0.0 };
         Self {
             k,
             lines,
+            quantum,
             shrink,
-            near,
+            near: shrink > 0.0,
         }
     }
 
@@ -663,13 +678,6 @@ fn prefetch<T>(x: &T) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = x;
-}
-
-/// `d` as the largest `f32` at or below it.
-#[inline]
-fn f32_down(d: f64) -> f32 {
-    let x = d as f32;
-    if x as f64 > d { x.next_down() } else { x }
 }
 
 /// Shortest times from `source` to every node over the CSR `start`/`adj` with weights `w` in
@@ -773,8 +781,9 @@ impl Key for Near {
 struct SearchNode {
     /// Time to the target so far.
     g: f64,
-    /// The bound on the time from the start, rounded down to `f32`.
-    h: f32,
+    /// The bound on the time from the start in quanta, unshrunk ([`Landmarks::lines`]), or
+    /// [`UNBOUNDED`] while not computed yet.
+    h: u32,
     round: u16,
     closed: bool,
     hop: u8,
@@ -824,6 +833,9 @@ impl Clone for Counter {
 }
 
 const NO_HOP: u8 = u8::MAX;
+
+/// A [`SearchNode`]'s bound while not computed yet (a bound is at most `2^30` quanta).
+const UNBOUNDED: u32 = u32::MAX;
 
 /// Hour of day (0..24) of a time in seconds from midnight; times past 24 h wrap around.
 #[inline]
@@ -1077,26 +1089,26 @@ impl RoadNetwork {
         nodes: &mut [SearchNode],
         heap: &mut std::collections::BinaryHeap<K>,
     ) -> usize {
-        let (groups, shrink) = (landmarks.k / LANES, landmarks.shrink);
+        let groups = landmarks.k / LANES;
+        // Seconds in a quantum of a bound, shrunk.
+        let scale = landmarks.quantum * landmarks.shrink;
         let lines = &landmarks.lines;
         let lines_of = |u: usize| &lines[u * groups..][..groups];
         let at_start = lines_of(start);
-        // A lower bound on the time from `start` to `u`: the best of every landmark's, a line
-        // of `LANES` at a time (SIMD: lane `j` of four arrays at once).
+        // A lower bound on the time from `start` to `u`, in quanta: the best of every
+        // landmark's, a line of `LANES` at a time (SIMD: lane `j` of four arrays at once).
         #[allow(clippy::needless_range_loop)]
         let bound = |u: usize| {
-            let mut best = [0.0f32; LANES];
+            let mut best = [0i32; LANES];
             for (a, b) in lines_of(u).iter().zip(at_start) {
                 for j in 0..LANES {
-                    let x = a.from[j] - b.from[j];
-                    let y = b.to[j] - a.to[j];
-                    let x = if y > x { y } else { x };
-                    best[j] = if x > best[j] { x } else { best[j] };
+                    let x = (a.from[j] - b.from[j]).max(b.to[j] - a.to[j]);
+                    best[j] = best[j].max(x);
                 }
             }
-            let h = best.iter().fold(0.0f32, |h, &x| if x > h { x } else { h });
-            h * shrink
+            best.into_iter().fold(0, i32::max) as u32
         };
+        let time = |g: f64, h: u32| g + h as f64 * scale;
         let arcs = &self.routes[route].arcs;
         let inc = &self.inc;
         let in_arcs = |v: usize| &arcs[inc.start[v] as usize..inc.start[v + 1] as usize];
@@ -1108,7 +1120,7 @@ impl RoadNetwork {
             g: 0.0,
             h,
         };
-        heap.push(K::new(h as f64, target as u32));
+        heap.push(K::new(time(0.0, h), target as u32));
         let mut settled = 0;
         let mut stop = f64::INFINITY;
         while let Some(key) = heap.pop() {
@@ -1143,7 +1155,7 @@ impl RoadNetwork {
                         closed: false,
                         hop: offset,
                         g: nd,
-                        h: f32::NAN,
+                        h: UNBOUNDED,
                     };
                     lines_of(u).iter().for_each(prefetch);
                     prefetch(&arcs[inc.start[u] as usize]);
@@ -1152,14 +1164,14 @@ impl RoadNetwork {
                         n_fresh += 1;
                     } else {
                         x.h = bound(u);
-                        heap.push(K::new(nd + x.h as f64, u as u32));
+                        heap.push(K::new(time(nd, x.h), u as u32));
                     }
                 } else if nd < x.g {
                     x.g = nd;
                     x.hop = offset;
                     // (Not yet bounded: queued below with its time as it then is.)
-                    if !x.h.is_nan() {
-                        heap.push(K::new(nd + x.h as f64, u as u32));
+                    if x.h != UNBOUNDED {
+                        heap.push(K::new(time(nd, x.h), u as u32));
                     }
                 } else if nd == x.g && gv < nd && offset < x.hop {
                     x.hop = offset;
@@ -1169,7 +1181,7 @@ impl RoadNetwork {
                 let u = u as usize;
                 let h = bound(u);
                 nodes[u].h = h;
-                heap.push(K::new(nodes[u].g + h as f64, u as u32));
+                heap.push(K::new(time(nodes[u].g, h), u as u32));
             }
             // The next node settled (unless its key is stale) reaches its in-neighbours:
             // fetch their lines now.
@@ -1649,7 +1661,7 @@ mod tests {
                     panic!("searching");
                 };
                 assert_eq!(l.k, LANDMARKS.min(kept.node_count()));
-                assert!(l.shrink > 0.99, "a margin the times allow: {}", l.shrink);
+                assert!(l.shrink > 0.999, "a margin the times allow: {}", l.shrink);
                 assert!(l.near, "8-byte keys where the margin covers them");
             }
             assert_same_routes(&kept, &searched, 600, seed);
@@ -1657,11 +1669,25 @@ mod tests {
         // Float times: nearly no ties, some hops of a hair's difference.
         let kept = lattice_with(11, 7, |rng| rng.random_range(3.0f32..40.0));
         assert_same_routes(&kept, &searching(&kept), 600, 7);
-        // Times from 0.01 s to 1,000 s: a margin near its limit.
+        // Times from 0.01 s to 1,000 s, in whole hundredths (ties).
         let kept = lattice_with(12, 200, |rng| {
             (10f32.powf(rng.random_range(0.0..5.0))).round().max(1.0) * 0.01
         });
         assert_same_routes(&kept, &searching(&kept), 600, 10);
+        // A few edges of a millisecond beside edges of 500-1,500 s: a margin near its limit.
+        let kept = lattice_with(12, 201, |rng| {
+            if rng.random_bool(0.02) {
+                0.001
+            } else {
+                rng.random_range(500..1500) as f32
+            }
+        });
+        let tight = searching(&kept);
+        let Store::Search(l) = &tight.routes[0].store else {
+            panic!("searching");
+        };
+        assert!(l.shrink > 0.0 && l.shrink < 0.9, "{}", l.shrink);
+        assert_same_routes(&kept, &tight, 600, 12);
         // Edges of a microsecond beside edges of an hour: no margin, so plain Dijkstra.
         let kept = lattice_with(8, 8, |rng| {
             if rng.random_bool(0.5) {
@@ -1677,13 +1703,15 @@ mod tests {
         assert_eq!(l.shrink, 0.0);
         assert!(!l.near, "exact keys without a margin");
         assert_same_routes(&kept, &dijkstra, 400, 8);
-        // Every time subnormal in f32: a bound only non-strictly consistent, so exact keys.
+        // Every time subnormal in f32 (session 10's f32 bound was only non-strictly
+        // consistent there): quanta of the times' own scale, a margin, 8-byte keys.
         let kept = lattice_with(9, 11, |rng| rng.random_range(1..6) as f32 * 1e-40);
         let subnormal = searching(&kept);
         let Store::Search(l) = &subnormal.routes[0].store else {
             panic!("searching");
         };
-        assert!(l.shrink > 0.0 && !l.near, "{} {}", l.shrink, l.near);
+        assert!(l.shrink > 0.99 && l.near, "{} {}", l.shrink, l.near);
+        assert!(l.quantum < 1e-45, "{}", l.quantum);
         assert_same_routes(&kept, &subnormal, 400, 11);
         // The bundled Manhattan network.
         let data = crate::scenario::default_data_dir();
