@@ -667,6 +667,22 @@ impl Landmarks {
     }
 }
 
+/// A lower bound on the time from a start to a node, in quanta, from their landmark lines
+/// (`node`'s and `start`'s): the best of every landmark's, a line of [`LANES`] at a time (SIMD:
+/// lane `j` of four arrays at once).
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn bound(node: &[Line], start: &[Line]) -> u32 {
+    let mut best = [0i32; LANES];
+    for (a, b) in node.iter().zip(start) {
+        for j in 0..LANES {
+            let x = (a.from[j] - b.from[j]).max(b.to[j] - a.to[j]);
+            best[j] = best[j].max(x);
+        }
+    }
+    best.into_iter().fold(0, i32::max) as u32
+}
+
 /// Asks for the cache line of `x` (a hint: no effect on results; none off x86-64).
 #[inline(always)]
 fn prefetch<T>(x: &T) {
@@ -781,9 +797,9 @@ impl Key for Near {
 struct SearchNode {
     /// Time to the target so far.
     g: f64,
-    /// The bound on the time from the start in quanta, unshrunk ([`Landmarks::lines`]), or
-    /// [`UNBOUNDED`] while not computed yet.
-    h: u32,
+    /// The head of the hop's edge: the route's next node (so a walk along the route reads
+    /// no edge to find it).
+    next: u32,
     round: u16,
     closed: bool,
     hop: u8,
@@ -805,12 +821,18 @@ impl Search {
     /// The hop of `node`, settled in the last search.
     #[inline]
     fn hop(&self, node: usize) -> u8 {
+        self.step(node).0
+    }
+
+    /// The hop of `node`, settled in the last search, and the node it leads to.
+    #[inline]
+    fn step(&self, node: usize) -> (u8, usize) {
         let x = &self.nodes[node];
         debug_assert!(
             x.round == self.round && x.closed,
             "a node of the route is settled"
         );
-        x.hop
+        (x.hop, x.next as usize)
     }
 }
 
@@ -833,9 +855,6 @@ impl Clone for Counter {
 }
 
 const NO_HOP: u8 = u8::MAX;
-
-/// A [`SearchNode`]'s bound while not computed yet (a bound is at most `2^30` quanta).
-const UNBOUNDED: u32 = u32::MAX;
 
 /// Hour of day (0..24) of a time in seconds from midnight; times past 24 h wrap around.
 #[inline]
@@ -1064,11 +1083,52 @@ impl RoadNetwork {
         s.begin(self.node_count());
         let (round, nodes) = (s.round, &mut s.nodes);
         let settled = if landmarks.near {
-            self.search_with(landmarks, route, target, start, round, nodes, &mut s.near)
+            self.search_on(landmarks, route, target, start, round, nodes, &mut s.near)
         } else {
-            self.search_with(landmarks, route, target, start, round, nodes, &mut s.exact)
+            self.search_on(landmarks, route, target, start, round, nodes, &mut s.exact)
         };
         self.settled.0.fetch_add(settled, Ordering::Relaxed);
+    }
+
+    /// [`search_with`](Self::search_with), compiled for AVX2 where the CPU has it: a bound
+    /// then takes one instruction per line and operation (x86-64's baseline, SSE2, has no
+    /// 32-bit integer max: three to four instructions for each, on half the lanes).
+    #[allow(clippy::too_many_arguments)]
+    fn search_on<K: Key>(
+        &self,
+        landmarks: &Landmarks,
+        route: usize,
+        target: usize,
+        start: usize,
+        round: u16,
+        nodes: &mut [SearchNode],
+        heap: &mut std::collections::BinaryHeap<K>,
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, all that `search_avx2` requires.
+            return unsafe {
+                self.search_avx2(landmarks, route, target, start, round, nodes, heap)
+            };
+        }
+        self.search_with(landmarks, route, target, start, round, nodes, heap)
+    }
+
+    /// [`search_with`](Self::search_with) compiled with AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn search_avx2<K: Key>(
+        &self,
+        landmarks: &Landmarks,
+        route: usize,
+        target: usize,
+        start: usize,
+        round: u16,
+        nodes: &mut [SearchNode],
+        heap: &mut std::collections::BinaryHeap<K>,
+    ) -> usize {
+        self.search_with(landmarks, route, target, start, round, nodes, heap)
     }
 
     /// [`search`](Self::search) with queue keys `K`; returns the nodes settled.
@@ -1079,6 +1139,7 @@ impl RoadNetwork {
     /// node is next (one settle ahead). On the 256 x 256 lattice, with 8-byte keys ([`Near`]),
     /// that took a quarter off a search (session 11; the README has the measurements).
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn search_with<K: Key>(
         &self,
         landmarks: &Landmarks,
@@ -1095,32 +1156,19 @@ impl RoadNetwork {
         let lines = &landmarks.lines;
         let lines_of = |u: usize| &lines[u * groups..][..groups];
         let at_start = lines_of(start);
-        // A lower bound on the time from `start` to `u`, in quanta: the best of every
-        // landmark's, a line of `LANES` at a time (SIMD: lane `j` of four arrays at once).
-        #[allow(clippy::needless_range_loop)]
-        let bound = |u: usize| {
-            let mut best = [0i32; LANES];
-            for (a, b) in lines_of(u).iter().zip(at_start) {
-                for j in 0..LANES {
-                    let x = (a.from[j] - b.from[j]).max(b.to[j] - a.to[j]);
-                    best[j] = best[j].max(x);
-                }
-            }
-            best.into_iter().fold(0, i32::max) as u32
-        };
+        let bound = |u: usize| bound(lines_of(u), at_start);
         let time = |g: f64, h: u32| g + h as f64 * scale;
         let arcs = &self.routes[route].arcs;
         let inc = &self.inc;
         let in_arcs = |v: usize| &arcs[inc.start[v] as usize..inc.start[v + 1] as usize];
-        let h = bound(target);
         nodes[target] = SearchNode {
             round,
             closed: false,
             hop: NO_HOP,
+            next: target as u32,
             g: 0.0,
-            h,
         };
-        heap.push(K::new(time(0.0, h), target as u32));
+        heap.push(K::new(time(0.0, bound(target)), target as u32));
         let mut settled = 0;
         let mut stop = f64::INFINITY;
         while let Some(key) = heap.pop() {
@@ -1154,8 +1202,8 @@ impl RoadNetwork {
                         round,
                         closed: false,
                         hop: offset,
+                        next: v as u32,
                         g: nd,
-                        h: UNBOUNDED,
                     };
                     lines_of(u).iter().for_each(prefetch);
                     prefetch(&arcs[inc.start[u] as usize]);
@@ -1163,25 +1211,25 @@ impl RoadNetwork {
                         fresh[n_fresh] = u as u32;
                         n_fresh += 1;
                     } else {
-                        x.h = bound(u);
-                        heap.push(K::new(time(nd, x.h), u as u32));
+                        heap.push(K::new(time(nd, bound(u)), u as u32));
                     }
                 } else if nd < x.g {
                     x.g = nd;
                     x.hop = offset;
-                    // (Not yet bounded: queued below with its time as it then is.)
-                    if x.h != UNBOUNDED {
-                        heap.push(K::new(time(nd, x.h), u as u32));
+                    x.next = v as u32;
+                    // (One reached first now is queued below with its time as it then is.
+                    // Its bound is computed again: this is a tenth of the pushes.)
+                    if !fresh[..n_fresh].contains(&(u as u32)) {
+                        heap.push(K::new(time(nd, bound(u)), u as u32));
                     }
                 } else if nd == x.g && gv < nd && offset < x.hop {
                     x.hop = offset;
+                    x.next = v as u32;
                 }
             }
             for &u in &fresh[..n_fresh] {
                 let u = u as usize;
-                let h = bound(u);
-                nodes[u].h = h;
-                heap.push(K::new(time(nodes[u].g, h), u as u32));
+                heap.push(K::new(time(nodes[u].g, bound(u)), u as u32));
             }
             // The next node settled (unless its key is stale) reaches its in-neighbours:
             // fetch their lines now.
@@ -1334,23 +1382,30 @@ impl RoadNetwork {
                     hour_end = ((t / 3600.0).floor() + 1.0) * 3600.0;
                 }
                 let r = self.route_of(hour);
-                let hop = match &self.routes[r].store {
-                    Store::Columns(c) => self.column(c, r, to.idx())[node],
+                // The next node from the search's own state where it searched: the walk then
+                // waits on no edge's head (a cache miss a step on a large network).
+                let (e, next) = match &self.routes[r].store {
+                    Store::Columns(c) => {
+                        let hop = self.column(c, r, to.idx())[node];
+                        let e = self.out_start[node] + hop as u32;
+                        (e, self.edge_to[e as usize] as usize)
+                    }
                     Store::Search(l) => {
                         if r != route {
                             self.search(l, r, to.idx(), node, s);
                             route = r;
                         }
-                        s.hop(node)
+                        let (hop, next) = s.step(node);
+                        (self.out_start[node] + hop as u32, next)
                     }
                 };
-                let e = EdgeId(self.out_start[node] + hop as u32);
+                let e = EdgeId(e);
                 let dt = self.edge_time_s(e, hour) as f64;
                 if !visit(e, t, dt) {
                     return;
                 }
                 t += dt;
-                node = self.edge_to[e.idx()] as usize;
+                node = next;
             }
         });
     }
@@ -1722,6 +1777,53 @@ mod tests {
         let fresh = dijkstra.clone();
         assert_eq!(fresh.searches(), 0);
         assert!(!fresh.keeps_every_column());
+    }
+
+    /// The search compiled for AVX2 and the baseline one settle the same nodes with the same
+    /// times and hops (the drives of every other test take the AVX2 one on this machine).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_avx2_search_settles_what_the_baseline_search_does() {
+        use rand::{RngExt, SeedableRng};
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            // Every search is the baseline one here, and the other tests check its routes.
+            eprintln!("no AVX2 on this CPU: only the baseline search runs");
+            return;
+        }
+        let data = crate::scenario::default_data_dir();
+        let (manhattan, _) =
+            crate::demand::import::osmnx_network(&data.join("manhattan/manhattan_network.json"))
+                .unwrap();
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(5);
+        for net in [random_lattice(12, 4), manhattan] {
+            let net = searching(&net);
+            let n = net.node_count();
+            let Store::Search(l) = &net.routes[0].store else {
+                panic!("searching");
+            };
+            let (mut a, mut b) = (Search::default(), Search::default());
+            for _ in 0..200 {
+                let (target, start) = (rng.random_range(0..n), rng.random_range(0..n));
+                a.begin(n);
+                b.begin(n);
+                let baseline =
+                    net.search_with(l, 0, target, start, a.round, &mut a.nodes, &mut a.near);
+                // SAFETY: the CPU has AVX2 (checked above).
+                let avx2 = unsafe {
+                    net.search_avx2(l, 0, target, start, b.round, &mut b.nodes, &mut b.near)
+                };
+                assert_eq!(baseline, avx2);
+                assert!(baseline > 0);
+                let state = |s: &Search| -> Vec<(u64, u8, u32, bool)> {
+                    s.nodes[..n]
+                        .iter()
+                        .filter(|x| x.round == s.round)
+                        .map(|x| (x.g.to_bits(), x.hop, x.next, x.closed))
+                        .collect()
+                };
+                assert_eq!(state(&a), state(&b), "{target} <- {start}");
+            }
+        }
     }
 
     #[test]
