@@ -553,14 +553,12 @@ impl Store {
 /// time's rounding down to a quantum.
 #[derive(Debug)]
 struct Landmarks {
-    /// Landmarks, a multiple of [`LANES`] (the padding's times are 0: a bound of 0).
-    k: usize,
-    /// Per node `u`, `k / LANES` cache lines, one per group of [`LANES`] landmarks: the
+    /// Per node `u`, [`GROUPS`] cache lines, one per group of [`LANES`] landmarks: the
     /// times from each of the group's landmarks to `u` and from `u` to each, in whole
-    /// [`quantum`](Self::quantum)s rounded down (`lines[u * k / LANES + g]`). A search reads a
+    /// [`quantum`](Self::quantum)s rounded down (`lines[u][g]`). A search reads a
     /// node's lines once, when it discovers it, and bounds with every landmark, eight at a
     /// time.
-    lines: Box<[Line]>,
+    lines: Box<[[Line; GROUPS]]>,
     /// Seconds in a quantum of `lines`: a power of two, so that the longest time is at most
     /// `2^30` quanta (differences fit an `i32`).
     quantum: f64,
@@ -583,12 +581,18 @@ struct Line {
 /// Landmarks a bound takes at a time (a row is a whole number of these).
 const LANES: usize = 8;
 
+/// Lines of a node's landmark times: a whole number, known when compiled, so a bound and its
+/// prefetches are straight-line code.
+const GROUPS: usize = LANDMARKS / LANES;
+
+const _: () = assert!(LANDMARKS.is_multiple_of(LANES));
+
 impl Landmarks {
-    /// `k` landmarks chosen farthest first (each the node of the largest round-trip time to
-    /// the nearest one chosen, the first the farthest from node 0; ties to the lowest id), with
-    /// their times under `times` (per edge id) and `times_in` (the same, in in-edge order).
+    /// [`LANDMARKS`] landmarks (or every node, if fewer) chosen farthest first (each the node
+    /// of the largest round-trip time to the nearest one chosen, the first the farthest from
+    /// node 0; ties to the lowest id), with their times under `times` (per edge id) and
+    /// `times_in` (the same, in in-edge order).
     fn new(
-        k: usize,
         out_start: &[u32],
         edge_to: &[u32],
         inc: &InEdges,
@@ -596,8 +600,7 @@ impl Landmarks {
         times_in: &[f32],
     ) -> Self {
         let n = out_start.len() - 1;
-        let chosen = k.min(n);
-        let k = chosen.div_ceil(LANES) * LANES;
+        let k = LANDMARKS.min(n);
         let both = |l: usize| {
             rayon::join(
                 || distances(l, out_start, edge_to, times),
@@ -619,16 +622,15 @@ impl Landmarks {
             quantum *= 2.0;
         }
         let quanta = |d: f64| (d / quantum).floor() as i32;
-        let groups = k / LANES;
-        let mut lines = vec![Line::default(); n * groups].into_boxed_slice();
+        let mut lines = vec![[Line::default(); GROUPS]; n].into_boxed_slice();
         let mut longest: f64 = 0.0;
-        for i in 0..chosen {
+        for i in 0..k {
             let l = (0..n)
                 .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
                 .expect("n > 0");
             let (from, to) = both(l);
             for u in 0..n {
-                let line = &mut lines[u * groups + i / LANES];
+                let line = &mut lines[u][i / LANES];
                 line.from[i % LANES] = quanta(from[u]);
                 line.to[i % LANES] = quanta(to[u]);
                 nearest[u] = nearest[u].min(from[u] + to[u]);
@@ -653,7 +655,6 @@ impl Landmarks {
         let margin = 2.0 * (2.0 * quantum + key_rounding) / min_time + 1.0 / (1u64 << 20) as f64;
         let shrink = if margin < 0.5 { 1.0 - margin } else { 0.0 };
         Self {
-            k,
             lines,
             quantum,
             shrink,
@@ -672,7 +673,7 @@ impl Landmarks {
 /// lane `j` of four arrays at once).
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
-fn bound(node: &[Line], start: &[Line]) -> u32 {
+fn bound(node: &[Line; GROUPS], start: &[Line; GROUPS]) -> u32 {
     let mut best = [0i32; LANES];
     for (a, b) in node.iter().zip(start) {
         for j in 0..LANES {
@@ -1002,7 +1003,6 @@ impl RoadNetwork {
             } else {
                 let times = &self.profile_times[self.routes[r].profile];
                 Store::Search(Arc::new(Landmarks::new(
-                    LANDMARKS,
                     &self.out_start,
                     &self.edge_to,
                     &self.inc,
@@ -1150,11 +1150,10 @@ impl RoadNetwork {
         nodes: &mut [SearchNode],
         heap: &mut std::collections::BinaryHeap<K>,
     ) -> usize {
-        let groups = landmarks.k / LANES;
         // Seconds in a quantum of a bound, shrunk.
         let scale = landmarks.quantum * landmarks.shrink;
         let lines = &landmarks.lines;
-        let lines_of = |u: usize| &lines[u * groups..][..groups];
+        let lines_of = |u: usize| &lines[u];
         let at_start = lines_of(start);
         let bound = |u: usize| bound(lines_of(u), at_start);
         let time = |g: f64, h: u32| g + h as f64 * scale;
@@ -1715,7 +1714,6 @@ mod tests {
                 let Store::Search(l) = &r.store else {
                     panic!("searching");
                 };
-                assert_eq!(l.k, LANDMARKS.min(kept.node_count()));
                 assert!(l.shrink > 0.999, "a margin the times allow: {}", l.shrink);
                 assert!(l.near, "8-byte keys where the margin covers them");
             }
