@@ -19,11 +19,11 @@
 //!   A* over the reversed graph with landmark bounds (ALT), and stops once the start is
 //!   settled. Every node of the route is settled before the start, with the hop its column
 //!   would hold (the bound is shrunk so that a node whose hop ties another's is settled after
-//!   it), so the routes are the same; memory is the landmarks' (`32 x 2 x 4` bytes per node,
-//!   four cache lines a node, read whole: the bound takes every landmark, eight at a time).
-//!   The search is bound by memory, not arithmetic, so it asks for a node's lines and
-//!   in-edges as soon as it reaches the node, and for the lines of the next node's
-//!   in-neighbours as soon as its queue says which node is next.
+//!   it), so the routes are the same; memory is the landmarks' (`48 x 2 x 4` bytes per node,
+//!   six cache lines a node, read whole: the bound takes every landmark, eight at a time, in
+//!   exact integer arithmetic on fixed-point times; AVX2 where the CPU has it). The search
+//!   asks for a node's lines and in-edges as soon as it reaches the node, and for the lines
+//!   of the next node's in-neighbours as soon as its queue says which node is next.
 //!
 //! Profiles whose times are a uniform scaling of another's (a city-wide hourly speed factor,
 //! the common case) share its routes.
@@ -513,12 +513,12 @@ pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 pub const COLUMN_TRIPS_PER_NODE: usize = 16;
 
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
-/// node (16.8 MB at 65,536 nodes), every one bounding every search. On the 256 x 256
-/// lattice's day a search settles 717 nodes with the 32 (837 with session 10's f32 bound;
-/// session 9's 8 best of 32 settled 918, 8 best of 16 1,190). With 16, 48, 64 or 96 a search
-/// of that lattice settled 31 % more, 11, 19 and 26 % fewer nodes, and none was faster (16
-/// level, 48-96 7-30 % slower; session 11): a bound costs about what its lines cost to fetch.
-pub const LANDMARKS: usize = 32;
+/// node (25 MB at 65,536 nodes), every one bounding every search. On the 256 x 256 lattice's
+/// day a search settles 597 nodes with the 48, and the whole day ran 9.65-9.69 s against
+/// 10.14-10.17 s with 32 (717 settled) and 10.0-10.8 s with 64 (529 settled, 32 MB; session
+/// 12, with the bound in fixed point and AVX2). Before those, in session 11, 48 settled 11 %
+/// fewer nodes than 32 and ran 7-30 % slower: a bound cost about what its lines cost to fetch.
+pub const LANDMARKS: usize = 48;
 
 /// Where a routing profile's next hops come from.
 #[derive(Clone, Debug)]
@@ -621,21 +621,29 @@ impl Landmarks {
         while reach / quantum > max_quanta {
             quantum *= 2.0;
         }
-        let quanta = |d: f64| (d / quantum).floor() as i32;
+        // Times are never negative: truncation is the floor.
+        let quanta = |d: f64| (d / quantum) as i32;
         let mut lines = vec![[Line::default(); GROUPS]; n].into_boxed_slice();
         let mut longest: f64 = 0.0;
         for i in 0..k {
             let l = (0..n)
+                .into_par_iter()
                 .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
                 .expect("n > 0");
             let (from, to) = both(l);
-            for u in 0..n {
-                let line = &mut lines[u][i / LANES];
-                line.from[i % LANES] = quanta(from[u]);
-                line.to[i % LANES] = quanta(to[u]);
-                nearest[u] = nearest[u].min(from[u] + to[u]);
-                longest = longest.max(from[u]).max(to[u]);
-            }
+            let (g, j) = (i / LANES, i % LANES);
+            let longest_i = lines
+                .par_iter_mut()
+                .zip(&mut nearest)
+                .zip(from.par_iter().zip(&to))
+                .map(|((line, nearest), (&from, &to))| {
+                    line[g].from[j] = quanta(from);
+                    line[g].to[j] = quanta(to);
+                    *nearest = nearest.min(from + to);
+                    from.max(to)
+                })
+                .reduce(|| 0.0, f64::max);
+            longest = longest.max(longest_i);
         }
         // Exactness: a node whose hop ties another's (the same time to the target through
         // either) must be settled after it, so across every edge the bound must fall by less
@@ -699,15 +707,22 @@ fn prefetch<T>(x: &T) {
 
 /// Shortest times from `source` to every node over the CSR `start`/`adj` with weights `w` in
 /// the same order (the out-edges for times from it, the in-edges for times to it).
+///
+/// The queue's keys are 8 bytes ([`Near`]: a time rounded down by under `2^-28` of itself),
+/// so a node may come out a hair before one nearer; it is scanned with its time as it then is,
+/// and again whenever that time improves, so every time ends as the least over paths, as in
+/// an exact-order Dijkstra (a third less time than 16-byte exact keys; session 12).
 fn distances(source: usize, start: &[u32], adj: &[u32], w: &[f32]) -> Vec<f64> {
     let n = start.len() - 1;
     let mut dist = vec![f64::INFINITY; n];
-    let mut heap = Heap::new();
+    let mut heap = std::collections::BinaryHeap::new();
     dist[source] = 0.0;
-    heap.push(pack(0.0, source as u32));
+    heap.push(Near::new(0.0, source as u32));
     while let Some(key) = heap.pop() {
-        let (d, v) = unpack(key);
-        if d > dist[v] {
+        let v = key.node();
+        let d = dist[v];
+        // A stale key: its time was improved (and queued again) since.
+        if key.time() > d {
             continue;
         }
         let (lo, hi) = (start[v] as usize, start[v + 1] as usize);
@@ -715,7 +730,7 @@ fn distances(source: usize, start: &[u32], adj: &[u32], w: &[f32]) -> Vec<f64> {
             let nd = d + t as f64;
             if nd < dist[u as usize] {
                 dist[u as usize] = nd;
-                heap.push(pack(nd, u));
+                heap.push(Near::new(nd, u));
             }
         }
     }
@@ -1775,6 +1790,51 @@ mod tests {
         let fresh = dijkstra.clone();
         assert_eq!(fresh.searches(), 0);
         assert!(!fresh.keeps_every_column());
+    }
+
+    /// The landmarks' Dijkstra (8-byte keys, a node scanned again when its time improves)
+    /// gives petgraph's exact-order times, bit for bit, both ways.
+    #[test]
+    fn landmark_times_are_exact_dijkstra_times() {
+        use petgraph::algo::dijkstra;
+        use rand::RngExt;
+        let data = crate::scenario::default_data_dir();
+        let (manhattan, _) =
+            crate::demand::import::osmnx_network(&data.join("manhattan/manhattan_network.json"))
+                .unwrap();
+        let floats = lattice_with(14, 3, |rng| rng.random_range(0.001f32..40.0));
+        for net in [manhattan, floats, random_lattice(10, 2)] {
+            let n = net.node_count();
+            let times = &net.profile_times[0];
+            let mut graph: DiGraph<(), f64> = DiGraph::with_capacity(n, net.edge_count());
+            for _ in 0..n {
+                graph.add_node(());
+            }
+            for (e, &t) in times.iter().enumerate() {
+                graph.add_edge(
+                    NodeIndex::new(net.edge_from[e] as usize),
+                    NodeIndex::new(net.edge_to[e] as usize),
+                    t as f64,
+                );
+            }
+            let times_in = net.inc.times_in(times);
+            for source in [0, n / 3, n - 1] {
+                let exact = |g: &DiGraph<(), f64>| {
+                    let mut d = vec![f64::INFINITY; n];
+                    for (u, x) in dijkstra(g, NodeIndex::new(source), None, |e| *e.weight()) {
+                        d[u.index()] = x;
+                    }
+                    d.into_iter().map(f64::to_bits).collect::<Vec<_>>()
+                };
+                let bits = |d: Vec<f64>| d.into_iter().map(f64::to_bits).collect::<Vec<_>>();
+                let from = distances(source, &net.out_start, &net.edge_to, times);
+                assert_eq!(bits(from), exact(&graph));
+                let to = distances(source, &net.inc.start, &net.inc.from, &times_in);
+                let mut reversed = graph.clone();
+                reversed.reverse();
+                assert_eq!(bits(to), exact(&reversed));
+            }
+        }
     }
 
     /// The search compiled for AVX2 and the baseline one settle the same nodes with the same
