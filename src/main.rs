@@ -286,13 +286,13 @@ struct EvalArgs {
     threads: Option<usize>,
     /// Memory for routes (next-hop columns, one byte per node per target), MiB. A network
     /// whose columns do not all fit (over ~8,000 nodes at the default) keeps none: each drive
-    /// searches its own route (A* with landmarks, 256 bytes a node), a dispatch's pick-ups and
+    /// searches its own route (A* with landmarks, 384 bytes a node), a dispatch's pick-ups and
     /// a minute's drop-offs in parallel: the same run, faster on large networks, in a fraction
     /// of the memory.
     #[arg(long, default_value_t = fleetrl::network::DEFAULT_ROUTING_MEMORY >> 20)]
     routing_memory_mb: usize,
     /// How routes are found, the same routes either way: `auto` keeps columns where they fit
-    /// --routing-memory-mb and the run drives at least 16 trips a node (trips x seeds x
+    /// --routing-memory-mb and the run drives at least 28 trips a node (trips x seeds x
     /// rebalancers; a column is one Dijkstra, repaid by the drives to its target), else
     /// searches each drive; `columns` keeps them wherever they fit; `search` always searches.
     #[arg(long, default_value = "auto")]

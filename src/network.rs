@@ -498,19 +498,21 @@ struct Routes {
 
 /// Routing memory a network may hold in next-hop columns unless told otherwise
 /// ([`RoadNetwork::with_routing_memory`]): 64 MiB, every column of a network of up to 8,192
-/// nodes (one routing profile); over that, each drive searches its own route. That is where
-/// searching starts to pay on the synthetic lattice's 150,000-trip day: level at 8,100 nodes
-/// (2.1-2.2 s searched, 2.2 s with columns), 2.3x faster at 16,384 (3.5 s against 8.0 s), and
-/// 1.7x slower at 4,096 (1.3 s against 0.74 s). Whether a run that fits them keeps them is
+/// nodes (one routing profile); over that, each drive searches its own route. On the synthetic
+/// lattice's 150,000-trip day searching is 1.27x faster at 8,100 nodes (1.60 s against 2.03 s
+/// with columns; session 12), 2.3x faster at 16,384 (session 10), and 1.3x slower at 4,096
+/// (0.96-0.99 s against 0.73-0.74 s). Whether a run that fits them keeps them is
 /// [`COLUMN_TRIPS_PER_NODE`]'s rule.
 pub const DEFAULT_ROUTING_MEMORY: usize = 64 << 20;
 
 /// Trips a node from which a run keeps columns that fit ([`RoadNetwork::with_routing_for`]):
-/// the two are level at ~18 on the synthetic lattice's day (8,100 nodes, 150,000 trips: 2.1-2.2
-/// s searched, 2.2 s with columns); at 37 (4,096 nodes) columns are 1.7x faster, and at 4.5
-/// (the Manhattan day, 18,843 trips on 4,197 nodes) searching is 1.2-1.4x faster (0.27-0.36 s
-/// against 0.38-0.44 s).
-pub const COLUMN_TRIPS_PER_NODE: usize = 16;
+/// the two are level at ~27 on the synthetic lattice's 150,000-trip day (session 12, the
+/// search's bound in fixed point and AVX2): at 26 (5,776 nodes) searched 1.17-1.27 s, columns
+/// 1.27-1.30 s; at 31 (4,900 nodes) columns are 1.1x faster (0.94-0.95 s against 1.04-1.12 s),
+/// at 37 (4,096 nodes) 1.3x; at 18.5 (8,100 nodes) searching is 1.27x faster, and at 4.5 (the
+/// Manhattan day, 18,843 trips on 4,197 nodes) faster still. (Session 10's search was level
+/// with columns at ~18.)
+pub const COLUMN_TRIPS_PER_NODE: usize = 28;
 
 /// Landmarks of a network that searches each drive ([`Store::Search`]), `2 x 4` bytes each per
 /// node (25 MB at 65,536 nodes), every one bounding every search. On the 256 x 256 lattice's

@@ -286,10 +286,14 @@ pub struct Simulator {
     cfg: Config,
     net: Arc<RoadNetwork>,
     /// The network searches each drive's route (it keeps no columns): a dispatch's pick-ups
-    /// and a minute's drop-offs are driven together, in parallel, just before their legs start.
+    /// are driven together, in parallel, just before their legs start, each with the drop-off
+    /// that follows it (from the pick-up, when the pick-up drive ends).
     drive_ahead: bool,
-    /// Those drives: (vehicle, target, start time bits, drive), by vehicle.
+    /// Those pick-up drives: (vehicle, target, start time bits, drive), by vehicle.
     ahead: Vec<(u32, NodeId, u64, Drive)>,
+    /// Per vehicle, the drop-off driven with its pick-up: (from, target, start time bits,
+    /// drive), taken when the pick-up ends.
+    dropoff: Vec<Option<(NodeId, NodeId, u64, Drive)>>,
     grid: Grid,
     snapper: Snapper,
     node_cell: Vec<CellId>,
@@ -429,6 +433,7 @@ impl Simulator {
             );
         }
         let trips = req.kind.len();
+        let vehicles = cfg.vehicles;
         Ok(Self {
             trace: cfg.record_trace.then(Vec::new),
             interval_requests: grid.zeros(),
@@ -436,6 +441,7 @@ impl Simulator {
             net,
             drive_ahead,
             ahead: Vec::new(),
+            dropoff: vec![None; vehicles],
             grid,
             snapper,
             node_cell,
@@ -837,8 +843,11 @@ impl Simulator {
             let (req, fleet) = (&self.req, &self.fleet);
             let legs = assignments.iter().filter_map(|a| {
                 let (r, v) = (a.request.idx(), a.vehicle.idx());
-                (r < req.origin.len() && v < fleet.node.len())
-                    .then(|| (v as u32, fleet.node[v], req.origin[r], now_s))
+                (r < req.origin.len() && v < fleet.node.len()).then(|| {
+                    let dropoff =
+                        (req.kind[r] == RequestKind::Customer).then(|| req.destination[r]);
+                    (v as u32, fleet.node[v], req.origin[r], now_s, dropoff)
+                })
             });
             self.drive_ahead_of(legs.collect());
         }
@@ -892,17 +901,31 @@ impl Simulator {
         Ok(())
     }
 
-    /// Drives `legs` (vehicle, from, to, start) in parallel into [`Self::ahead`].
-    fn drive_ahead_of(&mut self, legs: Vec<(u32, NodeId, NodeId, f64)>) {
+    /// Drives `legs` (vehicle, from, to, start, then to) in parallel into [`Self::ahead`], and
+    /// each one's next leg, where it has one, into [`Self::dropoff`] (from `to`, when the
+    /// first ends).
+    fn drive_ahead_of(&mut self, legs: Vec<(u32, NodeId, NodeId, f64, Option<NodeId>)>) {
         let net = &self.net;
-        let drive = |&(v, from, to, start_s): &(u32, NodeId, NodeId, f64)| {
-            (v, to, start_s.to_bits(), net.drive(from, to, start_s))
+        let drive = |&(v, from, to, start_s, then): &(u32, NodeId, NodeId, f64, Option<NodeId>)| {
+            let first = net.drive(from, to, start_s);
+            let next = then.map(|then| {
+                let end_s = first.end_s;
+                (to, then, end_s.to_bits(), net.drive(to, then, end_s))
+            });
+            ((v, to, start_s.to_bits(), first), next)
         };
-        self.ahead = if legs.len() < 2 {
+        let driven: Vec<_> = if legs.len() < 2 {
             legs.iter().map(drive).collect()
         } else {
             legs.par_iter().map(drive).collect()
         };
+        self.ahead.clear();
+        for (first, next) in driven {
+            self.ahead.push(first);
+            if let Some(next) = next {
+                self.dropoff[first.0 as usize] = Some(next);
+            }
+        }
         self.ahead.sort_unstable_by_key(|a| a.0);
     }
 
@@ -913,9 +936,18 @@ impl Simulator {
             .ok()
             .map(|i| self.ahead[i])
             .filter(|&(_, to, start, _)| to == target && start == start_s.to_bits());
-        let drive = match ahead {
-            Some((_, _, _, drive)) => drive,
-            None => self.net.drive(self.fleet.node[v], target, start_s),
+        let from = self.fleet.node[v];
+        let leg = (from, target, start_s.to_bits());
+        let dropoff = match self.dropoff[v] {
+            Some((f, t, s, drive)) if (f, t, s) == leg => {
+                self.dropoff[v] = None;
+                Some(drive)
+            }
+            _ => None,
+        };
+        let drive = match (ahead, dropoff) {
+            (Some((_, _, _, drive)), _) | (None, Some(drive)) => drive,
+            (None, None) => self.net.drive(from, target, start_s),
         };
         self.fleet.leg_target[v] = target;
         self.fleet.leg_start_s[v] = start_s;
@@ -927,18 +959,20 @@ impl Simulator {
     /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
     fn process_legs(&mut self, now_s: f64) {
         if self.drive_ahead {
-            // The drop-offs of the pick-ups about to happen, driven together.
-            let (f, destination) = (&self.fleet, &self.req.destination);
+            // The drop-offs of the pick-ups about to happen that were not driven with them,
+            // driven together.
+            let (f, destination, dropoff) = (&self.fleet, &self.req.destination, &self.dropoff);
             let legs = self
                 .legs
                 .iter()
                 .filter(|Reverse((bits, v))| {
                     f64::from_bits(*bits) <= now_s
                         && f.status[*v as usize] == VehicleStatus::ToPickup
+                        && dropoff[*v as usize].is_none()
                 })
                 .map(|&Reverse((bits, v))| {
                     let to = destination[f.request[v as usize] as usize];
-                    (v, f.leg_target[v as usize], to, f64::from_bits(bits))
+                    (v, f.leg_target[v as usize], to, f64::from_bits(bits), None)
                 });
             let legs = legs.collect();
             self.drive_ahead_of(legs);

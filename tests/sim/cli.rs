@@ -135,7 +135,7 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 #[test]
 fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches. The
-    // run drives 2,000 trips x 2 seeds x 3 rebalancers = 12,000 trips, fewer than 16 a node:
+    // run drives 2,000 trips x 2 seeds x 3 rebalancers = 12,000 trips, fewer than 28 a node:
     // `auto` searches too, whatever the memory; `columns` keeps them.
     let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -173,7 +173,7 @@ fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     );
     assert!(
         short_err.contains(
-            "routing: the run's 12,000 trips are fewer than 16 a node, 102,400 (--routing columns keeps them): each drive searched its own route"
+            "routing: the run's 12,000 trips are fewer than 28 a node, 179,200 (--routing columns keeps them): each drive searched its own route"
         ),
         "{short_err}"
     );
