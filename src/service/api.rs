@@ -575,9 +575,10 @@ async fn reload_model(
         let loaded = std::fs::write(&path, &bytes)
             .map_err(|e| format!("storing the upload: {e}"))
             .and_then(|()| app.load_model(&path).map_err(|e| format!("{e:#}")));
+        // A loaded model is held in memory: its file is not needed either way.
+        let _ = std::fs::remove_file(&path);
         if let Err(e) = loaded {
             refused(&app, &e);
-            let _ = std::fs::remove_file(&path);
             return Err(rejected(format!(
                 "the uploaded model: {e}; the previous model keeps serving"
             )));

@@ -467,7 +467,8 @@ impl App {
         }
     }
 
-    /// Where an uploaded model is kept: this process's temporary file (one at a time).
+    /// Where an uploaded model is written while it loads: a temporary file of this process's,
+    /// removed once the model is loaded or refused.
     fn upload_path(&self) -> PathBuf {
         let n = self.uploads.fetch_add(1, Ordering::SeqCst);
         std::env::temp_dir().join(format!("fleetrl-upload-{}-{n}.onnx", std::process::id()))

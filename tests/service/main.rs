@@ -1165,6 +1165,15 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     assert_eq!(resp.status().as_u16(), 200);
     let v: Value = resp.json().await.unwrap();
     assert_eq!(v["scenario"], before["scenario"]);
+    // No upload is left on disk, loaded or refused.
+    let prefix = format!("fleetrl-upload-{}-", std::process::id());
+    let left: Vec<_> = std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
     assert_eq!(
         c.metric("fleetrl_model_reloads_total{result=\"ok\"}").await,
         3.0
