@@ -746,11 +746,12 @@ struct Search {
     round: u16,
     /// Per node, together: four to a cache line.
     nodes: Vec<SearchNode>,
-    /// The queue of a search with landmark bounds: 8-byte keys ([`Near`]). (A 4-ary heap,
-    /// dary_heap's, was within the noise of a binary one.)
-    near: std::collections::BinaryHeap<Near>,
+    /// The queue of a search with landmark bounds: 8-byte keys ([`Near`]), in a 4-ary heap
+    /// (3-4 % off the 256 x 256 day against std's binary heap; level with the 16-byte keys
+    /// of session 10).
+    near: dary_heap::QuaternaryHeap<Near>,
     /// The queue where the bound's margin does not cover [`Near`]'s rounding: exact keys.
-    exact: Heap,
+    exact: dary_heap::QuaternaryHeap<std::cmp::Reverse<u128>>,
 }
 
 /// A search's queue key: a node and its time (`f64`, non-negative), ordered by time, then
@@ -1119,7 +1120,7 @@ impl RoadNetwork {
         start: usize,
         round: u16,
         nodes: &mut [SearchNode],
-        heap: &mut std::collections::BinaryHeap<K>,
+        heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -1143,7 +1144,7 @@ impl RoadNetwork {
         start: usize,
         round: u16,
         nodes: &mut [SearchNode],
-        heap: &mut std::collections::BinaryHeap<K>,
+        heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
         self.search_with(landmarks, route, target, start, round, nodes, heap)
     }
@@ -1165,7 +1166,7 @@ impl RoadNetwork {
         start: usize,
         round: u16,
         nodes: &mut [SearchNode],
-        heap: &mut std::collections::BinaryHeap<K>,
+        heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
         // Seconds in a quantum of a bound, shrunk.
         let scale = landmarks.quantum * landmarks.shrink;
