@@ -567,8 +567,8 @@ struct Landmarks {
     /// The bound's factor, just below 1 (see [`Landmarks::new`]), or 0 where the network's
     /// times leave no margin: the search is then plain Dijkstra.
     shrink: f64,
-    /// Whether the margin covers [`Near`] keys' rounding (not where the times are subnormal
-    /// in f32 or there is no margin: keys are then exact).
+    /// Whether the search's keys are [`Near`]: wherever there is a margin, which covers their
+    /// rounding (without one, plain Dijkstra, the keys are exact).
     near: bool,
 }
 
@@ -713,7 +713,8 @@ fn prefetch<T>(x: &T) {
 /// The queue's keys are 8 bytes ([`Near`]: a time rounded down by under `2^-28` of itself),
 /// so a node may come out a hair before one nearer; it is scanned with its time as it then is,
 /// and again whenever that time improves, so every time ends as the least over paths, as in
-/// an exact-order Dijkstra (a third less time than 16-byte exact keys; session 12).
+/// an exact-order Dijkstra (loading the 256 x 256 day took 0.1-0.15 s less than with 16-byte
+/// exact keys; session 12).
 fn distances(source: usize, start: &[u32], adj: &[u32], w: &[f32]) -> Vec<f64> {
     let n = start.len() - 1;
     let mut dist = vec![f64::INFINITY; n];
@@ -750,7 +751,7 @@ struct Search {
     /// (3-4 % off the 256 x 256 day against std's binary heap; level with the 16-byte keys
     /// of session 10).
     near: dary_heap::QuaternaryHeap<Near>,
-    /// The queue where the bound's margin does not cover [`Near`]'s rounding: exact keys.
+    /// The queue of a search without a margin (plain Dijkstra): exact keys.
     exact: dary_heap::QuaternaryHeap<std::cmp::Reverse<u128>>,
 }
 
