@@ -755,6 +755,17 @@ struct Search {
     exact: dary_heap::QuaternaryHeap<std::cmp::Reverse<u128>>,
 }
 
+/// What one search looks for: the route from `start` to `target` under routing profile
+/// `route`, bounded by `landmarks`, in the scratch round `round`.
+#[derive(Clone, Copy)]
+struct Query<'a> {
+    landmarks: &'a Landmarks,
+    route: usize,
+    target: usize,
+    start: usize,
+    round: u16,
+}
+
 /// A search's queue key: a node and its time (`f64`, non-negative), ordered by time, then
 /// node.
 trait Key: Ord + Copy {
@@ -1100,11 +1111,17 @@ impl RoadNetwork {
     ) {
         self.searches.0.fetch_add(1, Ordering::Relaxed);
         s.begin(self.node_count());
-        let (round, nodes) = (s.round, &mut s.nodes);
+        let query = Query {
+            landmarks,
+            route,
+            target,
+            start,
+            round: s.round,
+        };
         let settled = if landmarks.near {
-            self.search_on(landmarks, route, target, start, round, nodes, &mut s.near)
+            self.search_on(query, &mut s.nodes, &mut s.near)
         } else {
-            self.search_on(landmarks, route, target, start, round, nodes, &mut s.exact)
+            self.search_on(query, &mut s.nodes, &mut s.exact)
         };
         self.settled.0.fetch_add(settled, Ordering::Relaxed);
     }
@@ -1112,42 +1129,30 @@ impl RoadNetwork {
     /// [`search_with`](Self::search_with), compiled for AVX2 where the CPU has it: a bound
     /// then takes one instruction per line and operation (x86-64's baseline, SSE2, has no
     /// 32-bit integer max: three to four instructions for each, on half the lanes).
-    #[allow(clippy::too_many_arguments)]
     fn search_on<K: Key>(
         &self,
-        landmarks: &Landmarks,
-        route: usize,
-        target: usize,
-        start: usize,
-        round: u16,
+        query: Query,
         nodes: &mut [SearchNode],
         heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, all that `search_avx2` requires.
-            return unsafe {
-                self.search_avx2(landmarks, route, target, start, round, nodes, heap)
-            };
+            return unsafe { self.search_avx2(query, nodes, heap) };
         }
-        self.search_with(landmarks, route, target, start, round, nodes, heap)
+        self.search_with(query, nodes, heap)
     }
 
     /// [`search_with`](Self::search_with) compiled with AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
     fn search_avx2<K: Key>(
         &self,
-        landmarks: &Landmarks,
-        route: usize,
-        target: usize,
-        start: usize,
-        round: u16,
+        query: Query,
         nodes: &mut [SearchNode],
         heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
-        self.search_with(landmarks, route, target, start, round, nodes, heap)
+        self.search_with(query, nodes, heap)
     }
 
     /// [`search`](Self::search) with queue keys `K`; returns the nodes settled.
@@ -1157,18 +1162,20 @@ impl RoadNetwork {
     /// and the landmark lines of the next node's in-neighbours as soon as the queue says which
     /// node is next (one settle ahead). On the 256 x 256 lattice, with 8-byte keys ([`Near`]),
     /// that took a quarter off a search (session 11; the README has the measurements).
-    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn search_with<K: Key>(
         &self,
-        landmarks: &Landmarks,
-        route: usize,
-        target: usize,
-        start: usize,
-        round: u16,
+        query: Query,
         nodes: &mut [SearchNode],
         heap: &mut dary_heap::QuaternaryHeap<K>,
     ) -> usize {
+        let Query {
+            landmarks,
+            route,
+            target,
+            start,
+            round,
+        } = query;
         // Seconds in a quantum of a bound, shrunk.
         let scale = landmarks.quantum * landmarks.shrink;
         let lines = &landmarks.lines;
@@ -1868,12 +1875,16 @@ mod tests {
                 let (target, start) = (rng.random_range(0..n), rng.random_range(0..n));
                 a.begin(n);
                 b.begin(n);
-                let baseline =
-                    net.search_with(l, 0, target, start, a.round, &mut a.nodes, &mut a.near);
-                // SAFETY: the CPU has AVX2 (checked above).
-                let avx2 = unsafe {
-                    net.search_avx2(l, 0, target, start, b.round, &mut b.nodes, &mut b.near)
+                let query = |round| Query {
+                    landmarks: l,
+                    route: 0,
+                    target,
+                    start,
+                    round,
                 };
+                let baseline = net.search_with(query(a.round), &mut a.nodes, &mut a.near);
+                // SAFETY: the CPU has AVX2 (checked above).
+                let avx2 = unsafe { net.search_avx2(query(b.round), &mut b.nodes, &mut b.near) };
                 assert_eq!(baseline, avx2);
                 assert!(baseline > 0);
                 let state = |s: &Search| -> Vec<(u64, u8, u32, bool)> {
