@@ -1493,17 +1493,7 @@ mod tests {
         use petgraph::algo::dijkstra;
         use petgraph::visit::{EdgeRef, Reversed};
         let n = net.node_count();
-        let mut graph: DiGraph<(), u32> = DiGraph::with_capacity(n, net.edge_count());
-        for _ in 0..n {
-            graph.add_node(());
-        }
-        for e in 0..net.edge_count() {
-            graph.add_edge(
-                NodeIndex::new(net.edge_from[e] as usize),
-                NodeIndex::new(net.edge_to[e] as usize),
-                e as u32,
-            );
-        }
+        let graph = petgraph_of(net);
         let mut out = vec![Vec::new(); net.routes.len()];
         for (p, &r) in net.profile_route.iter().enumerate() {
             if !out[r as usize].is_empty() {
@@ -1544,6 +1534,22 @@ mod tests {
 
     /// A strongly connected `side x side` lattice (both directions) with a few diagonals, each
     /// edge's time drawn per hour: ties and detours of every kind.
+    /// `net` as a petgraph graph, each edge weighted by its id.
+    fn petgraph_of(net: &RoadNetwork) -> DiGraph<(), u32> {
+        let mut graph = DiGraph::with_capacity(net.node_count(), net.edge_count());
+        for _ in 0..net.node_count() {
+            graph.add_node(());
+        }
+        for e in 0..net.edge_count() {
+            graph.add_edge(
+                NodeIndex::new(net.edge_from[e] as usize),
+                NodeIndex::new(net.edge_to[e] as usize),
+                e as u32,
+            );
+        }
+        graph
+    }
+
     fn random_lattice(side: usize, seed: u64) -> RoadNetwork {
         use rand::RngExt;
         lattice_with(side, seed, |rng| rng.random_range(1..6) as f32 * 10.0)
@@ -1808,6 +1814,7 @@ mod tests {
     #[test]
     fn landmark_times_are_exact_dijkstra_times() {
         use petgraph::algo::dijkstra;
+        use petgraph::visit::{EdgeRef, Reversed};
         use rand::RngExt;
         let data = crate::scenario::default_data_dir();
         let (manhattan, _) =
@@ -1817,33 +1824,26 @@ mod tests {
         for net in [manhattan, floats, random_lattice(10, 2)] {
             let n = net.node_count();
             let times = &net.profile_times[0];
-            let mut graph: DiGraph<(), f64> = DiGraph::with_capacity(n, net.edge_count());
-            for _ in 0..n {
-                graph.add_node(());
-            }
-            for (e, &t) in times.iter().enumerate() {
-                graph.add_edge(
-                    NodeIndex::new(net.edge_from[e] as usize),
-                    NodeIndex::new(net.edge_to[e] as usize),
-                    t as f64,
-                );
-            }
+            let graph = petgraph_of(&net);
             let times_in = net.inc.times_in(times);
+            let bits = |d: Vec<f64>| d.into_iter().map(f64::to_bits).collect::<Vec<_>>();
+            let exact = |found: Vec<(NodeIndex, f64)>| {
+                let mut d = vec![f64::INFINITY; n];
+                for (u, x) in found {
+                    d[u.index()] = x;
+                }
+                bits(d)
+            };
             for source in [0, n / 3, n - 1] {
-                let exact = |g: &DiGraph<(), f64>| {
-                    let mut d = vec![f64::INFINITY; n];
-                    for (u, x) in dijkstra(g, NodeIndex::new(source), None, |e| *e.weight()) {
-                        d[u.index()] = x;
-                    }
-                    d.into_iter().map(f64::to_bits).collect::<Vec<_>>()
-                };
-                let bits = |d: Vec<f64>| d.into_iter().map(f64::to_bits).collect::<Vec<_>>();
+                let s = NodeIndex::new(source);
                 let from = distances(source, &net.out_start, &net.edge_to, times);
-                assert_eq!(bits(from), exact(&graph));
+                let found = dijkstra(&graph, s, None, |e| times[*e.weight() as usize] as f64);
+                assert_eq!(bits(from), exact(found.into_iter().collect()));
                 let to = distances(source, &net.inc.start, &net.inc.from, &times_in);
-                let mut reversed = graph.clone();
-                reversed.reverse();
-                assert_eq!(bits(to), exact(&reversed));
+                let found = dijkstra(Reversed(&graph), s, None, |e| {
+                    times[*e.weight() as usize] as f64
+                });
+                assert_eq!(bits(to), exact(found.into_iter().collect()));
             }
         }
     }
