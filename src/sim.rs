@@ -384,8 +384,8 @@ impl Simulator {
         let net = Arc::clone(&scenario.network);
         // Every trip drives to its origin (the pick-up) and its destination: their routes in
         // parallel now, the rest (rebalancing points) when first driven to. A network that
-        // searches each drive drives a dispatch's pick-ups ([`Self::dispatch`]) and a minute's
-        // drop-offs ([`Self::process_legs`]) in parallel just before them instead.
+        // searches each drive drives a dispatch's pick-ups, each with the drop-off after it
+        // ([`Self::dispatch`]), in parallel just before them instead.
         let drive_ahead = !net.keeps_every_column();
         if !drive_ahead {
             net.prefetch(
@@ -958,25 +958,6 @@ impl Simulator {
 
     /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
     fn process_legs(&mut self, now_s: f64) {
-        if self.drive_ahead {
-            // The drop-offs of the pick-ups about to happen that were not driven with them,
-            // driven together.
-            let (f, destination, dropoff) = (&self.fleet, &self.req.destination, &self.dropoff);
-            let legs = self
-                .legs
-                .iter()
-                .filter(|Reverse((bits, v))| {
-                    f64::from_bits(*bits) <= now_s
-                        && f.status[*v as usize] == VehicleStatus::ToPickup
-                        && dropoff[*v as usize].is_none()
-                })
-                .map(|&Reverse((bits, v))| {
-                    let to = destination[f.request[v as usize] as usize];
-                    (v, f.leg_target[v as usize], to, f64::from_bits(bits), None)
-                });
-            let legs = legs.collect();
-            self.drive_ahead_of(legs);
-        }
         while let Some(&Reverse((bits, v))) = self.legs.peek() {
             let end_s = f64::from_bits(bits);
             if end_s > now_s {
