@@ -53,7 +53,7 @@ paths:
               schema: {$ref: "#/components/schemas/Status"}
   /readyz:
     get:
-      summary: Readiness; 503 while shutting down.
+      summary: "Readiness; 503 while shutting down (draining) and while the audit log cannot be written (audit_log_unwritable: no advice is issued then)."
       responses:
         "200":
           description: Ready to serve.
@@ -248,7 +248,7 @@ components:
         snapshot_too_large (413), unsupported_media_type (415), invalid_field (422),
         invalid_time (422), invalid_coordinates (422), duplicate_id (422), model_rejected (422),
         inference_failed (500), timeout (503), draining (503), unknown_scenario (422),
-        shadow_busy (409), no_such_run (404), no_recorded_demand (422).
+        shadow_busy (409), no_such_run (404), no_recorded_demand (422), audit_log_unwritable (503).
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -270,6 +270,7 @@ components:
         status: {type: string}
     Snapshot:
       type: object
+      description: "Vehicle ids are unique within a snapshot, and so are request ids: a snapshot that repeats one (JSON Schema cannot say so of a field inside the items) is refused whole with 422 duplicate_id, naming the id."
       required: [time, vehicles]
       properties:
         time: {type: number, minimum: 0, maximum: 253402300799, description: "Unix seconds. With clock = wall, more than 300 s ahead of the service's clock is invalid_time (422)."}
@@ -347,7 +348,7 @@ components:
         requests:
           type: array
           items: {$ref: "#/components/schemas/RebalancingRequest"}
-        model: {type: string, description: "The model's fleetrl.code_version."}
+        model: {type: string, description: "The model_id of the model that gave it: its file name and the first 12 hex digits of its SHA-256 (policy.onnx@3f9a0c1d2e4b)."}
     OnDemandAdvice:
       allOf:
         - {$ref: "#/components/schemas/Advice"}
@@ -384,7 +385,7 @@ components:
               advice_id: {type: string}
               interval: {type: integer}
               requests: {type: integer}
-              outcome: {type: string, enum: [issued, delivered, dropped]}
+              outcome: {type: string, enum: [issued, delivered, delivered_late, dropped, not_posted, served]}
               reason: {type: string, nullable: true}
               delivered_late: {type: boolean}
         shadow_days:
@@ -415,7 +416,7 @@ components:
         file: {type: string, nullable: true, minLength: 1}
     Model:
       type: object
-      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s]
+      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, model_id, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s]
       properties:
         path: {type: string}
         layout: {type: string}
@@ -432,7 +433,8 @@ components:
         trips: {type: string}
         vehicles: {type: string}
         seed: {type: string}
-        code_version: {type: string}
+        code_version: {type: string, description: "fleetrl.code_version: the commit of the training code that exported it."}
+        model_id: {type: string, description: "What names the model in advice, metrics and logs: its file name and the first 12 hex digits of the SHA-256 of its bytes (policy.onnx@3f9a0c1d2e4b)."}
         rebalance_interval_min:
           type: integer
           nullable: true

@@ -57,8 +57,11 @@ impl RebalancerKind {
         Self::RlNoForecast,
     ];
 
-    /// The rebalancers `fleetrl eval` runs by default: every one but `rl`, which needs a model.
+    /// The baselines: every rebalancer but the learned ones.
     pub const ALL: &'static [RebalancerKind] = Self::KNOWN.split_at(7).0;
+
+    /// The rebalancers `fleetrl eval` runs by default: the baselines and the learned policy.
+    pub const DEFAULT: &'static [RebalancerKind] = Self::KNOWN.split_at(8).0;
 
     /// Whether it runs the learned policy (and needs [`EvalSpec::policy`]).
     pub fn needs_policy(self) -> bool {

@@ -196,18 +196,17 @@ struct EvalArgs {
     /// interval's requests by the trips it rests on and the free vehicles that can cover
     /// it), rl-no-forecast (the same
     /// policy without one, as the service serves it before it has recorded a day) and
-    /// rl-prior (the policy's decoder at a = 0: what training starts from).
-    #[arg(
-        long,
-        default_value = "nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle",
-        value_delimiter = ','
-    )]
-    rebalancers: Vec<RebalancerKind>,
+    /// rl-prior (the policy's decoder at a = 0: what training starts from). Default:
+    /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl; when ONNX Runtime is neither found
+    /// nor fetched (--onnxruntime), the default list runs without rl and says why.
+    #[arg(long, value_delimiter = ',')]
+    rebalancers: Option<Vec<RebalancerKind>>,
     /// The learned policy `rl` runs: an ONNX file exported by training/train.py.
     #[arg(long, default_value = "models/policy.onnx")]
     model: PathBuf,
-    /// ONNX Runtime library (libonnxruntime.so >= 1.31) for `rl` (default: $ORT_DYLIB_PATH;
-    /// scripts/setup-ort installs one and prints its path).
+    /// ONNX Runtime library (libonnxruntime.so >= 1.31) for `rl`. Default: $ORT_DYLIB_PATH,
+    /// else the copy scripts/setup-ort keeps in ~/.cache/fleetrl; when there is none, eval
+    /// fetches it there once (pip download of PyPI's onnxruntime wheel, ~30 MB).
     #[arg(long)]
     onnxruntime: Option<PathBuf>,
     /// Number of seeds (days of demand and initial fleets), run in parallel.
@@ -482,7 +481,49 @@ fn run_serve(a: ServeArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_eval(a: EvalArgs) -> Result<()> {
+/// The rebalancers to evaluate, and ONNX Runtime for the learned ones: `--rebalancers`, or
+/// [`RebalancerKind::DEFAULT`]. When a learned rebalancer runs and no library is configured
+/// or cached, the pinned one is fetched once into `~/.cache/fleetrl`
+/// ([`fleetrl::policy::runtime::fetch`]) and `a.onnxruntime` names it. If that fails, the
+/// default list runs without the learned rebalancers (one line says why and how to get the
+/// library); an explicit list is an error.
+fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
+    use fleetrl::policy::runtime;
+    let explicit = a.rebalancers.is_some();
+    let mut kinds = a
+        .rebalancers
+        .clone()
+        .unwrap_or_else(|| RebalancerKind::DEFAULT.to_vec());
+    if !kinds.iter().any(|k| k.needs_policy())
+        || runtime::locate(a.onnxruntime.as_deref()).is_some()
+    {
+        return Ok(kinds);
+    }
+    let fetched = runtime::fetch(&|msg| eprintln!("rl: ONNX Runtime not found; {msg}"));
+    match fetched {
+        Ok(path) => {
+            a.onnxruntime = Some(path);
+            Ok(kinds)
+        }
+        Err(e) if !explicit => {
+            kinds.retain(|k| !k.needs_policy());
+            eprintln!(
+                "rl left out: ONNX Runtime was not found and could not be fetched ({e}); to show \
+                 the learned policy, {}",
+                runtime::how_to_get()
+            );
+            Ok(kinds)
+        }
+        Err(e) => Err(anyhow::anyhow!(
+            "the learned rebalancers need ONNX Runtime, which was not found and could not be \
+             fetched ({e}); {}",
+            runtime::how_to_get()
+        )),
+    }
+}
+
+fn run_eval(mut a: EvalArgs) -> Result<()> {
+    let kinds = eval_rebalancers(&mut a)?;
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -591,7 +632,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     let mut source = source;
     let planned_trips = trips
         .saturating_mul(a.seeds as usize)
-        .saturating_mul(a.rebalancers.len());
+        .saturating_mul(kinds.len());
     source.set_routing(a.routing, routing_memory, planned_trips);
     if !(a.lambda.is_finite() && a.lambda >= 0.0) {
         bail!("--lambda must be a non-negative number");
@@ -603,14 +644,14 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
     if let Some(k) = a.heatmap_rebalancer
         && k.needs_policy()
-        && !a.rebalancers.iter().any(|r| r.needs_policy())
+        && !kinds.iter().any(|r| r.needs_policy())
     {
         bail!(
             "--heatmap-rebalancer {} needs rl or rl-no-forecast among --rebalancers (it loads --model)",
             k.name()
         );
     }
-    let policy = if a.rebalancers.iter().any(|k| k.needs_policy()) {
+    let policy = if kinds.iter().any(|k| k.needs_policy()) {
         let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
             .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
         let probe = source.day(1, 0);
@@ -645,7 +686,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     };
     let spec = EvalSpec {
         trips,
-        rebalancers: a.rebalancers.clone(),
+        rebalancers: kinds.clone(),
         seeds: a.seeds,
         first_seed: a.first_seed,
         sim: Config {
@@ -664,7 +705,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         lambda: a.lambda,
         policy,
     };
-    let runs = a.seeds as u64 * a.rebalancers.len() as u64;
+    let runs = a.seeds as u64 * kinds.len() as u64;
     let bar = ProgressBar::new(runs).with_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs  eta {eta}")
             .expect("valid template")
@@ -717,12 +758,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     }
     if let Some(path) = &a.heatmap {
         let kind = a.heatmap_rebalancer.unwrap_or_else(|| {
-            if a.rebalancers.contains(&RebalancerKind::Rl) {
+            if kinds.contains(&RebalancerKind::Rl) {
                 RebalancerKind::Rl
             } else {
-                *a.rebalancers
-                    .last()
-                    .expect("evaluate refused an empty list")
+                *kinds.last().expect("evaluate refused an empty list")
             }
         });
         let frames = eval::record_day(source.as_ref(), &spec, kind, a.first_seed)?;

@@ -438,17 +438,22 @@ def init_from_label(path: str) -> str:
     return f"{Path(path).name} ({origin})" if origin else Path(path).name
 
 
-def code_version() -> str:
+def code_version() -> tuple[str, bool]:
+    """The commit of the code that trains (short hash) and whether the work tree differed from it."""
+    git = ["git", "-C", str(TRAINING_DIR)]
     try:
-        out = subprocess.run(
-            ["git", "-C", str(TRAINING_DIR), "describe", "--always", "--dirty"],
+        commit = subprocess.run(
+            [*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        status = subprocess.run(
+            [*git, "status", "--porcelain", "--untracked-files=no"],
             capture_output=True,
             text=True,
             check=True,
-        )
-        return out.stdout.strip()
+        ).stdout
+        return commit, bool(status.strip())
     except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+        return "unknown", False
 
 
 def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: dict) -> None:
@@ -492,7 +497,8 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         "fleetrl.cost_lambda": str(args.cost_lambda),
         "fleetrl.seed": str(args.seed),
         "fleetrl.init_from": init_from_label(args.init_from),
-        "fleetrl.code_version": code_version(),
+        "fleetrl.code_version": code_version()[0],
+        "fleetrl.code_uncommitted": str(code_version()[1]).lower(),
         **{f"fleetrl.{k}": str(v) for k, v in extra.items()},
     }
     onnx.helper.set_model_props(model, meta)

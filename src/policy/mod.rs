@@ -47,6 +47,7 @@
 
 pub mod episode;
 pub mod onnx;
+pub mod runtime;
 
 pub use episode::{Episode, EpisodeSpec, Step};
 pub use onnx::{LearnedRebalancer, OnnxPolicy};

@@ -17,14 +17,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
-/// Environment variable naming the ONNX Runtime shared library (`libonnxruntime.so`, >= 1.31).
-pub const DYLIB_ENV: &str = "ORT_DYLIB_PATH";
+pub use super::runtime::DYLIB_ENV;
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error(
-        "ONNX Runtime is not configured: set {DYLIB_ENV} (or the runtime path in the config) to libonnxruntime.so >= 1.31; `scripts/setup-ort` installs it and prints its path"
-    )]
+    #[error("ONNX Runtime was not found: {}", super::runtime::how_to_get())]
     RuntimeNotConfigured,
     #[error("the ONNX Runtime library {path} does not exist")]
     RuntimeMissing { path: String },
@@ -60,6 +57,10 @@ pub struct ModelInfo {
     pub vehicles: String,
     pub seed: String,
     pub code_version: String,
+    /// What names this model in advice, metrics and logs: the file's name and the first 12 hex
+    /// digits of its SHA-256 (`policy.onnx@3f9a0c1d2e4b`), so two different files never share
+    /// a name and a copy keeps it.
+    pub model_id: String,
     /// The rebalance interval the policy is meant to run at (`fleetrl.rebalance_interval_min`:
     /// the training interval, or the one `training/set_interval.py` set after evaluating it
     /// there); `None` for models exported before it was recorded (they ran at 60).
@@ -90,7 +91,8 @@ impl std::fmt::Debug for OnnxPolicy {
 static RUNTIME: OnceLock<Result<(PathBuf, ort::environment::Environment), String>> =
     OnceLock::new();
 
-/// Loads ONNX Runtime once per process from `explicit`, else `$ORT_DYLIB_PATH`.
+/// Loads ONNX Runtime once per process from `explicit`, else `$ORT_DYLIB_PATH`, else the copy
+/// `scripts/setup-ort` keeps under `~/.cache/fleetrl` ([`super::runtime::locate`]).
 ///
 /// # Errors
 /// No path configured, a path that does not exist, or a library ort cannot use (too old).
@@ -101,12 +103,8 @@ pub fn init_runtime(explicit: Option<&Path>) -> Result<PathBuf, Error> {
 fn runtime(
     explicit: Option<&Path>,
 ) -> Result<&'static (PathBuf, ort::environment::Environment), Error> {
-    let path = match explicit {
-        Some(p) => p.to_path_buf(),
-        None => match std::env::var_os(DYLIB_ENV) {
-            Some(p) if !p.is_empty() => PathBuf::from(p),
-            _ => return Err(Error::RuntimeNotConfigured),
-        },
+    let Some(path) = super::runtime::locate(explicit) else {
+        return Err(Error::RuntimeNotConfigured);
     };
     if !path.exists() {
         return Err(Error::RuntimeMissing {
@@ -185,7 +183,12 @@ impl OnnxPolicy {
                 .filter_map(|k| meta.custom(&k).map(|v| (k, v)))
                 .collect::<BTreeMap<_, _>>()
         };
-        let (info, layout) = parse_info(&path, properties)?;
+        let (mut info, layout) = parse_info(&path, properties)?;
+        let bytes = std::fs::read(model).map_err(|e| Error::Model {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        info.model_id = model_id(model, &bytes);
         let policy = Self {
             session: Mutex::new(session),
             info,
@@ -378,11 +381,24 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
         vehicles: opt("fleetrl.vehicles"),
         seed: opt("fleetrl.seed"),
         code_version: opt("fleetrl.code_version"),
+        model_id: String::new(),
         rebalance_interval_min,
         objective: props.get("fleetrl.objective").cloned(),
         properties: props,
     };
     Ok((info, kind))
+}
+
+/// `NAME@HASH`: the file's name and the first 12 hex digits of the SHA-256 of its bytes.
+pub fn model_id(path: &Path, bytes: &[u8]) -> String {
+    use sha2::Digest;
+    let digest = sha2::Sha256::digest(bytes);
+    let hex: String = digest[..6].iter().map(|b| format!("{b:02x}")).collect();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    format!("{name}@{hex}")
 }
 
 /// RL: the ONNX policy as a rebalancer. An inference failure (which [`OnnxPolicy::load`]'s

@@ -29,6 +29,8 @@ pub struct ApiError {
     pub status: StatusCode,
     pub code: &'static str,
     pub message: String,
+    /// Answer with `Connection: close` (the request's body was left unread).
+    pub close: bool,
 }
 
 impl ApiError {
@@ -37,7 +39,14 @@ impl ApiError {
             status,
             code,
             message: message.into(),
+            close: false,
         }
+    }
+
+    /// The same error, answered with `Connection: close`.
+    pub fn closing(mut self) -> Self {
+        self.close = true;
+        self
     }
 }
 
@@ -48,6 +57,10 @@ impl IntoResponse for ApiError {
         if self.status == StatusCode::UNAUTHORIZED {
             resp.headers_mut()
                 .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        if self.close {
+            resp.headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
         }
         resp
     }
@@ -86,7 +99,7 @@ pub const ROUTES: [(&str, &str); 15] = [
 ];
 
 /// Every error `code` the API answers with; openapi.yaml lists them.
-pub const ERROR_CODES: [&str; 22] = [
+pub const ERROR_CODES: [&str; 23] = [
     "malformed_json",
     "malformed_protobuf",
     "unauthorized",
@@ -109,6 +122,7 @@ pub const ERROR_CODES: [&str; 22] = [
     "shadow_busy",
     "no_such_run",
     "no_recorded_demand",
+    "audit_log_unwritable",
 ];
 
 pub fn router(app: Arc<App>) -> Router {
@@ -269,15 +283,54 @@ fn protobuf(status: StatusCode, message: &impl prost::Message) -> Response {
         .into_response()
 }
 
+/// Reads the body up to `max_body_bytes`. A larger body is still read to its end, up to
+/// [`drain_limit`] more bytes and thrown away, before the 413 is answered: a client that
+/// writes its whole body before it reads then gets the 413 instead of a reset connection
+/// (closing with unread bytes makes the kernel send a reset). Past that bound the connection is
+/// closed after the answer.
 async fn read_limited(app: &App, body: Body) -> ApiResult<Bytes> {
+    use http_body_util::BodyExt;
     let limit = app.cfg.max_body_bytes;
-    axum::body::to_bytes(body, limit).await.map_err(|_| {
+    let too_large = || {
         ApiError::new(
             StatusCode::PAYLOAD_TOO_LARGE,
             "body_too_large",
             format!("the body is larger than {limit} bytes"),
         )
-    })
+    };
+    let mut body = body;
+    let mut kept = Vec::new();
+    let mut read = 0usize;
+    let bound = limit.saturating_add(drain_limit(limit));
+    while let Some(frame) = body.frame().await {
+        let Ok(frame) = frame else {
+            // The client went away or sent a broken chunk: the body is not whole.
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "malformed_json",
+                "the body ended before it was complete",
+            ));
+        };
+        let Ok(data) = frame.into_data() else {
+            continue;
+        };
+        read = read.saturating_add(data.len());
+        if read <= limit {
+            kept.extend_from_slice(&data);
+        } else if read > bound {
+            return Err(too_large().closing());
+        }
+    }
+    if read > limit {
+        return Err(too_large());
+    }
+    Ok(Bytes::from(kept))
+}
+
+/// How much of a body over the limit is read and discarded before a 413: as much again as the
+/// limit, at least 8 MiB.
+pub fn drain_limit(limit: usize) -> usize {
+    limit.max(8 << 20)
 }
 
 /// Parses a body that must be a JSON object into `T`: malformed JSON is 400, well-formed JSON
@@ -339,6 +392,14 @@ async fn readyz(State(app): State<Arc<App>>) -> Response {
     if app.draining.load(Ordering::SeqCst) {
         return ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "draining", "shutting down")
             .into_response();
+    }
+    if !app.audit.writable() {
+        return ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "audit_log_unwritable",
+            "the audit log cannot be written (a full disk?): no advice is issued until it can",
+        )
+        .into_response();
     }
     axum::Json(Status { status: "ready" }).into_response()
 }

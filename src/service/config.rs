@@ -114,7 +114,10 @@ pub struct Config {
     /// Seconds a connection has to send a request's whole header, from its start and after each
     /// response (keep-alive idle): slow and idle clients are closed.
     pub header_timeout_s: f64,
-    /// Connections served at once; more are closed at accept (`fleetrl_http_connections_refused_total`).
+    /// Connections served at once. A new one beyond it closes the connection idle the longest
+    /// (`fleetrl_http_connections_evicted_total`), so probes get in while idle keep-alive
+    /// sockets hold every slot; when none is idle it is closed at accept
+    /// (`fleetrl_http_connections_refused_total`).
     pub max_connections: usize,
     /// On SIGTERM, seconds `/readyz` answers 503 while the service keeps serving, before the
     /// listener closes and requests in flight finish (a load balancer's time to stop sending).

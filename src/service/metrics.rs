@@ -18,6 +18,10 @@ pub struct Metrics {
     pub recorded_evicted: IntCounter,
     pub record_log_skipped: IntCounter,
     pub record_log_errors: IntCounter,
+    pub audit_log_write_errors: IntCounter,
+    pub audit_log_writable: IntGauge,
+    pub log_torn_tails: IntCounterVec,
+    pub not_posted: IntCounterVec,
     pub ingest_seconds: Histogram,
     pub inference_seconds: Histogram,
     pub advice: IntCounterVec,
@@ -40,6 +44,7 @@ pub struct Metrics {
     pub shadow_mismatches: IntCounter,
     pub connections: IntGauge,
     pub connections_refused: IntCounter,
+    pub connections_evicted: IntCounter,
     pub up: Gauge,
 }
 
@@ -98,6 +103,32 @@ impl Metrics {
                 "Failed appends to the record log (the requests stay recorded in memory)",
             )
             .expect("valid"),
+            audit_log_write_errors: IntCounter::new(
+                "fleetrl_audit_log_write_errors_total",
+                "Failed writes to the audit log (a full disk): no advice is issued while it fails",
+            )
+            .expect("valid"),
+            audit_log_writable: IntGauge::new(
+                "fleetrl_audit_log_writable",
+                "1 while the audit log takes writes (0: /readyz answers 503, no advice is issued)",
+            )
+            .expect("valid"),
+            log_torn_tails: IntCounterVec::new(
+                Opts::new(
+                    "fleetrl_log_torn_tails_total",
+                    "JSONL logs found at start with an unterminated last line (ended and skipped), by log (audit, record)",
+                ),
+                &["log"],
+            )
+            .expect("valid"),
+            not_posted: IntCounterVec::new(
+                Opts::new(
+                    "fleetrl_advice_not_posted_total",
+                    "Advice no dispatcher was posted (outcome: not_posted with dispatcher = none, served in shadow mode)",
+                ),
+                &["outcome"],
+            )
+            .expect("valid"),
             ingest_seconds: secs(
                 "fleetrl_ingest_seconds",
                 "Time to validate and aggregate one snapshot",
@@ -135,7 +166,7 @@ impl Metrics {
             delivery_attempts: IntCounterVec::new(
                 Opts::new(
                     "fleetrl_delivery_attempts_total",
-                    "Delivery attempts, by outcome (ok, http_error, timeout, connect_error)",
+                    "Delivery attempts, by outcome (ok, http_error, timeout, connect_error, torn_response)",
                 ),
                 &["outcome"],
             )
@@ -147,7 +178,7 @@ impl Metrics {
             .expect("valid"),
             delivered_late: IntCounter::new(
                 "fleetrl_advice_delivered_late_total",
-                "Delivery attempts the dispatcher accepted after their timeout (the advice was being retried or dropped)",
+                "Advice whose fate is delivered_late: the dispatcher accepted an attempt after its timeout (not counted as dropped)",
             )
             .expect("valid"),
             delivered: IntCounter::new(
@@ -158,7 +189,7 @@ impl Metrics {
             dropped: IntCounterVec::new(
                 Opts::new(
                     "fleetrl_advice_dropped_total",
-                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, crash: found without an outcome in the audit log at start)",
+                    "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, crash: found without an outcome in the audit log at start; audit_unwritable: not issued, its issued record could not be written)",
                 ),
                 &["reason"],
             )
@@ -171,7 +202,7 @@ impl Metrics {
             paused: IntGauge::new("fleetrl_paused", "1 while the kill switch is on").expect("valid"),
             model_info: GaugeVec::new(
                 Opts::new("fleetrl_model_info", "The model being served (value 1)"),
-                &["path", "scenario", "code_version", "layout"],
+                &["path", "model_id", "scenario", "code_version", "layout"],
             )
             .expect("valid"),
             model_reloads: IntCounterVec::new(
@@ -211,7 +242,12 @@ impl Metrics {
                 .expect("valid"),
             connections_refused: IntCounter::new(
                 "fleetrl_http_connections_refused_total",
-                "Connections closed at accept because max_connections were open",
+                "Connections closed at accept because max_connections were open, none of them idle",
+            )
+            .expect("valid"),
+            connections_evicted: IntCounter::new(
+                "fleetrl_http_connections_evicted_total",
+                "Idle connections closed to admit a new one while max_connections were open",
             )
             .expect("valid"),
             up: Gauge::new("fleetrl_up", "1 while the service runs").expect("valid"),
@@ -227,6 +263,10 @@ impl Metrics {
         reg(Box::new(m.recorded_evicted.clone()));
         reg(Box::new(m.record_log_skipped.clone()));
         reg(Box::new(m.record_log_errors.clone()));
+        reg(Box::new(m.audit_log_write_errors.clone()));
+        reg(Box::new(m.audit_log_writable.clone()));
+        reg(Box::new(m.log_torn_tails.clone()));
+        reg(Box::new(m.not_posted.clone()));
         reg(Box::new(m.ingest_seconds.clone()));
         reg(Box::new(m.inference_seconds.clone()));
         reg(Box::new(m.advice.clone()));
@@ -248,6 +288,7 @@ impl Metrics {
         reg(Box::new(m.shadow_kpi.clone()));
         reg(Box::new(m.shadow_mismatches.clone()));
         reg(Box::new(m.connections.clone()));
+        reg(Box::new(m.connections_evicted.clone()));
         reg(Box::new(m.connections_refused.clone()));
         reg(Box::new(m.up.clone()));
         // Labelled series exist from the start, so dashboards and alerts see zeros, not gaps.
@@ -257,10 +298,23 @@ impl Metrics {
         for source in ["loop", "on_demand"] {
             m.advice.with_label_values(&[source]);
         }
-        for outcome in ["ok", "http_error", "timeout", "connect_error"] {
+        for outcome in [
+            "ok",
+            "http_error",
+            "timeout",
+            "connect_error",
+            "torn_response",
+        ] {
             m.delivery_attempts.with_label_values(&[outcome]);
         }
-        for reason in ["stale", "rejected", "outbox_full", "shutdown", "crash"] {
+        for reason in [
+            "stale",
+            "rejected",
+            "outbox_full",
+            "shutdown",
+            "crash",
+            "audit_unwritable",
+        ] {
             m.dropped.with_label_values(&[reason]);
         }
         for result in ["ok", "refused"] {
@@ -279,6 +333,13 @@ impl Metrics {
             }
         }
         m.up.set(1.0);
+        m.audit_log_writable.set(1);
+        for log in ["audit", "record"] {
+            m.log_torn_tails.with_label_values(&[log]);
+        }
+        for outcome in ["not_posted", "served"] {
+            m.not_posted.with_label_values(&[outcome]);
+        }
         m
     }
 

@@ -16,6 +16,7 @@
 pub mod api;
 pub mod config;
 pub mod delivery;
+pub mod jsonl;
 pub mod map;
 pub mod metrics;
 pub mod proto;
@@ -219,20 +220,25 @@ impl App {
                  address; set token (FLEETRL_TOKEN) before exposing the service"
             );
         }
-        let (audit, crashed) =
-            Audit::open(cfg.audit_log.as_deref()).map_err(|source| Error::Audit {
-                path: cfg
-                    .audit_log
-                    .as_deref()
-                    .map(|p| p.display().to_string())
-                    .unwrap_or_default(),
-                source,
-            })?;
         let metrics = Arc::new(Metrics::new());
+        let (audit, opened) =
+            Audit::open(cfg.audit_log.as_deref(), Arc::clone(&metrics)).map_err(|source| {
+                Error::Audit {
+                    path: cfg
+                        .audit_log
+                        .as_deref()
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_default(),
+                    source,
+                }
+            })?;
         metrics
             .dropped
             .with_label_values(&["crash"])
-            .inc_by(crashed as u64);
+            .inc_by(opened.crashed as u64);
+        if opened.torn.is_some() {
+            metrics.log_torn_tails.with_label_values(&["audit"]).inc();
+        }
         let recorder = match &cfg.record_log {
             None => recorded::Recorder::new(cfg.record_capacity, cfg.utc_offset_min),
             Some(path) => {
@@ -242,6 +248,15 @@ impl App {
                             path: path.display().to_string(),
                             source,
                         })?;
+                if let Some(t) = &report.torn {
+                    metrics.log_torn_tails.with_label_values(&["record"]).inc();
+                    tracing::warn!(
+                        path = %path.display(),
+                        bytes = t.fragment.len(),
+                        "the record log ended in a torn line (a crash or a full disk mid-write): \
+                         the line is ended and skipped"
+                    );
+                }
                 if report.skipped > 0 {
                     tracing::warn!(
                         path = %path.display(),
@@ -268,7 +283,8 @@ impl App {
         }
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
-        let mut aggregates = Aggregates::new(&area, cfg.interval_s(), cfg.utc_offset_min);
+        let mut aggregates =
+            Aggregates::new(&area, cfg.interval_s(), cfg.utc_offset_min).deciding_first();
         if cfg.effective_clock() == Clock::Wall {
             aggregates = aggregates.wall_clock();
         }
@@ -302,7 +318,13 @@ impl App {
         self.metrics.model_info.reset();
         self.metrics
             .model_info
-            .with_label_values(&[i.path.as_str(), &i.scenario, &i.code_version, &i.layout])
+            .with_label_values(&[
+                i.path.as_str(),
+                &i.model_id,
+                &i.scenario,
+                &i.code_version,
+                &i.layout,
+            ])
             .set(1.0);
     }
 
@@ -392,11 +414,21 @@ impl App {
         self.metrics
             .ingest_seconds
             .observe(start.elapsed().as_secs_f64());
+        // Lines the audit log could not take yet are tried again with every snapshot.
+        self.audit.writable();
         let mut advice = None;
         if let Some(obs) = &closed
             && self.clock() == Clock::Snapshot
         {
-            advice = self.issue(obs, ingested.interval)?;
+            // After a restart mid-interval, the interval's advice may be out already.
+            if self.audit.issued_since(ingested.interval) {
+                tracing::info!(
+                    interval = ingested.interval,
+                    "this interval's advice was issued before the restart (audit log): not again"
+                );
+            } else {
+                advice = self.issue(obs, ingested.interval)?;
+            }
         }
         Ok((ingested, closed, advice))
     }
@@ -592,12 +624,48 @@ impl App {
         self.metrics
             .rebalancing_requests_last
             .set(advice.requests.len() as i64);
-        self.audit.record("issued", &advice, None, None, None);
+        // No advice leaves without its `issued` record on disk.
+        if self.audit.issue(&advice).is_err() {
+            self.metrics
+                .dropped
+                .with_label_values(&["audit_unwritable"])
+                .inc();
+            tracing::debug!(
+                interval,
+                "the audit log cannot be written: no advice for this interval"
+            );
+            return Ok(None);
+        }
         *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
-        if let Some(outbox) = &self.outbox
-            && let Some(old) = outbox.push(advice.clone(), &self.metrics)
-        {
-            delivery::drop_advice(&old, "outbox_full", 0, None, &self.metrics, &self.audit);
+        match (&self.outbox, self.cfg.target()) {
+            (Some(outbox), _) => {
+                if let Some(old) = outbox.push(advice.clone(), &self.metrics) {
+                    delivery::drop_advice(&old, "outbox_full", 0, None, &self.metrics, &self.audit);
+                }
+            }
+            (None, config::Target::Sim(_)) => {
+                self.metrics.not_posted.with_label_values(&["served"]).inc();
+                self.audit.record(
+                    "served",
+                    &advice,
+                    None,
+                    None,
+                    Some("shadow mode: the bundled simulator's dispatcher serves it"),
+                );
+            }
+            (None, _) => {
+                self.metrics
+                    .not_posted
+                    .with_label_values(&["not_posted"])
+                    .inc();
+                self.audit.record(
+                    "not_posted",
+                    &advice,
+                    None,
+                    None,
+                    Some("dispatcher = \"none\": GET /v1/advice/latest serves it"),
+                );
+            }
         }
         tracing::info!(
             advice = %advice.advice_id,
@@ -684,16 +752,83 @@ struct ConnLimits {
     /// A connection must deliver a request's whole header within this, from its start and from
     /// the end of each response (keep-alive): slow and idle clients are closed.
     header_timeout: Duration,
-    /// Connections served at once; beyond it new ones are closed at accept, and counted.
+    /// Connections served at once. A new one beyond it closes the connection idle the longest
+    /// (no request in flight), so probes and real clients get in while idle keep-alive sockets
+    /// hold every slot; when none is idle, it is closed at accept, and counted.
     max_connections: usize,
     /// After the shutdown signal, how long connections still in flight may take.
     drain_timeout: Duration,
 }
 
+/// One open connection as the accept loop sees it: requests in flight, idle since when, and
+/// how to close it.
+struct Conn {
+    activity: Arc<Activity>,
+    abort: tokio::task::AbortHandle,
+}
+
+struct Activity {
+    busy: std::sync::atomic::AtomicUsize,
+    /// Milliseconds since the server started, when the connection last became idle.
+    idle_since_ms: AtomicU64,
+}
+
+/// The open connections, by id.
+#[derive(Default)]
+struct Conns {
+    open: Mutex<std::collections::HashMap<u64, Conn>>,
+}
+
+/// Closes the connection idle the longest; `false` when every one has a request in flight.
+fn evict_idlest(open: &mut std::collections::HashMap<u64, Conn>) -> bool {
+    let idlest = open
+        .iter()
+        .filter(|(_, c)| c.activity.busy.load(Ordering::SeqCst) == 0)
+        .min_by_key(|(id, c)| (c.activity.idle_since_ms.load(Ordering::SeqCst), **id))
+        .map(|(id, _)| *id);
+    match idlest.and_then(|id| open.remove(&id)) {
+        Some(c) => {
+            c.abort.abort();
+            true
+        }
+        None => false,
+    }
+}
+
+/// Leaves the registry and the gauge when its connection's task ends or is aborted.
+struct ConnGuard {
+    id: u64,
+    conns: Arc<Conns>,
+    gauge: prometheus::IntGauge,
+}
+
+impl Drop for ConnGuard {
+    fn drop(&mut self) {
+        self.gauge.dec();
+        let mut open = self.conns.open.lock().unwrap_or_else(|p| p.into_inner());
+        open.remove(&self.id);
+    }
+}
+
+/// Marks its connection idle again when its request's response is ready.
+struct Busy {
+    activity: Arc<Activity>,
+    epoch: std::time::Instant,
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        let now = self.epoch.elapsed().as_millis() as u64;
+        self.activity.idle_since_ms.store(now, Ordering::SeqCst);
+        self.activity.busy.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 /// Serves `router` on `listener` until `shutdown` completes, with hyper's header-read timer
 /// (axum's own `serve` sets no timer, so a client that never finishes its headers would hold
-/// its connection forever) and a connection limit; then closes the listener, lets the
-/// connections in flight finish (up to `drain_timeout`) and returns.
+/// its connection forever) and a connection limit that closes the idlest connection to admit a
+/// new one; then closes the listener, lets the connections in flight finish (up to
+/// `drain_timeout`) and returns.
 async fn serve(
     listener: tokio::net::TcpListener,
     router: axum::Router,
@@ -705,16 +840,19 @@ async fn serve(
     use hyper_util::server::conn::auto::Builder;
     use hyper_util::server::graceful::GracefulShutdown;
     use hyper_util::service::TowerToHyperService;
+    use tower::ServiceExt;
     let graceful = GracefulShutdown::new();
-    let permits = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
+    let conns = Arc::new(Conns::default());
+    let epoch = std::time::Instant::now();
     let mut builder = Builder::new(TokioExecutor::new());
     builder
         .http1()
         .timer(TokioTimer::new())
         .header_read_timeout(limits.header_timeout);
     builder.http2().timer(TokioTimer::new());
+    let builder = Arc::new(builder);
     tokio::pin!(shutdown);
-    loop {
+    for id in 0u64.. {
         let stream = tokio::select! {
             accepted = listener.accept() => match accepted {
                 Ok((stream, _)) => stream,
@@ -727,23 +865,65 @@ async fn serve(
             },
             () = &mut shutdown => break,
         };
-        let Ok(permit) = Arc::clone(&permits).try_acquire_owned() else {
-            metrics.connections_refused.inc();
-            drop(stream);
-            continue;
+        // The slot is taken under the registry's lock: an evicted connection leaves the
+        // registry at once (its socket closes as its task is aborted).
+        let mut open = conns.open.lock().unwrap_or_else(|p| p.into_inner());
+        if open.len() >= limits.max_connections {
+            if evict_idlest(&mut open) {
+                metrics.connections_evicted.inc();
+            } else {
+                drop(open);
+                metrics.connections_refused.inc();
+                drop(stream);
+                continue;
+            }
+        }
+        let activity = Arc::new(Activity {
+            busy: std::sync::atomic::AtomicUsize::new(0),
+            idle_since_ms: AtomicU64::new(epoch.elapsed().as_millis() as u64),
+        });
+        let tracked = {
+            let activity = Arc::clone(&activity);
+            let router = router.clone();
+            tower::service_fn(move |req: axum::http::Request<hyper::body::Incoming>| {
+                activity.busy.fetch_add(1, Ordering::SeqCst);
+                let busy = Busy {
+                    activity: Arc::clone(&activity),
+                    epoch,
+                };
+                let router = router.clone();
+                async move {
+                    let resp = router.oneshot(req).await;
+                    drop(busy);
+                    resp
+                }
+            })
+        };
+        let watcher = graceful.watcher();
+        let guard = ConnGuard {
+            id,
+            conns: Arc::clone(&conns),
+            gauge: metrics.connections.clone(),
         };
         metrics.connections.inc();
-        let service = TowerToHyperService::new(router.clone());
-        let conn = builder
-            .serve_connection_with_upgrades(TokioIo::new(stream), service)
-            .into_owned();
-        let conn = graceful.watch(conn);
-        let gauge = metrics.connections.clone();
-        tokio::spawn(async move {
-            let _ = conn.await;
-            gauge.dec();
-            drop(permit);
+        let builder = Arc::clone(&builder);
+        let task = tokio::spawn(async move {
+            let _guard = guard;
+            let conn = builder
+                .serve_connection_with_upgrades(
+                    TokioIo::new(stream),
+                    TowerToHyperService::new(tracked),
+                )
+                .into_owned();
+            let _ = watcher.watch(conn).await;
         });
+        open.insert(
+            id,
+            Conn {
+                activity,
+                abort: task.abort_handle(),
+            },
+        );
     }
     drop(listener);
     tokio::select! {

@@ -49,6 +49,9 @@ pub struct LogReport {
     /// Lines that did not parse (skipped), and the first few of their line numbers.
     pub skipped: usize,
     pub skipped_lines: Vec<usize>,
+    /// The unterminated last line the log had (a crash or a full disk mid-write): ended with a
+    /// newline when the log was opened for appending, and skipped.
+    pub torn: Option<super::jsonl::Torn>,
 }
 
 /// One request as first seen.
@@ -99,8 +102,14 @@ pub struct Recorder {
     evicted: u64,
     days: BTreeMap<i64, DayStats>,
     latest_snapshot: Option<f64>,
-    log: Option<std::io::BufWriter<std::fs::File>>,
+    log: Option<super::jsonl::JsonlFile>,
+    /// Lines the log did not take yet (a full disk), written before the next ones.
+    unwritten: String,
 }
+
+/// Bytes of record lines kept in memory while the record log cannot be written; beyond it the
+/// oldest wait no more (the requests stay recorded in memory, only the log misses them).
+pub const MAX_UNWRITTEN_BYTES: usize = 16 << 20;
 
 impl Recorder {
     /// Keeps at most `capacity` requests (0 records nothing); days are local at `utc_offset_min`.
@@ -114,6 +123,7 @@ impl Recorder {
             days: BTreeMap::new(),
             latest_snapshot: None,
             log: None,
+            unwritten: String::new(),
         }
     }
 
@@ -132,11 +142,10 @@ impl Recorder {
         } else {
             LogReport::default()
         };
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)?;
-        rec.log = Some(std::io::BufWriter::new(file));
+        let mut report = report;
+        let (file, torn) = super::jsonl::JsonlFile::open(path)?;
+        report.torn = torn;
+        rec.log = Some(file);
         Ok((rec, report))
     }
 
@@ -285,13 +294,25 @@ impl Recorder {
             }
         }
         if let Some(log) = &mut self.log
-            && !lines.is_empty()
+            && !(lines.is_empty() && self.unwritten.is_empty())
         {
             for line in &lines {
-                serde_json::to_writer(&mut *log, line)?;
-                log.write_all(b"\n")?;
+                self.unwritten
+                    .push_str(&serde_json::to_string(line).expect("plain data"));
+                self.unwritten.push('\n');
             }
-            log.flush()?;
+            // Whole lines or nothing: a failed append leaves no fragment, and the lines wait.
+            log.append(self.unwritten.as_bytes(), false)
+                .inspect_err(|_| {
+                    if self.unwritten.len() > MAX_UNWRITTEN_BYTES {
+                        let cut = self.unwritten.len() - MAX_UNWRITTEN_BYTES;
+                        let at = self.unwritten[cut..]
+                            .find('\n')
+                            .map_or(self.unwritten.len(), |i| cut + i + 1);
+                        self.unwritten.drain(..at);
+                    }
+                })?;
+            self.unwritten.clear();
         }
         Ok((added, evicted))
     }

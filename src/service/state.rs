@@ -444,6 +444,9 @@ pub struct Aggregates {
     /// advice without a road network.
     origins: Vec<Vec<Point>>,
     last_origins: Vec<Vec<Point>>,
+    /// Whether the first snapshot decides for its own interval (a service that starts, or
+    /// restarts, mid-day), from what it has: its free vehicles and its waiting requests.
+    decide_first: bool,
 }
 
 /// Request origins kept per cell and interval for placing advice.
@@ -463,7 +466,16 @@ impl Aggregates {
             requests: area.grid.zeros(),
             origins: vec![Vec::new(); area.grid.cell_count()],
             last_origins: vec![Vec::new(); area.grid.cell_count()],
+            decide_first: false,
         }
+    }
+
+    /// The first snapshot decides for its own interval, from its free vehicles and its waiting
+    /// requests (a service that starts, or restarts, mid-day has no interval to close). Shadow
+    /// days start afresh without it: their first decision is the simulator's.
+    pub fn deciding_first(mut self) -> Self {
+        self.decide_first = true;
+        self
     }
 
     /// `V_t` of the latest snapshot and `R_t` so far this interval, per cell.
@@ -491,7 +503,9 @@ impl Aggregates {
 
     /// Adds a validated snapshot. When it is the first of a new interval, first returns the
     /// observation that closes the previous one: `V_t` of this snapshot, `R_t` of the interval
-    /// that ended, `t` the boundary (the decision the snapshot clock takes).
+    /// that ended, `t` the boundary (the decision the snapshot clock takes). With
+    /// [`Aggregates::deciding_first`], the very first snapshot returns one too: `V_t` and its
+    /// waiting requests as `R_t`, `t` its interval's start.
     ///
     /// # Errors
     /// `stale_snapshot` for a snapshot older than the latest one.
@@ -514,6 +528,7 @@ impl Aggregates {
         self.fleet = s.vehicles.len() as u32;
         self.time = Some(s.time);
         let mut closed = None;
+        let first = self.by_snapshot_time && self.decide_first && self.interval.is_none();
         if self.by_snapshot_time {
             if self.interval.is_some_and(|k| interval > k) {
                 closed = Some(self.observe_at(interval));
@@ -534,6 +549,15 @@ impl Aggregates {
                 }
                 None => outside += 1,
             }
+        }
+        if first {
+            self.last_origins = self.origins.clone();
+            closed = Some(observation(
+                interval as f64 * self.interval_s + self.utc_offset_s,
+                self.free.clone(),
+                self.requests.clone(),
+                self.fleet,
+            ));
         }
         Ok((
             Ingested {
@@ -630,7 +654,8 @@ pub struct Advice {
     /// Per-cell counts, row-major from the south-west cell.
     pub counts: Vec<u32>,
     pub requests: Vec<RebalancingRequest>,
-    /// `fleetrl.code_version` of the model that gave it.
+    /// The [`ModelInfo::model_id`](crate::policy::onnx::ModelInfo::model_id) of the model that
+    /// gave it (`policy.onnx@3f9a0c1d2e4b`).
     pub model: String,
 }
 
@@ -710,7 +735,7 @@ pub fn advise(
         free_vehicles: free,
         counts: counts.as_slice().to_vec(),
         requests,
-        model: policy.info().code_version.clone(),
+        model: policy.info().model_id.clone(),
     })
 }
 

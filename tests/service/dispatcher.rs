@@ -1,6 +1,7 @@
 //! A real HTTP dispatcher on loopback for the service tests: a raw TCP server that parses
 //! HTTP/1.1 requests, records what it gets (by `Idempotency-Key`), and can be told to fail:
-//! answer 500, answer slowly, reset the connection, or not listen at all.
+//! answer 500, answer slowly, reset the connection, redirect elsewhere, break off mid-headers,
+//! or not listen at all.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -17,6 +18,10 @@ pub enum Mode {
     Slow(Duration),
     /// Close the connection with a TCP reset after reading the request.
     Reset,
+    /// Answer `301 Moved Permanently` to this address (the same path).
+    Redirect(SocketAddr),
+    /// Write half of a response's headers, then close the connection.
+    TornHeaders,
 }
 
 #[derive(Default)]
@@ -97,6 +102,16 @@ impl Dispatcher {
                         .set_linger(Some(Duration::ZERO))
                         .unwrap();
                     drop(std);
+                    return;
+                }
+                Mode::Redirect(to) => {
+                    let msg = format!(
+                        "HTTP/1.1 301 Moved Permanently\r\nlocation: http://{to}/rebalancing\r\ncontent-length: 0\r\n\r\n"
+                    );
+                    let _ = stream.write_all(msg.as_bytes()).await;
+                }
+                Mode::TornHeaders => {
+                    let _ = stream.write_all(b"HTTP/1.1 200 OK\r\ncontent-le").await;
                     return;
                 }
                 Mode::Fail500 => {

@@ -1,10 +1,11 @@
 //! The service end to end: the real server (`fleetrl::service::start`, port 0), the real ONNX
-//! policy through ONNX Runtime (ORT_DYLIB_PATH, set by scripts/test), and a real HTTP dispatcher
+//! policy through ONNX Runtime (ORT_DYLIB_PATH, else scripts/setup-ort's copy), and a real HTTP dispatcher
 //! on loopback ([`dispatcher`]) that records what it gets and fails on demand.
 
 mod dispatcher;
 mod fuzz;
 mod proto;
+mod reliability;
 mod shadow;
 mod spec;
 mod ui;
@@ -28,8 +29,9 @@ fn tmp(name: &str) -> PathBuf {
 
 pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
     assert!(
-        std::env::var_os("ORT_DYLIB_PATH").is_some(),
-        "set ORT_DYLIB_PATH (scripts/test does: scripts/setup-ort)"
+        fleetrl::policy::runtime::locate(None).is_some(),
+        "no ONNX Runtime: {}",
+        fleetrl::policy::runtime::how_to_get()
     );
     let audit = tmp(audit);
     let _ = std::fs::remove_file(&audit);
@@ -122,6 +124,16 @@ impl Client {
             tokio::time::sleep(Duration::from_millis(25)).await;
         }
         run
+    }
+
+    /// A metric's value, 0 while the series does not exist yet (a label never counted).
+    pub async fn metric_or_zero(&self, name_and_labels: &str) -> f64 {
+        let (_, text) = self.get("/metrics").await;
+        text.lines()
+            .find(|l| l.starts_with(name_and_labels) && l[name_and_labels.len()..].starts_with(' '))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0)
     }
 
     pub async fn metric(&self, name_and_labels: &str) -> f64 {
@@ -399,9 +411,18 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
         .await
         .unwrap();
     let c = Client::new(&s);
+    // The service's first snapshot decides for its own interval k, from what it has.
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
+    assert_eq!(st, 202, "{v}");
+    let first = format!("fleetrl-interval-{}", (T0 / 3600.0) as i64);
+    assert_eq!(v["advice_id"], first.as_str());
+    eventually("the first delivery", async || {
+        d.delivered_keys() == vec![first.clone()]
+    })
+    .await;
     // Interval k: snapshots build R_t; the first snapshot of k+1 closes it and is advised.
-    for (i, t) in [T0, T0 + 600.0, T0 + 1200.0].into_iter().enumerate() {
-        let (st, v) = c.post("/v1/snapshots", &snapshot(t, 60, 10 + i)).await;
+    for (i, t) in [T0 + 600.0, T0 + 1200.0].into_iter().enumerate() {
+        let (st, v) = c.post("/v1/snapshots", &snapshot(t, 60, 11 + i)).await;
         assert_eq!(st, 202, "{v}");
         assert!(v["advice_id"].is_null());
     }
@@ -412,7 +433,10 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
         key,
         format!("fleetrl-interval-{}", (T0 / 3600.0) as i64 + 1)
     );
-    eventually("delivery", async || d.delivered_keys() == vec![key.clone()]).await;
+    eventually("delivery", async || {
+        d.delivered_keys() == vec![first.clone(), key.clone()]
+    })
+    .await;
 
     let got = d.record.lock().unwrap().accepted[&key][0].clone();
     let (_, latest) = c.get("/v1/advice/latest").await;
@@ -444,8 +468,8 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3700.0, 60, 4)).await;
     assert!(v["advice_id"].is_null());
     tokio::time::sleep(Duration::from_millis(200)).await;
-    assert_eq!(d.seen(), 1);
-    assert_eq!(c.metric("fleetrl_advice_delivered_total").await, 1.0);
+    assert_eq!(d.seen(), 2);
+    assert_eq!(c.metric("fleetrl_advice_delivered_total").await, 2.0);
 
     // On-demand advice answers and posts nothing.
     let (st, v) = c.post("/v1/advice", &snapshot(T0 + 3800.0, 60, 30)).await;
@@ -453,13 +477,13 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
     assert_eq!(v["free_vehicles"], 40);
     assert_eq!(v["paused"], false);
     tokio::time::sleep(Duration::from_millis(100)).await;
-    assert_eq!(d.seen(), 1);
+    assert_eq!(d.seen(), 2);
     s.stop().await.unwrap();
     let events: Vec<String> = audit_lines("once.jsonl")
         .iter()
         .map(|l| l["event"].as_str().unwrap().to_string())
         .collect();
-    assert_eq!(events, ["issued", "delivered"]);
+    assert_eq!(events, ["issued", "delivered", "issued", "delivered"]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -475,10 +499,8 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
         .unwrap();
     let c = Client::new(&s);
     let k = (T0 / 3600.0) as i64;
-    c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
-    let (_, v) = c
-        .post("/v1/snapshots", &snapshot(T0 + 3600.0, 60, 10))
-        .await;
+    // The service's first snapshot decides for its own interval.
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
     eventually("retries against a closed port", async || {
         c.metric("fleetrl_delivery_attempts_total{outcome=\"connect_error\"}")
@@ -491,7 +513,7 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     let d = Dispatcher::start(port).await;
     for (mode, outcome) in [
         (Mode::Fail500, "http_error"),
-        (Mode::Reset, "connect_error"),
+        (Mode::Reset, "torn_response"),
         (Mode::Slow(Duration::from_millis(900)), "timeout"),
     ] {
         d.set(mode);
@@ -521,7 +543,7 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     // A failing dispatcher and a new interval: the old advice goes stale and is dropped.
     d.set(Mode::Fail500);
     let (_, v) = c
-        .post("/v1/snapshots", &snapshot(T0 + 2.0 * 3600.0, 60, 10))
+        .post("/v1/snapshots", &snapshot(T0 + 3600.0, 60, 10))
         .await;
     let second = v["advice_id"].as_str().unwrap().to_string();
     eventually("second advice attempted", async || {
@@ -534,7 +556,7 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     })
     .await;
     let (_, v) = c
-        .post("/v1/snapshots", &snapshot(T0 + 3.0 * 3600.0, 60, 10))
+        .post("/v1/snapshots", &snapshot(T0 + 2.0 * 3600.0, 60, 10))
         .await;
     let third = v["advice_id"].as_str().unwrap().to_string();
     eventually("the stale drop", async || {
@@ -549,7 +571,7 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     })
     .await;
     assert_eq!(d.delivered_keys(), vec![first.clone(), third.clone()]);
-    assert_eq!(third, format!("fleetrl-interval-{}", k + 3));
+    assert_eq!(third, format!("fleetrl-interval-{}", k + 2));
     s.stop().await.unwrap();
 
     // None vanished: each issued advice ends delivered or dropped, with its reason.
@@ -581,12 +603,13 @@ async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
         .await
         .unwrap();
     let c = Client::new(&s);
-    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let (st, v) = c.post_raw("/v1/pause", vec![], Some(TOKEN)).await;
     assert_eq!((st, v["paused"].as_bool()), (200, Some(true)));
     assert_eq!(c.metric("fleetrl_paused").await, 1.0);
-    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
-    assert!(v["advice_id"].is_null(), "paused: {v}");
+    for t in [T0, T0 + 3600.0] {
+        let (_, v) = c.post("/v1/snapshots", &snapshot(t, 40, 5)).await;
+        assert!(v["advice_id"].is_null(), "paused: {v}");
+    }
     assert_eq!(c.get("/v1/advice/latest").await.0, 404);
     let (st, _) = c.post_raw("/v1/resume", vec![], None).await;
     assert_eq!(st, 401);
@@ -617,15 +640,15 @@ async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt
             .await
             .unwrap();
         let c = Client::new(&s);
-        // The first snapshot opens an interval; each later one closes the last and is advised.
-        c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+        // The first snapshot decides for its interval; each later one closes the last and is
+        // advised.
         let mut ids = Vec::new();
-        for k in 1..4 {
+        for k in 0..3 {
             let (_, v) = c
                 .post("/v1/snapshots", &snapshot(T0 + k as f64 * 3600.0, 40, 5))
                 .await;
             ids.push(v["advice_id"].as_str().unwrap().to_string());
-            if k == 1 {
+            if k == 0 {
                 eventually("the first attempt", async || d.seen() >= 1).await;
             }
         }
@@ -874,15 +897,17 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
     );
     s.stop().await.unwrap();
 
-    // Beyond max_connections, new connections are closed at accept and counted.
+    // Beyond max_connections, each new connection closes the one idle the longest.
     let mut cfg = config(None, "limit.jsonl");
     cfg.max_connections = 10;
     let s = service::start(cfg, false).await.unwrap();
     let mut idle = Vec::new();
     for _ in 0..15 {
         idle.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
+        // In order: each is accepted before the next connects.
+        tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    // Read all of them at once: the refused ones see the close, the others nothing.
+    // Read all of them at once: the evicted ones see the close, the others nothing.
     let reads: Vec<_> = idle
         .into_iter()
         .map(|mut t| {
@@ -893,39 +918,38 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
             })
         })
         .collect();
-    let mut refused = 0;
+    let mut closed = Vec::new();
     let mut idle = Vec::new();
-    for r in reads {
-        let (closed, t) = r.await.unwrap();
-        refused += usize::from(closed);
+    for (i, r) in reads.into_iter().enumerate() {
+        let (gone, t) = r.await.unwrap();
+        if gone {
+            closed.push(i);
+        }
         idle.push(t);
     }
-    assert_eq!(refused, 5, "the connections past the limit are closed");
-    drop(idle);
+    assert_eq!(
+        closed,
+        [0, 1, 2, 3, 4],
+        "the five idle the longest are closed"
+    );
     let c = Client::new(&s);
-    let mut served = false;
-    for _ in 0..50 {
-        // The idle ones are gone: there is room again.
-        if c.http
-            .get(format!("{}/healthz", c.base))
-            .send()
-            .await
-            .is_ok()
-        {
-            served = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(served);
-    // At least the five; a retry of the request above may have met the limit too while the
-    // server was still noticing the closed ones.
-    assert!(c.metric("fleetrl_http_connections_refused_total").await >= 5.0);
+    // The metrics request is a 16th connection: it evicts the next idlest.
+    assert_eq!(
+        c.metric("fleetrl_http_connections_evicted_total").await,
+        6.0
+    );
+    // Served at once while the ten are still held: the probe evicts the idlest again.
+    assert_eq!(c.get("/healthz").await.0, 200);
+    assert_eq!(
+        c.metric("fleetrl_http_connections_refused_total").await,
+        0.0
+    );
+    drop(idle);
     s.stop().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_late_acceptance_is_recorded_beside_the_advices_fate() {
+async fn a_late_acceptance_is_the_advices_fate() {
     // The dispatcher takes the whole body and answers 200 after the attempt's timeout.
     let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
     d.set(Mode::Slow(Duration::from_millis(900)));
@@ -934,9 +958,9 @@ async fn a_late_acceptance_is_recorded_beside_the_advices_fate() {
     cfg.retry_initial_s = 5.0;
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
-    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
-    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
+    // Seen while the worker waits to retry: no retry goes out, the fate is delivered_late.
     eventually("the late acceptance", async || {
         c.metric("fleetrl_advice_delivered_late_total").await == 1.0
     })
@@ -946,26 +970,50 @@ async fn a_late_acceptance_is_recorded_beside_the_advices_fate() {
         vec![first.clone()],
         "the dispatcher did accept it"
     );
-    // A newer advice makes the first stale while it waits to retry; then the dispatcher is well.
+    assert_eq!(d.seen(), 1, "no retry after the late acceptance");
+    let (_, map) = c.get("/v1/map").await;
+    let map: Value = serde_json::from_str(&map).unwrap();
+    let seen = map["timeline"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["advice_id"] == first.as_str())
+        .cloned()
+        .unwrap();
+    assert_eq!(seen["outcome"], "delivered_late", "{seen}");
+    // A late acceptance after the advice was given up on (a newer one made it stale) is its
+    // fate too.
+    d.set(Mode::Slow(Duration::from_millis(900)));
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let second = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the second attempt", async || d.seen() >= 2).await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
     d.set(Mode::Ok);
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
-    let second = v["advice_id"].as_str().unwrap().to_string();
-    eventually("the second delivered", async || {
-        d.delivered_keys().contains(&second)
+    let third = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the third delivered", async || {
+        d.delivered_keys().contains(&third)
     })
     .await;
+    eventually("the second's late acceptance", async || {
+        c.metric("fleetrl_advice_delivered_late_total").await == 2.0
+    })
+    .await;
+    assert_eq!(
+        c.metric_or_zero("fleetrl_advice_dropped_total{reason=\"stale\"}")
+            .await,
+        0.0
+    );
     s.stop().await.unwrap();
     let lines = audit_lines("late.jsonl");
-    let events: Vec<(&str, Option<&str>)> = lines
-        .iter()
-        .filter(|l| l["advice_id"] == first.as_str() && l["event"] != "issued")
-        .map(|l| (l["event"].as_str().unwrap(), l["reason"].as_str()))
-        .collect();
-    assert_eq!(
-        events,
-        vec![("delivered_late", None), ("dropped", Some("stale"))],
-        "{lines:?}"
-    );
+    for id in [&first, &second] {
+        let events: Vec<(&str, Option<&str>)> = lines
+            .iter()
+            .filter(|l| l["advice_id"] == id.as_str() && l["event"] != "issued")
+            .map(|l| (l["event"].as_str().unwrap(), l["reason"].as_str()))
+            .collect();
+        assert_eq!(events, vec![("delivered_late", None)], "{id}: {lines:?}");
+    }
 }
 
 /// The real `fleetrl serve` as a child process, its address read from its stderr.
@@ -1012,12 +1060,11 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
         http: reqwest::Client::new(),
         base: format!("http://{addr}"),
     };
-    c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
-    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
     // The first is in flight before the second is queued (else it would go stale first).
     eventually("the delivery in flight", async || d.seen() >= 1).await;
-    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
     let second = v["advice_id"].as_str().unwrap().to_string();
     // SIGKILL mid-delivery: no chance to record anything.
     child.kill().unwrap();

@@ -142,8 +142,7 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
     check("Status", &serde_json::from_str(&v).unwrap());
     let (_, v) = c.get("/v1/model").await;
     check("Model", &serde_json::from_str(&v).unwrap());
-    c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
-    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 30, 5)).await;
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
     assert_eq!(st, 202);
     check("SnapshotAccepted", &v);
     let (_, v) = c.get("/v1/advice/latest").await;

@@ -336,8 +336,16 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
         "{stderr}"
     );
 
-    // The rl rebalancer's own errors: no ONNX Runtime configured, no model file.
-    let rl_error = |model: &str, ort: Option<&str>| {
+    // The rl rebalancer's own errors: no ONNX Runtime found (none configured, none in an empty
+    // HOME's cache, and no python3 on PATH to fetch one), no model file.
+    let bare_home = std::env::temp_dir().join(format!("fleetrl-cli-home-{}", std::process::id()));
+    std::fs::create_dir_all(&bare_home).unwrap();
+    let no_runtime = |cmd: &mut Command| {
+        cmd.env("ORT_DYLIB_PATH", "")
+            .env("HOME", &bare_home)
+            .env("PATH", &bare_home);
+    };
+    let rl_error = |model: &str, bare: bool| {
         let mut cmd = fleetrl();
         cmd.args([
             "eval",
@@ -349,19 +357,64 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
             "1",
         ])
         .args(["--model", model]);
-        if let Some(v) = ort {
-            cmd.env("ORT_DYLIB_PATH", v);
+        if bare {
+            no_runtime(&mut cmd);
         }
         let out = cmd.output().unwrap();
         assert!(!out.status.success());
         String::from_utf8_lossy(&out.stderr).to_string()
     };
-    let err = rl_error(model, Some(""));
+    let err = rl_error(model, true);
     assert!(
-        err.contains("set ORT_DYLIB_PATH") && err.contains("scripts/setup-ort"),
+        err.contains("ORT_DYLIB_PATH")
+            && err.contains("scripts/setup-ort")
+            && err.contains("python3"),
         "{err}"
     );
-    let err = rl_error("/nonexistent/policy.onnx", None);
+    // The default list without a runtime: one line says how to get it, the rest still runs.
+    let mut cmd = fleetrl();
+    cmd.args(["eval", "--trips", "100", "--vehicles", "10", "--seeds", "1"]);
+    no_runtime(&mut cmd);
+    let out = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let left_out: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("rl left out"))
+        .collect();
+    assert!(
+        left_out.len() == 1 && left_out[0].contains("scripts/setup-ort"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.lines().any(|l| l.starts_with("NR ")), "{stdout}");
+    assert!(stdout.lines().any(|l| l.starts_with("MCF* ")), "{stdout}");
+    assert!(!stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
+    // The library where scripts/setup-ort keeps it is found without ORT_DYLIB_PATH: the
+    // default list shows rl.
+    if let Some(lib) = fleetrl::policy::runtime::locate(None) {
+        let v = fleetrl::policy::runtime::pinned_version();
+        let dir = bare_home.join(format!(".cache/fleetrl/onnxruntime-{v}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cached = dir.join(format!("libonnxruntime.so.{v}"));
+        let _ = std::fs::remove_file(&cached);
+        std::os::unix::fs::symlink(&lib, &cached).unwrap();
+        let out = fleetrl()
+            .args(["eval", "--trips", "100", "--vehicles", "10", "--seeds", "1"])
+            .arg("--model")
+            .arg(model)
+            .env_remove("ORT_DYLIB_PATH")
+            .env("HOME", &bare_home)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        assert!(!stderr.contains("rl left out"), "{stderr}");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
+    }
+    std::fs::remove_dir_all(&bare_home).unwrap();
+    let err = rl_error("/nonexistent/policy.onnx", false);
     assert!(
         err.contains("/nonexistent/policy.onnx") && err.contains("no such file"),
         "{err}"

@@ -1,5 +1,5 @@
 //! The learned policy through real ONNX Runtime (`ort`, the library from `scripts/setup-ort`,
-//! found through ORT_DYLIB_PATH, which `scripts/test` sets): parity with the Python side,
+//! found through ORT_DYLIB_PATH, else the copy `scripts/setup-ort` keeps in ~/.cache/fleetrl): parity with the Python side,
 //! refusal of bad model files, and the `rl` rebalancer in an evaluation.
 
 use fleetrl::eval::{self, EvalSpec, RebalancerKind, SyntheticSource};
@@ -18,8 +18,9 @@ fn fixture(name: &str) -> PathBuf {
 
 fn load(path: &Path) -> Result<OnnxPolicy, Error> {
     assert!(
-        std::env::var_os(policy::onnx::DYLIB_ENV).is_some(),
-        "set ORT_DYLIB_PATH to libonnxruntime.so (scripts/test does: scripts/setup-ort)"
+        policy::runtime::locate(None).is_some(),
+        "no ONNX Runtime: {}",
+        policy::runtime::how_to_get()
     );
     OnnxPolicy::load(path, None)
 }

@@ -5,6 +5,7 @@ iteration trains and exports. The same commands start a cluster on real machines
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -51,8 +52,20 @@ def test_one_iteration_with_env_runners_on_the_second_node(tmp_path):
     address = f"127.0.0.1:{port}"
     # Ray's socket paths must stay short (107 bytes): its own folder right under /tmp.
     temp = tempfile.mkdtemp(prefix="fleetrl-ray-", dir="/tmp")
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    # Ray 2.61 starts clusters with token authentication: every node and client needs the
+    # cluster's token. This cluster's own token lives in its temporary folder, so nothing comes
+    # from (or is left in) ~/.ray.
+    token = Path(temp) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    env = {
+        **os.environ,
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "RAY_AUTH_MODE": "token",
+        "RAY_AUTH_TOKEN_PATH": str(token),
+    }
     env.pop("RAY_ADDRESS", None)
+    env.pop("RAY_AUTH_TOKEN", None)
     marks = [temp, f"127.0.0.1:{port}", f"gcs_server_port={port}", f"--port={port}"]
     try:
         head = run(
