@@ -334,7 +334,7 @@ components:
     Advice:
       type: object
       description: What is POSTed to the dispatcher, with header `Idempotency-Key` = advice_id.
-      required: [advice_id, interval, interval_start, expires_at, free_vehicles, counts, requests, model]
+      required: [advice_id, interval, interval_start, expires_at, free_vehicles, counts, requests, model, rebalancer]
       properties:
         advice_id: {type: string}
         interval: {type: integer}
@@ -348,7 +348,8 @@ components:
         requests:
           type: array
           items: {$ref: "#/components/schemas/RebalancingRequest"}
-        model: {type: string, description: "The model_id of the model that gave it: its file name and the first 12 hex digits of its SHA-256 (policy.onnx@3f9a0c1d2e4b)."}
+        model: {type: string, description: "The model_id of the model that gave it: its file name and the first 12 hex digits of its SHA-256 (policy.onnx@3f9a0c1d2e4b); the rebalancer's name when a heuristic gave it."}
+        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none], description: "What decided it (the service's rebalancer)."}
     OnDemandAdvice:
       allOf:
         - {$ref: "#/components/schemas/Advice"}
@@ -416,7 +417,7 @@ components:
         file: {type: string, nullable: true, minLength: 1}
     Model:
       type: object
-      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, model_id, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s]
+      required: [path, layout, nx, ny, bbox_m, bbox_latlon, scenario, trips, vehicles, seed, code_version, model_id, rebalance_interval_min, objective, properties, loaded_at, rebalance_interval_s, rebalancer]
       properties:
         path: {type: string}
         layout: {type: string}
@@ -448,6 +449,7 @@ components:
           additionalProperties: {type: string}
         loaded_at: {type: number}
         rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
+        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
     Area:
       type: object
       required: [bbox, nx, ny, model_bbox, transfer, network, cells]

@@ -439,7 +439,7 @@ def init_from_label(path: str) -> str:
 
 
 def code_version() -> tuple[str, bool]:
-    """The commit of the code that trains (short hash) and whether the work tree differed from it."""
+    """The commit of the training code (short hash), and whether the work tree differs from it."""
     git = ["git", "-C", str(TRAINING_DIR)]
     try:
         commit = subprocess.run(

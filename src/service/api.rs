@@ -537,6 +537,8 @@ struct ModelView {
     loaded_at: f64,
     /// The interval in effect: the config's, else the model's at start.
     rebalance_interval_s: u64,
+    /// What decides the advice (`rebalancer`): `rl` is this model.
+    rebalancer: &'static str,
 }
 
 fn model_view(app: &App) -> axum::Json<ModelView> {
@@ -545,6 +547,7 @@ fn model_view(app: &App) -> axum::Json<ModelView> {
         info: policy.info().clone(),
         loaded_at,
         rebalance_interval_s: app.cfg.interval_s(),
+        rebalancer: app.cfg.rebalancer.name(),
     })
 }
 

@@ -36,6 +36,55 @@ pub enum Clock {
     Wall,
 }
 
+/// What decides each interval's advice (`rebalancer`, `FLEETRL_REBALANCER`): the learned
+/// policy, or a heuristic to A/B it against or fall back to, with nothing else changed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Rebalancer {
+    /// The ONNX policy (`model`).
+    Rl,
+    /// +1: a request in the cell of every request seen waiting in the last interval, scaled
+    /// down to the free vehicles.
+    PlusOne,
+    /// t-SAR: the recorded days' forecast of the interval's requests per cell (no advice until
+    /// a day is recorded).
+    TSar,
+    /// Min-cost flow: free vehicles above the forecast's per-cell target move to the cells below
+    /// it at the least straight-line distance between cell centres (no advice until a day is
+    /// recorded).
+    Mcf,
+    /// No rebalancing: each interval's advice is empty (the control arm of an A/B).
+    None,
+}
+
+impl Rebalancer {
+    pub const ALL: [Rebalancer; 5] = [Self::Rl, Self::PlusOne, Self::TSar, Self::Mcf, Self::None];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rl => "rl",
+            Self::PlusOne => "plus-one",
+            Self::TSar => "t-sar",
+            Self::Mcf => "mcf",
+            Self::None => "none",
+        }
+    }
+}
+
+impl std::str::FromStr for Rebalancer {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|r| r.name()).collect();
+                format!("expected one of {}", names.join(", "))
+            })
+    }
+}
+
 /// Who may call the write endpoints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -134,6 +183,9 @@ pub struct Config {
     /// the last interval's requests in the forecast's place, as before any day is recorded
     /// (for a week unlike the ones to come).
     pub forecast: bool,
+    /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
+    /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).
+    pub rebalancer: Rebalancer,
 }
 
 impl Default for Config {
@@ -174,12 +226,13 @@ impl Default for Config {
             record_capacity: 500_000,
             forecast: true,
             record_log: None,
+            rebalancer: Rebalancer::Rl,
         }
     }
 }
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 17] = [
+pub const ENV_VARS: [&str; 18] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -197,6 +250,7 @@ pub const ENV_VARS: [&str; 17] = [
     "FLEETRL_BBOX",
     "FLEETRL_AUTH",
     "FLEETRL_NETWORK",
+    "FLEETRL_REBALANCER",
 ];
 
 /// The keys that name files: relative paths in a config file are relative to its folder.
@@ -359,6 +413,7 @@ impl Config {
                 "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
                 "FLEETRL_BBOX" => cfg.bbox = Some(parse_bbox(&value).map_err(bad)?),
                 "FLEETRL_NETWORK" => cfg.network = Some(PathBuf::from(&value)),
+                "FLEETRL_REBALANCER" => cfg.rebalancer = value.parse().map_err(bad)?,
                 "FLEETRL_AUTH" => {
                     cfg.auth = match value.as_str() {
                         "bearer" => Auth::Bearer,

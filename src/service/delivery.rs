@@ -107,6 +107,9 @@ struct AuditLine<'a> {
     attempts: Option<u32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     detail: Option<&'a str>,
+    /// What decided the advice (on `issued`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rebalancer: Option<&'a str>,
 }
 
 /// What [`Audit::open`] found in an existing log.
@@ -190,6 +193,7 @@ impl Audit {
                 reason: Some("crash"),
                 attempts: None,
                 detail: Some("the service stopped before this advice's outcome was recorded"),
+                rebalancer: None,
             });
             tracing::warn!(advice = %id, "advice without an outcome after a crash: recorded dropped (crash)");
         }
@@ -217,6 +221,7 @@ impl Audit {
             reason: None,
             attempts: None,
             detail: None,
+            rebalancer: Some(&advice.rebalancer),
         };
         if let Some(log) = &self.log {
             let mut log = log.lock().unwrap_or_else(|p| p.into_inner());
@@ -268,6 +273,7 @@ impl Audit {
             reason,
             attempts,
             detail,
+            rebalancer: None,
         });
     }
 

@@ -4,7 +4,7 @@
 
 use prometheus::{
     Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec,
-    IntGauge, Opts, Registry, TextEncoder,
+    IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
 };
 
 pub struct Metrics {
@@ -37,6 +37,7 @@ pub struct Metrics {
     pub outbox_depth: IntGauge,
     pub paused: IntGauge,
     pub model_info: GaugeVec,
+    pub rebalancer_info: IntGaugeVec,
     pub model_reloads: IntCounterVec,
     pub http_requests: IntCounterVec,
     pub http_seconds: HistogramVec,
@@ -205,6 +206,14 @@ impl Metrics {
                 &["path", "model_id", "scenario", "code_version", "layout"],
             )
             .expect("valid"),
+            rebalancer_info: IntGaugeVec::new(
+                Opts::new(
+                    "fleetrl_rebalancer_info",
+                    "What decides the advice (value 1): rl, plus-one, t-sar, mcf or none",
+                ),
+                &["rebalancer"],
+            )
+            .expect("valid"),
             model_reloads: IntCounterVec::new(
                 Opts::new("fleetrl_model_reloads_total", "Model reloads, by result"),
                 &["result"],
@@ -282,6 +291,7 @@ impl Metrics {
         reg(Box::new(m.outbox_depth.clone()));
         reg(Box::new(m.paused.clone()));
         reg(Box::new(m.model_info.clone()));
+        reg(Box::new(m.rebalancer_info.clone()));
         reg(Box::new(m.model_reloads.clone()));
         reg(Box::new(m.http_requests.clone()));
         reg(Box::new(m.http_seconds.clone()));

@@ -309,6 +309,16 @@ impl App {
             cfg,
         };
         app.publish_model_info();
+        app.metrics
+            .rebalancer_info
+            .with_label_values(&[app.cfg.rebalancer.name()])
+            .set(1);
+        if app.cfg.rebalancer != config::Rebalancer::Rl {
+            tracing::info!(
+                rebalancer = app.cfg.rebalancer.name(),
+                "the advice comes from a heuristic, not the policy (rebalancer, FLEETRL_REBALANCER)"
+            );
+        }
         Ok(app)
     }
 
@@ -565,37 +575,133 @@ impl App {
         advice_id: String,
         interval: i64,
     ) -> Result<Advice, ApiError> {
-        let (policy, _) = self.model();
         let start = std::time::Instant::now();
-        let mut obs = obs.clone();
-        if obs.forecast.is_none()
-            && let Some(f) = self.forecast(interval)
-        {
-            let mut per_cell = f.per_cell;
-            crate::rebalance::shrink_forecast(
-                &mut per_cell,
-                obs.waiting_requests.as_slice(),
-                f.evidence,
-                obs.free_vehicles.total(),
-            );
-            obs.forecast = Some(per_cell);
-        }
-        let obs = &obs;
-        let rules = self.rules();
-        let advice = state::advise(
-            &policy, obs, &self.area, rules, advice_id, interval, origins,
-        )
-        .map_err(|e| {
-            ApiError::new(
-                StatusCode::INTERNAL_SERVER_ERROR,
-                "inference_failed",
-                e.to_string(),
-            )
-        })?;
+        let decided = self.decide(obs, interval)?;
+        let advice = state::advice_from(
+            decided,
+            obs,
+            &self.area,
+            self.rules(),
+            advice_id,
+            interval,
+            origins,
+        );
         self.metrics
             .inference_seconds
             .observe(start.elapsed().as_secs_f64());
         Ok(advice)
+    }
+
+    /// The configured rebalancer's per-cell counts for `obs` at `interval`
+    /// ([`config::Rebalancer`]).
+    fn decide(&self, obs: &Observation, interval: i64) -> Result<state::Decided, ApiError> {
+        use crate::rebalance::{RebalanceAction, Rebalancer as _};
+        let kind = self.cfg.rebalancer;
+        let heuristic = |counts: crate::grid::CountGrid| state::Decided {
+            counts,
+            model: kind.name().to_string(),
+            rebalancer: kind.name(),
+        };
+        let none = || heuristic(self.area.grid.zeros());
+        match kind {
+            config::Rebalancer::Rl => {
+                let (policy, _) = self.model();
+                let mut obs = obs.clone();
+                if obs.forecast.is_none()
+                    && let Some(f) = self.forecast(interval)
+                {
+                    let mut per_cell = f.per_cell;
+                    crate::rebalance::shrink_forecast(
+                        &mut per_cell,
+                        obs.waiting_requests.as_slice(),
+                        f.evidence,
+                        obs.free_vehicles.total(),
+                    );
+                    obs.forecast = Some(per_cell);
+                }
+                let counts = policy.decide(&obs).map_err(|e| {
+                    ApiError::new(
+                        StatusCode::INTERNAL_SERVER_ERROR,
+                        "inference_failed",
+                        e.to_string(),
+                    )
+                })?;
+                Ok(state::Decided {
+                    counts,
+                    model: policy.info().model_id.clone(),
+                    rebalancer: kind.name(),
+                })
+            }
+            config::Rebalancer::None => Ok(none()),
+            config::Rebalancer::PlusOne => {
+                let mut rng =
+                    <crate::sim::SimRng as rand::SeedableRng>::seed_from_u64(self.cfg.seed);
+                Ok(match crate::rebalance::PlusOne.decide(obs, &mut rng) {
+                    RebalanceAction::Cells(c) => heuristic(c),
+                    _ => none(),
+                })
+            }
+            config::Rebalancer::TSar | config::Rebalancer::Mcf => {
+                // The recorded days' forecast of the interval, in whole requests per cell.
+                let Some(f) = self.forecast(interval) else {
+                    tracing::debug!(
+                        interval,
+                        rebalancer = kind.name(),
+                        "no recorded day yet: no advice"
+                    );
+                    return Ok(none());
+                };
+                let exact: Vec<f64> = f.per_cell.iter().map(|&x| x as f64).collect();
+                let total = exact.iter().sum::<f64>().round() as u64;
+                let (nx, ny) = (self.area.grid.nx(), self.area.grid.ny());
+                let target = crate::grid::CountGrid::apportion(nx, ny, &exact, total);
+                if kind == config::Rebalancer::TSar {
+                    return Ok(heuristic(target));
+                }
+                Ok(heuristic(self.min_cost_flow(obs, &target)))
+            }
+        }
+    }
+
+    /// Free vehicles above `target` in their cell move to the cells below it, at the least
+    /// total straight-line distance between cell centres (`rebalance::mcf::transport`): the
+    /// counts of the receiving cells. A solver failure moves nothing.
+    fn min_cost_flow(
+        &self,
+        obs: &Observation,
+        target: &crate::grid::CountGrid,
+    ) -> crate::grid::CountGrid {
+        let grid = &self.area.grid;
+        let cells = grid.cell_count();
+        let centre = |c: usize| grid.cell_center(crate::grid::CellId(c as u32));
+        let mut cost = vec![0.0; cells * cells];
+        for i in 0..cells {
+            for j in 0..cells {
+                let (a, b) = (centre(i), centre(j));
+                cost[i * cells + j] = (a.x - b.x).hypot(a.y - b.y);
+            }
+        }
+        let (free, want) = (obs.free_vehicles.as_slice(), target.as_slice());
+        let surplus: Vec<u32> = free
+            .iter()
+            .zip(want)
+            .map(|(&f, &w)| f.saturating_sub(w))
+            .collect();
+        let deficit: Vec<u32> = free
+            .iter()
+            .zip(want)
+            .map(|(&f, &w)| w.saturating_sub(f))
+            .collect();
+        let mut counts = grid.zeros();
+        match crate::rebalance::mcf::transport(&surplus, &deficit, &cost) {
+            Ok(flows) => {
+                for (_, j, units) in flows {
+                    counts.add(crate::grid::CellId(j as u32), units);
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "min-cost flow failed: no advice this interval"),
+        }
+        counts
     }
 
     /// The interval's decision: advice computed, recorded and queued for delivery, unless the

@@ -655,8 +655,11 @@ pub struct Advice {
     pub counts: Vec<u32>,
     pub requests: Vec<RebalancingRequest>,
     /// The [`ModelInfo::model_id`](crate::policy::onnx::ModelInfo::model_id) of the model that
-    /// gave it (`policy.onnx@3f9a0c1d2e4b`).
+    /// gave it (`policy.onnx@3f9a0c1d2e4b`), or the rebalancer's name when a heuristic did.
     pub model: String,
+    /// What decided it: `rl`, `plus-one`, `t-sar`, `mcf` or `none`
+    /// ([`crate::service::config::Rebalancer`]).
+    pub rebalancer: String,
 }
 
 /// How advice is made from a decision.
@@ -686,12 +689,43 @@ pub fn advise(
     interval: i64,
     origins: &[Vec<Point>],
 ) -> Result<Advice, crate::policy::onnx::Error> {
+    let counts = policy.decide(obs)?;
+    let decided = Decided {
+        counts,
+        model: policy.info().model_id.clone(),
+        rebalancer: "rl",
+    };
+    Ok(advice_from(
+        decided, obs, area, rules, advice_id, interval, origins,
+    ))
+}
+
+/// A decision's per-cell counts and what made them.
+pub struct Decided {
+    pub counts: CountGrid,
+    /// The model id, or the rebalancer's name.
+    pub model: String,
+    pub rebalancer: &'static str,
+}
+
+/// The advice of a decision: its counts capped at `max_fraction` of the free vehicles and
+/// disaggregated (G^-1, seeded by `seed` and the interval) into rebalancing requests, as
+/// [`advise`] describes.
+pub fn advice_from(
+    decided: Decided,
+    obs: &Observation,
+    area: &Area,
+    rules: AdviceRules,
+    advice_id: String,
+    interval: i64,
+    origins: &[Vec<Point>],
+) -> Advice {
     let AdviceRules {
         max_fraction,
         seed,
         interval_s,
     } = rules;
-    let mut counts = policy.decide(obs)?;
+    let mut counts = decided.counts;
     let free = obs.free_vehicles.total();
     let cap = (max_fraction * free as f64).floor() as u64;
     if counts.total() > cap {
@@ -727,7 +761,7 @@ pub fn advise(
         })
         .collect();
     let start = interval as f64 * interval_s as f64;
-    Ok(Advice {
+    Advice {
         advice_id,
         interval,
         interval_start: start,
@@ -735,8 +769,9 @@ pub fn advise(
         free_vehicles: free,
         counts: counts.as_slice().to_vec(),
         requests,
-        model: policy.info().model_id.clone(),
-    })
+        model: decided.model,
+        rebalancer: decided.rebalancer.to_string(),
+    }
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 mod dispatcher;
 mod fuzz;
 mod proto;
+mod rebalancers;
 mod reliability;
 mod shadow;
 mod spec;
