@@ -179,6 +179,12 @@ struct EvalArgs {
     /// Road network of a file scenario: OSMnx node-link JSON (links with length, travel_time).
     #[arg(long)]
     network: Option<PathBuf>,
+    /// Other days of a file scenario, the forecast's history (request CSVs like --trips, or
+    /// `fleetrl record export` output; comma-separated or repeated): t-SAR, MCF and the policy's
+    /// forecast come from their mean day, never from the scored day. Without it, t-SAR and MCF
+    /// are left out and rl runs without a forecast.
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    history: Vec<PathBuf>,
     /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
     #[arg(long, default_value_t = chicago::PAPER_DAY_TRIPS)]
     day_trips: usize,
@@ -522,8 +528,37 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
     }
 }
 
+/// A file scenario without `--history`: the forecast would come from the scored day itself, so
+/// the forecast-based rebalancers are left out (an error when asked for by name) and `rl` runs
+/// without a forecast; one line says so.
+fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()> {
+    use RebalancerKind::{Mcf, Rl, RlNoForecast, TSar};
+    if explicit && let Some(k) = kinds.iter().find(|k| matches!(k, TSar | Mcf)) {
+        bail!(
+            "{} forecasts from other days: give them with --history FILE (request CSVs or \
+             `fleetrl record export` output); the scored day itself would be a perfect forecast",
+            k.name()
+        );
+    }
+    let had_rl = kinds.contains(&Rl);
+    kinds.retain(|k| !matches!(k, TSar | Mcf));
+    for k in kinds.iter_mut().filter(|k| **k == Rl) {
+        *k = RlNoForecast;
+    }
+    kinds.dedup();
+    eprintln!(
+        "files: no --history, so no forecast from other days: t-SAR and MCF are left out{}",
+        if had_rl {
+            ", and rl runs without a forecast (rl-no-forecast)"
+        } else {
+            ""
+        }
+    );
+    Ok(())
+}
+
 fn run_eval(mut a: EvalArgs) -> Result<()> {
-    let kinds = eval_rebalancers(&mut a)?;
+    let mut kinds = eval_rebalancers(&mut a)?;
     if let Some(n) = a.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -603,12 +638,16 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             let loaded = scenario::files(
                 net_path,
                 &trips_path,
+                &a.history,
                 a.grid.0,
                 a.grid.1,
                 a.tsar_training_trips,
             )?;
             for note in &loaded.notes {
                 eprintln!("{note}");
+            }
+            if a.history.is_empty() {
+                without_history(&mut kinds, a.rebalancers.is_some())?;
             }
             let n = a.sample.unwrap_or(loaded.default_trips);
             (
@@ -659,12 +698,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         let info = policy.info();
         eprintln!(
             "rl: {} (trained on {} {} trips / {} vehicles, seed {}, code {})",
-            a.model.display(),
-            info.scenario,
-            info.trips,
-            info.vehicles,
-            info.seed,
-            info.code_version
+            info.model_id, info.scenario, info.trips, info.vehicles, info.seed, info.code_version
         );
         if let Some(m) = info.rebalance_interval_min
             && m != a.rebalance_interval_min

@@ -168,6 +168,7 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
 pub fn files(
     network: &Path,
     trips: &Path,
+    history: &[std::path::PathBuf],
     nx: usize,
     ny: usize,
     training_trips: usize,
@@ -185,6 +186,22 @@ pub fn files(
         ));
     }
     let default_trips = day.len();
+    // Other days, the forecast's history: their requests pooled (the forecast, rescaled by
+    // trips, is their mean day).
+    let mut pool = Vec::new();
+    for h in history {
+        let (days, report) = import::hive_requests(h, &net, &grid, 500.0).map_err(Error::Files)?;
+        notes.push(format!("history {}: {report}", h.display()));
+        pool.extend(days);
+    }
+    let training_pool = (!history.is_empty()).then(|| {
+        pool.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        pool
+    });
+    let training_trips = match &training_pool {
+        Some(p) => p.len(),
+        None => training_trips.min(day.len()),
+    };
     let source = crate::eval::FileSource {
         name: trips
             .file_stem()
@@ -192,8 +209,8 @@ pub fn files(
             .unwrap_or_else(|| "files".into()),
         network: std::sync::Arc::new(net),
         grid,
-        training_trips: training_trips.min(day.len()),
-        training_pool: None,
+        training_trips,
+        training_pool,
         trips: day,
     };
     Ok(Loaded {

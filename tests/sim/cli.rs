@@ -280,6 +280,56 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         stdout.contains("hive_midtown: 41 trips / 5 vehicles"),
         "{stdout}"
     );
+    // No other day: nothing forecasts from the scored day itself.
+    assert!(stderr.contains("no --history"), "{stderr}");
+    let rows: Vec<&str> = stdout
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(
+        !rows.contains(&"t-SAR") && !rows.contains(&"MCF"),
+        "{stdout}"
+    );
+    assert!(rows.contains(&"MCF*") && rows.contains(&"+1"), "{stdout}");
+    // With another day as history, t-SAR and MCF run on it.
+    let with_history = fleetrl()
+        .args([
+            "eval",
+            "--scenario",
+            "files",
+            "--vehicles",
+            "5",
+            "--seeds",
+            "1",
+        ])
+        .args(["--rebalancers", "nr,t-sar,mcf"])
+        .arg("--network")
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .arg("--history")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&with_history.stderr);
+    assert!(with_history.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("history ") && !stderr.contains("no --history"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&with_history.stdout);
+    assert!(stdout.lines().any(|l| l.starts_with("t-SAR ")), "{stdout}");
+    // Asked for by name without one: refused, saying what to give.
+    let refused = fleetrl()
+        .args(["eval", "--scenario", "files", "--rebalancers", "nr,t-sar"])
+        .arg("--network")
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--history"));
 
     let out = fleetrl()
         .args(["eval", "--scenario", "files", "--trips", "no-such-file.csv"])

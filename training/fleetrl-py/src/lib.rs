@@ -59,7 +59,7 @@ impl Sim {
         }
         let dir = data_dir.unwrap_or_else(scenario::default_data_dir);
         let loaded = match (scenario, &network, &trips_file) {
-            ("files", Some(net), Some(day)) => scenario::files(net, day, 5, 5, 1_500),
+            ("files", Some(net), Some(day)) => scenario::files(net, day, &[], 5, 5, 1_500),
             ("files", _, _) => {
                 return Err(PyValueError::new_err(
                     "scenario \"files\" needs network= (OSMnx node-link JSON) and trips_file= \
