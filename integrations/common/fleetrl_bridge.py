@@ -146,6 +146,8 @@ class ServiceConfig:
     model: Path
     run_dir: Path
     interval_s: int = 1800
+    seed: int = 0
+    """Seed of the service's G^-1 (where in a cell each rebalancing request lands)."""
     history: list[dict] = field(default_factory=list)
     """Record-log lines of earlier days (the forecast's history)."""
 
@@ -166,6 +168,7 @@ class Service:
             'clock = "snapshot"',
             f'rebalancer = "{cfg.rebalancer}"',
             f"rebalance_interval_s = {cfg.interval_s}",
+            f"seed = {cfg.seed}",
             f"bbox = [{', '.join(repr(x) for x in cfg.bbox)}]",
             f'model = "{cfg.model.resolve()}"',
             f'audit_log = "{(cfg.run_dir / "audit.jsonl").resolve()}"',

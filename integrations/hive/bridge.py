@@ -369,7 +369,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--interval-s", type=int, default=1800, help="rebalance interval, seconds"
     )
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seeds the service's G^-1 and the history's sample (HIVE itself runs with seed 0)",
+    )
     ap.add_argument("--json", type=Path, required=True, help="write the KPIs here")
     ap.add_argument(
         "--run-dir",
@@ -398,6 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         model=a.model,
         run_dir=run_dir,
         interval_s=a.interval_s,
+        seed=a.seed,
         history=history(sim.requests_file(), a.history_share, a.seed),
     )
     service = fb.Service(cfg, hook.url, binary)
