@@ -157,26 +157,38 @@ impl MinCostFlow {
     /// # Errors
     /// When the LP solver fails.
     pub fn plan(&self, obs: &Observation, target: &CountGrid) -> Result<CountGrid, Error> {
-        let free = obs.free_vehicles.as_slice();
-        let want = target.as_slice();
-        let surplus: Vec<u32> = free
-            .iter()
-            .zip(want)
-            .map(|(&f, &w)| f.saturating_sub(w))
-            .collect();
-        let deficit: Vec<u32> = free
-            .iter()
-            .zip(want)
-            .map(|(&f, &w)| w.saturating_sub(f))
-            .collect();
         let hour = ((obs.minute / 60) % 24) as usize;
-        let flows = transport(&surplus, &deficit, &self.cost[hour])?;
-        let mut counts = CountGrid::zeros(obs.free_vehicles.nx(), obs.free_vehicles.ny());
-        for (_, j, units) in flows {
-            counts.add(CellId(j as u32), units);
-        }
-        Ok(counts)
+        flow_to_target(&obs.free_vehicles, target, &self.cost[hour])
     }
+}
+
+/// Free vehicles above `target` in their cell move to the cells below it at the least total
+/// `cost` (`cost[i * cells + j]`, [`transport`]); returns the vehicles each cell receives.
+///
+/// # Errors
+/// When the LP solver fails or the shapes disagree.
+pub fn flow_to_target(
+    free: &CountGrid,
+    target: &CountGrid,
+    cost: &[f64],
+) -> Result<CountGrid, Error> {
+    let (have, want) = (free.as_slice(), target.as_slice());
+    let surplus: Vec<u32> = have
+        .iter()
+        .zip(want)
+        .map(|(&f, &w)| f.saturating_sub(w))
+        .collect();
+    let deficit: Vec<u32> = have
+        .iter()
+        .zip(want)
+        .map(|(&f, &w)| w.saturating_sub(f))
+        .collect();
+    let flows = transport(&surplus, &deficit, cost)?;
+    let mut counts = CountGrid::zeros(free.nx(), free.ny());
+    for (_, j, units) in flows {
+        counts.add(CellId(j as u32), units);
+    }
+    Ok(counts)
 }
 
 impl Rebalancer for MinCostFlow {

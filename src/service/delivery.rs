@@ -738,14 +738,7 @@ pub async fn run(
                     _ = cut.wait_for(|c| *c) => late.accepted.load(Ordering::SeqCst),
                 };
                 if accepted {
-                    metrics.delivered_late.inc();
-                    audit.record(
-                        "delivered_late",
-                        &advice,
-                        None,
-                        Some(attempts),
-                        Some("the dispatcher accepted an attempt after its timeout"),
-                    );
+                    record_late(&advice, attempts, &metrics, &audit);
                 } else {
                     drop_advice(
                         &advice,
@@ -762,14 +755,7 @@ pub async fn run(
         let mut attempts = 0u32;
         loop {
             if late.accepted.load(Ordering::SeqCst) {
-                metrics.delivered_late.inc();
-                audit.record(
-                    "delivered_late",
-                    &advice,
-                    None,
-                    Some(attempts),
-                    Some("the dispatcher accepted an attempt after its timeout"),
-                );
+                record_late(&advice, attempts, &metrics, &audit);
                 continue 'outer;
             }
             if stopping() {
@@ -832,6 +818,18 @@ pub async fn run(
             let _ = t.await;
         }
     }
+}
+
+/// The fate `delivered_late`: the dispatcher accepted an attempt after its timeout.
+fn record_late(advice: &Advice, attempts: u32, metrics: &Metrics, audit: &Audit) {
+    metrics.delivered_late.inc();
+    audit.record(
+        "delivered_late",
+        advice,
+        None,
+        Some(attempts),
+        Some("the dispatcher accepted an attempt after its timeout"),
+    );
 }
 
 pub fn drop_advice(

@@ -681,27 +681,13 @@ impl App {
                 cost[i * cells + j] = (a.x - b.x).hypot(a.y - b.y);
             }
         }
-        let (free, want) = (obs.free_vehicles.as_slice(), target.as_slice());
-        let surplus: Vec<u32> = free
-            .iter()
-            .zip(want)
-            .map(|(&f, &w)| f.saturating_sub(w))
-            .collect();
-        let deficit: Vec<u32> = free
-            .iter()
-            .zip(want)
-            .map(|(&f, &w)| w.saturating_sub(f))
-            .collect();
-        let mut counts = grid.zeros();
-        match crate::rebalance::mcf::transport(&surplus, &deficit, &cost) {
-            Ok(flows) => {
-                for (_, j, units) in flows {
-                    counts.add(crate::grid::CellId(j as u32), units);
-                }
+        match crate::rebalance::mcf::flow_to_target(&obs.free_vehicles, target, &cost) {
+            Ok(counts) => counts,
+            Err(e) => {
+                tracing::warn!(error = %e, "min-cost flow failed: no advice this interval");
+                grid.zeros()
             }
-            Err(e) => tracing::warn!(error = %e, "min-cost flow failed: no advice this interval"),
         }
-        counts
     }
 
     /// The interval's decision: advice computed, recorded and queued for delivery, unless the

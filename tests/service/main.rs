@@ -172,6 +172,16 @@ fn snapshot(time: f64, n: usize, m: usize) -> Value {
     json!({"time": time, "vehicles": vehicles, "requests": requests})
 }
 
+/// Rebalancing requests an advice asks for (the sum of its per-cell counts).
+fn advice_total(v: &Value) -> u64 {
+    v["counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .sum()
+}
+
 async fn eventually(what: &str, mut f: impl AsyncFnMut() -> bool) {
     for _ in 0..200 {
         if f().await {
@@ -373,14 +383,7 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     assert_eq!(st, 202, "{v}");
     assert!(v["advice_id"].is_string(), "{v}");
     assert_eq!(c.metric("fleetrl_forecast_history").await, 1.0);
-    let total = |v: &Value| -> u64 {
-        v["counts"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_u64().unwrap())
-            .sum()
-    };
+    let total = advice_total;
     let ask = snapshot(T0 + DAY + 3660.0, 60, 4);
     let (st, with) = c.post("/v1/advice", &ask).await;
     assert_eq!(st, 200, "{with}");

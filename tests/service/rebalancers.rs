@@ -1,19 +1,10 @@
 //! `rebalancer = ...`: the service serves a heuristic in the policy's place (an A/B arm, a
 //! fallback), reported in `GET /v1/model`, the metrics, the advice and the audit log.
 
-use super::{Client, T0, audit_lines, config, snapshot};
+use super::{Client, T0, advice_total as total, audit_lines, config, snapshot};
 use fleetrl::service;
 use fleetrl::service::config::Rebalancer;
 use serde_json::Value;
-
-fn total(v: &Value) -> u64 {
-    v["counts"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_u64().unwrap())
-        .sum()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_rebalancer_is_served_and_reported() {
