@@ -541,11 +541,12 @@ fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()
         );
     }
     let had_rl = kinds.contains(&Rl);
-    kinds.retain(|k| !matches!(k, TSar | Mcf));
+    // `rl` becomes `rl-no-forecast`, unless that is in the list already.
+    let listed = kinds.contains(&RlNoForecast);
+    kinds.retain(|k| !(matches!(k, TSar | Mcf) || (listed && *k == Rl)));
     for k in kinds.iter_mut().filter(|k| **k == Rl) {
         *k = RlNoForecast;
     }
-    kinds.dedup();
     eprintln!(
         "files: no --history, so no forecast from other days: t-SAR and MCF are left out{}",
         if had_rl {

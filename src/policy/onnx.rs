@@ -148,11 +148,16 @@ impl OnnxPolicy {
             path: path.clone(),
             message: e.to_string(),
         };
+        // Read once: the session is built from these bytes, and the model id is their hash.
+        let bytes = std::fs::read(model).map_err(|e| Error::Model {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
         let builder = Session::builder(env).map_err(model_err)?;
         let session = builder
             .with_intra_threads(1)
             .map_err(|e| model_err(e.into()))?
-            .commit_from_file(model)
+            .commit_from_memory(&bytes)
             .map_err(model_err)?;
         let io = (
             session
@@ -184,10 +189,6 @@ impl OnnxPolicy {
                 .collect::<BTreeMap<_, _>>()
         };
         let (mut info, layout) = parse_info(&path, properties)?;
-        let bytes = std::fs::read(model).map_err(|e| Error::Model {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
         info.model_id = model_id(model, &bytes);
         let policy = Self {
             session: Mutex::new(session),

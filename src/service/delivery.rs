@@ -213,29 +213,20 @@ impl Audit {
     /// The log cannot be written (the failure is counted, and readiness turns 503).
     pub fn issue(&self, advice: &Advice) -> std::io::Result<()> {
         let line = AuditLine {
-            at: unix_now(),
-            event: "issued",
-            advice_id: &advice.advice_id,
-            interval: advice.interval,
-            requests: advice.requests.len(),
-            reason: None,
-            attempts: None,
-            detail: None,
             rebalancer: Some(&advice.rebalancer),
+            ..AuditLine::of("issued", advice, None, None, None)
         };
         if let Some(log) = &self.log {
             let mut log = log.lock().unwrap_or_else(|p| p.into_inner());
-            let written = self
-                .flush_pending(&mut log)
+            let written = log
+                .flush_pending()
                 .and_then(|()| log.file.append(line_of(&line).as_bytes(), true));
-            if let Err(e) = written {
-                self.failed(&mut log, &e);
+            if let Err(e) = self.settle(&mut log, written) {
                 if let Some(o) = &mut log.outage {
                     o.not_issued += 1;
                 }
                 return Err(e);
             }
-            self.recovered(&mut log);
             log.last_issued_interval = Some(
                 log.last_issued_interval
                     .map_or(advice.interval, |i| i.max(advice.interval)),
@@ -264,17 +255,7 @@ impl Audit {
         attempts: Option<u32>,
         detail: Option<&str>,
     ) {
-        self.write(&AuditLine {
-            at: unix_now(),
-            event,
-            advice_id: &advice.advice_id,
-            interval: advice.interval,
-            requests: advice.requests.len(),
-            reason,
-            attempts,
-            detail,
-            rebalancer: None,
-        });
+        self.write(&AuditLine::of(event, advice, reason, attempts, detail));
     }
 
     /// Whether the audit log takes writes: `true` when the latest write did, or when the lines
@@ -285,16 +266,8 @@ impl Audit {
         }
         let Some(log) = &self.log else { return true };
         let mut log = log.lock().unwrap_or_else(|p| p.into_inner());
-        match self.flush_pending(&mut log) {
-            Ok(()) => {
-                self.recovered(&mut log);
-                true
-            }
-            Err(e) => {
-                self.failed(&mut log, &e);
-                false
-            }
-        }
+        let written = log.flush_pending();
+        self.settle(&mut log, written).is_ok()
     }
 
     /// The latest [`RECENT_ADVICE`] advice with their fates, oldest first.
@@ -347,41 +320,25 @@ impl Audit {
             }
         }
         log.pending.push_back(line_of(line));
-        match self.flush_pending(&mut log) {
-            Ok(()) => self.recovered(&mut log),
-            Err(e) => self.failed(&mut log, &e),
-        }
+        let written = log.flush_pending();
+        // A failure is counted and said; the line waits in `pending`.
+        let _ = self.settle(&mut log, written);
     }
 
-    /// Writes the waiting lines, after an `audit_gap` line when the log was unwritable.
-    fn flush_pending(&self, log: &mut AuditLog) -> std::io::Result<()> {
-        if log.pending.is_empty() && log.outage.is_none() {
-            return Ok(());
+    /// Counts and says what a write's `result` means for the log's health, and returns it.
+    fn settle(&self, log: &mut AuditLog, result: std::io::Result<()>) -> std::io::Result<()> {
+        match &result {
+            Ok(()) => {
+                self.metrics.audit_log_writable.set(1);
+                if !self.writable.swap(true, Ordering::SeqCst) {
+                    tracing::info!(
+                        "the audit log takes writes again; the waiting outcomes are written"
+                    );
+                }
+            }
+            Err(e) => self.failed(log, e),
         }
-        let mut text = String::new();
-        if let Some(o) = log.outage {
-            let now = unix_now();
-            text.push_str(
-                &serde_json::json!({
-                    "at": now,
-                    "event": "audit_gap",
-                    "since": o.since,
-                    "seconds": now - o.since,
-                    "not_issued": o.not_issued,
-                    "lines_lost": o.lines_lost,
-                    "detail": "the audit log could not be written from `since` until now; no advice was issued meanwhile",
-                })
-                .to_string(),
-            );
-            text.push('\n');
-        }
-        for l in &log.pending {
-            text.push_str(l);
-        }
-        log.file.append(text.as_bytes(), false)?;
-        log.pending.clear();
-        log.outage = None;
-        Ok(())
+        result
     }
 
     fn failed(&self, log: &mut AuditLog, e: &std::io::Error) {
@@ -402,11 +359,60 @@ impl Audit {
             );
         }
     }
+}
 
-    fn recovered(&self, _log: &mut AuditLog) {
-        self.metrics.audit_log_writable.set(1);
-        if !self.writable.swap(true, Ordering::SeqCst) {
-            tracing::info!("the audit log takes writes again; the waiting outcomes are written");
+impl AuditLog {
+    /// Writes the waiting lines, after an `audit_gap` line when the log was unwritable.
+    fn flush_pending(&mut self) -> std::io::Result<()> {
+        if self.pending.is_empty() && self.outage.is_none() {
+            return Ok(());
+        }
+        let mut text = String::new();
+        if let Some(o) = self.outage {
+            let now = unix_now();
+            text.push_str(
+                &serde_json::json!({
+                    "at": now,
+                    "event": "audit_gap",
+                    "since": o.since,
+                    "seconds": now - o.since,
+                    "not_issued": o.not_issued,
+                    "lines_lost": o.lines_lost,
+                    "detail": "the audit log could not be written from `since` until now; no advice was issued meanwhile",
+                })
+                .to_string(),
+            );
+            text.push('\n');
+        }
+        for l in &self.pending {
+            text.push_str(l);
+        }
+        self.file.append(text.as_bytes(), false)?;
+        self.pending.clear();
+        self.outage = None;
+        Ok(())
+    }
+}
+
+impl<'a> AuditLine<'a> {
+    /// An event of `advice`'s life, now.
+    fn of(
+        event: &'a str,
+        advice: &'a Advice,
+        reason: Option<&'a str>,
+        attempts: Option<u32>,
+        detail: Option<&'a str>,
+    ) -> Self {
+        Self {
+            at: unix_now(),
+            event,
+            advice_id: &advice.advice_id,
+            interval: advice.interval,
+            requests: advice.requests.len(),
+            reason,
+            attempts,
+            detail,
+            rebalancer: None,
         }
     }
 }

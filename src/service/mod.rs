@@ -942,7 +942,6 @@ async fn serve(
         .timer(TokioTimer::new())
         .header_read_timeout(limits.header_timeout);
     builder.http2().timer(TokioTimer::new());
-    let builder = Arc::new(builder);
     tokio::pin!(shutdown);
     for id in 0u64.. {
         let stream = tokio::select! {
@@ -991,23 +990,19 @@ async fn serve(
                 }
             })
         };
-        let watcher = graceful.watcher();
+        let conn = builder
+            .serve_connection_with_upgrades(TokioIo::new(stream), TowerToHyperService::new(tracked))
+            .into_owned();
+        let conn = graceful.watch(conn);
         let guard = ConnGuard {
             id,
             conns: Arc::clone(&conns),
             gauge: metrics.connections.clone(),
         };
         metrics.connections.inc();
-        let builder = Arc::clone(&builder);
         let task = tokio::spawn(async move {
             let _guard = guard;
-            let conn = builder
-                .serve_connection_with_upgrades(
-                    TokioIo::new(stream),
-                    TowerToHyperService::new(tracked),
-                )
-                .into_owned();
-            let _ = watcher.watch(conn).await;
+            let _ = conn.await;
         });
         open.insert(
             id,

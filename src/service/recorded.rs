@@ -137,12 +137,11 @@ impl Recorder {
         path: &Path,
     ) -> std::io::Result<(Self, LogReport)> {
         let mut rec = Self::new(capacity, utc_offset_min);
-        let report = if path.exists() {
+        let mut report = if path.exists() {
             rec.read_log(path)?
         } else {
             LogReport::default()
         };
-        let mut report = report;
         let (file, torn) = super::jsonl::JsonlFile::open(path)?;
         report.torn = torn;
         rec.log = Some(file);
