@@ -327,6 +327,38 @@ impl FreeVehicles {
     }
 }
 
+/// The dispatchers a run can pick by name (`fleetrl eval --dispatcher`, the training worlds).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum DispatcherKind {
+    /// [`GreedyNearest`]: each request in arrival order takes its nearest free vehicle.
+    #[default]
+    Greedy,
+    /// [`BatchedNearest`]: closest pair first over the minute's batch.
+    Batched,
+}
+
+impl DispatcherKind {
+    pub const ALL: [DispatcherKind; 2] = [DispatcherKind::Greedy, DispatcherKind::Batched];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            DispatcherKind::Greedy => "greedy",
+            DispatcherKind::Batched => "batched",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+
+    pub fn build(self) -> Box<dyn Dispatcher> {
+        match self {
+            DispatcherKind::Greedy => Box::new(GreedyNearest),
+            DispatcherKind::Batched => Box::new(BatchedNearest::default()),
+        }
+    }
+}
+
 /// The operator's dispatcher, a black box to the rebalancer.
 pub trait Dispatcher: Send {
     fn name(&self) -> &'static str;
@@ -369,6 +401,88 @@ impl Dispatcher for GreedyNearest {
                 });
             }
         }
+    }
+}
+
+/// A batched assignment every dispatch: the waiting customers as one batch, then the waiting
+/// rebalancing requests as another, each matched closest pair first (the request whose nearest
+/// free vehicle is nearest of all gets it, then the next), rather than in arrival order. The
+/// global greedy heuristic of batch-matching dispatchers (DiDi's and Uber's batched matching
+/// solve the same pairing as an assignment problem). A heap of each request's nearest free
+/// vehicle; a request whose vehicle went to another looks again: O((requests + conflicts) x a
+/// nearest query).
+#[derive(Clone, Debug, Default)]
+pub struct BatchedNearest {
+    heap: std::collections::BinaryHeap<std::cmp::Reverse<(OrdF64, usize, u32)>>,
+}
+
+/// A total order on distances for the heap (they are finite).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct OrdF64(f64);
+
+impl Eq for OrdF64 {}
+
+impl PartialOrd for OrdF64 {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for OrdF64 {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0)
+    }
+}
+
+impl BatchedNearest {
+    fn batch(
+        &mut self,
+        requests: &[PendingRequest],
+        free: &mut FreeVehicles,
+        out: &mut Vec<Assignment>,
+    ) {
+        use std::cmp::Reverse;
+        self.heap.clear();
+        let push = |heap: &mut std::collections::BinaryHeap<_>, free: &FreeVehicles, i: usize| {
+            let r: &PendingRequest = &requests[i];
+            if let Some(v) = free.nearest(r.origin, r.passengers) {
+                let site = free.site_of(v).expect("a nearest vehicle is free");
+                let d = free.site_point(site).distance2(r.origin);
+                heap.push(Reverse((OrdF64(d), i, v.0)));
+            }
+        };
+        for i in 0..requests.len() {
+            push(&mut self.heap, free, i);
+        }
+        while let Some(Reverse((_, i, v))) = self.heap.pop() {
+            let v = VehicleId(v);
+            if free.take(v) {
+                out.push(Assignment {
+                    request: requests[i].id,
+                    vehicle: v,
+                });
+            } else if !free.is_empty() {
+                push(&mut self.heap, free, i);
+            }
+        }
+    }
+}
+
+impl Dispatcher for BatchedNearest {
+    fn name(&self) -> &'static str {
+        "batched-nearest"
+    }
+
+    fn dispatch(
+        &mut self,
+        requests: &[PendingRequest],
+        free: &mut FreeVehicles,
+        out: &mut Vec<Assignment>,
+    ) {
+        let (customers, rebalancing): (Vec<PendingRequest>, Vec<PendingRequest>) =
+            requests.iter().partition(|r| r.passengers > 0);
+        self.batch(&customers, free, out);
+        self.batch(&rebalancing, free, out);
     }
 }
 
@@ -475,6 +589,70 @@ mod tests {
             }]
         );
         assert!(free.is_empty());
+    }
+
+    #[test]
+    fn batched_matches_the_closest_pair_first_and_customers_before_rebalancing() {
+        let at = |x: f64| Point::new(x, 0.0);
+        let sites = vec![at(9.0), at(30.0), at(100.0)];
+        let mut free = FreeVehicles::new(sites, vec![4, 4, 4]);
+        free.insert(VehicleId(0), 0);
+        free.insert(VehicleId(1), 1);
+        free.insert(VehicleId(2), 2);
+        let req = |id, x, passengers| PendingRequest {
+            id: RequestId(id),
+            origin: at(x),
+            passengers,
+        };
+        // A rebalancing request right at vehicle 2, then two customers: 1 at x = 0 came first,
+        // 2 at x = 10 is nearest to vehicle 0 of every pair.
+        let reqs = [req(5, 100.0, 0), req(1, 0.0, 1), req(2, 10.0, 1)];
+        let mut greedy = free.clone();
+        let by_arrival = run(&mut GreedyNearest, &mut greedy, &reqs[1..]);
+        assert_eq!(
+            by_arrival[0].vehicle,
+            VehicleId(0),
+            "arrival order: 1 takes 9"
+        );
+        let out = run(&mut BatchedNearest::default(), &mut free, &reqs);
+        let got: Vec<(u32, u32)> = out.iter().map(|a| (a.request.0, a.vehicle.0)).collect();
+        assert_eq!(got, vec![(2, 0), (1, 1), (5, 2)]);
+        assert!(free.is_empty());
+    }
+
+    proptest! {
+        #[test]
+        fn batched_is_a_maximal_matching_of_seats(
+            sites in proptest::collection::vec((0i32..16, 0i32..16), 1..100),
+            vehicles in proptest::collection::vec((0usize..100, 1u8..5), 0..120),
+            requests in proptest::collection::vec((-4i32..36, -4i32..36, 0u8..5), 0..60),
+        ) {
+            let pts: Vec<Point> = sites.iter().map(|&(x, y)| Point::new(x as f64 * 50.0, y as f64 * 50.0)).collect();
+            let caps: Vec<u8> = vehicles.iter().map(|v| v.1).collect();
+            let mut free = FreeVehicles::new(pts.clone(), caps);
+            for (i, &(s, _)) in vehicles.iter().enumerate() {
+                free.insert(VehicleId(i as u32), (s % pts.len()) as u32);
+            }
+            let reqs: Vec<PendingRequest> = requests.iter().enumerate().map(|(i, &(x, y, p))| PendingRequest {
+                id: RequestId(i as u32),
+                origin: Point::new(x as f64 * 25.0, y as f64 * 25.0),
+                passengers: p,
+            }).collect();
+            let mut batched_free = free.clone();
+            let batched = run(&mut BatchedNearest::default(), &mut batched_free, &reqs);
+            let mut seen_v = std::collections::HashSet::new();
+            let mut seen_r = std::collections::HashSet::new();
+            for a in &batched {
+                prop_assert!(seen_v.insert(a.vehicle) && seen_r.insert(a.request));
+                prop_assert!(free.capacity(a.vehicle) >= reqs[a.request.idx()].passengers);
+                prop_assert!(!batched_free.is_free(a.vehicle));
+            }
+            // Every vehicle that could seat a request left unserved is taken.
+            for r in reqs.iter().filter(|r| !seen_r.contains(&r.id)) {
+                prop_assert!(batched_free.nearest(r.origin, r.passengers).is_none());
+            }
+            prop_assert_eq!(batched_free.len(), free.len() - batched.len());
+        }
     }
 
     proptest! {

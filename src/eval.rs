@@ -6,7 +6,9 @@
 //! Seeds x rebalancers run in parallel on rayon's pool.
 
 use crate::demand::synthetic::{self, DemandParams, NetworkParams};
+use crate::demand::worlds::{DayParams, Worlds};
 use crate::demand::{Scenario, Trip};
+use crate::dispatch::DispatcherKind;
 use crate::grid::{CountGrid, Grid};
 use crate::metrics::{Objective, RunReport, Spread};
 use crate::network::RoadNetwork;
@@ -127,6 +129,16 @@ pub trait ScenarioSource: Send + Sync {
     fn set_routing(&mut self, routing: Routing, bytes: usize, trips: usize);
     /// The road network every day runs on.
     fn network(&self) -> &RoadNetwork;
+    /// The fleet of day `seed` when the source draws it (the training worlds); `None`: the
+    /// caller's.
+    fn fleet(&self, _seed: u64) -> Option<usize> {
+        None
+    }
+    /// The dispatcher of day `seed` when the source draws it (the training worlds); `None`:
+    /// the caller's.
+    fn dispatcher(&self, _seed: u64) -> Option<DispatcherKind> {
+        None
+    }
 }
 
 /// How an evaluation's network routes.
@@ -235,6 +247,57 @@ impl ScenarioSource for SyntheticSource {
     }
 }
 
+/// The randomized training worlds ([`crate::demand::worlds`]): every seed its own city, demand,
+/// window and fleet. `day(_, seed)` ignores the trip count asked for (the world draws its own)
+/// and [`ScenarioSource::fleet`] gives the day's fleet.
+pub struct WorldsSource {
+    worlds: Worlds,
+}
+
+impl WorldsSource {
+    pub fn new() -> Self {
+        Self {
+            worlds: Worlds::new(),
+        }
+    }
+}
+
+impl Default for WorldsSource {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ScenarioSource for WorldsSource {
+    fn name(&self) -> &str {
+        "worlds"
+    }
+
+    fn day(&self, _trips: usize, seed: u64) -> Scenario {
+        self.worlds.day(seed)
+    }
+
+    fn training_day(&self, seed: u64) -> Scenario {
+        self.worlds.forecast_day(seed)
+    }
+
+    fn fleet(&self, seed: u64) -> Option<usize> {
+        Some(DayParams::of(seed).vehicles)
+    }
+
+    fn dispatcher(&self, seed: u64) -> Option<DispatcherKind> {
+        Some(DayParams::of(seed).dispatcher)
+    }
+
+    /// The cities are small and keep every column.
+    fn set_routing(&mut self, _routing: Routing, _bytes: usize, _trips: usize) {}
+
+    fn network(&self) -> &RoadNetwork {
+        // Each day carries its own city's network; callers that want one get city 0's.
+        self.worlds.first_network()
+    }
+}
+
 /// A fixed day read from files (an operator's trips on its network, or the bundled Manhattan
 /// day). `day(n, seed)` samples `n` of its trips uniformly without replacement (all of them when
 /// `n` is at least the total), as the paper sampled 1% of its day.
@@ -314,6 +377,8 @@ pub struct EvalSpec {
     pub lambda: f64,
     /// The learned policy `rl` runs.
     pub policy: Option<Arc<OnnxPolicy>>,
+    /// The dispatcher serving every run (unless the source draws its own).
+    pub dispatcher: DispatcherKind,
 }
 
 /// Results of one rebalancer over all seeds.
@@ -495,9 +560,11 @@ pub fn record_day(
     };
     let cfg = Config {
         seed,
+        vehicles: source.fleet(seed).unwrap_or(spec.sim.vehicles),
         ..spec.sim.clone()
     };
-    Simulator::new(&day, cfg)
+    let dispatcher = source.dispatcher(seed).unwrap_or(spec.dispatcher);
+    Simulator::with_dispatcher(&day, cfg, dispatcher.build())
         .and_then(|mut sim| sim.run(&mut rec))
         .map_err(|source| Error::Sim {
             seed,
@@ -543,10 +610,12 @@ pub fn evaluate(
             let (day, training) = &days[s];
             let cfg = Config {
                 seed: seeds[s],
+                vehicles: source.fleet(seeds[s]).unwrap_or(spec.sim.vehicles),
                 ..spec.sim.clone()
             };
             let mut reb = build(kind, day, training, spec);
-            let out = Simulator::new(day, cfg)
+            let dispatcher = source.dispatcher(seeds[s]).unwrap_or(spec.dispatcher);
+            let out = Simulator::with_dispatcher(day, cfg, dispatcher.build())
                 .and_then(|mut sim| sim.run(reb.as_mut()))
                 .map_err(|source| Error::Sim {
                     seed: seeds[s],
@@ -583,8 +652,21 @@ pub fn evaluate(
         scenario: source.name().to_string(),
         // What each day ran: the trips asked for, or all of a recorded day's when it has
         // fewer (the Manhattan file's 19,979 requests keep 18,843 inside the network's area).
-        trips: days.first().map_or(spec.trips, |(d, _)| d.trips().len()),
-        vehicles: spec.sim.vehicles,
+        // Where each seed draws its own world (`worlds`), the means over the seeds.
+        trips: if days.is_empty() {
+            spec.trips
+        } else {
+            days.iter().map(|(d, _)| d.trips().len()).sum::<usize>() / days.len()
+        },
+        vehicles: if seeds.is_empty() {
+            spec.sim.vehicles
+        } else {
+            seeds
+                .iter()
+                .map(|&s| source.fleet(s).unwrap_or(spec.sim.vehicles))
+                .sum::<usize>()
+                / seeds.len()
+        },
         seeds,
         objective: spec.objective,
         lambda: spec.lambda,
@@ -648,10 +730,15 @@ impl EvalReport {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "{}: {} trips / {} vehicles, {} seeds ({}..={}), objective {} ({}), {:.1} s",
+            "{}: {} trips / {} vehicles{}, {} seeds ({}..={}), objective {} ({}), {:.1} s",
             self.scenario,
             thousands(self.trips),
             thousands(self.vehicles),
+            if self.scenario == "worlds" {
+                " (means: each seed its own world)"
+            } else {
+                ""
+            },
             self.seeds.len(),
             self.seeds.first().copied().unwrap_or(0),
             self.seeds.last().copied().unwrap_or(0),
@@ -773,6 +860,7 @@ mod tests {
             objective: Objective::Pickup,
             lambda: 0.0,
             policy: None,
+            dispatcher: crate::dispatch::DispatcherKind::default(),
         };
         let frames = record_day(&source, &spec, RebalancerKind::Nr, 3).unwrap();
         assert_eq!(frames.len(), 24);

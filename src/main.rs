@@ -165,7 +165,7 @@ fn run_network_build(a: BuildArgs) -> Result<()> {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// Scenario: `synthetic` (a generated city; needs no files), `chicago-loop` (the paper's
+    /// Scenario: `synthetic` (a generated city; needs no files), `worlds` (the randomized training worlds: each seed its own city, demand, window and fleet), `chicago-loop` (the paper's
     /// box on Chicago's tract network, demand from real distributions; also
     /// `chicago-loop-saturday`, `chicago-loop-tuesday`), `manhattan` (the bundled real day,
     /// 2014-12-21), or `files` (your own: --network FILE --trips FILE).
@@ -286,6 +286,12 @@ struct EvalArgs {
     /// after the waiting customers.
     #[arg(long)]
     arrival_order: bool,
+    /// The dispatcher serving riders and rebalancing requests: `greedy` (each request in
+    /// arrival order takes its nearest free vehicle, the paper's) or `batched` (every minute,
+    /// the waiting customers then the rebalancing requests matched closest pair first).
+    /// `worlds` draws its own per day
+    #[arg(long, default_value = "greedy", value_parser = parse_dispatcher)]
+    dispatcher: fleetrl::dispatch::DispatcherKind,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -601,6 +607,16 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
             (Box::new(source), trips, a.vehicles.unwrap_or(100))
         }
+        "worlds" => {
+            if a.trips.is_some() || a.vehicles.is_some() {
+                bail!("worlds draws each day's trips and fleet; leave out --trips and --vehicles");
+            }
+            let loaded = scenario::load("worlds", &data_dir, scenario::Options::default())?;
+            for note in &loaded.notes {
+                eprintln!("{note}");
+            }
+            (loaded.source, loaded.default_trips, loaded.default_vehicles)
+        }
         name
         @ ("chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" | "manhattan") => {
             if name == "manhattan" {
@@ -739,6 +755,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         objective: a.objective,
         lambda: a.lambda,
         policy,
+        dispatcher: a.dispatcher,
     };
     let runs = a.seeds as u64 * kinds.len() as u64;
     let bar = ProgressBar::new(runs).with_style(
@@ -814,4 +831,14 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
+}
+
+fn parse_dispatcher(s: &str) -> Result<fleetrl::dispatch::DispatcherKind, String> {
+    fleetrl::dispatch::DispatcherKind::parse(s).ok_or_else(|| {
+        let names: Vec<&str> = fleetrl::dispatch::DispatcherKind::ALL
+            .iter()
+            .map(|k| k.name())
+            .collect();
+        format!("{s:?} is not a dispatcher; known: {}", names.join(", "))
+    })
 }

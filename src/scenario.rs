@@ -1,6 +1,8 @@
 //! The bundled scenarios by name, for the CLI, the Python bindings and the service alike.
 //!
 //! - `synthetic`: the generated lattice city (100 nodes, 8 km, 5x5 grid); needs no files.
+//! - `worlds`: the randomized training worlds ([`crate::demand::worlds`]): each seed its own
+//!   city, demand, window and fleet; `--trips` and `--vehicles` are the world's.
 //! - `chicago-loop`, `chicago-loop-saturday`, `chicago-loop-tuesday`: the paper's box on
 //!   Chicago's tract network ([`crate::demand::chicago`]).
 //! - `manhattan`: the real 2014-12-21 day ([`crate::demand::manhattan`]).
@@ -8,12 +10,13 @@
 use crate::demand::import::{self, ImportReport};
 use crate::demand::synthetic::NetworkParams;
 use crate::demand::{chicago, manhattan};
-use crate::eval::{FileSource, ScenarioSource, SyntheticSource};
+use crate::eval::{FileSource, ScenarioSource, SyntheticSource, WorldsSource};
 use std::path::{Path, PathBuf};
 
 /// Names [`load`] knows.
-pub const NAMES: [&str; 5] = [
+pub const NAMES: [&str; 6] = [
     "synthetic",
+    "worlds",
     "chicago-loop",
     "chicago-loop-saturday",
     "chicago-loop-tuesday",
@@ -104,6 +107,17 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
                 notes: vec!["synthetic city: 100 nodes over 8 km, 5x5 grid".into()],
             })
         }
+        "worlds" => Ok(Loaded {
+            source: Box::new(WorldsSource::new()),
+            default_trips: 1_500,
+            default_vehicles: 100,
+            notes: vec![format!(
+                "training worlds: {} cities of 6-16 nodes a side, cells of 0.5-2.5 km, 400-8,000 \
+                 trips a day in a window of 4-24 h, 0.015-0.15 vehicles a trip; each seed draws \
+                 its own trips and fleet",
+                crate::demand::worlds::CITIES
+            )],
+        }),
         "chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" => {
             let day = match name {
                 "chicago-loop" => chicago::Day::Friday,

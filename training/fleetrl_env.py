@@ -3,14 +3,16 @@
 Observation, action and reward are computed in Rust (``fleetrl::policy``), so this file, the
 service and ``fleetrl eval --rebalancers rl`` agree by construction; see training/README.md.
 
-- observation (layout v3): ``3 * cells + 1`` floats: free vehicles per cell, requests per cell
-  over the previous interval and the forecast of the next interval's requests per cell (t-SAR's,
-  from another day; ``R_t`` again on the ``no_forecast_share`` of days without one), each as
-  ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time of day in ``[0, 1)``.
+- observation (layouts v3, v4): ``3 * cells + 1`` floats: free vehicles per cell, requests per
+  cell over the previous interval and the forecast of the next interval's requests per cell
+  (t-SAR's, from another day; ``R_t`` again on the ``no_forecast_share`` of days without one),
+  each as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time of day in
+  ``[0, 1)``.
 - action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share around a
   prior of ``1 - FORECAST_WEIGHT`` of the recent requests' shares and ``FORECAST_WEIGHT`` of the
   forecast's, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing requests, the
-  forecast's total times ``COUNT_RANGE ** a`` (at most the free vehicles).
+  forecast's total times ``COUNT_RANGE ** a`` from ``a = -1/2`` up and a straight line down to
+  none at ``a = -1`` (layout v4; at most the free vehicles).
 - reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval, the wait being
   the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
   paper's).
@@ -22,6 +24,16 @@ first draws which size (and city) the day has, so one policy learns from several
 maps; they must share the grid shape. ``reward_scales`` (one factor per size) multiplies each
 size's reward, so sizes whose costs differ by orders of magnitude weigh alike (train.py's
 ``--reward-norm nr``).
+
+A ``("worlds", 0, 0)`` entry draws a randomized world per day (``fleetrl::demand::worlds``: its
+own city, demand, window and fleet). Its worlds differ in cost by two orders of magnitude (a
+saturated world's riders wait an hour, an ample one's a minute), so each day's reward is
+divided by what no rebalancing costs on that day (run first, ~10 ms) and multiplied by
+``WORLDS_NR_RETURN``: a day's return is ``-WORLDS_NR_RETURN x`` its cost against NR's, the
+validation score's measure (with a floor of ``WORLDS_FLOOR_WAIT_MIN`` per rider for days where
+nobody waits).
+Steps where no policy output can ask for anything (no forecast and no recent requests) are run
+through in Rust (``skip_quiet``); their costs go to the next step.
 """
 
 from __future__ import annotations
@@ -31,6 +43,8 @@ import gymnasium as gym
 import numpy as np
 
 TRAIN_SEED_BASE = 1_000
+WORLDS_NR_RETURN = 40.0  # about chicago-loop's NR return per day at 15 trips a vehicle
+WORLDS_FLOOR_WAIT_MIN = 0.3
 
 DEFAULT_CONFIG = {
     "scenario": "chicago-loop",
@@ -63,8 +77,9 @@ class FleetEnv(gym.Env):
         self.sims = [
             fleetrl_sim.Sim(
                 scenario,
-                trips=int(t),
-                vehicles=int(v),
+                trips=int(t) if scenario != "worlds" else None,
+                vehicles=int(v) if scenario != "worlds" else None,
+                skip_quiet=True,
                 lambda_=float(cfg["lambda_"]),
                 rebalance_interval_min=int(cfg["rebalance_interval_min"]),
                 objective=cfg["objective"],
@@ -87,6 +102,7 @@ class FleetEnv(gym.Env):
                 f"got {cfg['reward_scales']}"
             )
         self.reward_scale = self.reward_scales[0]
+        self.day_scale = 1.0
         shapes = {s.grid_shape for s in self.sims}
         if len(shapes) > 1:
             raise ValueError(f"the scales' scenarios have different grids: {sorted(shapes)}")
@@ -107,11 +123,20 @@ class FleetEnv(gym.Env):
         self.day_seed = int(self.np_random.integers(TRAIN_SEED_BASE, 2**31))
         if options and "day_seed" in options:
             self.day_seed = int(options["day_seed"])
+        self.day_scale = 1.0
+        if self.sim.scenario == "worlds":
+            self.sim.reset(self.day_seed)
+            nr, done = 0.0, False
+            while not done:
+                _, reward, done, _ = self.sim.step_baseline("nr")
+                nr += reward
+            floor = WORLDS_FLOOR_WAIT_MIN * self.sim.trips / max(1, self.sim.vehicles)
+            self.day_scale = WORLDS_NR_RETURN / max(-nr, floor)
         obs = np.asarray(self.sim.reset(self.day_seed), dtype=np.float32)
         return obs, {"day_seed": self.day_seed}
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         obs, reward, done, info = self.sim.step(action.tolist())
-        reward = float(reward) * self.reward_scale
+        reward = float(reward) * self.reward_scale * self.day_scale
         return np.asarray(obs, dtype=np.float32), reward, done, False, info

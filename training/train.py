@@ -54,7 +54,9 @@ class Args:
     """Fleet size (without --scales)."""
     scales: str = "15000x1000,1500x100,15000x400"
     """Train on several sizes and cities, [SCENARIO:]TRIPSxVEHICLES,... (each day draws one;
-    validates each; the scenario defaults to --scenario); empty: just --trips x --vehicles."""
+    validates each; the scenario defaults to --scenario), or `worlds` (a randomized world per
+    day: its own city, demand, window and fleet; repeat it to weigh it more); empty: just
+    --trips x --vehicles."""
     actor: str = "percell"
     """The actor: percell (convolutional to a preference per cell, a pooled head for the count;
     transfers across maps) or paper (the paper's CNN with a fully connected head)."""
@@ -79,6 +81,8 @@ class Args:
     """Env steps per iteration (the paper's horizon of 4000)."""
     minibatch_size: int = 128
     """SGD minibatch (the paper's)."""
+    learner_threads: int = 2
+    """Torch threads of the learner (in the driver; the env runners keep one each)."""
     num_epochs: int = 10
     """SGD passes over each batch (the paper: 30; 10 here to fit 2 cores)."""
     lr: float = 3e-4
@@ -179,6 +183,9 @@ def parse_scales(args: Args) -> list[tuple[str, int, int]]:
         return [(args.scenario, args.trips, args.vehicles)]
     sizes = []
     for part in args.scales.split(","):
+        if part.strip() == "worlds":
+            sizes.append(("worlds", 0, 0))  # each day draws its own trips and fleet
+            continue
         scenario, _, size = part.strip().rpartition(":")
         try:
             t, v = (int(x) for x in size.lower().split("x"))
@@ -534,11 +541,20 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
     # A percell v2 actor becomes a v3 one that ignores the forecast: zero weights for it.
     migrate = (
         meta.get("fleetrl.layout") == V2_LAYOUT
-        and fleetrl_sim.LAYOUT_VERSION == V3_LAYOUT
+        and fleetrl_sim.LAYOUT_VERSION in (V3_LAYOUT, V4_LAYOUT)
         and actor == "percell"
     )
+    # v4 reads v3's observation and action vectors: a v3 actor's weights serve as they are
+    # (v4's count reaches zero below a = -1/2, where v3's stopped at a quarter).
+    same_vectors = (
+        meta.get("fleetrl.layout") == V3_LAYOUT and fleetrl_sim.LAYOUT_VERSION == V4_LAYOUT
+    )
     want = {
-        "fleetrl.layout": V2_LAYOUT if migrate else fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.layout": V2_LAYOUT
+        if migrate
+        else V3_LAYOUT
+        if same_vectors
+        else fleetrl_sim.LAYOUT_VERSION,
         "fleetrl.actor": actor,
         "fleetrl.grid": f"{grid[0]}x{grid[1]}",
     }
@@ -561,6 +577,7 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
 
 V2_LAYOUT = "fleetrl-grid-v2"
 V3_LAYOUT = "fleetrl-grid-v3"
+V4_LAYOUT = "fleetrl-grid-v4"
 
 
 def migrate_percell_v2(weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -631,7 +648,8 @@ def main() -> None:
     print(f"run {run_name} -> {run_dir}", flush=True)
 
     torch.manual_seed(args.seed)
-    torch.set_num_threads(1)
+    # The driver's learner runs while the env runners wait (PPO here is synchronous).
+    torch.set_num_threads(args.learner_threads)
     np.random.seed(args.seed)
 
     import ray
@@ -673,17 +691,20 @@ def main() -> None:
     }
     # One probe env per size for validation, with the forecast on every day as in `fleetrl
     # eval`; the first is also the export's reference.
+    # A size repeated in --scales (to weigh it more) is validated once.
+    sizes_once = list(dict.fromkeys(sizes))
     probes = [
         FleetEnv(
             {**env_config, "scenario": sc, "trips": t, "vehicles": v, "no_forecast_share": 0.0}
         )
-        for sc, t, v in sizes
+        for sc, t, v in sizes_once
     ]
     probe = probes[0]
     if len(sizes) > 1:
         env_config["scales"] = sizes
     scales = reward_scales(probes, args.reward_norm)
     if scales is not None:
+        scales = [scales[sizes_once.index(size)] for size in sizes]
         env_config["reward_scales"] = scales
         print(f"reward scales ({args.reward_norm}): {[round(x, 4) for x in scales]}", flush=True)
     nx, ny = probe.sim.grid_shape
@@ -748,7 +769,7 @@ def main() -> None:
         state["nr_wait"] = state["nr_waits"][0]
     if state.get("best_score") is None and state["best_wait"] is not None:
         state["best_score"] = state["best_wait"] / state["nr_wait"]  # a run from before scales
-    print(f"validation days: NR mean wait {state['nr_waits']} min at {sizes}", flush=True)
+    print(f"validation days: NR mean wait {state['nr_waits']} min at {sizes_once}", flush=True)
 
     metrics_path = run_dir / "metrics.csv"
     fields = [

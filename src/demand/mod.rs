@@ -10,6 +10,7 @@ pub mod chicago;
 pub mod import;
 pub mod manhattan;
 pub mod synthetic;
+pub mod worlds;
 pub mod zones;
 
 use crate::grid::Grid;

@@ -104,6 +104,11 @@ impl Default for DemandParams {
 
 /// Builds the lattice network. O(side^2) nodes; routing tables O(n^2) bytes.
 pub fn network(p: NetworkParams) -> RoadNetwork {
+    network_at_speed(p, DOWNTOWN_SPEED_SHARE)
+}
+
+/// [`network`] with streets at `speed_share` of the city-wide hourly speeds.
+pub fn network_at_speed(p: NetworkParams, speed_share: f32) -> RoadNetwork {
     assert!(p.side >= 2, "a synthetic network needs at least 2x2 nodes");
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(p.seed ^ 0x6e65_7477_6f72_6b00);
     let spacing = p.extent_m / (p.side - 1) as f64;
@@ -124,7 +129,7 @@ pub fn network(p: NetworkParams) -> RoadNetwork {
         for (from, to) in [(a, c), (c, a)] {
             let edge_factor = 0.8 + 0.4 * rng.random::<f32>();
             let times: [f32; 24] = std::array::from_fn(|h| {
-                let speed_ms = HOURLY_MPH[h] * 0.44704 * DOWNTOWN_SPEED_SHARE * edge_factor;
+                let speed_ms = HOURLY_MPH[h] * 0.44704 * speed_share * edge_factor;
                 length / speed_ms
             });
             b.add_edge(from, to, length, EdgeTime::Hourly(times));
@@ -184,8 +189,18 @@ fn kernel(net: &RoadNetwork, centre: Point, sigma_m: f64) -> Vec<f64> {
 
 /// A day of trips on `net` (any network whose nodes lie in `0..extent_m` squared).
 pub fn demand(net: &RoadNetwork, extent_m: f64, p: DemandParams) -> Vec<Trip> {
+    demand_by_hour(net, extent_m, p, &HOURLY_PROFILE)
+}
+
+/// [`demand`] with trip hours drawn from `profile` (relative volume by hour, positive).
+pub fn demand_by_hour(
+    net: &RoadNetwork,
+    extent_m: f64,
+    p: DemandParams,
+    profile: &[f64; 24],
+) -> Vec<Trip> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(p.seed ^ 0x6465_6d61_6e64_0000);
-    let hours = WeightedIndex::new(HOURLY_PROFILE).expect("positive profile");
+    let hours = WeightedIndex::new(profile).expect("positive profile");
     // Hotspots move continuously; sampling weights are refreshed every 15 minutes.
     let slots = 96;
     let slot_s = DAY_S / slots as f64;

@@ -1,7 +1,7 @@
 //! One training episode: a day of a scenario stepped one rebalance interval at a time, the
 //! policy's vectors in and out. The Gymnasium env (`training/`) is a thin wrapper of this.
 
-use super::{action_len, decode, encode, obs_len};
+use super::{action_len, decode, encode, forecast_or_recent, obs_len};
 use crate::eval::ScenarioSource;
 use crate::metrics::{Objective, RunReport};
 use crate::rebalance::{Forecast, Observation, RebalanceAction};
@@ -22,6 +22,10 @@ pub struct EpisodeSpec {
     /// in its place, as the service does before it has recorded a day); the others carry
     /// t-SAR's forecast from the source's training day. Which days is a function of the seed.
     pub no_forecast_share: f64,
+    /// Run through the steps where any policy output decodes to no request (no forecast and
+    /// no recent requests: the night of a city, the hours before a partial day): their costs
+    /// go to the next step the policy takes. Training sets it, so its samples are decisions.
+    pub skip_quiet: bool,
 }
 
 impl EpisodeSpec {
@@ -60,6 +64,8 @@ pub struct Episode {
     objective: Objective,
     lambda: f64,
     done: bool,
+    skip_quiet: bool,
+    trips: usize,
 }
 
 impl Episode {
@@ -75,9 +81,11 @@ impl Episode {
         let day = source.day(spec.trips, seed);
         let cfg = Config {
             seed,
+            vehicles: source.fleet(seed).unwrap_or(spec.sim.vehicles),
             ..spec.sim.clone()
         };
-        let mut sim = Simulator::new(&day, cfg)?;
+        let dispatcher = source.dispatcher(seed).unwrap_or_default();
+        let mut sim = Simulator::with_dispatcher(&day, cfg, dispatcher.build())?;
         let forecast = (!spec.without_forecast(seed)).then(|| {
             crate::eval::forecast(
                 &source.training_day(seed),
@@ -93,7 +101,7 @@ impl Episode {
             None => first,
         };
         let obs = encode(&last);
-        Ok(Self {
+        let mut episode = Self {
             sim,
             forecast,
             last,
@@ -101,7 +109,34 @@ impl Episode {
             objective: spec.objective,
             lambda: spec.lambda,
             done: false,
-        })
+            skip_quiet: spec.skip_quiet,
+            trips: day.trips().len(),
+        };
+        if episode.skip_quiet {
+            // The costs before the first decision are nobody's: no action could change them.
+            episode.skip_quiet_steps(None)?;
+        }
+        Ok(episode)
+    }
+
+    /// Whether every policy output decodes to no request now.
+    fn quiet(&self) -> bool {
+        forecast_or_recent(&self.last).iter().all(|&x| x <= 0.0)
+    }
+
+    /// Steps through quiet steps ([`EpisodeSpec::skip_quiet`]), adding their costs to `into`.
+    fn skip_quiet_steps(&mut self, mut into: Option<&mut Step>) -> Result<(), sim::Error> {
+        while !self.done && self.quiet() {
+            let s = self.step_with(RebalanceAction::None)?;
+            if let Some(acc) = into.as_deref_mut() {
+                acc.reward += s.reward;
+                acc.wait_cost += s.wait_cost;
+                acc.empty_km += s.empty_km;
+                acc.obs = s.obs;
+                acc.done = s.done;
+            }
+        }
+        Ok(())
     }
 
     pub fn obs(&self) -> &[f32] {
@@ -116,6 +151,16 @@ impl Episode {
     /// The raw observation behind [`obs`](Self::obs).
     pub fn observation(&self) -> &Observation {
         &self.last
+    }
+
+    /// Vehicles of this day's fleet.
+    pub fn fleet(&self) -> usize {
+        self.sim.config().vehicles
+    }
+
+    /// Trip requests of this day.
+    pub fn trips(&self) -> usize {
+        self.trips
     }
 
     pub fn is_done(&self) -> bool {
@@ -138,7 +183,11 @@ impl Episode {
     /// # Panics
     /// When `action` is not [`action_len`](Self::action_len) long.
     pub fn step(&mut self, action: &[f32]) -> Result<Step, sim::Error> {
-        self.step_with(RebalanceAction::Cells(decode(action, &self.last)))
+        let mut step = self.step_with(RebalanceAction::Cells(decode(action, &self.last)))?;
+        if self.skip_quiet {
+            self.skip_quiet_steps(Some(&mut step))?;
+        }
+        Ok(step)
     }
 
     /// Like [`step`](Self::step) with a rebalancing decision of any kind (baselines).

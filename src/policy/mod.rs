@@ -3,7 +3,7 @@
 //! `fleetrl eval --rebalancers rl` and the service all call these two functions, so the policy
 //! sees and acts the same everywhere. `training/README.md` gives the reasons for each choice.
 //!
-//! # Observation (layout v3): `3 * cells + 1` floats
+//! # Observation (layouts v3 and v4): `3 * cells + 1` floats
 //! Cells are row-major from the south-west corner (`iy * nx + ix`), as [`crate::grid::Grid`]
 //! numbers them.
 //! - `[0, cells)`: `V_t`, free vehicles per cell, as `V_c * cells / fleet`: 1.0 in every cell
@@ -24,8 +24,9 @@
 //! # Action: `cells + 1` floats, each clipped to `[-1, 1]`
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
 //!   COUNT_RANGE^a)` where `F` is `F_t`'s total, so `a = 0` asks for one vehicle per expected
-//!   request, `-1` for a quarter of that, `1` for four times it; never more than the free
-//!   vehicles.
+//!   request, `-1/2` for half of that, `1` for four times it; never more than the free
+//!   vehicles. Below `a = -1/2` layout v4 goes down a straight line to no request at `a = -1`
+//!   ([`count_factor`]: a short fleet can be held where it stands); v3 goes on to a quarter.
 //! - `[0, cells)`: cell preferences relative to the demand. The share of cell `c` is
 //!   proportional to `prior_c * exp(ACTION_TEMPERATURE * a_c)`, where the prior is
 //!   [`FORECAST_WEIGHT`] of `F_t`'s share and the rest `R_t`'s, mixed with [`PRIOR_UNIFORM`] of
@@ -40,7 +41,8 @@
 //! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
 //! # Older layouts
-//! [`Layout::V2`] (2026-12, `models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
+//! [`Layout::V3`] is v4 but for the count below `a = -1/2`; a v3 model is served in its own
+//! layout. [`Layout::V2`] (`models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
 //! the count and prior from `R_t` alone. A v2 model is still served, in its own layout.
 //! Layout v1 (until 2026-12) asked for a fraction `(a + 1) / 2` of the free vehicles; a v1
 //! model is refused with a message naming the layouts this build reads.
@@ -63,19 +65,23 @@ pub enum Layout {
     V2,
     /// `V_t`, `R_t`, the forecast `F_t`, time; the prior follows `R_t` and `F_t`.
     V3,
+    /// V3's observation; the count reaches zero ([`count_factor`]), so a policy can hold the
+    /// fleet where it is when every vehicle is needed where it stands.
+    V4,
 }
 
 impl Layout {
     /// The layout new models are trained for.
-    pub const CURRENT: Layout = Layout::V3;
+    pub const CURRENT: Layout = Layout::V4;
     /// Every layout this build runs, oldest first.
-    pub const ALL: [Layout; 2] = [Layout::V2, Layout::V3];
+    pub const ALL: [Layout; 3] = [Layout::V2, Layout::V3, Layout::V4];
 
     /// The name in the model's metadata.
     pub const fn name(self) -> &'static str {
         match self {
             Layout::V2 => "fleetrl-grid-v2",
             Layout::V3 => "fleetrl-grid-v3",
+            Layout::V4 => "fleetrl-grid-v4",
         }
     }
 
@@ -83,12 +89,17 @@ impl Layout {
         Self::ALL.into_iter().find(|l| l.name() == s)
     }
 
-    /// Grids in the observation (two in v2, three in v3).
+    /// Grids in the observation (two in v2, three in v3 and v4).
     pub const fn grids(self) -> usize {
         match self {
             Layout::V2 => 2,
-            Layout::V3 => 3,
+            Layout::V3 | Layout::V4 => 3,
         }
+    }
+
+    /// Whether the observation carries the forecast `F_t` (v3 and v4).
+    pub const fn has_forecast(self) -> bool {
+        !matches!(self, Layout::V2)
     }
 
     /// Length of the observation vector of a grid of `cells` cells.
@@ -110,7 +121,7 @@ impl Layout {
         for grid in [&obs.free_vehicles, &obs.waiting_requests] {
             out.extend(grid.as_slice().iter().map(|&n| clip(n as f32)));
         }
-        if self == Layout::V3 {
+        if self.has_forecast() {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
@@ -139,10 +150,13 @@ impl Layout {
             }
         };
         let free = obs.free_vehicles.total();
-        let factor = (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp();
+        let factor = match self {
+            Layout::V2 | Layout::V3 => (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp(),
+            Layout::V4 => count_factor(clip(action[cells])),
+        };
         let basis = match self {
             Layout::V2 => obs.waiting_requests.total() as f64,
-            Layout::V3 => forecast_or_recent(obs)
+            Layout::V3 | Layout::V4 => forecast_or_recent(obs)
                 .iter()
                 .map(|&x| x.max(0.0) as f64)
                 .sum(),
@@ -150,7 +164,7 @@ impl Layout {
         let n = ((basis * factor).round() as u64).min(free);
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
-            Layout::V3 => forecast_prior_shares(obs),
+            Layout::V3 | Layout::V4 => forecast_prior_shares(obs),
         };
         let weights: Vec<f64> = action[..cells]
             .iter()
@@ -177,6 +191,18 @@ pub const PRIOR_UNIFORM: f64 = 0.01;
 /// The count's range around `R_t`'s total: `a = -1` asks for a quarter of it, `a = 1` for four
 /// times it (capped by the free vehicles).
 pub const COUNT_RANGE: f64 = 4.0;
+/// Layout v4's count factor for a count action `a` in `[-1, 1]`: `COUNT_RANGE^a` (v3's) from
+/// `a = -1/2` up, so v3's file acts the same there; below it a straight line from half the
+/// expected demand (at `-1/2`) down to nothing (at `-1`).
+pub fn count_factor(a: f32) -> f64 {
+    let a = a.clamp(-1.0, 1.0) as f64;
+    if a >= -0.5 {
+        (COUNT_RANGE.ln() * a).exp()
+    } else {
+        COUNT_RANGE.powf(-0.5) * (a + 1.0) / 0.5
+    }
+}
+
 /// Layout v3: the forecast's weight in the prior's demand share (the rest is `R_t`'s). Of 0,
 /// 0.3, 0.5, 0.7 and 1 (the decoder at `a = 0`, 5 seeds, every 30 min), 0.3 gave the lowest
 /// rider's wait on chicago-loop 1,500 / 100 and 15,000 / 1,000, its Tuesday, and Manhattan at
@@ -308,6 +334,24 @@ mod tests {
     }
 
     #[test]
+    fn v4_counts_as_v3_from_minus_half_and_reaches_nothing() {
+        let mut o = obs(vec![50, 50, 50, 50], vec![10, 10, 10, 10], 200);
+        o.forecast = Some(vec![20.0, 20.0, 20.0, 20.0]);
+        let count = |layout: Layout, a: f32| layout.decode(&[0.0, 0.0, 0.0, 0.0, a], &o).total();
+        for a in [-0.5, -0.25, 0.0, 0.5, 1.0] {
+            assert_eq!(count(Layout::V4, a), count(Layout::V3, a), "a = {a}");
+        }
+        // 80 expected requests: v3 never asks for fewer than a quarter of them.
+        assert_eq!(count(Layout::V3, -1.0), 20);
+        assert_eq!(count(Layout::V4, -1.0), 0);
+        assert_eq!(count(Layout::V4, -0.75), 20);
+        assert_eq!(count(Layout::V4, -0.5), 40);
+        assert!((count_factor(-0.5) - 0.5).abs() < 1e-12);
+        assert_eq!(count_factor(-1.0), 0.0);
+        assert_eq!(count_factor(-3.0), 0.0);
+    }
+
+    #[test]
     fn encoding_is_per_vehicle_so_scaled_fleets_look_alike() {
         let small = encode(&obs(vec![10, 0, 5, 5], vec![4, 0, 0, 100], 40));
         let grids = [1.0, 0.0, 0.5, 0.5, 0.4, 0.0, 0.0, 10.0];
@@ -333,9 +377,14 @@ mod tests {
             PriorRebalancer::default().decide(&o, &mut rng()),
             RebalanceAction::Cells(decode(&[0.0; 5], &o))
         );
-        // Count factor COUNT_RANGE^a: a = 1 asks for 16, a = -1 for 1 (4 / 4), a = 0.5 for 8.
+        // Count factor COUNT_RANGE^a: a = 1 asks for 16, a = -1 for 1 (4 / 4) in v3 and for
+        // nothing in v4, a = 0.5 for 8.
         assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &o).total(), 16);
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(), 1);
+        assert_eq!(
+            Layout::V3.decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(),
+            1
+        );
+        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(), 0);
         assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, 0.5], &o).total(), 8);
         // Never more than the free vehicles: 40 recent requests, a = 1 asks for 160, 20 free.
         let busy = obs(vec![10, 0, 5, 5], vec![30, 0, 0, 10], 40);
@@ -393,7 +442,7 @@ mod tests {
         assert_eq!(Layout::V3.encode(&o)[8..12], v2[4..8]);
         assert_eq!(Layout::parse("fleetrl-grid-v3"), Some(Layout::V3));
         assert_eq!(Layout::parse("fleetrl-grid-v1"), None);
-        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v3");
+        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v4");
     }
 
     fn rng() -> crate::sim::SimRng {

@@ -319,8 +319,8 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
             "fleetrl.layout",
             format!(
                 "{layout:?}; this build reads {} (the observation or action's meaning changed: \
-                 export the model again with this version's training/train.py, or use the \
-                 models/policy.onnx shipped with it, layout {LAYOUT_VERSION:?})",
+                 export the model again with this version's training/train.py (layout \
+                 {LAYOUT_VERSION:?}), or use the models/policy.onnx shipped with it)",
                 known.join(" and ")
             ),
         ));

@@ -270,11 +270,11 @@ impl App {
                 rec
             }
         };
-        if policy.layout() == crate::policy::Layout::V3 && !cfg.forecast {
+        if policy.layout().has_forecast() && !cfg.forecast {
             tracing::info!(
                 "forecast = false: the policy reads the last interval's requests in its forecast's place"
             );
-        } else if policy.layout() == crate::policy::Layout::V3 {
+        } else if policy.layout().has_forecast() {
             tracing::info!(
                 recorded_days = recorder.days().len(),
                 "the policy's forecast of each interval comes from the recorded days before it \

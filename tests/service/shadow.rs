@@ -80,6 +80,7 @@ fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
             objective: fleetrl::metrics::Objective::Pickup,
             lambda: 0.0,
             policy: Some(policy),
+            dispatcher: fleetrl::dispatch::DispatcherKind::default(),
         },
         &|| {},
     )

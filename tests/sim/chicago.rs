@@ -125,6 +125,7 @@ fn where_the_fleet_is_short_the_papers_ordering_holds() {
         objective: fleetrl::metrics::Objective::Pickup,
         lambda: 0.0,
         policy: None,
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
     };
     let report = eval::evaluate(&c.source, &spec, &|| {}).unwrap();
     let w: Vec<f64> = report.rebalancers.iter().map(|r| r.mean_wait_min).collect();

@@ -130,6 +130,67 @@ fn bad_arguments_are_refused_with_a_clear_message() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("known: pickup, assignment"), "{err}");
+
+    let out = fleetrl()
+        .args(["eval", "--dispatcher", "auction"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("known: greedy, batched"), "{err}");
+
+    let out = fleetrl()
+        .args(["eval", "--scenario", "worlds", "--vehicles", "50"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("worlds draws each day's trips and fleet"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_batched_dispatcher_and_the_training_worlds_run_from_the_cli() {
+    let run = |args: &[&str]| {
+        let dir = std::env::temp_dir().join(format!(
+            "fleetrl-cli-dispatch-{}-{}",
+            std::process::id(),
+            args.join("-")
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        let json = dir.join("out.json");
+        stdout_of(
+            fleetrl()
+                .args(["eval", "--seeds", "2", "--rebalancers", "nr,plus-one"])
+                .args(args)
+                .arg("--json")
+                .arg(&json),
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        v["rebalancers"][1]["pickup_wait_min"]["mean"]
+            .as_f64()
+            .unwrap()
+    };
+    let small = [
+        "--scenario",
+        "synthetic",
+        "--trips",
+        "600",
+        "--vehicles",
+        "30",
+    ];
+    let greedy = run(&small);
+    let batched = run(&[&small[..], &["--dispatcher", "batched"]].concat());
+    assert!(greedy > 0.0 && batched > 0.0);
+    assert_ne!(
+        greedy, batched,
+        "another dispatcher serves the same day otherwise"
+    );
+    assert!(run(&["--scenario", "worlds"]) > 0.0);
 }
 
 #[test]

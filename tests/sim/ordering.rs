@@ -17,6 +17,7 @@ fn sar_star_beats_no_rebalancing_which_beats_random_over_ten_seeds() {
         objective: fleetrl::metrics::Objective::Assignment,
         lambda: 0.0,
         policy: None,
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
     };
     let report = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let wait = |name: &str| {

@@ -64,9 +64,10 @@ fn shipped_policy_matches_its_fixture(name: &str) {
     assert!(worst < 1e-4, "largest difference from Python: {worst}");
     let info = policy.info();
     assert_eq!((info.nx, info.ny), (5, 5));
-    // The shipped policy is in this build's layout; manhattan.onnx stays in v2 (served as is).
+    // The shipped policy is layout v3 and manhattan.onnx v2, each served in its own layout
+    // (training writes v4, `Layout::CURRENT`).
     let want = if name == "policy" {
-        policy::Layout::CURRENT
+        policy::Layout::V3
     } else {
         policy::Layout::V2
     };
@@ -191,6 +192,7 @@ fn the_rl_rebalancer_runs_in_an_evaluation_and_is_deterministic() {
         objective: fleetrl::metrics::Objective::Pickup,
         lambda: 0.0,
         policy: Some(policy),
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
     };
     let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let b = eval::evaluate(&source, &spec, &|| {}).unwrap();
@@ -227,6 +229,7 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
         objective: fleetrl::metrics::Objective::Pickup,
         lambda: 0.0,
         no_forecast_share: share,
+        skip_quiet: false,
     };
     let seed = 7;
     let forecast = Forecast::record(&source.training_day(seed), 60).rescaled_for(400, 1_200);
@@ -278,4 +281,56 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
         PlusOne.decide(ep.observation(), &mut rng),
         RebalanceAction::Cells(_) | RebalanceAction::None
     ));
+}
+
+#[test]
+fn skipping_quiet_steps_changes_nothing_but_the_steps_the_policy_sees() {
+    use fleetrl::demand::worlds::DayParams;
+    use fleetrl::eval::WorldsSource;
+    use fleetrl::policy::{Episode, EpisodeSpec};
+    let source = WorldsSource::new();
+    // A partial day that starts late: hours of nothing before its first request.
+    let seed = (0..)
+        .find(|&s| {
+            let p = DayParams::of(s);
+            p.start_h >= 6 && p.hours <= 12 && p.daily_trips < 2_000
+        })
+        .unwrap();
+    let spec = |skip_quiet: bool| EpisodeSpec {
+        trips: 0,
+        sim: Config {
+            vehicles: 1,
+            rebalance_interval_min: 30,
+            ..Config::default()
+        },
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        no_forecast_share: 0.0,
+        skip_quiet,
+    };
+    let run = |skip: bool| {
+        let mut ep = Episode::start(&source, &spec(skip), seed).unwrap();
+        assert_eq!(
+            ep.fleet(),
+            DayParams::of(seed).vehicles,
+            "the world's fleet"
+        );
+        let (mut steps, mut reward) = (0, 0.0);
+        let action = vec![0.3f32; ep.action_len()];
+        while !ep.is_done() {
+            reward += ep.step(&action).unwrap().reward;
+            steps += 1;
+        }
+        (steps, reward, ep.report())
+    };
+    let (all_steps, all_reward, all) = run(false);
+    let (steps, reward, skipped) = run(true);
+    assert_eq!(all_steps, 48);
+    assert!(steps < all_steps - 8, "{steps} of {all_steps}");
+    assert_eq!(skipped.trace_hash, all.trace_hash);
+    // The costs before the first decision are dropped, the rest kept.
+    assert!(
+        reward >= all_reward - 1e-9 && reward < 0.0,
+        "{reward} {all_reward}"
+    );
 }

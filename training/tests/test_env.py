@@ -155,3 +155,20 @@ def test_the_forecast_grid_is_t_sars_or_r_t_on_days_without_one():
     np.testing.assert_array_equal(obs[cells : 2 * cells], obs[2 * cells : 3 * cells])
     with pytest.raises(ValueError, match="no_forecast_share"):
         fleetrl_sim.Sim("chicago-loop", no_forecast_share=1.5)
+
+
+def test_a_worlds_day_draws_its_own_fleet_and_its_return_is_against_no_rebalancing():
+    from fleetrl_env import WORLDS_NR_RETURN
+
+    env = FleetEnv({"scales": [("worlds", 0, 0)], "rebalance_interval_min": 30})
+    fleets, returns = set(), []
+    for seed in range(1_000, 1_006):
+        # No rebalancing, stepped by the policy's path (a = -1 asks for nothing in layout v4):
+        # the day's return is -WORLDS_NR_RETURN, or less in size where riders hardly wait.
+        steps, ret, _ = run(env, seed, np.full(env.action_space.shape, -1.0, dtype=np.float32))
+        fleets.add((env.sim.trips, env.sim.vehicles))
+        assert 0 < steps <= 48
+        returns.append(ret)
+    assert len(fleets) == 6
+    assert all(-WORLDS_NR_RETURN * (1 + 1e-6) <= r < 0 for r in returns), returns
+    assert sum(r == pytest.approx(-WORLDS_NR_RETURN, rel=1e-6) for r in returns) >= 3, returns

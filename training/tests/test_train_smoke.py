@@ -35,7 +35,7 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v3"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v4"
     assert props["fleetrl.objective"] == "pickup"
     assert props["fleetrl.rebalance_interval_min"] == "60"
     assert props["fleetrl.grid"] == "5x5"

@@ -31,7 +31,7 @@ impl Sim {
     /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
     /// scenario's). `lambda_`: weight of empty km in the reward.
     #[new]
-    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None, no_forecast_share=0.0))]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None, no_forecast_share=0.0, skip_quiet=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
@@ -45,6 +45,7 @@ impl Sim {
         network: Option<PathBuf>,
         trips_file: Option<PathBuf>,
         no_forecast_share: f64,
+        skip_quiet: bool,
     ) -> PyResult<Self> {
         if !(0.0..=1.0).contains(&no_forecast_share) {
             return Err(PyValueError::new_err(
@@ -104,6 +105,7 @@ impl Sim {
             objective,
             lambda: lambda_,
             no_forecast_share,
+            skip_quiet,
         };
         Ok(Self {
             source: loaded.source,
@@ -212,14 +214,20 @@ impl Sim {
         &self.scenario
     }
 
+    /// Trips of the current day (`worlds` draws each day's), else of the settings.
     #[getter]
     fn trips(&self) -> usize {
-        self.spec.trips
+        self.episode
+            .as_ref()
+            .map_or(self.spec.trips, Episode::trips)
     }
 
+    /// Vehicles of the current day (`worlds` draws each day's), else of the settings.
     #[getter]
     fn vehicles(&self) -> usize {
-        self.spec.sim.vehicles
+        self.episode
+            .as_ref()
+            .map_or(self.spec.sim.vehicles, Episode::fleet)
     }
 
     /// Steps per day.

@@ -1,0 +1,71 @@
+#!/usr/bin/env python3
+"""The transfer table from `scripts/transfer-table`'s JSON files: per held-out row, the mean
+wait until pick-up (min) and empty km of every rebalancer, RL against the best of RR, +1,
+t-SAR and MCF (those that ran), and against NR.
+
+    scripts/transfer_summary.py models/eval/transfer/*.json
+"""
+
+import json
+import sys
+from pathlib import Path
+
+ORDER = [
+    "nr",
+    "rl",
+    "rl-no-forecast",
+    "rl-prior",
+    "sar-star",
+    "t-sar",
+    "plus-one",
+    "mcf",
+    "rr",
+]
+LABEL = {
+    "nr": "NR",
+    "rl": "RL",
+    "rl-no-forecast": "RL no F",
+    "rl-prior": "RL a=0",
+    "sar-star": "SAR*",
+    "t-sar": "t-SAR",
+    "plus-one": "+1",
+    "mcf": "MCF",
+    "rr": "RR",
+}
+BASELINES = ["rr", "plus-one", "t-sar", "mcf"]
+
+
+def main() -> None:
+    rows = []
+    for path in sys.argv[1:]:
+        d = json.loads(Path(path).read_text())
+        by = {r["name"]: r for r in d["rebalancers"]}
+        rl = by.get("rl") or by.get("rl-no-forecast") or by.get("rl-prior")
+        base = [
+            (by[b]["pickup_wait_min"]["mean"], LABEL[b]) for b in BASELINES if b in by
+        ]
+        best, best_name = min(base)
+        nr = by["nr"]["pickup_wait_min"]["mean"]
+        w = rl["pickup_wait_min"]["mean"]
+        cells = []
+        for k in ORDER:
+            if k in by:
+                r = by[k]
+                cells.append(
+                    f"{LABEL[k]} {r['pickup_wait_min']['mean']:.2f} / {r['empty_km']['mean']:,.0f}"
+                )
+        rows.append(
+            f"| {Path(path).stem} | {d['trips']:,} / {d['vehicles']:,} | {w:.3f} | "
+            f"{best:.3f} ({best_name}) | {100 * (w / best - 1):+.1f}% | "
+            f"{100 * (w / nr - 1):+.0f}% | {'; '.join(cells)} |"
+        )
+    print(
+        "| held-out row | trips / vehicles | RL | best of RR, +1, t-SAR, MCF | RL against it "
+        "| RL against NR | every rebalancer: wait (min) / empty km |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,293 @@
+//! Randomized training worlds: a family of generated cities, days and fleets, so that a policy
+//! trained across it meets a real city as one more sample of the family (domain randomization).
+//!
+//! Each day seed draws a world:
+//! - **the city**, one of [`CITIES`] (the seed picks it, so a city comes back with new days): a
+//!   jittered lattice of 6 to 16 nodes a side whose 5 x 5 grid has cells of 0.5 to 2.5 km
+//!   (log-uniform), streets at 45 to 90 % of the city-wide hourly speeds;
+//! - **the demand**: 400 to 8,000 trips a day (log-uniform), the downtown core's share 0 to 40 %
+//!   and its spread 6 to 30 % of the area, the moving hotspot's share 10 to 80 % and spread 6 to
+//!   30 %, destinations gathering 0 to 12 h ahead of the hotspot, the hourly profile Chicago's
+//!   shifted by -3 to +3 h and flattened by 0 to 60 %;
+//! - **the window**: half the days whole, the others a part of 4 to 20 h starting at any hour
+//!   (trips outside it dropped; the fleet waits where it was placed until the first request);
+//! - **the fleet**: 0.015 to 0.15 vehicles per trip of the day's daily rate (log-uniform),
+//!   from saturated (riders wait for assignment all day) to ample;
+//! - **the dispatcher**: half the days the greedy nearest-vehicle dispatcher in arrival order,
+//!   half a batched assignment every minute ([`crate::dispatch::BatchedNearest`]), so the
+//!   advice stays good whoever serves it.
+//!
+//! t-SAR's forecast of a world's day is recorded on another day of the same city, window and
+//! demand shape (1,500 trips), as for the other scenarios.
+
+use super::synthetic::{self, DemandParams, HOURLY_PROFILE, NetworkParams};
+use super::{Scenario, Trip};
+use crate::dispatch::DispatcherKind;
+use crate::geom::{BBox, Point};
+use crate::grid::Grid;
+use crate::network::RoadNetwork;
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Distinct cities of the family.
+pub const CITIES: u64 = 64;
+/// The grid every world is seen through (the policy's).
+pub const GRID: (usize, usize) = (5, 5);
+/// Trips of the day t-SAR records its forecast on.
+const TRAINING_TRIPS: usize = 1_500;
+/// The forecast's day is another day of the same world: this far in seed.
+const FORECAST_DAY_OFFSET: u64 = 1_000_003;
+
+/// One city of the family.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CityParams {
+    pub network: NetworkParams,
+    pub speed_share: f32,
+}
+
+/// One day of a world: its city, demand, window and fleet.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DayParams {
+    pub city: u64,
+    /// Trips over a whole day at this day's rate (the window keeps its share of them).
+    pub daily_trips: usize,
+    pub demand: DemandParams,
+    /// Hours the profile is shifted by (positive: later).
+    pub profile_shift_h: i32,
+    /// Share of the profile replaced by a flat one.
+    pub profile_flat: f64,
+    /// First hour of the window and its length in hours (0, 24: the whole day).
+    pub start_h: u32,
+    pub hours: u32,
+    pub vehicles: usize,
+    /// The dispatcher serving the day: greedy in arrival order, or batched (half the days).
+    pub dispatcher: DispatcherKind,
+}
+
+fn log_uniform(rng: &mut Xoshiro256PlusPlus, lo: f64, hi: f64) -> f64 {
+    (lo.ln() + rng.random::<f64>() * (hi.ln() - lo.ln())).exp()
+}
+
+fn uniform(rng: &mut Xoshiro256PlusPlus, lo: f64, hi: f64) -> f64 {
+    lo + rng.random::<f64>() * (hi - lo)
+}
+
+impl CityParams {
+    /// City `id` of the family.
+    pub fn of(id: u64) -> Self {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(id ^ 0x6369_7479_0000_0000);
+        let side = rng.random_range(6..=16usize);
+        let cell_m = log_uniform(&mut rng, 500.0, 2_500.0);
+        Self {
+            network: NetworkParams {
+                side,
+                extent_m: cell_m * GRID.0 as f64,
+                seed: id,
+            },
+            speed_share: uniform(&mut rng, 0.45, 0.9) as f32,
+        }
+    }
+}
+
+impl DayParams {
+    /// The world of day `seed`.
+    pub fn of(seed: u64) -> Self {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x776f_726c_6400_0000);
+        let city = seed % CITIES;
+        let daily_trips = log_uniform(&mut rng, 400.0, 8_000.0).round() as usize;
+        let core_share = uniform(&mut rng, 0.0, 0.4);
+        let hotspot_share = uniform(&mut rng, 0.1, 0.8).min(0.95 - core_share);
+        let demand = DemandParams {
+            trips: daily_trips,
+            core_share,
+            hotspot_share,
+            core_sigma: uniform(&mut rng, 0.06, 0.3),
+            hotspot_sigma: uniform(&mut rng, 0.06, 0.3),
+            dest_offset_h: uniform(&mut rng, 0.0, 12.0),
+            seed,
+        };
+        let profile_shift_h = rng.random_range(-3..=3);
+        let profile_flat = uniform(&mut rng, 0.0, 0.6);
+        let (start_h, hours) = if rng.random::<f64>() < 0.5 {
+            (0, 24)
+        } else {
+            let hours = rng.random_range(4..=20u32);
+            (rng.random_range(0..=24 - hours), hours)
+        };
+        let per_trip = log_uniform(&mut rng, 0.015, 0.15);
+        let vehicles = ((daily_trips as f64 * per_trip).round() as usize).max(3);
+        let dispatcher = if rng.random::<f64>() < 0.5 {
+            DispatcherKind::Greedy
+        } else {
+            DispatcherKind::Batched
+        };
+        Self {
+            city,
+            daily_trips,
+            demand,
+            profile_shift_h,
+            profile_flat,
+            start_h,
+            hours,
+            vehicles,
+            dispatcher,
+        }
+    }
+
+    /// The relative trip volume by hour: Chicago's shifted and flattened.
+    pub fn profile(&self) -> [f64; 24] {
+        let mean = HOURLY_PROFILE.iter().sum::<f64>() / 24.0;
+        std::array::from_fn(|h| {
+            let from = (h as i32 - self.profile_shift_h).rem_euclid(24) as usize;
+            (1.0 - self.profile_flat) * HOURLY_PROFILE[from] + self.profile_flat * mean
+        })
+    }
+
+    fn keeps(&self, t: &Trip) -> bool {
+        let h = t.time_s / 3600.0;
+        h >= self.start_h as f64 && h < (self.start_h + self.hours) as f64
+    }
+}
+
+/// The family: cities built once each and shared by their days.
+pub struct Worlds {
+    cities: Mutex<HashMap<u64, Arc<RoadNetwork>>>,
+    first: Arc<RoadNetwork>,
+}
+
+impl Default for Worlds {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Worlds {
+    pub fn new() -> Self {
+        let first = Self::build_city(0);
+        let cities = Mutex::new(HashMap::from([(0, Arc::clone(&first))]));
+        Self { cities, first }
+    }
+
+    fn build_city(id: u64) -> Arc<RoadNetwork> {
+        let c = CityParams::of(id);
+        Arc::new(synthetic::network_at_speed(c.network, c.speed_share).with_columns(true))
+    }
+
+    /// The road network of city `id` (next-hop columns kept: the cities are small).
+    pub fn network(&self, id: u64) -> Arc<RoadNetwork> {
+        let mut cities = self.cities.lock().expect("no panic holds the lock");
+        Arc::clone(cities.entry(id).or_insert_with(|| Self::build_city(id)))
+    }
+
+    /// City 0's network, for callers that want one network.
+    pub fn first_network(&self) -> &RoadNetwork {
+        &self.first
+    }
+
+    fn build(&self, p: &DayParams, trips: usize, seed: u64, name: &str) -> Scenario {
+        let city = CityParams::of(p.city);
+        let network = self.network(p.city);
+        let extent = city.network.extent_m;
+        let grid = Grid::new(
+            GRID.0,
+            GRID.1,
+            BBox::new(Point::new(0.0, 0.0), Point::new(extent, extent)),
+        )
+        .expect("positive extent");
+        let demand = DemandParams {
+            trips,
+            seed,
+            ..p.demand
+        };
+        let mut kept: Vec<Trip> = synthetic::demand_by_hour(&network, extent, demand, &p.profile())
+            .into_iter()
+            .filter(|t| p.keeps(t))
+            .collect();
+        if kept.is_empty() {
+            // A tiny window of a small day: one trip keeps the day valid.
+            let t0 = (p.start_h as f64 + 0.5) * 3600.0;
+            kept.push(Trip {
+                time_s: t0,
+                origin: crate::network::NodeId(0),
+                destination: crate::network::NodeId(network.node_count() as u32 - 1),
+                passengers: 1,
+            });
+        }
+        Scenario::new(name, network, grid, kept).expect("generated trips are valid")
+    }
+
+    /// Day `seed`: its world's trips in its window.
+    pub fn day(&self, seed: u64) -> Scenario {
+        let p = DayParams::of(seed);
+        self.build(
+            &p,
+            p.daily_trips,
+            seed,
+            &format!("worlds-city{}-day{seed}", p.city),
+        )
+    }
+
+    /// The day t-SAR records its forecast for day `seed` on: the same city, demand shape and
+    /// window, another day, [`TRAINING_TRIPS`] trips.
+    pub fn forecast_day(&self, seed: u64) -> Scenario {
+        let p = DayParams::of(seed);
+        self.build(
+            &p,
+            TRAINING_TRIPS,
+            seed.wrapping_add(FORECAST_DAY_OFFSET),
+            &format!("worlds-city{}-forecast{seed}", p.city),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seed_is_one_world_and_the_family_is_wide() {
+        let a = DayParams::of(7);
+        assert_eq!(a, DayParams::of(7));
+        let days: Vec<DayParams> = (0..400).map(DayParams::of).collect();
+        let cells: Vec<f64> = (0..CITIES)
+            .map(|c| CityParams::of(c).network.extent_m / GRID.0 as f64)
+            .collect();
+        assert!(cells.iter().any(|&m| m < 800.0) && cells.iter().any(|&m| m > 2_000.0));
+        let per_trip: Vec<f64> = days
+            .iter()
+            .map(|d| d.vehicles as f64 / d.daily_trips as f64)
+            .collect();
+        assert!(per_trip.iter().any(|&r| r < 0.02) && per_trip.iter().any(|&r| r > 0.1));
+        let partial = days.iter().filter(|d| d.hours < 24).count();
+        assert!((150..250).contains(&partial), "{partial}");
+        assert!(
+            days.iter()
+                .all(|d| d.start_h + d.hours <= 24 && d.hours >= 4)
+        );
+        let batched = days
+            .iter()
+            .filter(|d| d.dispatcher == DispatcherKind::Batched)
+            .count();
+        assert!((150..250).contains(&batched), "{batched}");
+    }
+
+    #[test]
+    fn a_day_keeps_its_window_and_the_forecast_is_another_day() {
+        let worlds = Worlds::new();
+        let seed = (0..).find(|&s| DayParams::of(s).hours < 12).unwrap();
+        let p = DayParams::of(seed);
+        let day = worlds.day(seed);
+        assert_eq!(day.trips(), worlds.day(seed).trips());
+        let (h0, h1) = (p.start_h as f64, (p.start_h + p.hours) as f64);
+        assert!(
+            day.trips()
+                .iter()
+                .all(|t| (h0..h1).contains(&(t.time_s / 3600.0)))
+        );
+        let f = worlds.forecast_day(seed);
+        assert!(Arc::ptr_eq(&day.network, &f.network));
+        assert_ne!(day.trips(), f.trips());
+    }
+}
