@@ -82,6 +82,7 @@ class Simulator(Protocol):
     def step(self) -> None: ...
     def kpis(self) -> dict: ...
     def dispatched_after(self, sent: list[Sent]) -> int: ...
+    def close(self) -> None: ...
 
 
 def haversine_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
@@ -412,6 +413,45 @@ def run(
         "service": served,
         "wall_s": round(time.monotonic() - started, 1),
     }
+
+
+def add_run_args(ap, seed_help: str) -> None:
+    """The options every bridge takes: the rebalancer under test, the policy file, the
+    interval, the seed, the KPI file and the run folder."""
+    ap.add_argument("--rebalancer", choices=REBALANCERS, default="rl")
+    ap.add_argument("--model", type=Path, default=REPO / "models" / "policy.onnx")
+    ap.add_argument(
+        "--interval-s", type=int, default=1800, help="rebalance interval, seconds"
+    )
+    ap.add_argument("--seed", type=int, default=0, help=seed_help)
+    ap.add_argument("--json", type=Path, required=True, help="write the KPIs here")
+    ap.add_argument(
+        "--run-dir",
+        type=Path,
+        help="keep the run's files here (default: a temp folder)",
+    )
+
+
+def serve_and_run(sim: Simulator, cfg: ServiceConfig, binary: Path) -> dict:
+    """The webhook and `fleetrl serve` for `cfg`, `run()` to the simulation's end, then all
+    three closed whatever happened; progress goes to stderr."""
+    hook = Webhook()
+    service = Service(cfg, hook.url, binary)
+    try:
+        return run(
+            sim, service, hook, cfg.rebalancer, log=lambda m: print(m, file=sys.stderr)
+        )
+    finally:
+        service.stop()
+        hook.close()
+        sim.close()
+
+
+def write_result(path: Path, result: dict) -> None:
+    """The KPI file, also printed."""
+    text = json.dumps(result, indent=2)
+    path.write_text(text + "\n")
+    print(text)
 
 
 def fleetrl_binary() -> Path:

@@ -354,8 +354,6 @@ def main(argv: list[str] | None = None) -> int:
         description="NREL HIVE steered by the live fleetrl service through HIVE's own dispatcher.",
     )
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="denver_downtown")
-    ap.add_argument("--rebalancer", choices=fb.REBALANCERS, default="rl")
-    ap.add_argument("--model", type=Path, default=fb.REPO / "models" / "policy.onnx")
     ap.add_argument("--vehicles", type=int, help="fleet size (default: the scenario's)")
     ap.add_argument(
         "--hours", type=float, help="simulated hours from the start (default: all)"
@@ -366,20 +364,10 @@ def main(argv: list[str] | None = None) -> int:
         default=0.5,
         help="share of the scenario's requests replayed as the day before, the forecast's history",
     )
-    ap.add_argument(
-        "--interval-s", type=int, default=1800, help="rebalance interval, seconds"
-    )
-    ap.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seeds the service's G^-1 and the history's sample (HIVE itself runs with seed 0)",
-    )
-    ap.add_argument("--json", type=Path, required=True, help="write the KPIs here")
-    ap.add_argument(
-        "--run-dir",
-        type=Path,
-        help="keep the run's files here (default: a temp folder)",
+    fb.add_run_args(
+        ap,
+        seed_help="seeds the service's G^-1 and the history's sample (HIVE itself runs with "
+        "seed 0)",
     )
     a = ap.parse_args(argv)
     if a.vehicles is not None and a.vehicles < 1:
@@ -395,7 +383,6 @@ def main(argv: list[str] | None = None) -> int:
     os.chdir(run_dir)  # HIVE reads .hive.yaml from the working directory
     sim = Hive(a.scenario, yaml_path)
     network = Path(sim.rp.e.config.input_config.road_network_file)
-    hook = fb.Webhook()
     cfg = fb.ServiceConfig(
         rebalancer=a.rebalancer,
         bbox=network_bbox(network),
@@ -406,19 +393,10 @@ def main(argv: list[str] | None = None) -> int:
         seed=a.seed,
         history=history(sim.requests_file(), a.history_share, a.seed),
     )
-    service = fb.Service(cfg, hook.url, binary)
-    try:
-        result = fb.run(
-            sim, service, hook, a.rebalancer, log=lambda m: print(m, file=sys.stderr)
-        )
-    finally:
-        service.stop()
-        hook.close()
-        sim.close()
+    result = fb.serve_and_run(sim, cfg, binary)
     result["vehicles"] = len(sim.rp.s.get_vehicles())
     result["run_dir"] = str(run_dir)
-    a.json.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+    fb.write_result(a.json, result)
     return 0
 
 

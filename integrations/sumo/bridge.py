@@ -226,28 +226,23 @@ class Sumo:
 
     def __init__(
         self,
+        scenario: str,
         net_file: Path,
+        snapper: Snapper,
         routes: Path,
         run_dir: Path,
         begin_s: float,
         end_s: float,
         max_wait_s: float,
-        persons: int,
     ) -> None:
-        import sumolib
         import traci
 
         self.traci = traci
-        self.version = (
-            sumolib.version.gitDescribe() if hasattr(sumolib, "version") else ""
-        )
-        self.scenario = "manhattan"
-        self.net = sumolib.net.readNet(str(net_file))
-        self.snapper = Snapper(self.net)
+        self.scenario = scenario
+        self.net, self.snapper = snapper.net, snapper
         # Riders come until end_s; the run drains for max_wait_s more.
-        self.begin, self.end, self.max_wait_s = begin_s, end_s + max_wait_s, max_wait_s
+        self.end, self.max_wait_s = end_s + max_wait_s, max_wait_s
         self.cancelled: dict[str, float] = {}
-        self.persons = persons
         self.tripinfo = run_dir / "tripinfo.xml"
         self.closed = False
         self.final: dict | None = None
@@ -353,9 +348,7 @@ class Sumo:
                 self.cancelled[p] = now - r.reservationTime
 
     def _finish(self) -> None:
-        if not self.closed:
-            self.traci.close()
-            self.closed = True
+        self.close()  # SUMO writes the unfinished riders' tripinfo as it closes
         self.final = self._records()
 
     def _records(self) -> dict:
@@ -521,8 +514,6 @@ def main(argv: list[str] | None = None) -> int:
         "own greedy taxi dispatch; KPIs from SUMO's tripinfo.",
     )
     ap.add_argument("--scenario", choices=sorted(SCENARIOS), default="manhattan")
-    ap.add_argument("--rebalancer", choices=fb.REBALANCERS, default="rl")
-    ap.add_argument("--model", type=Path, default=fb.REPO / "models" / "policy.onnx")
     ap.add_argument(
         "--vehicles",
         type=int,
@@ -543,13 +534,11 @@ def main(argv: list[str] | None = None) -> int:
         "Sunday's busiest two hours, 4,778 of its 19,979 requests)",
     )
     ap.add_argument(
-        "--interval-s", type=int, default=1800, help="rebalance interval, seconds"
-    )
-    ap.add_argument(
         "--max-wait-min",
         type=float,
         default=30.0,
-        help="an unserved rider's wait counts up to this (fleetrl fails a request then)",
+        help="a rider no taxi is assigned to within this cancels, as fleetrl fails a request "
+        "then; the run drains this long after the window (default: %(default)s)",
     )
     ap.add_argument(
         "--bbox",
@@ -558,17 +547,9 @@ def main(argv: list[str] | None = None) -> int:
         metavar=("MIN_LAT", "MIN_LON", "MAX_LAT", "MAX_LON"),
         help="cut the network and the requests to this box (tests)",
     )
-    ap.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seeds the taxis' places, the history's sample and the service's G^-1",
-    )
-    ap.add_argument("--json", type=Path, required=True, help="write the KPIs here")
-    ap.add_argument(
-        "--run-dir",
-        type=Path,
-        help="keep the run's files here (default: a temp folder)",
+    fb.add_run_args(
+        ap,
+        seed_help="seeds the taxis' places, the history's sample and the service's G^-1",
     )
     a = ap.parse_args(argv)
     if a.vehicles < 1:
@@ -605,15 +586,22 @@ def main(argv: list[str] | None = None) -> int:
         run_dir / "history.csv", [r for r in requests if r["id"] in sampled]
     )
     routes = run_dir / "demand.rou.xml"
-    persons = write_demand(
-        routes, net, Snapper(net), requests, a.vehicles, begin, a.seed
-    )
+    snapper = Snapper(net)
+    persons = write_demand(routes, net, snapper, requests, a.vehicles, begin, a.seed)
     print(
         f"sumo: {persons} riders, {a.vehicles} taxis, {a.hours} h from {a.start_hour:g}:00",
         file=sys.stderr,
     )
-    sim = Sumo(net_file, routes, run_dir, begin, end, a.max_wait_min * 60.0, persons)
-    hook = fb.Webhook()
+    sim = Sumo(
+        a.scenario,
+        net_file,
+        snapper,
+        routes,
+        run_dir,
+        begin,
+        end,
+        a.max_wait_min * 60.0,
+    )
     cfg = fb.ServiceConfig(
         rebalancer=a.rebalancer,
         bbox=network_bbox(net),
@@ -624,15 +612,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=a.seed,
         history=history,
     )
-    service = fb.Service(cfg, hook.url, binary)
-    try:
-        result = fb.run(
-            sim, service, hook, a.rebalancer, log=lambda m: print(m, file=sys.stderr)
-        )
-    finally:
-        service.stop()
-        hook.close()
-        sim.close()
+    result = fb.serve_and_run(sim, cfg, binary)
     result.update(
         vehicles=a.vehicles,
         start_hour=a.start_hour,
@@ -640,8 +620,7 @@ def main(argv: list[str] | None = None) -> int:
         interval_s=a.interval_s,
         run_dir=str(run_dir),
     )
-    a.json.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+    fb.write_result(a.json, result)
     return 0
 
 
