@@ -492,6 +492,23 @@ pub fn forecast(training: &Scenario, day: &Scenario, interval_min: u32) -> Forec
     Forecast::record(training, interval_min).rescaled_for(training.trips().len(), day.trips().len())
 }
 
+/// The run of `day` under `seed`: the spec's settings with the fleet and dispatcher the source
+/// draws for the seed, if it draws them (the training worlds).
+fn simulator(
+    source: &dyn ScenarioSource,
+    spec: &EvalSpec,
+    day: &Scenario,
+    seed: u64,
+) -> Result<Simulator, sim::Error> {
+    let cfg = Config {
+        seed,
+        vehicles: source.fleet(seed).unwrap_or(spec.sim.vehicles),
+        ..spec.sim.clone()
+    };
+    let dispatcher = source.dispatcher(seed).unwrap_or(spec.dispatcher);
+    Simulator::with_dispatcher(day, cfg, dispatcher.build())
+}
+
 /// One rebalancing decision of a day, per cell: what the rebalancer saw (`V_t`, `R_t`) and the
 /// rebalancing requests it asked for (the paper's spatial figures; `fleetrl eval --heatmap`).
 #[derive(Clone, Debug)]
@@ -558,13 +575,7 @@ pub fn record_day(
         day: &day,
         frames: Vec::new(),
     };
-    let cfg = Config {
-        seed,
-        vehicles: source.fleet(seed).unwrap_or(spec.sim.vehicles),
-        ..spec.sim.clone()
-    };
-    let dispatcher = source.dispatcher(seed).unwrap_or(spec.dispatcher);
-    Simulator::with_dispatcher(&day, cfg, dispatcher.build())
+    simulator(source, spec, &day, seed)
         .and_then(|mut sim| sim.run(&mut rec))
         .map_err(|source| Error::Sim {
             seed,
@@ -608,14 +619,8 @@ pub fn evaluate(
         .map(|&(s, k)| {
             let kind = spec.rebalancers[k];
             let (day, training) = &days[s];
-            let cfg = Config {
-                seed: seeds[s],
-                vehicles: source.fleet(seeds[s]).unwrap_or(spec.sim.vehicles),
-                ..spec.sim.clone()
-            };
             let mut reb = build(kind, day, training, spec);
-            let dispatcher = source.dispatcher(seeds[s]).unwrap_or(spec.dispatcher);
-            let out = Simulator::with_dispatcher(day, cfg, dispatcher.build())
+            let out = simulator(source, spec, day, seeds[s])
                 .and_then(|mut sim| sim.run(reb.as_mut()))
                 .map_err(|source| Error::Sim {
                     seed: seeds[s],
