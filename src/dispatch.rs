@@ -14,27 +14,15 @@
 
 use crate::geom::BBox;
 use crate::geom::Point;
-use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub struct VehicleId(pub u32);
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub struct RequestId(pub u32);
-
-impl VehicleId {
-    #[inline]
-    pub fn idx(self) -> usize {
-        self.0 as usize
-    }
-}
-
-impl RequestId {
-    #[inline]
-    pub fn idx(self) -> usize {
-        self.0 as usize
-    }
-}
+index_id!(
+    /// Index of a vehicle in the fleet.
+    VehicleId
+);
+index_id!(
+    /// Index of a request in the day (customers first, then rebalancing requests as issued).
+    RequestId
+);
 
 /// A request as the dispatcher sees it.
 #[derive(Clone, Copy, Debug, PartialEq)]

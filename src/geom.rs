@@ -100,6 +100,147 @@ pub struct LatLon {
     pub lon: f64,
 }
 
+/// A WGS84 box, degrees, always in one order: `min_lat, min_lon, max_lat, max_lon` (south,
+/// west, north, east). The CLI's `--bbox`, the service's `bbox` and `FLEETRL_BBOX`, the
+/// model's `fleetrl.bbox_latlon` and the API's JSON all take and give it in this order, as the
+/// array `[min_lat, min_lon, max_lat, max_lon]`. Construction validates it: finite, latitudes
+/// in [-90, 90], longitudes in [-180, 180], min < max on both axes.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "[f64; 4]", into = "[f64; 4]")]
+pub struct LatLonBox {
+    min: LatLon,
+    max: LatLon,
+}
+
+/// Why four numbers are not a [`LatLonBox`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error(
+    "{0}: a box is min_lat,min_lon,max_lat,max_lon in degrees, latitudes in [-90, 90], \
+     longitudes in [-180, 180], min < max"
+)]
+pub struct LatLonBoxError(String);
+
+impl LatLonBox {
+    /// # Errors
+    /// When the box is not finite, out of range or empty (see the type's docs).
+    pub fn new(
+        min_lat: f64,
+        min_lon: f64,
+        max_lat: f64,
+        max_lon: f64,
+    ) -> Result<Self, LatLonBoxError> {
+        let v = [min_lat, min_lon, max_lat, max_lon];
+        let why = if !v.iter().all(|x| x.is_finite()) {
+            Some("not finite")
+        } else if !(-90.0..=90.0).contains(&min_lat) || !(-90.0..=90.0).contains(&max_lat) {
+            Some("latitude out of range")
+        } else if !(-180.0..=180.0).contains(&min_lon) || !(-180.0..=180.0).contains(&max_lon) {
+            Some("longitude out of range")
+        } else if min_lat >= max_lat || min_lon >= max_lon {
+            Some("min is not below max")
+        } else {
+            None
+        };
+        match why {
+            Some(w) => Err(LatLonBoxError(format!("{w} in {v:?}"))),
+            None => Ok(Self {
+                min: LatLon {
+                    lat: min_lat,
+                    lon: min_lon,
+                },
+                max: LatLon {
+                    lat: max_lat,
+                    lon: max_lon,
+                },
+            }),
+        }
+    }
+
+    /// Parses `min_lat,min_lon,max_lat,max_lon`; spaces and enclosing brackets are allowed
+    /// (`[41.86, -87.69, 41.93, -87.60]`).
+    ///
+    /// # Errors
+    /// When `s` is not four numbers, or they are not a box.
+    pub fn parse(s: &str) -> Result<Self, LatLonBoxError> {
+        let v: Vec<f64> = s
+            .trim()
+            .trim_start_matches('[')
+            .trim_end_matches(']')
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| LatLonBoxError(format!("not four numbers: {s:?}")))?;
+        let [a, b, c, d] = v[..] else {
+            return Err(LatLonBoxError(format!("not four numbers: {s:?}")));
+        };
+        Self::new(a, b, c, d)
+    }
+
+    /// South-west corner.
+    pub const fn min(&self) -> LatLon {
+        self.min
+    }
+
+    /// North-east corner.
+    pub const fn max(&self) -> LatLon {
+        self.max
+    }
+
+    pub fn center(&self) -> LatLon {
+        LatLon {
+            lat: (self.min.lat + self.max.lat) / 2.0,
+            lon: (self.min.lon + self.max.lon) / 2.0,
+        }
+    }
+
+    /// `[min_lat, min_lon, max_lat, max_lon]`.
+    pub const fn to_array(self) -> [f64; 4] {
+        [self.min.lat, self.min.lon, self.max.lat, self.max.lon]
+    }
+
+    pub fn contains(&self, p: LatLon) -> bool {
+        (self.min.lat..=self.max.lat).contains(&p.lat)
+            && (self.min.lon..=self.max.lon).contains(&p.lon)
+    }
+
+    /// Whether `other` is this box to within `tol_deg` on every side.
+    pub fn approx_eq(&self, other: &LatLonBox, tol_deg: f64) -> bool {
+        self.to_array()
+            .iter()
+            .zip(other.to_array())
+            .all(|(a, b)| (a - b).abs() <= tol_deg)
+    }
+}
+
+impl TryFrom<[f64; 4]> for LatLonBox {
+    type Error = LatLonBoxError;
+
+    fn try_from([a, b, c, d]: [f64; 4]) -> Result<Self, Self::Error> {
+        Self::new(a, b, c, d)
+    }
+}
+
+impl From<LatLonBox> for [f64; 4] {
+    fn from(b: LatLonBox) -> Self {
+        b.to_array()
+    }
+}
+
+impl std::fmt::Display for LatLonBox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [a, b, c, d] = self.to_array();
+        write!(f, "[{a}, {b}, {c}, {d}]")
+    }
+}
+
+impl std::str::FromStr for LatLonBox {
+    type Err = LatLonBoxError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
 /// Local equirectangular projection around a reference point: accurate to well under 0.5% over
 /// a city (tens of km), which is all the simulator needs.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -163,5 +304,51 @@ mod tests {
         assert!(b.contains(Point::new(0.0, 4.0)));
         assert!(!b.contains(Point::new(0.0, 6.0)));
         assert!(BBox::around([]).is_none());
+    }
+
+    #[test]
+    fn a_latlon_box_has_one_order_and_is_validated() {
+        let b = LatLonBox::parse("[41.86, -87.69, 41.93, -87.60]").unwrap();
+        assert_eq!(b, LatLonBox::parse("41.86,-87.69,41.93,-87.60").unwrap());
+        assert_eq!(b.to_array(), [41.86, -87.69, 41.93, -87.60]);
+        assert_eq!(
+            b.min(),
+            LatLon {
+                lat: 41.86,
+                lon: -87.69
+            }
+        );
+        assert!(b.contains(LatLon {
+            lat: 41.9,
+            lon: -87.65
+        }));
+        assert!(!b.contains(LatLon {
+            lat: 41.9,
+            lon: -87.5
+        }));
+        // The other order (lat0,lat1,lon0,lon1) is refused: its "min_lon" is above its "max_lat".
+        let e = LatLonBox::parse("41.86,41.93,-87.69,-87.60").unwrap_err();
+        assert!(
+            e.to_string().contains("min_lat,min_lon,max_lat,max_lon"),
+            "{e}"
+        );
+        for bad in [
+            "1,2,3",
+            "a,b,c,d",
+            "91,0,92,1",
+            "0,0,0,1",
+            "0,181,1,182",
+            "NaN,0,1,1",
+        ] {
+            assert!(LatLonBox::parse(bad).is_err(), "{bad}");
+        }
+        // JSON and TOML see the array.
+        assert_eq!(
+            serde_json::to_string(&b).unwrap(),
+            "[41.86,-87.69,41.93,-87.6]"
+        );
+        let back: LatLonBox = serde_json::from_str("[41.86,-87.69,41.93,-87.6]").unwrap();
+        assert_eq!(back, b);
+        assert!(serde_json::from_str::<LatLonBox>("[1,0,0,1]").is_err());
     }
 }

@@ -12,16 +12,10 @@ use rstar::RTree;
 use rstar::primitives::GeomWithData;
 use serde::{Deserialize, Serialize};
 
-/// Index of a grid cell: `iy * nx + ix`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub struct CellId(pub u32);
-
-impl CellId {
-    #[inline]
-    pub fn idx(self) -> usize {
-        self.0 as usize
-    }
-}
+index_id!(
+    /// Index of a grid cell: `iy * nx + ix`.
+    CellId
+);
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum Error {

@@ -10,6 +10,7 @@
 //!   importers (OSMnx JSON, HIVE CSV, Chicago trips), zone networks from GeoJSON, the Chicago
 //!   Loop and the bundled Manhattan day.
 //! - [`dispatch`]: the dispatcher trait, the free-vehicle spatial index, greedy nearest.
+//! - [`rng`]: the one RNG type every seeded choice draws from.
 //! - [`sim`]: the simulator loop (Algorithm 1), fleet and request state, events.
 //! - [`rebalance`]: the rebalancer trait and NR, RR, SAR*, t-SAR, +1, min-cost flow.
 //! - [`scenario`]: the bundled scenarios by name.
@@ -22,6 +23,36 @@
 //! The simulator is plain synchronous code: the CLI, the service and the Python bindings all
 //! drive the same [`sim::Simulator`].
 
+/// A `u32` index into one of the simulator's plain arrays (nodes, edges, cells, vehicles,
+/// requests): a newtype so that one kind of index cannot be passed for another, with `idx()`
+/// for indexing.
+macro_rules! index_id {
+    ($(#[$meta:meta])* $name:ident) => {
+        $(#[$meta])*
+        #[derive(
+            Clone,
+            Copy,
+            Debug,
+            PartialEq,
+            Eq,
+            PartialOrd,
+            Ord,
+            Hash,
+            serde::Serialize,
+            serde::Deserialize,
+        )]
+        pub struct $name(pub u32);
+
+        impl $name {
+            /// The index into the arrays this id numbers.
+            #[inline]
+            pub const fn idx(self) -> usize {
+                self.0 as usize
+            }
+        }
+    };
+}
+
 pub mod demand;
 pub mod dispatch;
 pub mod eval;
@@ -32,6 +63,7 @@ pub mod network;
 pub mod plot;
 pub mod policy;
 pub mod rebalance;
+pub mod rng;
 pub mod scenario;
 pub mod service;
 pub mod sim;

@@ -119,9 +119,10 @@ struct BuildArgs {
     /// Feature property holding the zone id.
     #[arg(long, default_value = "geoid10")]
     id_property: String,
-    /// Keep zones whose centroid lies in LAT0,LAT1,LON0,LON1 (default: all).
+    /// Keep zones whose centroid lies in MIN_LAT,MIN_LON,MAX_LAT,MAX_LON (degrees; the same
+    /// order as the service's bbox; default: all).
     #[arg(long, value_parser = parse_bbox)]
-    bbox: Option<zones::LatLonBox>,
+    bbox: Option<fleetrl::geom::LatLonBox>,
     /// Zones must share at least this much boundary (metres) to be linked; corner-only
     /// touches share none.
     #[arg(long, default_value_t = 10.0)]
@@ -137,10 +138,8 @@ struct BuildArgs {
     out: PathBuf,
 }
 
-fn parse_bbox(s: &str) -> Result<zones::LatLonBox, String> {
-    zones::LatLonBox::parse(s).ok_or_else(|| {
-        format!("expected LAT0,LAT1,LON0,LON1 with LAT0 < LAT1 and LON0 < LON1, got {s:?}")
-    })
+fn parse_bbox(s: &str) -> Result<fleetrl::geom::LatLonBox, String> {
+    fleetrl::geom::LatLonBox::parse(s).map_err(|e| e.to_string())
 }
 
 fn run_network_build(a: BuildArgs) -> Result<()> {

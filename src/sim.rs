@@ -38,8 +38,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::sync::Arc;
 
-/// The one RNG of a run (portable: the same seed gives the same stream on every platform).
-pub type SimRng = rand::rngs::Xoshiro256PlusPlus;
+use crate::rng::SimRng;
 
 /// Parameters of a run; the defaults are the paper's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,9 +132,9 @@ pub enum RequestKind {
     Rebalancing,
 }
 
-/// A customer request waiting for assignment ([`Simulator::waiting_customers`]).
+/// A customer request waiting for assignment ([`Simulator::waiting_requests`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WaitingCustomer {
+pub struct WaitingRequest {
     pub id: RequestId,
     pub origin: NodeId,
     pub destination: NodeId,
@@ -1084,7 +1083,7 @@ impl Simulator {
     }
 
     /// Customer requests waiting for assignment now, in the order they joined the queue.
-    pub fn waiting_customers(&self) -> impl Iterator<Item = WaitingCustomer> + '_ {
+    pub fn waiting_requests(&self) -> impl Iterator<Item = WaitingRequest> + '_ {
         self.waiting
             .iter()
             .map(|&r| r as usize)
@@ -1092,7 +1091,7 @@ impl Simulator {
                 self.req.kind[r] == RequestKind::Customer
                     && self.req.status[r] == RequestStatus::Waiting
             })
-            .map(|r| WaitingCustomer {
+            .map(|r| WaitingRequest {
                 id: RequestId(r as u32),
                 origin: self.req.origin[r],
                 destination: self.req.destination[r],

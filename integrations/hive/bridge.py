@@ -11,7 +11,7 @@ Dispatcher and ChargingFleetManager, which run after the bridge's generator each
 win any vehicle both want. Every KPI comes from HIVE's own reports (pickup, cancel, add-request
 and vehicle-move events).
 
-Choices (README "Any dispatcher"):
+Choices (docs/integrations.md):
 - free: the states the scenario's dispatcher may assign (its `valid_dispatch_states`: Denver Idle
   and Repositioning; Manhattan also ReserveBase and ChargingBase); everything else, charging and
   queueing for a charger included, is occupied; OutOfService vehicles are left out;

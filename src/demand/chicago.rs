@@ -21,7 +21,7 @@
 
 use super::Trip;
 use super::import::{self, ImportReport};
-use crate::eval::FileSource;
+use super::source::FileSource;
 use crate::geom::{BBox, LatLon, Point, Projection};
 use crate::grid::Grid;
 use crate::network::{EdgeTime, NetworkBuilder, NodeId, RoadNetwork};
@@ -375,7 +375,7 @@ fn sample_day(
     day: Day,
 ) -> Vec<Trip> {
     let hours = WeightedIndex::new((0..24).map(|h| counts[h] * reshape[h])).expect("positive");
-    let mut rng = crate::sim::SimRng::seed_from_u64(seed ^ 0x6368_6963_6167_6f00 ^ day as u64);
+    let mut rng = crate::rng::SimRng::seed_from_u64(seed ^ 0x6368_6963_6167_6f00 ^ day as u64);
     let mut day_trips = Vec::with_capacity(trips);
     for _ in 0..trips {
         let h = rng.sample(&hours);

@@ -507,7 +507,7 @@ pub struct ObservedTrip {
 fn chicago_time(s: &str) -> Option<f64> {
     let s = s.trim();
     if let Ok(epoch) = s.parse::<f64>() {
-        return epoch.is_finite().then(|| epoch.rem_euclid(86_400.0));
+        return epoch.is_finite().then(|| epoch.rem_euclid(super::DAY_S));
     }
     let (_, rest) = s.split_once(' ')?;
     let (clock, ampm) = rest.trim().split_once(' ').unwrap_or((rest, ""));

@@ -6,7 +6,7 @@
 //! both cities unchanged.
 
 use super::import::{self, ImportReport};
-use crate::eval::FileSource;
+use super::source::FileSource;
 use std::path::Path;
 use std::sync::Arc;
 

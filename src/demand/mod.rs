@@ -9,6 +9,7 @@
 pub mod chicago;
 pub mod import;
 pub mod manhattan;
+pub mod source;
 pub mod synthetic;
 pub mod worlds;
 pub mod zones;

@@ -10,7 +10,7 @@
 //! [`super::import::osmnx_network`] (and `fleetrl eval --scenario files`) loads.
 
 use super::import::{Error, ImportReport};
-use crate::geom::{LatLon, Projection};
+use crate::geom::{LatLon, LatLonBox, Projection};
 use geo::{Area, Centroid};
 use geo::{Coord, Geometry, MultiPolygon};
 use std::collections::HashMap;
@@ -24,32 +24,6 @@ pub struct Zone {
     /// Planar area in square degrees (as the City's tables give it).
     pub area_deg2: f64,
     shape: MultiPolygon<f64>,
-}
-
-/// A lat/lon box, degrees.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LatLonBox {
-    pub lat: (f64, f64),
-    pub lon: (f64, f64),
-}
-
-impl LatLonBox {
-    /// Parses `lat0,lat1,lon0,lon1`.
-    pub fn parse(s: &str) -> Option<Self> {
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|x| x.trim().parse().ok())
-            .collect::<Option<_>>()?;
-        let [a, b, c, d] = v[..] else { return None };
-        (a < b && c < d && v.iter().all(|x| x.is_finite())).then_some(Self {
-            lat: (a, b),
-            lon: (c, d),
-        })
-    }
-
-    pub fn contains(&self, p: LatLon) -> bool {
-        (self.lat.0..=self.lat.1).contains(&p.lat) && (self.lon.0..=self.lon.1).contains(&p.lon)
-    }
 }
 
 /// Reads the zones of a GeoJSON FeatureCollection, `id_property` naming each. Features without

@@ -2,7 +2,7 @@
 //! policy's vectors in and out. The Gymnasium env (`training/`) is a thin wrapper of this.
 
 use super::{action_len, decode, encode, forecast_or_recent, obs_len};
-use crate::eval::ScenarioSource;
+use crate::demand::source::ScenarioSource;
 use crate::metrics::{Objective, RunReport};
 use crate::rebalance::{Forecast, Observation, RebalanceAction};
 use crate::sim::{self, Config, Simulator};
@@ -87,7 +87,7 @@ impl Episode {
         let dispatcher = source.dispatcher(seed).unwrap_or_default();
         let mut sim = Simulator::with_dispatcher(&day, cfg, dispatcher.build())?;
         let forecast = (!spec.without_forecast(seed)).then(|| {
-            crate::eval::forecast(
+            crate::rebalance::Forecast::from_day(
                 &source.training_day(seed),
                 &day,
                 spec.sim.rebalance_interval_min,

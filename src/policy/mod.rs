@@ -305,7 +305,7 @@ impl crate::rebalance::Rebalancer for PriorRebalancer {
     fn decide(
         &mut self,
         obs: &Observation,
-        _: &mut crate::sim::SimRng,
+        _: &mut crate::rng::SimRng,
     ) -> crate::rebalance::RebalanceAction {
         let filled = self.forecast.as_ref().map(|f| f.fill(obs.clone()));
         let obs = filled.as_ref().unwrap_or(obs);
@@ -445,7 +445,7 @@ mod tests {
         assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v4");
     }
 
-    fn rng() -> crate::sim::SimRng {
+    fn rng() -> crate::rng::SimRng {
         rand::SeedableRng::seed_from_u64(0)
     }
 }

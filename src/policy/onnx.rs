@@ -9,7 +9,7 @@ use super::{LAYOUT_VERSION, Layout};
 use crate::geom::BBox;
 use crate::rebalance::Forecast;
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
-use crate::sim::SimRng;
+use crate::rng::SimRng;
 use ort::session::Session;
 use ort::value::TensorRef;
 use serde::Serialize;

@@ -17,7 +17,7 @@
 use super::{Observation, RebalanceAction, Rebalancer, sar_star_matrices};
 use crate::demand::Scenario;
 use crate::grid::{CellId, CountGrid, Snapper};
-use crate::sim::SimRng;
+use crate::rng::SimRng;
 use good_lp::{Expression, ProblemVariables, Solution, SolverModel, Variable, microlp, variable};
 
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -19,7 +19,7 @@ use crate::demand::{Scenario, Trip};
 use crate::grid::{CellId, CountGrid, Grid};
 use crate::metrics::Objective;
 use crate::network::{NodeId, RoadNetwork};
-use crate::sim::SimRng;
+use crate::rng::SimRng;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
@@ -210,6 +210,13 @@ impl Forecast {
             interval_min: rebalance_interval_min.max(1),
             scale: 1.0,
         }
+    }
+
+    /// t-SAR's forecast for `day`: SAR*'s matrices recorded on `training`, rescaled to
+    /// `day`'s trip count (what t-SAR asks for, and the `F_t` the learned policy sees).
+    pub fn from_day(training: &Scenario, day: &Scenario, rebalance_interval_min: u32) -> Self {
+        Self::record(training, rebalance_interval_min)
+            .rescaled_for(training.trips().len(), day.trips().len())
     }
 
     /// The same recording, rescaled for a scenario with `target_trips` trips.

@@ -49,6 +49,12 @@ pub struct Metrics {
     pub up: Gauge,
 }
 
+/// `c`, registered in `r` (each metric is named once, where it is made).
+fn registered<C: prometheus::core::Collector + Clone + 'static>(r: &Registry, c: C) -> C {
+    r.register(Box::new(c.clone())).expect("unique names");
+    c
+}
+
 fn secs(name: &str, help: &str, buckets: Vec<f64>) -> Histogram {
     Histogram::with_opts(HistogramOpts::new(name, help).buckets(buckets)).expect("valid histogram")
 }
@@ -61,171 +67,172 @@ impl Metrics {
             Histogram::with_opts(HistogramOpts::new(name, help).buckets(sizes.clone()))
                 .expect("valid histogram")
         };
+        let registry = Registry::new();
         let m = Self {
-            registry: Registry::new(),
-            snapshots: IntCounterVec::new(
+            registry: registry.clone(),
+            snapshots: registered(&registry, IntCounterVec::new(
                 Opts::new("fleetrl_snapshots_total", "Snapshots received, by result"),
                 &["result"],
             )
-            .expect("valid"),
-            snapshot_vehicles: counts("fleetrl_snapshot_vehicles", "Vehicles per accepted snapshot"),
-            snapshot_requests: counts(
+            .expect("valid")),
+            snapshot_vehicles: registered(&registry, counts("fleetrl_snapshot_vehicles", "Vehicles per accepted snapshot")),
+            snapshot_requests: registered(&registry, counts(
                 "fleetrl_snapshot_requests",
                 "Waiting requests per accepted snapshot",
-            ),
-            outside_area: IntCounter::new(
+            )),
+            outside_area: registered(&registry, IntCounter::new(
                 "fleetrl_points_outside_area_total",
                 "Vehicles and requests outside the service area (not counted)",
             )
-            .expect("valid"),
-            future_requests: IntCounter::new(
+            .expect("valid")),
+            future_requests: registered(&registry, IntCounter::new(
                 "fleetrl_requests_from_the_future_total",
                 "Waiting requests stamped later than their snapshot's time (clock skew between the \
                  operator's systems), taken as requested at the snapshot's time",
             )
-            .expect("valid"),
-            recorded: IntCounter::new(
+            .expect("valid")),
+            recorded: registered(&registry, IntCounter::new(
                 "fleetrl_recorded_requests_total",
                 "Distinct waiting requests recorded from snapshots for recorded-demand replays",
             )
-            .expect("valid"),
-            recorded_evicted: IntCounter::new(
+            .expect("valid")),
+            recorded_evicted: registered(&registry, IntCounter::new(
                 "fleetrl_recorded_requests_evicted_total",
                 "Recorded requests dropped, oldest first, to stay within record_capacity",
             )
-            .expect("valid"),
-            record_log_skipped: IntCounter::new(
+            .expect("valid")),
+            record_log_skipped: registered(&registry, IntCounter::new(
                 "fleetrl_record_log_skipped_lines_total",
                 "Lines of the record log that did not parse when it was read back (skipped)",
             )
-            .expect("valid"),
-            record_log_errors: IntCounter::new(
+            .expect("valid")),
+            record_log_errors: registered(&registry, IntCounter::new(
                 "fleetrl_record_log_write_errors_total",
                 "Failed appends to the record log (the requests stay recorded in memory)",
             )
-            .expect("valid"),
-            audit_log_write_errors: IntCounter::new(
+            .expect("valid")),
+            audit_log_write_errors: registered(&registry, IntCounter::new(
                 "fleetrl_audit_log_write_errors_total",
                 "Failed writes to the audit log (a full disk): no advice is issued while it fails",
             )
-            .expect("valid"),
-            audit_log_writable: IntGauge::new(
+            .expect("valid")),
+            audit_log_writable: registered(&registry, IntGauge::new(
                 "fleetrl_audit_log_writable",
                 "1 while the audit log takes writes (0: /readyz answers 503, no advice is issued)",
             )
-            .expect("valid"),
-            log_torn_tails: IntCounterVec::new(
+            .expect("valid")),
+            log_torn_tails: registered(&registry, IntCounterVec::new(
                 Opts::new(
                     "fleetrl_log_torn_tails_total",
                     "JSONL logs found at start with an unterminated last line (ended and skipped), by log (audit, record)",
                 ),
                 &["log"],
             )
-            .expect("valid"),
-            not_posted: IntCounterVec::new(
+            .expect("valid")),
+            not_posted: registered(&registry, IntCounterVec::new(
                 Opts::new(
                     "fleetrl_advice_not_posted_total",
                     "Advice no dispatcher was posted (outcome: not_posted with dispatcher = none, served in shadow mode)",
                 ),
                 &["outcome"],
             )
-            .expect("valid"),
-            ingest_seconds: secs(
+            .expect("valid")),
+            ingest_seconds: registered(&registry, secs(
                 "fleetrl_ingest_seconds",
                 "Time to validate and aggregate one snapshot",
                 fast.clone(),
-            ),
-            inference_seconds: secs(
+            )),
+            inference_seconds: registered(&registry, secs(
                 "fleetrl_inference_seconds",
                 "Time of one policy decision (encode, ONNX inference, decode, G^-1)",
                 fast,
-            ),
-            advice: IntCounterVec::new(
+            )),
+            advice: registered(&registry, IntCounterVec::new(
                 Opts::new("fleetrl_advice_total", "Advice computed, by source (loop, on_demand)"),
                 &["source"],
             )
-            .expect("valid"),
-            rebalancing_requests: counts(
+            .expect("valid")),
+            rebalancing_requests: registered(&registry, counts(
                 "fleetrl_rebalancing_requests",
                 "Rebalancing requests per interval's advice",
-            ),
-            rebalancing_requests_last: IntGauge::new(
+            )),
+            rebalancing_requests_last: registered(&registry, IntGauge::new(
                 "fleetrl_rebalancing_requests_last",
                 "Rebalancing requests in the latest interval's advice",
             )
-            .expect("valid"),
-            forecast_days: IntGauge::new(
+            .expect("valid")),
+            forecast_days: registered(&registry, IntGauge::new(
                 "fleetrl_forecast_history",
                 "Recorded days the latest interval's demand forecast averages (0: none, the policy reads the last interval's requests instead)",
             )
-            .expect("valid"),
-            delivery_seconds: secs(
+            .expect("valid")),
+            delivery_seconds: registered(&registry, secs(
                 "fleetrl_delivery_seconds",
                 "Duration of one delivery attempt to the dispatcher",
                 prometheus::exponential_buckets(1e-3, 3.0, 10).expect("valid buckets"),
-            ),
-            delivery_attempts: IntCounterVec::new(
+            )),
+            delivery_attempts: registered(&registry, IntCounterVec::new(
                 Opts::new(
                     "fleetrl_delivery_attempts_total",
                     "Delivery attempts, by outcome (ok, http_error, timeout, connect_error, torn_response)",
                 ),
                 &["outcome"],
             )
-            .expect("valid"),
-            delivery_retries: IntCounter::new(
+            .expect("valid")),
+            delivery_retries: registered(&registry, IntCounter::new(
                 "fleetrl_delivery_retries_total",
                 "Delivery attempts after the first, per advice",
             )
-            .expect("valid"),
-            delivered_late: IntCounter::new(
+            .expect("valid")),
+            delivered_late: registered(&registry, IntCounter::new(
                 "fleetrl_advice_delivered_late_total",
                 "Advice whose fate is delivered_late: the dispatcher accepted an attempt after its timeout (not counted as dropped)",
             )
-            .expect("valid"),
-            delivered: IntCounter::new(
+            .expect("valid")),
+            delivered: registered(&registry, IntCounter::new(
                 "fleetrl_advice_delivered_total",
                 "Advice the dispatcher acknowledged",
             )
-            .expect("valid"),
-            dropped: IntCounterVec::new(
+            .expect("valid")),
+            dropped: registered(&registry, IntCounterVec::new(
                 Opts::new(
                     "fleetrl_advice_dropped_total",
                     "Advice never delivered, by reason (stale, rejected, outbox_full, shutdown, crash: found without an outcome in the audit log at start; audit_unwritable: not issued, its issued record could not be written)",
                 ),
                 &["reason"],
             )
-            .expect("valid"),
-            outbox_depth: IntGauge::new(
+            .expect("valid")),
+            outbox_depth: registered(&registry, IntGauge::new(
                 "fleetrl_outbox_depth",
                 "Advice waiting for delivery",
             )
-            .expect("valid"),
-            paused: IntGauge::new("fleetrl_paused", "1 while the kill switch is on").expect("valid"),
-            model_info: GaugeVec::new(
+            .expect("valid")),
+            paused: registered(&registry, IntGauge::new("fleetrl_paused", "1 while the kill switch is on").expect("valid")),
+            model_info: registered(&registry, GaugeVec::new(
                 Opts::new("fleetrl_model_info", "The model being served (value 1)"),
                 &["path", "model_id", "scenario", "code_version", "layout"],
             )
-            .expect("valid"),
-            rebalancer_info: IntGaugeVec::new(
+            .expect("valid")),
+            rebalancer_info: registered(&registry, IntGaugeVec::new(
                 Opts::new(
                     "fleetrl_rebalancer_info",
                     "What decides the advice (value 1): rl, plus-one, t-sar, mcf or none",
                 ),
                 &["rebalancer"],
             )
-            .expect("valid"),
-            model_reloads: IntCounterVec::new(
+            .expect("valid")),
+            model_reloads: registered(&registry, IntCounterVec::new(
                 Opts::new("fleetrl_model_reloads_total", "Model reloads, by result"),
                 &["result"],
             )
-            .expect("valid"),
-            http_requests: IntCounterVec::new(
+            .expect("valid")),
+            http_requests: registered(&registry, IntCounterVec::new(
                 Opts::new("fleetrl_http_requests_total", "HTTP requests, by route and status"),
                 &["route", "status"],
             )
-            .expect("valid"),
-            http_seconds: HistogramVec::new(
-                // Fine around 1 ms, where a 10,000-vehicle protobuf advice is (issue 14's p99).
+            .expect("valid")),
+            http_seconds: registered(&registry, HistogramVec::new(
+                // Fine around 1 ms, the p99 of a 10,000-vehicle protobuf advice.
                 HistogramOpts::new("fleetrl_http_request_seconds", "HTTP request duration")
                     .buckets(vec![
                         1e-4, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1.25e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3, 4e-3,
@@ -233,74 +240,34 @@ impl Metrics {
                     ]),
                 &["route"],
             )
-            .expect("valid"),
-            shadow_kpi: GaugeVec::new(
+            .expect("valid")),
+            shadow_kpi: registered(&registry, GaugeVec::new(
                 Opts::new(
                     "fleetrl_shadow_kpi",
                     "KPIs of the latest finished shadow run, for the policy and the no-rebalancing counterfactual",
                 ),
                 &["run", "kpi"],
             )
-            .expect("valid"),
-            shadow_mismatches: IntCounter::new(
+            .expect("valid")),
+            shadow_mismatches: registered(&registry, IntCounter::new(
                 "fleetrl_shadow_observation_mismatches_total",
                 "Shadow-mode intervals where the service's (V_t, R_t, t) differed from the simulator's",
             )
-            .expect("valid"),
-            connections: IntGauge::new("fleetrl_http_connections", "HTTP connections open now")
-                .expect("valid"),
-            connections_refused: IntCounter::new(
+            .expect("valid")),
+            connections: registered(&registry, IntGauge::new("fleetrl_http_connections", "HTTP connections open now")
+                .expect("valid")),
+            connections_refused: registered(&registry, IntCounter::new(
                 "fleetrl_http_connections_refused_total",
                 "Connections closed at accept because max_connections were open, none of them idle",
             )
-            .expect("valid"),
-            connections_evicted: IntCounter::new(
+            .expect("valid")),
+            connections_evicted: registered(&registry, IntCounter::new(
                 "fleetrl_http_connections_evicted_total",
                 "Idle connections closed to admit a new one while max_connections were open",
             )
-            .expect("valid"),
-            up: Gauge::new("fleetrl_up", "1 while the service runs").expect("valid"),
+            .expect("valid")),
+            up: registered(&registry, Gauge::new("fleetrl_up", "1 while the service runs").expect("valid")),
         };
-        let r = &m.registry;
-        let reg = |c: Box<dyn prometheus::core::Collector>| r.register(c).expect("unique names");
-        reg(Box::new(m.snapshots.clone()));
-        reg(Box::new(m.snapshot_vehicles.clone()));
-        reg(Box::new(m.snapshot_requests.clone()));
-        reg(Box::new(m.outside_area.clone()));
-        reg(Box::new(m.future_requests.clone()));
-        reg(Box::new(m.recorded.clone()));
-        reg(Box::new(m.recorded_evicted.clone()));
-        reg(Box::new(m.record_log_skipped.clone()));
-        reg(Box::new(m.record_log_errors.clone()));
-        reg(Box::new(m.audit_log_write_errors.clone()));
-        reg(Box::new(m.audit_log_writable.clone()));
-        reg(Box::new(m.log_torn_tails.clone()));
-        reg(Box::new(m.not_posted.clone()));
-        reg(Box::new(m.ingest_seconds.clone()));
-        reg(Box::new(m.inference_seconds.clone()));
-        reg(Box::new(m.advice.clone()));
-        reg(Box::new(m.rebalancing_requests.clone()));
-        reg(Box::new(m.rebalancing_requests_last.clone()));
-        reg(Box::new(m.forecast_days.clone()));
-        reg(Box::new(m.delivery_seconds.clone()));
-        reg(Box::new(m.delivery_attempts.clone()));
-        reg(Box::new(m.delivery_retries.clone()));
-        reg(Box::new(m.delivered.clone()));
-        reg(Box::new(m.delivered_late.clone()));
-        reg(Box::new(m.dropped.clone()));
-        reg(Box::new(m.outbox_depth.clone()));
-        reg(Box::new(m.paused.clone()));
-        reg(Box::new(m.model_info.clone()));
-        reg(Box::new(m.rebalancer_info.clone()));
-        reg(Box::new(m.model_reloads.clone()));
-        reg(Box::new(m.http_requests.clone()));
-        reg(Box::new(m.http_seconds.clone()));
-        reg(Box::new(m.shadow_kpi.clone()));
-        reg(Box::new(m.shadow_mismatches.clone()));
-        reg(Box::new(m.connections.clone()));
-        reg(Box::new(m.connections_evicted.clone()));
-        reg(Box::new(m.connections_refused.clone()));
-        reg(Box::new(m.up.clone()));
         // Labelled series exist from the start, so dashboards and alerts see zeros, not gaps.
         for result in ["accepted", "rejected"] {
             m.snapshots.with_label_values(&[result]);

@@ -635,7 +635,7 @@ impl App {
             config::Rebalancer::None => Ok(none()),
             config::Rebalancer::PlusOne => {
                 let mut rng =
-                    <crate::sim::SimRng as rand::SeedableRng>::seed_from_u64(self.cfg.seed);
+                    <crate::rng::SimRng as rand::SeedableRng>::seed_from_u64(self.cfg.seed);
                 Ok(match crate::rebalance::PlusOne.decide(obs, &mut rng) {
                     RebalanceAction::Cells(c) => heuristic(c),
                     _ => none(),

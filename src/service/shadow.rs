@@ -150,7 +150,7 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
     // operator's ids are unique across days (the recorded demand relies on it).
     let day = (time_base / 86_400.0).round() as i64;
     let requests = sim
-        .waiting_customers()
+        .waiting_requests()
         .map(|w| {
             let ll = proj.unproject(net.point(w.origin));
             let dest = proj.unproject(net.point(w.destination));

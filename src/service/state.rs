@@ -8,7 +8,7 @@ use crate::grid::{CellId, CountGrid, Grid, Snapper};
 use crate::network::RoadNetwork;
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
-use crate::sim::SimRng;
+use crate::rng::SimRng;
 use compact_str::CompactString;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};

@@ -19,8 +19,7 @@ fn fleetrl() -> Command {
 
 #[test]
 fn eval_prints_the_table_and_writes_json_and_a_png() {
-    let dir = std::env::temp_dir().join(format!("fleetrl-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-cli");
     let (json, png, trade) = (
         dir.join("out.json"),
         dir.join("cdf.png"),
@@ -93,7 +92,6 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
     let png = std::fs::read(&png).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
     assert!(png.len() > 10_000, "a drawn chart, not an empty image");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -154,12 +152,7 @@ fn bad_arguments_are_refused_with_a_clear_message() {
 #[test]
 fn the_batched_dispatcher_and_the_training_worlds_run_from_the_cli() {
     let run = |args: &[&str]| {
-        let dir = std::env::temp_dir().join(format!(
-            "fleetrl-cli-dispatch-{}-{}",
-            std::process::id(),
-            args.join("-")
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::TestDir::new(&format!("fleetrl-cli-dispatch-{}", args.join("-")));
         let json = dir.join("out.json");
         stdout_of(
             fleetrl()
@@ -170,7 +163,6 @@ fn the_batched_dispatcher_and_the_training_worlds_run_from_the_cli() {
         );
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        std::fs::remove_dir_all(&dir).unwrap();
         v["rebalancers"][1]["pickup_wait_min"]["mean"]
             .as_f64()
             .unwrap()
@@ -198,8 +190,7 @@ fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches. The
     // run drives 2,000 trips x 2 seeds x 3 rebalancers = 12,000 trips, fewer than 28 a node:
     // `auto` searches too, whatever the memory; `columns` keeps them.
-    let dir = std::env::temp_dir().join(format!("fleetrl-cli-routing-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-cli-routing");
     let run = |memory_mb: &str, routing: &str| {
         let json = dir.join(format!("eval-{memory_mb}-{routing}.json"));
         let out = fleetrl()
@@ -277,13 +268,11 @@ fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("a number of MiB this machine can address")
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn the_papers_objective_leads_with_the_wait_for_assignment() {
-    let dir = std::env::temp_dir().join(format!("fleetrl-cli-asg-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-cli-asg");
     let json = dir.join("eval.json");
     let stdout = stdout_of(
         fleetrl()
@@ -304,7 +293,6 @@ fn the_papers_objective_leads_with_the_wait_for_assignment() {
         assert_eq!(r["objective"]["mean"], r["wait_cost_passenger_min"]["mean"]);
         assert!(r["pickup_wait_min"]["mean"].as_f64().unwrap() >= f("mean_wait_min"));
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -449,8 +437,7 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
 
     // The rl rebalancer's own errors: no ONNX Runtime found (none configured, none in an empty
     // HOME's cache, and no python3 on PATH to fetch one), no model file.
-    let bare_home = std::env::temp_dir().join(format!("fleetrl-cli-home-{}", std::process::id()));
-    std::fs::create_dir_all(&bare_home).unwrap();
+    let bare_home = crate::TestDir::new("fleetrl-cli-home");
     let no_runtime = |cmd: &mut Command| {
         cmd.env("ORT_DYLIB_PATH", "")
             .env("HOME", &bare_home)
@@ -524,7 +511,6 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
     }
-    std::fs::remove_dir_all(&bare_home).unwrap();
     let err = rl_error("/nonexistent/policy.onnx", false);
     assert!(
         err.contains("/nonexistent/policy.onnx") && err.contains("no such file"),
@@ -566,8 +552,7 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
     use fleetrl::service::state::{Position, Snapshot, Vehicle, VehicleStatus, WaitingRequest};
 
     let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    let dir = std::env::temp_dir().join(format!("fleetrl-record-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-record");
     let (log, exported, source) = (
         dir.join("record.jsonl"),
         dir.join("day.csv"),
@@ -762,14 +747,12 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected a date, YYYY-MM-DD"));
     let out = fleetrl().args(["record", "days"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("no record log: pass --record-log FILE"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `--heatmap`: the paper's spatial figures, one row per chosen hour; bad hours are refused.
 #[test]
 fn eval_draws_the_spatial_heatmap_for_one_rebalancer() {
-    let dir = std::env::temp_dir().join(format!("fleetrl-heatmap-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-heatmap");
     let png = dir.join("heat.png");
     let size = |hours: &str| {
         let _ = std::fs::remove_file(&png);
@@ -814,14 +797,12 @@ fn eval_draws_the_spatial_heatmap_for_one_rebalancer() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("0 to 23"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_recorded_day_with_fewer_trips_than_asked_reports_what_it_ran() {
     // The Manhattan file holds 19,979 requests; 18,843 end inside the network's area.
-    let dir = std::env::temp_dir().join(format!("fleetrl-cli-fewer-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-cli-fewer");
     let json = dir.join("eval.json");
     let stdout = stdout_of(
         fleetrl()
@@ -834,5 +815,4 @@ fn a_recorded_day_with_fewer_trips_than_asked_reports_what_it_ran() {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     assert_eq!(v["trips"], 18_843);
     assert_eq!(v["rebalancers"][0]["per_seed"][0]["requests"], 18_843);
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -62,8 +62,7 @@ fn hive_requests_reject_broken_rows_with_line_and_reason() {
 fn files_without_usable_rows_or_columns_are_clear_errors() {
     let (net, _) = import::osmnx_network(&fixture("osmnx_midtown.json")).unwrap();
     let grid = import::grid_over(&net, 5, 5);
-    let dir = std::env::temp_dir().join(format!("fleetrl-import-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::TestDir::new("fleetrl-import");
     let bad = dir.join("bad.csv");
     std::fs::write(
         &bad,
@@ -86,7 +85,6 @@ fn files_without_usable_rows_or_columns_are_clear_errors() {
             .to_string()
             .contains("links")
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

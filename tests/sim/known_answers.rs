@@ -5,7 +5,8 @@ use fleetrl::dispatch::RequestId;
 use fleetrl::metrics::Objective;
 use fleetrl::network::NodeId;
 use fleetrl::rebalance::{NoRebalance, Observation, RebalanceAction, Rebalancer};
-use fleetrl::sim::{Config, Event, RequestStatus, SimRng, Simulator};
+use fleetrl::rng::SimRng;
+use fleetrl::sim::{Config, Event, RequestStatus, Simulator};
 
 /// One vehicle, events recorded; `run` places it.
 fn one_vehicle() -> Config {

@@ -1,6 +1,7 @@
 //! Simulator tests against the real library: known answers on tiny networks, properties over
 //! random scenarios, the paper's ordering of baselines, and the CLI end to end.
 
+mod architecture;
 mod chicago;
 mod cli;
 mod import;
@@ -16,6 +17,46 @@ use fleetrl::geom::{BBox, Point};
 use fleetrl::grid::Grid;
 use fleetrl::network::{EdgeTime, NetworkBuilder, NodeId};
 use std::sync::Arc;
+
+/// A folder for one test under Cargo's `target/tmp`, removed when the test ends (passed or
+/// panicked), so test runs leave nothing in `$TMPDIR`.
+pub struct TestDir(std::path::PathBuf);
+
+impl TestDir {
+    pub fn new(name: &str) -> Self {
+        let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+}
+
+impl std::ops::Deref for TestDir {
+    type Target = std::path::Path;
+
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for TestDir {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TestDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TestDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 
 /// 0 - 1 - 2 on a line, 100 m apart; 60 s between 0 and 1, 120 s between 1 and 2, both ways.
 pub fn line_scenario(trips: Vec<Trip>) -> Scenario {

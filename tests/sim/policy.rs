@@ -158,11 +158,11 @@ fn bad_model_files_are_refused_with_the_reason() {
     }
     let err = load(&fixture("missing.onnx")).unwrap_err().to_string();
     assert!(err.contains("no such file"), "{err}");
-    let garbage = std::env::temp_dir().join(format!("fleetrl-garbage-{}.onnx", std::process::id()));
+    let tmp = crate::TestDir::new("fleetrl-garbage");
+    let garbage = tmp.join("garbage.onnx");
     std::fs::write(&garbage, b"not a model").unwrap();
     let err = load(&garbage).unwrap_err();
     assert!(matches!(err, Error::Model { .. }), "{err}");
-    std::fs::remove_file(garbage).unwrap();
 }
 
 /// The synthetic city on an 8 x 8 lattice, 5 x 5 cells; t-SAR's days have `training_trips`.

@@ -81,7 +81,7 @@ proptest! {
         let net = scenario.network.clone();
         let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
         let mut reb = rebalancer(kind, &scenario, interval);
-        let mut rng = <fleetrl::sim::SimRng as rand::SeedableRng>::seed_from_u64(seed);
+        let mut rng = <fleetrl::rng::SimRng as rand::SeedableRng>::seed_from_u64(seed);
         let mut mid_edge = 0;
         while let Some(obs) = sim.advance().unwrap() {
             for v in 0..sim.vehicle_count() {
@@ -113,7 +113,7 @@ proptest! {
         let scenario = small_synthetic(side, trips, seed);
         let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
         let mut reb = rebalancer(kind, &scenario, interval);
-        let mut rng = fleetrl::sim::SimRng::seed_from_u64(seed);
+        let mut rng = fleetrl::rng::SimRng::seed_from_u64(seed);
         let (mut pickup, mut assignment) = (0.0, 0.0);
         while let Some(obs) = sim.advance().unwrap() {
             prop_assert!(obs.interval_pickup_cost >= -1e-9);

@@ -2,7 +2,8 @@
 //! adjacency (the bundled CSVs computed from the same polygons).
 
 use fleetrl::demand::import;
-use fleetrl::demand::zones::{self, LatLonBox};
+use fleetrl::demand::zones;
+use fleetrl::geom::LatLonBox;
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
@@ -78,14 +79,14 @@ fn fixture_tracts_give_the_citys_centroids_and_adjacency() {
     assert!(links.iter().all(|l| l.2 >= 10.0));
 
     // Written as OSMnx JSON, it loads as a routable network.
-    let out = std::env::temp_dir().join(format!("fleetrl-zones-{}.json", std::process::id()));
+    let tmp = crate::TestDir::new("fleetrl-zones");
+    let out = tmp.join("zones.json");
     zones::write_osmnx(&out, &z, &links, 1.3, 20.0).unwrap();
     let (net, r) = import::osmnx_network(&out).unwrap();
     assert_eq!(r.rejected_total(), 0);
     // The eight West Loop tracts form one connected patch: nothing dropped, two links a pair.
     assert_eq!((net.node_count(), r.dropped_nodes), (8, 0));
     assert_eq!(net.edge_count(), 2 * links.len());
-    std::fs::remove_file(&out).ok();
 }
 
 #[test]
@@ -98,10 +99,7 @@ fn all_chicago_tracts_match_the_published_tables() {
         );
         return;
     }
-    let loop_box = LatLonBox {
-        lat: (41.86, 41.93),
-        lon: (-87.69, -87.60),
-    };
+    let loop_box = LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap();
     let (z, _) = zones::read_zones(&path, "geoid10", Some(loop_box)).unwrap();
     assert_eq!(z.len(), 95);
     let reference = reference_centroids();

@@ -158,7 +158,7 @@ impl Sim {
             }
         };
         let ep = self.running()?;
-        let mut rng = fleetrl::sim::SimRng::seed_from_u64(0);
+        let mut rng = fleetrl::rng::SimRng::seed_from_u64(0);
         let action = reb.decide(ep.observation(), &mut rng);
         ep.step_with(action)
             .map(outcome)
