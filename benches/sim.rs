@@ -147,7 +147,7 @@ fn network_build(c: &mut Criterion) {
                     side,
                     ..Default::default()
                 });
-                net.prefetch((0..net.node_count() as u32).map(fleetrl::network::NodeId));
+                net.precompute_columns((0..net.node_count() as u32).map(fleetrl::network::NodeId));
                 black_box(net.columns_computed())
             })
         });
@@ -170,7 +170,7 @@ fn drive(c: &mut Criterion) {
     let pairs: Vec<(u32, u32)> = (0..64u32)
         .map(|i| (i * 61 % n as u32, i * 4093 % n as u32))
         .collect();
-    kept.prefetch(pairs.iter().map(|&(_, t)| fleetrl::network::NodeId(t)));
+    kept.precompute_columns(pairs.iter().map(|&(_, t)| fleetrl::network::NodeId(t)));
     for (name, net) in [("kept", &kept), ("searched", &searching)] {
         g.bench_function(format!("64_paths_{name}"), |b| {
             b.iter(|| {

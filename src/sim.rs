@@ -388,7 +388,7 @@ impl Simulator {
         // ([`Self::dispatch`]), in parallel just before them instead.
         let drive_ahead = !net.keeps_every_column();
         if !drive_ahead {
-            net.prefetch(
+            net.precompute_columns(
                 scenario
                     .trips()
                     .iter()

@@ -6,7 +6,7 @@
 //! is the straight-line distance times a 1.2 detour factor. Speeds follow the hour of day:
 //! Chicago's ride-hail average speed by hour ([`HOURLY_MPH`], 12 mph in the evening peak, 25+ at
 //! night) times [`DOWNTOWN_SPEED_SHARE`] for a dense downtown, times a per-direction factor in
-//! 0.8..1.2 (one routing table, times that vary by hour).
+//! 0.8..1.2 (one routing profile, times that vary by hour).
 //!
 //! Demand: trip hours follow Chicago's ride-hail trips by hour ([`HOURLY_PROFILE`]); each origin
 //! is drawn with probability `hotspot_share` from a Gaussian hotspot that circles the centre
@@ -102,7 +102,7 @@ impl Default for DemandParams {
     }
 }
 
-/// Builds the lattice network. O(side^2) nodes; routing tables O(n^2) bytes.
+/// Builds the lattice network. O(side^2) nodes; next-hop columns O(n^2) bytes where kept.
 pub fn network(p: NetworkParams) -> RoadNetwork {
     network_at_speed(p, DOWNTOWN_SPEED_SHARE)
 }
@@ -281,7 +281,7 @@ mod tests {
         let net = network(NetworkParams::default());
         assert_eq!(net.node_count(), 100);
         assert_eq!(net.edge_count(), 2 * 2 * 9 * 10);
-        assert_eq!(net.routing_tables(), 1);
+        assert_eq!(net.routing_profile_count(), 1);
         let e = net.out_edges(NodeId(0)).next().unwrap();
         let ratio = net.edge_time_s(e, 8) / net.edge_time_s(e, 3);
         assert!(
