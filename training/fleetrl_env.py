@@ -13,8 +13,8 @@ service and ``fleetrl eval --rebalancers rl`` agree by construction; see trainin
   forecast's, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing requests, the
   forecast's total times ``COUNT_RANGE ** a`` from ``a = -1/2`` up and a straight line down to
   none at ``a = -1`` (layout v4; at most the free vehicles).
-- reward: ``-(wait passenger-min + lambda_ x empty km) / fleet`` over the interval, the wait being
-  the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
+- reward: ``-(wait passenger-min + cost_lambda x empty km) / fleet`` over the interval, the wait
+  being the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
   paper's).
 
 Each reset draws the day's seed (demand sample and initial fleet) from the env's generator, at
@@ -50,7 +50,7 @@ DEFAULT_CONFIG = {
     "scenario": "chicago-loop",
     "trips": 15_000,
     "vehicles": 250,
-    "lambda_": 0.0,
+    "cost_lambda": 0.0,
     "objective": "pickup",
     "rebalance_interval_min": 60,
     "scales": None,
@@ -62,10 +62,10 @@ DEFAULT_CONFIG = {
 
 
 class FleetEnv(gym.Env):
-    """``config`` keys: scenario, trips, vehicles, lambda_, objective, rebalance_interval_min,
-    scales, no_forecast_share, reward_scales, and for scenario ``files`` an operator's
-    ``network`` (OSMnx node-link JSON) and ``trips_file`` (HIVE-style request CSV) (see
-    DEFAULT_CONFIG)."""
+    """``config`` keys: scenario, trips, vehicles, cost_lambda, objective,
+    rebalance_interval_min, scales, no_forecast_share, reward_scales, and for scenario ``files``
+    an operator's ``network`` (OSMnx node-link JSON) and ``trips_file`` (HIVE-style request CSV)
+    (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -80,7 +80,7 @@ class FleetEnv(gym.Env):
                 trips=int(t) if scenario != "worlds" else None,
                 vehicles=int(v) if scenario != "worlds" else None,
                 skip_quiet=True,
-                lambda_=float(cfg["lambda_"]),
+                cost_lambda=float(cfg["cost_lambda"]),
                 rebalance_interval_min=int(cfg["rebalance_interval_min"]),
                 objective=cfg["objective"],
                 no_forecast_share=float(cfg["no_forecast_share"]),

@@ -1,9 +1,11 @@
 """Train the paper's PPO rebalancer on the fleetrl simulator with RLlib, export it to ONNX.
 
-Read top to bottom: arguments; seeding and Ray; the environment; the model (the paper's CNN
-actor and critic as an RLlib RLModule); evaluation against the no-rebalancing baseline; the
-training loop with checkpoints, metrics CSV and learning curve; ONNX export with the metadata
-the Rust side checks. The design of observation, action and reward: training/README.md.
+Read top to bottom: arguments; the model (the paper's CNN actor and critic as an RLlib
+RLModule); evaluation against the no-rebalancing baseline; ONNX export with the metadata the
+Rust side checks; then the run's steps, which ``main()`` at the end calls in order: its name and
+directory, seeding and Ray, the environment, the algorithm, resume or start, the training loop
+(validation, the best policy, checkpoints, metrics CSV), the export and learning curve. The
+design of observation, action and reward: training/README.md.
 
     scripts/train --export models/policy.onnx  # the shipped policy's run (defaults below)
     scripts/train --iterations 1 --smoke       # seconds; what the tests run
@@ -16,9 +18,12 @@ policy on the validation days so far) and ``run.json``.
 from __future__ import annotations
 
 import argparse
+import ast
 import copy
 import csv
 import dataclasses
+import inspect
+import itertools
 import json
 import os
 import subprocess
@@ -89,8 +94,8 @@ class Args:
     """Adam learning rate."""
     gamma: float = 0.99
     """Discount (the paper's)."""
-    lambda_: float = 1.0
-    """GAE lambda (the paper's)."""
+    gae_lambda: float = 1.0
+    """GAE lambda (the paper's; RLlib's lambda_)."""
     clip_param: float = 0.3
     """PPO clip (the paper's)."""
     entropy_coeff: float = 0.0
@@ -128,11 +133,16 @@ class Args:
     """Tiny settings for tests: small batch, one epoch, two validation days."""
 
 
+# Flags that are not the field's name with dashes.
+FLAGS = {"gae_lambda": "--lambda"}
+
+
 def parse_args() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    docs = field_docs(Args)
     for f in dataclasses.fields(Args):
-        name = "--" + f.name.replace("_", "-").rstrip("-")
-        help_text = _field_doc(f.name)
+        name = FLAGS.get(f.name, "--" + f.name.replace("_", "-"))
+        help_text = docs.get(f.name, "").replace("%", "%%")  # argparse %-formats help
         if f.type == "bool":
             parser.add_argument(name, dest=f.name, action="store_true", help=help_text)
         else:
@@ -201,13 +211,19 @@ def parse_scales(args: Args) -> list[tuple[str, int, int]]:
     return sizes
 
 
-def _field_doc(name: str) -> str:
-    """The docstring under a dataclass field, read from this file's source."""
-    lines = Path(__file__).read_text().splitlines()
-    for i, line in enumerate(lines):
-        if line.strip().startswith(f"{name}:"):
-            return lines[i + 1].strip().strip('"')
-    return ""
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (the help of its option), whole, its lines
+    joined into one paragraph; read from the class's source."""
+    body = ast.parse(inspect.getsource(cls)).body[0].body
+    return {
+        field.target.id: " ".join(doc.value.value.split())
+        for field, doc in itertools.pairwise(body)
+        if isinstance(field, ast.AnnAssign)
+        and isinstance(field.target, ast.Name)
+        and isinstance(doc, ast.Expr)
+        and isinstance(doc.value, ast.Constant)
+        and isinstance(doc.value.value, str)
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -627,42 +643,66 @@ def load_actor(algo, weights: dict[str, np.ndarray]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# Training loop.
+# The run: its name and directory, Ray, the env config, the algorithm, resume or start, the
+# training loop (validation, the best policy, the checkpoint), the export. main() at the end
+# calls these steps in order.
 # ---------------------------------------------------------------------------------------------
 
 
-def main() -> None:
-    args = parse_args()
-    check_files(args)
-    sizes = parse_scales(args)
+@dataclass
+class RunState:
+    """What a run carries across iterations and restarts; ``run.json`` (written with each
+    checkpoint, read back on resume) holds these fields in this order."""
+
+    iteration: int = 0
+    """PPO iterations done."""
+    best_wait: float | None = None
+    """The best policy's mean validation wait (minutes) at the first size."""
+    nr_wait: float | None = None
+    """No rebalancing's mean validation wait (minutes) at the first size."""
+    train_s: float = 0.0
+    """Seconds of training so far (over restarts; --time-limit-min counts these)."""
+    nr_waits: list[float] | None = None
+    """No rebalancing's mean validation wait (minutes) at each size of --scales, once each."""
+    best_score: float | None = None
+    """The best policy's score: its mean wait relative to NR's, averaged over the sizes."""
+    best_waits: list[float] | None = None
+    """The best policy's mean validation wait (minutes) at each size."""
+    best_iteration: int | None = None
+    """The iteration of the best policy (the one in policy.onnx)."""
+
+
+# The columns of metrics.csv, in order (one row per iteration; val_wait_min empty where the
+# iteration was not validated).
+METRICS_FIELDS = [
+    "iteration",
+    "env_steps",
+    "train_s",
+    "episode_return_mean",
+    "val_wait_min",
+    "val_nr_wait_min",
+    "sample_s",
+    "learn_s",
+    "val_s",
+]
+
+
+def run_name_of(args: Args, sizes: list[tuple[str, int, int]]) -> str:
+    """Scenario, sizes and seed, then the settings that differ from the defaults'."""
     parts = [f"{t}x{v}" if sc == args.scenario else f"{sc}-{t}x{v}" for sc, t, v in sizes]
-    run_name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
+    name = f"{args.scenario}-{'+'.join(parts)}-seed{args.seed}"
     if args.rebalance_interval_min != 60:
-        run_name += f"-every{args.rebalance_interval_min}"
+        name += f"-every{args.rebalance_interval_min}"
     if args.reward_norm != "none":
-        run_name += f"-norm-{args.reward_norm}"
+        name += f"-norm-{args.reward_norm}"
     if args.init_from:
-        run_name += f"-from-{Path(args.init_from).stem}"
-    run_dir = Path(args.out_dir) / run_name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    print(f"run {run_name} -> {run_dir}", flush=True)
+        name += f"-from-{Path(args.init_from).stem}"
+    return name
 
-    torch.manual_seed(args.seed)
-    # The driver's learner runs while the env runners wait (PPO here is synchronous).
-    torch.set_num_threads(args.learner_threads)
-    np.random.seed(args.seed)
 
+def start_ray(args: Args) -> None:
+    """A local Ray, or the cluster at ``--address``; every worker finds ``training/``."""
     import ray
-    from ray.rllib.algorithms.ppo import PPOConfig
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
-    from ray.rllib.utils.metrics import (
-        ENV_RUNNER_RESULTS,
-        ENV_RUNNER_SAMPLING_TIMER,
-        EPISODE_RETURN_MEAN,
-        LEARNER_UPDATE_TIMER,
-        NUM_ENV_STEPS_SAMPLED_LIFETIME,
-        TIMERS,
-    )
 
     # Workers import fleetrl_env from training/ (and fleetrl_sim from the venv).
     pythonpath = os.pathsep.join(filter(None, [str(TRAINING_DIR), os.environ.get("PYTHONPATH")]))
@@ -678,39 +718,47 @@ def main() -> None:
             runtime_env=runtime_env,
         )
 
+
+def build_env_config(
+    args: Args, sizes: list[tuple[str, int, int]]
+) -> tuple[dict, dict[tuple[str, int, int], FleetEnv]]:
+    """The training envs' config, and one validation env per size (a size repeated in
+    ``--scales`` to weigh it more is validated once), with the forecast on every day as in
+    `fleetrl eval`; the first is also the export's reference. With ``--reward-norm nr`` the
+    config carries each size's factor."""
     env_config = {
         "scenario": args.scenario,
         "trips": args.trips,
         "vehicles": args.vehicles,
-        "lambda_": args.cost_lambda,
+        "cost_lambda": args.cost_lambda,
         "objective": args.objective,
         "rebalance_interval_min": args.rebalance_interval_min,
         "network": str(Path(args.network).resolve()) if args.network else None,
         "trips_file": str(Path(args.trips_file).resolve()) if args.trips_file else None,
         "no_forecast_share": args.no_forecast_share,
     }
-    # One probe env per size for validation, with the forecast on every day as in `fleetrl
-    # eval`; the first is also the export's reference.
-    # A size repeated in --scales (to weigh it more) is validated once.
-    sizes_once = list(dict.fromkeys(sizes))
-    probes = [
-        FleetEnv(
+    probes = {
+        (sc, t, v): FleetEnv(
             {**env_config, "scenario": sc, "trips": t, "vehicles": v, "no_forecast_share": 0.0}
         )
-        for sc, t, v in sizes_once
-    ]
-    probe = probes[0]
+        for sc, t, v in dict.fromkeys(sizes)
+    }
     if len(sizes) > 1:
         env_config["scales"] = sizes
-    scales = reward_scales(probes, args.reward_norm)
+    scales = reward_scales(list(probes.values()), args.reward_norm)
     if scales is not None:
-        scales = [scales[sizes_once.index(size)] for size in sizes]
+        scales = [scales[list(probes).index(size)] for size in sizes]
         env_config["reward_scales"] = scales
         print(f"reward scales ({args.reward_norm}): {[round(x, 4) for x in scales]}", flush=True)
-    nx, ny = probe.sim.grid_shape
-    init_weights = (
-        onnx_actor_weights(Path(args.init_from), args.actor, (nx, ny)) if args.init_from else None
-    )
+    return env_config, probes
+
+
+def build_algo(args: Args, env_config: dict, grid: tuple[int, int]):
+    """RLlib's PPO with the paper's hyperparameters (see Args) and our RLModule."""
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
     config = (
         PPOConfig()
         .environment(FleetEnv, env_config=env_config)
@@ -725,7 +773,7 @@ def main() -> None:
         .training(
             lr=args.lr,
             gamma=args.gamma,
-            lambda_=args.lambda_,
+            lambda_=args.gae_lambda,
             clip_param=args.clip_param,
             vf_clip_param=1e6,  # returns are tens of units: do not clip the value loss
             entropy_coeff=args.entropy_coeff,
@@ -736,7 +784,11 @@ def main() -> None:
         .rl_module(
             rl_module_spec=RLModuleSpec(
                 module_class=make_rl_module_class(),
-                model_config={"grid": [nx, ny], "log_std": args.log_std_init, "actor": args.actor},
+                model_config={
+                    "grid": list(grid),
+                    "log_std": args.log_std_init,
+                    "actor": args.actor,
+                },
             )
         )
         .debugging(seed=args.seed)
@@ -747,111 +799,113 @@ def main() -> None:
             lambda _: ray.get_runtime_context().get_node_id(), local_env_runner=False
         )
         print(f"env runners on nodes: {sorted(set(nodes))}", flush=True)
+    return algo
+
+
+def resume_or_init(
+    algo,
+    args: Args,
+    run_dir: Path,
+    probes: dict[tuple[str, int, int], FleetEnv],
+    init_weights: dict[str, np.ndarray] | None,
+) -> RunState:
+    """The run's checkpoint and state when it has them (unless ``--fresh``), else a new run
+    (its actor from ``--init-from``); then no rebalancing's validation waits, once per run."""
     checkpoint = run_dir / "checkpoint"
     state_path = run_dir / "run.json"
-    state = {"iteration": 0, "best_wait": None, "nr_wait": None, "train_s": 0.0}
     if checkpoint.exists() and state_path.exists() and not args.fresh:
         algo.restore_from_path(str(checkpoint.resolve()))
-        state = json.loads(state_path.read_text())
-        print(f"resumed at iteration {state['iteration']}", flush=True)
+        saved = json.loads(state_path.read_text())
+        names = {f.name for f in dataclasses.fields(RunState)}
+        state = RunState(**{k: v for k, v in saved.items() if k in names})
+        print(f"resumed at iteration {state.iteration}", flush=True)
     else:
+        state = RunState()
         if args.fresh:
             (run_dir / "metrics.csv").unlink(missing_ok=True)
         if init_weights is not None:
             load_actor(algo, init_weights)
             print(f"actor initialised from {args.init_from}", flush=True)
 
-    if state.get("nr_waits") is None:
-        state["nr_waits"] = [
+    if state.nr_waits is None:
+        state.nr_waits = [
             float(np.mean([run_day(p, 100 + d, "nr") for d in range(args.eval_days)]))
-            for p in probes
+            for p in probes.values()
         ]
-        state["nr_wait"] = state["nr_waits"][0]
-    if state.get("best_score") is None and state["best_wait"] is not None:
-        state["best_score"] = state["best_wait"] / state["nr_wait"]  # a run from before scales
-    print(f"validation days: NR mean wait {state['nr_waits']} min at {sizes_once}", flush=True)
+        state.nr_wait = state.nr_waits[0]
+    if state.best_score is None and state.best_wait is not None:
+        state.best_score = state.best_wait / state.nr_wait  # a run from before scales
+    print(f"validation days: NR mean wait {state.nr_waits} min at {list(probes)}", flush=True)
+    return state
+
+
+def train(
+    algo,
+    args: Args,
+    run_dir: Path,
+    probes: dict[tuple[str, int, int], FleetEnv],
+    state: RunState,
+) -> None:
+    """PPO iterations up to ``--iterations`` or ``--time-limit-min``, validating every
+    ``--eval-every`` and at the last; one row of metrics.csv and one line of output each."""
+    from ray.rllib.utils.metrics import (
+        ENV_RUNNER_RESULTS,
+        ENV_RUNNER_SAMPLING_TIMER,
+        EPISODE_RETURN_MEAN,
+        LEARNER_UPDATE_TIMER,
+        NUM_ENV_STEPS_SAMPLED_LIFETIME,
+        TIMERS,
+    )
 
     metrics_path = run_dir / "metrics.csv"
-    fields = [
-        "iteration",
-        "env_steps",
-        "train_s",
-        "episode_return_mean",
-        "val_wait_min",
-        "val_nr_wait_min",
-        "sample_s",
-        "learn_s",
-        "val_s",
-    ]
     if not metrics_path.exists():
         with metrics_path.open("w", newline="") as f:
-            csv.writer(f).writerow(fields)
+            csv.DictWriter(f, METRICS_FIELDS).writeheader()
 
-    start = time.time() - state["train_s"]
-    while state["iteration"] < args.iterations:
+    start = time.time() - state.train_s
+    while state.iteration < args.iterations:
         result = algo.train()
         # Where the iteration's time went: sampling the env runners, the learner's SGD.
         timers = result.get(TIMERS, {})
         sample_s = float(timers.get(ENV_RUNNER_SAMPLING_TIMER, float("nan")))
         learn_s = float(timers.get(LEARNER_UPDATE_TIMER, float("nan")))
         val_start = time.time()
-        state["iteration"] += 1
-        state["train_s"] = time.time() - start
-        it = state["iteration"]
+        state.iteration += 1
+        state.train_s = time.time() - start
+        it = state.iteration
         ret = result.get(ENV_RUNNER_RESULTS, {}).get(EPISODE_RETURN_MEAN, float("nan"))
         steps = int(
             result.get(NUM_ENV_STEPS_SAMPLED_LIFETIME)
             or result.get(ENV_RUNNER_RESULTS, {}).get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0)
         )
-        val = ""
-        out_of_time = args.time_limit_min > 0 and state["train_s"] > 60 * args.time_limit_min
+        out_of_time = args.time_limit_min > 0 and state.train_s > 60 * args.time_limit_min
         last = it == args.iterations or out_of_time
+        waits = None
         if it % args.eval_every == 0 or last:
-            actor = algo.get_module().actor
-            waits = [evaluate(p, actor, args.eval_days) for p in probes]
-            # Model selection: mean wait relative to NR, averaged over the sizes.
-            score = float(
-                np.mean([w / max(n, 1e-9) for w, n in zip(waits, state["nr_waits"], strict=True)])
-            )
-            wait = waits[0]
-            val = f"{wait:.4f}"
-            if state.get("best_score") is None or score < state["best_score"]:
-                state["best_score"] = score
-                state["best_wait"] = wait
-                state["best_waits"] = waits
-                state["best_iteration"] = it
-                extra = {
-                    "iteration": it,
-                    "env_steps": steps,
-                    "val_wait_min": f"{wait:.3f}",
-                    "val_nr_wait_min": f"{state['nr_wait']:.3f}",
-                }
-                export_onnx(actor, probe, args, run_dir / "policy.onnx", extra)
-            algo.save_to_path(str(checkpoint.resolve()))
-            state_path.write_text(json.dumps(state, indent=2))
+            waits, score = validate(algo, args, run_dir, probes, state, steps)
         val_s = time.time() - val_start
         with metrics_path.open("a", newline="") as f:
-            csv.writer(f).writerow(
-                [
-                    it,
-                    steps,
-                    f"{state['train_s']:.1f}",
-                    f"{ret:.4f}",
-                    val,
-                    f"{state['nr_wait']:.4f}",
-                    f"{sample_s:.2f}",
-                    f"{learn_s:.2f}",
-                    f"{val_s:.2f}",
-                ]
+            csv.DictWriter(f, METRICS_FIELDS).writerow(
+                {
+                    "iteration": it,
+                    "env_steps": steps,
+                    "train_s": f"{state.train_s:.1f}",
+                    "episode_return_mean": f"{ret:.4f}",
+                    "val_wait_min": f"{waits[0]:.4f}" if waits else "",
+                    "val_nr_wait_min": f"{state.nr_wait:.4f}",
+                    "sample_s": f"{sample_s:.2f}",
+                    "learn_s": f"{learn_s:.2f}",
+                    "val_s": f"{val_s:.2f}",
+                }
             )
         print(
-            f"iter {it:4d}  steps {steps:8d}  {state['train_s']:7.0f} s"
+            f"iter {it:4d}  steps {steps:8d}  {state.train_s:7.0f} s"
             f" (sample {sample_s:.1f} s, learn {learn_s:.1f} s)  return {ret:8.3f}"
             + (
                 f"  val wait {' '.join(f'{w:.2f}' for w in waits)}"
-                f" (NR {' '.join(f'{n:.2f}' for n in state['nr_waits'])};"
-                f" score {score:.3f}, best {state['best_score']:.3f})"
-                if val
+                f" (NR {' '.join(f'{n:.2f}' for n in state.nr_waits)};"
+                f" score {score:.3f}, best {state.best_score:.3f})"
+                if waits
                 else ""
             ),
             flush=True,
@@ -860,17 +914,49 @@ def main() -> None:
             print(f"time limit of {args.time_limit_min} min reached", flush=True)
             break
 
-    plot_learning_curve(metrics_path, run_dir / "learning_curve.png", run_name)
+
+def validate(
+    algo,
+    args: Args,
+    run_dir: Path,
+    probes: dict[tuple[str, int, int], FleetEnv],
+    state: RunState,
+    steps: int,
+) -> tuple[list[float], float]:
+    """The deterministic policy on the validation days at each size; a better score than the
+    best so far (mean wait relative to NR, averaged over the sizes) exports it as policy.onnx.
+    Then the checkpoint and run.json. Returns the waits and the score."""
+    actor = algo.get_module().actor
+    waits = [evaluate(p, actor, args.eval_days) for p in probes.values()]
+    score = float(np.mean([w / max(n, 1e-9) for w, n in zip(waits, state.nr_waits, strict=True)]))
+    if state.best_score is None or score < state.best_score:
+        state.best_score = score
+        state.best_wait = waits[0]
+        state.best_waits = waits
+        state.best_iteration = state.iteration
+        extra = {
+            "iteration": state.iteration,
+            "env_steps": steps,
+            "val_wait_min": f"{waits[0]:.3f}",
+            "val_nr_wait_min": f"{state.nr_wait:.3f}",
+        }
+        reference = next(iter(probes.values()))
+        export_onnx(actor, reference, args, run_dir / "policy.onnx", extra)
+    algo.save_to_path(str((run_dir / "checkpoint").resolve()))
+    (run_dir / "run.json").write_text(json.dumps(dataclasses.asdict(state), indent=2))
+    return waits, score
+
+
+def export_best(args: Args, run_dir: Path, run_name: str, state: RunState) -> None:
+    """The learning curve; with ``--export``, the best policy and its parity fixture copied
+    there."""
+    plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png", run_name)
     if args.export:
         Path(args.export).parent.mkdir(parents=True, exist_ok=True)
         Path(args.export).write_bytes((run_dir / "policy.onnx").read_bytes())
         parity = Path(args.export).with_suffix(".parity.json")
         parity.write_bytes((run_dir / "policy.parity.json").read_bytes())
-        print(
-            f"exported the best policy (iteration {state.get('best_iteration')}) to {args.export}"
-        )
-    algo.stop()
-    ray.shutdown()
+        print(f"exported the best policy (iteration {state.best_iteration}) to {args.export}")
 
 
 def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
@@ -898,6 +984,37 @@ def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
+
+
+def main() -> None:
+    args = parse_args()
+    check_files(args)
+    sizes = parse_scales(args)
+    run_name = run_name_of(args, sizes)
+    run_dir = Path(args.out_dir) / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    print(f"run {run_name} -> {run_dir}", flush=True)
+
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    # The driver's learner runs while the env runners wait (PPO here is synchronous).
+    torch.set_num_threads(args.learner_threads)
+    import ray  # here, not at the top: --help and a wrong argument do not wait for Ray
+
+    start_ray(args)
+
+    env_config, probes = build_env_config(args, sizes)
+    grid = next(iter(probes.values())).sim.grid_shape
+    # --init-from's file is read (and refused) before the algorithm starts.
+    init_weights = (
+        onnx_actor_weights(Path(args.init_from), args.actor, grid) if args.init_from else None
+    )
+    algo = build_algo(args, env_config, grid)
+    state = resume_or_init(algo, args, run_dir, probes, init_weights)
+    train(algo, args, run_dir, probes, state)
+    export_best(args, run_dir, run_name, state)
+    algo.stop()
+    ray.shutdown()
 
 
 if __name__ == "__main__":

@@ -54,6 +54,20 @@ def test_the_papers_objective_and_a_shorter_interval():
         FleetEnv({**SMALL, "objective": "fastest"})
 
 
+def test_cost_lambda_weighs_the_empty_km_in_the_reward():
+    env = FleetEnv({**SMALL, "cost_lambda": 0.5})
+    env.reset(options={"day_seed": 7})
+    action = np.full(env.action_space.shape, 0.3, dtype=np.float32)
+    ret, wait, empty_km, done = 0.0, 0.0, 0.0, False
+    while not done:
+        _, reward, done, _, info = env.step(action)
+        ret, wait, empty_km = ret + reward, wait + info["wait_cost"], empty_km + info["empty_km"]
+    assert empty_km > 0
+    assert ret == pytest.approx(-(wait + 0.5 * empty_km) / SMALL["vehicles"])
+    with pytest.raises(ValueError, match="cost_lambda must be a non-negative number"):
+        fleetrl_sim.Sim("chicago-loop", cost_lambda=-1.0)
+
+
 def test_the_same_seed_gives_the_same_day_and_another_seed_another():
     env = FleetEnv(SMALL)
     action = np.full(env.action_space.shape, 0.3, dtype=np.float32)

@@ -19,6 +19,21 @@ def train(out: Path, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
 
 
+def test_help_shows_each_options_whole_text():
+    done = subprocess.run(
+        [sys.executable, str(TRAINING / "train.py"), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    text = " ".join(done.stdout.split())
+    # The last lines of fields whose docstrings run over several lines.
+    assert "empty: just --trips x --vehicles. (default: 15000x1000,1500x100,15000x400)" in text
+    assert "so it starts acting as it did). (default: )" in text
+    assert "--lambda GAE_LAMBDA GAE lambda" in text
+
+
 def test_one_iteration_trains_exports_and_resumes(tmp_path):
     export = tmp_path / "models" / "policy.onnx"
     done = train(tmp_path, "--iterations", "1", "--export", str(export))

@@ -29,15 +29,15 @@ struct Sim {
 #[pymethods]
 impl Sim {
     /// `scenario`: one of `fleetrl_sim.SCENARIOS`. `trips` / `vehicles`: per day (default: the
-    /// scenario's). `lambda_`: weight of empty km in the reward.
+    /// scenario's). `cost_lambda`: weight of empty km in the reward.
     #[new]
-    #[pyo3(signature = (scenario, trips=None, vehicles=None, lambda_=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None, no_forecast_share=0.0, skip_quiet=false))]
+    #[pyo3(signature = (scenario, trips=None, vehicles=None, cost_lambda=0.0, data_dir=None, rebalance_interval_min=60, max_wait_min=30, objective="pickup", network=None, trips_file=None, no_forecast_share=0.0, skip_quiet=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
         trips: Option<usize>,
         vehicles: Option<usize>,
-        lambda_: f64,
+        cost_lambda: f64,
         data_dir: Option<PathBuf>,
         rebalance_interval_min: u32,
         max_wait_min: u32,
@@ -53,9 +53,9 @@ impl Sim {
             ));
         }
         let objective: Objective = objective.parse().map_err(PyValueError::new_err)?;
-        if !(lambda_.is_finite() && lambda_ >= 0.0) {
+        if !(cost_lambda.is_finite() && cost_lambda >= 0.0) {
             return Err(PyValueError::new_err(
-                "lambda_ must be a non-negative number",
+                "cost_lambda must be a non-negative number",
             ));
         }
         let dir = data_dir.unwrap_or_else(scenario::default_data_dir);
@@ -103,7 +103,7 @@ impl Sim {
                 ..Config::default()
             },
             objective,
-            lambda: lambda_,
+            lambda: cost_lambda,
             no_forecast_share,
             skip_quiet,
         };
