@@ -4,7 +4,8 @@
 //!
 //! # Layout
 //! - [`geom`]: points in metres, bounding boxes, the WGS84 to local-plane projection.
-//! - [`network`]: the directed road network, hourly edge times, precomputed shortest routes.
+//! - [`network`]: the directed road network, hourly edge times, shortest routes (next-hop
+//!   columns where they fit, landmark A* beyond).
 //! - [`grid`]: the Nx x Ny grid: `g`, `G` (aggregate), `G^-1` (disaggregate), snapping to nodes.
 //! - [`demand`]: trips and scenarios (network + grid + a day of trips); the synthetic city,
 //!   importers (OSMnx JSON, HIVE CSV, Chicago trips), zone networks from GeoJSON, the Chicago
