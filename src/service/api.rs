@@ -8,146 +8,113 @@
 //! `malformed_protobuf`, and the answer is protobuf when `Accept` asks for it.
 
 use super::App;
+use super::body::{parse_json, read_limited};
+use super::error::{ApiError, ApiResult, ErrorKind};
 use super::proto;
+use super::shadow_runs;
 use super::state::{self, Advice, Snapshot};
 use axum::Router;
-use axum::body::{Body, Bytes};
+use axum::body::Body;
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{MethodFilter, MethodRouter, on};
 use serde::Serialize;
-use serde::de::DeserializeOwned;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-/// An error answer.
-#[derive(Debug)]
-pub struct ApiError {
-    pub status: StatusCode,
-    pub code: &'static str,
-    pub message: String,
-    /// Answer with `Connection: close` (the request's body was left unread).
-    pub close: bool,
+/// Who may call a route.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    /// Anyone who can reach the service.
+    Open,
+    /// A write: `Authorization: Bearer <token>` when a token is configured.
+    Token,
 }
 
-impl ApiError {
-    pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
-        Self {
-            status,
-            code,
-            message: message.into(),
-            close: false,
-        }
-    }
+/// One route the router serves.
+#[derive(Clone, Copy, Debug)]
+pub struct Route {
+    pub method: &'static str,
+    pub path: &'static str,
+    pub access: Access,
+}
 
-    /// The same error, answered with `Connection: close`.
-    pub fn closing(mut self) -> Self {
-        self.close = true;
-        self
+const fn route(method: &'static str, path: &'static str, access: Access) -> Route {
+    Route {
+        method,
+        path,
+        access,
     }
 }
 
-impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let body = serde_json::json!({"error": {"code": self.code, "message": self.message}});
-        let mut resp = (self.status, axum::Json(body)).into_response();
-        if self.status == StatusCode::UNAUTHORIZED {
-            resp.headers_mut()
-                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-        }
-        if self.close {
-            resp.headers_mut()
-                .insert(header::CONNECTION, HeaderValue::from_static("close"));
-        }
-        resp
-    }
-}
-
-impl From<state::Refusal> for ApiError {
-    fn from(r: state::Refusal) -> Self {
-        let status = match r.code {
-            "snapshot_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
-            "stale_snapshot" => StatusCode::CONFLICT,
-            _ => StatusCode::UNPROCESSABLE_ENTITY,
-        };
-        ApiError::new(status, r.code, r.message)
-    }
-}
-
-type ApiResult<T> = Result<T, ApiError>;
-
-/// Every (method, path) the router serves; openapi.yaml documents exactly these.
-pub const ROUTES: [(&str, &str); 15] = [
-    ("GET", "/ui"),
-    ("GET", "/v1/map"),
-    ("GET", "/healthz"),
-    ("GET", "/readyz"),
-    ("GET", "/metrics"),
-    ("POST", "/v1/snapshots"),
-    ("POST", "/v1/advice"),
-    ("GET", "/v1/advice/latest"),
-    ("POST", "/v1/pause"),
-    ("POST", "/v1/resume"),
-    ("GET", "/v1/model"),
-    ("GET", "/v1/area"),
-    ("POST", "/v1/model/reload"),
-    ("POST", "/v1/shadow/runs"),
-    ("GET", "/v1/shadow/runs/{id}"),
+/// Every route the router serves, and only these ([`router`] is built from it); openapi.yaml
+/// documents exactly these.
+pub const ROUTES: [Route; 15] = [
+    route("GET", "/ui", Access::Open),
+    route("GET", "/v1/map", Access::Open),
+    route("GET", "/healthz", Access::Open),
+    route("GET", "/readyz", Access::Open),
+    route("GET", "/metrics", Access::Open),
+    route("POST", "/v1/snapshots", Access::Token),
+    route("POST", "/v1/advice", Access::Token),
+    route("GET", "/v1/advice/latest", Access::Open),
+    route("POST", "/v1/pause", Access::Token),
+    route("POST", "/v1/resume", Access::Token),
+    route("GET", "/v1/model", Access::Open),
+    route("GET", "/v1/area", Access::Open),
+    route("POST", "/v1/model/reload", Access::Token),
+    route("POST", "/v1/shadow/runs", Access::Token),
+    route("GET", "/v1/shadow/runs/{id}", Access::Open),
 ];
 
-/// Every error `code` the API answers with; openapi.yaml lists them.
-pub const ERROR_CODES: [&str; 23] = [
-    "malformed_json",
-    "malformed_protobuf",
-    "unauthorized",
-    "not_found",
-    "method_not_allowed",
-    "no_advice",
-    "stale_snapshot",
-    "body_too_large",
-    "snapshot_too_large",
-    "unsupported_media_type",
-    "invalid_field",
-    "invalid_time",
-    "invalid_coordinates",
-    "duplicate_id",
-    "model_rejected",
-    "inference_failed",
-    "timeout",
-    "draining",
-    "unknown_scenario",
-    "shadow_busy",
-    "no_such_run",
-    "no_recorded_demand",
-    "audit_log_unwritable",
-];
+/// The handler of `r`, on its method only.
+///
+/// # Panics
+/// A route of [`ROUTES`] without a handler here (every service test builds the router).
+fn endpoint(r: &Route) -> MethodRouter<Arc<App>> {
+    let method = match r.method {
+        "GET" => MethodFilter::GET,
+        "POST" => MethodFilter::POST,
+        other => unreachable!("ROUTES uses GET and POST only, not {other}"),
+    };
+    match r.path {
+        "/ui" => on(method, map_page),
+        "/v1/map" => on(method, map_state),
+        "/healthz" => on(method, healthz),
+        "/readyz" => on(method, readyz),
+        "/metrics" => on(method, metrics),
+        "/v1/snapshots" => on(method, post_snapshot),
+        "/v1/advice" => on(method, post_advice),
+        "/v1/advice/latest" => on(method, latest_advice),
+        "/v1/pause" => on(method, pause),
+        "/v1/resume" => on(method, resume),
+        "/v1/model" => on(method, get_model),
+        "/v1/area" => on(method, get_area),
+        "/v1/model/reload" => on(method, reload_model),
+        "/v1/shadow/runs" => on(method, shadow_runs::post_run),
+        "/v1/shadow/runs/{id}" => on(method, shadow_runs::get_run),
+        other => unreachable!("no handler for the route {other}"),
+    }
+}
 
+/// The service's routes ([`ROUTES`]): the writes behind the token check, every request timed
+/// and counted, and the stable errors for unknown paths and methods.
 pub fn router(app: Arc<App>) -> Router {
-    let writes = Router::new()
-        .route("/v1/snapshots", post(post_snapshot))
-        .route("/v1/advice", post(post_advice))
-        .route("/v1/pause", post(pause))
-        .route("/v1/resume", post(resume))
-        .route("/v1/model/reload", post(reload_model))
-        .route("/v1/shadow/runs", post(super::shadow_runs::post_run))
-        .route_layer(middleware::from_fn_with_state(
-            Arc::clone(&app),
-            require_token,
-        ));
-    Router::new()
-        .route("/healthz", get(healthz))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics))
-        .route("/v1/advice/latest", get(latest_advice))
-        .route("/v1/model", get(get_model))
-        .route("/v1/area", get(get_area))
-        .route("/v1/shadow/runs/{id}", get(super::shadow_runs::get_run))
-        .route("/ui", get(map_page))
-        .route("/v1/map", get(map_state))
-        .merge(writes)
+    let (mut open, mut writes) = (Router::new(), Router::new());
+    for r in &ROUTES {
+        match r.access {
+            Access::Open => open = open.route(r.path, endpoint(r)),
+            Access::Token => writes = writes.route(r.path, endpoint(r)),
+        }
+    }
+    let writes = writes.route_layer(middleware::from_fn_with_state(
+        Arc::clone(&app),
+        require_token,
+    ));
+    open.merge(writes)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(Arc::clone(&app), observe))
@@ -167,8 +134,7 @@ async fn observe(State(app): State<Arc<App>>, req: Request, next: Next) -> Respo
     let resp = match tokio::time::timeout(timeout, next.run(req)).await {
         Ok(r) => r,
         Err(_) => ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "timeout",
+            ErrorKind::Timeout,
             format!("the request took longer than {:?}", timeout),
         )
         .into_response(),
@@ -205,8 +171,7 @@ async fn require_token(
             } else {
                 "the bearer token is not valid"
             };
-            return ApiError::new(StatusCode::UNAUTHORIZED, "unauthorized", message)
-                .into_response();
+            return ApiError::new(ErrorKind::Unauthorized, message).into_response();
         }
     }
     next.run(req).await
@@ -216,51 +181,28 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Reads the body up to the limit and parses it as JSON `T`.
-pub(super) async fn json_body<T: DeserializeOwned>(
-    app: &App,
-    headers: &HeaderMap,
-    body: Body,
-) -> ApiResult<T> {
-    if let Some(ct) = headers.get(header::CONTENT_TYPE)
-        && !ct
-            .to_str()
-            .unwrap_or("")
-            .to_ascii_lowercase()
-            .starts_with("application/json")
-    {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            "send the body as application/json",
-        ));
-    }
-    let bytes = read_limited(app, body).await?;
-    parse_json(&bytes)
-}
-
 /// A snapshot body, JSON (the default) or protobuf by its `Content-Type`.
 async fn snapshot_body(app: &App, headers: &HeaderMap, body: Body) -> ApiResult<Snapshot> {
     let ct = headers
         .get(header::CONTENT_TYPE)
         .map(|v| v.to_str().unwrap_or("").to_ascii_lowercase());
     match ct.as_deref() {
-        None => parse_json(&read_limited(app, body).await?),
-        Some(t) if t.starts_with("application/json") => parse_json(&read_limited(app, body).await?),
+        None => parse_json(&read_limited(app.cfg.max_body_bytes, body).await?),
+        Some(t) if t.starts_with("application/json") => {
+            parse_json(&read_limited(app.cfg.max_body_bytes, body).await?)
+        }
         Some(t) if t.starts_with(proto::CONTENT_TYPE) => {
-            let bytes = read_limited(app, body).await?;
+            let bytes = read_limited(app.cfg.max_body_bytes, body).await?;
             proto::decode_snapshot(&bytes).map_err(|e| match e {
                 proto::Bad::Malformed(e) => ApiError::new(
-                    StatusCode::BAD_REQUEST,
-                    "malformed_protobuf",
+                    ErrorKind::MalformedProtobuf,
                     format!("not a fleetrl.v1.Snapshot (proto/fleetrl.proto): {e}"),
                 ),
                 proto::Bad::Refused(r) => r.into(),
             })
         }
         Some(_) => Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
+            ErrorKind::UnsupportedMediaType,
             "send the snapshot as application/json or application/x-protobuf",
         )),
     }
@@ -283,98 +225,13 @@ fn protobuf(status: StatusCode, message: &impl prost::Message) -> Response {
         .into_response()
 }
 
-/// Reads the body up to `max_body_bytes`. A larger body is still read to its end, up to
-/// [`drain_limit`] more bytes and thrown away, before the 413 is answered: a client that
-/// writes its whole body before it reads then gets the 413 instead of a reset connection
-/// (closing with unread bytes makes the kernel send a reset). Past that bound the connection is
-/// closed after the answer.
-async fn read_limited(app: &App, body: Body) -> ApiResult<Bytes> {
-    use http_body_util::BodyExt;
-    let limit = app.cfg.max_body_bytes;
-    let too_large = || {
-        ApiError::new(
-            StatusCode::PAYLOAD_TOO_LARGE,
-            "body_too_large",
-            format!("the body is larger than {limit} bytes"),
-        )
-    };
-    let mut body = body;
-    let mut kept = Vec::new();
-    let mut read = 0usize;
-    let bound = limit.saturating_add(drain_limit(limit));
-    while let Some(frame) = body.frame().await {
-        let Ok(frame) = frame else {
-            // The client went away or sent a broken chunk: the body is not whole.
-            return Err(ApiError::new(
-                StatusCode::BAD_REQUEST,
-                "malformed_json",
-                "the body ended before it was complete",
-            ));
-        };
-        let Ok(data) = frame.into_data() else {
-            continue;
-        };
-        read = read.saturating_add(data.len());
-        if read <= limit {
-            kept.extend_from_slice(&data);
-        } else if read > bound {
-            return Err(too_large().closing());
-        }
-    }
-    if read > limit {
-        return Err(too_large());
-    }
-    Ok(Bytes::from(kept))
-}
-
-/// How much of a body over the limit is read and discarded before a 413: as much again as the
-/// limit, at least 8 MiB.
-pub fn drain_limit(limit: usize) -> usize {
-    limit.max(8 << 20)
-}
-
-/// Parses a body that must be a JSON object into `T`: malformed JSON is 400, well-formed JSON
-/// of the wrong shape (an array, a number out of `f64`'s range, a bad field) 422. serde would
-/// take a JSON array for a struct (its fields in order); the API's bodies are objects only.
-fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
-    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
-    let value = serde_json::from_slice::<serde::de::IgnoredAny>(bytes);
-    if value.is_ok() && first != Some(&b'{') {
-        return Err(ApiError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_field",
-            "the body must be a JSON object",
-        ));
-    }
-    serde_json::from_slice(bytes).map_err(|e| {
-        use serde_json::error::Category;
-        let out_of_range = e.to_string().starts_with("number out of range");
-        match e.classify() {
-            Category::Data => ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "invalid_field",
-                e.to_string(),
-            ),
-            Category::Syntax if out_of_range => ApiError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "invalid_field",
-                e.to_string(),
-            ),
-            Category::Syntax | Category::Eof | Category::Io => {
-                ApiError::new(StatusCode::BAD_REQUEST, "malformed_json", e.to_string())
-            }
-        }
-    })
-}
-
 async fn not_found() -> ApiError {
-    ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such endpoint")
+    ApiError::new(ErrorKind::NotFound, "no such endpoint")
 }
 
 async fn method_not_allowed() -> ApiError {
     ApiError::new(
-        StatusCode::METHOD_NOT_ALLOWED,
-        "method_not_allowed",
+        ErrorKind::MethodNotAllowed,
         "this endpoint does not take that method",
     )
 }
@@ -390,13 +247,11 @@ async fn healthz() -> axum::Json<Status> {
 
 async fn readyz(State(app): State<Arc<App>>) -> Response {
     if app.draining.load(Ordering::SeqCst) {
-        return ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "draining", "shutting down")
-            .into_response();
+        return ApiError::new(ErrorKind::Draining, "shutting down").into_response();
     }
     if !app.audit.writable() {
         return ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "audit_log_unwritable",
+            ErrorKind::AuditLogUnwritable,
             "the audit log cannot be written (a full disk?): no advice is issued until it can",
         )
         .into_response();
@@ -497,13 +352,9 @@ async fn post_advice(
 
 async fn latest_advice(State(app): State<Arc<App>>) -> ApiResult<axum::Json<Advice>> {
     let latest = app.latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    latest.map(axum::Json).ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "no_advice",
-            "no interval has been advised yet",
-        )
-    })
+    latest
+        .map(axum::Json)
+        .ok_or_else(|| ApiError::new(ErrorKind::NoAdvice, "no interval has been advised yet"))
 }
 
 #[derive(Serialize)]
@@ -599,8 +450,7 @@ struct ReloadBody {
 /// unreadable or refused: the answer must not tell a token holder which files exist.
 fn not_loadable(name: &str) -> ApiError {
     ApiError::new(
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "model_rejected",
+        ErrorKind::ModelRejected,
         format!(
             "{name:?} is not a model this service can load from its models folder (missing, \
              unreadable or refused; the service log has the reason); the previous model keeps \
@@ -625,14 +475,12 @@ async fn reload_model(
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<axum::Json<ModelView>> {
-    let bytes = read_limited(&app, body).await?;
+    let bytes = read_limited(app.cfg.max_body_bytes, body).await?;
     let upload = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
         .is_some_and(|v| v.starts_with("application/octet-stream"));
-    let rejected = |message: String| {
-        ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, "model_rejected", message)
-    };
+    let rejected = |message: String| ApiError::new(ErrorKind::ModelRejected, message);
     if upload {
         // The caller's own bytes: the reason can be told in full.
         let path = app.upload_path();
@@ -665,8 +513,7 @@ async fn reload_model(
             Some(name) => {
                 let path = app.models_file(&name).ok_or_else(|| {
                     ApiError::new(
-                        StatusCode::UNPROCESSABLE_ENTITY,
-                        "invalid_field",
+                        ErrorKind::InvalidField,
                         format!(
                             "file {name:?} must be a plain file name in the models folder (no \
                              path separators, not hidden)"

@@ -14,8 +14,10 @@
 //! its attempt in flight and records the rest of the outbox as dropped (`shutdown`).
 
 pub mod api;
+pub mod body;
 pub mod config;
 pub mod delivery;
+pub mod error;
 pub mod jsonl;
 pub mod map;
 pub mod metrics;
@@ -27,10 +29,9 @@ pub mod state;
 
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
-use api::ApiError;
-use axum::http::StatusCode;
 use config::{Clock, Config};
 use delivery::{Audit, DeliveryConfig, Outbox};
+use error::{ApiError, ErrorKind};
 use metrics::Metrics;
 use state::{Advice, Aggregates, Area, Limits, Snapshot};
 use std::path::{Path, PathBuf};
@@ -449,7 +450,7 @@ impl App {
         let now = delivery::unix_now();
         if self.clock() == Clock::Wall && time > now + MAX_CLOCK_SKEW_S {
             return Err(state::Refusal {
-                code: "invalid_time",
+                kind: ErrorKind::InvalidTime,
                 message: format!(
                     "time {time} is {:.0} s ahead of this machine's clock ({now:.0}); more than {MAX_CLOCK_SKEW_S} s is refused (is the operator's clock right?)",
                     time - now
@@ -619,13 +620,9 @@ impl App {
                     );
                     obs.forecast = Some(per_cell);
                 }
-                let counts = policy.decide(&obs).map_err(|e| {
-                    ApiError::new(
-                        StatusCode::INTERNAL_SERVER_ERROR,
-                        "inference_failed",
-                        e.to_string(),
-                    )
-                })?;
+                let counts = policy
+                    .decide(&obs)
+                    .map_err(|e| ApiError::new(ErrorKind::InferenceFailed, e.to_string()))?;
                 Ok(state::Decided {
                     counts,
                     model: policy.info().model_id.clone(),

@@ -4,6 +4,7 @@
 //! everything after decoding (validation, aggregation, advice) is the JSON path's. Errors stay
 //! JSON.
 
+use super::error::ErrorKind;
 use super::state::{self, Advice, Position, Refusal, Snapshot};
 use compact_str::CompactString;
 use prost::DecodeError;
@@ -21,7 +22,7 @@ pub const CONTENT_TYPE: &str = "application/x-protobuf";
 
 fn invalid(message: String) -> Refusal {
     Refusal {
-        code: "invalid_field",
+        kind: ErrorKind::InvalidField,
         message,
     }
 }

@@ -18,6 +18,7 @@
 //! live service does before it has recorded a day): the KPIs are `fleetrl eval`'s
 //! `rl-no-forecast`, a lower bound on what the service gives with history.
 
+use super::error::ErrorKind;
 use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot, VehicleStatus};
 use crate::demand::Scenario;
 use crate::dispatch::VehicleId;
@@ -40,8 +41,8 @@ pub enum Error {
     NoProjection,
     #[error("the simulator: {0}")]
     Sim(#[from] sim::Error),
-    #[error("a simulated snapshot was refused ({code}): {message}")]
-    Refused { code: &'static str, message: String },
+    #[error("a simulated snapshot was refused ({kind}): {message}")]
+    Refused { kind: ErrorKind, message: String },
     #[error("policy: {0}")]
     Policy(#[from] crate::policy::onnx::Error),
 }
@@ -251,7 +252,7 @@ pub fn simulate_day(
                 let grid =
                     CountGrid::from_vec(day.grid.nx(), day.grid.ny(), counts).map_err(|e| {
                         Error::Refused {
-                            code: "invalid_field",
+                            kind: ErrorKind::InvalidField,
                             message: format!("advice counts do not fit the grid: {e}"),
                         }
                     })?;
@@ -316,7 +317,7 @@ pub fn replay_day(
     let mut agg = Aggregates::new(&area, rules.interval_s, 0);
     let mut service = |s: &Snapshot| -> Result<Served, Error> {
         let refused = |e: state::Refusal| Error::Refused {
-            code: e.code,
+            kind: e.kind,
             message: e.message,
         };
         state::validate(s, limits).map_err(refused)?;

@@ -11,7 +11,8 @@
 //! `seed + 1`, ...), at `shadow_speed` simulated minutes per wall-clock minute. Each finished
 //! day is recorded as run `live-<day>` with its counterfactual, and sets the shadow KPI gauges.
 
-use super::api::{ApiError, json_body};
+use super::body::json_body;
+use super::error::{ApiError, ErrorKind};
 use super::recorded::{self, RecordedDay};
 use super::shadow::{self, DAY_START, Demand, Error, Served, ShadowReport, ShadowSpec};
 use super::{App, state};
@@ -155,16 +156,12 @@ pub struct RunRequest {
     seed: Option<u64>,
 }
 
-fn unprocessable(code: &'static str, message: String) -> ApiError {
-    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, code, message)
-}
-
 pub async fn post_run(
     State(app): State<Arc<App>>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<(StatusCode, axum::Json<Run>), ApiError> {
-    let req: RunRequest = json_body(&app, &headers, body).await?;
+    let req: RunRequest = json_body(app.cfg.max_body_bytes, &headers, body).await?;
     let (policy, _) = app.model();
     let name = match (&req.scenario, req.demand) {
         (Some(s), _) => s.clone(),
@@ -177,8 +174,8 @@ pub async fn post_run(
         },
     };
     if !scenario::ON_A_MAP.contains(&name.as_str()) {
-        return Err(unprocessable(
-            "unknown_scenario",
+        return Err(ApiError::new(
+            ErrorKind::UnknownScenario,
             format!(
                 "no scenario {name:?} on a map; available: {}",
                 scenario::ON_A_MAP.join(", ")
@@ -187,15 +184,15 @@ pub async fn post_run(
     }
     match req.demand {
         Demand::Scenario if req.day.is_some() => {
-            return Err(unprocessable(
-                "invalid_field",
-                "day is for recorded demand only".into(),
+            return Err(ApiError::new(
+                ErrorKind::InvalidField,
+                "day is for recorded demand only",
             ));
         }
         Demand::Recorded if req.trips.is_some() => {
-            return Err(unprocessable(
-                "invalid_field",
-                "trips is not for recorded demand: the day's recorded requests are replayed".into(),
+            return Err(ApiError::new(
+                ErrorKind::InvalidField,
+                "trips is not for recorded demand: the day's recorded requests are replayed",
             ));
         }
         _ => {}
@@ -217,8 +214,8 @@ pub async fn post_run(
         }
     };
     if !(1..=1_000_000).contains(&trips) || !(1..=MAX_VEHICLES).contains(&vehicles) {
-        return Err(unprocessable(
-            "invalid_field",
+        return Err(ApiError::new(
+            ErrorKind::InvalidField,
             format!("trips must be within 1..=1000000 and vehicles within 1..={MAX_VEHICLES}"),
         ));
     }
@@ -291,8 +288,7 @@ impl Busy {
     fn take(app: &Arc<App>) -> Result<Self, ApiError> {
         if app.shadow.busy.swap(true, Ordering::SeqCst) {
             return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                "shadow_busy",
+                ErrorKind::ShadowBusy,
                 "a shadow run is in progress; one runs at a time",
             ));
         }
@@ -311,22 +307,22 @@ fn recorded_day(app: &App, req: &RunRequest) -> Result<recorded::Day, ApiError> 
     let rec = app.recorder.lock().unwrap_or_else(|p| p.into_inner());
     let day = match &req.day {
         Some(d) => recorded::parse_date(d).ok_or_else(|| {
-            unprocessable(
-                "invalid_field",
+            ApiError::new(
+                ErrorKind::InvalidField,
                 format!("day {d:?} is not a YYYY-MM-DD date"),
             )
         })?,
         None => rec.latest_day().ok_or_else(|| {
-            unprocessable(
-                "no_recorded_demand",
-                "no requests recorded yet: POST /v1/snapshots with waiting requests first".into(),
+            ApiError::new(
+                ErrorKind::NoRecordedDemand,
+                "no requests recorded yet: POST /v1/snapshots with waiting requests first",
             )
         })?,
     };
     let day = rec.day(day);
     if day.requests.is_empty() {
-        return Err(unprocessable(
-            "no_recorded_demand",
+        return Err(ApiError::new(
+            ErrorKind::NoRecordedDemand,
             format!(
                 "no requests recorded on {} ({} recorded in all)",
                 recorded::date_of(day.day),
@@ -373,13 +369,11 @@ pub async fn get_run(
     Path(id): Path<String>,
 ) -> Result<axum::Json<Run>, ApiError> {
     let runs = app.shadow.runs.lock().unwrap_or_else(|p| p.into_inner());
-    runs.0.get(&id).cloned().map(axum::Json).ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "no_such_run",
-            format!("no shadow run {id:?}"),
-        )
-    })
+    runs.0
+        .get(&id)
+        .cloned()
+        .map(axum::Json)
+        .ok_or_else(|| ApiError::new(ErrorKind::NoSuchRun, format!("no shadow run {id:?}")))
 }
 
 /// The live shadow mode's thread.
@@ -438,7 +432,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
             let (_, observation, advice) =
                 app.ingest(s, super::Source::Simulator)
                     .map_err(|e| Error::Refused {
-                        code: e.code,
+                        kind: e.kind,
                         message: e.message,
                     })?;
             Ok(Served {

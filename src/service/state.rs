@@ -3,6 +3,7 @@
 //! current rebalance interval), plus the advice computation. Plain synchronous code: the HTTP
 //! layer holds a lock around it only for the duration of one call.
 
+use super::error::{ApiError, ErrorKind};
 use crate::geom::{BBox, LatLon, Point, Projection};
 use crate::grid::{CellId, CountGrid, Grid, Snapper};
 use crate::network::RoadNetwork;
@@ -246,15 +247,22 @@ pub fn clamp_future_requests(s: &mut Snapshot) -> usize {
     n
 }
 
-/// Why a snapshot was refused; `code` is stable, `message` for people.
+/// Why a snapshot was refused; `kind` is stable, `message` for people.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Refusal {
-    pub code: &'static str,
+    pub kind: ErrorKind,
     pub message: String,
 }
 
-fn refuse(code: &'static str, message: String) -> Refusal {
-    Refusal { code, message }
+fn refuse(kind: ErrorKind, message: String) -> Refusal {
+    Refusal { kind, message }
+}
+
+/// A refusal is answered with its kind's status.
+impl From<Refusal> for ApiError {
+    fn from(r: Refusal) -> Self {
+        ApiError::new(r.kind, r.message)
+    }
 }
 
 /// Longest vehicle or request id, bytes.
@@ -278,7 +286,7 @@ pub struct Limits {
 pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     if s.vehicles.len() > limits.max_vehicles || s.requests.len() > limits.max_requests {
         return Err(refuse(
-            "snapshot_too_large",
+            ErrorKind::SnapshotTooLarge,
             format!(
                 "{} vehicles and {} requests; the limits are {} and {}",
                 s.vehicles.len(),
@@ -290,7 +298,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
     }
     if !(s.time.is_finite() && (0.0..=MAX_TIME).contains(&s.time)) {
         return Err(refuse(
-            "invalid_time",
+            ErrorKind::InvalidTime,
             format!(
                 "time must be Unix seconds (before the year 10000; milliseconds instead of seconds?), got {}",
                 s.time
@@ -302,7 +310,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             Ok(())
         } else {
             Err(refuse(
-                "invalid_coordinates",
+                ErrorKind::InvalidCoordinates,
                 format!("{what} {id:?}: ({lat}, {lon}) is not a WGS84 position"),
             ))
         }
@@ -323,7 +331,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
         let too_long = id.len() > MAX_ID_CHARS && id.chars().count() > MAX_ID_CHARS;
         if id.is_empty() || too_long {
             return Err(refuse(
-                "invalid_field",
+                ErrorKind::InvalidField,
                 format!(
                     "a {what} id must be 1 to {MAX_ID_CHARS} characters, got {}",
                     id.chars().count()
@@ -337,7 +345,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             |&j| hash(id_of(j as usize)),
         ) {
             hashbrown::hash_table::Entry::Occupied(_) => Err(refuse(
-                "duplicate_id",
+                ErrorKind::DuplicateId,
                 format!("{what} id {id:?} appears more than once"),
             )),
             hashbrown::hash_table::Entry::Vacant(slot) => {
@@ -361,7 +369,7 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
         coords("vehicle", &v.id, v.lat, v.lon)?;
         if v.capacity == 0 {
             return Err(refuse(
-                "invalid_field",
+                ErrorKind::InvalidField,
                 format!("vehicle {:?}: capacity must be at least 1", v.id),
             ));
         }
@@ -382,13 +390,13 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
         }
         if r.passengers == 0 {
             return Err(refuse(
-                "invalid_field",
+                ErrorKind::InvalidField,
                 format!("request {:?}: passengers must be at least 1", r.id),
             ));
         }
         if !(r.requested_at.is_finite() && r.requested_at >= 0.0) {
             return Err(refuse(
-                "invalid_time",
+                ErrorKind::InvalidTime,
                 format!(
                     "request {:?}: requested_at {} must be Unix seconds",
                     r.id, r.requested_at
@@ -518,7 +526,7 @@ impl Aggregates {
             && s.time < t
         {
             return Err(refuse(
-                "stale_snapshot",
+                ErrorKind::StaleSnapshot,
                 format!("time {} is older than the latest snapshot's ({t})", s.time),
             ));
         }
@@ -835,7 +843,10 @@ mod tests {
         };
         let long = "x".repeat(MAX_ID_CHARS + 1);
         let s = snapshot(1.0e9, &[(long.as_str(), 41.9, -87.6)]);
-        assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
+        assert_eq!(
+            validate(&s, limits).unwrap_err().kind,
+            ErrorKind::InvalidField
+        );
         let ok = "x".repeat(MAX_ID_CHARS);
         assert!(validate(&snapshot(1.0e9, &[(ok.as_str(), 41.9, -87.6)]), limits).is_ok());
         // Characters, not bytes: 128 x "é" (256 bytes) is a valid id, 129 are not.
@@ -843,9 +854,15 @@ mod tests {
         assert!(validate(&snapshot(1.0e9, &[(accents.as_str(), 41.9, -87.6)]), limits).is_ok());
         let more = "\u{e9}".repeat(MAX_ID_CHARS + 1);
         let s = snapshot(1.0e9, &[(more.as_str(), 41.9, -87.6)]);
-        assert_eq!(validate(&s, limits).unwrap_err().code, "invalid_field");
+        assert_eq!(
+            validate(&s, limits).unwrap_err().kind,
+            ErrorKind::InvalidField
+        );
         let far = snapshot(1.0e12 * 1000.0, &[]);
-        assert_eq!(validate(&far, limits).unwrap_err().code, "invalid_time");
+        assert_eq!(
+            validate(&far, limits).unwrap_err().kind,
+            ErrorKind::InvalidTime
+        );
     }
 
     fn limits() -> Limits {
@@ -889,7 +906,7 @@ mod tests {
         s.vehicles.push(vehicle("v12345".into()));
         s.vehicles.push(vehicle("v7".into()));
         let e = validate(&s, limits()).unwrap_err();
-        assert_eq!(e.code, "duplicate_id");
+        assert_eq!(e.kind, ErrorKind::DuplicateId);
         assert!(e.message.contains("vehicle id \"v12345\""), "{}", e.message);
         s.vehicles.truncate(20_000);
         s.requests.insert(2_000, request("v4999".into()));

@@ -3,6 +3,7 @@
 
 use super::{Client, T0, TOKEN, config, snapshot};
 use fleetrl::service;
+use fleetrl::service::error::ErrorKind;
 use serde_json::Value;
 use std::collections::BTreeSet;
 
@@ -54,52 +55,30 @@ fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
     }
     let served: BTreeSet<(String, String)> = service::api::ROUTES
         .iter()
-        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .map(|r| (r.method.to_string(), r.path.to_string()))
         .collect();
     assert_eq!(documented, served);
 
+    // The codes with their statuses, `code (status)`, as the Error response lists them.
     let text = spec["components"]["responses"]["Error"]["description"]
         .as_str()
         .unwrap();
-    let in_spec: BTreeSet<&str> = service::api::ERROR_CODES
-        .iter()
-        .copied()
-        .filter(|c| text.contains(&format!("{c} (")))
+    let listed = text
+        .split_once("Codes:")
+        .expect("the Error response lists its codes")
+        .1;
+    let in_spec: BTreeSet<String> = listed
+        .split(',')
+        .map(|entry| entry.trim().trim_end_matches('.').to_string())
         .collect();
-    let all: BTreeSet<&str> = service::api::ERROR_CODES.iter().copied().collect();
-    assert_eq!(in_spec, all, "error codes missing from openapi.yaml");
-    // And the code uses no code outside the list: every string literal given as a code.
-    for file in ["api.rs", "state.rs", "mod.rs", "shadow_runs.rs"] {
-        let src =
-            std::fs::read_to_string(format!("{}/src/service/{file}", env!("CARGO_MANIFEST_DIR")))
-                .unwrap();
-        for marker in [
-            "StatusCode::",
-            "refuse(\n            \"",
-            "refuse(\"",
-            "unprocessable(",
-        ] {
-            for chunk in src.split(marker).skip(1) {
-                let Some(rest) = chunk.split_once('"').map(|(_, r)| r) else {
-                    continue;
-                };
-                let code = rest.split('"').next().unwrap();
-                let prefix = &chunk[..chunk.find('"').unwrap()];
-                let is_code = code.chars().all(|c| c.is_ascii_lowercase() || c == '_')
-                    && !code.is_empty()
-                    && prefix.len() < 60
-                    && (prefix.contains(',')
-                        || marker.starts_with("refuse")
-                        || marker.starts_with("unprocessable"));
-                if is_code {
-                    assert!(
-                        all.contains(code),
-                        "{file}: code {code:?} is not in ERROR_CODES"
-                    );
-                }
-            }
-        }
-    }
+    let all: BTreeSet<String> = ErrorKind::ALL
+        .iter()
+        .map(|k| format!("{} ({})", k.code(), k.status().as_u16()))
+        .collect();
+    assert_eq!(
+        in_spec, all,
+        "openapi.yaml's error codes and ErrorKind differ"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -109,7 +88,7 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
         .await
         .unwrap();
     let c = Client::new(&s);
-    for &(method, path) in &service::api::ROUTES {
+    for &service::api::Route { method, path, .. } in &service::api::ROUTES {
         let resp = c
             .http
             .request(method.parse().unwrap(), format!("{}{path}", c.base))
