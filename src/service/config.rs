@@ -6,6 +6,7 @@ use crate::metrics::Objective;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -120,15 +121,17 @@ pub struct Config {
     /// No longer needed: a model trained on another box of the same grid shape is always served
     /// (transfer, the paper's point), with a notice in the log. Kept so older files parse.
     pub allow_transfer: bool,
-    /// Seconds between rebalancing decisions; default: the model's interval
-    /// (`fleetrl.rebalance_interval_min`, 60 min for older models). Setting one that differs
-    /// from the model's is logged as a warning: the policy was trained for its own.
-    pub rebalance_interval_s: Option<u64>,
+    /// `rebalance_interval_s`, whole seconds between rebalancing decisions; default: the
+    /// model's interval (`fleetrl.rebalance_interval_min`, 60 min for older models). Setting one
+    /// that differs from the model's is logged as a warning: the policy was trained for its own.
+    #[serde(rename = "rebalance_interval_s", deserialize_with = "whole_seconds")]
+    pub rebalance_interval: Option<Duration>,
     /// The wait the shadow KPIs lead with: `pickup` (request to pick-up, the rider's) or
     /// `assignment` (the paper's). Both are reported either way.
     pub objective: Objective,
     pub clock: Clock,
-    /// Local time = UTC + this many minutes (the policy sees the local time of day).
+    /// Local time = UTC + this many minutes (the policy sees the local time of day). An offset
+    /// that may be negative, so minutes, not a [`Duration`].
     pub utc_offset_min: i32,
     /// Cap on rebalancing requests per interval, as a fraction of free vehicles.
     pub max_fraction: f64,
@@ -141,14 +144,19 @@ pub struct Config {
     /// Shadow mode: trips and vehicles per simulated day (default: the model's training size).
     pub shadow_trips: Option<usize>,
     pub shadow_vehicles: Option<usize>,
-    /// Seconds one delivery attempt may take.
-    pub delivery_timeout_s: f64,
-    /// Seconds a timed-out attempt's request stays open, so that a late acceptance by the
-    /// dispatcher is seen and recorded (`delivered_late`).
-    pub late_grace_s: f64,
-    /// First retry delay, doubled after each failure up to `retry_max_s`.
-    pub retry_initial_s: f64,
-    pub retry_max_s: f64,
+    /// `delivery_timeout_s`: how long one delivery attempt may take.
+    #[serde(rename = "delivery_timeout_s", deserialize_with = "seconds")]
+    pub delivery_timeout: Duration,
+    /// `late_grace_s`: how long a timed-out attempt's request stays open, so that a late
+    /// acceptance by the dispatcher is seen and recorded (`delivered_late`).
+    #[serde(rename = "late_grace_s", deserialize_with = "seconds")]
+    pub late_grace: Duration,
+    /// `retry_initial_s`: the first retry delay, doubled after each failure up to
+    /// `retry_max_s`.
+    #[serde(rename = "retry_initial_s", deserialize_with = "seconds")]
+    pub retry_initial: Duration,
+    #[serde(rename = "retry_max_s", deserialize_with = "seconds")]
+    pub retry_max: Duration,
     /// Advice waiting for delivery at most; a new one beyond it drops the oldest.
     pub outbox_capacity: usize,
     /// JSONL audit log of every advice and its fate.
@@ -158,19 +166,23 @@ pub struct Config {
     /// Largest snapshot: vehicles, waiting requests.
     pub max_vehicles: usize,
     pub max_requests: usize,
-    /// Seconds a request may take before the service answers 503.
-    pub request_timeout_s: f64,
-    /// Seconds a connection has to send a request's whole header, from its start and after each
-    /// response (keep-alive idle): slow and idle clients are closed.
-    pub header_timeout_s: f64,
+    /// `request_timeout_s`: how long a request may take before the service answers 503.
+    #[serde(rename = "request_timeout_s", deserialize_with = "seconds")]
+    pub request_timeout: Duration,
+    /// `header_timeout_s`: how long a connection has to send a request's whole header, from its
+    /// start and after each response (keep-alive idle): slow and idle clients are closed.
+    #[serde(rename = "header_timeout_s", deserialize_with = "seconds")]
+    pub header_timeout: Duration,
     /// Connections served at once. A new one beyond it closes the connection idle the longest
     /// (`fleetrl_http_connections_evicted_total`), so probes get in while idle keep-alive
     /// sockets hold every slot; when none is idle it is closed at accept
     /// (`fleetrl_http_connections_refused_total`).
     pub max_connections: usize,
-    /// On SIGTERM, seconds `/readyz` answers 503 while the service keeps serving, before the
-    /// listener closes and requests in flight finish (a load balancer's time to stop sending).
-    pub drain_s: f64,
+    /// `drain_s`: on SIGTERM, how long `/readyz` answers 503 while the service keeps serving,
+    /// before the listener closes and requests in flight finish (a load balancer's time to stop
+    /// sending).
+    #[serde(rename = "drain_s", deserialize_with = "seconds")]
+    pub drain: Duration,
     /// Seed of the disaggregation (G^-1) positions; each interval mixes in its index.
     pub seed: u64,
     /// Waiting requests kept from ingested snapshots for `demand: recorded` shadow runs (the
@@ -200,7 +212,7 @@ impl Default for Config {
             bbox: None,
             network: None,
             allow_transfer: false,
-            rebalance_interval_s: None,
+            rebalance_interval: None,
             objective: Objective::Pickup,
             clock: Clock::Wall,
             utc_offset_min: 0,
@@ -209,18 +221,18 @@ impl Default for Config {
             shadow_speed: 60.0,
             shadow_trips: None,
             shadow_vehicles: None,
-            delivery_timeout_s: 5.0,
-            late_grace_s: 30.0,
-            retry_initial_s: 1.0,
-            retry_max_s: 60.0,
+            delivery_timeout: Duration::from_secs(5),
+            late_grace: Duration::from_secs(30),
+            retry_initial: Duration::from_secs(1),
+            retry_max: Duration::from_secs(60),
             outbox_capacity: 16,
             audit_log: None,
             max_body_bytes: 8 << 20,
             max_vehicles: 50_000,
             max_requests: 50_000,
-            request_timeout_s: 10.0,
-            drain_s: 2.0,
-            header_timeout_s: 10.0,
+            request_timeout: Duration::from_secs(10),
+            drain: Duration::from_secs(2),
+            header_timeout: Duration::from_secs(10),
             max_connections: 1024,
             seed: 0,
             record_capacity: 500_000,
@@ -272,6 +284,21 @@ pub enum Target<'a> {
     Invalid,
 }
 
+/// A duration written as seconds, a number (`drain_s = 1.5`): not negative, finite.
+fn seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
+    let s = f64::deserialize(d)?;
+    Duration::try_from_secs_f64(s).map_err(|_| {
+        serde::de::Error::custom(format!(
+            "{s} is not a duration in seconds (a non-negative number)"
+        ))
+    })
+}
+
+/// An optional duration written as whole seconds (`rebalance_interval_s = 1800`).
+fn whole_seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Duration>, D::Error> {
+    Ok(Option::<u64>::deserialize(d)?.map(Duration::from_secs))
+}
+
 /// `FLEETRL_BBOX`: `min_lat,min_lon,max_lat,max_lon` (brackets and spaces allowed).
 fn parse_bbox(s: &str) -> Result<[f64; 4], String> {
     let v: Vec<f64> = s
@@ -312,10 +339,15 @@ impl Config {
         }
     }
 
-    /// Seconds between rebalancing decisions in effect: the configured ones, else 3600 (the
-    /// service resolves an unset interval to the model's at start, [`crate::service::App::new`]).
+    /// The rebalance interval in effect: the configured one, else an hour (the service resolves
+    /// an unset interval to the model's at start, [`crate::service::App::new`]).
+    pub fn interval(&self) -> Duration {
+        self.rebalance_interval.unwrap_or(Duration::from_secs(3600))
+    }
+
+    /// [`Config::interval`] in whole seconds, the unit of the aggregates and the API.
     pub fn interval_s(&self) -> u64 {
-        self.rebalance_interval_s.unwrap_or(3600)
+        self.interval().as_secs()
     }
 
     /// The clock intervals follow: the simulated one in shadow mode, else `clock`.
@@ -388,7 +420,8 @@ impl Config {
                     }
                 }
                 "FLEETRL_REBALANCE_INTERVAL_S" => {
-                    cfg.rebalance_interval_s = Some(value.parse().map_err(|e| bad(format!("{e}")))?)
+                    let s = value.parse().map_err(|e| bad(format!("{e}")))?;
+                    cfg.rebalance_interval = Some(Duration::from_secs(s));
                 }
                 "FLEETRL_UTC_OFFSET_MIN" => {
                     cfg.utc_offset_min = value.parse().map_err(|e| bad(format!("{e}")))?
@@ -434,8 +467,8 @@ impl Config {
     /// The first value out of range.
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |m: &str| Err(Error::Invalid(m.to_string()));
-        if let Some(s) = self.rebalance_interval_s
-            && (s == 0 || 86_400 % s != 0)
+        if let Some(i) = self.rebalance_interval
+            && (i.is_zero() || i.subsec_nanos() != 0 || 86_400 % i.as_secs() != 0)
         {
             return bad("rebalance_interval_s must divide a day (e.g. 900, 1800, 3600)");
         }
@@ -443,20 +476,20 @@ impl Config {
             return bad("max_fraction must be within 0..=1");
         }
         for (name, v) in [
-            ("delivery_timeout_s", self.delivery_timeout_s),
-            ("late_grace_s", self.late_grace_s),
-            ("retry_initial_s", self.retry_initial_s),
-            ("retry_max_s", self.retry_max_s),
-            ("request_timeout_s", self.request_timeout_s),
+            ("delivery_timeout_s", self.delivery_timeout),
+            ("late_grace_s", self.late_grace),
+            ("retry_initial_s", self.retry_initial),
+            ("retry_max_s", self.retry_max),
+            ("request_timeout_s", self.request_timeout),
         ] {
-            if !(v.is_finite() && v > 0.0) {
+            if v.is_zero() {
                 return Err(Error::Invalid(format!("{name} must be a positive number")));
             }
         }
-        if !(self.drain_s.is_finite() && (0.0..=300.0).contains(&self.drain_s)) {
+        if self.drain > Duration::from_secs(300) {
             return bad("drain_s must be within 0..=300 seconds");
         }
-        if !(self.header_timeout_s.is_finite() && self.header_timeout_s > 0.0) {
+        if self.header_timeout.is_zero() {
             return bad("header_timeout_s must be a positive number");
         }
         if self.max_connections == 0 {
@@ -577,6 +610,41 @@ mod tests {
         std::fs::write(&file, "colck = \"wall\"\n").unwrap();
         let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
         assert!(err.contains("unknown field `colck`"), "{err}");
+    }
+
+    #[test]
+    fn durations_are_read_in_the_keys_units() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("c.toml");
+        std::fs::write(
+            &file,
+            "drain_s = 1.5\nrebalance_interval_s = 900\nretry_max_s = 2\nheader_timeout_s = 0.25\n",
+        )
+        .unwrap();
+        let cfg = Config::load(Some(&file), |_| None).unwrap();
+        assert_eq!(cfg.drain, Duration::from_millis(1500));
+        assert_eq!(cfg.rebalance_interval, Some(Duration::from_secs(900)));
+        assert_eq!(cfg.interval_s(), 900);
+        assert_eq!(cfg.retry_max, Duration::from_secs(2));
+        assert_eq!(cfg.header_timeout, Duration::from_millis(250));
+        let env = |k: &str| (k == "FLEETRL_REBALANCE_INTERVAL_S").then(|| "1800".to_string());
+        assert_eq!(
+            Config::load(None, env).unwrap().interval(),
+            Duration::from_secs(1800)
+        );
+        for (text, says) in [
+            ("delivery_timeout_s = -1\n", "not a duration"),
+            (
+                "request_timeout_s = 0\n",
+                "request_timeout_s must be a positive number",
+            ),
+            ("drain_s = 301\n", "drain_s must be within"),
+            ("rebalance_interval_s = 7\n", "must divide a day"),
+        ] {
+            std::fs::write(&file, text).unwrap();
+            let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
+            assert!(err.contains(says), "{text}: {err}");
+        }
     }
 
     #[test]

@@ -82,13 +82,18 @@ pub enum Error {
 /// The rebalance interval in effect, seconds: the configured one, else the model's
 /// (`fleetrl.rebalance_interval_min`), else the paper's hour. A configured interval that differs
 /// from the model's is served, with a warning: the model was evaluated at its own.
-pub fn resolve_interval(configured: Option<u64>, model: &crate::policy::onnx::ModelInfo) -> u64 {
-    let trained = model.rebalance_interval_min.map(|m| m as u64 * 60);
+pub fn resolve_interval(
+    configured: Option<Duration>,
+    model: &crate::policy::onnx::ModelInfo,
+) -> Duration {
+    let trained = model
+        .rebalance_interval_min
+        .map(|m| Duration::from_secs(m as u64 * 60));
     match (configured, trained) {
         (Some(c), Some(t)) if c != t => {
             tracing::warn!(
-                configured_s = c,
-                model_s = t,
+                configured_s = c.as_secs(),
+                model_s = t.as_secs(),
                 model = %model.path,
                 "rebalance_interval_s overrides the interval the model is meant to run at"
             );
@@ -96,7 +101,7 @@ pub fn resolve_interval(configured: Option<u64>, model: &crate::policy::onnx::Mo
         }
         (Some(c), _) => c,
         (None, Some(t)) => t,
-        (None, None) => 3600,
+        (None, None) => Duration::from_secs(3600),
     }
 }
 
@@ -142,7 +147,7 @@ impl App {
         };
         let policy = OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(model_err)?;
         let info = policy.info().clone();
-        cfg.rebalance_interval_s = Some(resolve_interval(cfg.rebalance_interval_s, &info));
+        cfg.rebalance_interval = Some(resolve_interval(cfg.rebalance_interval, &info));
         // Shadow mode plays a bundled scenario: its area is the default, and one that does not
         // cover the scenario's network would make every observation wrong.
         let shadow = shadow_runs::Registry::default();
@@ -1038,10 +1043,10 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
     let worker = app.outbox.as_ref().map(|outbox| {
         let cfg = DeliveryConfig {
             url: app.cfg.dispatcher.clone(),
-            timeout: Duration::from_secs_f64(app.cfg.delivery_timeout_s),
-            retry_initial: Duration::from_secs_f64(app.cfg.retry_initial_s),
-            retry_max: Duration::from_secs_f64(app.cfg.retry_max_s),
-            late_grace: Duration::from_secs_f64(app.cfg.late_grace_s),
+            timeout: app.cfg.delivery_timeout,
+            retry_initial: app.cfg.retry_initial,
+            retry_max: app.cfg.retry_max,
+            late_grace: app.cfg.late_grace,
             wall_clock_expiry: app.clock() == Clock::Wall,
         };
         tokio::spawn(delivery::run(
@@ -1074,9 +1079,9 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
     let app2 = Arc::clone(&app);
     let metrics = Arc::clone(&app.metrics);
     let limits = ConnLimits {
-        header_timeout: Duration::from_secs_f64(app.cfg.header_timeout_s),
+        header_timeout: app.cfg.header_timeout,
         max_connections: app.cfg.max_connections,
-        drain_timeout: Duration::from_secs_f64(app.cfg.request_timeout_s + 1.0),
+        drain_timeout: app.cfg.request_timeout + Duration::from_secs(1),
     };
     let task = tokio::spawn(async move {
         let wait = async move {
@@ -1088,12 +1093,12 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
             } else {
                 let _ = stop.wait_for(|s| *s).await;
             }
-            // Readiness answers 503 on the same port for `drain_s` while everything else is
+            // Readiness answers 503 on the same port for `drain` while everything else is
             // still served, so a load balancer stops sending before the listener closes.
             app2.draining.store(true, Ordering::SeqCst);
-            let drain = Duration::from_secs_f64(app2.cfg.drain_s);
+            let drain = app2.cfg.drain;
             tracing::info!(
-                drain_s = app2.cfg.drain_s,
+                drain_s = drain.as_secs_f64(),
                 "shutting down: /readyz answers 503"
             );
             tokio::time::sleep(drain).await;

@@ -42,17 +42,17 @@ pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
         model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx"),
         clock: Clock::Snapshot,
         dispatcher: dispatcher.unwrap_or_else(|| "none".into()),
-        delivery_timeout_s: 0.5,
-        retry_initial_s: 0.05,
-        retry_max_s: 0.2,
+        delivery_timeout: Duration::from_millis(500),
+        retry_initial: Duration::from_millis(50),
+        retry_max: Duration::from_millis(200),
         audit_log: Some(audit),
         max_body_bytes: 256 << 10,
         max_vehicles: 500,
         max_requests: 500,
-        drain_s: 0.0,
+        drain: Duration::ZERO,
         // The hour the tests' times and `fleetrl eval`'s default use (the shipped model is
         // served every 30 min; the tests that check that set None).
-        rebalance_interval_s: Some(3600),
+        rebalance_interval: Some(Duration::from_secs(3600)),
         ..Config::default()
     }
 }
@@ -833,7 +833,7 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn readiness_answers_503_on_the_same_port_while_draining() {
     let mut cfg = config(None, "drain.jsonl");
-    cfg.drain_s = 1.5;
+    cfg.drain = Duration::from_millis(1500);
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
     assert_eq!(c.get("/readyz").await.0, 200);
@@ -858,7 +858,7 @@ async fn readiness_answers_503_on_the_same_port_while_draining() {
 async fn half_open_connections_are_closed_and_bounded_while_others_are_served() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut cfg = config(None, "slow.jsonl");
-    cfg.header_timeout_s = 1.0;
+    cfg.header_timeout = Duration::from_secs(1);
     cfg.max_connections = 400;
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
@@ -958,8 +958,8 @@ async fn a_late_acceptance_is_the_advices_fate() {
     let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
     d.set(Mode::Slow(Duration::from_millis(900)));
     let mut cfg = config(Some(d.url()), "late.jsonl");
-    cfg.delivery_timeout_s = 0.3;
-    cfg.retry_initial_s = 5.0;
+    cfg.delivery_timeout = Duration::from_millis(300);
+    cfg.retry_initial = Duration::from_secs(5);
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
@@ -1111,7 +1111,7 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let mut cfg = config(None, "model.jsonl");
-    cfg.rebalance_interval_s = None;
+    cfg.rebalance_interval = None;
     cfg.models_dir = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx"));
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
@@ -1236,7 +1236,7 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
 async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     let mut cfg = config(None, "wall.jsonl");
     cfg.clock = Clock::Wall;
-    cfg.rebalance_interval_s = Some(1);
+    cfg.rebalance_interval = Some(Duration::from_secs(1));
     let s = service::start(cfg, false).await.unwrap();
     let c = Client::new(&s);
     // The configured interval overrides the model's 30 minutes (with a warning in the log).

@@ -174,7 +174,7 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
     // transfer, its 30-minute interval, and a day with advice and 0 mismatches.
     let mut own = cfg.clone();
     own.model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/manhattan.onnx");
-    own.rebalance_interval_s = None;
+    own.rebalance_interval = None;
     let s = fleetrl::service::start(own, false).await.unwrap();
     let c = super::Client::new(&s);
     let (_, area) = c.get("/v1/area").await;
