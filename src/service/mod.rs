@@ -135,165 +135,25 @@ pub struct App {
 }
 
 impl App {
-    /// Loads and checks the model, sets up the area, metrics, audit log and outbox.
+    /// Loads and checks the model, sets up the area, metrics, audit log, recorded demand and
+    /// outbox, in that order.
     ///
     /// # Errors
-    /// A model that does not load or does not fit the configured area; an audit log that
-    /// cannot be opened.
+    /// A model that does not load or does not fit the configured area; an audit log or record
+    /// log that cannot be opened; a road network or shadow scenario that does not fit.
     pub fn new(mut cfg: Config) -> Result<Self, Error> {
-        let model_err = |source| Error::Model {
-            path: cfg.model.display().to_string(),
-            source,
-        };
-        let policy = OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(model_err)?;
-        let info = policy.info().clone();
-        cfg.rebalance_interval = Some(resolve_interval(cfg.rebalance_interval, &info));
-        // Shadow mode plays a bundled scenario: its area is the default, and one that does not
-        // cover the scenario's network would make every observation wrong.
+        let policy = load_policy(&cfg)?;
+        cfg.rebalance_interval = Some(resolve_interval(cfg.rebalance_interval, policy.info()));
         let shadow = shadow_runs::Registry::default();
-        let shadow_area = match cfg.target() {
-            config::Target::Sim(name) => {
-                let source = shadow.source(name).map_err(|message| Error::Shadow {
-                    scenario: name.to_string(),
-                    message,
-                })?;
-                let area = shadow::area_of(&source.day(1, 0)).map_err(|e| Error::Shadow {
-                    scenario: name.to_string(),
-                    message: e.to_string(),
-                })?;
-                Some((name.to_string(), area.bbox))
-            }
-            _ => None,
-        };
-        if let (Some((name, sim)), Some(b)) = (&shadow_area, cfg.bbox)
-            && !(b[0] <= sim[0] + 1e-9
-                && b[1] <= sim[1] + 1e-9
-                && b[2] + 1e-9 >= sim[2]
-                && b[3] + 1e-9 >= sim[3])
-        {
-            return Err(Error::Shadow {
-                scenario: name.clone(),
-                message: format!(
-                    "bbox {b:?} does not cover the scenario's area {sim:?}: unset bbox \
-                     (FLEETRL_BBOX) to use the scenario's, or widen it"
-                ),
-            });
-        }
-        let bbox = match (
-            cfg.bbox,
-            shadow_area.as_ref().map(|s| s.1),
-            info.bbox_latlon,
-        ) {
-            (Some(b), _, _) => b,
-            (None, Some(b), _) => b,
-            (None, None, Some(b)) => b,
-            (None, None, None) => {
-                return Err(model_err(crate::policy::onnx::Error::Incompatible {
-                    path: info.path.clone(),
-                    message: "the model has no WGS84 box to serve by default; set the service \
-                              area: bbox = [min_lat, min_lon, max_lat, max_lon] in the config \
-                              or FLEETRL_BBOX"
-                        .into(),
-                }));
-            }
-        };
-        let mut area = Area::new(bbox, info.nx, info.ny);
-        if let Some(path) = &cfg.network {
-            let net_err = |message: String| Error::Network {
-                path: path.display().to_string(),
-                message,
-            };
-            let (network, report) = crate::demand::import::osmnx_network(path)
-                .map_err(|e| net_err(crate::error_chain(&e)))?;
-            let on_area = state::AreaNetwork::new(&network, &area).map_err(net_err)?;
-            let empty = (0..area.grid.cell_count())
-                .filter(|&c| on_area.nodes_in(crate::grid::CellId(c as u32)) == 0)
-                .count();
-            tracing::info!(
-                path = %path.display(),
-                nodes = on_area.node_count(),
-                cells_without_nodes = empty,
-                import = %report,
-                "advice snaps to the operator's road network"
-            );
-            area = area.with_network(on_area);
-        }
-        fits(&policy, &area).map_err(model_err)?;
-        if cfg.token.is_none() && cfg.auth == config::Auth::Bearer {
-            tracing::warn!(
-                listen = %cfg.listen,
-                "NO TOKEN: every write endpoint is open to anyone who can reach this loopback \
-                 address; set token (FLEETRL_TOKEN) before exposing the service"
-            );
-        }
+        let area = service_area(&cfg, &policy, &shadow)?;
+        warn_if_open(&cfg);
         let metrics = Arc::new(Metrics::new());
-        let (audit, opened) =
-            Audit::open(cfg.audit_log.as_deref(), Arc::clone(&metrics)).map_err(|source| {
-                Error::Audit {
-                    path: cfg
-                        .audit_log
-                        .as_deref()
-                        .map(|p| p.display().to_string())
-                        .unwrap_or_default(),
-                    source,
-                }
-            })?;
-        metrics
-            .dropped
-            .with_label_values(&["crash"])
-            .inc_by(opened.crashed as u64);
-        if opened.torn.is_some() {
-            metrics.log_torn_tails.with_label_values(&["audit"]).inc();
-        }
-        let recorder = match &cfg.record_log {
-            None => recorded::Recorder::new(cfg.record_capacity, cfg.utc_offset_min),
-            Some(path) => {
-                let (rec, report) =
-                    recorded::Recorder::with_log(cfg.record_capacity, cfg.utc_offset_min, path)
-                        .map_err(|source| Error::RecordLog {
-                            path: path.display().to_string(),
-                            source,
-                        })?;
-                if let Some(t) = &report.torn {
-                    metrics.log_torn_tails.with_label_values(&["record"]).inc();
-                    tracing::warn!(
-                        path = %path.display(),
-                        bytes = t.fragment.len(),
-                        "the record log ended in a torn line (a crash or a full disk mid-write): \
-                         the line is ended and skipped"
-                    );
-                }
-                if report.skipped > 0 {
-                    tracing::warn!(
-                        path = %path.display(),
-                        skipped = report.skipped,
-                        lines = ?report.skipped_lines,
-                        "record log: lines that do not parse were skipped"
-                    );
-                }
-                metrics.record_log_skipped.inc_by(report.skipped as u64);
-                tracing::info!(requests = rec.len(), path = %path.display(), "recorded demand read back");
-                rec
-            }
-        };
-        if policy.layout().has_forecast() && !cfg.forecast {
-            tracing::info!(
-                "forecast = false: the policy reads the last interval's requests in its forecast's place"
-            );
-        } else if policy.layout().has_forecast() {
-            tracing::info!(
-                recorded_days = recorder.days().len(),
-                "the policy's forecast of each interval comes from the recorded days before it \
-                 (the latest 7); until a day is recorded it reads the last interval's requests"
-            );
-        }
+        let audit = open_audit(&cfg, &metrics)?;
+        let recorder = open_recorder(&cfg, &metrics)?;
+        log_forecast(&cfg, &policy, &recorder);
         let outbox = matches!(cfg.target(), config::Target::Http(_))
             .then(|| Arc::new(Outbox::new(cfg.outbox_capacity)));
-        let mut aggregates =
-            Aggregates::new(&area, cfg.interval_s(), cfg.utc_offset_min).deciding_first();
-        if cfg.effective_clock() == Clock::Wall {
-            aggregates = aggregates.wall_clock();
-        }
+        let aggregates = aggregates(&cfg, &area);
         let app = Self {
             area,
             metrics,
@@ -315,17 +175,23 @@ impl App {
             cfg,
         };
         app.publish_model_info();
-        app.metrics
+        app.publish_rebalancer();
+        Ok(app)
+    }
+
+    /// The rebalancer in the metrics (`fleetrl_rebalancer_info`) and, when it is a heuristic,
+    /// in the log.
+    fn publish_rebalancer(&self) {
+        self.metrics
             .rebalancer_info
-            .with_label_values(&[app.cfg.rebalancer.name()])
+            .with_label_values(&[self.cfg.rebalancer.name()])
             .set(1);
-        if app.cfg.rebalancer != config::Rebalancer::Rl {
+        if self.cfg.rebalancer != config::Rebalancer::Rl {
             tracing::info!(
-                rebalancer = app.cfg.rebalancer.name(),
+                rebalancer = self.cfg.rebalancer.name(),
                 "the advice comes from a heuristic, not the policy (rebalancer, FLEETRL_REBALANCER)"
             );
         }
-        Ok(app)
     }
 
     fn publish_model_info(&self) {
@@ -790,8 +656,204 @@ impl App {
     }
 }
 
-/// Whether `policy` may serve `area`: the same grid shape, and the same box unless the config
-/// allows transfer.
+/// The `Error::Model` of the configured model.
+fn model_error(cfg: &Config, source: crate::policy::onnx::Error) -> Error {
+    Error::Model {
+        path: cfg.model.display().to_string(),
+        source,
+    }
+}
+
+/// The configured ONNX policy (`model`), through ONNX Runtime.
+fn load_policy(cfg: &Config) -> Result<OnnxPolicy, Error> {
+    OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(|e| model_error(cfg, e))
+}
+
+/// In shadow mode, the scenario's name and its area's box: shadow mode plays a bundled
+/// scenario, so its area is the default, and a configured one must cover the scenario's
+/// network (else every observation would be wrong).
+fn shadow_box(
+    cfg: &Config,
+    shadow: &shadow_runs::Registry,
+) -> Result<Option<(String, [f64; 4])>, Error> {
+    let config::Target::Sim(name) = cfg.target() else {
+        return Ok(None);
+    };
+    let shadow_err = |message: String| Error::Shadow {
+        scenario: name.to_string(),
+        message,
+    };
+    let source = shadow.source(name).map_err(shadow_err)?;
+    let area = shadow::area_of(&source.day(1, 0)).map_err(|e| shadow_err(e.to_string()))?;
+    let sim = area.bbox;
+    if let Some(b) = cfg.bbox
+        && !(b[0] <= sim[0] + 1e-9
+            && b[1] <= sim[1] + 1e-9
+            && b[2] + 1e-9 >= sim[2]
+            && b[3] + 1e-9 >= sim[3])
+    {
+        return Err(shadow_err(format!(
+            "bbox {b:?} does not cover the scenario's area {sim:?}: unset bbox \
+             (FLEETRL_BBOX) to use the scenario's, or widen it"
+        )));
+    }
+    Ok(Some((name.to_string(), sim)))
+}
+
+/// The service area: the configured box, else the shadow scenario's, else the model's
+/// training box; on the operator's road network when one is configured; checked against the
+/// policy's grid.
+fn service_area(
+    cfg: &Config,
+    policy: &OnnxPolicy,
+    shadow: &shadow_runs::Registry,
+) -> Result<Area, Error> {
+    let info = policy.info();
+    let shadow_bbox = shadow_box(cfg, shadow)?.map(|(_, b)| b);
+    let bbox = match (cfg.bbox, shadow_bbox, info.bbox_latlon) {
+        (Some(b), _, _) => b,
+        (None, Some(b), _) => b,
+        (None, None, Some(b)) => b,
+        (None, None, None) => {
+            return Err(model_error(
+                cfg,
+                crate::policy::onnx::Error::Incompatible {
+                    path: info.path.clone(),
+                    message: "the model has no WGS84 box to serve by default; set the service \
+                              area: bbox = [min_lat, min_lon, max_lat, max_lon] in the config \
+                              or FLEETRL_BBOX"
+                        .into(),
+                },
+            ));
+        }
+    };
+    let mut area = Area::new(bbox, info.nx, info.ny);
+    if let Some(path) = &cfg.network {
+        area = on_road_network(area, path)?;
+    }
+    fits(policy, &area).map_err(|e| model_error(cfg, e))?;
+    Ok(area)
+}
+
+/// `area` with the operator's road network at `path` (OSMnx node-link JSON): advice snaps to
+/// its nodes.
+fn on_road_network(area: Area, path: &Path) -> Result<Area, Error> {
+    let net_err = |message: String| Error::Network {
+        path: path.display().to_string(),
+        message,
+    };
+    let (network, report) =
+        crate::demand::import::osmnx_network(path).map_err(|e| net_err(crate::error_chain(&e)))?;
+    let on_area = state::AreaNetwork::new(&network, &area).map_err(net_err)?;
+    let empty = (0..area.grid.cell_count())
+        .filter(|&c| on_area.nodes_in(crate::grid::CellId(c as u32)) == 0)
+        .count();
+    tracing::info!(
+        path = %path.display(),
+        nodes = on_area.node_count(),
+        cells_without_nodes = empty,
+        import = %report,
+        "advice snaps to the operator's road network"
+    );
+    Ok(area.with_network(on_area))
+}
+
+/// The loud warning of a service without a token (its config allows that on loopback only).
+fn warn_if_open(cfg: &Config) {
+    if cfg.token.is_none() && cfg.auth == config::Auth::Bearer {
+        tracing::warn!(
+            listen = %cfg.listen,
+            "NO TOKEN: every write endpoint is open to anyone who can reach this loopback \
+             address; set token (FLEETRL_TOKEN) before exposing the service"
+        );
+    }
+}
+
+/// The audit log (`audit_log`), its advice left open by a crash counted as dropped.
+fn open_audit(cfg: &Config, metrics: &Arc<Metrics>) -> Result<Audit, Error> {
+    let (audit, opened) =
+        Audit::open(cfg.audit_log.as_deref(), Arc::clone(metrics)).map_err(|source| {
+            Error::Audit {
+                path: cfg
+                    .audit_log
+                    .as_deref()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default(),
+                source,
+            }
+        })?;
+    metrics
+        .dropped
+        .with_label_values(&["crash"])
+        .inc_by(opened.crashed as u64);
+    if opened.torn.is_some() {
+        metrics.log_torn_tails.with_label_values(&["audit"]).inc();
+    }
+    Ok(audit)
+}
+
+/// The recorded demand: in memory only, or read back from the record log (`record_log`),
+/// its torn tail and unreadable lines counted.
+fn open_recorder(cfg: &Config, metrics: &Metrics) -> Result<recorded::Recorder, Error> {
+    let Some(path) = &cfg.record_log else {
+        return Ok(recorded::Recorder::new(
+            cfg.record_capacity,
+            cfg.utc_offset_min,
+        ));
+    };
+    let (rec, report) = recorded::Recorder::with_log(cfg.record_capacity, cfg.utc_offset_min, path)
+        .map_err(|source| Error::RecordLog {
+            path: path.display().to_string(),
+            source,
+        })?;
+    if let Some(t) = &report.torn {
+        metrics.log_torn_tails.with_label_values(&["record"]).inc();
+        tracing::warn!(
+            path = %path.display(),
+            bytes = t.fragment.len(),
+            "the record log ended in a torn line (a crash or a full disk mid-write): \
+             the line is ended and skipped"
+        );
+    }
+    if report.skipped > 0 {
+        tracing::warn!(
+            path = %path.display(),
+            skipped = report.skipped,
+            lines = ?report.skipped_lines,
+            "record log: lines that do not parse were skipped"
+        );
+    }
+    metrics.record_log_skipped.inc_by(report.skipped as u64);
+    tracing::info!(requests = rec.len(), path = %path.display(), "recorded demand read back");
+    Ok(rec)
+}
+
+/// Says in the log where a forecasting policy's forecast comes from.
+fn log_forecast(cfg: &Config, policy: &OnnxPolicy, recorder: &recorded::Recorder) {
+    if policy.layout().has_forecast() && !cfg.forecast {
+        tracing::info!(
+            "forecast = false: the policy reads the last interval's requests in its forecast's place"
+        );
+    } else if policy.layout().has_forecast() {
+        tracing::info!(
+            recorded_days = recorder.days().len(),
+            "the policy's forecast of each interval comes from the recorded days before it \
+             (the latest 7); until a day is recorded it reads the last interval's requests"
+        );
+    }
+}
+
+/// Fresh aggregates for `area`, deciding at the first snapshot; with the wall clock, on its
+/// ticks.
+fn aggregates(cfg: &Config, area: &Area) -> Aggregates {
+    let agg = Aggregates::new(area, cfg.interval_s(), cfg.utc_offset_min).deciding_first();
+    if cfg.effective_clock() == Clock::Wall {
+        agg.wall_clock()
+    } else {
+        agg
+    }
+}
+
 /// Whether `policy` can serve `area`: the same grid shape. A model trained on another box is
 /// served all the same (transfer, the paper's point), with a notice in the log.
 fn fits(policy: &OnnxPolicy, area: &Area) -> Result<(), crate::policy::onnx::Error> {
@@ -1040,35 +1102,8 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
     let addr = listener.local_addr().map_err(Error::Serve)?;
     let (shutdown, mut stop) = watch::channel(false);
     let (worker_stop, worker_stopped) = watch::channel(false);
-    let worker = app.outbox.as_ref().map(|outbox| {
-        let cfg = DeliveryConfig {
-            url: app.cfg.dispatcher.clone(),
-            timeout: app.cfg.delivery_timeout,
-            retry_initial: app.cfg.retry_initial,
-            retry_max: app.cfg.retry_max,
-            late_grace: app.cfg.late_grace,
-            wall_clock_expiry: app.clock() == Clock::Wall,
-        };
-        tokio::spawn(delivery::run(
-            cfg,
-            Arc::clone(outbox),
-            Arc::clone(&app.metrics),
-            Arc::clone(&app.audit),
-            worker_stopped,
-        ))
-    });
-    let ticker = (app.clock() == Clock::Wall).then(|| {
-        let app = Arc::clone(&app);
-        tokio::spawn(async move {
-            loop {
-                let now = delivery::unix_now();
-                let every = app.cfg.interval_s() as f64;
-                let next = ((now / every).floor() + 1.0) * every;
-                tokio::time::sleep(Duration::from_secs_f64((next - now).max(0.0))).await;
-                app.tick((next / every).round() as i64);
-            }
-        })
-    });
+    let worker = spawn_delivery(&app, worker_stopped);
+    let ticker = spawn_ticker(&app);
     let live = match app.cfg.target() {
         config::Target::Sim(name) => {
             Some(shadow_runs::start_live(Arc::clone(&app), name.to_string()))
@@ -1123,6 +1158,46 @@ pub async fn start(cfg: Config, signals: bool) -> Result<Running, Error> {
         app,
         shutdown,
         task,
+    })
+}
+
+/// With an outbox (an HTTP dispatcher), the delivery worker, until `stopped`.
+fn spawn_delivery(
+    app: &Arc<App>,
+    stopped: watch::Receiver<bool>,
+) -> Option<tokio::task::JoinHandle<()>> {
+    let outbox = app.outbox.as_ref()?;
+    let cfg = DeliveryConfig {
+        url: app.cfg.dispatcher.clone(),
+        timeout: app.cfg.delivery_timeout,
+        retry_initial: app.cfg.retry_initial,
+        retry_max: app.cfg.retry_max,
+        late_grace: app.cfg.late_grace,
+        wall_clock_expiry: app.clock() == Clock::Wall,
+    };
+    Some(tokio::spawn(delivery::run(
+        cfg,
+        Arc::clone(outbox),
+        Arc::clone(&app.metrics),
+        Arc::clone(&app.audit),
+        stopped,
+    )))
+}
+
+/// With the wall clock, the task that decides at each interval boundary ([`App::tick`]);
+/// it runs until aborted.
+fn spawn_ticker(app: &Arc<App>) -> Option<tokio::task::JoinHandle<()>> {
+    (app.clock() == Clock::Wall).then(|| {
+        let app = Arc::clone(app);
+        tokio::spawn(async move {
+            loop {
+                let now = delivery::unix_now();
+                let every = app.cfg.interval_s() as f64;
+                let next = ((now / every).floor() + 1.0) * every;
+                tokio::time::sleep(Duration::from_secs_f64((next - now).max(0.0))).await;
+                app.tick((next / every).round() as i64);
+            }
+        })
     })
 }
 
