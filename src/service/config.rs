@@ -550,8 +550,8 @@ mod tests {
 
     #[test]
     fn environment_overrides_the_file_and_bad_values_are_named() {
-        let dir = std::env::temp_dir().join(format!("fleetrl-cfg-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let file = dir.join("c.toml");
         std::fs::write(
             &file,

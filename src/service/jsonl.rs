@@ -89,17 +89,16 @@ impl JsonlFile {
 mod tests {
     use super::*;
 
-    fn temp(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("fleetrl-jsonl-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join(name);
-        let _ = std::fs::remove_file(&p);
-        p
+    /// `name` in a fresh folder, removed with the returned guard.
+    fn temp(name: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(name);
+        (dir, p)
     }
 
     #[test]
     fn a_torn_tail_is_ended_and_reported_and_the_next_line_stands_alone() {
-        let p = temp("torn.jsonl");
+        let (_dir, p) = temp("torn.jsonl");
         std::fs::write(&p, b"{\"a\":1}\n{\"event\":\"iss").unwrap();
         let (mut log, torn) = JsonlFile::open(&p).unwrap();
         assert_eq!(
@@ -114,12 +113,11 @@ mod tests {
         // Whole again: a second open finds nothing to repair.
         let (_, torn) = JsonlFile::open(&p).unwrap();
         assert_eq!(torn, None);
-        std::fs::remove_file(&p).unwrap();
     }
 
     #[test]
     fn a_file_of_one_fragment_and_an_empty_file() {
-        let p = temp("fragment.jsonl");
+        let (_dir, p) = temp("fragment.jsonl");
         std::fs::write(&p, b"{\"x\"").unwrap();
         let (_, torn) = JsonlFile::open(&p).unwrap();
         assert_eq!(torn.unwrap().fragment, "{\"x\"");
@@ -127,7 +125,6 @@ mod tests {
         std::fs::write(&p, b"").unwrap();
         let (_, torn) = JsonlFile::open(&p).unwrap();
         assert_eq!(torn, None);
-        std::fs::remove_file(&p).unwrap();
     }
 
     #[test]

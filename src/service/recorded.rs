@@ -813,9 +813,8 @@ mod tests {
 
     #[test]
     fn the_log_brings_a_restart_back_to_what_was_recorded_and_skips_bad_lines() {
-        let path =
-            std::env::temp_dir().join(format!("fleetrl-record-{}.jsonl", std::process::id()));
-        let _ = std::fs::remove_file(&path);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("record.jsonl");
         let t0 = 1_767_225_600.0;
         let (mut rec, report) = Recorder::with_log(10, 0, &path).unwrap();
         assert_eq!(report, LogReport::default());
@@ -846,7 +845,6 @@ mod tests {
         let (small, _) = Recorder::with_log(1, 0, &path).unwrap();
         assert_eq!(small.len(), 1);
         assert_eq!(&*small.requests[0].id, "b");
-        let _ = std::fs::remove_file(&path);
     }
 
     #[test]
