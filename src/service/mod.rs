@@ -127,6 +127,8 @@ pub struct App {
     draining: AtomicBool,
     on_demand: AtomicU64,
     uploads: AtomicU64,
+    /// Wall-clock decisions taken ([`App::tick`]), advice or not.
+    ticks: AtomicU64,
     shadow: shadow_runs::Registry,
     recorder: Mutex<recorded::Recorder>,
     /// The recorded days' forecast of the latest interval asked for (one scan of the record
@@ -169,6 +171,7 @@ impl App {
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
             uploads: AtomicU64::new(0),
+            ticks: AtomicU64::new(0),
             shadow,
             recorder: Mutex::new(recorder),
             forecast: Mutex::new(None),
@@ -639,6 +642,16 @@ impl App {
     /// The wall clock's decision at the start of `interval`, from the latest snapshot (none
     /// yet, or one older than an interval: no decision).
     fn tick(&self, interval: i64) {
+        self.decide_at_tick(interval);
+        self.ticks.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// The wall-clock ticks done so far: each is a decision taken, with or without advice.
+    pub fn ticks(&self) -> u64 {
+        self.ticks.load(Ordering::SeqCst)
+    }
+
+    fn decide_at_tick(&self, interval: i64) {
         let obs = {
             let mut agg = self.aggregates.lock().unwrap_or_else(|p| p.into_inner());
             let fresh = agg

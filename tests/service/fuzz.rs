@@ -2,6 +2,7 @@
 //! 5xx, whatever arrives. `FLEETRL_FUZZ_CASES` sets how many (CI: 100,000; the README's
 //! million: `FLEETRL_FUZZ_CASES=1000000 cargo test --release --test service fuzz`).
 
+use super::{Scratch, config};
 use axum::body::Body;
 use axum::http::Request;
 use fleetrl::service::{App, api};
@@ -106,11 +107,12 @@ fn mutate(rng: &mut impl rand::Rng, body: String) -> Vec<u8> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn generated_and_mutated_snapshots_never_panic_or_5xx() {
+    let dir = Scratch::new();
     let cases: usize = std::env::var("FLEETRL_FUZZ_CASES")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(100_000);
-    let app = Arc::new(App::new(super::config(None, "fuzz.jsonl")).unwrap());
+    let app = Arc::new(App::new(config(&dir, "fuzz.jsonl")).unwrap());
     let router = api::router(Arc::clone(&app));
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(11);
     let mut by_status = std::collections::BTreeMap::<u16, usize>::new();

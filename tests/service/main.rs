@@ -1,9 +1,11 @@
-//! The service end to end: the real server (`fleetrl::service::start`, port 0), the real ONNX
-//! policy through ONNX Runtime (ORT_DYLIB_PATH, else scripts/setup-ort's copy), and a real HTTP dispatcher
-//! on loopback ([`dispatcher`]) that records what it gets and fails on demand.
+//! The service end to end: the real server (`fleetrl::service::start`, port 0, through
+//! [`harness::spawn_app`]), the real ONNX policy through ONNX Runtime (ORT_DYLIB_PATH, else
+//! scripts/setup-ort's copy), and a real HTTP dispatcher on loopback ([`dispatcher`]) that
+//! records what it gets and fails on demand.
 
 mod dispatcher;
 mod fuzz;
+mod harness;
 mod proto;
 mod rebalancers;
 mod reliability;
@@ -12,50 +14,15 @@ mod spec;
 mod ui;
 
 use dispatcher::{Dispatcher, Mode};
-use fleetrl::service::config::{Clock, Config};
-use fleetrl::service::{self, Running};
+use fleetrl::service::Running;
+use fleetrl::service::config::Clock;
+pub use harness::{Scratch, TOKEN, TestApp, config, eventually, spawn_app};
 use serde_json::{Value, json};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
-const TOKEN: &str = "test-token-7f3a";
 /// A Unix time on an hour boundary.
 const T0: f64 = 1_765_612_800.0;
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("fleetrl-service-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-pub fn config(dispatcher: Option<String>, audit: &str) -> Config {
-    assert!(
-        fleetrl::policy::runtime::locate(None).is_some(),
-        "no ONNX Runtime: {}",
-        fleetrl::policy::runtime::how_to_get()
-    );
-    let audit = tmp(audit);
-    let _ = std::fs::remove_file(&audit);
-    Config {
-        listen: "127.0.0.1:0".parse().unwrap(),
-        token: Some(TOKEN.into()),
-        model: PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx"),
-        clock: Clock::Snapshot,
-        dispatcher: dispatcher.unwrap_or_else(|| "none".into()),
-        delivery_timeout: Duration::from_millis(500),
-        retry_initial: Duration::from_millis(50),
-        retry_max: Duration::from_millis(200),
-        audit_log: Some(audit),
-        max_body_bytes: 256 << 10,
-        max_vehicles: 500,
-        max_requests: 500,
-        drain: Duration::ZERO,
-        // The hour the tests' times and `fleetrl eval`'s default use (the shipped model is
-        // served every 30 min; the tests that check that set None).
-        rebalance_interval: Some(Duration::from_secs(3600)),
-        ..Config::default()
-    }
-}
 
 #[derive(Clone)]
 pub struct Client {
@@ -182,30 +149,11 @@ fn advice_total(v: &Value) -> u64 {
         .sum()
 }
 
-async fn eventually(what: &str, mut f: impl AsyncFnMut() -> bool) {
-    for _ in 0..200 {
-        if f().await {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
-    panic!("timed out waiting for: {what}");
-}
-
-fn audit_lines(name: &str) -> Vec<Value> {
-    std::fs::read_to_string(tmp(name))
-        .unwrap_or_default()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
-    let s = service::start(config(None, "bad.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "bad.jsonl"), None).await;
+    let c = app.client.clone();
     let good = serde_json::to_vec(&snapshot(T0, 20, 5)).unwrap();
     let code = |v: &Value| v["error"]["code"].as_str().unwrap_or("").to_string();
 
@@ -312,17 +260,16 @@ async fn bad_input_gets_the_right_4xx_and_the_service_keeps_serving() {
             .await,
         2.0
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// A request stamped after its snapshot (the operator's clocks disagree) is not a reason to lose
 /// the snapshot: it counts as waiting from the snapshot's time, and the skew is counted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_from_the_future_is_taken_at_the_snapshots_time() {
-    let s = service::start(config(None, "future.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "future.jsonl"), None).await;
+    let c = app.client.clone();
     let mut snap = snapshot(T0 + 10.0, 20, 3);
     snap["requests"][0]["requested_at"] = json!(T0 + 12.5);
     snap["requests"][2]["requested_at"] = json!(T0 + 3600.0);
@@ -340,23 +287,20 @@ async fn a_request_from_the_future_is_taken_at_the_snapshots_time() {
         c.metric("fleetrl_requests_from_the_future_total").await,
         4.0
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_day_is_the_next_days_forecast() {
+    let dir = Scratch::new();
     const DAY: f64 = 86_400.0;
-    let s = service::start(config(None, "forecast.jsonl"), false)
-        .await
-        .unwrap();
-    let fresh = service::start(config(None, "forecast-fresh.jsonl"), false)
-        .await
-        .unwrap();
-    // The same history as `s`, with the forecast switched off (`forecast = false`).
-    let mut cfg_off = config(None, "forecast-off.jsonl");
+    let app = spawn_app(config(&dir, "forecast.jsonl"), None).await;
+    let fresh = spawn_app(config(&dir, "forecast-fresh.jsonl"), None).await;
+    // The same history as `app`, with the forecast switched off (`forecast = false`).
+    let mut cfg_off = config(&dir, "forecast-off.jsonl");
     cfg_off.forecast = false;
-    let off = service::start(cfg_off, false).await.unwrap();
-    let (c, c0, c_off) = (Client::new(&s), Client::new(&fresh), Client::new(&off));
+    let off = spawn_app(cfg_off, None).await;
+    let (c, c0, c_off) = (app.client.clone(), fresh.client.clone(), off.client.clone());
     // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests at 09:09:30, 5 at
     // 09:59:30: 45 recorded in the window, enough for the forecast to count for more than
     // the last interval's requests: w = 45 / (45 + 25 cells)).
@@ -403,18 +347,17 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     assert_eq!(st, 200, "{blind}");
     assert_eq!(blind["counts"], without["counts"]);
     assert_eq!(c_off.metric("fleetrl_forecast_history").await, 0.0);
-    s.stop().await.unwrap();
-    fresh.stop().await.unwrap();
-    off.stop().await.unwrap();
+    app.stop().await;
+    fresh.stop().await;
+    off.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_interval_is_advised_and_delivered_once_per_key() {
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-    let s = service::start(config(Some(d.url()), "once.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(config(&dir, "once.jsonl"), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     // The service's first snapshot decides for its own interval k, from what it has.
     let (st, v) = c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
     assert_eq!(st, 202, "{v}");
@@ -468,10 +411,13 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
             "{r}"
         );
     }
-    // More snapshots in the same interval issue nothing new.
+    // More snapshots in the same interval issue nothing new. A snapshot's advice is queued
+    // before its answer: with none issued (the loop's count stays 2) and the outbox empty,
+    // nothing is left to post.
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3700.0, 60, 4)).await;
     assert!(v["advice_id"].is_null());
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    assert_eq!(c.metric("fleetrl_advice_total{source=\"loop\"}").await, 2.0);
+    assert_eq!(c.metric("fleetrl_outbox_depth").await, 0.0);
     assert_eq!(d.seen(), 2);
     assert_eq!(c.metric("fleetrl_advice_delivered_total").await, 2.0);
 
@@ -480,10 +426,12 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
     assert_eq!(st, 200, "{v}");
     assert_eq!(v["free_vehicles"], 40);
     assert_eq!(v["paused"], false);
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(c.metric("fleetrl_advice_total{source=\"loop\"}").await, 2.0);
+    assert_eq!(c.metric("fleetrl_outbox_depth").await, 0.0);
     assert_eq!(d.seen(), 2);
-    s.stop().await.unwrap();
-    let events: Vec<String> = audit_lines("once.jsonl")
+    app.stop().await;
+    let events: Vec<String> = dir
+        .jsonl("once.jsonl")
         .iter()
         .map(|l| l["event"].as_str().unwrap().to_string())
         .collect();
@@ -492,16 +440,16 @@ async fn each_interval_is_advised_and_delivered_once_per_key() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reason() {
+    let dir = Scratch::new();
     // The dispatcher is down at first: its port is reserved, then closed.
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap();
-    let url = format!("http://{port}/rebalancing");
-    let s = service::start(config(Some(url), "faults.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let mut cfg = config(&dir, "faults.jsonl");
+    cfg.dispatcher = format!("http://{port}/rebalancing");
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let k = (T0 / 3600.0) as i64;
     // The service's first snapshot decides for its own interval.
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 60, 10)).await;
@@ -576,10 +524,10 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
     .await;
     assert_eq!(d.delivered_keys(), vec![first.clone(), third.clone()]);
     assert_eq!(third, format!("fleetrl-interval-{}", k + 2));
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // None vanished: each issued advice ends delivered or dropped, with its reason.
-    let lines = audit_lines("faults.jsonl");
+    let lines = dir.jsonl("faults.jsonl");
     for id in [&first, &second, &third] {
         let fate: Vec<&Value> = lines
             .iter()
@@ -601,12 +549,11 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let dir = Scratch::new();
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(config(&dir, "pause.jsonl"), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     d.set(Mode::Fail500);
-    let s = service::start(config(Some(d.url()), "pause.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
     let (st, v) = c.post_raw("/v1/pause", vec![], Some(TOKEN)).await;
     assert_eq!((st, v["paused"].as_bool()), (200, Some(true)));
     assert_eq!(c.metric("fleetrl_paused").await, 1.0);
@@ -622,8 +569,9 @@ async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
     let id = v["advice_id"].as_str().unwrap().to_string();
     eventually("an attempt", async || d.seen() >= 1).await;
     // Shutdown while the dispatcher fails: the advice is recorded as dropped (shutdown).
-    s.stop().await.unwrap();
-    let fate: Vec<Value> = audit_lines("pause.jsonl")
+    app.stop().await;
+    let fate: Vec<Value> = dir
+        .jsonl("pause.jsonl")
         .into_iter()
         .filter(|l| l["advice_id"] == id.as_str() && l["event"] == "dropped")
         .collect();
@@ -633,17 +581,16 @@ async fn the_kill_switch_stops_advice_and_shutdown_records_what_was_left() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt() {
+    let dir = Scratch::new();
     // Issue 16: the attempt in flight times out, the queued advice are dropped `shutdown`
     // without being tried. Repeated: a stored wake-up used to race the shutdown and start the
     // next attempt in about one run of two.
     for run in 0..6 {
-        let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-        d.set(Mode::Slow(Duration::from_secs(30)));
         let audit = format!("stall-{run}.jsonl");
-        let s = service::start(config(Some(d.url()), &audit), false)
-            .await
-            .unwrap();
-        let c = Client::new(&s);
+        let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+        let app = spawn_app(config(&dir, &audit), Some(dispatcher)).await;
+        let (c, d) = (app.client.clone(), app.dispatcher().clone());
+        d.set(Mode::Slow(Duration::from_secs(30)));
         // The first snapshot decides for its interval; each later one closes the last and is
         // advised.
         let mut ids = Vec::new();
@@ -656,13 +603,13 @@ async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt
                 eventually("the first attempt", async || d.seen() >= 1).await;
             }
         }
-        s.stop().await.unwrap();
+        app.stop().await;
         assert_eq!(
             d.seen(),
             1,
             "run {run}: only the attempt in flight was made"
         );
-        let lines = audit_lines(&audit);
+        let lines = dir.jsonl(&audit);
         for (i, id) in ids.iter().enumerate() {
             let fate: Vec<&Value> = lines
                 .iter()
@@ -689,12 +636,13 @@ async fn shutdown_behind_a_stalled_dispatcher_drops_the_queue_without_an_attempt
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_operators_area_is_served_with_a_model_of_another_box() {
+    let dir = Scratch::new();
     // The shipped policy was trained on the Chicago Loop; an operator in Manhattan sets its box.
-    let mut cfg = config(None, "area.jsonl");
+    let mut cfg = config(&dir, "area.jsonl");
     let manhattan = [40.70, -74.02, 40.88, -73.91];
     cfg.bbox = Some(manhattan);
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let (st, body) = c.get("/v1/area").await;
     assert_eq!(st, 200, "{body}");
     let area: Value = serde_json::from_str(&body).unwrap();
@@ -778,15 +726,15 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
             "{p:?} is not a recent rider's origin"
         );
     }
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // With the operator's road network, every advice point is one of its nodes.
     let net = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan/manhattan_network.json");
-    let mut cfg = config(None, "area-net.jsonl");
+    let mut cfg = config(&dir, "area-net.jsonl");
     cfg.bbox = Some(manhattan);
     cfg.network = Some(net.clone());
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let (_, area) = c.get("/v1/area").await;
     let area: Value = serde_json::from_str(&area).unwrap();
     assert!(area["network"]["nodes"].as_u64().unwrap() > 4_000, "{area}");
@@ -815,12 +763,12 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
             "({lat}, {lon}) is not a node of the network"
         );
     }
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // A network that misses the area is refused at start, naming the key.
-    let mut cfg = config(None, "area-miss.jsonl");
+    let mut cfg = config(&dir, "area-miss.jsonl");
     cfg.network = Some(net);
-    let err = match service::start(cfg, false).await {
+    let err = match fleetrl::service::start(cfg, false).await {
         Ok(_) => panic!("Manhattan's network does not cover the Chicago box"),
         Err(e) => fleetrl::error_chain(&e),
     };
@@ -832,40 +780,39 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn readiness_answers_503_on_the_same_port_while_draining() {
-    let mut cfg = config(None, "drain.jsonl");
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "drain.jsonl");
     cfg.drain = Duration::from_millis(1500);
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     assert_eq!(c.get("/readyz").await.0, 200);
-    let stopping = tokio::spawn(s.stop());
+    let stopping = tokio::spawn(app.stop());
     // During the drain the same port still answers: not ready, yet alive and serving.
-    let mut seen = Vec::new();
-    for _ in 0..40 {
-        seen.push(c.get("/readyz").await.0);
-        if seen.last() == Some(&503) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    assert_eq!(seen.last(), Some(&503), "{seen:?}");
+    eventually("/readyz to answer 503", async || {
+        c.get("/readyz").await.0 == 503
+    })
+    .await;
     assert_eq!(c.get("/healthz").await.0, 200);
     let (st, _) = c.post("/v1/snapshots", &snapshot(T0, 10, 2)).await;
     assert_eq!(st, 202, "writes are still served while draining");
-    stopping.await.unwrap().unwrap();
+    stopping.await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn half_open_connections_are_closed_and_bounded_while_others_are_served() {
+    let dir = Scratch::new();
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut cfg = config(None, "slow.jsonl");
+    let mut cfg = config(&dir, "slow.jsonl");
     cfg.header_timeout = Duration::from_secs(1);
     cfg.max_connections = 400;
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     // 300 clients that start a request and never finish its header.
     let mut slow = Vec::new();
     for _ in 0..300 {
-        let mut t = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+        let mut t = tokio::net::TcpStream::connect(app.service.addr)
+            .await
+            .unwrap();
         t.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: ")
             .await
             .unwrap();
@@ -899,17 +846,31 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
         c.metric("fleetrl_http_connections_refused_total").await,
         0.0
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // Beyond max_connections, each new connection closes the one idle the longest.
-    let mut cfg = config(None, "limit.jsonl");
+    let mut cfg = config(&dir, "limit.jsonl");
     cfg.max_connections = 10;
-    let s = service::start(cfg, false).await.unwrap();
+    let app = spawn_app(cfg, None).await;
+    let metrics = std::sync::Arc::clone(&app.service.app.metrics);
     let mut idle = Vec::new();
-    for _ in 0..15 {
-        idle.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
-        // In order: each is accepted before the next connects.
-        tokio::time::sleep(Duration::from_millis(5)).await;
+    for i in 0..15 {
+        idle.push(
+            tokio::net::TcpStream::connect(app.service.addr)
+                .await
+                .unwrap(),
+        );
+        // In order: each is accepted before the next connects (read in process: a request
+        // for /metrics would be a connection itself). The first ten open a slot each, every
+        // later one evicts one.
+        eventually(&format!("connection {i} accepted"), async || {
+            if i < 10 {
+                metrics.connections.get() == i as i64 + 1
+            } else {
+                metrics.connections_evicted.get() == i as u64 - 9
+            }
+        })
+        .await;
     }
     // Read all of them at once: the evicted ones see the close, the others nothing.
     let reads: Vec<_> = idle
@@ -936,7 +897,7 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
         [0, 1, 2, 3, 4],
         "the five idle the longest are closed"
     );
-    let c = Client::new(&s);
+    let c = app.client.clone();
     // The metrics request is a 16th connection: it evicts the next idlest.
     assert_eq!(
         c.metric("fleetrl_http_connections_evicted_total").await,
@@ -949,19 +910,20 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
         0.0
     );
     drop(idle);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_late_acceptance_is_the_advices_fate() {
+    let dir = Scratch::new();
     // The dispatcher takes the whole body and answers 200 after the attempt's timeout.
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-    d.set(Mode::Slow(Duration::from_millis(900)));
-    let mut cfg = config(Some(d.url()), "late.jsonl");
+    let mut cfg = config(&dir, "late.jsonl");
     cfg.delivery_timeout = Duration::from_millis(300);
     cfg.retry_initial = Duration::from_secs(5);
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg, Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
+    d.set(Mode::Slow(Duration::from_millis(900)));
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
     // Seen while the worker waits to retry: no retry goes out, the fate is delivered_late.
@@ -991,7 +953,13 @@ async fn a_late_acceptance_is_the_advices_fate() {
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
     let second = v["advice_id"].as_str().unwrap().to_string();
     eventually("the second attempt", async || d.seen() >= 2).await;
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    // Its attempt times out (the first's did too) before the third is queued.
+    eventually("the second attempt's timeout", async || {
+        c.metric("fleetrl_delivery_attempts_total{outcome=\"timeout\"}")
+            .await
+            >= 2.0
+    })
+    .await;
     d.set(Mode::Ok);
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 40, 5)).await;
     let third = v["advice_id"].as_str().unwrap().to_string();
@@ -1008,8 +976,8 @@ async fn a_late_acceptance_is_the_advices_fate() {
             .await,
         0.0
     );
-    s.stop().await.unwrap();
-    let lines = audit_lines("late.jsonl");
+    app.stop().await;
+    let lines = dir.jsonl("late.jsonl");
     for id in [&first, &second] {
         let events: Vec<(&str, Option<&str>)> = lines
             .iter()
@@ -1055,10 +1023,10 @@ fn spawn_serve(dispatcher: &str, audit: &Path) -> (std::process::Child, String) 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
+    let dir = Scratch::new();
     let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
     d.set(Mode::Slow(Duration::from_secs(60)));
-    let audit = tmp("crash.jsonl");
-    let _ = std::fs::remove_file(&audit);
+    let audit = dir.path("crash.jsonl");
     let (mut child, addr) = spawn_serve(&d.url(), &audit);
     let c = Client {
         http: reqwest::Client::new(),
@@ -1073,11 +1041,11 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
     // SIGKILL mid-delivery: no chance to record anything.
     child.kill().unwrap();
     child.wait().unwrap();
-    let before = audit_lines("crash.jsonl");
+    let before = dir.jsonl("crash.jsonl");
     assert!(before.iter().all(|l| l["event"] == "issued"), "{before:?}");
     // The restart closes both advice in the log before it serves.
     let (mut child, addr) = spawn_serve(&d.url(), &audit);
-    let lines = audit_lines("crash.jsonl");
+    let lines = dir.jsonl("crash.jsonl");
     for id in [&first, &second] {
         let fate: Vec<&Value> = lines
             .iter()
@@ -1105,16 +1073,17 @@ async fn after_a_crash_every_advice_issued_before_it_gets_an_outcome() {
     let (mut child, _) = spawn_serve(&d.url(), &audit);
     child.kill().unwrap();
     child.wait().unwrap();
-    assert_eq!(audit_lines("crash.jsonl").len(), lines.len());
+    assert_eq!(dir.jsonl("crash.jsonl").len(), lines.len());
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
-    let mut cfg = config(None, "model.jsonl");
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "model.jsonl");
     cfg.rebalance_interval = None;
     cfg.models_dir = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx"));
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let (_, before) = c.get("/v1/model").await;
     let before: Value = serde_json::from_str(&before).unwrap();
     assert_eq!(before["nx"], 5);
@@ -1229,16 +1198,17 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
         c.metric("fleetrl_model_reloads_total{result=\"ok\"}").await,
         3.0
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
-    let mut cfg = config(None, "wall.jsonl");
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "wall.jsonl");
     cfg.clock = Clock::Wall;
     cfg.rebalance_interval = Some(Duration::from_secs(1));
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     // The configured interval overrides the model's 30 minutes (with a warning in the log).
     let (_, model) = c.get("/v1/model").await;
     let model: Value = serde_json::from_str(&model).unwrap();
@@ -1250,7 +1220,8 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
         (&json!(1), &json!(30))
     );
     // No snapshot yet: the ticks pass without advice.
-    tokio::time::sleep(Duration::from_millis(1200)).await;
+    let service = std::sync::Arc::clone(&app.service.app);
+    eventually("a wall-clock tick", async || service.ticks() >= 1).await;
     assert_eq!(c.get("/v1/advice/latest").await.0, 404);
     // Fresh snapshots (now): the next boundary advises from them.
     let now = || {
@@ -1294,5 +1265,5 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     }
     let (st, v) = c.post("/v1/snapshots", &snapshot(now(), 30, 3)).await;
     assert_eq!(st, 202, "{v}");
-    s.stop().await.unwrap();
+    app.stop().await;
 }

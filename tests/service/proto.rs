@@ -1,12 +1,12 @@
 //! The binary snapshot format (proto/fleetrl.proto) through the real service: the same answers
 //! as JSON, protobuf answers when asked, clear refusals, and no panic or 5xx whatever bytes come.
 
-use super::{Client, T0, TOKEN, config, snapshot};
+use super::{Client, Scratch, T0, TOKEN, config, snapshot, spawn_app};
 use axum::body::Body;
 use axum::http::Request;
 use fleetrl::service::proto::{self, pb};
 use fleetrl::service::state::Snapshot;
-use fleetrl::service::{self, App, api};
+use fleetrl::service::{App, api};
 use prost::Message;
 use rand::{RngExt, SeedableRng};
 use serde_json::Value;
@@ -40,16 +40,13 @@ fn encoded(v: &Value) -> Vec<u8> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn protobuf_snapshots_get_the_same_answers_as_json() {
+    let dir = Scratch::new();
     // Two services fed the same snapshots, one in JSON and one in protobuf.
     let (sj, sp) = (
-        service::start(config(None, "pb-json.jsonl"), false)
-            .await
-            .unwrap(),
-        service::start(config(None, "pb-proto.jsonl"), false)
-            .await
-            .unwrap(),
+        spawn_app(config(&dir, "pb-json.jsonl"), None).await,
+        spawn_app(config(&dir, "pb-proto.jsonl"), None).await,
     );
-    let (cj, cp) = (Client::new(&sj), Client::new(&sp));
+    let (cj, cp) = (sj.client.clone(), sp.client.clone());
     for (k, t) in [T0 + 10.0, T0 + 70.0, T0 + 3610.0].into_iter().enumerate() {
         let mut snap = snapshot(t, 40, 12);
         snap["requests"][0]["destination"] = serde_json::json!({"lat": 41.9, "lon": -87.62});
@@ -118,16 +115,15 @@ async fn protobuf_snapshots_get_the_same_answers_as_json() {
     assert_eq!((st, ct.as_str()), (200, "application/json"));
     let v: Value = serde_json::from_slice(&bytes).unwrap();
     assert_eq!(v["counts"], want["counts"]);
-    sj.stop().await.unwrap();
-    sp.stop().await.unwrap();
+    sj.stop().await;
+    sp.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_protobuf_is_refused_with_a_json_error() {
-    let s = service::start(config(None, "pb-bad.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "pb-bad.jsonl"), None).await;
+    let c = app.client.clone();
     let code = |b: &[u8]| {
         let v: Value = serde_json::from_slice(b).unwrap();
         (
@@ -154,19 +150,20 @@ async fn bad_protobuf_is_refused_with_a_json_error() {
     m.vehicles[1].lat = f64::NAN;
     let (st, b, _) = post_pb(&c, "/v1/snapshots", m.encode_to_vec(), true).await;
     assert_eq!((st, code(&b).0.as_str()), (422, "invalid_coordinates"));
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// Encoded snapshots with bytes flipped, cut, repeated or inserted, through the real router:
 /// never a panic or a 5xx (`FLEETRL_FUZZ_CASES`, as the JSON fuzz).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn mutated_protobuf_never_panics_or_5xx() {
+    let dir = Scratch::new();
     let cases: usize = std::env::var("FLEETRL_FUZZ_CASES")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(100_000)
         / 5;
-    let app = Arc::new(App::new(config(None, "pb-fuzz.jsonl")).unwrap());
+    let app = Arc::new(App::new(config(&dir, "pb-fuzz.jsonl")).unwrap());
     let router = api::router(Arc::clone(&app));
     let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(12);
     let mut by_status = std::collections::BTreeMap::<u16, usize>::new();

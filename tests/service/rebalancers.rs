@@ -1,13 +1,13 @@
 //! `rebalancer = ...`: the service serves a heuristic in the policy's place (an A/B arm, a
 //! fallback), reported in `GET /v1/model`, the metrics, the advice and the audit log.
 
-use super::{Client, T0, advice_total as total, audit_lines, config, snapshot};
-use fleetrl::service;
+use super::{Scratch, T0, advice_total as total, config, snapshot, spawn_app};
 use fleetrl::service::config::Rebalancer;
 use serde_json::Value;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_rebalancer_is_served_and_reported() {
+    let dir = Scratch::new();
     const DAY: f64 = 86_400.0;
     for kind in [
         Rebalancer::PlusOne,
@@ -17,10 +17,10 @@ async fn every_rebalancer_is_served_and_reported() {
     ] {
         let name = kind.name();
         let audit = format!("rebalancer-{name}.jsonl");
-        let mut cfg = config(None, &audit);
+        let mut cfg = config(&dir, &audit);
         cfg.rebalancer = kind;
-        let s = service::start(cfg, false).await.unwrap();
-        let c = Client::new(&s);
+        let app = spawn_app(cfg, None).await;
+        let c = app.client.clone();
         let (_, model) = c.get("/v1/model").await;
         let model: Value = serde_json::from_str(&model).unwrap();
         assert_eq!(model["rebalancer"], name);
@@ -63,8 +63,9 @@ async fn every_rebalancer_is_served_and_reported() {
             }
             _ => assert_eq!(total(&latest), 0, "{latest}"),
         }
-        s.stop().await.unwrap();
-        let issued: Vec<Value> = audit_lines(&audit)
+        app.stop().await;
+        let issued: Vec<Value> = dir
+            .jsonl(&audit)
             .into_iter()
             .filter(|l| l["event"] == "issued")
             .collect();

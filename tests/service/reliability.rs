@@ -4,8 +4,7 @@
 //! real server against a real dispatcher on loopback.
 
 use super::dispatcher::{Dispatcher, Mode};
-use super::{Client, T0, audit_lines, config, eventually, snapshot, tmp};
-use fleetrl::service;
+use super::{Scratch, T0, config, eventually, snapshot, spawn_app};
 use serde_json::Value;
 use std::time::Duration;
 
@@ -16,13 +15,12 @@ fn interval(t: f64) -> i64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_redirect_is_a_rejection_and_is_never_followed() {
+    let dir = Scratch::new();
     let target = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(config(&dir, "redirect.jsonl"), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     d.set(Mode::Redirect(target.addr));
-    let s = service::start(config(Some(d.url()), "redirect.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let id = v["advice_id"].as_str().unwrap().to_string();
     eventually("the rejection", async || {
@@ -31,11 +29,18 @@ async fn a_redirect_is_a_rejection_and_is_never_followed() {
             == 1.0
     })
     .await;
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // Dropped is the advice's fate: with the outbox empty, no retry is left to make.
+    assert_eq!(c.metric("fleetrl_outbox_depth").await, 0.0);
+    assert_eq!(
+        c.metric("fleetrl_delivery_attempts_total{outcome=\"http_error\"}")
+            .await,
+        1.0
+    );
     assert_eq!(d.seen(), 1, "one attempt, no retry");
     assert_eq!(target.seen(), 0, "the redirect was not followed");
-    s.stop().await.unwrap();
-    let fate: Vec<Value> = audit_lines("redirect.jsonl")
+    app.stop().await;
+    let fate: Vec<Value> = dir
+        .jsonl("redirect.jsonl")
         .into_iter()
         .filter(|l| l["advice_id"] == id.as_str() && l["event"] != "issued")
         .collect();
@@ -79,17 +84,18 @@ fn fill(dir: &std::path::Path, logs: &[&str]) -> std::path::PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_stops_advice_until_the_audit_log_takes_writes_again() {
-    let dir = tmp("full-disk");
+    let scratch = Scratch::new();
+    let dir = scratch.path("full-disk");
     if !small_tmpfs(&dir) {
         eprintln!("skipped: mounting a tmpfs needs root (the unit tests of jsonl still run)");
         return;
     }
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-    let mut cfg = config(Some(d.url()), "unused.jsonl");
+    let mut cfg = config(&scratch, "unused.jsonl");
     cfg.audit_log = Some(dir.join("audit.jsonl"));
     cfg.record_log = Some(dir.join("record.jsonl"));
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg, Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     // Interval 0 is advised and delivered while there is room.
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
@@ -116,7 +122,8 @@ async fn a_full_disk_stops_advice_until_the_audit_log_takes_writes_again() {
             .await,
         3.0
     );
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // Those three were dropped before the outbox (the metric above): nothing is queued.
+    assert_eq!(c.metric("fleetrl_outbox_depth").await, 0.0);
     assert_eq!(
         d.delivered_keys(),
         vec![first.clone()],
@@ -142,7 +149,7 @@ async fn a_full_disk_stops_advice_until_the_audit_log_takes_writes_again() {
         d.delivered_keys().contains(&fifth)
     })
     .await;
-    s.stop().await.unwrap();
+    app.stop().await;
     let text = std::fs::read_to_string(dir.join("audit.jsonl")).unwrap();
     let lines: Vec<Value> = text
         .lines()
@@ -165,8 +172,9 @@ async fn a_full_disk_stops_advice_until_the_audit_log_takes_writes_again() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn torn_log_tails_are_ended_counted_and_their_issued_advice_closed() {
-    let audit = tmp("torn-audit.jsonl");
-    let record = tmp("torn-record.jsonl");
+    let dir = Scratch::new();
+    let audit = dir.path("torn-audit.jsonl");
+    let record = dir.path("torn-record.jsonl");
     std::fs::write(
         &audit,
         concat!(
@@ -183,11 +191,11 @@ async fn torn_log_tails_are_ended_counted_and_their_issued_advice_closed() {
         ),
     )
     .unwrap();
-    let mut cfg = config(None, "unused-torn.jsonl");
+    let mut cfg = config(&dir, "unused-torn.jsonl");
     cfg.audit_log = Some(audit.clone());
     cfg.record_log = Some(record.clone());
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     assert_eq!(
         c.metric("fleetrl_advice_dropped_total{reason=\"crash\"}")
             .await,
@@ -206,7 +214,7 @@ async fn torn_log_tails_are_ended_counted_and_their_issued_advice_closed() {
     );
     let (st, _) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     assert_eq!(st, 202);
-    s.stop().await.unwrap();
+    app.stop().await;
     // The fragment stands alone on its line; every line after it parses.
     for (path, fragment) in [(&audit, "\"interv"), (&record, "\"requ")] {
         let text = std::fs::read_to_string(path).unwrap();
@@ -232,9 +240,10 @@ async fn torn_log_tails_are_ended_counted_and_their_issued_advice_closed() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn advice_nothing_posts_ends_not_posted_and_a_restart_raises_no_alarm() {
-    let cfg = config(None, "none.jsonl");
-    let s = service::start(cfg.clone(), false).await.unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let cfg = config(&dir, "none.jsonl");
+    let app = spawn_app(cfg.clone(), None).await;
+    let c = app.client.clone();
     for k in 0..3 {
         c.post("/v1/snapshots", &snapshot(T0 + 3600.0 * k as f64, 40, 5))
             .await;
@@ -244,8 +253,9 @@ async fn advice_nothing_posts_ends_not_posted_and_a_restart_raises_no_alarm() {
             .await,
         3.0
     );
-    s.stop().await.unwrap();
-    let events: Vec<String> = audit_lines("none.jsonl")
+    app.stop().await;
+    let events: Vec<String> = dir
+        .jsonl("none.jsonl")
         .iter()
         .map(|l| l["event"].as_str().unwrap().to_string())
         .collect();
@@ -260,16 +270,16 @@ async fn advice_nothing_posts_ends_not_posted_and_a_restart_raises_no_alarm() {
             "not_posted"
         ]
     );
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     assert_eq!(
         c.metric("fleetrl_advice_dropped_total{reason=\"crash\"}")
             .await,
         0.0
     );
-    s.stop().await.unwrap();
+    app.stop().await;
     assert_eq!(
-        audit_lines("none.jsonl").len(),
+        dir.jsonl("none.jsonl").len(),
         6,
         "nothing closed as a crash"
     );
@@ -277,12 +287,15 @@ async fn advice_nothing_posts_ends_not_posted_and_a_restart_raises_no_alarm() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn probes_answer_within_a_second_while_2000_idle_connections_are_held() {
-    let s = service::start(config(None, "flood.jsonl"), false)
-        .await
-        .unwrap();
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "flood.jsonl"), None).await;
     let mut idle = Vec::new();
     for _ in 0..2000 {
-        idle.push(tokio::net::TcpStream::connect(s.addr).await.unwrap());
+        idle.push(
+            tokio::net::TcpStream::connect(app.service.addr)
+                .await
+                .unwrap(),
+        );
     }
     // Fresh connections, as a kubelet's probes come.
     for k in 0..20 {
@@ -291,7 +304,9 @@ async fn probes_answer_within_a_second_while_2000_idle_connections_are_held() {
                 .pool_max_idle_per_host(0)
                 .build()
                 .unwrap();
-            let probe = http.get(format!("http://{}{path}", s.addr)).send();
+            let probe = http
+                .get(format!("http://{}{path}", app.service.addr))
+                .send();
             let resp = tokio::time::timeout(Duration::from_secs(1), probe)
                 .await
                 .unwrap_or_else(|_| panic!("probe {k} {path} took over 1 s"))
@@ -299,20 +314,19 @@ async fn probes_answer_within_a_second_while_2000_idle_connections_are_held() {
             assert_eq!(resp.status(), 200, "probe {k} {path}");
         }
     }
-    let c = Client::new(&s);
+    let c = app.client.clone();
     assert!(c.metric("fleetrl_http_connections").await <= 1024.0);
     drop(idle);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_response_torn_mid_headers_is_labelled_as_such() {
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let dir = Scratch::new();
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(config(&dir, "torn-response.jsonl"), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     d.set(Mode::TornHeaders);
-    let s = service::start(config(Some(d.url()), "torn-response.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
     c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     eventually("a torn attempt", async || {
         c.metric_or_zero("fleetrl_delivery_attempts_total{outcome=\"torn_response\"}")
@@ -331,18 +345,19 @@ async fn a_response_torn_mid_headers_is_labelled_as_such() {
         0.0,
         "it connected: the answer broke off"
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_client_that_writes_a_too_large_body_first_reads_the_413() {
+    let dir = Scratch::new();
     use tokio::io::AsyncWriteExt;
-    let s = service::start(config(None, "413.jsonl"), false)
-        .await
-        .unwrap();
+    let app = spawn_app(config(&dir, "413.jsonl"), None).await;
     // 8 MiB against the tests' 256 KiB limit: far more than the kernel's socket buffers hold.
     let body = vec![b' '; 8 << 20];
-    let mut t = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    let mut t = tokio::net::TcpStream::connect(app.service.addr)
+        .await
+        .unwrap();
     let head = format!(
         "POST /v1/snapshots HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {}\r\n\
          Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
@@ -355,7 +370,7 @@ async fn a_client_that_writes_a_too_large_body_first_reads_the_413() {
     let answer = String::from_utf8_lossy(&answer);
     assert!(answer.starts_with("HTTP/1.1 413"), "{answer}");
     assert!(answer.contains("body_too_large"), "{answer}");
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// One HTTP/1.1 response, its head and its `Content-Length` body (5 s at most).
@@ -385,30 +400,32 @@ async fn read_response(t: &mut tokio::net::TcpStream) -> Vec<u8> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_first_interval_after_a_restart_is_advised_once() {
-    let d = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
-    let cfg = config(Some(d.url()), "restart.jsonl");
-    let s = service::start(cfg.clone(), false).await.unwrap();
-    let c = Client::new(&s);
+    let dir = Scratch::new();
+    let cfg = config(&dir, "restart.jsonl");
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg.clone(), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     assert_eq!(v["advice_id"], format!("fleetrl-interval-{}", interval(T0)));
     eventually("the first", async || d.delivered_keys().len() == 1).await;
-    s.stop().await.unwrap();
+    app.stop().await;
     // Restarted before the next interval: its first snapshot is the first after the restart.
-    let s = service::start(cfg.clone(), false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg.clone(), Some(d.clone())).await;
+    let c = app.client.clone();
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
     let second = format!("fleetrl-interval-{}", interval(T0 + 3600.0));
     assert_eq!(v["advice_id"], second.as_str(), "{v}");
     eventually("the second", async || d.delivered_keys().contains(&second)).await;
-    s.stop().await.unwrap();
+    app.stop().await;
     // Restarted mid-interval: that interval's advice is out already.
-    let s = service::start(cfg, false).await.unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(cfg, Some(d.clone())).await;
+    let c = app.client.clone();
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 4000.0, 40, 5)).await;
     assert!(v["advice_id"].is_null(), "{v}");
-    s.stop().await.unwrap();
+    app.stop().await;
     assert_eq!(d.delivered_keys().len(), 2);
-    let issued = audit_lines("restart.jsonl")
+    let issued = dir
+        .jsonl("restart.jsonl")
         .iter()
         .filter(|l| l["event"] == "issued")
         .count();

@@ -2,6 +2,7 @@
 //! reproduces `fleetrl eval`'s KPIs for the same seed, for the policy and the counterfactual.
 //! A shadow run has no recorded days, so its policy has no forecast: eval's `rl-no-forecast`.
 
+use super::{Scratch, config, spawn_app};
 use fleetrl::eval::{self, EvalSpec, RebalancerKind};
 use fleetrl::policy::OnnxPolicy;
 use fleetrl::policy::onnx::LearnedRebalancer;
@@ -103,15 +104,16 @@ fn kpis(v: &serde_json::Value) -> Kpis {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
+    let dir = Scratch::new();
     // The simulator as the operator of the running service, as fast as it goes.
-    let mut cfg = super::config(None, "live.jsonl");
+    let mut cfg = config(&dir, "live.jsonl");
     cfg.dispatcher = "sim:chicago-loop".into();
     cfg.shadow_speed = 0.0;
     cfg.shadow_trips = Some(15_000);
     cfg.shadow_vehicles = Some(250);
     cfg.seed = 5;
-    let s = fleetrl::service::start(cfg, false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let day = c.first_live_day(400).await;
     assert_eq!(day["status"], "done", "{day}");
     assert_eq!(day["report"]["observation_mismatches"], 0);
@@ -133,19 +135,20 @@ async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
     // The simulator's demand is not the operator's: nothing of it is recorded (it grew the
     // recorder to record_capacity, and replays of "recorded" demand would replay simulations).
     assert_eq!(c.metric("fleetrl_recorded_requests_total").await, 0.0);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_it() {
+    let dir = Scratch::new();
     // sim:manhattan with nothing else set: the scenario's area, not the model's Chicago box.
-    let mut cfg = super::config(None, "live-nyc.jsonl");
+    let mut cfg = config(&dir, "live-nyc.jsonl");
     cfg.dispatcher = "sim:manhattan".into();
     cfg.shadow_speed = 0.0;
     cfg.shadow_trips = Some(19_979);
     cfg.shadow_vehicles = Some(500);
-    let s = fleetrl::service::start(cfg.clone(), false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg.clone(), None).await;
+    let c = app.client.clone();
     let (_, area) = c.get("/v1/area").await;
     let area: serde_json::Value = serde_json::from_str(&area).unwrap();
     assert_eq!(area["transfer"], true, "{area}");
@@ -168,15 +171,15 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
             > 0,
         "{day}"
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // The Manhattan fine-tune (models/manhattan.onnx) serves the same city as its own: no
     // transfer, its 30-minute interval, and a day with advice and 0 mismatches.
     let mut own = cfg.clone();
     own.model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/manhattan.onnx");
     own.rebalance_interval = None;
-    let s = fleetrl::service::start(own, false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(own, None).await;
+    let c = app.client.clone();
     let (_, area) = c.get("/v1/area").await;
     let area: serde_json::Value = serde_json::from_str(&area).unwrap();
     assert_eq!(area["transfer"], false, "{area}");
@@ -193,7 +196,7 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
             > 0,
         "{day}"
     );
-    s.stop().await.unwrap();
+    app.stop().await;
 
     // A configured area that misses the scenario's network is refused at start, by name.
     cfg.bbox = Some([41.86, -87.69, 41.93, -87.60]);
@@ -209,10 +212,9 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replay_job_reports_policy_and_counterfactual() {
-    let s = fleetrl::service::start(super::config(None, "jobs.jsonl"), false)
-        .await
-        .unwrap();
-    let c = super::Client::new(&s);
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "jobs.jsonl"), None).await;
+    let c = app.client.clone();
     let req =
         serde_json::json!({"scenario": "chicago-loop", "trips": 1500, "vehicles": 25, "seed": 2});
     let (st, v) = c.post("/v1/shadow/runs", &req).await;
@@ -253,19 +255,20 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
     assert_eq!(v["spec"]["scenario"], "chicago-loop");
     let run = c.finished_run(v["id"].as_str().unwrap()).await;
     assert_eq!(run["status"], "done", "{run}");
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// The operator's day, as its snapshots told it (with destinations), replayed from what the
 /// service recorded: the same trips as the scenario's day, so the same KPIs as `fleetrl eval`.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_demand_replays_the_operators_day() {
-    let mut cfg = super::config(None, "recorded.jsonl");
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "recorded.jsonl");
     cfg.max_body_bytes = 4 << 20;
     cfg.max_vehicles = 1_000;
     cfg.max_requests = 5_000;
-    let s = fleetrl::service::start(cfg, false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let (st, v) = c
         .post(
             "/v1/shadow/runs",
@@ -280,7 +283,7 @@ async fn recorded_demand_replays_the_operators_day() {
 
     // The operator: chicago-loop's day for seed 7, without rebalancing, one snapshot per
     // simulated minute (and one after each rebalance minute's dispatch) over HTTP.
-    let url = format!("http://{}/v1/snapshots", s.addr);
+    let url = format!("http://{}/v1/snapshots", app.service.addr);
     let handle = tokio::runtime::Handle::current();
     let posted = tokio::task::spawn_blocking(move || {
         let loaded = scenario::load(
@@ -400,15 +403,14 @@ async fn recorded_demand_replays_the_operators_day() {
         );
     }
     assert!(rl.rebalancing_issued > 0);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
-    let s = fleetrl::service::start(super::config(None, "recorded-bad.jsonl"), false)
-        .await
-        .unwrap();
-    let c = super::Client::new(&s);
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "recorded-bad.jsonl"), None).await;
+    let c = app.client.clone();
     let t = super::T0;
     let vehicle = serde_json::json!({"id": "v1", "lat": 41.88, "lon": -87.63, "status": "free", "capacity": 4});
     let a = serde_json::json!({"id": "a", "lat": 41.88, "lon": -87.63, "passengers": 1,
@@ -494,18 +496,18 @@ async fn recorded_demand_counts_what_it_cannot_replay_and_refuses_bad_runs() {
     );
     assert_eq!(run["report"]["counterfactual"]["requests"], 1);
     assert_eq!(run["report"]["counterfactual"]["served"], 1);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recorded_demand_survives_a_restart_through_the_record_log() {
-    let log = std::env::temp_dir().join(format!("fleetrl-record-{}.jsonl", std::process::id()));
-    let _ = std::fs::remove_file(&log);
-    let mut cfg = super::config(None, "restart.jsonl");
+    let dir = Scratch::new();
+    let log = dir.path("record.jsonl");
+    let mut cfg = config(&dir, "restart.jsonl");
     cfg.record_log = Some(log.clone());
     let t = super::T0;
-    let s = fleetrl::service::start(cfg.clone(), false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg.clone(), None).await;
+    let c = app.client.clone();
     for k in 0..3 {
         let time = t + 60.0 * k as f64;
         let requests: Vec<serde_json::Value> = (0..4)
@@ -528,10 +530,10 @@ async fn recorded_demand_survives_a_restart_through_the_record_log() {
     let (_, v) = c.post("/v1/shadow/runs", &req).await;
     let before = c.finished_run(v["id"].as_str().unwrap()).await;
     assert_eq!(before["status"], "done", "{before}");
-    s.stop().await.unwrap();
+    app.stop().await;
 
-    let s = fleetrl::service::start(cfg, false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     assert_eq!(
         c.metric("fleetrl_record_log_skipped_lines_total").await,
         0.0
@@ -546,6 +548,5 @@ async fn recorded_demand_survives_a_restart_through_the_record_log() {
         after["report"]["counterfactual"],
         before["report"]["counterfactual"]
     );
-    s.stop().await.unwrap();
-    let _ = std::fs::remove_file(&log);
+    app.stop().await;
 }

@@ -1,7 +1,7 @@
 //! openapi.yaml and the code in step: the same endpoints and methods, the same error codes, and
 //! the same fields in real responses as in the schemas.
 
-use super::{Client, T0, TOKEN, config, snapshot};
+use super::{Scratch, T0, TOKEN, config, snapshot, spawn_app};
 use fleetrl::service;
 use fleetrl::service::error::ErrorKind;
 use serde_json::Value;
@@ -83,11 +83,10 @@ fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_answers_and_responses_have_the_documented_fields() {
+    let dir = Scratch::new();
     let spec = spec();
-    let s = service::start(config(None, "spec.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(config(&dir, "spec.jsonl"), None).await;
+    let c = app.client.clone();
     for &service::api::Route { method, path, .. } in &service::api::ROUTES {
         let resp = c
             .http
@@ -172,7 +171,7 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
         .post_raw("/v1/snapshots", b"{".to_vec(), Some(TOKEN))
         .await;
     check("Error", &v);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// Metric names the Grafana dashboard queries.
@@ -201,12 +200,11 @@ fn dashboard_metrics() -> BTreeSet<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_metric_the_dashboard_queries_is_exposed() {
+    let dir = Scratch::new();
     let names = dashboard_metrics();
     assert!(names.len() >= 15, "{names:?}");
-    let s = service::start(config(None, "dash.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(config(&dir, "dash.jsonl"), None).await;
+    let c = app.client.clone();
     c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
     c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 30, 5)).await;
     let (_, text) = c.get("/metrics").await;
@@ -221,5 +219,5 @@ async fn every_metric_the_dashboard_queries_is_exposed() {
             "the dashboard queries {name}, not in /metrics"
         );
     }
-    s.stop().await.unwrap();
+    app.stop().await;
 }

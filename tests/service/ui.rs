@@ -2,8 +2,10 @@
 //! installs it, scripts/test passes its path in CHROMIUM) loads `/ui` from a service in shadow
 //! mode, and the page shows the advice: the DOM after the page's scripts ran, and screenshots.
 
-use std::path::PathBuf;
+use super::{Client, Scratch, config, spawn_app};
+use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::{Duration, Instant};
 
 fn chromium() -> PathBuf {
     if let Some(p) = std::env::var_os("CHROMIUM") {
@@ -20,9 +22,9 @@ fn chromium() -> PathBuf {
     )
 }
 
-/// Headless Chromium on `url`, scripts given `budget_ms` of virtual time; `args` add the output.
-fn browse(url: &str, budget_ms: u32, args: &[String]) -> std::process::Output {
-    let profile = std::env::temp_dir().join(format!("fleetrl-chromium-{}", std::process::id()));
+/// Headless Chromium on `url` with its profile in `profile`, scripts given `budget_ms` of
+/// virtual time; `args` add the output.
+fn browse(profile: &Path, url: &str, budget_ms: u32, args: &[String]) -> std::process::Output {
     Command::new(chromium())
         .args([
             "--headless",
@@ -62,6 +64,26 @@ fn advice_cells(dom: &str) -> (String, Vec<(u32, String)>) {
     (id, cells)
 }
 
+/// The id of the latest advice the service shows on its map once it differs from `seen` (30 s
+/// at most).
+async fn newer_advice(c: &Client, seen: &str) -> String {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let (_, v) = c.get("/v1/map").await;
+        let v: serde_json::Value = serde_json::from_str(&v).unwrap();
+        if let Some(id) = v["advice"]["advice_id"].as_str()
+            && id != seen
+        {
+            return id.to_string();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no advice after {seen:?} in 30 s"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 fn decode_png(path: &std::path::Path) -> (u32, u32, Vec<[u8; 3]>) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
     let mut reader = decoder.read_info().unwrap();
@@ -77,15 +99,17 @@ fn decode_png(path: &std::path::Path) -> (u32, u32, Vec<[u8; 3]>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_map_page_shows_the_advice_in_a_real_browser() {
-    let mut cfg = super::config(None, "ui.jsonl");
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "ui.jsonl");
     cfg.dispatcher = "sim:chicago-loop".into();
     cfg.shadow_speed = 600.0; // ten simulated minutes a second: a new advice every few seconds
     cfg.shadow_trips = Some(15_000);
     cfg.shadow_vehicles = Some(1_000);
     (cfg.max_vehicles, cfg.max_requests) = (5_000, 5_000);
-    let s = fleetrl::service::start(cfg, false).await.unwrap();
-    let c = super::Client::new(&s);
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
     let url = format!("{}/ui", c.base);
+    let profile = dir.path("chromium");
 
     // Until the service has advised an interval with requests in it.
     let mut advised = false;
@@ -102,7 +126,7 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
 
     // The page's DOM after its scripts fetched /v1/area and /v1/map and drew the panels.
     let dump = |budget| {
-        let out = browse(&url, budget, &["--dump-dom".to_string()]);
+        let out = browse(&profile, &url, budget, &["--dump-dom".to_string()]);
         assert!(
             out.status.success(),
             "{}",
@@ -126,7 +150,7 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
     // A later advice: another id, and the cells' colours follow its counts.
     let mut later = (id1.clone(), cells1.clone());
     for _ in 0..40 {
-        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        newer_advice(&c, &later.0).await;
         later = advice_cells(&dump(1_000));
         if later.0 != id1 && later.1 != cells1 {
             break;
@@ -142,9 +166,10 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
 
     // Screenshots: not blank, the advice's green on them, and its cells' colours change when
     // the advice does.
-    let png_path = std::env::temp_dir().join(format!("fleetrl-ui-{}.png", std::process::id()));
+    let png_path = dir.path("ui.png");
     let shot = || {
         let out = browse(
+            &profile,
             &url,
             3_000,
             &[format!("--screenshot={}", png_path.display())],
@@ -170,6 +195,7 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
         }
         (x0, y0, x1, y1)
     };
+    let mut shown = newer_advice(&c, "").await;
     let a = shot();
     let non_white = a.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
     assert!(
@@ -186,7 +212,7 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
     }
     let mut changed = (0, 0);
     for _ in 0..30 {
-        tokio::time::sleep(std::time::Duration::from_millis(700)).await;
+        shown = newer_advice(&c, &shown).await;
         let b = shot();
         let (ax0, ay0, ax1, ay1) = green_box(&a);
         let (bx0, by0, bx1, by1) = green_box(&b);
@@ -208,6 +234,5 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
         changed.0,
         changed.1
     );
-    let _ = std::fs::remove_file(&png_path);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
