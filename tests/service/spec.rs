@@ -1,8 +1,9 @@
 //! openapi.yaml and the code in step: the same endpoints and methods, the same error codes, and
 //! the same fields in real responses as in the schemas.
 
-use super::{Client, T0, TOKEN, config, snapshot};
+use super::{Scratch, T0, TOKEN, config, snapshot, spawn_app};
 use fleetrl::service;
+use fleetrl::service::error::ErrorKind;
 use serde_json::Value;
 use std::collections::BTreeSet;
 
@@ -54,62 +55,39 @@ fn every_route_and_error_code_is_in_the_spec_and_nothing_else() {
     }
     let served: BTreeSet<(String, String)> = service::api::ROUTES
         .iter()
-        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .map(|r| (r.method.to_string(), r.path.to_string()))
         .collect();
     assert_eq!(documented, served);
 
+    // The codes with their statuses, `code (status)`, as the Error response lists them.
     let text = spec["components"]["responses"]["Error"]["description"]
         .as_str()
         .unwrap();
-    let in_spec: BTreeSet<&str> = service::api::ERROR_CODES
-        .iter()
-        .copied()
-        .filter(|c| text.contains(&format!("{c} (")))
+    let listed = text
+        .split_once("Codes:")
+        .expect("the Error response lists its codes")
+        .1;
+    let in_spec: BTreeSet<String> = listed
+        .split(',')
+        .map(|entry| entry.trim().trim_end_matches('.').to_string())
         .collect();
-    let all: BTreeSet<&str> = service::api::ERROR_CODES.iter().copied().collect();
-    assert_eq!(in_spec, all, "error codes missing from openapi.yaml");
-    // And the code uses no code outside the list: every string literal given as a code.
-    for file in ["api.rs", "state.rs", "mod.rs", "shadow_runs.rs"] {
-        let src =
-            std::fs::read_to_string(format!("{}/src/service/{file}", env!("CARGO_MANIFEST_DIR")))
-                .unwrap();
-        for marker in [
-            "StatusCode::",
-            "refuse(\n            \"",
-            "refuse(\"",
-            "unprocessable(",
-        ] {
-            for chunk in src.split(marker).skip(1) {
-                let Some(rest) = chunk.split_once('"').map(|(_, r)| r) else {
-                    continue;
-                };
-                let code = rest.split('"').next().unwrap();
-                let prefix = &chunk[..chunk.find('"').unwrap()];
-                let is_code = code.chars().all(|c| c.is_ascii_lowercase() || c == '_')
-                    && !code.is_empty()
-                    && prefix.len() < 60
-                    && (prefix.contains(',')
-                        || marker.starts_with("refuse")
-                        || marker.starts_with("unprocessable"));
-                if is_code {
-                    assert!(
-                        all.contains(code),
-                        "{file}: code {code:?} is not in ERROR_CODES"
-                    );
-                }
-            }
-        }
-    }
+    let all: BTreeSet<String> = ErrorKind::ALL
+        .iter()
+        .map(|k| format!("{} ({})", k.code(), k.status().as_u16()))
+        .collect();
+    assert_eq!(
+        in_spec, all,
+        "openapi.yaml's error codes and ErrorKind differ"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_answers_and_responses_have_the_documented_fields() {
+    let dir = Scratch::new();
     let spec = spec();
-    let s = service::start(config(None, "spec.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
-    for &(method, path) in &service::api::ROUTES {
+    let app = spawn_app(config(&dir, "spec.jsonl"), None).await;
+    let c = app.client.clone();
+    for &service::api::Route { method, path, .. } in &service::api::ROUTES {
         let resp = c
             .http
             .request(method.parse().unwrap(), format!("{}{path}", c.base))
@@ -193,7 +171,7 @@ async fn every_route_answers_and_responses_have_the_documented_fields() {
         .post_raw("/v1/snapshots", b"{".to_vec(), Some(TOKEN))
         .await;
     check("Error", &v);
-    s.stop().await.unwrap();
+    app.stop().await;
 }
 
 /// Metric names the Grafana dashboard queries.
@@ -222,12 +200,11 @@ fn dashboard_metrics() -> BTreeSet<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_metric_the_dashboard_queries_is_exposed() {
+    let dir = Scratch::new();
     let names = dashboard_metrics();
     assert!(names.len() >= 15, "{names:?}");
-    let s = service::start(config(None, "dash.jsonl"), false)
-        .await
-        .unwrap();
-    let c = Client::new(&s);
+    let app = spawn_app(config(&dir, "dash.jsonl"), None).await;
+    let c = app.client.clone();
     c.post("/v1/snapshots", &snapshot(T0, 30, 5)).await;
     c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 30, 5)).await;
     let (_, text) = c.get("/metrics").await;
@@ -242,5 +219,5 @@ async fn every_metric_the_dashboard_queries_is_exposed() {
             "the dashboard queries {name}, not in /metrics"
         );
     }
-    s.stop().await.unwrap();
+    app.stop().await;
 }
