@@ -5,6 +5,7 @@
 //! starts. The hot loop only reads arrays.
 
 use super::graph::{InArc, InEdges};
+use super::keys::{pack, unpack};
 use super::landmarks::Landmarks;
 use super::{NO_HOP, NodeId, RoadNetwork};
 use rayon::prelude::*;
@@ -60,19 +61,6 @@ pub(super) fn column(
 /// tie-break (a third less time than `f64::total_cmp` on Manhattan; a radix heap on the same
 /// keys was slower, the bits of nearby times differ too high up).
 pub(super) type Heap = std::collections::BinaryHeap<std::cmp::Reverse<u128>>;
-
-#[inline]
-pub(super) fn pack(d: f64, node: u32) -> std::cmp::Reverse<u128> {
-    std::cmp::Reverse(((d.to_bits() as u128) << 32) | node as u128)
-}
-
-#[inline]
-pub(super) fn unpack(k: std::cmp::Reverse<u128>) -> (f64, usize) {
-    (
-        f64::from_bits((k.0 >> 32) as u64),
-        (k.0 & 0xffff_ffff) as usize,
-    )
-}
 
 /// One routing profile: the hours whose times are `time_profile`'s, up to a factor, and
 /// where their next hops come from.

@@ -4,7 +4,7 @@
 //! see the search).
 
 use super::graph::InEdges;
-use super::search::{Key, Near};
+use super::keys::{Key, Near};
 use rayon::prelude::*;
 
 /// Landmarks of a network that searches each drive

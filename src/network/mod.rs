@@ -9,26 +9,30 @@
 //! same hops.
 //!
 //! # Layout
-//! - `graph`: node and edge ids, hourly edge times, [`NetworkBuilder`] (validation, CSR,
-//!   routing profiles), the in-edges the routing reads.
+//! - `graph`: node and edge ids, hourly edge times, the in-edges the routing reads, errors.
+//! - `builder`: [`NetworkBuilder`] (validation, CSR, routing profiles).
 //! - `columns`: per-target next-hop columns (one Dijkstra each), their per-profile cache, and
 //!   [`RoadNetwork::precompute_columns`], which computes a day's in parallel.
+//! - `keys`: the priority queues' keys (exact, 16 bytes; rounded, 8).
 //! - `landmarks`: the landmarks' times in fixed point and the ALT lower bound they give.
-//! - `search`: the queue keys and the A* search with landmark bounds (ALT), with its AVX2 twin.
+//! - `search`: the A* search with landmark bounds (ALT), with its AVX2 twin.
 //! - `drive`: driving, walking and locating along a route, hour by hour.
 //! - this file: [`RoadNetwork`], its accessors and the choice between columns and searches.
 
+mod builder;
 mod columns;
 mod drive;
 mod graph;
+mod keys;
 mod landmarks;
 mod search;
 #[cfg(test)]
 mod testing;
 
+pub use builder::NetworkBuilder;
 pub use columns::{COLUMN_TRIPS_PER_NODE, DEFAULT_ROUTING_MEMORY};
 pub use drive::{Drive, Location, hour_of};
-pub use graph::{EdgeId, EdgeTime, Error, MAX_NODES, NetworkBuilder, NodeId};
+pub use graph::{EdgeId, EdgeTime, Error, MAX_NODES, NodeId};
 pub use landmarks::LANDMARKS;
 
 use crate::geom::{BBox, Point, Projection};

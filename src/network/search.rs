@@ -6,9 +6,9 @@
 //! for a node's landmark lines and in-edges as soon as it reaches the node, and for the lines
 //! of the next node's in-neighbours as soon as its queue says which node is next.
 
-use super::columns::{pack, unpack};
+use super::keys::{Key, Near};
 use super::landmarks::{Landmarks, bound};
-use super::{MAX_NODES, NO_HOP, RoadNetwork};
+use super::{NO_HOP, RoadNetwork};
 use std::sync::atomic::Ordering;
 
 /// Asks for the cache line of `x` (a hint: no effect on results; none off x86-64).
@@ -48,62 +48,6 @@ struct Query<'a> {
     target: usize,
     start: usize,
     round: u16,
-}
-
-/// A search's queue key: a node and its time (`f64`, non-negative), ordered by time, then
-/// node.
-pub(super) trait Key: Ord + Copy {
-    fn new(time: f64, node: u32) -> Self;
-    fn time(self) -> f64;
-    fn node(self) -> usize;
-}
-
-impl Key for std::cmp::Reverse<u128> {
-    #[inline]
-    fn new(time: f64, node: u32) -> Self {
-        pack(time, node)
-    }
-
-    #[inline]
-    fn time(self) -> f64 {
-        unpack(self).0
-    }
-
-    #[inline]
-    fn node(self) -> usize {
-        unpack(self).1
-    }
-}
-
-/// A key in 8 bytes: the time's `f64` bits with the low 24 (of the mantissa's 52) replaced by
-/// the node ([`MAX_NODES`]), so the time is rounded down by less than `2^-28` of itself.
-/// Cheaper to move and compare than [`pack`]'s 16 bytes; exact enough wherever the landmark
-/// bound's margin holds ([`Landmarks::new`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub(super) struct Near(std::cmp::Reverse<u64>);
-
-impl Near {
-    /// The key's bits that hold the node: every node id fits them ([`MAX_NODES`]).
-    const NODE: u64 = MAX_NODES as u64;
-}
-
-impl Key for Near {
-    #[inline]
-    fn new(time: f64, node: u32) -> Self {
-        Near(std::cmp::Reverse(
-            (time.to_bits() & !Self::NODE) | node as u64,
-        ))
-    }
-
-    #[inline]
-    fn time(self) -> f64 {
-        f64::from_bits(self.0.0 & !Self::NODE)
-    }
-
-    #[inline]
-    fn node(self) -> usize {
-        (self.0.0 & Self::NODE) as usize
-    }
 }
 
 /// A node in a [`Search`]: current when `round` is the search's. 16 bytes: four to a cache
