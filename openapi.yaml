@@ -429,7 +429,10 @@ components:
         bbox_latlon:
           type: array
           nullable: true
+          description: "[min_lat, min_lon, max_lat, max_lon] of the box the model was trained on, WGS84 degrees."
           items: {type: number}
+          minItems: 4
+          maxItems: 4
         scenario: {type: string}
         trips: {type: string}
         vehicles: {type: string}
@@ -458,13 +461,17 @@ components:
           type: array
           description: "[min_lat, min_lon, max_lat, max_lon] of the service area."
           items: {type: number}
+          minItems: 4
+          maxItems: 4
         nx: {type: integer}
         ny: {type: integer}
         model_bbox:
           type: array
           nullable: true
-          description: "The box the model was trained on (GET /v1/model has the rest)."
+          description: "[min_lat, min_lon, max_lat, max_lon] of the box the model was trained on (GET /v1/model has the rest)."
           items: {type: number}
+          minItems: 4
+          maxItems: 4
         transfer: {type: boolean, description: "The model was trained on another box and is applied unchanged."}
         network:
           type: object

@@ -6,7 +6,7 @@
 //! from this build's, and [`OnnxPolicy::check_grid`] one made for another grid.
 
 use super::{LAYOUT_VERSION, Layout};
-use crate::geom::BBox;
+use crate::geom::{BBox, LatLonBox};
 use crate::rebalance::Forecast;
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
 use crate::rng::SimRng;
@@ -51,7 +51,7 @@ pub struct ModelInfo {
     /// The training grid's box in its scenario's plane, metres: min x, min y, max x, max y.
     pub bbox_m: [f64; 4],
     /// The same box in WGS84 (min lat, min lon, max lat, max lon), when the scenario had one.
-    pub bbox_latlon: Option<[f64; 4]>,
+    pub bbox_latlon: Option<LatLonBox>,
     pub scenario: String,
     pub trips: String,
     pub vehicles: String,
@@ -253,12 +253,12 @@ impl OnnxPolicy {
         Ok(())
     }
 
-    /// Whether the model's training box is `bbox` (`[min_lat, min_lon, max_lat, max_lon]`, to
+    /// Whether the model's training box is `bbox` (to
     /// 1e-4 degrees, ~10 m); `false` for a model without a WGS84 box.
-    pub fn trained_on_latlon(&self, bbox: [f64; 4]) -> bool {
+    pub fn trained_on_latlon(&self, bbox: LatLonBox) -> bool {
         self.info
             .bbox_latlon
-            .is_some_and(|b| b.iter().zip(bbox).all(|(a, c)| (a - c).abs() <= 1e-4))
+            .is_some_and(|b| b.approx_eq(&bbox, 1e-4))
     }
 
     /// Whether the model's training box is `bbox` (metres, to within a metre).
@@ -353,7 +353,9 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
     let bbox_m = four("fleetrl.bbox_m", &get("fleetrl.bbox_m")?)?;
     let bbox_latlon = match props.get("fleetrl.bbox_latlon").map(String::as_str) {
         None | Some("") => None,
-        Some(s) => Some(four("fleetrl.bbox_latlon", s)?),
+        Some(s) => {
+            Some(LatLonBox::parse(s).map_err(|e| bad("fleetrl.bbox_latlon", e.to_string()))?)
+        }
     };
     let opt = |key: &str| props.get(key).cloned().unwrap_or_default();
     let rebalance_interval_min = match props.get("fleetrl.rebalance_interval_min") {

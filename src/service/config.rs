@@ -2,6 +2,7 @@
 //! defaults. `fleetrl serve --config FILE` reads it; every key is documented in
 //! `deploy/fleetrl.toml`.
 
+use crate::geom::LatLonBox;
 use crate::metrics::Objective;
 use serde::Deserialize;
 use std::net::SocketAddr;
@@ -114,7 +115,7 @@ pub struct Config {
     /// `libonnxruntime.so`; default `$ORT_DYLIB_PATH`.
     pub onnxruntime: Option<PathBuf>,
     /// Service area `[min_lat, min_lon, max_lat, max_lon]`; default: the model's training box.
-    pub bbox: Option<[f64; 4]>,
+    pub bbox: Option<LatLonBox>,
     /// The operator's road network, OSMnx node-link JSON (the importer of `fleetrl eval
     /// --network`): advice points snap to its nodes. Unset: they go where recent requests were.
     pub network: Option<PathBuf>,
@@ -299,20 +300,6 @@ fn whole_seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Durati
     Ok(Option::<u64>::deserialize(d)?.map(Duration::from_secs))
 }
 
-/// `FLEETRL_BBOX`: `min_lat,min_lon,max_lat,max_lon` (brackets and spaces allowed).
-fn parse_bbox(s: &str) -> Result<[f64; 4], String> {
-    let v: Vec<f64> = s
-        .trim()
-        .trim_start_matches('[')
-        .trim_end_matches(']')
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| "expected four numbers: min_lat,min_lon,max_lat,max_lon".to_string())?;
-    <[f64; 4]>::try_from(v)
-        .map_err(|_| "expected four numbers: min_lat,min_lon,max_lat,max_lon".to_string())
-}
-
 impl Config {
     /// Makes the relative file paths that `in_file` says came from the config file relative to
     /// its folder `dir` (paths from defaults and `FLEETRL_*` stay relative to the working
@@ -444,7 +431,9 @@ impl Config {
                     }
                 }
                 "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
-                "FLEETRL_BBOX" => cfg.bbox = Some(parse_bbox(&value).map_err(bad)?),
+                "FLEETRL_BBOX" => {
+                    cfg.bbox = Some(LatLonBox::parse(&value).map_err(|e| bad(e.to_string()))?)
+                }
                 "FLEETRL_NETWORK" => cfg.network = Some(PathBuf::from(&value)),
                 "FLEETRL_REBALANCER" => cfg.rebalancer = value.parse().map_err(bad)?,
                 "FLEETRL_AUTH" => {
@@ -497,17 +486,6 @@ impl Config {
         }
         if self.outbox_capacity == 0 {
             return bad("outbox_capacity must be at least 1");
-        }
-        if let Some(b) = self.bbox
-            && !(b.iter().all(|x| x.is_finite())
-                && (-90.0..=90.0).contains(&b[0])
-                && (-90.0..=90.0).contains(&b[2])
-                && (-180.0..=180.0).contains(&b[1])
-                && (-180.0..=180.0).contains(&b[3])
-                && b[0] < b[2]
-                && b[1] < b[3])
-        {
-            return bad("bbox must be [min_lat, min_lon, max_lat, max_lon] with min < max");
         }
         if let Target::Sim(name) = self.target()
             && !crate::scenario::ON_A_MAP.contains(&name)
@@ -598,7 +576,7 @@ mod tests {
         let env = |k: &str| (k == "FLEETRL_BBOX").then(|| "40.70, -74.02, 40.88,-73.91".into());
         assert_eq!(
             Config::load(None, env).unwrap().bbox,
-            Some([40.70, -74.02, 40.88, -73.91])
+            Some(LatLonBox::new(40.70, -74.02, 40.88, -73.91).unwrap())
         );
         let env = |k: &str| (k == "FLEETRL_BBOX").then(|| "40.7,-74".to_string());
         let err = Config::load(None, env).unwrap_err().to_string();

@@ -27,6 +27,7 @@ pub mod shadow;
 pub mod shadow_runs;
 pub mod state;
 
+use crate::geom::LatLonBox;
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
 use config::{Clock, Config};
@@ -688,7 +689,7 @@ fn load_policy(cfg: &Config) -> Result<OnnxPolicy, Error> {
 fn shadow_box(
     cfg: &Config,
     shadow: &shadow_runs::Registry,
-) -> Result<Option<(String, [f64; 4])>, Error> {
+) -> Result<Option<(String, LatLonBox)>, Error> {
     let config::Target::Sim(name) = cfg.target() else {
         return Ok(None);
     };
@@ -700,13 +701,13 @@ fn shadow_box(
     let area = shadow::area_of(&source.day(1, 0)).map_err(|e| shadow_err(e.to_string()))?;
     let sim = area.bbox;
     if let Some(b) = cfg.bbox
-        && !(b[0] <= sim[0] + 1e-9
-            && b[1] <= sim[1] + 1e-9
-            && b[2] + 1e-9 >= sim[2]
-            && b[3] + 1e-9 >= sim[3])
+        && !(b.min().lat <= sim.min().lat + 1e-9
+            && b.min().lon <= sim.min().lon + 1e-9
+            && b.max().lat + 1e-9 >= sim.max().lat
+            && b.max().lon + 1e-9 >= sim.max().lon)
     {
         return Err(shadow_err(format!(
-            "bbox {b:?} does not cover the scenario's area {sim:?}: unset bbox \
+            "bbox {b} does not cover the scenario's area {sim}: unset bbox \
              (FLEETRL_BBOX) to use the scenario's, or widen it"
         )));
     }

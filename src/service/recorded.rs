@@ -673,7 +673,11 @@ mod tests {
 
     #[test]
     fn the_forecast_averages_the_same_window_of_earlier_days_rescaled_by_today() {
-        let area = Area::new([41.86, -87.69, 41.93, -87.60], 5, 5);
+        let area = Area::new(
+            crate::geom::LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap(),
+            5,
+            5,
+        );
         let mut rec = Recorder::new(10_000, 0);
         let at = |id: String, t: f64, lat: f64, lon: f64| WaitingRequest {
             lat,

@@ -278,11 +278,9 @@ pub fn area_of(day: &Scenario) -> Result<Area, Error> {
     let proj = day.network.projection().ok_or(Error::NoProjection)?;
     let b = day.grid.bbox();
     let (lo, hi) = (proj.unproject(b.min), proj.unproject(b.max));
-    Ok(Area::new(
-        [lo.lat, lo.lon, hi.lat, hi.lon],
-        day.grid.nx(),
-        day.grid.ny(),
-    ))
+    let bbox = crate::geom::LatLonBox::new(lo.lat, lo.lon, hi.lat, hi.lon)
+        .expect("a grid's box has a positive extent, unprojected into degrees");
+    Ok(Area::new(bbox, day.grid.nx(), day.grid.ny()))
 }
 
 /// Replays `spec` through the service's snapshot and advice path (validation, aggregates,

@@ -4,7 +4,7 @@
 //! layer holds a lock around it only for the duration of one call.
 
 use super::error::{ApiError, ErrorKind};
-use crate::geom::{BBox, LatLon, Point, Projection};
+use crate::geom::{BBox, LatLon, LatLonBox, Point, Projection};
 use crate::grid::{CellId, CountGrid, Grid, Snapper};
 use crate::network::RoadNetwork;
 use crate::policy::OnnxPolicy;
@@ -28,8 +28,7 @@ pub const EDGE_TOLERANCE_DEG: f64 = 1e-7;
 pub struct Area {
     pub grid: Grid,
     pub projection: Projection,
-    /// `[min_lat, min_lon, max_lat, max_lon]`.
-    pub bbox: [f64; 4],
+    pub bbox: LatLonBox,
     /// The operator's road network (`network` in the config): advice points snap to its nodes.
     pub network: Option<std::sync::Arc<AreaNetwork>>,
 }
@@ -70,7 +69,7 @@ impl AreaNetwork {
             .count();
         if inside == 0 {
             return Err(format!(
-                "none of its {} nodes is inside the service area {:?}",
+                "none of its {} nodes is inside the service area {}",
                 points.len(),
                 area.bbox
             ));
@@ -103,19 +102,10 @@ impl AreaNetwork {
 }
 
 impl Area {
-    pub fn new(bbox: [f64; 4], nx: usize, ny: usize) -> Self {
-        let projection = Projection::new(LatLon {
-            lat: (bbox[0] + bbox[2]) / 2.0,
-            lon: (bbox[1] + bbox[3]) / 2.0,
-        });
-        let lo = projection.project(LatLon {
-            lat: bbox[0],
-            lon: bbox[1],
-        });
-        let hi = projection.project(LatLon {
-            lat: bbox[2],
-            lon: bbox[3],
-        });
+    pub fn new(bbox: LatLonBox, nx: usize, ny: usize) -> Self {
+        let projection = Projection::new(bbox.center());
+        let lo = projection.project(bbox.min());
+        let hi = projection.project(bbox.max());
         let grid = Grid::new(nx, ny, BBox::new(lo, hi)).expect("a validated, non-empty box");
         Self {
             grid,
@@ -812,7 +802,7 @@ mod tests {
 
     #[test]
     fn the_snapshot_clock_closes_intervals_and_the_wall_clock_leaves_it_to_the_tick() {
-        let area = Area::new([41.86, -87.69, 41.93, -87.60], 5, 5);
+        let area = Area::new(LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap(), 5, 5);
         let t0 = 1_765_612_800.0; // an hour boundary
         let (a, b) = (("a", 41.87, -87.68), ("b", 41.92, -87.61));
         // Snapshot clock: the first snapshot past the boundary closes the interval with `a`,

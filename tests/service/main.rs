@@ -640,7 +640,7 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
     // The shipped policy was trained on the Chicago Loop; an operator in Manhattan sets its box.
     let mut cfg = config(&dir, "area.jsonl");
     let manhattan = [40.70, -74.02, 40.88, -73.91];
-    cfg.bbox = Some(manhattan);
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from(manhattan).unwrap());
     let app = spawn_app(cfg, None).await;
     let c = app.client.clone();
     let (st, body) = c.get("/v1/area").await;
@@ -731,7 +731,7 @@ async fn the_operators_area_is_served_with_a_model_of_another_box() {
     // With the operator's road network, every advice point is one of its nodes.
     let net = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan/manhattan_network.json");
     let mut cfg = config(&dir, "area-net.jsonl");
-    cfg.bbox = Some(manhattan);
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from(manhattan).unwrap());
     cfg.network = Some(net.clone());
     let app = spawn_app(cfg, None).await;
     let c = app.client.clone();

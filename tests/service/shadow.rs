@@ -199,7 +199,7 @@ async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_
     app.stop().await;
 
     // A configured area that misses the scenario's network is refused at start, by name.
-    cfg.bbox = Some([41.86, -87.69, 41.93, -87.60]);
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap());
     let err = match fleetrl::service::start(cfg, false).await {
         Ok(_) => panic!("a Chicago box for sim:manhattan must be refused"),
         Err(e) => fleetrl::error_chain(&e),

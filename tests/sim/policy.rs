@@ -120,12 +120,12 @@ fn a_v2_model_is_served_in_its_layout_and_a_v3_one_reads_the_forecast() {
 fn a_model_is_checked_against_the_grid_it_serves() {
     let policy = load(&fixture("tiny_5x5.onnx")).unwrap();
     policy.check_grid(5, 5).unwrap();
-    let chicago = [41.86, -87.69, 41.93, -87.60];
+    let chicago = fleetrl::geom::LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap();
     assert!(policy.trained_on_latlon(chicago));
     let err = policy.check_grid(4, 5).unwrap_err().to_string();
     assert!(err.contains("5x5 grid, this grid is 4x5"), "{err}");
     // Another box of the same shape is not an error (transfer), but it is not the training box.
-    let manhattan = [40.70, -74.02, 40.88, -73.91];
+    let manhattan = fleetrl::geom::LatLonBox::new(40.70, -74.02, 40.88, -73.91).unwrap();
     policy.check_grid(5, 5).unwrap();
     assert!(!policy.trained_on_latlon(manhattan));
     let err = load(&fixture("grid_4x4.onnx"))
