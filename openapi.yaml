@@ -288,7 +288,7 @@ components:
         id: {type: string, minLength: 1, maxLength: 128, description: "Unique within the snapshot."}
         lat: {type: number, minimum: -90, maximum: 90}
         lon: {type: number, minimum: -180, maximum: 180}
-        status: {type: string, enum: [free, occupied]}
+        status: {type: string, enum: [free, to_pickup, occupied, rebalancing], description: "Only free vehicles count as available (V_t); the others are told apart for the map and the recorder."}
         capacity: {type: integer, minimum: 1, maximum: 255}
     WaitingRequest:
       type: object

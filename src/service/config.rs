@@ -2,6 +2,7 @@
 //! defaults. `fleetrl serve --config FILE` reads it; every key is documented in
 //! `deploy/fleetrl.toml`.
 
+use crate::demand::DAY_S;
 use crate::geom::LatLonBox;
 use crate::metrics::Objective;
 use serde::Deserialize;
@@ -457,7 +458,7 @@ impl Config {
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |m: &str| Err(Error::Invalid(m.to_string()));
         if let Some(i) = self.rebalance_interval
-            && (i.is_zero() || i.subsec_nanos() != 0 || 86_400 % i.as_secs() != 0)
+            && (i.is_zero() || i.subsec_nanos() != 0 || !(DAY_S as u64).is_multiple_of(i.as_secs()))
         {
             return bad("rebalance_interval_s must divide a day (e.g. 900, 1800, 3600)");
         }

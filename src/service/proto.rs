@@ -41,10 +41,8 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
         .vehicles
         .into_iter()
         .map(|v| {
-            let status = match pb::VehicleStatus::try_from(v.status) {
-                Ok(pb::VehicleStatus::Free) => state::VehicleStatus::Free,
-                Ok(pb::VehicleStatus::Occupied) => state::VehicleStatus::Occupied,
-                _ => return Err(bad_status(&v.id, v.status)),
+            let Some(status) = status_of(v.status) else {
+                return Err(bad_status(&v.id, v.status));
             };
             let capacity = small("vehicle", &v.id, "capacity", v.capacity)?;
             Ok(state::Vehicle {
@@ -106,7 +104,7 @@ impl From<DecodeError> for Bad {
 ///
 /// # Errors
 /// [`Bad::Malformed`] for what prost refuses to decode; [`Bad::Refused`] for a vehicle status
-/// other than free or occupied, a capacity or passenger count above 255 (the first vehicle's,
+/// other than the four named, a capacity or passenger count above 255 (the first vehicle's,
 /// else the first request's, as [`snapshot`] names them).
 pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
     let ctx = DecodeContext::default();
@@ -301,11 +299,7 @@ fn fast_vehicle(b: &[u8], out: &mut Vec<state::Vehicle>) -> Option<()> {
     let id = f.id()?;
     let lat = f.double(0x11)?;
     let lon = f.double(0x19)?;
-    let status = match f.small(0x20)? {
-        1 => state::VehicleStatus::Free,
-        2 => state::VehicleStatus::Occupied,
-        _ => return None,
-    };
+    let status = status_of(f.small(0x20)? as i32)?;
     let capacity = f.small(0x28)? as u8;
     f.b.is_empty().then(|| {
         out.push(state::Vehicle {
@@ -373,14 +367,10 @@ fn decode_vehicle(
         }
     }
     let mut refusal = None;
-    let status = match pb::VehicleStatus::try_from(status) {
-        Ok(pb::VehicleStatus::Free) => state::VehicleStatus::Free,
-        Ok(pb::VehicleStatus::Occupied) => state::VehicleStatus::Occupied,
-        _ => {
-            refusal = Some(bad_status(&id, status));
-            state::VehicleStatus::Free
-        }
-    };
+    let status = status_of(status).unwrap_or_else(|| {
+        refusal = Some(bad_status(&id, status));
+        state::VehicleStatus::Free
+    });
     let seats = match u8::try_from(capacity) {
         Ok(c) => c,
         Err(_) => {
@@ -459,9 +449,22 @@ fn decode_request(
     Ok(refusal)
 }
 
+/// The status a wire value names; `None` for `VEHICLE_STATUS_UNSPECIFIED` and unknown values.
+#[inline]
+fn status_of(v: i32) -> Option<state::VehicleStatus> {
+    match pb::VehicleStatus::try_from(v).ok()? {
+        pb::VehicleStatus::Free => Some(state::VehicleStatus::Free),
+        pb::VehicleStatus::Occupied => Some(state::VehicleStatus::Occupied),
+        pb::VehicleStatus::ToPickup => Some(state::VehicleStatus::ToPickup),
+        pb::VehicleStatus::Rebalancing => Some(state::VehicleStatus::Rebalancing),
+        pb::VehicleStatus::Unspecified => None,
+    }
+}
+
 fn bad_status(id: &str, status: i32) -> Refusal {
     invalid(format!(
-        "vehicle {id:?}: status must be VEHICLE_STATUS_FREE or VEHICLE_STATUS_OCCUPIED, got {status}"
+        "vehicle {id:?}: status must be VEHICLE_STATUS_FREE, _OCCUPIED, _TO_PICKUP or _REBALANCING, \
+         got {status}"
     ))
 }
 
@@ -483,6 +486,8 @@ pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
                 status: match v.status {
                     state::VehicleStatus::Free => pb::VehicleStatus::Free,
                     state::VehicleStatus::Occupied => pb::VehicleStatus::Occupied,
+                    state::VehicleStatus::ToPickup => pb::VehicleStatus::ToPickup,
+                    state::VehicleStatus::Rebalancing => pb::VehicleStatus::Rebalancing,
                 } as i32,
                 capacity: u32::from(v.capacity),
             })

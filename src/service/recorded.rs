@@ -637,7 +637,7 @@ mod tests {
     fn a_day_as_csv_quotes_the_operators_ids_and_keeps_times_valid() {
         let at = |t: f64, dest: bool| Recorded {
             id: Arc::from(if dest { "a,\"b\"" } else { "no-dest" }),
-            requested_at: 86_400.0 + t,
+            requested_at: DAY_S + t,
             origin: Position {
                 lat: 40.75,
                 lon: -73.99,
@@ -650,7 +650,7 @@ mod tests {
         };
         let day = Day {
             day: 1,
-            start: 86_400.0,
+            start: DAY_S,
             fleet: 3,
             evicted: 0,
             in_progress: false,
@@ -690,7 +690,7 @@ mod tests {
             area.cell_of(west.0, west.1).unwrap().idx(),
         );
         // Nothing recorded before today: no forecast.
-        let day = 86_400.0;
+        let day = DAY_S;
         let eight = 8.0 * 3600.0;
         assert_eq!(rec.forecast(&area, 10.0 * day + eight, 1800.0), None);
         // Days 8 and 9: 100 requests before 08:00 each; in 08:00-08:30 day 8 has 6 in the
@@ -855,7 +855,7 @@ mod tests {
     fn days_are_local() {
         // UTC-6: 2026-01-02T03:00Z is still 2026-01-01 locally.
         let rec = Recorder::new(10, -360);
-        let t = 1_767_225_600.0 + 86_400.0 + 3.0 * 3600.0;
+        let t = 1_767_225_600.0 + DAY_S + 3.0 * 3600.0;
         assert_eq!(date_of(rec.day_of(t)), "2026-01-01");
         assert_eq!(rec.day_start(rec.day_of(t)), 1_767_225_600.0 + 6.0 * 3600.0);
     }

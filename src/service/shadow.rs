@@ -19,8 +19,8 @@
 //! `rl-no-forecast`, a lower bound on what the service gives with history.
 
 use super::error::ErrorKind;
-use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot, VehicleStatus};
-use crate::demand::Scenario;
+use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
+use crate::demand::{DAY_S, Scenario};
 use crate::dispatch::VehicleId;
 use crate::eval::ScenarioSource;
 use crate::geom::Projection;
@@ -138,18 +138,14 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
                 id: compact_str::format_compact!("v{v}"),
                 lat: ll.lat,
                 lon: ll.lon,
-                status: if sim.vehicle_status(id) == sim::VehicleStatus::Free {
-                    VehicleStatus::Free
-                } else {
-                    VehicleStatus::Occupied
-                },
+                status: sim.vehicle_status(id),
                 capacity: sim.config().capacity,
             }
         })
         .collect();
     // Request ids name the day too: the simulator counts requests from 0 every day, and an
     // operator's ids are unique across days (the recorded demand relies on it).
-    let day = (time_base / 86_400.0).round() as i64;
+    let day = (time_base / DAY_S).round() as i64;
     let requests = sim
         .waiting_requests()
         .map(|w| {

@@ -16,7 +16,7 @@ use super::error::{ApiError, ErrorKind};
 use super::recorded::{self, RecordedDay};
 use super::shadow::{self, DAY_START, Demand, Error, Served, ShadowReport, ShadowSpec};
 use super::{App, state};
-use crate::demand::Scenario;
+use crate::demand::{DAY_S, Scenario};
 use crate::eval::ScenarioSource;
 use crate::scenario;
 use axum::body::Body;
@@ -426,7 +426,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         let started = super::delivery::unix_now();
         let day = source.day(trips, spec.seed);
         // The simulated clock is local time: the service's time of day must match it.
-        let base = DAY_START + d as f64 * 86_400.0 - app.cfg.utc_offset_min as f64 * 60.0;
+        let base = DAY_START + d as f64 * DAY_S - app.cfg.utc_offset_min as f64 * 60.0;
         app.reset_aggregates();
         let mut service = |s: &state::Snapshot| -> Result<Served, Error> {
             let (_, observation, advice) =

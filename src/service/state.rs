@@ -4,6 +4,7 @@
 //! layer holds a lock around it only for the duration of one call.
 
 use super::error::{ApiError, ErrorKind};
+use crate::demand::DAY_S;
 use crate::geom::{BBox, LatLon, LatLonBox, Point, Projection};
 use crate::grid::{CellId, CountGrid, Grid, Snapper};
 use crate::network::RoadNetwork;
@@ -183,12 +184,9 @@ impl Area {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum VehicleStatus {
-    Free,
-    Occupied,
-}
+/// A vehicle's status in a snapshot: the simulator's own (`free`, `to_pickup`, `occupied`,
+/// `rebalancing`); only `free` vehicles count in `V_t`.
+pub use crate::sim::VehicleStatus;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Vehicle {
@@ -604,10 +602,10 @@ pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Obse
 
 /// The policy's observation at local Unix time `local_s` (its time of day is what counts).
 fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -> Observation {
-    let of_day = local_s.rem_euclid(86_400.0);
+    let of_day = local_s.rem_euclid(DAY_S);
     Observation {
         minute: (of_day / 60.0) as u32,
-        time_of_day: (of_day / 86_400.0) as f32,
+        time_of_day: (of_day / DAY_S) as f32,
         free_vehicles: free,
         waiting_requests: requests,
         fleet_size: fleet,

@@ -1,5 +1,5 @@
 //! Generated and mutated snapshot bodies through the real router, in process: no panic and no
-//! 5xx, whatever arrives. `FLEETRL_FUZZ_CASES` sets how many (CI: 100,000; the README's
+//! 5xx, whatever arrives. `FLEETRL_FUZZ_CASES` sets how many (CI: 100,000; docs/reliability.md's
 //! million: `FLEETRL_FUZZ_CASES=1000000 cargo test --release --test service fuzz`).
 
 use super::{Scratch, config};

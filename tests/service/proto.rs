@@ -119,6 +119,45 @@ async fn protobuf_snapshots_get_the_same_answers_as_json() {
     sp.stop().await;
 }
 
+/// Every vehicle status the simulator knows travels both ways, and only `free` counts in `V_t`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_vehicle_status_is_taken_and_only_free_counts() {
+    let dir = Scratch::new();
+    let app = spawn_app(config(&dir, "pb-status.jsonl"), None).await;
+    let c = app.client.clone();
+    let statuses = ["free", "to_pickup", "occupied", "rebalancing"];
+    for (k, t) in [T0 + 10.0, T0 + 20.0].into_iter().enumerate() {
+        let mut snap = snapshot(t, 8, 1);
+        for (i, v) in snap["vehicles"]
+            .as_array_mut()
+            .unwrap()
+            .iter_mut()
+            .enumerate()
+        {
+            v["status"] = serde_json::json!(statuses[i % 4]);
+        }
+        let parsed: Snapshot = serde_json::from_value(snap.clone()).unwrap();
+        let (st, body) = if k == 0 {
+            c.post("/v1/snapshots", &snap).await
+        } else {
+            // The protobuf form keeps each status (prost's decoder and the fast path agree).
+            let bytes = encoded(&snap);
+            let back = proto::decode_snapshot(&bytes).unwrap();
+            let got: Vec<_> = back.vehicles.iter().map(|v| v.status).collect();
+            let want: Vec<_> = parsed.vehicles.iter().map(|v| v.status).collect();
+            assert_eq!(got, want);
+            let (st, bytes, _) = post_pb(&c, "/v1/snapshots", bytes, false).await;
+            (st, serde_json::from_slice::<Value>(&bytes).unwrap())
+        };
+        assert_eq!(st, 202, "{body}");
+        assert_eq!(
+            body["free_vehicles"], 2,
+            "two of the eight are free: {body}"
+        );
+    }
+    app.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_protobuf_is_refused_with_a_json_error() {
     let dir = Scratch::new();

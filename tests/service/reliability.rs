@@ -1,4 +1,4 @@
-//! The reliability cases of the outside test (README, "Reliability"): redirects, a full disk,
+//! The reliability cases of the outside test (docs/reliability.md): redirects, a full disk,
 //! torn logs, advice nothing posts, a flood of idle connections, torn responses, late
 //! acceptances, 413s a client can read, and the first interval after a restart. Each runs the
 //! real server against a real dispatcher on loopback.
