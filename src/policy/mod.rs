@@ -43,8 +43,8 @@
 //! # Older layouts
 //! [`Layout::V3`] is v4 but for the count below `a = -1/2`; a v3 model is served in its own
 //! layout. [`Layout::V2`] (`models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
-//! the count and prior from `R_t` alone. A v2 model is still served, in its own layout.
-//! Layout v1 (until 2026-12) asked for a fraction `(a + 1) / 2` of the free vehicles; a v1
+//! the count and prior from `R_t` alone. A v2 model is served in its own layout.
+//! Layout v1 asks for a fraction `(a + 1) / 2` of the free vehicles; a v1
 //! model is refused with a message naming the layouts this build reads.
 
 pub mod episode;
