@@ -26,6 +26,7 @@ import inspect
 import itertools
 import json
 import os
+import secrets
 import subprocess
 import sys
 import time
@@ -700,6 +701,20 @@ def run_name_of(args: Args, sizes: list[tuple[str, int, int]]) -> str:
     return name
 
 
+def use_cached_ray_token() -> None:
+    """A local Ray runs with token authentication and makes its token on first start, by default
+    in ``~/.ray``. Unless the caller names one (``RAY_AUTH_TOKEN_PATH``, ``RAY_AUTH_TOKEN``), the
+    token lives in fleetrl's own cache instead, ``~/.cache/fleetrl/ray/auth_token``, made once."""
+    if "RAY_AUTH_TOKEN_PATH" in os.environ or "RAY_AUTH_TOKEN" in os.environ:
+        return
+    token = Path.home() / ".cache" / "fleetrl" / "ray" / "auth_token"
+    if not token.exists():
+        token.parent.mkdir(parents=True, exist_ok=True)
+        token.write_text(secrets.token_hex(32))
+        token.chmod(0o600)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+
+
 def start_ray(args: Args) -> None:
     """A local Ray, or the cluster at ``--address``; every worker finds ``training/``."""
     import ray
@@ -711,6 +726,7 @@ def start_ray(args: Args) -> None:
     if args.address:
         ray.init(address=args.address, runtime_env=runtime_env)
     else:
+        use_cached_ray_token()
         ray.init(
             num_cpus=max(2, args.env_runners + 1),
             include_dashboard=False,

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +15,12 @@ TRAINING = Path(__file__).resolve().parents[1]
 RUN = "chicago-loop-1500x25-seed0"
 
 
-def train(out: Path, *extra: str) -> subprocess.CompletedProcess:
+def train(out: Path, *extra: str, home: Path | None = None) -> subprocess.CompletedProcess:
     cmd = [sys.executable, str(TRAINING / "train.py"), "--smoke", "--out-dir", str(out), *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    env = {**os.environ, "HOME": str(home)} if home else None
+    if env:
+        env.pop("RAY_AUTH_TOKEN_PATH", None)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
 
 
 def test_help_shows_each_options_whole_text():
@@ -36,8 +40,13 @@ def test_help_shows_each_options_whole_text():
 
 def test_one_iteration_trains_exports_and_resumes(tmp_path):
     export = tmp_path / "models" / "policy.onnx"
-    done = train(tmp_path, "--iterations", "1", "--export", str(export))
+    home = tmp_path / "home"
+    home.mkdir()
+    done = train(tmp_path, "--iterations", "1", "--export", str(export), home=home)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    # The local Ray's token is kept in fleetrl's cache; nothing is written to ~/.ray.
+    assert (home / ".cache" / "fleetrl" / "ray" / "auth_token").stat().st_mode & 0o077 == 0
+    assert not (home / ".ray").exists()
     run = tmp_path / RUN
     for name in ["checkpoint", "metrics.csv", "learning_curve.png", "policy.onnx", "run.json"]:
         assert (run / name).exists(), name
