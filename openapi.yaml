@@ -21,12 +21,17 @@ security: []
 paths:
   /ui:
     get:
-      summary: The live map page (one self-contained HTML file; no external script, style, tile or font).
+      summary: The live map page (one self-contained HTML file; no external script, style or font).
       description: |
-        The service area's cells with the free vehicles, this interval's requests and the latest
-        advice per cell, over the road network's nodes (or the recent request origins); the
-        latest advice with their fates; the live shadow days. It polls `GET /v1/map` every two
-        seconds. Read-only, no token.
+        The city on a canvas: the road network's links (`network`), else the area's box and
+        the recent request origins; the latest snapshot's free and occupied vehicles and
+        waiting requests as points; the cells as a light overlay (V_t, R_t and the forecast on
+        hover); the advice as arrows between cells, width by vehicles, colour by fate, with
+        its vehicles, empty km and the dispatcher's answer; a slider over the day's advice; the
+        live shadow days' wait with and without the policy. It fetches `GET /v1/area` and
+        `GET /v1/map/network` once and polls `GET /v1/map?since=` every two seconds. A
+        `Content-Security-Policy` lets it load nothing from elsewhere but the tiles of
+        `map_tile_url`, when configured. Read-only, no token.
       responses:
         "200":
           description: The page.
@@ -35,13 +40,36 @@ paths:
               schema: {type: string}
   /v1/map:
     get:
-      summary: What the map page shows now (no token; aggregates only, nothing a token protects).
+      summary: What the map page shows now (no token; aggregates and positions, nothing a token protects).
+      parameters:
+        - name: since
+          in: query
+          required: false
+          description: Only the history's advice with an interval after this one (what a page polling already has is not sent again).
+          schema: {type: integer}
       responses:
         "200":
           description: The state.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/MapState"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/map/network:
+    get:
+      summary: The road network's geometry for the map (empty arrays without `network`).
+      description: |
+        Sent with an `ETag`; an ask with `If-None-Match` of that tag is answered 304 without a
+        body, so a page fetches the streets once.
+      responses:
+        "200":
+          description: The geometry.
+          headers:
+            ETag: {schema: {type: string}}
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/MapNetwork"}
+        "304":
+          description: Not modified (`If-None-Match` matched the `ETag`).
   /healthz:
     get:
       summary: Liveness.
@@ -360,22 +388,37 @@ components:
             paused: {type: boolean}
     MapState:
       type: object
-      required: [time, interval_s, paused, free_vehicles, requests, advice, timeline, shadow_days, points, points_are]
+      required: [place, shadow, time, interval_s, paused, free_vehicles, requests, forecast, vehicles, waiting, advice, history, history_from, timeline, shadow_days, network, tile_url, points, points_are]
       properties:
+        place: {type: string, description: "What the area is called: the shadow scenario (manhattan), else the network file's stem, else empty."}
+        shadow: {type: boolean, description: "Shadow mode: the bundled simulator plays the operator."}
         time: {type: number, nullable: true, description: "Unix time of the latest snapshot; null before the first."}
         interval_s: {type: integer}
         paused: {type: boolean}
         free_vehicles: {type: array, items: {type: integer}, description: "Per cell, row-major from the south-west: free vehicles of the latest snapshot (V_t)."}
         requests: {type: array, items: {type: integer}, description: "Per cell: distinct requests seen waiting so far this interval (R_t in the making)."}
+        forecast:
+          type: array
+          nullable: true
+          items: {type: number}
+          description: "Per cell: the recorded days' forecast of this interval's requests; null without a recorded day or with forecast = false."
+        vehicles:
+          type: object
+          description: "The latest snapshot's vehicles, flat [lat, lon, lat, lon, ...] to 1e-5 degrees, by status."
+          required: [free, occupied]
+          properties:
+            free: {type: array, items: {type: number}}
+            occupied: {type: array, items: {type: number}}
+        waiting: {type: array, items: {type: number}, description: "The latest snapshot's waiting requests, flat [lat, lon, ...]."}
         advice:
           nullable: true
-          type: object
-          required: [advice_id, interval_start, counts, requests]
-          properties:
-            advice_id: {type: string}
-            interval_start: {type: number}
-            counts: {type: array, items: {type: integer}}
-            requests: {type: integer, description: "Rebalancing requests in it."}
+          description: The latest interval's advice (without moves when it was issued before the day's history began).
+          allOf: [{$ref: "#/components/schemas/MapAdvice"}]
+        history:
+          type: array
+          description: "The day's advice (at most 96) with an interval after `since` (all without it), oldest first."
+          items: {$ref: "#/components/schemas/MapAdvice"}
+        history_from: {type: integer, nullable: true, description: "The first interval the history keeps; a page drops what it holds from before it."}
         timeline:
           type: array
           description: The latest 48 advice, oldest first, with their fates.
@@ -399,11 +442,51 @@ components:
               id: {type: string}
               policy_wait_min: {type: number}
               counterfactual_wait_min: {type: number}
+        network:
+          type: object
+          nullable: true
+          description: "The road network's size (null without one); its geometry is GET /v1/map/network."
+          required: [nodes, links]
+          properties:
+            nodes: {type: integer}
+            links: {type: integer}
+        tile_url: {type: string, nullable: true, description: "map_tile_url: a raster tile URL template with {z}, {x}, {y}; null if none."}
         points:
           type: array
-          description: "[lat, lon] of the road network's nodes, or of the last interval's request origins (at most 2,000, sampled)."
+          description: "[lat, lon] of the last interval's request origins without a network (at most 2,000, sampled); empty with one."
           items: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
-        points_are: {type: string, enum: [network, origins, none]}
+        points_are: {type: string, enum: [network, origins, none], description: "network: the nodes and links are at GET /v1/map/network."}
+    MapAdvice:
+      type: object
+      required: [advice_id, interval, interval_start, counts, requests, free_vehicles, waiting_requests, moves, segments, moved, empty_km]
+      properties:
+        advice_id: {type: string}
+        interval: {type: integer}
+        interval_start: {type: number}
+        counts: {type: array, items: {type: integer}, description: "Per cell: rebalancing requests (where the advice wants vehicles)."}
+        requests: {type: integer, description: "Rebalancing requests in it."}
+        free_vehicles: {type: array, items: {type: integer}, description: "Per cell: the V_t it was decided on (empty when not known)."}
+        waiting_requests: {type: array, items: {type: integer}, description: "Per cell: the R_t it was decided on (empty when not known)."}
+        moves:
+          type: array
+          description: "Estimated moves: each rebalancing request gets the nearest free vehicle of the snapshot it was decided on (greedy, in order); from == to for a vehicle already in its cell."
+          items:
+            type: object
+            required: [from, to, vehicles, km]
+            properties:
+              from: {type: integer}
+              to: {type: integer}
+              vehicles: {type: integer}
+              km: {type: number, description: "Their straight-line km together."}
+        segments: {type: array, items: {type: number}, description: "Each estimated move, vehicle to request, flat [from_lat, from_lon, to_lat, to_lon, ...]."}
+        moved: {type: integer, description: "Requests given a vehicle by the estimate (fewer than requests with fewer free vehicles)."}
+        empty_km: {type: number, description: "The moves' straight-line km, driven empty."}
+    MapNetwork:
+      type: object
+      required: [nodes, links]
+      properties:
+        nodes: {type: array, items: {type: number}, description: "Flat [lat, lon, lat, lon, ...] per node, to 1e-5 degrees."}
+        links: {type: array, items: {type: integer}, description: "Flat [a, b, a, b, ...]: each link once, undirected, as node indices."}
     Paused:
       type: object
       required: [paused]

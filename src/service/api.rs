@@ -80,9 +80,10 @@ impl From<state::Refusal> for ApiError {
 type ApiResult<T> = Result<T, ApiError>;
 
 /// Every (method, path) the router serves; openapi.yaml documents exactly these.
-pub const ROUTES: [(&str, &str); 15] = [
+pub const ROUTES: [(&str, &str); 16] = [
     ("GET", "/ui"),
     ("GET", "/v1/map"),
+    ("GET", "/v1/map/network"),
     ("GET", "/healthz"),
     ("GET", "/readyz"),
     ("GET", "/metrics"),
@@ -145,8 +146,9 @@ pub fn router(app: Arc<App>) -> Router {
         .route("/v1/model", get(get_model))
         .route("/v1/area", get(get_area))
         .route("/v1/shadow/runs/{id}", get(super::shadow_runs::get_run))
-        .route("/ui", get(map_page))
-        .route("/v1/map", get(map_state))
+        .route("/ui", get(super::map::get_page))
+        .route("/v1/map", get(super::map::get_state))
+        .route("/v1/map/network", get(super::map::get_network))
         .merge(writes)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
@@ -556,22 +558,6 @@ async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
 }
 
 /// `GET /v1/area`: the service area in use, its grid, and the cells as GeoJSON.
-/// The map page: one self-contained HTML file ([`super::map`]).
-async fn map_page() -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
-            (header::CACHE_CONTROL, "no-cache"),
-        ],
-        super::map::PAGE,
-    )
-        .into_response()
-}
-
-async fn map_state(State(app): State<Arc<App>>) -> axum::Json<super::map::MapState> {
-    axum::Json(app.map_state())
-}
-
 async fn get_area(State(app): State<Arc<App>>) -> axum::Json<serde_json::Value> {
     let (policy, _) = app.model();
     let a = &app.area;

@@ -186,6 +186,10 @@ pub struct Config {
     /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
     /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).
     pub rebalancer: Rebalancer,
+    /// The map page's raster tiles under the streets: an `http(s)://` URL template with `{z}`,
+    /// `{x}` and `{y}` (a tile server of your own). None (the default): the page draws the
+    /// road network only and loads nothing from elsewhere.
+    pub map_tile_url: Option<String>,
 }
 
 impl Default for Config {
@@ -227,6 +231,7 @@ impl Default for Config {
             forecast: true,
             record_log: None,
             rebalancer: Rebalancer::Rl,
+            map_tile_url: None,
         }
     }
 }
@@ -486,6 +491,12 @@ impl Config {
         }
         if self.target() == Target::Invalid {
             return bad("dispatcher must be an http:// or https:// URL, sim:<scenario>, or none");
+        }
+        if let Some(u) = &self.map_tile_url
+            && !((u.starts_with("https://") || u.starts_with("http://"))
+                && ["{z}", "{x}", "{y}"].iter().all(|k| u.contains(k)))
+        {
+            return bad("map_tile_url must be an http(s):// URL with {z}, {x} and {y}");
         }
         if !(self.shadow_speed.is_finite() && self.shadow_speed >= 0.0) {
             return bad("shadow_speed must be a non-negative number (0: as fast as possible)");

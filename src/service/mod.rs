@@ -729,6 +729,7 @@ impl App {
             return Ok(None);
         }
         *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
+        self.note_on_map(obs, &advice);
         match (&self.outbox, self.cfg.target()) {
             (Some(outbox), _) => {
                 if let Some(old) = outbox.push(advice.clone(), &self.metrics) {

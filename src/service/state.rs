@@ -37,6 +37,8 @@ pub struct Area {
 pub struct AreaNetwork {
     snapper: Snapper,
     latlon: Vec<LatLon>,
+    /// The links as undirected node pairs `(a, b)`, `a < b`, each once: what the map draws.
+    links: Vec<[u32; 2]>,
 }
 
 impl std::fmt::Debug for AreaNetwork {
@@ -74,9 +76,19 @@ impl AreaNetwork {
                 area.bbox
             ));
         }
+        let mut links: Vec<[u32; 2]> = (0..network.edge_count())
+            .map(|e| {
+                let (a, b) = network.edge_endpoints(crate::network::EdgeId(e as u32));
+                [a.0.min(b.0), a.0.max(b.0)]
+            })
+            .filter(|[a, b]| a != b)
+            .collect();
+        links.sort_unstable();
+        links.dedup();
         Ok(Self {
             snapper: Snapper::from_points(area.grid, points),
             latlon,
+            links,
         })
     }
 
@@ -87,6 +99,11 @@ impl AreaNetwork {
     /// The nodes' positions.
     pub fn latlon(&self) -> &[LatLon] {
         &self.latlon
+    }
+
+    /// The links (street segments) as undirected node pairs, each once, sorted.
+    pub fn links(&self) -> &[[u32; 2]] {
+        &self.links
     }
 
     /// Nodes inside cell `c`.
@@ -447,6 +464,20 @@ pub struct Aggregates {
     /// Whether the first snapshot decides for its own interval (a service that starts, or
     /// restarts, mid-day), from what it has: its free vehicles and its waiting requests.
     decide_first: bool,
+    /// The latest snapshot's vehicles and waiting requests where they are: what the map draws.
+    positions: Positions,
+    /// The advice of the day so far as the map shows it ([`super::map`]).
+    pub(super) map_history: super::map::History,
+}
+
+/// Where the latest snapshot's vehicles and waiting requests are, compactly (`f32` degrees,
+/// under a metre): 9 bytes a vehicle, about 90 KB for 10,000.
+#[derive(Clone, Debug, Default)]
+pub struct Positions {
+    /// `(lat, lon, free)` per vehicle, in the snapshot's order.
+    pub vehicles: Vec<(f32, f32, bool)>,
+    /// `(lat, lon)` per waiting request.
+    pub requests: Vec<(f32, f32)>,
 }
 
 /// Request origins kept per cell and interval for placing advice.
@@ -467,6 +498,8 @@ impl Aggregates {
             origins: vec![Vec::new(); area.grid.cell_count()],
             last_origins: vec![Vec::new(); area.grid.cell_count()],
             decide_first: false,
+            positions: Positions::default(),
+            map_history: super::map::History::default(),
         }
     }
 
@@ -481,6 +514,11 @@ impl Aggregates {
     /// `V_t` of the latest snapshot and `R_t` so far this interval, per cell.
     pub fn current(&self) -> (&CountGrid, &CountGrid) {
         (&self.free, &self.requests)
+    }
+
+    /// Where the latest snapshot's vehicles and waiting requests are.
+    pub fn positions(&self) -> &Positions {
+        &self.positions
     }
 
     /// Origins of the requests of the last closed interval, per cell.
@@ -527,6 +565,16 @@ impl Aggregates {
         self.free = free;
         self.fleet = s.vehicles.len() as u32;
         self.time = Some(s.time);
+        self.positions.vehicles.clear();
+        self.positions.vehicles.extend(
+            s.vehicles
+                .iter()
+                .map(|v| (v.lat as f32, v.lon as f32, v.status == VehicleStatus::Free)),
+        );
+        self.positions.requests.clear();
+        self.positions
+            .requests
+            .extend(s.requests.iter().map(|r| (r.lat as f32, r.lon as f32)));
         let mut closed = None;
         let first = self.by_snapshot_time && self.decide_first && self.interval.is_none();
         if self.by_snapshot_time {
