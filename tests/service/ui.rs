@@ -1,9 +1,34 @@
 //! The map page in a real browser: headless Chromium (Debian's package; scripts/setup-chromium
 //! installs it, scripts/test passes its path in CHROMIUM) loads `/ui` from a service in shadow
-//! mode, and the page shows the advice: the DOM after the page's scripts ran, and screenshots.
+//! mode on Manhattan with its road network, offline (every host but loopback unresolvable, and
+//! a proxy that records any request that would leave the machine). The canvas is not in the
+//! DOM, so the page says what it drew in `data-*` attributes: the test reads them from the
+//! dumped DOM, and checks a screenshot's pixels.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// A folder under Cargo's temporary directory for the test, removed when dropped (a failed
+/// assertion included).
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(name: &str) -> Self {
+        let dir =
+            Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 
 fn chromium() -> PathBuf {
     if let Some(p) = std::env::var_os("CHROMIUM") {
@@ -20,16 +45,62 @@ fn chromium() -> PathBuf {
     )
 }
 
-/// Headless Chromium on `url`, scripts given `budget_ms` of virtual time; `args` add the output.
-fn browse(url: &str, budget_ms: u32, args: &[String]) -> std::process::Output {
-    let profile = std::env::temp_dir().join(format!("fleetrl-chromium-{}", std::process::id()));
+/// Hosts headless Chromium asks of its own accord, whatever the page: not the page's requests.
+const CHROMIUM_OWN_HOSTS: [&str; 7] = [
+    "clients2.google.com",
+    "update.googleapis.com",
+    "accounts.google.com",
+    "safebrowsing.googleapis.com",
+    "optimizationguide-pa.googleapis.com",
+    "redirector.gvt1.com",
+    "edgedl.me.gvt1.com",
+];
+
+/// A proxy that answers nothing and records the first line of every request sent to it: the
+/// browser sends it whatever is not for loopback.
+async fn recording_proxy() -> (u16, Arc<Mutex<Vec<String>>>) {
+    use tokio::io::AsyncReadExt;
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let log = Arc::clone(&seen);
+    tokio::spawn(async move {
+        while let Ok((mut stream, _)) = listener.accept().await {
+            let mut buf = [0u8; 512];
+            let n = tokio::time::timeout(Duration::from_secs(1), stream.read(&mut buf))
+                .await
+                .map_or(0, |r| r.unwrap_or(0));
+            let line = String::from_utf8_lossy(&buf[..n]);
+            let first = line.lines().next().unwrap_or("(nothing sent)").to_string();
+            log.lock().unwrap().push(first);
+        }
+    });
+    (port, seen)
+}
+
+/// Headless Chromium on `url`, scripts given `budget_ms` of virtual time, offline: no host but
+/// loopback resolves, and anything else goes to the proxy on `proxy_port`.
+fn browse(
+    url: &str,
+    budget_ms: u32,
+    profile: &Path,
+    proxy_port: u16,
+    args: &[String],
+) -> std::process::Output {
     Command::new(chromium())
         .args([
             "--headless",
             "--no-sandbox",
             "--disable-gpu",
             "--window-size=1280,900",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-default-apps",
+            "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
         ])
+        .arg(format!("--proxy-server=http://127.0.0.1:{proxy_port}"))
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(format!("--virtual-time-budget={budget_ms}"))
         .args(args)
@@ -38,31 +109,22 @@ fn browse(url: &str, budget_ms: u32, args: &[String]) -> std::process::Output {
         .expect("running chromium")
 }
 
-/// The advice panel's cells as the page drew them: (count, fill) per cell, and its advice id.
-fn advice_cells(dom: &str) -> (String, Vec<(u32, String)>) {
-    let start = dom.find("id=\"advice\"").expect("the advice panel");
-    let panel = &dom[start..dom[start..].find("</svg>").map_or(dom.len(), |e| start + e)];
-    let attr = |tag: &str, name: &str| -> Option<String> {
-        let i = tag.find(&format!("{name}=\""))? + name.len() + 2;
-        Some(tag[i..i + tag[i..].find('"')?].to_string())
-    };
-    let id = attr(panel, "data-advice-id").unwrap_or_default();
-    let cells = panel
-        .split("<polygon")
-        .skip(1)
-        .map(|tag| {
-            (
-                attr(tag, "data-count")
-                    .and_then(|c| c.parse().ok())
-                    .unwrap_or(0),
-                attr(tag, "fill").unwrap_or_default(),
-            )
-        })
-        .collect();
-    (id, cells)
+/// The value of attribute `name` in the first tag that contains `marker`.
+fn attr(dom: &str, marker: &str, name: &str) -> Option<String> {
+    let at = dom.find(marker)?;
+    let start = dom[..=at].rfind('<')?;
+    let tag = &dom[start..start + dom[start..].find('>')?];
+    let i = tag.find(&format!(" {name}=\""))? + name.len() + 3;
+    Some(tag[i..i + tag[i..].find('"')?].to_string())
 }
 
-fn decode_png(path: &std::path::Path) -> (u32, u32, Vec<[u8; 3]>) {
+fn number(dom: &str, marker: &str, name: &str) -> u64 {
+    attr(dom, marker, name)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no {name} on {marker}"))
+}
+
+fn decode_png(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
     let mut reader = decoder.read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size()];
@@ -75,34 +137,98 @@ fn decode_png(path: &std::path::Path) -> (u32, u32, Vec<[u8; 3]>) {
     (info.width, info.height, pixels)
 }
 
+/// Moves of an advice between two different cells (what the page draws as arrows).
+fn arrows_of(advice: &serde_json::Value) -> usize {
+    advice["moves"]
+        .as_array()
+        .map_or(0, |m| m.iter().filter(|v| v["from"] != v["to"]).count())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_map_page_shows_the_advice_in_a_real_browser() {
+async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser() {
+    let scratch = Scratch::new("ui");
+    let profile = scratch.0.join("chromium");
     let mut cfg = super::config(None, "ui.jsonl");
-    cfg.dispatcher = "sim:chicago-loop".into();
-    cfg.shadow_speed = 600.0; // ten simulated minutes a second: a new advice every few seconds
-    cfg.shadow_trips = Some(15_000);
-    cfg.shadow_vehicles = Some(1_000);
-    (cfg.max_vehicles, cfg.max_requests) = (5_000, 5_000);
+    cfg.audit_log = Some(scratch.0.join("audit.jsonl"));
+    cfg.dispatcher = "sim:manhattan".into();
+    cfg.network =
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan/manhattan_network.json"));
+    cfg.shadow_speed = 600.0; // ten simulated minutes a second: a new advice every six seconds
+    cfg.shadow_trips = Some(19_979);
+    cfg.shadow_vehicles = Some(10_000);
+    (cfg.max_vehicles, cfg.max_requests) = (20_000, 20_000);
     let s = fleetrl::service::start(cfg, false).await.unwrap();
     let c = super::Client::new(&s);
     let url = format!("{}/ui", c.base);
+    let (proxy_port, proxied) = recording_proxy().await;
 
-    // Until the service has advised an interval with requests in it.
+    // The streets: every link once, sent once (a second ask with the ETag gets 304).
+    let resp = c
+        .http
+        .get(format!("{}/v1/map/network", c.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 200);
+    let etag = resp.headers()["etag"].to_str().unwrap().to_string();
+    let network: serde_json::Value = resp.json().await.unwrap();
+    assert_eq!(network["nodes"].as_array().unwrap().len(), 2 * 4_197);
+    let links = network["links"].as_array().unwrap().len() / 2;
+    assert!(links > 4_197, "{links} links");
+    let again = c
+        .http
+        .get(format!("{}/v1/map/network", c.base))
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(again.status(), 304);
+
+    // Until the service has advised an interval whose moves cross cells.
     let mut advised = false;
-    for _ in 0..300 {
+    for _ in 0..600 {
         let (_, v) = c.get("/v1/map").await;
         let v: serde_json::Value = serde_json::from_str(&v).unwrap();
-        if v["advice"]["requests"].as_u64().unwrap_or(0) > 0 {
+        if arrows_of(&v["advice"]) > 0 {
+            assert_eq!(v["network"]["links"], links);
             advised = true;
             break;
         }
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    assert!(advised, "no advice with rebalancing requests in 30 s");
+    assert!(advised, "no advice moving vehicles between cells in 60 s");
 
-    // The page's DOM after its scripts fetched /v1/area and /v1/map and drew the panels.
+    // The page: self-contained, and allowed to load nothing from elsewhere.
+    let page = c.http.get(&url).send().await.unwrap();
+    let csp = page.headers()["content-security-policy"]
+        .to_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        csp.contains("default-src 'self'") && !csp.contains("http"),
+        "{csp}"
+    );
+    let page = page.text().await.unwrap();
+    for external in [
+        "http://",
+        "https://",
+        "<link",
+        "<script src",
+        "@import",
+        "@font-face",
+        "url(",
+    ] {
+        assert!(!page.contains(external), "the page names {external}");
+    }
+
     let dump = |budget| {
-        let out = browse(&url, budget, &["--dump-dom".to_string()]);
+        let out = browse(
+            &url,
+            budget,
+            &profile,
+            proxy_port,
+            &["--dump-dom".to_string()],
+        );
         assert!(
             out.status.success(),
             "{}",
@@ -110,104 +236,141 @@ async fn the_map_page_shows_the_advice_in_a_real_browser() {
         );
         String::from_utf8(out.stdout).unwrap()
     };
-    let first = dump(3_000);
-    let (id1, cells1) = advice_cells(&first);
-    assert_eq!(cells1.len(), 25, "a 5 x 5 grid");
+    let canvas = "id=\"map\"";
+    let first = dump(4_000);
+    // The streets drawn: every link of the network.
+    assert_eq!(number(&first, canvas, "data-links-drawn"), links as u64);
+    // The fleet drawn: free and occupied vehicles, as points.
+    let drawn = number(&first, canvas, "data-vehicles-drawn");
+    assert!((9_000..=10_000).contains(&drawn), "{drawn} vehicles drawn");
+    assert!(number(&first, canvas, "data-free-drawn") > 0);
+    // The advice drawn as its arrows: as many as its moves between cells.
+    let id1 = attr(&first, canvas, "data-advice-id").unwrap();
     assert!(!id1.is_empty(), "no advice id in the page");
-    assert!(
-        cells1.iter().map(|c| c.0).sum::<u32>() > 0,
-        "an empty advice drawn"
+    let arrows = number(&first, canvas, "data-arrows");
+    assert!(arrows > 0, "no arrows drawn");
+    let (_, v) = c.get("/v1/map").await;
+    let v: serde_json::Value = serde_json::from_str(&v).unwrap();
+    let history = v["history"].as_array().unwrap();
+    let same = history.iter().find(|a| a["advice_id"] == id1.as_str());
+    let same = same.expect("the page's advice is in the day's history");
+    assert_eq!(arrows as usize, arrows_of(same), "{same}");
+    // And each vehicle's move.
+    assert_eq!(
+        number(&first, canvas, "data-segments"),
+        same["moved"].as_u64().unwrap()
     );
-    // Cells with more requests are drawn darker than empty ones.
-    let white = "rgb(255,255,255)";
-    assert!(cells1.iter().any(|c| c.0 > 0 && c.1 != white));
-    assert!(cells1.iter().filter(|c| c.0 == 0).all(|c| c.1 == white));
+    assert!(same["empty_km"].as_f64().unwrap() > 0.0, "{same}");
+    // Offline: the page asked nothing of anyone but the service, and the streets once.
+    assert_eq!(number(&first, "<body", "data-external-requests"), 0);
+    assert_eq!(number(&first, "<body", "data-network-fetches"), 1);
 
-    // A later advice: another id, and the cells' colours follow its counts.
-    let mut later = (id1.clone(), cells1.clone());
+    // The vehicles move between two polls, and a later advice is drawn.
+    let hash1 = attr(&first, canvas, "data-vehicles-hash").unwrap();
+    let mut later = first.clone();
     for _ in 0..40 {
-        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
-        later = advice_cells(&dump(1_000));
-        if later.0 != id1 && later.1 != cells1 {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        later = dump(1_500);
+        if attr(&later, canvas, "data-advice-id").as_deref() != Some(id1.as_str()) {
             break;
         }
     }
-    assert_ne!(later.0, id1, "the advice never changed");
-    let fills = |cells: &[(u32, String)]| cells.iter().map(|c| c.1.clone()).collect::<Vec<_>>();
     assert_ne!(
-        fills(&later.1),
-        fills(&cells1),
-        "the colours did not change with the advice"
+        attr(&later, canvas, "data-vehicles-hash").unwrap(),
+        hash1,
+        "the vehicles did not move"
     );
+    let id2 = attr(&later, canvas, "data-advice-id").unwrap();
+    assert_ne!(id2, id1, "the advice never changed");
+    assert!(number(&later, canvas, "data-arrows") > 0 || id2.is_empty());
 
-    // Screenshots: not blank, the advice's green on them, and its cells' colours change when
-    // the advice does.
-    let png_path = std::env::temp_dir().join(format!("fleetrl-ui-{}.png", std::process::id()));
-    let shot = || {
-        let out = browse(
-            &url,
-            3_000,
-            &[format!("--screenshot={}", png_path.display())],
-        );
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let (w, h, pixels) = decode_png(&png_path);
-        assert_eq!((w, h), (1280, 900));
-        pixels
-    };
-    let is_green = |p: &[u8; 3]| p[1] > p[0] + 30 && p[1] > p[2] + 30;
-    // The box of the advice's green cells (the only green on the page).
-    let green_box = |pixels: &[[u8; 3]]| {
-        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-        for (i, p) in pixels.iter().enumerate() {
-            if is_green(p) {
-                let (x, y) = (i % 1280, i / 1280);
-                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    // For the docs' screenshot, the morning rush (08:00 simulated, 48 s on): more vehicles busy.
+    if std::env::var_os("FLEETRL_UI_SCREENSHOT").is_some() {
+        for _ in 0..900 {
+            let (_, v) = c.get("/v1/map").await;
+            let v: serde_json::Value = serde_json::from_str(&v).unwrap();
+            if v["time"].as_f64().unwrap_or(0.0).rem_euclid(86_400.0) >= 8.0 * 3600.0 {
+                break;
             }
+            tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        (x0, y0, x1, y1)
-    };
-    let a = shot();
-    let non_white = a.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
+    }
+
+    // The screenshot: not blank, the streets in their casing's colour and not one flat colour,
+    // the free vehicles' blue and the accepted advice's green arrows on it.
+    let png_path = scratch.0.join("map.png");
+    let out = browse(
+        &url,
+        4_000,
+        &profile,
+        proxy_port,
+        &[format!("--screenshot={}", png_path.display())],
+    );
     assert!(
-        non_white > a.len() / 50,
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (w, h, pixels) = decode_png(&png_path);
+    assert_eq!((w, h), (1280, 900));
+    let non_white = pixels.iter().filter(|p| p.iter().any(|&c| c < 240)).count();
+    assert!(
+        non_white > pixels.len() / 10,
         "a blank page: {non_white} non-white pixels"
     );
-    let green = a.iter().filter(|p| is_green(p)).count();
+    let near = |p: &[u8; 3], q: [u8; 3]| p.iter().zip(q).all(|(&a, b)| a.abs_diff(b) <= 14);
+    let casing = pixels
+        .iter()
+        .filter(|p| near(p, [0xb9, 0xb3, 0xa8]))
+        .count();
     assert!(
-        green > 500,
-        "no advice colour on the screenshot ({green} green pixels)"
+        casing > 5_000,
+        "streets: {casing} pixels of the casing's colour"
     );
+    // Antialiased streets over the paper: many shades between casing, fill and background.
+    let mut shades: Vec<[u8; 3]> = pixels
+        .iter()
+        .filter(|p| p[0] > 150 && p[0].abs_diff(p[2]) < 30 && p[1].abs_diff(p[2]) < 30)
+        .copied()
+        .collect();
+    shades.sort_unstable();
+    shades.dedup();
+    assert!(shades.len() > 30, "the streets are {} shades", shades.len());
+    let blue = pixels
+        .iter()
+        .filter(|p| p[2] > p[0] + 80 && p[2] > p[1] + 30)
+        .count();
+    assert!(blue > 300, "free vehicles: {blue} blue pixels");
+    let green = pixels
+        .iter()
+        .filter(|p| p[1] > p[0] + 50 && p[1] > p[2] + 50)
+        .count();
+    assert!(green > 300, "advice arrows: {green} green pixels");
     if let Some(keep) = std::env::var_os("FLEETRL_UI_SCREENSHOT") {
         std::fs::copy(&png_path, keep).unwrap();
     }
-    let mut changed = (0, 0);
-    for _ in 0..30 {
-        tokio::time::sleep(std::time::Duration::from_millis(700)).await;
-        let b = shot();
-        let (ax0, ay0, ax1, ay1) = green_box(&a);
-        let (bx0, by0, bx1, by1) = green_box(&b);
-        let (x0, y0, x1, y1) = (ax0.min(bx0), ay0.min(by0), ax1.max(bx1), ay1.max(by1));
-        let region = (x1.saturating_sub(x0) + 1) * (y1.saturating_sub(y0) + 1);
-        let differ = (y0..=y1)
-            .flat_map(|y| (x0..=x1).map(move |x| y * 1280 + x))
-            .filter(|&i| a[i] != b[i])
-            .count();
-        changed = (differ, region);
-        // A twentieth of the advice panel's pixels: its cells, not a dot or a digit.
-        if differ > region / 20 {
-            break;
-        }
-    }
+
+    // Whatever the page asked for elsewhere: every request the proxy saw, but Chromium's own
+    // (component updates, its clock and account checks, which it makes whatever the page).
+    let leaked: Vec<String> = proxied
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|line| {
+            let target = line.split(' ').nth(1).unwrap_or("");
+            let host = target
+                .trim_start_matches("http://")
+                .trim_start_matches("https://")
+                .split([':', '/'])
+                .next()
+                .unwrap_or("");
+            !CHROMIUM_OWN_HOSTS.contains(&host)
+        })
+        .cloned()
+        .collect();
     assert!(
-        changed.0 > changed.1 / 20,
-        "the advice cells' colours did not change on the screenshots ({} of {} pixels)",
-        changed.0,
-        changed.1
+        leaked.is_empty(),
+        "the page's requests that would leave the machine: {leaked:?}"
     );
-    let _ = std::fs::remove_file(&png_path);
     s.stop().await.unwrap();
 }
