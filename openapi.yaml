@@ -478,7 +478,7 @@ components:
               to: {type: integer}
               vehicles: {type: integer}
               km: {type: number, description: "Their straight-line km together."}
-        segments: {type: array, items: {type: number}, description: "Each estimated move, vehicle to request, flat [from_lat, from_lon, to_lat, to_lon, ...]."}
+        segments: {type: array, items: {type: number}, description: "Each estimated move, vehicle to request, flat [from_lat, from_lon, to_lat, to_lon, ...] (the first 1,000)."}
         moved: {type: integer, description: "Requests given a vehicle by the estimate (fewer than requests with fewer free vehicles)."}
         empty_km: {type: number, description: "The moves' straight-line km, driven empty."}
     MapNetwork:

@@ -41,6 +41,10 @@ pub const MAX_POINTS: usize = 2_000;
 /// Advice the map keeps for its slider: two days of half-hour intervals, a day of quarters.
 pub const MAP_HISTORY: usize = 96;
 
+/// Vehicle moves kept per advice for drawing (the first ones; the per-cell moves count all):
+/// at most 32 KB an advice, 3 MB for the whole history.
+pub const MAX_SEGMENTS: usize = 1_000;
+
 /// Positions are sent to 1e-5 degrees (about a metre).
 const DEGREES: f64 = 1e5;
 
@@ -118,7 +122,7 @@ pub struct MapAdvice {
     /// cell the advice wants them in.
     pub moves: Vec<Move>,
     /// Each estimated move, vehicle to request, flat `[from_lat, from_lon, to_lat, to_lon,
-    /// ...]`.
+    /// ...]` (the first [`MAX_SEGMENTS`]).
     pub segments: Vec<f64>,
     /// Requests given a vehicle by the estimate (fewer than `requests` when there were fewer
     /// free vehicles).
@@ -263,7 +267,8 @@ pub fn moves(
 pub struct Estimate {
     /// Per pair of cells, sorted by cell.
     pub moves: Vec<Move>,
-    /// Each vehicle's move, flat `[from_lat, from_lon, to_lat, to_lon, ...]`.
+    /// Each vehicle's move, flat `[from_lat, from_lon, to_lat, to_lon, ...]`, the first
+    /// [`MAX_SEGMENTS`].
     pub segments: Vec<f64>,
     /// Targets given a vehicle.
     pub moved: usize,
