@@ -148,15 +148,31 @@ fn arrows_of(advice: &serde_json::Value) -> usize {
 async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser() {
     let scratch = Scratch::new("ui");
     let profile = scratch.0.join("chromium");
-    let mut cfg = super::config(None, "ui.jsonl");
-    cfg.audit_log = Some(scratch.0.join("audit.jsonl"));
-    cfg.dispatcher = "sim:manhattan".into();
-    cfg.network =
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan/manhattan_network.json"));
-    cfg.shadow_speed = 600.0; // ten simulated minutes a second: a new advice every six seconds
-    cfg.shadow_trips = Some(19_979);
-    cfg.shadow_vehicles = Some(10_000);
-    (cfg.max_vehicles, cfg.max_requests) = (20_000, 20_000);
+    // The harness's config, with every file in the scratch folder (nothing left in /tmp).
+    assert!(
+        fleetrl::policy::runtime::locate(None).is_some(),
+        "no ONNX Runtime: {}",
+        fleetrl::policy::runtime::how_to_get()
+    );
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let cfg = fleetrl::service::config::Config {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        token: Some(super::TOKEN.into()),
+        model: root.join("models/policy.onnx"),
+        clock: fleetrl::service::config::Clock::Snapshot,
+        audit_log: Some(scratch.0.join("audit.jsonl")),
+        drain_s: 0.0,
+        rebalance_interval_s: Some(3600),
+        dispatcher: "sim:manhattan".into(),
+        network: Some(root.join("data/manhattan/manhattan_network.json")),
+        // Ten simulated minutes a second: a new advice every six seconds.
+        shadow_speed: 600.0,
+        shadow_trips: Some(19_979),
+        shadow_vehicles: Some(10_000),
+        max_vehicles: 20_000,
+        max_requests: 20_000,
+        ..Default::default()
+    };
     let s = fleetrl::service::start(cfg, false).await.unwrap();
     let c = super::Client::new(&s);
     let url = format!("{}/ui", c.base);
