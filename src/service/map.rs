@@ -629,6 +629,27 @@ mod tests {
     }
 
     #[test]
+    fn a_tile_url_is_an_http_template_with_z_x_and_y() {
+        use crate::service::config::Config;
+        let with = |u: &str| Config {
+            map_tile_url: Some(u.into()),
+            ..Config::default()
+        };
+        assert!(
+            with("https://tiles.example.org/{z}/{x}/{y}.png")
+                .validate()
+                .is_ok()
+        );
+        for bad in [
+            "https://tiles.example.org/{z}/{x}.png",
+            "file:///{z}/{x}/{y}.png",
+        ] {
+            let err = with(bad).validate().unwrap_err().to_string();
+            assert!(err.contains("map_tile_url"), "{bad}: {err}");
+        }
+    }
+
+    #[test]
     fn the_page_may_load_the_tiles_origin_only_when_configured() {
         let none = content_security_policy(None);
         assert!(none.contains("img-src 'self' data:;"), "{none}");
