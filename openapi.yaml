@@ -27,7 +27,7 @@ paths:
         the recent request origins; the latest snapshot's free and occupied vehicles and
         waiting requests as points; the cells as a light overlay (V_t, R_t and the forecast on
         hover); the advice as arrows between cells, width by vehicles, colour by fate, with
-        its vehicles, empty km and the dispatcher's answer; a slider over the day's advice; the
+        its vehicles, empty km and the dispatcher's answer; a slider over the latest advice (a shadow day's from its start); the
         live shadow days' wait with and without the policy. It fetches `GET /v1/area` and
         `GET /v1/map/network` once and polls `GET /v1/map?since=` every two seconds. A
         `Content-Security-Policy` lets it load nothing from elsewhere but the tiles of
@@ -47,12 +47,19 @@ paths:
           required: false
           description: Only the history's advice with an interval after this one (what a page polling already has is not sent again).
           schema: {type: integer}
+      description: |
+        Sent with an `ETag`; an ask with `If-None-Match` of that tag is answered 304 without a
+        body while nothing changed (no snapshot, advice or fate since).
       responses:
         "200":
           description: The state.
+          headers:
+            ETag: {schema: {type: string}}
           content:
             application/json:
               schema: {$ref: "#/components/schemas/MapState"}
+        "304":
+          description: Not modified (`If-None-Match` matched the `ETag`).
         "422": {$ref: "#/components/responses/Error"}
   /v1/map/network:
     get:
@@ -416,7 +423,7 @@ components:
           allOf: [{$ref: "#/components/schemas/MapAdvice"}]
         history:
           type: array
-          description: "The day's advice (at most 96) with an interval after `since` (all without it), oldest first."
+          description: "The latest advice (at most 96; a new shadow day starts afresh) with an interval after `since` (all without it), oldest first."
           items: {$ref: "#/components/schemas/MapAdvice"}
         history_from: {type: integer, nullable: true, description: "The first interval the history keeps; a page drops what it holds from before it."}
         timeline:

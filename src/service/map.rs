@@ -1,11 +1,12 @@
 //! The map page (`GET /ui`), the state it polls (`GET /v1/map`) and the road network it draws
-//! (`GET /v1/map/network`, sent once: an `ETag` answers later asks with 304).
+//! (`GET /v1/map/network`, sent once). Both answer with an `ETag`, and 304 without a body to an
+//! ask whose `If-None-Match` names it: a page polling between snapshots gets nothing again.
 //!
 //! The page draws the city on `<canvas>`: the network's links as the base map (or, without a
 //! network, the area's box and cells), the latest snapshot's free and occupied vehicles and
 //! waiting requests as points, the cells as a light overlay (`V_t`, `R_t` and the forecast on
 //! hover), and the advice as arrows between cells, width by vehicles, colour by fate. A slider
-//! goes back over the day's advice ([`History`]); the live shadow days' wait with and without
+//! goes back over the latest advice ([`History`]: 96, a shadow day's from its start); the live shadow days' wait with and without
 //! the policy is a small line chart.
 //!
 //! The moves are an estimate: each rebalancing request is given the nearest free vehicle of
@@ -72,7 +73,8 @@ pub struct MapState {
     pub waiting: Vec<f64>,
     /// The latest interval's advice.
     pub advice: Option<MapAdvice>,
-    /// This day's advice with an interval after `since` (all kept without it), oldest first.
+    /// The kept advice ([`History`]) with an interval after `since` (all without it), oldest
+    /// first.
     pub history: Vec<MapAdvice>,
     /// The first interval the history keeps (`null` when empty): a page drops what it holds
     /// from before it (a new shadow day starts afresh).
@@ -158,8 +160,8 @@ pub struct MapNetwork {
     pub links: Vec<u32>,
 }
 
-/// The day's advice as the map shows it, at most [`MAP_HISTORY`], oldest first. Kept with the
-/// aggregates, so a new shadow day starts it afresh.
+/// The latest advice as the map shows it, at most [`MAP_HISTORY`], oldest first. Kept with
+/// the aggregates, so a new shadow day starts it afresh.
 #[derive(Clone, Debug, Default)]
 pub struct History {
     frames: VecDeque<MapAdvice>,
@@ -482,14 +484,16 @@ pub async fn get_page(State(app): State<Arc<App>>) -> Response {
     resp
 }
 
-/// `GET /v1/map[?since=<interval>]`.
+/// `GET /v1/map[?since=<interval>]`, with an `ETag`: a poll that finds nothing new (no
+/// snapshot since, with `If-None-Match`) is answered 304 without a body.
 ///
 /// # Errors
 /// 422 `invalid_field` for a `since` that is not an integer, or another query parameter.
 pub async fn get_state(
     State(app): State<Arc<App>>,
     RawQuery(query): RawQuery,
-) -> Result<axum::Json<MapState>, ApiError> {
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
     let mut since = None;
     for pair in query.as_deref().unwrap_or("").split('&') {
         match pair.split_once('=') {
@@ -512,14 +516,22 @@ pub async fn get_state(
             }
         }
     }
-    Ok(axum::Json(app.map_state(since)))
+    let body = serde_json::to_vec(&app.map_state(since)).expect("the state serializes");
+    Ok(json_with_etag(body, &headers))
 }
 
-/// `GET /v1/map/network`: the geometry, with an `ETag` (the SHA-256 of the body) so a page's
-/// later asks (`If-None-Match`) get 304 without it.
+/// `GET /v1/map/network`: the geometry, with an `ETag` so a page's later asks
+/// (`If-None-Match`) get 304 without it.
 pub async fn get_network(State(app): State<Arc<App>>, headers: HeaderMap) -> Response {
-    use sha2::Digest;
     let body = serde_json::to_vec(&app.map_network()).expect("numbers serialize");
+    json_with_etag(body, &headers)
+}
+
+/// A JSON body with its `ETag` (the first 64 bits of its SHA-256), or 304 without it when
+/// `If-None-Match` names that tag. `Cache-Control: no-cache`: a browser asks again each time,
+/// with the tag.
+fn json_with_etag(body: Vec<u8>, headers: &HeaderMap) -> Response {
+    use sha2::Digest;
     let digest = sha2::Sha256::digest(&body);
     let hex: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
     let etag = format!("\"{hex}\"");
@@ -626,6 +638,22 @@ mod tests {
         let later: Vec<i64> = h.since(Some(96)).iter().map(|f| f.interval).collect();
         assert_eq!(later, vec![97, 98]);
         assert_eq!(h.latest().map(|f| f.interval), Some(98));
+    }
+
+    #[test]
+    fn an_ask_naming_the_bodys_etag_gets_304_without_it() {
+        let body = br#"{"nodes":[],"links":[]}"#.to_vec();
+        let first = json_with_etag(body.clone(), &HeaderMap::new());
+        assert_eq!(first.status(), StatusCode::OK);
+        let etag = first.headers()[header::ETAG].clone();
+        let mut ask = HeaderMap::new();
+        ask.insert(header::IF_NONE_MATCH, etag.clone());
+        let again = json_with_etag(body, &ask);
+        assert_eq!(again.status(), StatusCode::NOT_MODIFIED);
+        assert_eq!(again.headers()[header::ETAG], etag);
+        // Another body, another tag: answered in full.
+        let changed = json_with_etag(b"{}".to_vec(), &ask);
+        assert_eq!(changed.status(), StatusCode::OK);
     }
 
     #[test]
