@@ -52,9 +52,10 @@ const fn route(method: &'static str, path: &'static str, access: Access) -> Rout
 
 /// Every route the router serves, and only these ([`router`] is built from it); openapi.yaml
 /// documents exactly these.
-pub const ROUTES: [Route; 15] = [
+pub const ROUTES: [Route; 16] = [
     route("GET", "/ui", Access::Open),
     route("GET", "/v1/map", Access::Open),
+    route("GET", "/v1/map/network", Access::Open),
     route("GET", "/healthz", Access::Open),
     route("GET", "/readyz", Access::Open),
     route("GET", "/metrics", Access::Open),
@@ -81,8 +82,9 @@ fn endpoint(r: &Route) -> MethodRouter<Arc<App>> {
         other => unreachable!("ROUTES uses GET and POST only, not {other}"),
     };
     match r.path {
-        "/ui" => on(method, map_page),
-        "/v1/map" => on(method, map_state),
+        "/ui" => on(method, super::map::get_page),
+        "/v1/map" => on(method, super::map::get_state),
+        "/v1/map/network" => on(method, super::map::get_network),
         "/healthz" => on(method, healthz),
         "/readyz" => on(method, readyz),
         "/metrics" => on(method, metrics),
@@ -407,22 +409,6 @@ async fn get_model(State(app): State<Arc<App>>) -> axum::Json<ModelView> {
 }
 
 /// `GET /v1/area`: the service area in use, its grid, and the cells as GeoJSON.
-/// The map page: one self-contained HTML file ([`super::map`]).
-async fn map_page() -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
-            (header::CACHE_CONTROL, "no-cache"),
-        ],
-        super::map::PAGE,
-    )
-        .into_response()
-}
-
-async fn map_state(State(app): State<Arc<App>>) -> axum::Json<super::map::MapState> {
-    axum::Json(app.map_state())
-}
-
 async fn get_area(State(app): State<Arc<App>>) -> axum::Json<serde_json::Value> {
     let (policy, _) = app.model();
     let a = &app.area;

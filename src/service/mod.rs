@@ -123,6 +123,8 @@ pub struct App {
     pub outbox: Option<Arc<Outbox>>,
     model: RwLock<Loaded>,
     aggregates: Mutex<Aggregates>,
+    /// The latest advice as the map page shows it.
+    map_history: Mutex<map::History>,
     latest: Mutex<Option<Advice>>,
     paused: AtomicBool,
     draining: AtomicBool,
@@ -167,6 +169,7 @@ impl App {
                 loaded_at: delivery::unix_now(),
             }),
             aggregates: Mutex::new(aggregates),
+            map_history: Mutex::new(map::History::default()),
             latest: Mutex::new(None),
             paused: AtomicBool::new(false),
             draining: AtomicBool::new(false),
@@ -339,6 +342,7 @@ impl App {
     fn reset_aggregates(&self) {
         let fresh = Aggregates::new(&self.area, self.cfg.interval_s(), self.cfg.utc_offset_min);
         *self.aggregates.lock().unwrap_or_else(|p| p.into_inner()) = fresh;
+        *self.map_history.lock().unwrap_or_else(|p| p.into_inner()) = map::History::default();
     }
 
     fn limits(&self) -> Limits {
@@ -601,6 +605,7 @@ impl App {
             return Ok(None);
         }
         *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
+        self.note_on_map(obs, &advice);
         match (&self.outbox, self.cfg.target()) {
             (Some(outbox), _) => {
                 if let Some(old) = outbox.push(advice.clone(), &self.metrics) {
