@@ -332,3 +332,16 @@ fn the_top_level_modules_form_no_loop_either() {
     }
     assert!(loops(&top).is_empty(), "top-level loops: {:?}", loops(&top));
 }
+
+#[test]
+fn no_source_file_is_over_1200_lines() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let long: Vec<String> = modules(&src)
+        .values()
+        .filter_map(|f| {
+            let n = std::fs::read_to_string(f).unwrap().lines().count();
+            (n > 1200).then(|| format!("{} ({n} lines)", f.display()))
+        })
+        .collect();
+    assert!(long.is_empty(), "split these into rooms: {long:?}");
+}
