@@ -46,7 +46,7 @@ paths:
           in: query
           required: false
           description: Only the history's advice with an interval after this one (what a page polling already has is not sent again).
-          schema: {type: integer}
+          schema: {type: integer, format: int64, minimum: -9223372036854775808, maximum: 9223372036854775807}
       description: |
         Sent with an `ETag`; an ask with `If-None-Match` of that tag is answered 304 without a
         body while nothing changed (no snapshot, advice or fate since).
