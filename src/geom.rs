@@ -203,6 +203,14 @@ impl LatLonBox {
             && (self.min.lon..=self.max.lon).contains(&p.lon)
     }
 
+    /// Whether this box holds all of `other`, to within `tol_deg` on every side.
+    pub fn covers(&self, other: &LatLonBox, tol_deg: f64) -> bool {
+        self.min.lat <= other.min.lat + tol_deg
+            && self.min.lon <= other.min.lon + tol_deg
+            && self.max.lat + tol_deg >= other.max.lat
+            && self.max.lon + tol_deg >= other.max.lon
+    }
+
     /// Whether `other` is this box to within `tol_deg` on every side.
     pub fn approx_eq(&self, other: &LatLonBox, tol_deg: f64) -> bool {
         self.to_array()
@@ -326,6 +334,8 @@ mod tests {
             lat: 41.9,
             lon: -87.5
         }));
+        let inner = LatLonBox::new(41.87, -87.68, 41.93, -87.60).unwrap();
+        assert!(b.covers(&inner, 1e-9) && !inner.covers(&b, 1e-9));
         // The other order (lat0,lat1,lon0,lon1) is refused: its "min_lon" is above its "max_lat".
         let e = LatLonBox::parse("41.86,41.93,-87.69,-87.60").unwrap_err();
         assert!(

@@ -707,10 +707,7 @@ fn shadow_box(
     let area = shadow::area_of(&source.day(1, 0)).map_err(|e| shadow_err(e.to_string()))?;
     let sim = area.bbox;
     if let Some(b) = cfg.bbox
-        && !(b.min().lat <= sim.min().lat + 1e-9
-            && b.min().lon <= sim.min().lon + 1e-9
-            && b.max().lat + 1e-9 >= sim.max().lat
-            && b.max().lon + 1e-9 >= sim.max().lon)
+        && !b.covers(&sim, 1e-9)
     {
         return Err(shadow_err(format!(
             "bbox {b} does not cover the scenario's area {sim}: unset bbox \

@@ -138,7 +138,6 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
     cfg.shadow_trips = Some(19_979);
     cfg.shadow_vehicles = Some(10_000);
     (cfg.max_vehicles, cfg.max_requests) = (20_000, 20_000);
-    cfg.max_body_bytes = fleetrl::service::config::Config::default().max_body_bytes;
     let app = spawn_app(cfg, None).await;
     let c = app.client.clone();
     let url = format!("{}/ui", c.base);

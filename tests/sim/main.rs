@@ -18,16 +18,17 @@ use fleetrl::grid::Grid;
 use fleetrl::network::{EdgeTime, NetworkBuilder, NodeId};
 use std::sync::Arc;
 
-/// A folder for one test under Cargo's `target/tmp`, removed when the test ends (passed or
-/// panicked), so test runs leave nothing in `$TMPDIR`.
-pub struct TestDir(std::path::PathBuf);
+/// A folder for one test under Cargo's `target/tmp` (a `tempfile::TempDir`, as the service
+/// tests' `Scratch`), removed when the test ends, passed or panicked, so test runs leave
+/// nothing in `$TMPDIR`.
+pub struct TestDir(tempfile::TempDir);
 
 impl TestDir {
     pub fn new(name: &str) -> Self {
-        let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
-            .join(format!("{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("{name}-"))
+            .tempdir_in(env!("CARGO_TARGET_TMPDIR"))
+            .expect("a folder under CARGO_TARGET_TMPDIR");
         Self(dir)
     }
 }
@@ -36,25 +37,19 @@ impl std::ops::Deref for TestDir {
     type Target = std::path::Path;
 
     fn deref(&self) -> &std::path::Path {
-        &self.0
+        self.0.path()
     }
 }
 
 impl AsRef<std::path::Path> for TestDir {
     fn as_ref(&self) -> &std::path::Path {
-        &self.0
+        self.0.path()
     }
 }
 
 impl AsRef<std::ffi::OsStr> for TestDir {
     fn as_ref(&self) -> &std::ffi::OsStr {
-        self.0.as_os_str()
-    }
-}
-
-impl Drop for TestDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+        self.0.path().as_os_str()
     }
 }
 
