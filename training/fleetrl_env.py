@@ -34,6 +34,13 @@ validation score's measure (with a floor of ``WORLDS_FLOOR_WAIT_MIN`` per rider 
 nobody waits).
 Steps where no policy output can ask for anything (no forecast and no recent requests) are run
 through in Rust (``skip_quiet``); their costs go to the next step.
+
+``FleetVecEnv`` is ``num_envs`` of these days behind gymnasium's ``VectorEnv``: one call into
+Rust (``fleetrl_sim.step_many``) steps them all, with arrays in and out, where gymnasium's
+``SyncVectorEnv`` steps each day from Python and merges its info dicts. Its days, observations
+and rewards are ``SyncVectorEnv``'s over the same seeds, to the bit (tested); it keeps no infos.
+RLlib builds it from ``config["num_envs"]`` (train.py's ``make_env``,
+``gym_env_vectorize_mode="vector_entry_point"``).
 """
 
 from __future__ import annotations
@@ -140,3 +147,59 @@ class FleetEnv(gym.Env):
         obs, reward, done, info = self.sim.step(action.tolist())
         reward = float(reward) * self.reward_scale * self.day_scale
         return np.asarray(obs, dtype=np.float32), reward, done, False, info
+
+
+class FleetVecEnv(gym.vector.VectorEnv):
+    """``config["num_envs"]`` FleetEnv days stepped together (see the module's text), with
+    gymnasium's next-step autoreset, the mode RLlib's env runner reads: the step after a day's
+    last one resets that day (its action unused; reward 0) and returns its first observation."""
+
+    metadata = {"render_modes": [], "autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+
+    def __init__(self, config: dict | None = None):
+        cfg = dict(config or {})
+        self.num_envs = int(cfg.pop("num_envs", 1))
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {self.num_envs}")
+        self.envs = [FleetEnv(cfg) for _ in range(self.num_envs)]
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.obs_len = self.single_observation_space.shape[0]
+        self.obs = np.zeros((self.num_envs, self.obs_len), dtype=np.float32)
+        self.needs_reset = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        if seed is None or isinstance(seed, int):
+            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            self.obs[i], _ = env.reset(seed=s, options=options)
+        self.needs_reset[:] = False
+        return self.obs.copy(), {}
+
+    def step(self, actions):
+        actions = np.ascontiguousarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        rewards = np.zeros(self.num_envs, dtype=np.float64)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        stepping = np.flatnonzero(~self.needs_reset)
+        for i in np.flatnonzero(self.needs_reset):
+            self.obs[i], _ = self.envs[i].reset()
+        if len(stepping):
+            envs = [self.envs[i] for i in stepping]
+            obs, raw, done = fleetrl_sim.step_many(
+                [e.sim for e in envs], actions[stepping].tobytes()
+            )
+            self.obs[stepping] = np.frombuffer(obs, dtype=np.float32).reshape(len(envs), -1)
+            # In FleetEnv.step's order, so the rewards are its own to the bit.
+            reward_scale = np.array([e.reward_scale for e in envs])
+            day_scale = np.array([e.day_scale for e in envs])
+            rewards[stepping] = np.asarray(raw) * reward_scale * day_scale
+            terminated[stepping] = done
+        self.needs_reset = terminated.copy()
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        return self.obs.copy(), rewards, terminated, truncated, {}

@@ -43,7 +43,7 @@ sys.path.insert(0, str(TRAINING_DIR))
 import fleetrl_sim  # noqa: E402
 
 import parity_fixture  # noqa: E402
-from fleetrl_env import TRAIN_SEED_BASE, FleetEnv  # noqa: E402
+from fleetrl_env import TRAIN_SEED_BASE, FleetEnv, FleetVecEnv  # noqa: E402
 
 
 @dataclass
@@ -81,12 +81,16 @@ class Args:
     env_runners: int = 2
     """Parallel env-runner processes (0 samples in the driver)."""
     envs_per_env_runner: int = 16
-    """Vectorized envs in each runner (16: RLlib's per-step work is shared by more days; the
-    shipped policy's run used 4)."""
+    """Days each env runner steps together (RLlib's per-step work is shared by more days)."""
+    vector_env: str = "rust"
+    """How a runner's envs step: rust (fleetrl_env.FleetVecEnv, all of them in one call into
+    the simulator) or gymnasium (gymnasium's SyncVectorEnv, one env at a time from Python; the
+    same days and rewards, slower)."""
     train_batch_size: int = 4_000
     """Env steps per iteration (the paper's horizon of 4000)."""
     minibatch_size: int = 128
-    """SGD minibatch (the paper's)."""
+    """SGD minibatch (the paper's; 1,000 with --num-epochs 4 makes an iteration about twice as
+    fast and learns less per step: training/README.md, "Speed")."""
     learner_threads: int = 2
     """Torch threads of the learner (in the driver; the env runners keep one each)."""
     num_epochs: int = 10
@@ -156,6 +160,10 @@ def parse_args() -> Args:
                 help=f"{help_text} (default: {f.default})",
             )
     args = Args(**vars(parser.parse_args()))
+    if args.vector_env not in VECTORIZE_MODES:
+        parser.error(
+            f"--vector-env: {args.vector_env!r} is not one of {', '.join(VECTORIZE_MODES)}"
+        )
     if args.smoke:
         args = dataclasses.replace(
             args,
@@ -769,18 +777,33 @@ def build_env_config(
     return env_config, probes
 
 
+# --vector-env: gymnasium's vectorization mode for each choice.
+VECTORIZE_MODES = {"rust": "vector_entry_point", "gymnasium": "sync"}
+
+
+def make_env(config: dict) -> FleetEnv | FleetVecEnv:
+    """RLlib's env factory: the vectorized env when RLlib asks for ``num_envs`` of them
+    (``--vector-env rust``), else one day."""
+    return FleetVecEnv(config) if "num_envs" in config else FleetEnv(config)
+
+
 def build_algo(args: Args, env_config: dict, grid: tuple[int, int]):
     """RLlib's PPO with the paper's hyperparameters (see Args) and our RLModule."""
     import ray
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.tune.registry import register_env
 
+    register_env("fleetrl", make_env)
     config = (
         PPOConfig()
-        .environment(FleetEnv, env_config=env_config)
+        # The decoder clips every action entry to [-1, 1] itself (src/policy), the action
+        # space's bounds: RLlib's unsquash-and-clip of each env's action would be the identity.
+        .environment("fleetrl", env_config=env_config, normalize_actions=False, clip_actions=False)
         .env_runners(
             num_env_runners=args.env_runners,
             num_envs_per_env_runner=args.envs_per_env_runner,
+            gym_env_vectorize_mode=VECTORIZE_MODES[args.vector_env],
             rollout_fragment_length="auto",
             custom_resources_per_env_runner=(
                 {args.env_runner_resource: 1} if args.env_runner_resource else {}
@@ -878,6 +901,10 @@ def train(
         with metrics_path.open("w", newline="") as f:
             csv.DictWriter(f, METRICS_FIELDS).writeheader()
 
+    # RLlib's timers are exponential averages (coefficient 0.01) by default, which keep about
+    # the first iteration's time; a window of one gives each iteration its own.
+    for timer in (ENV_RUNNER_SAMPLING_TIMER, LEARNER_UPDATE_TIMER):
+        algo.metrics.log_time((TIMERS, timer), reduce="mean", window=1)
     start = time.time() - state.train_s
     while state.iteration < args.iterations:
         result = algo.train()

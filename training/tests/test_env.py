@@ -186,3 +186,53 @@ def test_a_worlds_day_draws_its_own_fleet_and_its_return_is_against_no_rebalanci
     assert len(fleets) == 6
     assert all(-WORLDS_NR_RETURN * (1 + 1e-6) <= r < 0 for r in returns), returns
     assert sum(r == pytest.approx(-WORLDS_NR_RETURN, rel=1e-6) for r in returns) >= 3, returns
+
+
+def test_the_vectorized_env_steps_the_days_of_gymnasiums_sync_vector_env_to_the_bit():
+    """FleetVecEnv (one call into Rust a step) against gymnasium's SyncVectorEnv of FleetEnv:
+    the same seeds give the same days, observations, rewards and ends, through the days'
+    autoresets, with a mix of sizes, the forecast dropped on some days and a reward scale."""
+    import gymnasium as gym
+
+    from fleetrl_env import FleetVecEnv
+
+    cfg = {
+        **SMALL,
+        "scales": [(1_500, 25), (600, 10)],
+        "reward_scales": [1.0, 2.5],
+        "no_forecast_share": 0.5,
+        "rebalance_interval_min": 120,
+    }
+    n = 3
+    ours = FleetVecEnv({**cfg, "num_envs": n})
+    theirs = gym.vector.SyncVectorEnv([lambda: FleetEnv(cfg)] * n)
+    assert ours.observation_space == theirs.observation_space
+    assert ours.action_space == theirs.action_space
+    obs_a, _ = ours.reset(seed=11)
+    obs_b, _ = theirs.reset(seed=11)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(40):  # at most 12 steps a day (quiet ones are skipped), with their resets
+        actions = rng.uniform(-1, 1, ours.action_space.shape).astype(np.float32)
+        a = ours.step(actions)
+        b = theirs.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert ours.observation_space.contains(a[0])
+        ends += int(a[2].sum())
+    assert ends >= 3 * n
+    with pytest.raises(ValueError, match="num_envs must be at least 1"):
+        FleetVecEnv({**cfg, "num_envs": 0})
+
+
+def test_step_many_refuses_actions_of_the_wrong_size():
+    sims = [fleetrl_sim.Sim("chicago-loop", trips=300, vehicles=5) for _ in range(2)]
+    for s in sims:
+        s.reset(1)
+    action = np.zeros((2, sims[0].action_len), dtype=np.float32)
+    obs, rewards, dones = fleetrl_sim.step_many(sims, action.tobytes())
+    assert np.frombuffer(obs, dtype=np.float32).shape == (2 * sims[0].obs_len,)
+    assert len(rewards) == 2 and dones == [False, False]
+    with pytest.raises(ValueError, match="actions have"):
+        fleetrl_sim.step_many(sims, action[:1].tobytes())

@@ -82,14 +82,20 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     assert "resumed at iteration 1" in again.stdout
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert [r["iteration"] for r in rows] == ["1", "2"]
+    # Each iteration's own sampling and learning time, in the resumed run as well.
+    assert all(float(r["sample_s"]) > 0 and float(r["learn_s"]) > 0 for r in rows), rows
 
 
 def test_trains_on_an_operators_own_files(tmp_path):
+    """Also through gymnasium's SyncVectorEnv (--vector-env gymnasium), the other way a
+    runner's days step."""
     fixtures = TRAINING.parent / "tests" / "fixtures"
     done = train(
         tmp_path,
         "--iterations",
         "1",
+        "--vector-env",
+        "gymnasium",
         "--scenario",
         "files",
         "--network",
@@ -107,6 +113,9 @@ def test_trains_on_an_operators_own_files(tmp_path):
     missing = train(tmp_path, "--iterations", "1", "--scenario", "files")
     assert missing.returncode != 0
     assert "--scenario files needs --network FILE" in missing.stderr
+    unknown = train(tmp_path, "--vector-env", "jax")
+    assert unknown.returncode == 2
+    assert "--vector-env: 'jax' is not one of rust, gymnasium" in unknown.stderr
 
 
 def test_fine_tunes_from_a_shipped_policy(tmp_path):

@@ -9,6 +9,7 @@ use fleetrl::scenario;
 use fleetrl::sim::Config;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyBytes;
 use rand::SeedableRng;
 use std::path::PathBuf;
 
@@ -254,6 +255,53 @@ impl Sim {
     }
 }
 
+/// Steps each of `sims` one interval, with its row of `actions` (native-endian f32 bytes,
+/// `len(sims)` rows of `action_len`, row-major): the vectorized env's one call a step, so
+/// Python touches a step's days once instead of once a day. Returns the next observations as
+/// f32 bytes (`len(sims)` rows of `obs_len`), and per sim its reward and whether its day is over.
+#[pyfunction]
+fn step_many<'py>(
+    py: Python<'py>,
+    mut sims: Vec<PyRefMut<'_, Sim>>,
+    actions: &[u8],
+) -> PyResult<(Bound<'py, PyBytes>, Vec<f64>, Vec<bool>)> {
+    let Some(first) = sims.first() else {
+        return Ok((PyBytes::new(py, &[]), Vec::new(), Vec::new()));
+    };
+    let (act_len, obs_len) = (first.action_len(), first.obs_len());
+    if sims.iter().any(|s| s.action_len() != act_len) {
+        return Err(PyValueError::new_err(
+            "step_many needs sims of one grid shape",
+        ));
+    }
+    let row_bytes = act_len * size_of::<f32>();
+    if actions.len() != sims.len() * row_bytes {
+        return Err(PyValueError::new_err(format!(
+            "actions have {} bytes; {} sims of {act_len} f32 need {}",
+            actions.len(),
+            sims.len(),
+            sims.len() * row_bytes
+        )));
+    }
+    let mut obs = Vec::with_capacity(sims.len() * obs_len * size_of::<f32>());
+    let mut rewards = Vec::with_capacity(sims.len());
+    let mut dones = Vec::with_capacity(sims.len());
+    let mut action = vec![0.0f32; act_len];
+    for (sim, row) in sims.iter_mut().zip(actions.chunks_exact(row_bytes)) {
+        for (a, b) in action.iter_mut().zip(row.chunks_exact(size_of::<f32>())) {
+            *a = f32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        let step = sim
+            .running()?
+            .step(&action)
+            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))?;
+        obs.extend(step.obs.iter().flat_map(|x| x.to_ne_bytes()));
+        rewards.push(step.reward);
+        dones.push(step.done);
+    }
+    Ok((PyBytes::new(py, &obs), rewards, dones))
+}
+
 fn outcome(s: policy::Step) -> (Vec<f32>, f64, bool, Info) {
     let info = Info {
         wait_cost: s.wait_cost,
@@ -273,6 +321,7 @@ struct Info {
 #[pymodule]
 fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Sim>()?;
+    m.add_function(wrap_pyfunction!(step_many, m)?)?;
     let mut names = scenario::NAMES.to_vec();
     names.push("files");
     m.add("SCENARIOS", names)?;
