@@ -145,8 +145,11 @@ class FleetEnv(gym.Env):
     def step(self, action):
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         obs, reward, done, info = self.sim.step(action.tolist())
-        reward = float(reward) * self.reward_scale * self.day_scale
-        return np.asarray(obs, dtype=np.float32), reward, done, False, info
+        return np.asarray(obs, dtype=np.float32), self.scaled(reward), done, False, info
+
+    def scaled(self, reward: float) -> float:
+        """The simulator's reward of this day, times its size's and its world's scales."""
+        return float(reward) * self.reward_scale * self.day_scale
 
 
 class FleetVecEnv(gym.vector.VectorEnv):
@@ -168,8 +171,7 @@ class FleetVecEnv(gym.vector.VectorEnv):
             self.single_observation_space, self.num_envs
         )
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self.obs_len = self.single_observation_space.shape[0]
-        self.obs = np.zeros((self.num_envs, self.obs_len), dtype=np.float32)
+        self.obs = np.zeros(self.observation_space.shape, dtype=np.float32)
         self.needs_reset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -195,10 +197,7 @@ class FleetVecEnv(gym.vector.VectorEnv):
                 [e.sim for e in envs], actions[stepping].tobytes()
             )
             self.obs[stepping] = np.frombuffer(obs, dtype=np.float32).reshape(len(envs), -1)
-            # In FleetEnv.step's order, so the rewards are its own to the bit.
-            reward_scale = np.array([e.reward_scale for e in envs])
-            day_scale = np.array([e.day_scale for e in envs])
-            rewards[stepping] = np.asarray(raw) * reward_scale * day_scale
+            rewards[stepping] = [e.scaled(r) for e, r in zip(envs, raw, strict=True)]
             terminated[stepping] = done
         self.needs_reset = terminated.copy()
         truncated = np.zeros(self.num_envs, dtype=bool)

@@ -133,17 +133,7 @@ impl Sim {
     /// Applies `action` (`action_len` floats) and runs one interval. Returns
     /// `(obs, reward, done, info)` with info keys `wait_cost`, `empty_km`, `issued`.
     fn step(&mut self, action: Vec<f32>) -> PyResult<(Vec<f32>, f64, bool, Info)> {
-        let expected = self.action_len();
-        let ep = self.running()?;
-        if action.len() != expected {
-            return Err(PyValueError::new_err(format!(
-                "action has {} entries; this grid needs {expected}",
-                action.len()
-            )));
-        }
-        ep.step(&action)
-            .map(outcome)
-            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))
+        self.step_policy(&action).map(outcome)
     }
 
     /// Runs a baseline rebalancer (`nr`, `plus-one`) for one step instead of the policy.
@@ -243,6 +233,20 @@ impl Sim {
 
 impl Sim {
     /// The episode between reset() and its last step.
+    /// One interval with the policy's `action` (`step` and `step_many`).
+    fn step_policy(&mut self, action: &[f32]) -> PyResult<policy::Step> {
+        let expected = self.action_len();
+        let ep = self.running()?;
+        if action.len() != expected {
+            return Err(PyValueError::new_err(format!(
+                "action has {} entries; this grid needs {expected}",
+                action.len()
+            )));
+        }
+        ep.step(action)
+            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))
+    }
+
     fn running(&mut self) -> PyResult<&mut Episode> {
         let ep = self
             .episode
@@ -291,10 +295,7 @@ fn step_many<'py>(
         for (a, b) in action.iter_mut().zip(row.chunks_exact(size_of::<f32>())) {
             *a = f32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
         }
-        let step = sim
-            .running()?
-            .step(&action)
-            .map_err(|e| PyRuntimeError::new_err(fleetrl::error_chain(&e)))?;
+        let step = sim.step_policy(&action)?;
         obs.extend(step.obs.iter().flat_map(|x| x.to_ne_bytes()));
         rewards.push(step.reward);
         dones.push(step.done);
