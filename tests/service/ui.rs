@@ -37,23 +37,70 @@ const CHROMIUM_OWN_HOSTS: [&str; 7] = [
     "edgedl.me.gvt1.com",
 ];
 
+/// What a recording proxy saw: the first line of every request sent to it, and how many of
+/// its connections are still open (read to the end before the lines are judged).
+#[derive(Default)]
+struct Proxied {
+    lines: Mutex<Vec<String>>,
+    open: std::sync::atomic::AtomicUsize,
+}
+
+impl Proxied {
+    /// The request lines, once every connection the browser opened has closed (the browsers
+    /// have exited by then) or its reader has given up on it.
+    async fn lines(&self) -> Vec<String> {
+        use std::sync::atomic::Ordering;
+        for _ in 0..350 {
+            if self.open.load(Ordering::SeqCst) == 0 {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        self.lines.lock().unwrap().clone()
+    }
+}
+
 /// A proxy that answers nothing and records the first line of every request sent to it: the
-/// browser sends it whatever is not for loopback.
-async fn recording_proxy() -> (u16, Arc<Mutex<Vec<String>>>) {
+/// browser sends it whatever is not for loopback. A connection that closes having sent
+/// nothing is Chromium's preconnect, not a request: it is not recorded.
+async fn recording_proxy() -> (u16, Arc<Proxied>) {
+    use std::sync::atomic::Ordering;
     use tokio::io::AsyncReadExt;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let port = listener.local_addr().unwrap().port();
-    let seen = Arc::new(Mutex::new(Vec::new()));
+    let seen = Arc::new(Proxied::default());
     let log = Arc::clone(&seen);
     tokio::spawn(async move {
         while let Ok((mut stream, _)) = listener.accept().await {
-            let mut buf = [0u8; 512];
-            let n = tokio::time::timeout(Duration::from_secs(1), stream.read(&mut buf))
-                .await
-                .map_or(0, |r| r.unwrap_or(0));
-            let line = String::from_utf8_lossy(&buf[..n]);
-            let first = line.lines().next().unwrap_or("(nothing sent)").to_string();
-            log.lock().unwrap().push(first);
+            log.open.fetch_add(1, Ordering::SeqCst);
+            let log = Arc::clone(&log);
+            tokio::spawn(async move {
+                let mut sent = Vec::new();
+                let mut buf = [0u8; 512];
+                // Until the first line is complete, the browser closes, or 30 s pass.
+                let read = tokio::time::timeout(Duration::from_secs(30), async {
+                    while !sent.contains(&b'\n') {
+                        match stream.read(&mut buf).await {
+                            Ok(0) | Err(_) => break,
+                            Ok(n) => sent.extend_from_slice(&buf[..n]),
+                        }
+                    }
+                });
+                let timed_out = read.await.is_err();
+                let text = String::from_utf8_lossy(&sent);
+                match text.lines().next() {
+                    Some(first) if !first.is_empty() => {
+                        log.lines.lock().unwrap().push(first.to_string())
+                    }
+                    _ if timed_out => log
+                        .lines
+                        .lock()
+                        .unwrap()
+                        .push("(a connection held open 30 s, nothing sent)".into()),
+                    _ => {}
+                }
+                log.open.fetch_sub(1, Ordering::SeqCst);
+            });
         }
     });
     (port, seen)
@@ -142,6 +189,17 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
     let c = app.client.clone();
     let url = format!("{}/ui", c.base);
     let (proxy_port, proxied) = recording_proxy().await;
+    // The proxy records what is sent to it: a probe's request, which it never answers.
+    let probe = reqwest::Client::builder()
+        .proxy(reqwest::Proxy::http(format!("http://127.0.0.1:{proxy_port}")).unwrap())
+        .timeout(Duration::from_millis(500))
+        .build()
+        .unwrap();
+    assert!(probe.get("http://probe.invalid/x").send().await.is_err());
+    assert_eq!(
+        proxied.lines().await,
+        ["GET http://probe.invalid/x HTTP/1.1"]
+    );
 
     // The streets: every link once, sent once (a second ask with the ETag gets 304).
     let resp = c
@@ -334,8 +392,8 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
     // Whatever the page asked for elsewhere: every request the proxy saw, but Chromium's own
     // (component updates, its clock and account checks, which it makes whatever the page).
     let leaked: Vec<String> = proxied
-        .lock()
-        .unwrap()
+        .lines()
+        .await
         .iter()
         .filter(|line| {
             let target = line.split(' ').nth(1).unwrap_or("");
@@ -345,7 +403,7 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
                 .split([':', '/'])
                 .next()
                 .unwrap_or("");
-            !CHROMIUM_OWN_HOSTS.contains(&host)
+            host != "probe.invalid" && !CHROMIUM_OWN_HOSTS.contains(&host)
         })
         .cloned()
         .collect();
