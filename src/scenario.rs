@@ -42,7 +42,7 @@ pub enum Error {
         data_dir: String,
         source: import::Error,
     },
-    #[error("an operator's files: {0}")]
+    #[error("an operator's files")]
     Files(#[source] import::Error),
 }
 

@@ -386,6 +386,30 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("neither a number nor an existing file"));
+
+    // A file none of whose rows is usable: refused, its cause said once.
+    let dir = crate::TestDir::new("cli-bad-rows");
+    let bad = dir.join("outside.csv");
+    std::fs::write(
+        &bad,
+        "request_id,o_lat,o_lon,d_lat,d_lon,departure_time,passengers\nx,1,2,3,4,5,1\n",
+    )
+    .unwrap();
+    let out = fleetrl()
+        .args(["eval", "--scenario", "files", "--rebalancers", "nr"])
+        .arg("--network")
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.matches("no usable rows").count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("origin outside the network's area"),
+        "{stderr}"
+    );
 }
 
 #[test]
