@@ -65,6 +65,11 @@ impl Grid {
         self.nx * self.ny
     }
 
+    /// The side of a square of a cell's area, metres: the distance a move of one cell covers.
+    pub fn cell_side_m(&self) -> f64 {
+        (self.cell_w() * self.cell_h()).sqrt()
+    }
+
     fn cell_w(&self) -> f64 {
         self.bbox.width() / self.nx as f64
     }

@@ -296,6 +296,8 @@ pub struct Simulator {
     grid: Grid,
     snapper: Snapper,
     node_cell: Vec<CellId>,
+    /// Minutes to drive a cell at each hour's speeds (the observation's `cell_minutes`).
+    cell_minutes: [f32; 24],
     rng: SimRng,
     dispatcher: Box<dyn Dispatcher>,
 
@@ -396,6 +398,7 @@ impl Simulator {
         }
         let grid = scenario.grid;
         let snapper = Snapper::new(grid, &net);
+        let cell_minutes = crate::rebalance::cell_minutes_by_hour(&grid, &net);
         let node_cell = net
             .points()
             .iter()
@@ -441,6 +444,7 @@ impl Simulator {
             drive_ahead,
             ahead: Vec::new(),
             dropoff: vec![None; vehicles],
+            cell_minutes,
             grid,
             snapper,
             node_cell,
@@ -748,6 +752,7 @@ impl Simulator {
             interval_pickup_cost,
             interval_empty_km,
             forecast: None,
+            cell_minutes: self.cell_minutes[((t / 60) % 24) as usize],
         }
     }
 

@@ -1,9 +1,9 @@
 """Writes the small ONNX files the Rust tests refuse or accept (tests/fixtures/onnx/):
 
-- ``tiny_5x5.onnx``: a valid policy for a 5x5 grid (random weights) with full metadata, in this
-  build's layout.
+- ``tiny_5x5.onnx``: a valid policy for a 5x5 grid (random weights) with full metadata, in
+  layout v3 (the shipped policy's: V_t, R_t, the forecast, the time).
 - ``tiny_5x5_v2.onnx``: the same in layout v2 (no forecast grid): still served.
-- ``layout_mismatch.onnx``: metadata naming this build's layout on a v2-sized input.
+- ``layout_mismatch.onnx``: metadata naming layout v3 on a v2-sized input.
 - ``grid_4x4.onnx``: valid, but for a 4x4 grid.
 - ``no_metadata.onnx``: the 5x5 network without any fleetrl.* property.
 - ``wrong_layout.onnx``: metadata naming another observation/action layout.
@@ -38,7 +38,7 @@ def export(net: torch.nn.Module, obs_len: int, path: Path, props: dict[str, str]
 
 def props(grid: str, **over: str) -> dict[str, str]:
     p = {
-        "fleetrl.layout": fleetrl_sim.LAYOUT_VERSION,
+        "fleetrl.layout": "fleetrl-grid-v3",
         "fleetrl.grid": grid,
         "fleetrl.bbox_m": "-3724.662,-3891.828,3724.662,3891.828",
         "fleetrl.bbox_latlon": "41.860000,-87.690000,41.930000,-87.600000",
@@ -61,13 +61,13 @@ def main() -> None:
     out = Path(sys.argv[1])
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(0)
-    g = fleetrl_sim.LAYOUT_GRIDS
-    five = PaperNet(5, 5, 26, grids=g)
+    g = 3  # layout v3's grids, one scalar (the time)
+    five = PaperNet(5, 5, 26, grids=g, scalars=1)
     export(five, g * 25 + 1, out / "tiny_5x5.onnx", props("5x5"))
-    v2 = PaperNet(5, 5, 26, grids=2)
+    v2 = PaperNet(5, 5, 26, grids=2, scalars=1)
     export(v2, 51, out / "tiny_5x5_v2.onnx", props("5x5", **{"fleetrl.layout": "fleetrl-grid-v2"}))
     export(v2, 51, out / "layout_mismatch.onnx", props("5x5"))
-    export(PaperNet(4, 4, 17, grids=g), g * 16 + 1, out / "grid_4x4.onnx", props("4x4"))
+    export(PaperNet(4, 4, 17, grids=g, scalars=1), g * 16 + 1, out / "grid_4x4.onnx", props("4x4"))
     export(five, g * 25 + 1, out / "no_metadata.onnx", {})
     export(
         five,
@@ -75,7 +75,9 @@ def main() -> None:
         out / "wrong_layout.onnx",
         props("5x5", **{"fleetrl.layout": "fleetrl-grid-v0"}),
     )
-    export(PaperNet(5, 5, 10, grids=g), g * 25 + 1, out / "short_action.onnx", props("5x5"))
+    export(
+        PaperNet(5, 5, 10, grids=g, scalars=1), g * 25 + 1, out / "short_action.onnx", props("5x5")
+    )
     print(f"wrote fixtures to {out}")
 
 

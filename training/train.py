@@ -125,8 +125,9 @@ class Args:
     """Also copy the best policy to this path at the end (e.g. models/policy.onnx)."""
     init_from: str = ""
     """Start the actor from this ONNX policy, e.g. models/policy.onnx (fine-tuning; the critic
-    and the log-std start fresh; same actor and grid shape; a percell layout-v2 file gets zero
-    weights for v3's forecast channel, so it starts acting as it did)."""
+    and the log-std start fresh; same actor and grid shape; a file of an older layout, v3 or
+    v4 (or a percell v2), gets zero weights for what it did not read, so it starts acting as it
+    did)."""
     fresh: bool = False
     """Start over even when the run has a checkpoint."""
     address: str = ""
@@ -271,18 +272,27 @@ class GridEncoder(nn.Module):
 
 
 class PaperNet(nn.Module):
-    """One grid encoder per grid of the layout (V_t, R_t and in v3 the forecast) + time -> FC
-    128 -> ``out`` outputs."""
+    """One grid encoder per grid of the layout (V_t, R_t and from v3 the forecast) + the
+    scalars (the time, in v5 the cell minutes) -> FC 128 -> ``out`` outputs."""
 
-    def __init__(self, nx: int, ny: int, out: int, hidden: int = 128, grids: int | None = None):
+    def __init__(
+        self,
+        nx: int,
+        ny: int,
+        out: int,
+        hidden: int = 128,
+        grids: int | None = None,
+        scalars: int | None = None,
+    ):
         super().__init__()
         self.cells = nx * ny
         self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
+        self.scalars = scalars or fleetrl_sim.LAYOUT_SCALARS
         self.free_vehicles = GridEncoder(nx, ny)
         self.waiting_requests = GridEncoder(nx, ny)
         if self.grids == 3:
             self.forecast = GridEncoder(nx, ny)
-        features = self.grids * self.free_vehicles.out_features + 1
+        features = self.grids * self.free_vehicles.out_features + self.scalars
         self.head = nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, out))
 
     def forward(self, obs):
@@ -297,8 +307,8 @@ class PaperNet(nn.Module):
 class PerCellNet(nn.Module):
     """The per-cell actor: the same weights decide every cell from its neighbourhood.
 
-    Input channels per cell: free vehicles, recent requests, (layout v3) the forecast, and the
-    time of day (broadcast).
+    Input channels per cell: free vehicles, recent requests, (from layout v3) the forecast, and
+    the scalars broadcast: the time of day and (layout v5) the minutes to drive a cell.
     Two 3x3 convolutions (zero padding: outside the grid nobody waits and nothing is free) give
     16 features per cell; a 1x1 convolution turns them into the cell's preference. The count
     (the action's last entry) comes from the features pooled over the grid (mean and max), the
@@ -307,28 +317,36 @@ class PerCellNet(nn.Module):
     untrained actor is the decoder's prior (a = 0).
     """
 
-    def __init__(self, nx: int, ny: int, hidden: int = 16, grids: int | None = None):
+    def __init__(
+        self,
+        nx: int,
+        ny: int,
+        hidden: int = 16,
+        grids: int | None = None,
+        scalars: int | None = None,
+    ):
         super().__init__()
         self.nx, self.ny, self.cells = nx, ny, nx * ny
         self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
+        self.scalars = scalars or fleetrl_sim.LAYOUT_SCALARS
         self.features = nn.Sequential(
-            nn.Conv2d(self.grids + 1, hidden, 3, padding=1),
+            nn.Conv2d(self.grids + self.scalars, hidden, 3, padding=1),
             nn.ReLU(),
             nn.Conv2d(hidden, hidden, 3, padding=1),
             nn.ReLU(),
         )
         self.preference = nn.Conv2d(hidden, 1, 1)
         self.count = nn.Sequential(
-            nn.Linear(2 * hidden + self.grids + 1, 32), nn.ReLU(), nn.Linear(32, 1)
+            nn.Linear(2 * hidden + self.grids + self.scalars, 32), nn.ReLU(), nn.Linear(32, 1)
         )
         for last in (self.preference, self.count[-1]):
             nn.init.zeros_(last.bias)
             nn.init.normal_(last.weight, std=0.01)
 
     def forward(self, obs):
-        c, b, g = self.cells, obs.shape[0], self.grids
+        c, b, g, k = self.cells, obs.shape[0], self.grids, self.scalars
         grids = obs[:, : g * c].reshape(b, g, self.ny, self.nx)
-        t = obs[:, g * c :].reshape(b, 1, 1, 1).expand(b, 1, self.ny, self.nx)
+        t = obs[:, g * c :].reshape(b, k, 1, 1).expand(b, k, self.ny, self.nx)
         f = self.features(torch.cat([grids, t], dim=1))
         pref = self.preference(f).reshape(b, c)
         pooled = torch.cat(
@@ -563,23 +581,11 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
     except Exception as e:  # onnx raises DecodeError and others for a file that is not a model
         raise SystemExit(f"--init-from {str(path)!r}: not an ONNX model ({e})") from None
     meta = {p.key: p.value for p in model.metadata_props}
-    # A percell v2 actor becomes a v3 one that ignores the forecast: zero weights for it.
-    migrate = (
-        meta.get("fleetrl.layout") == V2_LAYOUT
-        and fleetrl_sim.LAYOUT_VERSION in (V3_LAYOUT, V4_LAYOUT)
-        and actor == "percell"
-    )
-    # v4 reads v3's observation and action vectors: a v3 actor's weights serve as they are
-    # (v4's count reaches zero below a = -1/2, where v3's stopped at a quarter).
-    same_vectors = (
-        meta.get("fleetrl.layout") == V3_LAYOUT and fleetrl_sim.LAYOUT_VERSION == V4_LAYOUT
-    )
+    # A file of an older layout is migrated step by step to this run's, acting as it did.
+    layout = meta.get("fleetrl.layout")
+    order = LAYOUTS[: LAYOUTS.index(fleetrl_sim.LAYOUT_VERSION) + 1]
+    migratable = order if actor == "percell" else order[1:]  # v2 -> v3: percell only
     want = {
-        "fleetrl.layout": V2_LAYOUT
-        if migrate
-        else V3_LAYOUT
-        if same_vectors
-        else fleetrl_sim.LAYOUT_VERSION,
         "fleetrl.actor": actor,
         "fleetrl.grid": f"{grid[0]}x{grid[1]}",
     }
@@ -587,22 +593,60 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
         if meta.get(key) != value:
             raise SystemExit(
                 f"--init-from {str(path)!r}: its {key} is {meta.get(key)!r}, this run's is"
-                f" {value!r} (--actor, --grid and the layout must match to fine-tune; a"
-                f" percell {V2_LAYOUT} file is migrated)"
+                f" {value!r} (--actor and --grid must match to fine-tune)"
             )
+    if layout not in migratable:
+        raise SystemExit(
+            f"--init-from {str(path)!r}: its fleetrl.layout is {layout!r}, this run's is"
+            f" {fleetrl_sim.LAYOUT_VERSION!r}; a file of {', '.join(migratable)} is migrated"
+        )
     weights = {
         init.name.removeprefix("actor."): numpy_helper.to_array(init)
         for init in model.graph.initializer
         if init.name.startswith("actor.")
     }
-    if migrate:
-        weights = migrate_percell_v2(weights)
+    for older, newer in zip(order, order[1:], strict=False):
+        if LAYOUTS.index(layout) <= LAYOUTS.index(older):
+            weights = MIGRATIONS[newer](weights, actor)
     return weights
 
 
 V2_LAYOUT = "fleetrl-grid-v2"
 V3_LAYOUT = "fleetrl-grid-v3"
 V4_LAYOUT = "fleetrl-grid-v4"
+V5_LAYOUT = "fleetrl-grid-v5"
+LAYOUTS = [V2_LAYOUT, V3_LAYOUT, V4_LAYOUT, V5_LAYOUT]
+
+
+V5_NEW_SCALARS = 2  # the cell minutes and the fleet per cell, after the time
+
+
+def migrate_to_v5(weights: dict[str, np.ndarray], actor: str) -> dict[str, np.ndarray]:
+    """A v4 actor's weights for layout v5, acting exactly as before: v5 appends the cell
+    minutes and the fleet per cell after the time, so the first convolution (percell) gets two
+    last input channels, and the count head (percell) or the head (paper) two last input
+    columns, all with zero weights."""
+    out = dict(weights)
+
+    def widened(w):
+        return np.concatenate([w, np.zeros_like(w[:, :V5_NEW_SCALARS])], axis=1)
+
+    if actor == "percell":
+        out["features.0.weight"] = widened(weights["features.0.weight"])  # [h, grids+1, k, k]
+        out["count.0.weight"] = widened(weights["count.0.weight"])  # [32, 2h + grids + 1]
+    else:
+        out["head.0.weight"] = widened(weights["head.0.weight"])  # [h, grids x features + 1]
+    return out
+
+
+# Each layout from the one before: v3 adds the forecast grid (a percell v2 actor gets zero
+# weights for it), v4 reads v3's vectors (its count reaches zero below a = -1/2, where v3's
+# stopped at a quarter: the weights serve as they are), v5 adds the cell minutes.
+MIGRATIONS = {
+    V3_LAYOUT: lambda w, actor: migrate_percell_v2(w),
+    V4_LAYOUT: lambda w, actor: dict(w),
+    V5_LAYOUT: migrate_to_v5,
+}
 
 
 def migrate_percell_v2(weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

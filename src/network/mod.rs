@@ -128,6 +128,15 @@ impl RoadNetwork {
         self.profile_times[self.hour_profile[hour] as usize][e.idx()]
     }
 
+    /// The network's speed when entered at `hour`: every edge's length over every edge's time
+    /// (a distance-weighted harmonic mean, what a drive over all of it averages), m/s.
+    pub fn mean_speed_mps(&self, hour: usize) -> f64 {
+        let times = &self.profile_times[self.hour_profile[hour] as usize];
+        let metres: f64 = self.edge_len_m.iter().map(|&m| m as f64).sum();
+        let seconds: f64 = times.iter().map(|&s| s as f64).sum();
+        if seconds > 0.0 { metres / seconds } else { 0.0 }
+    }
+
     /// Number of distinct routing profiles (memory: `n` bytes per target driven to, each).
     pub fn routing_profile_count(&self) -> usize {
         self.routing_profiles.len()

@@ -18,8 +18,17 @@
 //!   ([`crate::rebalance::shrink_forecast`]); `R_t` again when there is
 //!   none (a persistence forecast).
 //! - `[3 cells]`: time of day, `minute / 1440` in `[0, 1)`.
+//! - `[3 cells + 1]` (layout v5): the minutes a vehicle takes to drive one cell at this hour's
+//!   speeds (the observation's `cell_minutes`: a cell's side over the network's mean speed),
+//!   over [`CELL_MINUTES_SCALE`].
+//! - `[3 cells + 2]` (layout v5): the fleet per cell, `log2(1 + fleet / cells) / 8`
+//!   ([`fleet_density`]): 0.29 for 100 vehicles on 25 cells, 0.67 for 1,000, 0.05 for 8.
 //!
-//! The grids are clipped to [`OBS_CLIP`].
+//! The grids count per vehicle, so 15 vehicles over 25 cells read like 1,000 do; what differs
+//! is how far a move goes (from cell to cell, or within one) and how long it takes: the two
+//! numbers v5 adds.
+//!
+//! The grids (and the cell minutes) are clipped to [`OBS_CLIP`].
 //!
 //! # Action: `cells + 1` floats, each clipped to `[-1, 1]`
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
@@ -41,6 +50,7 @@
 //! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
 //! # Older layouts
+//! [`Layout::V4`] is v5 without the cell minutes; a v4 model is served in its own layout.
 //! [`Layout::V3`] is v4 but for the count below `a = -1/2`; a v3 model is served in its own
 //! layout. [`Layout::V2`] (`models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
 //! the count and prior from `R_t` alone. A v2 model is served in its own layout.
@@ -68,13 +78,16 @@ pub enum Layout {
     /// V3's observation; the count reaches zero ([`count_factor`]), so a policy can hold the
     /// fleet where it is when every vehicle is needed where it stands.
     V4,
+    /// V4, the minutes to drive a cell and the fleet per cell (how far and how long a move
+    /// goes).
+    V5,
 }
 
 impl Layout {
     /// The layout new models are trained for.
-    pub const CURRENT: Layout = Layout::V4;
+    pub const CURRENT: Layout = Layout::V5;
     /// Every layout this build runs, oldest first.
-    pub const ALL: [Layout; 3] = [Layout::V2, Layout::V3, Layout::V4];
+    pub const ALL: [Layout; 4] = [Layout::V2, Layout::V3, Layout::V4, Layout::V5];
 
     /// The name in the model's metadata.
     pub const fn name(self) -> &'static str {
@@ -82,6 +95,7 @@ impl Layout {
             Layout::V2 => "fleetrl-grid-v2",
             Layout::V3 => "fleetrl-grid-v3",
             Layout::V4 => "fleetrl-grid-v4",
+            Layout::V5 => "fleetrl-grid-v5",
         }
     }
 
@@ -89,22 +103,31 @@ impl Layout {
         Self::ALL.into_iter().find(|l| l.name() == s)
     }
 
-    /// Grids in the observation (two in v2, three in v3 and v4).
+    /// Grids in the observation (two in v2, three from v3 on).
     pub const fn grids(self) -> usize {
         match self {
             Layout::V2 => 2,
-            Layout::V3 | Layout::V4 => 3,
+            Layout::V3 | Layout::V4 | Layout::V5 => 3,
         }
     }
 
-    /// Whether the observation carries the forecast `F_t` (v3 and v4).
+    /// Numbers after the grids: the time of day, and in v5 the cell minutes and the fleet
+    /// per cell.
+    pub const fn scalars(self) -> usize {
+        match self {
+            Layout::V2 | Layout::V3 | Layout::V4 => 1,
+            Layout::V5 => 3,
+        }
+    }
+
+    /// Whether the observation carries the forecast `F_t` (v3 on).
     pub const fn has_forecast(self) -> bool {
         !matches!(self, Layout::V2)
     }
 
     /// Length of the observation vector of a grid of `cells` cells.
     pub const fn obs_len(self, cells: usize) -> usize {
-        self.grids() * cells + 1
+        self.grids() * cells + self.scalars()
     }
 
     /// Length of the action vector of a grid of `cells` cells.
@@ -125,6 +148,10 @@ impl Layout {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
+        if self == Layout::V5 {
+            out.push((obs.cell_minutes / CELL_MINUTES_SCALE).clamp(0.0, OBS_CLIP));
+            out.push(fleet_density(obs.fleet_size, cells));
+        }
         out
     }
 
@@ -152,11 +179,11 @@ impl Layout {
         let free = obs.free_vehicles.total();
         let factor = match self {
             Layout::V2 | Layout::V3 => (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp(),
-            Layout::V4 => count_factor(clip(action[cells])),
+            Layout::V4 | Layout::V5 => count_factor(clip(action[cells])),
         };
         let basis = match self {
             Layout::V2 => obs.waiting_requests.total() as f64,
-            Layout::V3 | Layout::V4 => forecast_or_recent(obs)
+            Layout::V3 | Layout::V4 | Layout::V5 => forecast_or_recent(obs)
                 .iter()
                 .map(|&x| x.max(0.0) as f64)
                 .sum(),
@@ -164,7 +191,7 @@ impl Layout {
         let n = ((basis * factor).round() as u64).min(free);
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
-            Layout::V3 | Layout::V4 => forecast_prior_shares(obs),
+            Layout::V3 | Layout::V4 | Layout::V5 => forecast_prior_shares(obs),
         };
         let weights: Vec<f64> = action[..cells]
             .iter()
@@ -179,6 +206,15 @@ impl Layout {
 pub const LAYOUT_VERSION: &str = Layout::CURRENT.name();
 /// Grids in the observation are clipped to `[0, OBS_CLIP]`.
 pub const OBS_CLIP: f32 = 10.0;
+/// Layout v5 reads the minutes to drive a cell over this: 0.12 for 1.5 km cells at 45 km/h,
+/// 0.6 at 15 km/h.
+pub const CELL_MINUTES_SCALE: f32 = 10.0;
+
+/// Layout v5's fleet per cell: `log2(1 + fleet / cells) / 8`, clipped to [`OBS_CLIP`]; a log
+/// because 8 vehicles or 10,000 over 25 cells both occur.
+pub fn fleet_density(fleet: u32, cells: usize) -> f32 {
+    ((1.0 + fleet as f64 / cells.max(1) as f64).log2() / 8.0).clamp(0.0, OBS_CLIP as f64) as f32
+}
 /// Softmax temperature of the cell preferences: a preference of 1 against -1 weighs
 /// `e^(2 x 3) = 403` times more.
 pub const ACTION_TEMPERATURE: f32 = 3.0;
@@ -330,6 +366,7 @@ mod tests {
             interval_pickup_cost: 0.0,
             interval_empty_km: 0.0,
             forecast: None,
+            cell_minutes: 0.0,
         }
     }
 
@@ -362,7 +399,10 @@ mod tests {
             grids
         );
         let big = encode(&obs(vec![1000, 0, 500, 500], vec![400, 0, 0, 10_000], 4000));
-        assert_eq!(small, big);
+        // The same but the fleet per cell (v5's last number), which says how far moves go.
+        let n = small.len() - 1;
+        assert_eq!(small[..n], big[..n]);
+        assert!(big[n] > small[n]);
     }
 
     #[test]
@@ -442,7 +482,33 @@ mod tests {
         assert_eq!(Layout::V3.encode(&o)[8..12], v2[4..8]);
         assert_eq!(Layout::parse("fleetrl-grid-v3"), Some(Layout::V3));
         assert_eq!(Layout::parse("fleetrl-grid-v1"), None);
-        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v4");
+        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v5");
+    }
+
+    #[test]
+    fn layout_v5_adds_the_minutes_to_drive_a_cell_and_decodes_as_v4() {
+        let mut o = obs(vec![1, 2, 0, 5], vec![3, 0, 0, 1], 10);
+        o.forecast = Some(vec![0.0, 8.0, 0.0, 0.0]);
+        o.cell_minutes = 4.0;
+        let (v4, v5) = (Layout::V4.encode(&o), Layout::V5.encode(&o));
+        assert_eq!(v5.len(), Layout::V5.obs_len(4));
+        assert_eq!(v5[..v4.len()], v4[..]);
+        assert_eq!(v5[v4.len()], 0.4);
+        // 10 vehicles over 4 cells: log2(3.5) / 8.
+        assert!((v5[v4.len() + 1] - 3.5f32.log2() / 8.0).abs() < 1e-6);
+        assert_eq!(fleet_density(0, 25), 0.0);
+        assert!((fleet_density(1_000, 25) - 41f32.log2() / 8.0).abs() < 1e-6);
+        // Clipped like the grids.
+        o.cell_minutes = 1e6;
+        assert_eq!(Layout::V5.encode(&o)[v4.len()], OBS_CLIP);
+        for a in [
+            [0.0; 5],
+            [0.5, -1.0, 1.0, 0.0, -0.7],
+            [-0.3, 0.2, 0.0, 1.0, -1.0],
+        ] {
+            assert_eq!(Layout::V5.decode(&a, &o), Layout::V4.decode(&a, &o));
+        }
+        assert_eq!(Layout::parse("fleetrl-grid-v5"), Some(Layout::V5));
     }
 
     fn rng() -> crate::rng::SimRng {

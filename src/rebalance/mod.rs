@@ -50,6 +50,25 @@ pub struct Observation {
     /// reads `R_t` in its place). The simulator never fills it: it would be the future.
     #[serde(default)]
     pub forecast: Option<Vec<f32>>,
+    /// Minutes a vehicle takes to drive one cell ([`cell_minutes`]) at this hour's speeds: how
+    /// far apart the cells are in time, which the counts per cell do not say (layout v5 reads
+    /// it). 0 where unknown.
+    #[serde(default)]
+    pub cell_minutes: f32,
+}
+
+/// Minutes to drive a cell's side ([`Grid::cell_side_m`]) at `speed_mps`; 0 at no speed.
+pub fn cell_minutes(grid: &Grid, speed_mps: f64) -> f32 {
+    if speed_mps > 0.0 {
+        (grid.cell_side_m() / speed_mps / 60.0) as f32
+    } else {
+        0.0
+    }
+}
+
+/// [`cell_minutes`] for each hour of the day on `network`'s hourly speeds.
+pub fn cell_minutes_by_hour(grid: &Grid, network: &RoadNetwork) -> [f32; 24] {
+    std::array::from_fn(|h| cell_minutes(grid, network.mean_speed_mps(h)))
 }
 
 impl Observation {
@@ -380,6 +399,7 @@ mod tests {
             interval_pickup_cost: 0.0,
             interval_empty_km: 0.0,
             forecast: None,
+            cell_minutes: 0.0,
         }
     }
 

@@ -204,6 +204,9 @@ pub struct Config {
     /// `{x}` and `{y}` (a tile server of your own). None (the default): the page draws the
     /// road network only and loads nothing from elsewhere.
     pub map_tile_url: Option<String>,
+    /// `speed_kmh`: how fast vehicles drive in the area, for a layout-v5 policy's minutes to
+    /// drive a cell, where no `network` is configured (with one, its hourly speeds count).
+    pub speed_kmh: f64,
 }
 
 impl Default for Config {
@@ -246,9 +249,13 @@ impl Default for Config {
             record_log: None,
             rebalancer: Rebalancer::Rl,
             map_tile_url: None,
+            speed_kmh: DEFAULT_SPEED_KMH,
         }
     }
 }
+
+/// `speed_kmh` unless configured: a city's mean driving speed, lights and turns included.
+pub const DEFAULT_SPEED_KMH: f64 = 25.0;
 
 /// The environment variables [`Config::load`] reads, each over its key.
 pub const ENV_VARS: [&str; 18] = [
@@ -470,6 +477,9 @@ impl Config {
         if !(self.max_fraction.is_finite() && (0.0..=1.0).contains(&self.max_fraction)) {
             return bad("max_fraction must be within 0..=1");
         }
+        if !(self.speed_kmh.is_finite() && self.speed_kmh > 0.0) {
+            return bad("speed_kmh must be a positive number of km/h");
+        }
         for (name, v) in [
             ("delivery_timeout_s", self.delivery_timeout),
             ("late_grace_s", self.late_grace),
@@ -563,6 +573,13 @@ mod tests {
         let env = |k: &str| (k == "FLEETRL_MAX_FRACTION").then(|| "2".to_string());
         let err = Config::load(None, env).unwrap_err().to_string();
         assert!(err.contains("max_fraction"), "{err}");
+        for speed in ["0", "-3", "nan"] {
+            std::fs::write(&file, format!("speed_kmh = {speed}\n")).unwrap();
+            let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
+            assert!(err.contains("speed_kmh"), "{speed}: {err}");
+        }
+        std::fs::write(&file, "speed_kmh = 18\n").unwrap();
+        assert_eq!(Config::load(Some(&file), |_| None).unwrap().speed_kmh, 18.0);
 
         // The documented example file is the defaults, key for key.
         let example = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/fleetrl.toml");

@@ -28,7 +28,6 @@ pub mod shadow;
 pub mod shadow_runs;
 pub mod state;
 
-use crate::geom::LatLonBox;
 use crate::policy::OnnxPolicy;
 use crate::rebalance::Observation;
 use config::{Clock, Config};
@@ -488,6 +487,7 @@ impl App {
             config::Rebalancer::Rl => {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
+                obs.cell_minutes = self.area.cell_minutes(obs.minute);
                 if obs.forecast.is_none()
                     && let Some(f) = self.forecast(interval)
                 {
@@ -689,13 +689,10 @@ fn load_policy(cfg: &Config) -> Result<OnnxPolicy, Error> {
     OnnxPolicy::load(&cfg.model, cfg.onnxruntime.as_deref()).map_err(|e| model_error(cfg, e))
 }
 
-/// In shadow mode, the scenario's name and its area's box: shadow mode plays a bundled
-/// scenario, so its area is the default, and a configured one must cover the scenario's
-/// network (else every observation would be wrong).
-fn shadow_box(
-    cfg: &Config,
-    shadow: &shadow_runs::Registry,
-) -> Result<Option<(String, LatLonBox)>, Error> {
+/// In shadow mode, the scenario's area (its box, and its network's speeds): shadow mode plays
+/// a bundled scenario, so its area is the default, and a configured one must cover the
+/// scenario's network (else every observation would be wrong).
+fn shadow_area(cfg: &Config, shadow: &shadow_runs::Registry) -> Result<Option<Area>, Error> {
     let config::Target::Sim(name) = cfg.target() else {
         return Ok(None);
     };
@@ -714,19 +711,20 @@ fn shadow_box(
              (FLEETRL_BBOX) to use the scenario's, or widen it"
         )));
     }
-    Ok(Some((name.to_string(), sim)))
+    Ok(Some(area))
 }
 
 /// The service area: the configured box, else the shadow scenario's, else the model's
-/// training box; on the operator's road network when one is configured; checked against the
-/// policy's grid.
+/// training box; on the operator's road network when one is configured (driven at its speeds,
+/// else the shadow scenario's, else `speed_kmh`); checked against the policy's grid.
 fn service_area(
     cfg: &Config,
     policy: &OnnxPolicy,
     shadow: &shadow_runs::Registry,
 ) -> Result<Area, Error> {
     let info = policy.info();
-    let shadow_bbox = shadow_box(cfg, shadow)?.map(|(_, b)| b);
+    let shadow_area = shadow_area(cfg, shadow)?;
+    let shadow_bbox = shadow_area.as_ref().map(|a| a.bbox);
     let bbox = match (cfg.bbox, shadow_bbox, info.bbox_latlon) {
         (Some(b), _, _) => b,
         (None, Some(b), _) => b,
@@ -744,7 +742,11 @@ fn service_area(
             ));
         }
     };
-    let mut area = Area::new(bbox, info.nx, info.ny);
+    let mut area = Area::new(bbox, info.nx, info.ny).with_speed_kmh(cfg.speed_kmh);
+    // Shadow mode drives at the scenario's speeds (what `fleetrl eval` shows the policy).
+    if let Some(sim) = &shadow_area {
+        area.speed_mps = sim.speed_mps;
+    }
     if let Some(path) = &cfg.network {
         area = on_road_network(area, path)?;
     }

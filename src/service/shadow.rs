@@ -276,7 +276,9 @@ pub fn area_of(day: &Scenario) -> Result<Area, Error> {
     let (lo, hi) = (proj.unproject(b.min), proj.unproject(b.max));
     let bbox = crate::geom::LatLonBox::new(lo.lat, lo.lon, hi.lat, hi.lon)
         .expect("a grid's box has a positive extent, unprojected into degrees");
-    Ok(Area::new(bbox, day.grid.nx(), day.grid.ny()))
+    let mut area = Area::new(bbox, day.grid.nx(), day.grid.ny());
+    area.speed_mps = std::array::from_fn(|h| day.network.mean_speed_mps(h));
+    Ok(area)
 }
 
 /// Replays `spec` through the service's snapshot and advice path (validation, aggregates,

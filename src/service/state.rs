@@ -32,6 +32,9 @@ pub struct Area {
     pub bbox: LatLonBox,
     /// The operator's road network (`network` in the config): advice points snap to its nodes.
     pub network: Option<std::sync::Arc<AreaNetwork>>,
+    /// How fast vehicles drive per hour of the day, m/s: the network's hourly mean speeds, or
+    /// `speed_kmh` without one. What a cell takes to drive (the observation's `cell_minutes`).
+    pub speed_mps: [f64; 24],
 }
 
 /// An operator's road network in the area's plane: its nodes' positions for `G^-1`'s snapping.
@@ -40,6 +43,8 @@ pub struct AreaNetwork {
     latlon: Vec<LatLon>,
     /// The links as undirected node pairs `(a, b)`, `a < b`, each once: what the map draws.
     links: Vec<[u32; 2]>,
+    /// The network's mean speed at each hour of the day, m/s.
+    speed_mps: [f64; 24],
 }
 
 impl std::fmt::Debug for AreaNetwork {
@@ -90,6 +95,7 @@ impl AreaNetwork {
             snapper: Snapper::from_points(area.grid, points),
             latlon,
             links,
+            speed_mps: std::array::from_fn(|h| network.mean_speed_mps(h)),
         })
     }
 
@@ -130,13 +136,28 @@ impl Area {
             projection,
             bbox,
             network: None,
+            speed_mps: [super::config::DEFAULT_SPEED_KMH / 3.6; 24],
         }
     }
 
-    /// The same area with advice snapped to `network`'s nodes.
+    /// The same area with advice snapped to `network`'s nodes, driven at its speeds.
     pub fn with_network(mut self, network: AreaNetwork) -> Self {
+        self.speed_mps = network.speed_mps;
         self.network = Some(std::sync::Arc::new(network));
         self
+    }
+
+    /// The same area driven at `kmh` at every hour.
+    pub fn with_speed_kmh(mut self, kmh: f64) -> Self {
+        self.speed_mps = [kmh / 3.6; 24];
+        self
+    }
+
+    /// Minutes to drive one cell at local minute-of-day `minute`'s hour
+    /// ([`crate::rebalance::cell_minutes`]).
+    pub fn cell_minutes(&self, minute: u32) -> f32 {
+        let hour = (minute / 60 % 24) as usize;
+        crate::rebalance::cell_minutes(&self.grid, self.speed_mps[hour])
     }
 
     /// The grid's cells as a GeoJSON `FeatureCollection` of WGS84 polygons (each cell's corners
@@ -658,6 +679,7 @@ fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -
         interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
         forecast: None,
+        cell_minutes: 0.0,
     }
 }
 
@@ -841,6 +863,18 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    #[test]
+    fn a_cell_takes_its_side_at_the_areas_speed_to_drive() {
+        let area = Area::new(LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap(), 5, 5);
+        let side = area.grid.cell_side_m();
+        assert!((1_000.0..2_000.0).contains(&side), "{side} m");
+        let at = |a: &Area| a.cell_minutes(8 * 60) as f64;
+        let want = side / (crate::service::config::DEFAULT_SPEED_KMH / 3.6) / 60.0;
+        assert!((at(&area) - want).abs() < 1e-4);
+        let slow = area.clone().with_speed_kmh(12.5);
+        assert!((at(&slow) - 2.0 * want).abs() < 1e-4);
     }
 
     #[test]

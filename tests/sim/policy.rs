@@ -96,6 +96,7 @@ fn a_v2_model_is_served_in_its_layout_and_a_v3_one_reads_the_forecast() {
         interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
         forecast: None,
+        cell_minutes: 0.0,
     };
     let with = Observation {
         forecast: Some((0..25).map(|i| if i == 12 { 30.0 } else { 0.0 }).collect()),
@@ -235,10 +236,23 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
     let forecast = Forecast::record(&source.training_day(seed), 60).rescaled_for(400, 1_200);
     let mut ep = Episode::start(&source, &spec(0.0), seed).unwrap();
     assert!(ep.has_forecast());
-    assert_eq!(ep.obs_len(), Layout::V3.obs_len(25));
+    assert_eq!(ep.obs_len(), Layout::V5.obs_len(25));
+    assert_eq!(Layout::V5.obs_len(25), Layout::V3.obs_len(25) + 2);
     let mut rng = rand::SeedableRng::seed_from_u64(0);
     for _ in 0..6 {
         let obs = ep.observation().clone();
+        // The minutes to drive a cell: its side at the network's mean speed of the hour, the
+        // last number of the vector.
+        let day = source.training_day(seed);
+        let hour = (obs.minute / 60 % 24) as usize;
+        let want_minutes = day.grid.cell_side_m() / day.network.mean_speed_mps(hour) / 60.0;
+        assert!((obs.cell_minutes as f64 - want_minutes).abs() < 1e-4);
+        assert!(
+            (0.5..20.0).contains(&want_minutes),
+            "{want_minutes} min a cell"
+        );
+        assert_eq!(ep.obs()[76], obs.cell_minutes / policy::CELL_MINUTES_SCALE);
+        assert_eq!(ep.obs()[77], policy::fleet_density(30, 25));
         // t-SAR's matrix for the interval, shrunk toward R_t by the trips recorded in it and
         // the free vehicles.
         let mut want = forecast.at(obs.minute).unwrap();

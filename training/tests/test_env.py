@@ -87,7 +87,12 @@ def test_observations_are_scale_free():
     # The whole fleet is free at midnight: the free-vehicle grid sums to `cells` at any size.
     assert o_small[:cells].sum() == pytest.approx(cells, rel=1e-5)
     assert o_big[:cells].sum() == pytest.approx(cells, rel=1e-5)
-    assert o_small[-1] == o_big[-1] == 0.0
+    # Midnight, on the same city: the same time and the same minutes to drive a cell; the
+    # fleet per cell is what tells the sizes apart.
+    assert o_small[3 * cells] == o_big[3 * cells] == 0.0
+    assert o_small[3 * cells + 1] == o_big[3 * cells + 1] > 0.0
+    assert o_small[-1] == pytest.approx(np.log2(1 + 100 / 25) / 8)
+    assert o_big[-1] == pytest.approx(np.log2(1 + 1_000 / 25) / 8)
 
 
 def test_bad_arguments_are_clear_errors():
@@ -152,7 +157,7 @@ def test_the_forecast_grid_is_t_sars_or_r_t_on_days_without_one():
     cells = 25
     assert fleetrl_sim.LAYOUT_GRIDS == 3
     env = FleetEnv({**SMALL, "no_forecast_share": 0.0})
-    assert env.observation_space.shape == (3 * cells + 1,)
+    assert env.observation_space.shape == (3 * cells + 3,)
     obs, _ = env.reset(options={"day_seed": 5})
     assert env.sim.has_forecast
     action = np.zeros(env.action_space.shape, dtype=np.float32)

@@ -59,7 +59,7 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v4"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v5"
     assert props["fleetrl.objective"] == "pickup"
     assert props["fleetrl.rebalance_interval_min"] == "60"
     assert props["fleetrl.grid"] == "5x5"
@@ -121,11 +121,17 @@ def test_trains_on_an_operators_own_files(tmp_path):
 def test_fine_tunes_from_a_shipped_policy(tmp_path):
     shipped = TRAINING.parent / "models" / "policy.onnx"
     # At learning rate 0 the fine-tuned actor is the shipped one, weight for weight: the file's
-    # weights reached the learner (and the export), not a fresh initialisation.
+    # weights reached the learner (and the export), not a fresh initialisation. The shipped
+    # file is layout v3: v5's cell minutes and fleet per cell come in with zero weights (two
+    # last input channels of the first convolution, two last input columns of the count head).
+    assert {p.key: p.value for p in onnx.load(str(shipped)).metadata_props}[
+        "fleetrl.layout"
+    ] == "fleetrl-grid-v3"
     done = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--lr", "0")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert f"actor initialised from {shipped}" in done.stdout
-    tuned = onnx.load(str(tmp_path / f"{RUN}-from-policy" / "policy.onnx"))
+    tuned_path = tmp_path / f"{RUN}-from-policy" / "policy.onnx"
+    tuned = onnx.load(str(tuned_path))
 
     def weights(model):
         return {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
@@ -134,12 +140,32 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     got = weights(tuned)
     assert sorted(got) == sorted(source)
     for name, value in source.items():
-        np.testing.assert_array_equal(got[name], value, err_msg=name)
+        if name in ("actor.features.0.weight", "actor.count.0.weight"):
+            assert got[name].shape[1] == value.shape[1] + 2, name
+            np.testing.assert_array_equal(got[name][:, :-2], value, err_msg=name)
+            assert not got[name][:, -2:].any(), name
+        else:
+            np.testing.assert_array_equal(got[name], value, err_msg=name)
     props = {p.key: p.value for p in tuned.metadata_props}
     assert props["fleetrl.init_from"].startswith("policy.onnx (")
+    # So it acts as the shipped file whatever the cell minutes.
+    rng = np.random.default_rng(1)
+    obs3 = rng.uniform(0, 3, size=(32, 76)).astype(np.float32)
+    obs3[:, 75] = rng.uniform(0, 1, size=32)
+    obs5 = np.concatenate([obs3, rng.uniform(0, 2, size=(32, 2)).astype(np.float32)], axis=1)
+    sessions = [
+        ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
+        for p in (shipped, tuned_path)
+    ]
+    np.testing.assert_allclose(
+        sessions[1].run(["action"], {"obs": obs5})[0],
+        sessions[0].run(["action"], {"obs": obs3})[0],
+        rtol=1e-5,
+        atol=1e-6,
+    )
 
-    # A layout-v2 file (manhattan.onnx) is migrated: the v3 actor at learning rate 0 gives the
-    # v2 file's actions whatever the forecast grid holds.
+    # A layout-v2 file (manhattan.onnx) is migrated: the v5 actor at learning rate 0 gives the
+    # v2 file's actions whatever the forecast grid and the cell minutes hold.
     v2 = TRAINING.parent / "models" / "manhattan.onnx"
     assert {p.key: p.value for p in onnx.load(str(v2)).metadata_props}[
         "fleetrl.layout"
@@ -151,7 +177,8 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     obs2 = rng.uniform(0, 3, size=(32, 51)).astype(np.float32)
     obs2[:, 50] = rng.uniform(0, 1, size=32)
     forecast = rng.uniform(0, 3, size=(32, 25)).astype(np.float32)
-    obs3 = np.concatenate([obs2[:, :50], forecast, obs2[:, 50:]], axis=1)
+    minutes = rng.uniform(0, 2, size=(32, 2)).astype(np.float32)
+    obs3 = np.concatenate([obs2[:, :50], forecast, obs2[:, 50:], minutes], axis=1)
     run = {
         p: ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]) for p in (v2, migrated)
     }
