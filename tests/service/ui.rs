@@ -321,7 +321,20 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
     );
     let id2 = attr(&later, canvas, "data-advice-id").unwrap();
     assert_ne!(id2, id1, "the advice never changed");
-    assert!(number(&later, canvas, "data-arrows") > 0 || id2.is_empty());
+    // The later advice drawn as its own moves between cells (none, some nights).
+    let (_, v) = c.get("/v1/map").await;
+    let v: serde_json::Value = serde_json::from_str(&v).unwrap();
+    let later_advice = v["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["advice_id"] == id2.as_str())
+        .expect("the page's later advice is in the day's history");
+    assert_eq!(
+        number(&later, canvas, "data-arrows") as usize,
+        arrows_of(later_advice),
+        "{later_advice}"
+    );
 
     // For the docs' screenshot, the morning rush (08:00 simulated, 48 s on): more vehicles busy.
     if std::env::var_os("FLEETRL_UI_SCREENSHOT").is_some() {
