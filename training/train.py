@@ -273,7 +273,8 @@ class GridEncoder(nn.Module):
 
 class PaperNet(nn.Module):
     """One grid encoder per grid of the layout (V_t, R_t and from v3 the forecast) + the
-    scalars (the time, in v5 the cell minutes) -> FC 128 -> ``out`` outputs."""
+    scalars (the time; in v5 also the cell minutes and the fleet per cell) -> FC 128 -> ``out``
+    outputs."""
 
     def __init__(
         self,
@@ -308,7 +309,8 @@ class PerCellNet(nn.Module):
     """The per-cell actor: the same weights decide every cell from its neighbourhood.
 
     Input channels per cell: free vehicles, recent requests, (from layout v3) the forecast, and
-    the scalars broadcast: the time of day and (layout v5) the minutes to drive a cell.
+    the scalars broadcast: the time of day and (layout v5) the minutes to drive a cell and the
+    fleet per cell.
     Two 3x3 convolutions (zero padding: outside the grid nobody waits and nothing is free) give
     16 features per cell; a 1x1 convolution turns them into the cell's preference. The count
     (the action's last entry) comes from the features pooled over the grid (mean and max), the
@@ -605,9 +607,8 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
         for init in model.graph.initializer
         if init.name.startswith("actor.")
     }
-    for older, newer in zip(order, order[1:], strict=False):
-        if LAYOUTS.index(layout) <= LAYOUTS.index(older):
-            weights = MIGRATIONS[newer](weights, actor)
+    for newer in order[order.index(layout) + 1 :]:
+        weights = MIGRATIONS[newer](weights, actor)
     return weights
 
 
@@ -641,7 +642,8 @@ def migrate_to_v5(weights: dict[str, np.ndarray], actor: str) -> dict[str, np.nd
 
 # Each layout from the one before: v3 adds the forecast grid (a percell v2 actor gets zero
 # weights for it), v4 reads v3's vectors (its count reaches zero below a = -1/2, where v3's
-# stopped at a quarter: the weights serve as they are), v5 adds the cell minutes.
+# stopped at a quarter: the weights serve as they are), v5 adds the cell minutes and the fleet
+# per cell.
 MIGRATIONS = {
     V3_LAYOUT: lambda w, actor: migrate_percell_v2(w),
     V4_LAYOUT: lambda w, actor: dict(w),

@@ -254,9 +254,11 @@ mod tests {
         assert_eq!(net.routing_profile_count(), 1);
         assert_eq!(net.travel_time_s(NodeId(0), NodeId(1), 3600.0 * 10.0), 20.0);
         // The mean speed: both edges' metres over both edges' seconds, at each hour.
+        let hourly = net.hourly_mean_speeds_mps();
         for h in [0, 10, 23] {
             let want = 2.0 / (30.0 * (1.0 + h as f64 / 10.0));
             assert!((net.mean_speed_mps(h) - want).abs() < 1e-9, "hour {h}");
+            assert_eq!(hourly[h], net.mean_speed_mps(h));
         }
     }
 

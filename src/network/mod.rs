@@ -131,8 +131,21 @@ impl RoadNetwork {
     /// The network's speed when entered at `hour`: every edge's length over every edge's time
     /// (a distance-weighted harmonic mean, what a drive over all of it averages), m/s.
     pub fn mean_speed_mps(&self, hour: usize) -> f64 {
+        self.speed_over(self.total_length_m(), hour)
+    }
+
+    /// [`mean_speed_mps`](Self::mean_speed_mps) at each hour of the day.
+    pub fn hourly_mean_speeds_mps(&self) -> [f64; 24] {
+        let metres = self.total_length_m();
+        std::array::from_fn(|h| self.speed_over(metres, h))
+    }
+
+    fn total_length_m(&self) -> f64 {
+        self.edge_len_m.iter().map(|&m| m as f64).sum()
+    }
+
+    fn speed_over(&self, metres: f64, hour: usize) -> f64 {
         let times = &self.profile_times[self.hour_profile[hour] as usize];
-        let metres: f64 = self.edge_len_m.iter().map(|&m| m as f64).sum();
         let seconds: f64 = times.iter().map(|&s| s as f64).sum();
         if seconds > 0.0 { metres / seconds } else { 0.0 }
     }

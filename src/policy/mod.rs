@@ -28,7 +28,7 @@
 //! is how far a move goes (from cell to cell, or within one) and how long it takes: the two
 //! numbers v5 adds.
 //!
-//! The grids (and the cell minutes) are clipped to [`OBS_CLIP`].
+//! The grids and v5's two numbers are clipped to [`OBS_CLIP`].
 //!
 //! # Action: `cells + 1` floats, each clipped to `[-1, 1]`
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
@@ -50,7 +50,8 @@
 //! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
 //! # Older layouts
-//! [`Layout::V4`] is v5 without the cell minutes; a v4 model is served in its own layout.
+//! [`Layout::V4`] is v5 without the cell minutes and the fleet per cell; a v4 model is served
+//! in its own layout.
 //! [`Layout::V3`] is v4 but for the count below `a = -1/2`; a v3 model is served in its own
 //! layout. [`Layout::V2`] (`models/manhattan.onnx`) has no forecast: `2 * cells + 1` floats,
 //! the count and prior from `R_t` alone. A v2 model is served in its own layout.

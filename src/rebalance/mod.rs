@@ -68,7 +68,9 @@ pub fn cell_minutes(grid: &Grid, speed_mps: f64) -> f32 {
 
 /// [`cell_minutes`] for each hour of the day on `network`'s hourly speeds.
 pub fn cell_minutes_by_hour(grid: &Grid, network: &RoadNetwork) -> [f32; 24] {
-    std::array::from_fn(|h| cell_minutes(grid, network.mean_speed_mps(h)))
+    network
+        .hourly_mean_speeds_mps()
+        .map(|speed| cell_minutes(grid, speed))
 }
 
 impl Observation {

@@ -277,7 +277,7 @@ pub fn area_of(day: &Scenario) -> Result<Area, Error> {
     let bbox = crate::geom::LatLonBox::new(lo.lat, lo.lon, hi.lat, hi.lon)
         .expect("a grid's box has a positive extent, unprojected into degrees");
     let mut area = Area::new(bbox, day.grid.nx(), day.grid.ny());
-    area.speed_mps = std::array::from_fn(|h| day.network.mean_speed_mps(h));
+    area.speed_mps = day.network.hourly_mean_speeds_mps();
     Ok(area)
 }
 

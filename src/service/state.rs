@@ -95,7 +95,7 @@ impl AreaNetwork {
             snapper: Snapper::from_points(area.grid, points),
             latlon,
             links,
-            speed_mps: std::array::from_fn(|h| network.mean_speed_mps(h)),
+            speed_mps: network.hourly_mean_speeds_mps(),
         })
     }
 
