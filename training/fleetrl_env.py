@@ -3,16 +3,17 @@
 Observation, action and reward are computed in Rust (``fleetrl::policy``), so this file, the
 service and ``fleetrl eval --rebalancers rl`` agree by construction; see training/README.md.
 
-- observation (layouts v3, v4): ``3 * cells + 1`` floats: free vehicles per cell, requests per
+- observation (layout v6): ``3 * cells + 3`` floats: free vehicles per cell, requests per
   cell over the previous interval and the forecast of the next interval's requests per cell
   (t-SAR's, from another day; ``R_t`` again on the ``no_forecast_share`` of days without one),
   each as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time of day in
-  ``[0, 1)``.
-- action: ``cells + 1`` floats in ``[-1, 1]``: per-cell preferences (softmax share around a
+  ``[0, 1)``, the minutes to drive a cell and the fleet per cell.
+- action: ``cells + 2`` floats in ``[-1, 1]``: per-cell preferences (softmax share around a
   prior of ``1 - FORECAST_WEIGHT`` of the recent requests' shares and ``FORECAST_WEIGHT`` of the
-  forecast's, temperature ``ACTION_TEMPERATURE``) and the count of rebalancing requests, the
+  forecast's, temperature ``ACTION_TEMPERATURE``), the count of rebalancing requests, the
   forecast's total times ``COUNT_RANGE ** a`` from ``a = -1/2`` up and a straight line down to
-  none at ``a = -1`` (layout v4; at most the free vehicles).
+  none at ``a = -1`` (at most the free vehicles), and the flow share ``max(0, a)``: how much
+  of it goes as min-cost flow from the cells above their target to those below it.
 - reward: ``-(wait passenger-min + cost_lambda x empty km) / fleet`` over the interval, the wait
   being the ``objective``'s: ``pickup`` (request to pick-up, the default) or ``assignment`` (the
   paper's).
@@ -65,14 +66,15 @@ DEFAULT_CONFIG = {
     "trips_file": None,
     "no_forecast_share": 0.0,
     "reward_scales": None,
+    "placement": "learned",
 }
 
 
 class FleetEnv(gym.Env):
     """``config`` keys: scenario, trips, vehicles, cost_lambda, objective,
-    rebalance_interval_min, scales, no_forecast_share, reward_scales, and for scenario ``files``
-    an operator's ``network`` (OSMnx node-link JSON) and ``trips_file`` (HIVE-style request CSV)
-    (see DEFAULT_CONFIG)."""
+    rebalance_interval_min, scales, no_forecast_share, reward_scales, placement (learned, or
+    prior: the preferences held at 0), and for scenario ``files`` an operator's ``network``
+    (OSMnx node-link JSON) and ``trips_file`` (HIVE-style request CSV) (see DEFAULT_CONFIG)."""
 
     metadata = {"render_modes": []}
 
@@ -100,6 +102,8 @@ class FleetEnv(gym.Env):
             for scenario, t, v in entries
         ]
         self.sim = self.sims[0]
+        if cfg["placement"] not in ("learned", "prior"):
+            raise ValueError(f"placement is learned or prior, got {cfg['placement']!r}")
         self.reward_scales = [float(x) for x in (cfg["reward_scales"] or [1.0] * len(self.sims))]
         if len(self.reward_scales) != len(self.sims) or not all(
             np.isfinite(x) and x > 0 for x in self.reward_scales
@@ -143,9 +147,19 @@ class FleetEnv(gym.Env):
         return obs, {"day_seed": self.day_seed}
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float32).reshape(-1)
+        action = self.acted(np.asarray(action, dtype=np.float32).reshape(1, -1))[0]
         obs, reward, done, info = self.sim.step(action.tolist())
         return np.asarray(obs, dtype=np.float32), self.scaled(reward), done, False, info
+
+    def acted(self, actions: np.ndarray) -> np.ndarray:
+        """The actions the simulator gets (one row per day): with ``placement = prior`` the
+        preferences are 0, so the decoder's prior places the requests and only the count acts
+        (the sampled noise on the preferences too)."""
+        if self.config["placement"] == "learned":
+            return actions
+        actions = actions.copy()
+        actions[:, : self.sim.action_len - fleetrl_sim.LAYOUT_HEADS] = 0.0
+        return actions
 
     def scaled(self, reward: float) -> float:
         """The simulator's reward of this day, times its size's and its world's scales."""
@@ -194,7 +208,7 @@ class FleetVecEnv(gym.vector.VectorEnv):
         if len(stepping):
             envs = [self.envs[i] for i in stepping]
             obs, raw, done = fleetrl_sim.step_many(
-                [e.sim for e in envs], actions[stepping].tobytes()
+                [e.sim for e in envs], self.envs[0].acted(actions[stepping]).tobytes()
             )
             self.obs[stepping] = np.frombuffer(obs, dtype=np.float32).reshape(len(envs), -1)
             rewards[stepping] = [e.scaled(r) for e, r in zip(envs, raw, strict=True)]

@@ -3,6 +3,8 @@
 - ``tiny_5x5.onnx``: a valid policy for a 5x5 grid (random weights) with full metadata, in
   layout v3 (the shipped policy's: V_t, R_t, the forecast, the time).
 - ``tiny_5x5_v2.onnx``: the same in layout v2 (no forecast grid): still served.
+- ``tiny_5x5_v6.onnx``: the same in layout v6 (v5's two more scalars, the flow share's one more
+  action).
 - ``layout_mismatch.onnx``: metadata naming layout v3 on a v2-sized input.
 - ``grid_4x4.onnx``: valid, but for a 4x4 grid.
 - ``no_metadata.onnx``: the 5x5 network without any fleetrl.* property.
@@ -78,6 +80,10 @@ def main() -> None:
     export(
         PaperNet(5, 5, 10, grids=g, scalars=1), g * 25 + 1, out / "short_action.onnx", props("5x5")
     )
+    # Last, so the fixtures above keep their weights.
+    v6 = PaperNet(5, 5, 27, grids=g, scalars=3)
+    v6_props = props("5x5", **{"fleetrl.layout": "fleetrl-grid-v6"})
+    export(v6, g * 25 + 3, out / "tiny_5x5_v6.onnx", v6_props)
     print(f"wrote fixtures to {out}")
 
 

@@ -64,7 +64,8 @@ def derive(src: Path, dst: Path) -> None:
     nx, ny = (int(n) for n in meta["fleetrl.grid"].split("x"))
     cells = nx * ny
     grids = 2 if meta["fleetrl.layout"] == "fleetrl-grid-v2" else 3
-    actor = PerCellNet(nx, ny, grids=grids, scalars=obs.shape[1] - grids * cells)
+    heads = next(i for i in model.graph.initializer if i.name == "actor.count.2.bias").dims[0]
+    actor = PerCellNet(nx, ny, grids=grids, scalars=obs.shape[1] - grids * cells, heads=heads)
     weights = {
         i.name.removeprefix("actor."): torch.as_tensor(numpy_helper.to_array(i).copy())
         for i in model.graph.initializer

@@ -66,6 +66,10 @@ class Args:
     actor: str = "percell"
     """The actor: percell (convolutional to a preference per cell, a pooled head for the count;
     transfers across maps) or paper (the paper's CNN with a fully connected head)."""
+    placement: str = "learned"
+    """Where the percell actor's requests go: learned (its preference per cell) or prior (the
+    preferences held at 0, so the decoder's prior places them and training learns the count
+    alone: the part that transfers, the model card's "Transfer")."""
     objective: str = "pickup"
     """The wait in the reward: pickup (request to pick-up, the rider's) or assignment (paper's)."""
     rebalance_interval_min: int = 60
@@ -182,6 +186,14 @@ def parse_args() -> Args:
             eval_days=2,
         )
     return args
+
+
+def check_placement(args: Args) -> None:
+    """``--placement`` is learned or prior, and prior needs the percell actor's two heads."""
+    if args.placement not in ("learned", "prior"):
+        raise SystemExit(f"--placement {args.placement!r}: learned or prior")
+    if args.placement == "prior" and args.actor != "percell":
+        raise SystemExit("--placement prior needs --actor percell (a count head apart)")
 
 
 def check_files(args: Args) -> None:
@@ -309,14 +321,15 @@ class PerCellNet(nn.Module):
     """The per-cell actor: the same weights decide every cell from its neighbourhood.
 
     Input channels per cell: free vehicles, recent requests, (from layout v3) the forecast, and
-    the scalars broadcast: the time of day and (layout v5) the minutes to drive a cell and the
-    fleet per cell.
+    the scalars broadcast: the time of day and (from layout v5) the minutes to drive a cell and
+    the fleet per cell.
     Two 3x3 convolutions (zero padding: outside the grid nobody waits and nothing is free) give
-    16 features per cell; a 1x1 convolution turns them into the cell's preference. The count
-    (the action's last entry) comes from the features pooled over the grid (mean and max), the
-    grids' totals and the time, through FC 32. Nothing is tied to where a cell is, so a policy
-    learnt on one map acts by the same rules on another; the last layers start at zero, so the
-    untrained actor is the decoder's prior (a = 0).
+    16 features per cell; a 1x1 convolution turns them into the cell's preference. The heads
+    after the preferences (the count; in layout v6 also the flow share) come from the features
+    pooled over the grid (mean and max), the grids' totals and the scalars, through FC 32.
+    Nothing is tied to where a cell is, so a policy learnt on one map acts by the same rules on
+    another; the last layers start at zero, so the untrained actor is the decoder's prior
+    (a = 0).
     """
 
     def __init__(
@@ -326,9 +339,12 @@ class PerCellNet(nn.Module):
         hidden: int = 16,
         grids: int | None = None,
         scalars: int | None = None,
+        placement: str = "learned",
+        heads: int | None = None,
     ):
         super().__init__()
         self.nx, self.ny, self.cells = nx, ny, nx * ny
+        self.placement = placement
         self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
         self.scalars = scalars or fleetrl_sim.LAYOUT_SCALARS
         self.features = nn.Sequential(
@@ -339,11 +355,23 @@ class PerCellNet(nn.Module):
         )
         self.preference = nn.Conv2d(hidden, 1, 1)
         self.count = nn.Sequential(
-            nn.Linear(2 * hidden + self.grids + self.scalars, 32), nn.ReLU(), nn.Linear(32, 1)
+            nn.Linear(2 * hidden + self.grids + self.scalars, 32),
+            nn.ReLU(),
+            nn.Linear(32, heads or fleetrl_sim.LAYOUT_HEADS),
         )
         for last in (self.preference, self.count[-1]):
             nn.init.zeros_(last.bias)
             nn.init.normal_(last.weight, std=0.01)
+        if placement == "prior":
+            self.hold_prior_placement()
+
+    def hold_prior_placement(self) -> None:
+        """``placement = prior``: the preference head at zero and out of training, so every
+        preference is exactly 0 and the weights export as such."""
+        for p in self.preference.parameters():
+            with torch.no_grad():
+                p.zero_()
+            p.requires_grad_(False)
 
     def forward(self, obs):
         c, b, g, k = self.cells, obs.shape[0], self.grids, self.scalars
@@ -374,7 +402,12 @@ def make_rl_module_class():
             nx, ny = self.model_config["grid"]
             act = self.action_space.shape[0]
             kind = self.model_config.get("actor", "paper")
-            self.actor = PerCellNet(nx, ny) if kind == "percell" else PaperNet(nx, ny, act)
+            placement = self.model_config.get("placement", "learned")
+            self.actor = (
+                PerCellNet(nx, ny, placement=placement)
+                if kind == "percell"
+                else PaperNet(nx, ny, act)
+            )
             self.critic = PaperNet(nx, ny, 1)
             self.log_std = nn.Parameter(torch.full((act,), self.model_config.get("log_std", -0.5)))
             if kind != "percell":  # PerCellNet starts its last layers at zero itself
@@ -531,8 +564,10 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         ),
         "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
         "fleetrl.action": (
-            "a in [-1,1]^(cells+1); share_c ~ prior_c(R_t, F_t) * exp(T*a_c);"
-            " count = min(free, round(sum F_t * COUNT_RANGE^a_last))"
+            "a in [-1,1]^(cells+2); share_c ~ prior_c(R_t, F_t) * exp(T*a_c);"
+            " count = min(free, round(sum F_t * COUNT_RANGE^a_count));"
+            " requests = (1 - phi) * that + phi * min-cost flow of free_c to the same shares"
+            " uncapped, phi = max(0, a_flow)"
         ),
         "fleetrl.forecast_weight": str(fleetrl_sim.FORECAST_WEIGHT),
         "fleetrl.no_forecast_share": str(args.no_forecast_share),
@@ -541,6 +576,7 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         "fleetrl.count_range": str(fleetrl_sim.COUNT_RANGE),
         "fleetrl.objective": args.objective,
         "fleetrl.actor": args.actor,
+        "fleetrl.placement": args.placement,
         "fleetrl.rebalance_interval_min": str(args.rebalance_interval_min),
         "fleetrl.scenario": sim.scenario,
         "fleetrl.trips": str(sim.trips),
@@ -616,7 +652,8 @@ V2_LAYOUT = "fleetrl-grid-v2"
 V3_LAYOUT = "fleetrl-grid-v3"
 V4_LAYOUT = "fleetrl-grid-v4"
 V5_LAYOUT = "fleetrl-grid-v5"
-LAYOUTS = [V2_LAYOUT, V3_LAYOUT, V4_LAYOUT, V5_LAYOUT]
+V6_LAYOUT = "fleetrl-grid-v6"
+LAYOUTS = [V2_LAYOUT, V3_LAYOUT, V4_LAYOUT, V5_LAYOUT, V6_LAYOUT]
 
 
 V5_NEW_SCALARS = 2  # the cell minutes and the fleet per cell, after the time
@@ -640,14 +677,27 @@ def migrate_to_v5(weights: dict[str, np.ndarray], actor: str) -> dict[str, np.nd
     return out
 
 
+def migrate_to_v6(weights: dict[str, np.ndarray], actor: str) -> dict[str, np.ndarray]:
+    """A v5 actor's weights for layout v6, acting exactly as before: v6 appends the flow share after
+    the count, so the last layer (the count head's, percell; the head's, paper) gets a last
+    output with zero weights and bias: a flow share of 0, v5's decoder."""
+    out = dict(weights)
+    last = "count.2" if actor == "percell" else "head.2"
+    w, b = weights[f"{last}.weight"], weights[f"{last}.bias"]  # [outputs, inputs], [outputs]
+    out[f"{last}.weight"] = np.concatenate([w, np.zeros_like(w[:1])], axis=0)
+    out[f"{last}.bias"] = np.concatenate([b, np.zeros_like(b[:1])])
+    return out
+
+
 # Each layout from the one before: v3 adds the forecast grid (a percell v2 actor gets zero
 # weights for it), v4 reads v3's vectors (its count reaches zero below a = -1/2, where v3's
 # stopped at a quarter: the weights serve as they are), v5 adds the cell minutes and the fleet
-# per cell.
+# per cell, v6 the flow share.
 MIGRATIONS = {
     V3_LAYOUT: lambda w, actor: migrate_percell_v2(w),
     V4_LAYOUT: lambda w, actor: dict(w),
     V5_LAYOUT: migrate_to_v5,
+    V6_LAYOUT: migrate_to_v6,
 }
 
 
@@ -750,6 +800,8 @@ def run_name_of(args: Args, sizes: list[tuple[str, int, int]]) -> str:
         name += f"-every{args.rebalance_interval_min}"
     if args.reward_norm != "none":
         name += f"-norm-{args.reward_norm}"
+    if args.placement != "learned":
+        name += f"-placement-{args.placement}"
     if args.init_from:
         name += f"-from-{Path(args.init_from).stem}"
     return name
@@ -806,6 +858,7 @@ def build_env_config(
         "network": str(Path(args.network).resolve()) if args.network else None,
         "trips_file": str(Path(args.trips_file).resolve()) if args.trips_file else None,
         "no_forecast_share": args.no_forecast_share,
+        "placement": args.placement,
     }
     probes = {
         (sc, t, v): FleetEnv(
@@ -873,6 +926,7 @@ def build_algo(args: Args, env_config: dict, grid: tuple[int, int]):
                     "grid": list(grid),
                     "log_std": args.log_std_init,
                     "actor": args.actor,
+                    "placement": args.placement,
                 },
             )
         )
@@ -1078,6 +1132,7 @@ def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
 def main() -> None:
     args = parse_args()
     check_files(args)
+    check_placement(args)
     sizes = parse_scales(args)
     run_name = run_name_of(args, sizes)
     run_dir = Path(args.out_dir) / run_name
@@ -1098,6 +1153,10 @@ def main() -> None:
     init_weights = (
         onnx_actor_weights(Path(args.init_from), args.actor, grid) if args.init_from else None
     )
+    if init_weights is not None and args.placement == "prior":
+        # The file's count head; its preferences held at 0 like the run's.
+        for name in ("preference.weight", "preference.bias"):
+            init_weights[name] = np.zeros_like(init_weights[name])
     algo = build_algo(args, env_config, grid)
     state = resume_or_init(algo, args, run_dir, probes, init_weights)
     train(algo, args, run_dir, probes, state)

@@ -3,7 +3,7 @@
 //! `fleetrl eval --rebalancers rl` and the service all call these two functions, so the policy
 //! sees and acts the same everywhere. `training/README.md` gives the reasons for each choice.
 //!
-//! # Observation (layouts v3 and v4): `3 * cells + 1` floats
+//! # Observation (layouts v3 and v4: `3 * cells + 1` floats; v5 and v6: `3 * cells + 3`)
 //! Cells are row-major from the south-west corner (`iy * nx + ix`), as [`crate::grid::Grid`]
 //! numbers them.
 //! - `[0, cells)`: `V_t`, free vehicles per cell, as `V_c * cells / fleet`: 1.0 in every cell
@@ -30,7 +30,7 @@
 //!
 //! The grids and v5's two numbers are clipped to [`OBS_CLIP`].
 //!
-//! # Action: `cells + 1` floats, each clipped to `[-1, 1]`
+//! # Action (layout v6): `cells + 2` floats, each clipped to `[-1, 1]`
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
 //!   COUNT_RANGE^a)` where `F` is `F_t`'s total, so `a = 0` asks for one vehicle per expected
 //!   request, `-1/2` for half of that, `1` for four times it; never more than the free
@@ -40,6 +40,17 @@
 //!   proportional to `prior_c * exp(ACTION_TEMPERATURE * a_c)`, where the prior is
 //!   [`FORECAST_WEIGHT`] of `F_t`'s share and the rest `R_t`'s, mixed with [`PRIOR_UNIFORM`] of
 //!   a uniform share (uniform when both are empty).
+//! - `[cells + 1]`: the flow share, `φ = max(0, a)` ([`flow_share`]). The count's requests,
+//!   apportioned over the cells by their shares, are what the dispatcher's nearest free
+//!   vehicles serve: a cell's own vehicles take its requests (a move within the cell that
+//!   spreads them over its streets) and the rest come from wherever is nearest. The same
+//!   shares of the count, uncapped, are also a target of idle vehicles per cell, which the
+//!   min-cost flow reaches from where the free vehicles are ([`flow_to_target`], MCF's LP):
+//!   a cell at its target asks for nothing, and a short fleet moves only its surplus, to the
+//!   nearest cells that lack. The requests are `(1 - φ)` of the first plus `φ` of the second,
+//!   by largest remainder. A rebalancing vehicle is out of service until it arrives, so where
+//!   the fleet is short every move within a cell costs a rider; where it is ample the spread
+//!   pays. At `a <= 0` the decoder is v5's.
 //!
 //! At `a = 0` the policy is a blend of +1 (a request in the cell of every recent request) and
 //! t-SAR (the forecast's requests): [`PriorRebalancer`], `rl-prior` in `fleetrl eval`; without
@@ -50,6 +61,8 @@
 //! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
 //! # Older layouts
+//! [`Layout::V5`] is v6 without the flow share (`cells + 1` actions); a v5 model is served in
+//! its own layout.
 //! [`Layout::V4`] is v5 without the cell minutes and the fleet per cell; a v4 model is served
 //! in its own layout.
 //! [`Layout::V3`] is v4 but for the count below `a = -1/2`; a v3 model is served in its own
@@ -82,13 +95,17 @@ pub enum Layout {
     /// V4, the minutes to drive a cell and the fleet per cell (how far and how long a move
     /// goes).
     V5,
+    /// V5 and one more action, the flow share: how much of the count goes as min-cost flow
+    /// from the cells above their target to those below it ([`flow_share`]), so a short fleet
+    /// moves only its surplus, as MCF does.
+    V6,
 }
 
 impl Layout {
     /// The layout new models are trained for.
-    pub const CURRENT: Layout = Layout::V5;
+    pub const CURRENT: Layout = Layout::V6;
     /// Every layout this build runs, oldest first.
-    pub const ALL: [Layout; 4] = [Layout::V2, Layout::V3, Layout::V4, Layout::V5];
+    pub const ALL: [Layout; 5] = [Layout::V2, Layout::V3, Layout::V4, Layout::V5, Layout::V6];
 
     /// The name in the model's metadata.
     pub const fn name(self) -> &'static str {
@@ -97,6 +114,7 @@ impl Layout {
             Layout::V3 => "fleetrl-grid-v3",
             Layout::V4 => "fleetrl-grid-v4",
             Layout::V5 => "fleetrl-grid-v5",
+            Layout::V6 => "fleetrl-grid-v6",
         }
     }
 
@@ -108,16 +126,16 @@ impl Layout {
     pub const fn grids(self) -> usize {
         match self {
             Layout::V2 => 2,
-            Layout::V3 | Layout::V4 | Layout::V5 => 3,
+            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => 3,
         }
     }
 
-    /// Numbers after the grids: the time of day, and in v5 the cell minutes and the fleet
+    /// Numbers after the grids: the time of day, and from v5 on the cell minutes and the fleet
     /// per cell.
     pub const fn scalars(self) -> usize {
         match self {
             Layout::V2 | Layout::V3 | Layout::V4 => 1,
-            Layout::V5 => 3,
+            Layout::V5 | Layout::V6 => 3,
         }
     }
 
@@ -131,9 +149,18 @@ impl Layout {
         self.grids() * cells + self.scalars()
     }
 
-    /// Length of the action vector of a grid of `cells` cells.
+    /// Length of the action vector of a grid of `cells` cells: a preference per cell and
+    /// [`Self::heads`] more.
     pub const fn action_len(self, cells: usize) -> usize {
-        cells + 1
+        cells + self.heads()
+    }
+
+    /// Actions after the preferences: the count, and in v6 the flow share.
+    pub const fn heads(self) -> usize {
+        match self {
+            Layout::V2 | Layout::V3 | Layout::V4 | Layout::V5 => 1,
+            Layout::V6 => 2,
+        }
     }
 
     /// The observation vector (see the module docs).
@@ -149,7 +176,7 @@ impl Layout {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
-        if self == Layout::V5 {
+        if matches!(self, Layout::V5 | Layout::V6) {
             out.push((obs.cell_minutes / CELL_MINUTES_SCALE).clamp(0.0, OBS_CLIP));
             out.push(fleet_density(obs.fleet_size, cells));
         }
@@ -161,14 +188,14 @@ impl Layout {
     /// broken output cannot flood the dispatcher; callers that want to refuse them check first.
     ///
     /// # Panics
-    /// When `action` does not have `cells + 1` entries.
+    /// When `action` does not have [`Self::action_len`] entries.
     pub fn decode(self, action: &[f32], obs: &Observation) -> CountGrid {
         let (nx, ny) = (obs.free_vehicles.nx(), obs.free_vehicles.ny());
         let cells = nx * ny;
         assert_eq!(
             action.len(),
             self.action_len(cells),
-            "one preference per cell plus a count"
+            "one preference per cell plus the layout's heads"
         );
         let clip = |a: f32| {
             if a.is_finite() {
@@ -180,11 +207,11 @@ impl Layout {
         let free = obs.free_vehicles.total();
         let factor = match self {
             Layout::V2 | Layout::V3 => (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp(),
-            Layout::V4 | Layout::V5 => count_factor(clip(action[cells])),
+            Layout::V4 | Layout::V5 | Layout::V6 => count_factor(clip(action[cells])),
         };
         let basis = match self {
             Layout::V2 => obs.waiting_requests.total() as f64,
-            Layout::V3 | Layout::V4 | Layout::V5 => forecast_or_recent(obs)
+            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_or_recent(obs)
                 .iter()
                 .map(|&x| x.max(0.0) as f64)
                 .sum(),
@@ -192,15 +219,60 @@ impl Layout {
         let n = ((basis * factor).round() as u64).min(free);
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
-            Layout::V3 | Layout::V4 | Layout::V5 => forecast_prior_shares(obs),
+            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_prior_shares(obs),
         };
         let weights: Vec<f64> = action[..cells]
             .iter()
             .zip(&prior)
             .map(|(&a, &p)| p * ((ACTION_TEMPERATURE * clip(a)) as f64).exp())
             .collect();
-        CountGrid::apportion(nx, ny, &weights, n)
+        let counts = CountGrid::apportion(nx, ny, &weights, n);
+        let flow = match self {
+            Layout::V6 => flow_share(clip(action[cells + 1])),
+            _ => 0.0,
+        };
+        if flow == 0.0 {
+            return counts;
+        }
+        // The same target of idle vehicles, uncapped: a short fleet moves its surplus to the
+        // nearest cells below it.
+        let target = CountGrid::apportion(nx, ny, &weights, (basis * factor).round() as u64);
+        let moved = flow_to_target(&obs.free_vehicles, &target);
+        let blend: Vec<f64> = counts
+            .as_slice()
+            .iter()
+            .zip(moved.as_slice())
+            .map(|(&a, &b)| (1.0 - flow) * a as f64 + flow * b as f64)
+            .collect();
+        let total = blend.iter().sum::<f64>().round() as u64;
+        CountGrid::apportion(nx, ny, &blend, total)
     }
+}
+
+/// Layout v6's flow share for its last action `a` in `[-1, 1]`: `max(0, a)`, so `a <= 0` is
+/// v5's decoder (the untrained actor's) and `a = 1` is the min-cost flow to the target alone.
+pub fn flow_share(a: f32) -> f64 {
+    a.clamp(0.0, 1.0) as f64
+}
+
+/// Layout v6's flow: the free vehicles above `target` in their cell go to the cells below it
+/// at the least total distance between cell centres, in cells (the transportation LP of
+/// [`crate::rebalance::mcf::flow_to_target`]); the vehicles each cell receives. A cell at its
+/// target asks for nothing; when the fleet is short, only the surplus moves, to the nearest
+/// cells that lack. A solver failure moves nothing.
+pub fn flow_to_target(free: &CountGrid, target: &CountGrid) -> CountGrid {
+    let (nx, ny) = (free.nx(), free.ny());
+    let cells = nx * ny;
+    let mut cost = vec![0.0; cells * cells];
+    for i in 0..cells {
+        for j in 0..cells {
+            let dx = (i % nx) as f64 - (j % nx) as f64;
+            let dy = (i / nx) as f64 - (j / nx) as f64;
+            cost[i * cells + j] = dx.hypot(dy);
+        }
+    }
+    crate::rebalance::mcf::flow_to_target(free, target, &cost)
+        .unwrap_or_else(|_| CountGrid::zeros(nx, ny))
 }
 
 /// Version of the layout new models are trained for (see [`Layout`]).
@@ -264,7 +336,7 @@ pub fn encode(obs: &Observation) -> Vec<f32> {
 /// [`Layout::decode`] in the current layout.
 ///
 /// # Panics
-/// When `action` does not have `cells + 1` entries.
+/// When `action` does not have [`action_len`] entries.
 pub fn decode(action: &[f32], obs: &Observation) -> CountGrid {
     Layout::CURRENT.decode(action, obs)
 }
@@ -408,41 +480,58 @@ mod tests {
 
     #[test]
     fn decoding_asks_for_recent_demand_times_the_count_factor_by_softmax_share() {
+        // v5's decoder (v6 at a flow share of 0 and below, tested below).
         // 20 free, 4 recent requests (3 in the first cell, 1 in the last).
         let o = obs(vec![10, 0, 5, 5], vec![3, 0, 0, 1], 40);
         // a = 0: one request per recent request, in their cells (99 %) plus 1 % uniform:
         // 0.75 x 0.99 + 0.0025 = 0.745 of 4 to the first cell, 0.25 to the last:
         // 2.98, 0.01, 0.01, 1.0 -> largest remainder 3, 0, 0, 1.
-        assert_eq!(decode(&[0.0; 5], &o).as_slice(), &[3, 0, 0, 1]);
+        assert_eq!(Layout::V5.decode(&[0.0; 5], &o).as_slice(), &[3, 0, 0, 1]);
         assert_eq!(
             PriorRebalancer::default().decide(&o, &mut rng()),
-            RebalanceAction::Cells(decode(&[0.0; 5], &o))
+            RebalanceAction::Cells(Layout::V5.decode(&[0.0; 5], &o))
         );
         // Count factor COUNT_RANGE^a: a = 1 asks for 16, a = -1 for 1 (4 / 4) in v3 and for
         // nothing in v4, a = 0.5 for 8.
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &o).total(), 16);
+        assert_eq!(
+            Layout::V5.decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &o).total(),
+            16
+        );
         assert_eq!(
             Layout::V3.decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(),
             1
         );
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(), 0);
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, 0.5], &o).total(), 8);
+        assert_eq!(
+            Layout::V5.decode(&[0.0, 0.0, 0.0, 0.0, -1.0], &o).total(),
+            0
+        );
+        assert_eq!(Layout::V5.decode(&[0.0, 0.0, 0.0, 0.0, 0.5], &o).total(), 8);
         // Never more than the free vehicles: 40 recent requests, a = 1 asks for 160, 20 free.
         let busy = obs(vec![10, 0, 5, 5], vec![30, 0, 0, 10], 40);
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &busy).total(), 20);
+        assert_eq!(
+            Layout::V5.decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &busy).total(),
+            20
+        );
         // Preferences move the share: an empty cell at 1, the rest at -1 (e^6 = 403 : 1) lifts
         // its 0.25 % prior to half of the 16.
-        let c = decode(&[-1.0, -1.0, 1.0, -1.0, 1.0], &o);
+        let c = Layout::V5.decode(&[-1.0, -1.0, 1.0, -1.0, 1.0], &o);
         assert_eq!(c.as_slice(), &[6, 0, 8, 2]);
         // No recent demand: nothing to follow, nothing asked.
         assert_eq!(
-            decode(&[1.0; 5], &obs(vec![10, 0, 5, 5], vec![0; 4], 40)).total(),
+            Layout::V5
+                .decode(&[1.0; 5], &obs(vec![10, 0, 5, 5], vec![0; 4], 40))
+                .total(),
             0
         );
         // Out-of-range and non-finite outputs are clipped or neutral.
-        let c = decode(&[5.0, f32::NAN, -7.0, 0.0, 9.0], &o);
+        let c = Layout::V5.decode(&[5.0, f32::NAN, -7.0, 0.0, 9.0], &o);
         assert_eq!(c.total(), 16);
-        assert_eq!(decode(&[0.0, 0.0, 0.0, 0.0, f32::NAN], &o).total(), 4);
+        assert_eq!(
+            Layout::V5
+                .decode(&[0.0, 0.0, 0.0, 0.0, f32::NAN], &o)
+                .total(),
+            4
+        );
     }
 
     #[test]
@@ -483,7 +572,7 @@ mod tests {
         assert_eq!(Layout::V3.encode(&o)[8..12], v2[4..8]);
         assert_eq!(Layout::parse("fleetrl-grid-v3"), Some(Layout::V3));
         assert_eq!(Layout::parse("fleetrl-grid-v1"), None);
-        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v5");
+        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v6");
     }
 
     #[test]
@@ -510,6 +599,51 @@ mod tests {
             assert_eq!(Layout::V5.decode(&a, &o), Layout::V4.decode(&a, &o));
         }
         assert_eq!(Layout::parse("fleetrl-grid-v5"), Some(Layout::V5));
+    }
+
+    #[test]
+    fn layout_v6_moves_a_share_of_the_count_as_min_cost_flow() {
+        // Free 1, 2, 0, 5; recent requests 3, 0, 0, 1 and no forecast: at a = 0 the count is 4,
+        // 3 in cell 0 and 1 in cell 3 (v5's decoder).
+        let o = obs(vec![1, 2, 0, 5], vec![3, 0, 0, 1], 10);
+        assert_eq!(Layout::V6.obs_len(4), Layout::V5.obs_len(4));
+        assert_eq!(Layout::V6.encode(&o), Layout::V5.encode(&o));
+        assert_eq!((Layout::V5.action_len(4), Layout::V6.action_len(4)), (5, 6));
+        let v5 = Layout::V5.decode(&[0.0; 5], &o);
+        assert_eq!(v5.as_slice(), &[3, 0, 0, 1]);
+        let with_flow = |o: &Observation, flow: f32| {
+            let mut a = vec![0.0; Layout::V6.action_len(o.free_vehicles.as_slice().len())];
+            *a.last_mut().unwrap() = flow;
+            Layout::V6.decode(&a, o)
+        };
+        // A flow share at or below 0 is v5's decoder, whatever the rest of the action.
+        for flow in [0.0, -0.4, -1.0, f32::NAN] {
+            assert_eq!(with_flow(&o, flow), v5, "flow {flow}");
+        }
+        for a in [[0.5, -1.0, 1.0, 0.0, -0.7], [-0.3, 0.2, 0.0, 1.0, -1.0]] {
+            let mut b = a.to_vec();
+            b.push(-0.2);
+            assert_eq!(Layout::V6.decode(&b, &o), Layout::V5.decode(&a, &o));
+        }
+        // At 1 the target 3, 0, 0, 1 is reached from where the vehicles are: cell 0 has one of
+        // its 3 and gets 2 from the surplus; cell 3's five already cover its one.
+        assert_eq!(with_flow(&o, 1.0).as_slice(), &[2, 0, 0, 0]);
+        // A short fleet on a line of 3 cells: 2 free vehicles in cell 2, 4 recent requests in
+        // each of cells 0 and 1. v5's decoder splits its 2 requests over both cells; the flow
+        // sends the surplus to the nearest cell that lacks.
+        let line = Observation {
+            free_vehicles: CountGrid::from_vec(3, 1, vec![0, 0, 2]).unwrap(),
+            waiting_requests: CountGrid::from_vec(3, 1, vec![4, 4, 0]).unwrap(),
+            ..o.clone()
+        };
+        assert_eq!(with_flow(&line, 0.0).as_slice(), &[1, 1, 0]);
+        assert_eq!(with_flow(&line, 1.0).as_slice(), &[0, 2, 0]);
+        assert_eq!(with_flow(&line, 0.9).as_slice(), &[0, 2, 0]);
+        assert_eq!(
+            (flow_share(-1.0), flow_share(0.25), flow_share(3.0)),
+            (0.0, 0.25, 1.0)
+        );
+        assert_eq!(Layout::parse("fleetrl-grid-v6"), Some(Layout::V6));
     }
 
     fn rng() -> crate::rng::SimRng {

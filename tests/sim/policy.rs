@@ -118,6 +118,38 @@ fn a_v2_model_is_served_in_its_layout_and_a_v3_one_reads_the_forecast() {
 }
 
 #[test]
+fn a_v6_model_reads_v5s_observation_and_decides_with_its_flow_share() {
+    use fleetrl::grid::CountGrid;
+    use fleetrl::rebalance::Observation;
+    let v6 = load(&fixture("tiny_5x5_v6.onnx")).unwrap();
+    assert_eq!(v6.layout(), policy::Layout::V6);
+    let obs = Observation {
+        minute: 480,
+        time_of_day: 480.0 / 1440.0,
+        free_vehicles: CountGrid::from_vec(5, 5, (0..25).map(|i| i % 3).collect()).unwrap(),
+        waiting_requests: CountGrid::from_vec(5, 5, (0..25).map(|i| (i * 3 % 4) as u32).collect())
+            .unwrap(),
+        fleet_size: 60,
+        interval_wait_cost: 0.0,
+        interval_pickup_cost: 0.0,
+        interval_empty_km: 0.0,
+        forecast: None,
+        cell_minutes: 3.0,
+    };
+    // 78 floats in (v5's), 27 out: a preference per cell, the count and the flow share.
+    let input = policy::Layout::V6.encode(&obs);
+    assert_eq!(input.len(), 78);
+    let action = v6.act(&input).unwrap();
+    assert_eq!(action.len(), 27);
+    assert_eq!(
+        v6.decide(&obs).unwrap(),
+        policy::Layout::V6.decode(&action, &obs)
+    );
+    // A v3-sized observation is not its input.
+    assert!(v6.act(&policy::Layout::V3.encode(&obs)).is_err());
+}
+
+#[test]
 fn a_model_is_checked_against_the_grid_it_serves() {
     let policy = load(&fixture("tiny_5x5.onnx")).unwrap();
     policy.check_grid(5, 5).unwrap();

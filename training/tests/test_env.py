@@ -102,7 +102,7 @@ def test_bad_arguments_are_clear_errors():
     with pytest.raises(RuntimeError, match="reset"):
         env.sim.step([0.0] * env.sim.action_len)
     env.reset(options={"day_seed": 1})
-    with pytest.raises(ValueError, match="needs 26"):
+    with pytest.raises(ValueError, match="needs 27"):
         env.sim.step([0.0] * 3)
 
 
@@ -241,3 +241,35 @@ def test_step_many_refuses_actions_of_the_wrong_size():
     assert len(rewards) == 2 and dones == [False, False]
     with pytest.raises(ValueError, match="actions have"):
         fleetrl_sim.step_many(sims, action[:1].tobytes())
+
+
+def test_with_placement_prior_only_the_count_acts():
+    """``placement = prior`` (train.py --placement prior): the preferences are 0 whatever the
+    policy sampled, one day or a vector of them, so the decoder's prior places the requests;
+    the count still acts."""
+    from fleetrl_env import FleetVecEnv
+
+    cfg = {**SMALL, "rebalance_interval_min": 120, "placement": "prior"}
+    env = FleetEnv(cfg)
+    rng = np.random.default_rng(3)
+    noisy = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+    heads = fleetrl_sim.LAYOUT_HEADS  # the count, then the flow share
+    noisy[-heads:] = [0.4, 0.3]
+    flat = np.zeros_like(noisy)
+    flat[-heads:] = noisy[-heads:]
+    same = run(env, 7, noisy), run(env, 7, flat)
+    assert same[0] == same[1]
+    # Without it those preferences move the requests, and in both modes the count matters.
+    assert run(FleetEnv({**cfg, "placement": "learned"}), 7, noisy) != same[0]
+    fewer = flat.copy()
+    fewer[-heads] = -1.0
+    assert run(env, 7, fewer) != same[0]
+    vec = FleetVecEnv({**cfg, "num_envs": 2})
+    vec.reset(seed=5)
+    actions = np.stack([noisy, flat])
+    before = actions.copy()
+    obs, rewards, *_ = vec.step(actions)
+    np.testing.assert_array_equal(actions, before)  # the caller's array is left as it was
+    assert rewards.shape == (2,)
+    with pytest.raises(ValueError, match="placement is learned or prior"):
+        FleetEnv({**SMALL, "placement": "nowhere"})

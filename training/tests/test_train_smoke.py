@@ -59,7 +59,8 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v5"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v6"
+    assert props["fleetrl.placement"] == "learned"
     assert props["fleetrl.objective"] == "pickup"
     assert props["fleetrl.rebalance_interval_min"] == "60"
     assert props["fleetrl.grid"] == "5x5"
@@ -123,7 +124,8 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     # At learning rate 0 the fine-tuned actor is the shipped one, weight for weight: the file's
     # weights reached the learner (and the export), not a fresh initialisation. The shipped
     # file is layout v3: v5's cell minutes and fleet per cell come in with zero weights (two
-    # last input channels of the first convolution, two last input columns of the count head).
+    # last input channels of the first convolution, two last input columns of the count head),
+    # and v6's flow share as a last output of the count head, at zero.
     assert {p.key: p.value for p in onnx.load(str(shipped)).metadata_props}[
         "fleetrl.layout"
     ] == "fleetrl-grid-v3"
@@ -144,11 +146,15 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
             assert got[name].shape[1] == value.shape[1] + 2, name
             np.testing.assert_array_equal(got[name][:, :-2], value, err_msg=name)
             assert not got[name][:, -2:].any(), name
+        elif name.startswith("actor.count.2."):
+            assert got[name].shape[0] == value.shape[0] + 1, name
+            np.testing.assert_array_equal(got[name][:-1], value, err_msg=name)
+            assert not got[name][-1:].any(), name
         else:
             np.testing.assert_array_equal(got[name], value, err_msg=name)
     props = {p.key: p.value for p in tuned.metadata_props}
     assert props["fleetrl.init_from"].startswith("policy.onnx (")
-    # So it acts as the shipped file whatever the cell minutes.
+    # So it acts as the shipped file whatever the cell minutes, with a flow share of 0.
     rng = np.random.default_rng(1)
     obs3 = rng.uniform(0, 3, size=(32, 76)).astype(np.float32)
     obs3[:, 75] = rng.uniform(0, 1, size=32)
@@ -157,12 +163,14 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
         ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
         for p in (shipped, tuned_path)
     ]
+    tuned_actions = sessions[1].run(["action"], {"obs": obs5})[0]
     np.testing.assert_allclose(
-        sessions[1].run(["action"], {"obs": obs5})[0],
+        tuned_actions[:, :-1],
         sessions[0].run(["action"], {"obs": obs3})[0],
         rtol=1e-5,
         atol=1e-6,
     )
+    assert not tuned_actions[:, -1].any()
 
     # A layout-v2 file (manhattan.onnx) is migrated: the v5 actor at learning rate 0 gives the
     # v2 file's actions whatever the forecast grid and the cell minutes hold.
@@ -184,7 +192,8 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     }
     want = run[v2].run(["action"], {"obs": obs2})[0]
     got = run[migrated].run(["action"], {"obs": obs3})[0]
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[:, :-1], want, rtol=1e-5, atol=1e-6)
+    assert not got[:, -1].any()
 
     # Another actor, or a file that is not a model, is refused before training starts.
     paper = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--actor", "paper")
@@ -195,3 +204,27 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     bad = train(tmp_path, "--iterations", "1", "--init-from", str(junk), "--fresh")
     assert bad.returncode != 0
     assert "not an ONNX model" in bad.stderr
+
+
+def test_placement_prior_trains_the_count_alone(tmp_path):
+    shipped = TRAINING.parent / "models" / "policy.onnx"
+    done = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--placement", "prior")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    model = onnx.load(str(tmp_path / f"{RUN}-placement-prior-from-policy" / "policy.onnx"))
+    got = {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
+    source = {
+        t.name: onnx.numpy_helper.to_array(t) for t in onnx.load(str(shipped)).graph.initializer
+    }
+    # The preference head stays at 0; the count and flow head (and the features under it)
+    # learn.
+    assert not got["actor.preference.weight"].any() and not got["actor.preference.bias"].any()
+    # (The source is layout v3: its one count row against the run's first.)
+    assert not np.array_equal(got["actor.count.2.weight"][:1], source["actor.count.2.weight"])
+    assert {p.key: p.value for p in model.metadata_props}["fleetrl.placement"] == "prior"
+    for extra, message in (
+        (("--placement", "prior", "--actor", "paper"), "--placement prior needs --actor percell"),
+        (("--placement", "nowhere"), "--placement 'nowhere': learned or prior"),
+    ):
+        bad = train(tmp_path, "--iterations", "1", *extra)
+        assert bad.returncode != 0
+        assert message in bad.stderr

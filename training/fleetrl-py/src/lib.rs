@@ -329,6 +329,7 @@ fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LAYOUT_VERSION", policy::LAYOUT_VERSION)?;
     m.add("LAYOUT_GRIDS", policy::Layout::CURRENT.grids())?;
     m.add("LAYOUT_SCALARS", policy::Layout::CURRENT.scalars())?;
+    m.add("LAYOUT_HEADS", policy::Layout::CURRENT.heads())?;
     m.add("OBS_CLIP", policy::OBS_CLIP)?;
     m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
     m.add("FORECAST_WEIGHT", policy::FORECAST_WEIGHT)?;
