@@ -344,7 +344,6 @@ class PerCellNet(nn.Module):
     ):
         super().__init__()
         self.nx, self.ny, self.cells = nx, ny, nx * ny
-        self.placement = placement
         self.grids = grids or fleetrl_sim.LAYOUT_GRIDS
         self.scalars = scalars or fleetrl_sim.LAYOUT_SCALARS
         self.features = nn.Sequential(

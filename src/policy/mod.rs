@@ -216,7 +216,8 @@ impl Layout {
                 .map(|&x| x.max(0.0) as f64)
                 .sum(),
         };
-        let n = ((basis * factor).round() as u64).min(free);
+        let wanted = (basis * factor).round() as u64;
+        let n = wanted.min(free);
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
             Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_prior_shares(obs),
@@ -236,7 +237,7 @@ impl Layout {
         }
         // The same target of idle vehicles, uncapped: a short fleet moves its surplus to the
         // nearest cells below it.
-        let target = CountGrid::apportion(nx, ny, &weights, (basis * factor).round() as u64);
+        let target = CountGrid::apportion(nx, ny, &weights, wanted);
         let moved = flow_to_target(&obs.free_vehicles, &target);
         let blend: Vec<f64> = counts
             .as_slice()
@@ -262,15 +263,8 @@ pub fn flow_share(a: f32) -> f64 {
 /// cells that lack. A solver failure moves nothing.
 pub fn flow_to_target(free: &CountGrid, target: &CountGrid) -> CountGrid {
     let (nx, ny) = (free.nx(), free.ny());
-    let cells = nx * ny;
-    let mut cost = vec![0.0; cells * cells];
-    for i in 0..cells {
-        for j in 0..cells {
-            let dx = (i % nx) as f64 - (j % nx) as f64;
-            let dy = (i / nx) as f64 - (j / nx) as f64;
-            cost[i * cells + j] = dx.hypot(dy);
-        }
-    }
+    let cost =
+        crate::rebalance::mcf::centre_distances(nx * ny, |c| ((c % nx) as f64, (c / nx) as f64));
     crate::rebalance::mcf::flow_to_target(free, target, &cost)
         .unwrap_or_else(|_| CountGrid::zeros(nx, ny))
 }

@@ -84,6 +84,20 @@ pub fn transport(
         .collect())
 }
 
+/// Straight-line distances between every pair of cells' centres, `cost[i * cells + j]`, from
+/// `centre(c)`: the transport cost where no road network's travel times are at hand (the
+/// service's `mcf`, layout v6's flow).
+pub fn centre_distances(cells: usize, centre: impl Fn(usize) -> (f64, f64)) -> Vec<f64> {
+    let centres: Vec<(f64, f64)> = (0..cells).map(centre).collect();
+    let mut cost = vec![0.0; cells * cells];
+    for (i, a) in centres.iter().enumerate() {
+        for (j, b) in centres.iter().enumerate() {
+            cost[i * cells + j] = (a.0 - b.0).hypot(a.1 - b.1);
+        }
+    }
+    cost
+}
+
 /// The min-cost-flow rebalancer.
 pub struct MinCostFlow {
     name: &'static str,

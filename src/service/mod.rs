@@ -549,15 +549,10 @@ impl App {
         target: &crate::grid::CountGrid,
     ) -> crate::grid::CountGrid {
         let grid = &self.area.grid;
-        let cells = grid.cell_count();
-        let centre = |c: usize| grid.cell_center(crate::grid::CellId(c as u32));
-        let mut cost = vec![0.0; cells * cells];
-        for i in 0..cells {
-            for j in 0..cells {
-                let (a, b) = (centre(i), centre(j));
-                cost[i * cells + j] = (a.x - b.x).hypot(a.y - b.y);
-            }
-        }
+        let cost = crate::rebalance::mcf::centre_distances(grid.cell_count(), |c| {
+            let p = grid.cell_center(crate::grid::CellId(c as u32));
+            (p.x, p.y)
+        });
         match crate::rebalance::mcf::flow_to_target(&obs.free_vehicles, target, &cost) {
             Ok(counts) => counts,
             Err(e) => {
