@@ -18,18 +18,17 @@ from pathlib import Path
 
 TRAINING_DIR = Path(__file__).resolve().parent
 
-# (label, train.py options): the shipped policy's settings first, then one change at a time.
+# (label, train.py options): the shipped policy's settings first, then one change at a time,
+# to the defaults.
+PAPER = ["--minibatch-size=128", "--num-epochs=10"]
 ROWS = [
     (
         "the shipped policy's run: gymnasium's SyncVectorEnv x 16, minibatch 128, 10 epochs",
-        ["--vector-env=gymnasium"],
+        ["--vector-env=gymnasium", "--envs-per-env-runner=16", *PAPER],
     ),
-    ("the defaults: the Rust vectorized env (x 16)", []),
-    ("+ 32 days a runner", ["--envs-per-env-runner=32"]),
-    (
-        "+ minibatch 1,000, 4 epochs (16 SGD steps an iteration, not 313)",
-        ["--envs-per-env-runner=32", "--minibatch-size=1000", "--num-epochs=4"],
-    ),
+    ("+ the Rust vectorized env (x 16)", ["--envs-per-env-runner=16", *PAPER]),
+    ("+ 32 days a runner", PAPER),
+    ("+ minibatch 1,000, 4 epochs (16 SGD steps an iteration, not 313): the defaults", []),
 ]
 
 

@@ -7,7 +7,7 @@ directory, seeding and Ray, the environment, the algorithm, resume or start, the
 (validation, the best policy, checkpoints, metrics CSV), the export and learning curve. The
 design of observation, action and reward: training/README.md.
 
-    scripts/train --export models/policy.onnx  # the shipped policy's run (defaults below)
+    scripts/train --export models/policy.onnx  # a run on the defaults below, exported
     scripts/train --iterations 1 --smoke       # seconds; what the tests run
 
 A run lives in ``<out_dir>/<run_name>/`` (run name = scenario, size and seed): ``checkpoint/``
@@ -84,7 +84,7 @@ class Args:
     """Stop after this many minutes of training (0: no limit); the best policy is kept."""
     env_runners: int = 2
     """Parallel env-runner processes (0 samples in the driver)."""
-    envs_per_env_runner: int = 16
+    envs_per_env_runner: int = 32
     """Days each env runner steps together (RLlib's per-step work is shared by more days)."""
     vector_env: str = "rust"
     """How a runner's envs step: rust (fleetrl_env.FleetVecEnv, all of them in one call into
@@ -92,13 +92,14 @@ class Args:
     same days and rewards, slower)."""
     train_batch_size: int = 4_000
     """Env steps per iteration (the paper's horizon of 4000)."""
-    minibatch_size: int = 128
-    """SGD minibatch (the paper's; 1,000 with --num-epochs 4 makes an iteration about twice as
-    fast and learns less per step: training/README.md, "Speed")."""
+    minibatch_size: int = 1_000
+    """SGD minibatch (the paper's is 128: with 10 epochs that is 313 SGD steps an iteration
+    where this is 16, 3x slower an iteration and behind at equal wall time; training/README.md,
+    "Speed")."""
     learner_threads: int = 2
     """Torch threads of the learner (in the driver; the env runners keep one each)."""
-    num_epochs: int = 10
-    """SGD passes over each batch (the paper: 30; 10 here to fit 2 cores)."""
+    num_epochs: int = 4
+    """SGD passes over each batch (the paper: 30; the shipped policy's run: 10)."""
     lr: float = 3e-4
     """Adam learning rate."""
     gamma: float = 0.99
