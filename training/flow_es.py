@@ -5,7 +5,7 @@ either its gradient is too weak (a small difference of large, noisy returns, on 
 might pay) or no training day rewards it. This script tells the two apart. The flow share gets
 a gate of its own: a hidden unit of the count head that never fires on the initial actor's
 validation days (a dead ReLU; of those, the one the count weighs least, and that weight is set
-to 0, so the count is as trained wherever the unit did not fire) becomes
+to 0, so the count is as trained wherever the unit does not fire) becomes
 ``flow = relu(u . x + c)`` over the head's inputs ``x`` (the pooled features, the grids' means,
 the time, the cell minutes and the fleet per cell). ``u`` and ``c`` are searched with
 antithetic Gaussian steps and centred ranks (Salimans et al., 2017) on whole days every
@@ -14,9 +14,11 @@ saturated day's 30 minutes and an ample one's 1 weigh alike. The gate starts shu
 v5's decoder). Candidates are chosen on the validation days (seeds 100, 101, ... of each
 size), never on the transfer table.
 
-    training/flow_es.py --init-from models/policy.onnx --out runs/flow-es
+    scripts/py python training/flow_es.py --init-from models/policy.onnx --out runs/flow-es
 
-writes ``<out>/policy.onnx`` (the best on the validation days so far) and ``<out>/es.csv``.
+writes ``<out>/policy.onnx`` (the best on the validation days) and ``<out>/es.csv``.
+``--survey N`` measures instead: N training days of each size with the flow share at 0 and 1.
+``--fixed-gate F`` writes the file with the flow share fixed at F, for `fleetrl eval`.
 """
 
 from __future__ import annotations
@@ -43,8 +45,10 @@ from fleetrl_env import TRAIN_SEED_BASE  # noqa: E402
 
 # The count head's last layer: row 0 the count, row 1 the flow share.
 COUNT_ROW, FLOW_ROW = 0, 1
-# The gate's bias before the search: closed, so the search starts from v5's decoder.
-CLOSED = -0.05
+# The gate's bias before the search: shut, so the search starts from v5's decoder.
+SHUT = -0.05
+# Added to every wait before a ratio, so a day where nobody waits scores 1, not 0 or infinity.
+WAIT_FLOOR_MIN = 0.01
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,7 @@ def parse_sizes(text: str) -> list[Size]:
 
 
 def make_sim(size: Size, interval: int):
+    """A simulator of ``size``, every day with t-SAR's forecast (as `fleetrl eval` runs)."""
     worlds = size.scenario == "worlds"
     return fleetrl_sim.Sim(
         size.scenario,
@@ -83,20 +88,13 @@ def make_sim(size: Size, interval: int):
     )
 
 
-# Each worker process keeps its simulators and the actor between tasks.
-_WORKER: dict = {}
-
-
-def _init_worker(
-    weights: dict, grid: tuple[int, int], sizes: list[Size], interval: int, unit: int
-) -> None:
-    torch.set_num_threads(1)
-    actor = train.PerCellNet(*grid, placement="prior")
-    actor.load_state_dict({k: torch.as_tensor(np.array(v)) for k, v in weights.items()})
-    actor.eval()
-    _WORKER.update(
-        actor=actor, unit=unit, sims={s: make_sim(s, interval) for s in dict.fromkeys(sizes)}
-    )
+def source_weights(path: Path, grid: tuple[int, int]) -> dict:
+    """The policy file's actor in the current layout, its preferences at 0: the search plays the
+    decoder's prior placement, and the exported file is what was played."""
+    weights = train.onnx_actor_weights(path, "percell", grid)
+    weights["preference.weight"] = np.zeros_like(weights["preference.weight"])
+    weights["preference.bias"] = np.zeros_like(weights["preference.bias"])
+    return weights
 
 
 def gated(weights: dict, unit: int, theta: np.ndarray) -> dict:
@@ -112,21 +110,34 @@ def gated(weights: dict, unit: int, theta: np.ndarray) -> dict:
     return out
 
 
-def _set_flow(theta: np.ndarray) -> None:
-    actor, unit = _WORKER["actor"], _WORKER["unit"]
-    with torch.no_grad():
-        actor.count[0].weight[unit] = torch.as_tensor(theta[:-1], dtype=torch.float32)
-        actor.count[0].bias[unit] = float(theta[-1])
-        actor.count[-1].weight[COUNT_ROW, unit] = 0.0
-        actor.count[-1].weight[FLOW_ROW] = 0.0
-        actor.count[-1].weight[FLOW_ROW, unit] = 1.0
-        actor.count[-1].bias[FLOW_ROW] = 0.0
+def load_actor(weights: dict, grid: tuple[int, int]) -> train.PerCellNet:
+    actor = train.PerCellNet(*grid, placement="prior")
+    actor.load_state_dict({k: torch.as_tensor(np.array(v)) for k, v in weights.items()})
+    return actor.eval()
+
+
+# Each worker process keeps the source's weights, its simulators and an actor between tasks.
+_WORKER: dict = {}
+
+
+def _init_worker(
+    weights: dict, grid: tuple[int, int], sizes: list[Size], interval: int, unit: int
+) -> None:
+    torch.set_num_threads(1)
+    _WORKER.update(
+        weights=weights,
+        grid=grid,
+        unit=unit,
+        actor=load_actor(weights, grid),
+        sims={s: make_sim(s, interval) for s in dict.fromkeys(sizes)},
+    )
 
 
 def _run(task: tuple[np.ndarray, Size, int]) -> float:
     """The mean wait until pick-up of one day with the gate ``theta``."""
     theta, size, seed = task
-    _set_flow(theta)
+    w = gated(_WORKER["weights"], _WORKER["unit"], theta)
+    _WORKER["actor"].load_state_dict({k: torch.as_tensor(v) for k, v in w.items()})
     return _play(size, seed)
 
 
@@ -134,22 +145,37 @@ def _play(size: Size, seed: int) -> float:
     actor, sim = _WORKER["actor"], _WORKER["sims"][size]
     obs = sim.reset(seed)
     done = False
-    cells = sim.action_len - fleetrl_sim.LAYOUT_HEADS
     while not done:
         with torch.no_grad():
             action = actor(torch.as_tensor(np.asarray(obs, dtype=np.float32))[None])[0].numpy()
-        action[:cells] = 0.0  # placement prior, as trained
         obs, _, done, _ = sim.step(action.tolist())
     return float(json.loads(sim.report_json())["pickup_wait_min"]["mean"])
 
 
 def centred_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks in ``[-0.5, 0.5]``, lowest first; equal values share their mean rank, so a
+    generation whose candidates all tie moves nothing."""
+    values, inverse = np.unique(x, return_inverse=True)
+    order = np.argsort(x, kind="stable")
     ranks = np.empty(len(x))
-    ranks[np.argsort(x)] = np.arange(len(x))
-    return ranks / (len(x) - 1) - 0.5
+    ranks[order] = np.arange(len(x))
+    mean_rank = np.bincount(inverse, weights=ranks) / np.bincount(inverse)
+    return mean_rank[inverse] / max(len(x) - 1, 1) - 0.5
 
 
-def main() -> None:
+def es_step(theta: np.ndarray, eps: np.ndarray, fitness: np.ndarray, lr: float) -> np.ndarray:
+    """One step of antithetic ES toward lower ``fitness``: the candidates are ``theta + eps[i]``
+    (the first half of ``fitness``) and ``theta - eps[i]`` (the second)."""
+    pairs = len(eps)
+    ranks = centred_ranks(fitness)
+    return theta - lr * (ranks[:pairs] - ranks[pairs:]) @ eps / pairs
+
+
+def ratio(waits: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    return (waits + WAIT_FLOOR_MIN) / (reference + WAIT_FLOOR_MIN)
+
+
+def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--init-from", required=True, help="the policy whose count is kept")
     p.add_argument("--out", required=True, help="directory for policy.onnx and es.csv")
@@ -157,7 +183,8 @@ def main() -> None:
         "--sizes",
         default="worlds,worlds,worlds,worlds,chicago-loop:15000x1000,chicago-loop:1500x100,"
         "chicago-loop:15000x400",
-        help="training sizes (a day draws one; repeat one to weigh it more) and validation sizes"
+        help="training sizes (a day draws one; repeat one to weigh it more), each also"
+        " validated; the first that is not worlds gives the file its service area"
         " (default: %(default)s)",
     )
     p.add_argument("--generations", type=int, default=30, help="(default: %(default)s)")
@@ -170,130 +197,196 @@ def main() -> None:
     p.add_argument("--rebalance-interval-min", type=int, default=30)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--survey",
+        type=int,
+        default=0,
+        help="instead of searching: N training days of each size with the gate shut and open"
+        " (flow share 0 and 1), the flow's wait against none by fleet size",
+    )
+    p.add_argument(
+        "--fixed-gate",
+        type=float,
+        default=None,
+        help="instead of searching: write the file with the flow share fixed at this value"
+        " (0 to 1; u = 0, c = the value), e.g. for `fleetrl eval`",
+    )
     args = p.parse_args()
+    for name in ("generations", "pairs", "days", "eval_every", "eval_days", "workers"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')}: at least 1")
+    if args.fixed_gate is not None and not 0.0 <= args.fixed_gate <= 1.0:
+        p.error("--fixed-gate: a flow share from 0 to 1")
+    return args
 
+
+def main() -> None:
+    args = parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sizes = parse_sizes(args.sizes)
-    reference = make_sim(sizes[0], args.rebalance_interval_min)
-    grid = reference.grid_shape
-    weights = train.onnx_actor_weights(Path(args.init_from), "percell", grid)
-    unit, scale = probe(weights, grid, sizes, args.rebalance_interval_min)
-    theta = np.concatenate([np.zeros(scale.size - 1), [CLOSED]])
-    print(f"the gate: hidden unit {unit} of the count head (dead on the initial actor)")
-    rng = np.random.default_rng(args.seed)
+    grids = {make_sim(s, args.rebalance_interval_min).grid_shape for s in dict.fromkeys(sizes)}
+    if len(grids) > 1:
+        raise SystemExit(f"--sizes: the sizes' grids differ: {sorted(grids)}")
+    grid = grids.pop()
+    weights = source_weights(Path(args.init_from), grid)
     validation = [(s, 100 + d) for s in dict.fromkeys(sizes) for d in range(args.eval_days)]
-    pool = mp.get_context("spawn").Pool(
+    unit, scale = probe(weights, grid, validation, args.rebalance_interval_min)
+    print(f"the gate: hidden unit {unit} of the count head (never fires on the validation days)")
+    if args.fixed_gate is not None:
+        theta = np.concatenate([np.zeros(scale.size - 1), [args.fixed_gate or SHUT]])
+        export(gated(weights, unit, theta), grid, sizes, args, "fixed", out / "policy.onnx")
+        print(f"flow share fixed at {args.fixed_gate}: {out / 'policy.onnx'}")
+        return
+    with mp.get_context("spawn").Pool(
         args.workers,
         initializer=_init_worker,
         initargs=(weights, grid, sizes, args.rebalance_interval_min, unit),
-    )
+    ) as pool:
+        if args.survey:
+            survey(pool, sizes, args.survey, scale.size)
+            return
+        best = search(pool, args, sizes, validation, scale, out)
+    export(gated(weights, unit, best[1]), grid, sizes, args, f"{best[0]:.4f}", out / "policy.onnx")
+    print(f"best validation score {best[0]:.4f} (1 = the gate shut): {out / 'policy.onnx'}")
 
-    def validate(th: np.ndarray) -> list[float]:
-        return pool.map(_run, [(th, s, d) for s, d in validation])
 
-    base = np.asarray(validate(theta))
-    print(f"validation: the gate closed, {len(validation)} days, mean {base.mean():.3f}")
+def search(pool, args, sizes, validation, scale, out: Path) -> tuple[float, np.ndarray]:
+    """The ES loop; returns the best validation score (against the shut gate's) and its
+    ``[u, c]``."""
+    theta = np.concatenate([np.zeros(scale.size - 1), [SHUT]])
+    rng = np.random.default_rng(args.seed)
+
+    def validate(th: np.ndarray) -> np.ndarray:
+        return np.asarray(pool.map(_run, [(th, s, d) for s, d in validation]))
+
+    base = validate(theta)
+    print(f"validation: the gate shut, {len(validation)} days, mean {base.mean():.3f}")
     best_score, best_theta = 1.0, theta.copy()
-    log = (out / "es.csv").open("w", newline="")
-    writer = csv.writer(log)
-    writer.writerow(["generation", "elapsed_s", "train_fitness", "val_score", "gate_bias"])
     start = time.time()
-    for g in range(1, args.generations + 1):
-        eps = rng.standard_normal((args.pairs, theta.size)) * scale
-        cands = np.concatenate([theta + args.sigma * eps, theta - args.sigma * eps])
-        days = [
-            (sizes[int(rng.integers(len(sizes)))], int(rng.integers(TRAIN_SEED_BASE, 2**31)))
-            for _ in range(args.days)
-        ]
-        waits = np.asarray(pool.map(_run, [(c, s, d) for c in cands for s, d in days])).reshape(
-            len(cands), len(days)
-        )
-        fitness = (waits / np.maximum(waits.mean(axis=0, keepdims=True), 1e-9)).mean(axis=1)
-        ranks = centred_ranks(fitness)  # lower wait, lower rank
-        step = (ranks[: args.pairs] - ranks[args.pairs :]) @ eps
-        theta = theta - args.lr * step / args.pairs
-        val = ""
-        if g % args.eval_every == 0 or g == args.generations:
-            v = np.asarray(validate(theta))
-            score = float(np.mean(v / np.maximum(base, 1e-9)))
-            val = f"{score:.4f}"
-            if score < best_score:
-                best_score, best_theta = score, theta.copy()
-        writer.writerow(
-            [g, f"{time.time() - start:.0f}", f"{fitness.min():.4f}", val, f"{theta[-1]:.3f}"]
-        )
-        log.flush()
-        print(
-            f"gen {g:3d}  {time.time() - start:5.0f} s  best candidate {fitness.min():.3f}"
-            f"  gate bias {theta[-1]:+.3f}"
-            + (f"  validation {val} (best {best_score:.4f})" if val else ""),
-            flush=True,
-        )
-    pool.close()
-    export(gated(weights, unit, best_theta), grid, sizes, args, best_score, out / "policy.onnx")
-    print(f"best validation score {best_score:.4f} (1 = the gate closed): {out / 'policy.onnx'}")
+    with (out / "es.csv").open("w", newline="") as log:
+        writer = csv.writer(log)
+        writer.writerow(["generation", "elapsed_s", "train_fitness", "val_score", "gate_bias"])
+        for g in range(1, args.generations + 1):
+            eps = args.sigma * rng.standard_normal((args.pairs, theta.size)) * scale
+            cands = np.concatenate([theta + eps, theta - eps])
+            days = [
+                (sizes[int(rng.integers(len(sizes)))], int(rng.integers(TRAIN_SEED_BASE, 2**31)))
+                for _ in range(args.days)
+            ]
+            waits = np.asarray(pool.map(_run, [(c, s, d) for c in cands for s, d in days]))
+            waits = waits.reshape(len(cands), len(days))
+            fitness = ratio(waits, waits.mean(axis=0, keepdims=True)).mean(axis=1)
+            theta = es_step(theta, eps, fitness, args.lr / args.sigma)
+            val = ""
+            if g % args.eval_every == 0 or g == args.generations:
+                score = float(ratio(validate(theta), base).mean())
+                val = f"{score:.4f}"
+                if score < best_score:
+                    best_score, best_theta = score, theta.copy()
+            writer.writerow(
+                [g, f"{time.time() - start:.0f}", f"{fitness.min():.4f}", val, f"{theta[-1]:.3f}"]
+            )
+            log.flush()
+            print(
+                f"gen {g:3d}  {time.time() - start:5.0f} s  best candidate {fitness.min():.3f}"
+                f"  gate bias {theta[-1]:+.3f}"
+                + (f"  validation {val} (best {best_score:.4f})" if val else ""),
+                flush=True,
+            )
+    return best_score, best_theta
 
 
-def probe(weights: dict, grid: tuple[int, int], sizes: list[Size], interval: int):
-    """The initial actor on validation day 100 of each size: the first hidden unit of the count
-    head that never fires (the gate), and the search's step per coordinate of ``[u, c]``,
-    ``1 / (rms of the input x sqrt(coordinates))``, so a unit step moves the gate by about 1
-    whatever each input's range."""
-    _init_worker(weights, grid, sizes, interval, unit=0)
-    _WORKER["actor"].load_state_dict({k: torch.as_tensor(np.array(v)) for k, v in weights.items()})
+# The survey's fleet-size bands (vehicles, from each lower bound to the next).
+BANDS = [0, 15, 25, 40, 60, 100, 200]
+
+
+def survey(pool, sizes: list[Size], days: int, coordinates: int) -> None:
+    """``days`` training days of each size with the flow share at 0 and at 1; prints the
+    flow's wait against none by fleet size (model card, "Transfer")."""
+    shut = np.concatenate([np.zeros(coordinates - 1), [SHUT]])
+    opened = np.concatenate([np.zeros(coordinates - 1), [1.0]])
+    tasks = [(s, TRAIN_SEED_BASE + d) for s in dict.fromkeys(sizes) for d in range(days)]
+    waits = pool.map(_run, [(th, s, d) for th in (shut, opened) for s, d in tasks])
+    none, flow = np.asarray(waits[: len(tasks)]), np.asarray(waits[len(tasks) :])
+    fleets = np.asarray(pool.map(_fleet, tasks))
+    r = ratio(flow, none)
+    print("| vehicles | days | flow / none | days helped by > 1 % |\n|---|---|---|---|")
+    for lo, hi in zip(BANDS, BANDS[1:] + [None], strict=True):
+        band = (fleets >= lo) & (fleets < hi if hi else True)
+        if band.any():
+            name = f"{lo}-{hi - 1}" if hi else f"{lo} and more"
+            print(f"| {name} | {band.sum()} | {r[band].mean():.3f} | {(r[band] < 0.99).sum()} |")
+    print(f"all {len(tasks)} days: {r.mean():.3f}, helped on {(r < 0.99).sum()}")
+
+
+def _fleet(task: tuple[Size, int]) -> int:
+    size, seed = task
+    sim = _WORKER["sims"][size]
+    sim.reset(seed)
+    return int(sim.vehicles)
+
+
+def probe(weights: dict, grid: tuple[int, int], validation: list, interval: int):
+    """The source's actor on the validation days: the hidden unit of the count head that never
+    fires there and that the count weighs least (the gate), and the search's step per
+    coordinate of ``[u, c]``, ``1 / (rms of the input x sqrt(coordinates))``, so a unit step
+    moves the gate by about 1 whatever each input's range; an input that is 0 on every
+    validation day is not searched."""
+    _init_worker(weights, grid, [s for s, _ in validation], interval, unit=0)
     inputs, hidden = [], []
     count = _WORKER["actor"].count
     hooks = [
         count[0].register_forward_pre_hook(lambda _m, i: inputs.append(i[0].numpy().copy())),
         count[1].register_forward_hook(lambda _m, _i, o: hidden.append(o.numpy().copy())),
     ]
-    for size in dict.fromkeys(sizes):
-        _play(size, 100)
+    for size, seed in validation:
+        _play(size, seed)
     for h in hooks:
         h.remove()
-    active = (np.concatenate(hidden) > 0).any(axis=0)
-    dead = np.flatnonzero(~active)
+    dead = np.flatnonzero(~(np.concatenate(hidden) > 0).any(axis=0))
     if dead.size == 0:
         raise SystemExit("the count head has no unit that never fires: nothing to gate with")
-    # Of those, the one the count reads least.
-    dead = dead[np.argsort(np.abs(weights["count.2.weight"][COUNT_ROW, dead]), kind="stable")]
+    unit = dead[np.argmin(np.abs(weights["count.2.weight"][COUNT_ROW, dead]))]
     rms = np.sqrt(np.mean(np.concatenate(inputs) ** 2, axis=0))
-    per = np.concatenate([1.0 / np.maximum(rms, 1e-3), [1.0]])
-    return int(dead[0]), per / np.sqrt(len(per))
+    per = np.concatenate([np.where(rms > 1e-3, 1.0 / np.maximum(rms, 1e-3), 0.0), [1.0]])
+    return int(unit), per / np.sqrt(len(per))
 
 
-def export(weights, grid, sizes, args, score, path: Path) -> None:
-    """The actor ``weights`` as a policy file, with train.py's metadata and parity fixture."""
+def export(weights, grid, sizes, args, score: str, path: Path) -> None:
+    """The actor ``weights`` as a policy file, with train.py's metadata and parity fixture; its
+    service area is the first size's that is not worlds."""
     from fleetrl_env import FleetEnv
 
-    actor = train.PerCellNet(*grid, placement="prior")
-    actor.load_state_dict({k: torch.as_tensor(v) for k, v in weights.items()})
-    first = sizes[0]
+    area = next((s for s in sizes if s.scenario != "worlds"), None)
+    if area is None:
+        raise SystemExit("--sizes: one size must not be worlds (it gives the file its area)")
     env = FleetEnv(
         {
-            "scenario": first.scenario,
-            "trips": first.trips or 1_500,
-            "vehicles": first.vehicles or 100,
+            "scenario": area.scenario,
+            "trips": area.trips,
+            "vehicles": area.vehicles,
             "rebalance_interval_min": args.rebalance_interval_min,
             "placement": "prior",
         }
     )
     targs = train.Args(
+        scenario=area.scenario,
         scales=args.sizes,
         placement="prior",
         rebalance_interval_min=args.rebalance_interval_min,
         init_from=args.init_from,
+        no_forecast_share=0.0,
         seed=args.seed,
     )
-    extra = {
-        "flow_es": (
-            f"the count and the features of {Path(args.init_from).name}, the flow head by"
-            f" training/flow_es.py ({args.generations} generations of {2 * args.pairs} x"
-            f" {args.days} days; validation score {score:.4f} of the initial head's)"
-        ),
-    }
-    train.export_onnx(actor, env, targs, path, extra)
+    how = (
+        f"fixed at {args.fixed_gate}"
+        if score == "fixed"
+        else f"searched by training/flow_es.py ({args.generations} generations of"
+        f" {2 * args.pairs} x {args.days} days; validation score {score} of the shut gate's)"
+    )
+    extra = {"flow_es": f"the count of {Path(args.init_from).name}, the flow share {how}"}
+    train.export_onnx(load_actor(weights, grid), env, targs, path, extra)
 
 
 if __name__ == "__main__":

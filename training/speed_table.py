@@ -20,14 +20,14 @@ TRAINING_DIR = Path(__file__).resolve().parent
 
 # (label, train.py options): the shipped policy's settings first, then one change at a time,
 # to the defaults.
-PAPER = ["--minibatch-size=128", "--num-epochs=10"]
+SHIPPED_RUN = ["--minibatch-size=128", "--num-epochs=10"]
 ROWS = [
     (
         "the shipped policy's run: gymnasium's SyncVectorEnv x 16, minibatch 128, 10 epochs",
-        ["--vector-env=gymnasium", "--envs-per-env-runner=16", *PAPER],
+        ["--vector-env=gymnasium", "--envs-per-env-runner=16", *SHIPPED_RUN],
     ),
-    ("+ the Rust vectorized env (x 16)", ["--envs-per-env-runner=16", *PAPER]),
-    ("+ 32 days a runner", PAPER),
+    ("+ the Rust vectorized env (x 16)", ["--envs-per-env-runner=16", *SHIPPED_RUN]),
+    ("+ 32 days a runner", SHIPPED_RUN),
     ("+ minibatch 1,000, 4 epochs (16 SGD steps an iteration, not 313): the defaults", []),
 ]
 

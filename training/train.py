@@ -93,9 +93,9 @@ class Args:
     train_batch_size: int = 4_000
     """Env steps per iteration (the paper's horizon of 4000)."""
     minibatch_size: int = 1_000
-    """SGD minibatch (the paper's is 128: with 10 epochs that is 313 SGD steps an iteration
-    where this is 16, 3x slower an iteration and behind at equal wall time; training/README.md,
-    "Speed")."""
+    """SGD minibatch (the paper's is 128; with 10 epochs, the shipped policy's run, that is 313 SGD
+    steps an iteration where this is 16: about 4x slower an iteration, and at equal wall time
+    level or behind; training/README.md, "Speed")."""
     learner_threads: int = 2
     """Torch threads of the learner (in the driver; the env runners keep one each)."""
     num_epochs: int = 4

@@ -4,16 +4,20 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
+import torch
 
-from flow_es import Size, centred_ranks, parse_sizes
+import flow_es
+from flow_es import Size, centred_ranks, es_step, gated, load_actor, parse_sizes, source_weights
 
-TRAINING = __import__("pathlib").Path(__file__).resolve().parent.parent
+TRAINING = Path(__file__).resolve().parent.parent
 MODELS = TRAINING.parent / "models"
+CELLS = 25
 
 
 def test_sizes_and_ranks():
@@ -24,56 +28,114 @@ def test_sizes_and_ranks():
     with pytest.raises(SystemExit, match="1500-100"):
         parse_sizes("chicago-loop:1500-100")
     np.testing.assert_allclose(centred_ranks(np.array([3.0, 1.0, 2.0])), [0.5, -0.5, 0.0])
+    # Ties share their mean rank.
+    np.testing.assert_allclose(centred_ranks(np.array([1.0, 1.0, 2.0])), [-0.25, -0.25, 0.5])
 
 
-def test_searches_the_flow_head_alone_and_exports_a_v6_policy(tmp_path):
-    out = tmp_path / "es"
+def test_a_step_goes_toward_the_lower_wait_and_ties_move_nothing():
+    theta, eps = np.zeros(2), np.array([[1.0, 0.0], [0.0, 1.0]])
+    # Candidates: theta + eps[0], theta + eps[1], theta - eps[0], theta - eps[1]. The first is
+    # the best and the second the worst: the step goes along +eps[0] and -eps[1].
+    step = es_step(theta, eps, np.array([0.8, 1.2, 1.0, 1.0]), lr=1.0)
+    assert step[0] > 0 and step[1] < 0
+    np.testing.assert_array_equal(es_step(theta, eps, np.ones(4), lr=1.0), theta)
+
+
+def test_the_gate_reads_the_heads_inputs_and_the_count_does_not_read_it():
+    weights = source_weights(MODELS / "policy.onnx", (5, 5))
+    unit = 22
+    rng = np.random.default_rng(0)
+    theta = rng.normal(0, 0.5, size=weights["count.0.weight"].shape[1] + 1)
+    actor = load_actor(gated(weights, unit, theta), (5, 5))
+    shut = load_actor(gated(weights, unit, np.r_[np.zeros(theta.size - 1), -1.0]), (5, 5))
+    inputs = []
+    actor.count[0].register_forward_pre_hook(lambda _m, i: inputs.append(i[0].numpy().copy()))
+    obs = torch.as_tensor(rng.uniform(0, 2, size=(64, 3 * CELLS + 3)).astype(np.float32))
+    with torch.no_grad():
+        got, want = actor(obs).numpy(), shut(obs).numpy()
+    gate = np.maximum(inputs[0] @ theta[:-1] + theta[-1], 0.0)
+    assert (gate > 0).any() and (gate == 0).any(), "a gate that opens on some observations"
+    np.testing.assert_allclose(got[:, CELLS + 1], gate, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got[:, CELLS], want[:, CELLS], atol=1e-6)
+    assert not got[:, :CELLS].any(), "the preferences are 0: the prior places"
+
+
+def flow_es_run(*extra):
     done = subprocess.run(
         [
             sys.executable,
             str(TRAINING / "flow_es.py"),
             "--init-from",
             str(MODELS / "policy.onnx"),
-            "--out",
-            str(out),
             "--sizes",
             "chicago-loop:300x20",
-            "--generations",
-            "2",
-            "--pairs",
-            "1",
-            "--days",
-            "1",
-            "--eval-every",
-            "1",
             "--eval-days",
             "1",
             "--workers",
             "1",
+            *extra,
         ],
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "gen   2" in done.stdout
+    return done.stdout
+
+
+def actions(path, obs):
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return session.run(["action"], {"obs": obs})[0]
+
+
+def test_searches_the_gate_and_exports_what_it_played(tmp_path):
+    out = tmp_path / "es"
+    stdout = flow_es_run(
+        "--out", str(out), "--generations", "2", "--pairs", "1", "--days", "1", "--eval-every", "1"
+    )
+    assert "gen   2" in stdout
     rows = list(csv.DictReader((out / "es.csv").open()))
     assert [r["generation"] for r in rows] == ["1", "2"]
-    assert all(float(r["val_score"]) > 0 for r in rows)
 
     policy = out / "policy.onnx"
     props = {p.key: p.value for p in onnx.load(str(policy)).metadata_props}
+    source = {p.key: p.value for p in onnx.load(str(MODELS / "policy.onnx")).metadata_props}
     assert props["fleetrl.layout"] == "fleetrl-grid-v6"
     assert props["fleetrl.placement"] == "prior"
-    assert "flow_es.py" in props["fleetrl.flow_es"]
-    # The count is the source's (v3, migrated: the two v5 scalars read nothing) up to the gate
-    # unit's weight in it, 0.0006, which is dropped; every preference is 0.
+    assert props["fleetrl.bbox_latlon"] == source["fleetrl.bbox_latlon"], "the service area"
+    assert "searched by training/flow_es.py" in props["fleetrl.flow_es"]
+    # The count is the source's (v3, migrated: the two v5 scalars read nothing) but for the
+    # gate unit's weight in it, 0.0006; every preference is 0.
     fixture = json.loads(policy.with_suffix(".parity.json").read_text())
     obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
-    new = ort.InferenceSession(str(policy), providers=["CPUExecutionProvider"])
-    src = ort.InferenceSession(str(MODELS / "policy.onnx"), providers=["CPUExecutionProvider"])
-    got = new.run(["action"], {"obs": obs})[0]
-    want = src.run(["action"], {"obs": obs[:, :-2]})[0]
-    assert not got[:, :25].any()
-    np.testing.assert_allclose(got[:, 25], want[:, 25], atol=1e-2)
-    assert got.shape[1] == 27
+    got, want = actions(policy, obs), actions(MODELS / "policy.onnx", obs[:, :-2])
+    assert got.shape[1] == CELLS + 2
+    assert not got[:, :CELLS].any()
+    np.testing.assert_allclose(got[:, CELLS], want[:, CELLS], atol=1e-2)
+    scores = [float(r["val_score"]) for r in rows]
+    if min(scores) >= 1.0:  # no candidate beat the shut gate: the file is the shut gate
+        assert not np.maximum(got[:, CELLS + 1], 0).any()
+
+
+def test_a_fixed_gate_and_the_survey(tmp_path):
+    out = tmp_path / "fixed"
+    flow_es_run("--out", str(out), "--fixed-gate", "1")
+    policy = out / "policy.onnx"
+    props = {p.key: p.value for p in onnx.load(str(policy)).metadata_props}
+    assert "the flow share fixed at 1.0" in props["fleetrl.flow_es"]
+    fixture = json.loads(policy.with_suffix(".parity.json").read_text())
+    obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
+    np.testing.assert_allclose(actions(policy, obs)[:, CELLS + 1], 1.0, atol=1e-6)
+
+    stdout = flow_es_run("--out", str(tmp_path / "survey"), "--survey", "2")
+    assert "| vehicles | days | flow / none |" in stdout
+    assert "| 15-24 | 2 |" in stdout, stdout  # the 20-vehicle size's two days
+    assert "all 2 days" in stdout
+
+
+def test_refuses_bad_options(monkeypatch, capsys):
+    for bad in (["--pairs", "0"], ["--fixed-gate", "2"]):
+        monkeypatch.setattr(sys, "argv", ["flow_es.py", "--init-from", "x", "--out", "y", *bad])
+        with pytest.raises(SystemExit):
+            flow_es.parse_args()
+        assert bad[0] in capsys.readouterr().err
