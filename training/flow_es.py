@@ -38,10 +38,8 @@ import torch
 TRAINING_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TRAINING_DIR))
 
-import fleetrl_sim  # noqa: E402
-
 import train  # noqa: E402
-from fleetrl_env import TRAIN_SEED_BASE  # noqa: E402
+from fleetrl_env import TRAIN_SEED_BASE, FleetEnv  # noqa: E402
 
 # The count head's last layer: row 0 the count, row 1 the flow share.
 COUNT_ROW, FLOW_ROW = 0, 1
@@ -59,33 +57,28 @@ class Size:
 
 
 def parse_sizes(text: str) -> list[Size]:
-    """``worlds`` or ``SCENARIO:TRIPSxVEHICLES``, comma-separated."""
-    sizes = []
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        if part == "worlds":
-            sizes.append(Size("worlds", 0, 0))
-            continue
-        scenario, _, size = part.rpartition(":")
-        trips, _, vehicles = size.partition("x")
-        if not scenario or not trips.isdigit() or not vehicles.isdigit():
-            raise SystemExit(f"--sizes: {part!r} is not worlds or SCENARIO:TRIPSxVEHICLES")
-        sizes.append(Size(scenario, int(trips), int(vehicles)))
-    if not sizes:
-        raise SystemExit("--sizes: no size")
-    return sizes
+    """``--scales`` as train.py reads it: ``worlds`` or ``[SCENARIO:]TRIPSxVEHICLES``,
+    comma-separated."""
+    if not text.strip():
+        raise SystemExit("--scales: no size")
+    return [Size(*size) for size in train.parse_scales(train.Args(scales=text))]
 
 
-def make_sim(size: Size, interval: int):
-    """A simulator of ``size``, every day with t-SAR's forecast (as `fleetrl eval` runs)."""
-    worlds = size.scenario == "worlds"
-    return fleetrl_sim.Sim(
-        size.scenario,
-        trips=None if worlds else size.trips,
-        vehicles=None if worlds else size.vehicles,
-        skip_quiet=True,
-        rebalance_interval_min=interval,
-        objective="pickup",
-    )
+def make_sims(sizes: list[Size], interval: int) -> dict:
+    """A simulator of each size, every day with t-SAR's forecast (as `fleetrl eval` runs), built
+    as the training env builds them (one grid shape for all, or a clear error)."""
+    unique = list(dict.fromkeys(sizes))
+    try:
+        env = FleetEnv(
+            {
+                "scales": [(s.scenario, s.trips, s.vehicles) for s in unique],
+                "rebalance_interval_min": interval,
+                "objective": "pickup",
+            }
+        )
+    except ValueError as e:
+        raise SystemExit(f"--scales: {e}") from None
+    return dict(zip(unique, env.sims, strict=True))
 
 
 def source_weights(path: Path, grid: tuple[int, int]) -> dict:
@@ -129,7 +122,7 @@ def _init_worker(
         grid=grid,
         unit=unit,
         actor=load_actor(weights, grid),
-        sims={s: make_sim(s, interval) for s in dict.fromkeys(sizes)},
+        sims=make_sims(sizes, interval),
     )
 
 
@@ -180,7 +173,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--init-from", required=True, help="the policy whose count is kept")
     p.add_argument("--out", required=True, help="directory for policy.onnx and es.csv")
     p.add_argument(
-        "--sizes",
+        "--scales",
         default="worlds,worlds,worlds,worlds,chicago-loop:15000x1000,chicago-loop:1500x100,"
         "chicago-loop:15000x400",
         help="training sizes (a day draws one; repeat one to weigh it more), each also"
@@ -224,11 +217,8 @@ def main() -> None:
     args = parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    sizes = parse_sizes(args.sizes)
-    grids = {make_sim(s, args.rebalance_interval_min).grid_shape for s in dict.fromkeys(sizes)}
-    if len(grids) > 1:
-        raise SystemExit(f"--sizes: the sizes' grids differ: {sorted(grids)}")
-    grid = grids.pop()
+    sizes = parse_sizes(args.scales)
+    grid = next(iter(make_sims(sizes, args.rebalance_interval_min).values())).grid_shape
     weights = source_weights(Path(args.init_from), grid)
     validation = [(s, 100 + d) for s in dict.fromkeys(sizes) for d in range(args.eval_days)]
     unit, scale = probe(weights, grid, validation, args.rebalance_interval_min)
@@ -356,11 +346,9 @@ def probe(weights: dict, grid: tuple[int, int], validation: list, interval: int)
 def export(weights, grid, sizes, args, score: str, path: Path) -> None:
     """The actor ``weights`` as a policy file, with train.py's metadata and parity fixture; its
     service area is the first size's that is not worlds."""
-    from fleetrl_env import FleetEnv
-
     area = next((s for s in sizes if s.scenario != "worlds"), None)
     if area is None:
-        raise SystemExit("--sizes: one size must not be worlds (it gives the file its area)")
+        raise SystemExit("--scales: one size must not be worlds (it gives the file its area)")
     env = FleetEnv(
         {
             "scenario": area.scenario,
@@ -372,7 +360,7 @@ def export(weights, grid, sizes, args, score: str, path: Path) -> None:
     )
     targs = train.Args(
         scenario=area.scenario,
-        scales=args.sizes,
+        scales=args.scales,
         placement="prior",
         rebalance_interval_min=args.rebalance_interval_min,
         init_from=args.init_from,

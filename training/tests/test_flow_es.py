@@ -67,7 +67,7 @@ def flow_es_run(*extra):
             str(TRAINING / "flow_es.py"),
             "--init-from",
             str(MODELS / "policy.onnx"),
-            "--sizes",
+            "--scales",
             "chicago-loop:300x20",
             "--eval-days",
             "1",
