@@ -1,5 +1,5 @@
 //! Hot paths of the policy and the service: one ONNX decision (encode, inference, decode), layout
-//! v6's decoder with and without its min-cost flow, and
+//! v7's decoder with and without its min-cost flow, and
 //! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice,
 //! that advice written as JSON, and a snapshot's waiting requests through the demand recorder;
 //! the same snapshot as protobuf (proto/fleetrl.proto) decoded, and through parse + validate +
@@ -65,16 +65,16 @@ fn service(c: &mut Criterion) {
     g.bench_function("decide (encode, infer, decode)", |b| {
         b.iter(|| policy.decide(black_box(&obs)).unwrap())
     });
-    // Layout v6's decoder at a flow share of 0 (v5's) and of 1 (the min-cost flow's LP).
+    // The current layout's decoder (v7) at a flow share of 0 and of 1 (the min-cost flow's LP).
     let cells = obs.free_vehicles.as_slice().len();
     for (name, flow) in [
-        ("decode_v6 (flow share 0)", 0.0),
-        ("decode_v6 (flow share 1, the LP)", 1.0),
+        ("decode_v7 (flow share 0)", 0.0),
+        ("decode_v7 (flow share 1, the LP)", 1.0),
     ] {
-        let mut action = vec![0.0f32; fleetrl::policy::Layout::V6.action_len(cells)];
+        let mut action = vec![0.0f32; fleetrl::policy::Layout::V7.action_len(cells)];
         action[cells + 1] = flow;
         g.bench_function(name, |b| {
-            b.iter(|| fleetrl::policy::Layout::V6.decode(black_box(&action), black_box(&obs)))
+            b.iter(|| fleetrl::policy::Layout::V7.decode(black_box(&action), black_box(&obs)))
         });
     }
     g.finish();

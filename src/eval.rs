@@ -490,7 +490,7 @@ impl EvalReport {
             self.scenario,
             thousands(self.trips),
             thousands(self.vehicles),
-            if self.scenario == "worlds" {
+            if self.scenario.starts_with("worlds") {
                 " (means: each seed its own world)"
             } else {
                 ""

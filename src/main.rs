@@ -164,7 +164,9 @@ fn run_network_build(a: BuildArgs) -> Result<()> {
 
 #[derive(Args)]
 struct EvalArgs {
-    /// Scenario: `synthetic` (a generated city; needs no files), `worlds` (the randomized training worlds: each seed its own city, demand, window and fleet), `chicago-loop` (the paper's
+    /// Scenario: `synthetic` (a generated city; needs no files), `worlds` (the randomized
+    /// training worlds: each seed its own city, demand, window and fleet), `worlds-tracts` (the
+    /// same days in boxes of Chicago's tract network), `chicago-loop` (the paper's
     /// box on Chicago's tract network, demand from real distributions; also
     /// `chicago-loop-saturday`, `chicago-loop-tuesday`), `manhattan` (the bundled real day,
     /// 2014-12-21), or `files` (your own: --network FILE --trips FILE).
@@ -606,11 +608,11 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             let source = SyntheticSource::new(net, a.grid.0, a.grid.1, a.tsar_training_trips);
             (Box::new(source), trips, a.vehicles.unwrap_or(100))
         }
-        "worlds" => {
+        name @ ("worlds" | "worlds-tracts") => {
             if a.trips.is_some() || a.vehicles.is_some() {
-                bail!("worlds draws each day's trips and fleet; leave out --trips and --vehicles");
+                bail!("{name} draws each day's trips and fleet; leave out --trips and --vehicles");
             }
-            let loaded = scenario::load("worlds", &data_dir, scenario::Options::default())?;
+            let loaded = scenario::load(name, &data_dir, scenario::Options::default())?;
             for note in &loaded.notes {
                 eprintln!("{note}");
             }

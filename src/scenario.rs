@@ -3,6 +3,8 @@
 //! - `synthetic`: the generated lattice city (100 nodes, 8 km, 5x5 grid); needs no files.
 //! - `worlds`: the randomized training worlds ([`crate::demand::worlds`]): each seed its own
 //!   city, demand, window and fleet; `--trips` and `--vehicles` are the world's.
+//! - `worlds-tracts`: the same days in boxes cut from Chicago's tract network (real street
+//!   grain, the lake and the city's edge as they are; never the transfer table's north box).
 //! - `chicago-loop`, `chicago-loop-saturday`, `chicago-loop-tuesday`: the paper's box on
 //!   Chicago's tract network ([`crate::demand::chicago`]).
 //! - `manhattan`: the real 2014-12-21 day ([`crate::demand::manhattan`]).
@@ -14,9 +16,10 @@ use crate::eval::{FileSource, ScenarioSource, SyntheticSource, WorldsSource};
 use std::path::{Path, PathBuf};
 
 /// Names [`load`] knows.
-pub const NAMES: [&str; 6] = [
+pub const NAMES: [&str; 7] = [
     "synthetic",
     "worlds",
+    "worlds-tracts",
     "chicago-loop",
     "chicago-loop-saturday",
     "chicago-loop-tuesday",
@@ -118,6 +121,19 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
                 crate::demand::worlds::CITIES
             )],
         }),
+        "worlds-tracts" => {
+            let atlas = crate::demand::tracts::atlas(data_dir).map_err(data_err)?;
+            let tracts = atlas.tracts.len();
+            Ok(Loaded {
+                source: Box::new(WorldsSource::tracts(atlas)),
+                default_trips: 1_500,
+                default_vehicles: 100,
+                notes: vec![format!(
+                    "training worlds on tracts: {} boxes of 4-12 km cut from Chicago's {tracts}                      tracts (none overlapping the chicago-north box), the worlds' days and                      fleets; each seed draws its own trips and fleet",
+                    crate::demand::worlds::TRACT_CITIES
+                )],
+            })
+        }
         "chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" => {
             let day = match name {
                 "chicago-loop" => chicago::Day::Friday,

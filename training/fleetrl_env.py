@@ -27,7 +27,8 @@ size's reward, so sizes whose costs differ by orders of magnitude weigh alike (t
 ``--reward-norm nr``).
 
 A ``("worlds", 0, 0)`` entry draws a randomized world per day (``fleetrl::demand::worlds``: its
-own city, demand, window and fleet). Its worlds differ in cost by two orders of magnitude (a
+own city, demand, window and fleet); ``("worlds-tracts", 0, 0)`` the same days in boxes of
+Chicago's tract network. Its worlds differ in cost by two orders of magnitude (a
 saturated world's riders wait an hour, an ample one's a minute), so each day's reward is
 divided by what no rebalancing costs on that day (run first, ~10 ms) and multiplied by
 ``WORLDS_NR_RETURN``: a day's return is ``-WORLDS_NR_RETURN x`` its cost against NR's, the
@@ -51,6 +52,8 @@ import gymnasium as gym
 import numpy as np
 
 TRAIN_SEED_BASE = 1_000
+# The families whose every day draws its own city, demand, window and fleet.
+WORLDS = ("worlds", "worlds-tracts")
 WORLDS_NR_RETURN = 40.0  # about chicago-loop's NR return per day at 15 trips a vehicle
 WORLDS_FLOOR_WAIT_MIN = 0.3
 
@@ -86,8 +89,8 @@ class FleetEnv(gym.Env):
         self.sims = [
             fleetrl_sim.Sim(
                 scenario,
-                trips=int(t) if scenario != "worlds" else None,
-                vehicles=int(v) if scenario != "worlds" else None,
+                trips=int(t) if scenario not in WORLDS else None,
+                vehicles=int(v) if scenario not in WORLDS else None,
                 skip_quiet=True,
                 cost_lambda=float(cfg["cost_lambda"]),
                 rebalance_interval_min=int(cfg["rebalance_interval_min"]),
@@ -135,7 +138,7 @@ class FleetEnv(gym.Env):
         if options and "day_seed" in options:
             self.day_seed = int(options["day_seed"])
         self.day_scale = 1.0
-        if self.sim.scenario == "worlds":
+        if self.sim.scenario in WORLDS:
             self.sim.reset(self.day_seed)
             nr, done = 0.0, False
             while not done:

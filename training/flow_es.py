@@ -39,7 +39,7 @@ TRAINING_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TRAINING_DIR))
 
 import train  # noqa: E402
-from fleetrl_env import TRAIN_SEED_BASE, FleetEnv  # noqa: E402
+from fleetrl_env import TRAIN_SEED_BASE, WORLDS, FleetEnv  # noqa: E402
 
 # The count head's last layer: row 0 the count, row 1 the flow share.
 COUNT_ROW, FLOW_ROW = 0, 1
@@ -90,14 +90,20 @@ def source_weights(path: Path, grid: tuple[int, int]) -> dict:
     return weights
 
 
-def gated(weights: dict, unit: int, theta: np.ndarray) -> dict:
-    """``weights`` with hidden unit ``unit`` as the flow share's gate ``relu(u . x + c)``,
-    ``theta = [u, c]``: the count does not read it, the flow share reads it alone."""
+def gated(weights: dict, unit: int, theta: np.ndarray, head: str = "flow") -> dict:
+    """``weights`` with hidden unit ``unit`` as a gate ``relu(u . x + c)``, ``theta = [u,
+    c]``. ``head = flow``: the count does not read it, the flow share reads it alone. ``head =
+    count``: the count action is the trained one minus the gate (fewer requests where it
+    fires), the flow share stays shut."""
     out = {k: np.array(v, copy=True) for k, v in weights.items()}
     out["count.0.weight"][unit] = theta[:-1]
     out["count.0.bias"][unit] = theta[-1]
-    out["count.2.weight"][COUNT_ROW, unit] = 0.0
     out["count.2.weight"][FLOW_ROW] = 0.0
+    if head == "count":
+        out["count.2.weight"][COUNT_ROW, unit] = -1.0
+        out["count.2.bias"][FLOW_ROW] = -1.0
+        return out
+    out["count.2.weight"][COUNT_ROW, unit] = 0.0
     out["count.2.weight"][FLOW_ROW, unit] = 1.0
     out["count.2.bias"][FLOW_ROW] = 0.0
     return out
@@ -114,13 +120,19 @@ _WORKER: dict = {}
 
 
 def _init_worker(
-    weights: dict, grid: tuple[int, int], sizes: list[Size], interval: int, unit: int
+    weights: dict,
+    grid: tuple[int, int],
+    sizes: list[Size],
+    interval: int,
+    unit: int,
+    head: str = "flow",
 ) -> None:
     torch.set_num_threads(1)
     _WORKER.update(
         weights=weights,
         grid=grid,
         unit=unit,
+        head=head,
         actor=load_actor(weights, grid),
         sims=make_sims(sizes, interval),
     )
@@ -129,7 +141,7 @@ def _init_worker(
 def _run(task: tuple[np.ndarray, Size, int]) -> float:
     """The mean wait until pick-up of one day with the gate ``theta``."""
     theta, size, seed = task
-    w = gated(_WORKER["weights"], _WORKER["unit"], theta)
+    w = gated(_WORKER["weights"], _WORKER["unit"], theta, _WORKER["head"])
     _WORKER["actor"].load_state_dict({k: torch.as_tensor(v) for k, v in w.items()})
     return _play(size, seed)
 
@@ -180,6 +192,21 @@ def parse_args() -> argparse.Namespace:
         " validated; the first that is not worlds gives the file its service area"
         " (default: %(default)s)",
     )
+    p.add_argument(
+        "--head",
+        choices=("flow", "count"),
+        default="flow",
+        help="what the gate drives: flow (the flow share) or count (subtracted from the count"
+        " action: fewer requests where it fires) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--inputs",
+        choices=("all", "summary"),
+        default="all",
+        help="what the gate reads: all the head's inputs, or the summary alone (the grids'"
+        " means, the time, the cell minutes and the fleet per cell; not the pooled features)"
+        " (default: %(default)s)",
+    )
     p.add_argument("--generations", type=int, default=30, help="(default: %(default)s)")
     p.add_argument("--pairs", type=int, default=12, help="antithetic pairs a generation")
     p.add_argument("--days", type=int, default=40, help="training days a generation")
@@ -222,22 +249,27 @@ def main() -> None:
     weights = source_weights(Path(args.init_from), grid)
     validation = [(s, 100 + d) for s in dict.fromkeys(sizes) for d in range(args.eval_days)]
     unit, scale = probe(weights, grid, validation, args.rebalance_interval_min)
+    if args.inputs == "summary":
+        # The pooled features (mean and max of each hidden channel) stay out of the gate.
+        scale[: 2 * weights["preference.weight"].shape[1]] = 0.0
     print(f"the gate: hidden unit {unit} of the count head (never fires on the validation days)")
     if args.fixed_gate is not None:
         theta = np.concatenate([np.zeros(scale.size - 1), [args.fixed_gate or SHUT]])
-        export(gated(weights, unit, theta), grid, sizes, args, "fixed", out / "policy.onnx")
-        print(f"flow share fixed at {args.fixed_gate}: {out / 'policy.onnx'}")
+        w = gated(weights, unit, theta, args.head)
+        export(w, grid, sizes, args, "fixed", out / "policy.onnx")
+        print(f"{args.head} gate fixed at {args.fixed_gate}: {out / 'policy.onnx'}")
         return
     with mp.get_context("spawn").Pool(
         args.workers,
         initializer=_init_worker,
-        initargs=(weights, grid, sizes, args.rebalance_interval_min, unit),
+        initargs=(weights, grid, sizes, args.rebalance_interval_min, unit, args.head),
     ) as pool:
         if args.survey:
             survey(pool, sizes, args.survey, scale.size)
             return
         best = search(pool, args, sizes, validation, scale, out)
-    export(gated(weights, unit, best[1]), grid, sizes, args, f"{best[0]:.4f}", out / "policy.onnx")
+    w = gated(weights, unit, best[1], args.head)
+    export(w, grid, sizes, args, f"{best[0]:.4f}", out / "policy.onnx")
     print(f"best validation score {best[0]:.4f} (1 = the gate shut): {out / 'policy.onnx'}")
 
 
@@ -346,7 +378,7 @@ def probe(weights: dict, grid: tuple[int, int], validation: list, interval: int)
 def export(weights, grid, sizes, args, score: str, path: Path) -> None:
     """The actor ``weights`` as a policy file, with train.py's metadata and parity fixture; its
     service area is the first size's that is not worlds."""
-    area = next((s for s in sizes if s.scenario != "worlds"), None)
+    area = next((s for s in sizes if s.scenario not in WORLDS), None)
     if area is None:
         raise SystemExit("--scales: one size must not be worlds (it gives the file its area)")
     env = FleetEnv(
@@ -373,7 +405,8 @@ def export(weights, grid, sizes, args, score: str, path: Path) -> None:
         else f"searched by training/flow_es.py ({args.generations} generations of"
         f" {2 * args.pairs} x {args.days} days; validation score {score} of the shut gate's)"
     )
-    extra = {"flow_es": f"the count of {Path(args.init_from).name}, the flow share {how}"}
+    what = "the flow share" if args.head == "flow" else "a gate subtracted from the count"
+    extra = {"flow_es": f"the count of {Path(args.init_from).name}, {what} {how}"}
     train.export_onnx(load_actor(weights, grid), env, targs, path, extra)
 
 

@@ -43,7 +43,7 @@ sys.path.insert(0, str(TRAINING_DIR))
 import fleetrl_sim  # noqa: E402
 
 import parity_fixture  # noqa: E402
-from fleetrl_env import TRAIN_SEED_BASE, FleetEnv, FleetVecEnv  # noqa: E402
+from fleetrl_env import TRAIN_SEED_BASE, WORLDS, FleetEnv, FleetVecEnv  # noqa: E402
 
 
 @dataclass
@@ -61,8 +61,9 @@ class Args:
     scales: str = "15000x1000,1500x100,15000x400"
     """Train on several sizes and cities, [SCENARIO:]TRIPSxVEHICLES,... (each day draws one;
     validates each; the scenario defaults to --scenario), or `worlds` (a randomized world per
-    day: its own city, demand, window and fleet; repeat it to weigh it more); empty: just
-    --trips x --vehicles."""
+    day: its own city, demand, window and fleet; repeat it to weigh it more), or
+    `worlds-tracts` (the same days in boxes of Chicago's tract network); empty: just --trips x
+    --vehicles."""
     actor: str = "percell"
     """The actor: percell (convolutional to a preference per cell, a pooled head for the count;
     transfers across maps) or paper (the paper's CNN with a fully connected head)."""
@@ -130,9 +131,9 @@ class Args:
     """Also copy the best policy to this path at the end (e.g. models/policy.onnx)."""
     init_from: str = ""
     """Start the actor from this ONNX policy, e.g. models/policy.onnx (fine-tuning; the critic
-    and the log-std start fresh; same actor and grid shape; a file of an older layout, v3 or
-    v4 (or a percell v2), gets zero weights for what it did not read, so it starts acting as it
-    did)."""
+    and the log-std start fresh; same actor and grid shape; a file of an older layout, v2
+    to v6, gets zero weights for what it did not read, so it starts acting as it did, but for
+    what its layout's decoder changed)."""
     fresh: bool = False
     """Start over even when the run has a checkpoint."""
     address: str = ""
@@ -216,8 +217,8 @@ def parse_scales(args: Args) -> list[tuple[str, int, int]]:
         return [(args.scenario, args.trips, args.vehicles)]
     sizes = []
     for part in args.scales.split(","):
-        if part.strip() == "worlds":
-            sizes.append(("worlds", 0, 0))  # each day draws its own trips and fleet
+        if part.strip() in WORLDS:
+            sizes.append((part.strip(), 0, 0))  # each day draws its own trips and fleet
             continue
         scenario, _, size = part.strip().rpartition(":")
         try:
@@ -517,7 +518,7 @@ def init_from_label(path: str) -> str:
     meta = {p.key: p.value for p in onnx.load(path).metadata_props}
     origin = ", ".join(
         f"{k} {meta[f'fleetrl.{k}']}"
-        for k in ("scales", "iteration", "code_version")
+        for k in ("layout", "scales", "iteration", "code_version")
         if meta.get(f"fleetrl.{k}")
     )
     return f"{Path(path).name} ({origin})" if origin else Path(path).name
@@ -560,16 +561,19 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         else "",
         "fleetrl.obs": (
             "V*cells/fleet, R*cells/fleet, F*cells/fleet (forecast of the next interval's"
-            f" requests, R when none) clipped to [0,{fleetrl_sim.OBS_CLIP}]; minute/1440"
+            f" requests, R when none) clipped to [0,{fleetrl_sim.OBS_CLIP}]; minute/1440;"
+            " the minutes to drive a cell / 10; log2(1 + fleet/cells) / 8"
         ),
         "fleetrl.obs_clip": str(fleetrl_sim.OBS_CLIP),
         "fleetrl.action": (
-            "a in [-1,1]^(cells+2); share_c ~ prior_c(R_t, F_t) * exp(T*a_c);"
+            "a in [-1,1]^(cells+2); share_c ~ prior_c(R_t, F_t) * exp(T*a_c), R_t's share of"
+            " the prior (1 - forecast_weight) * n / (n + prior_evidence) for n recent requests;"
             " count = min(free, round(sum F_t * COUNT_RANGE^a_count));"
             " requests = (1 - phi) * that + phi * min-cost flow of free_c to the same shares"
             " uncapped, phi = max(0, a_flow)"
         ),
         "fleetrl.forecast_weight": str(fleetrl_sim.FORECAST_WEIGHT),
+        "fleetrl.prior_evidence": str(fleetrl_sim.PRIOR_EVIDENCE),
         "fleetrl.no_forecast_share": str(args.no_forecast_share),
         "fleetrl.reward_norm": args.reward_norm,
         "fleetrl.action_temperature": str(fleetrl_sim.ACTION_TEMPERATURE),
@@ -653,7 +657,8 @@ V3_LAYOUT = "fleetrl-grid-v3"
 V4_LAYOUT = "fleetrl-grid-v4"
 V5_LAYOUT = "fleetrl-grid-v5"
 V6_LAYOUT = "fleetrl-grid-v6"
-LAYOUTS = [V2_LAYOUT, V3_LAYOUT, V4_LAYOUT, V5_LAYOUT, V6_LAYOUT]
+V7_LAYOUT = "fleetrl-grid-v7"
+LAYOUTS = [V2_LAYOUT, V3_LAYOUT, V4_LAYOUT, V5_LAYOUT, V6_LAYOUT, V7_LAYOUT]
 
 
 V5_NEW_SCALARS = 2  # the cell minutes and the fleet per cell, after the time
@@ -692,12 +697,14 @@ def migrate_to_v6(weights: dict[str, np.ndarray], actor: str) -> dict[str, np.nd
 # Each layout from the one before: v3 adds the forecast grid (a percell v2 actor gets zero
 # weights for it), v4 reads v3's vectors (its count reaches zero below a = -1/2, where v3's
 # stopped at a quarter: the weights serve as they are), v5 adds the cell minutes and the fleet
-# per cell, v6 the flow share.
+# per cell, v6 the flow share, v7 reads v6's vectors (its prior weighs recent demand by how
+# many requests it rests on: the weights serve as they are).
 MIGRATIONS = {
     V3_LAYOUT: lambda w, actor: migrate_percell_v2(w),
     V4_LAYOUT: lambda w, actor: dict(w),
     V5_LAYOUT: migrate_to_v5,
     V6_LAYOUT: migrate_to_v6,
+    V7_LAYOUT: lambda w, actor: dict(w),
 }
 
 

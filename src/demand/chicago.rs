@@ -22,6 +22,8 @@
 use super::Trip;
 use super::import::{self, ImportReport};
 use super::source::FileSource;
+use super::tracts::{DETOUR, MIN_SHARED_DEG};
+use super::tracts::{Tract, read_adjacency, read_all_tracts, read_speeds};
 use crate::geom::{BBox, LatLon, Point, Projection};
 use crate::grid::Grid;
 use crate::network::{EdgeTime, NetworkBuilder, NodeId, RoadNetwork};
@@ -37,14 +39,10 @@ pub const LAT: (f64, f64) = (41.86, 41.93);
 pub const LON: (f64, f64) = (-87.69, -87.60);
 /// Trips of the paper's training day in its box.
 pub const PAPER_DAY_TRIPS: usize = 150_493;
-/// Road distance over straight-line distance between adjacent tract centroids.
-pub const DETOUR: f64 = 1.3;
 /// Real trips an edge must carry to get its own travel-time factor.
 pub const MIN_TRIPS_PER_EDGE: usize = 20;
 /// Rounds of per-edge factor updates.
 const CALIBRATION_ROUNDS: usize = 8;
-/// Shared boundary, degrees, below which two tracts only touch at a corner (~10 m).
-pub const MIN_SHARED_DEG: f64 = 1e-4;
 
 /// Which day the demand imitates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -110,49 +108,11 @@ pub struct ChicagoLoop {
     pub tract_node: HashMap<u64, NodeId>,
 }
 
-struct Tract {
-    geoid: u64,
-    ll: LatLon,
-}
-
 fn read_tracts(dir: &Path) -> Result<Vec<Tract>, import::Error> {
-    let path = dir.join("tract_centroids.csv");
-    let rows = import::csv_rows(&path, &["geoid10", "centroid_lat", "centroid_lon"])?;
-    Ok(rows
+    Ok(read_all_tracts(dir)?
         .into_iter()
-        .filter_map(|r| {
-            let geoid = r[0].parse().ok()?;
-            let (lat, lon) = (r[1].parse().ok()?, r[2].parse().ok()?);
-            let inside = (LAT.0..=LAT.1).contains(&lat) && (LON.0..=LON.1).contains(&lon);
-            inside.then_some(Tract {
-                geoid,
-                ll: LatLon { lat, lon },
-            })
-        })
+        .filter(|t| (LAT.0..=LAT.1).contains(&t.ll.lat) && (LON.0..=LON.1).contains(&t.ll.lon))
         .collect())
-}
-
-/// TNP average trip speed by hour, metres per second.
-fn read_speeds(dir: &Path) -> Result<([f64; 24], [f64; 24]), import::Error> {
-    let path = dir.join("tnp_hourly_2019_02.csv");
-    let rows = import::csv_rows(&path, &["hour", "trip_count", "miles_per_hour"])?;
-    let mut counts = [0.0; 24];
-    let mut speed = [0.0; 24];
-    for r in rows {
-        if let (Ok(h), Ok(c), Ok(mph)) = (r[0].parse::<usize>(), r[1].parse(), r[2].parse::<f64>())
-            && h < 24
-        {
-            counts[h] = c;
-            speed[h] = mph * 0.44704;
-        }
-    }
-    if speed.iter().any(|s| s.is_nan() || *s <= 0.0) || counts.iter().all(|&c| c == 0.0) {
-        return Err(import::Error::Format {
-            path: path.display().to_string(),
-            message: "needs a trip_count and a positive miles_per_hour for each hour 0..23".into(),
-        });
-    }
-    Ok((counts, speed))
 }
 
 fn build_network(
@@ -206,18 +166,10 @@ pub fn load(
         .enumerate()
         .map(|(i, t)| (t.geoid, i))
         .collect();
-    let adjacency: Vec<(u64, u64)> = import::csv_rows(
-        &dir.join("tract_adjacency.csv"),
-        &["geoid_a", "geoid_b", "shared_len_deg"],
-    )?
-    .into_iter()
-    .filter_map(|r| {
-        let (a, c): (u64, u64) = (r[0].parse().ok()?, r[1].parse().ok()?);
-        let shared: f64 = r[2].parse().ok()?;
-        (shared > MIN_SHARED_DEG && in_box.contains_key(&a) && in_box.contains_key(&c))
-            .then_some((a, c))
-    })
-    .collect();
+    let adjacency: Vec<(u64, u64)> = read_adjacency(&dir)?
+        .into_iter()
+        .filter(|(a, c)| in_box.contains_key(a) && in_box.contains_key(c))
+        .collect();
     let (counts, speed) = read_speeds(&dir)?;
     let proj = Projection::new(LatLon {
         lat: (LAT.0 + LAT.1) / 2.0,

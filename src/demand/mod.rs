@@ -11,6 +11,7 @@ pub mod import;
 pub mod manhattan;
 pub mod source;
 pub mod synthetic;
+pub mod tracts;
 pub mod worlds;
 pub mod zones;
 

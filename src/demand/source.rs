@@ -152,9 +152,17 @@ pub struct WorldsSource {
 }
 
 impl WorldsSource {
+    /// The lattice family, `worlds`.
     pub fn new() -> Self {
         Self {
             worlds: Worlds::new(),
+        }
+    }
+
+    /// The tract family, `worlds-tracts`, cut from `atlas`.
+    pub fn tracts(atlas: crate::demand::tracts::Atlas) -> Self {
+        Self {
+            worlds: Worlds::tracts(atlas),
         }
     }
 }
@@ -167,7 +175,7 @@ impl Default for WorldsSource {
 
 impl ScenarioSource for WorldsSource {
     fn name(&self) -> &str {
-        "worlds"
+        self.worlds.name()
     }
 
     fn day(&self, _trips: usize, seed: u64) -> Scenario {

@@ -19,13 +19,22 @@
 //!
 //! t-SAR's forecast of a world's day is recorded on another day of the same city, window and
 //! demand shape (1,500 trips), as for the other scenarios.
+//!
+//! The `worlds-tracts` family ([`Worlds::tracts`]) draws the same days on real street grain
+//! instead of lattices: each of its [`TRACT_CITIES`] cities is a square box of 4 to 12 km
+//! (cells of 0.8 to 2.4 km) cut anywhere from Chicago's census-tract network ([`TractCity`]:
+//! the tracts whose centroid lies in it, linked where they touch, the lake and the city's edge
+//! left empty as they are), at 50 to 100 % of the TNP hourly speeds. No box overlaps
+//! [`HELD_OUT_LAT`] x [`HELD_OUT_LON`], the chicago-north box of the transfer table
+//! (`scripts/transfer_data.py`), so that row stays unseen.
 
 use super::synthetic::{self, DemandParams, HOURLY_PROFILE, NetworkParams};
+use super::tracts::{self, Atlas};
 use super::{Scenario, Trip};
 use crate::dispatch::DispatcherKind;
-use crate::geom::{BBox, Point};
+use crate::geom::{BBox, LatLon, Point, Projection};
 use crate::grid::Grid;
-use crate::network::RoadNetwork;
+use crate::network::{EdgeTime, NetworkBuilder, RoadNetwork};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use std::collections::HashMap;
@@ -33,6 +42,17 @@ use std::sync::{Arc, Mutex};
 
 /// Distinct cities of the family.
 pub const CITIES: u64 = 64;
+/// Distinct cities of the `worlds-tracts` family.
+pub const TRACT_CITIES: u64 = 48;
+/// The transfer table's chicago-north box, degrees: no tract city overlaps it.
+pub const HELD_OUT_LAT: (f64, f64) = (41.93, 42.02);
+pub const HELD_OUT_LON: (f64, f64) = (-87.72, -87.63);
+/// Fewest tracts a tract city keeps (boxes with fewer are drawn again).
+pub const MIN_TRACTS: usize = 25;
+/// A tract city's side, metres (five cells of 0.8 to 2.4 km).
+const TRACT_SIDE_M: (f64, f64) = (4_000.0, 12_000.0);
+/// Metres per degree of latitude.
+const M_PER_DEG: f64 = 111_195.0;
 /// The grid every world is seen through (the policy's).
 pub const GRID: (usize, usize) = (5, 5);
 /// Trips of the day t-SAR records its forecast on.
@@ -88,6 +108,106 @@ impl CityParams {
             },
             speed_share: uniform(&mut rng, 0.45, 0.9) as f32,
         }
+    }
+}
+
+/// One city of the `worlds-tracts` family: a square box of Chicago's tracts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TractCity {
+    pub centre: LatLon,
+    pub side_m: f64,
+    /// Share of the TNP hourly speeds its links are driven at.
+    pub speed_share: f64,
+}
+
+impl TractCity {
+    /// The box's `(min_lat, max_lat)` and `(min_lon, max_lon)`.
+    pub fn bounds(&self) -> ((f64, f64), (f64, f64)) {
+        let dlat = self.side_m / 2.0 / M_PER_DEG;
+        let dlon = self.side_m / 2.0 / (M_PER_DEG * self.centre.lat.to_radians().cos());
+        (
+            (self.centre.lat - dlat, self.centre.lat + dlat),
+            (self.centre.lon - dlon, self.centre.lon + dlon),
+        )
+    }
+
+    fn overlaps_held_out(&self) -> bool {
+        let ((lat0, lat1), (lon0, lon1)) = self.bounds();
+        lat0 < HELD_OUT_LAT.1
+            && HELD_OUT_LAT.0 < lat1
+            && lon0 < HELD_OUT_LON.1
+            && HELD_OUT_LON.0 < lon1
+    }
+
+    /// City `id` and its network: boxes are drawn over the atlas's extent until one avoids the
+    /// held-out box and keeps [`MIN_TRACTS`] tracts in its largest strongly connected part.
+    pub fn of(id: u64, atlas: &Atlas) -> (Self, RoadNetwork) {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(id ^ 0x7472_6163_7400_0000);
+        let lat = atlas.tracts.iter().map(|t| t.1.lat);
+        let lon = atlas.tracts.iter().map(|t| t.1.lon);
+        let (lat0, lat1) = (
+            lat.clone().fold(f64::MAX, f64::min),
+            lat.fold(f64::MIN, f64::max),
+        );
+        let (lon0, lon1) = (
+            lon.clone().fold(f64::MAX, f64::min),
+            lon.fold(f64::MIN, f64::max),
+        );
+        loop {
+            let city = Self {
+                centre: LatLon {
+                    lat: uniform(&mut rng, lat0, lat1),
+                    lon: uniform(&mut rng, lon0, lon1),
+                },
+                side_m: log_uniform(&mut rng, TRACT_SIDE_M.0, TRACT_SIDE_M.1),
+                speed_share: uniform(&mut rng, 0.5, 1.0),
+            };
+            if city.overlaps_held_out() {
+                continue;
+            }
+            if let Some(net) = city.network(atlas) {
+                return (city, net);
+            }
+        }
+    }
+
+    /// The box's tracts as nodes (metres from its south-west corner), links both ways between
+    /// those that touch (straight line x [`tracts::DETOUR`], at this city's share of the TNP
+    /// speeds); `None` when fewer than [`MIN_TRACTS`] stay connected.
+    fn network(&self, atlas: &Atlas) -> Option<RoadNetwork> {
+        let ((lat0, lat1), (lon0, lon1)) = self.bounds();
+        let proj = Projection::new(self.centre);
+        let half = self.side_m / 2.0;
+        let mut b = NetworkBuilder::new();
+        let mut index = HashMap::new();
+        for &(geoid, ll) in &atlas.tracts {
+            if (lat0..lat1).contains(&ll.lat) && (lon0..lon1).contains(&ll.lon) {
+                let p = proj.project(ll);
+                let p = Point::new(
+                    (p.x + half).clamp(0.0, self.side_m),
+                    (p.y + half).clamp(0.0, self.side_m),
+                );
+                index.insert(geoid, b.add_node(p));
+            }
+        }
+        if index.len() < MIN_TRACTS {
+            return None;
+        }
+        for &(a, c) in &atlas.adjacency {
+            let (Some(&na), Some(&nc)) = (index.get(&a), index.get(&c)) else {
+                continue;
+            };
+            let len = b.point(na).distance(b.point(nc)) * tracts::DETOUR;
+            let times: [f32; 24] =
+                std::array::from_fn(|h| (len / (atlas.speed[h] * self.speed_share)) as f32);
+            for (from, to) in [(na, nc), (nc, na)] {
+                b.add_edge(from, to, len as f32, EdgeTime::Hourly(times));
+            }
+        }
+        if b.keep_largest_strongly_connected().len() < MIN_TRACTS {
+            return None;
+        }
+        b.build().ok()
     }
 }
 
@@ -151,9 +271,21 @@ impl DayParams {
     }
 }
 
+/// Where a family's cities come from.
+enum Family {
+    /// Jittered lattices ([`CityParams`]).
+    Lattice,
+    /// Boxes of Chicago's tract network ([`TractCity`]).
+    Tracts(Arc<Atlas>),
+}
+
+/// A built city: its network and the side of its square box, metres.
+type City = (Arc<RoadNetwork>, f64);
+
 /// The family: cities built once each and shared by their days.
 pub struct Worlds {
-    cities: Mutex<HashMap<u64, Arc<RoadNetwork>>>,
+    family: Family,
+    cities: Mutex<HashMap<u64, City>>,
     first: Arc<RoadNetwork>,
 }
 
@@ -164,21 +296,70 @@ impl Default for Worlds {
 }
 
 impl Worlds {
+    /// The lattice family (`worlds`).
     pub fn new() -> Self {
-        let first = Self::build_city(0);
-        let cities = Mutex::new(HashMap::from([(0, Arc::clone(&first))]));
-        Self { cities, first }
+        Self::of(Family::Lattice)
     }
 
-    fn build_city(id: u64) -> Arc<RoadNetwork> {
-        let c = CityParams::of(id);
-        Arc::new(synthetic::network_at_speed(c.network, c.speed_share).with_columns(true))
+    /// The tract family (`worlds-tracts`): the same days in boxes of `atlas`.
+    pub fn tracts(atlas: Atlas) -> Self {
+        Self::of(Family::Tracts(Arc::new(atlas)))
     }
 
-    /// The road network of city `id` (next-hop columns kept: the cities are small).
-    pub fn network(&self, id: u64) -> Arc<RoadNetwork> {
+    fn of(family: Family) -> Self {
+        let first = Self::build_city(&family, 0);
+        let network = Arc::clone(&first.0);
+        let cities = Mutex::new(HashMap::from([(0, first)]));
+        Self {
+            family,
+            cities,
+            first: network,
+        }
+    }
+
+    /// The family's name: the scenario's.
+    pub fn name(&self) -> &'static str {
+        match self.family {
+            Family::Lattice => "worlds",
+            Family::Tracts(_) => "worlds-tracts",
+        }
+    }
+
+    /// Distinct cities of the family.
+    pub fn cities(&self) -> u64 {
+        match self.family {
+            Family::Lattice => CITIES,
+            Family::Tracts(_) => TRACT_CITIES,
+        }
+    }
+
+    fn build_city(family: &Family, id: u64) -> City {
+        match family {
+            Family::Lattice => {
+                let c = CityParams::of(id);
+                let net = synthetic::network_at_speed(c.network, c.speed_share);
+                (Arc::new(net.with_columns(true)), c.network.extent_m)
+            }
+            Family::Tracts(atlas) => {
+                let (c, net) = TractCity::of(id, atlas);
+                (Arc::new(net.with_columns(true)), c.side_m)
+            }
+        }
+    }
+
+    /// The road network of city `id` and its box's side (next-hop columns kept: the cities
+    /// are small).
+    pub fn city(&self, id: u64) -> (Arc<RoadNetwork>, f64) {
         let mut cities = self.cities.lock().expect("no panic holds the lock");
-        Arc::clone(cities.entry(id).or_insert_with(|| Self::build_city(id)))
+        let (net, side) = cities
+            .entry(id)
+            .or_insert_with(|| Self::build_city(&self.family, id));
+        (Arc::clone(net), *side)
+    }
+
+    /// The road network of city `id`.
+    pub fn network(&self, id: u64) -> Arc<RoadNetwork> {
+        self.city(id).0
     }
 
     /// City 0's network, for callers that want one network.
@@ -186,10 +367,13 @@ impl Worlds {
         &self.first
     }
 
+    /// The city of day `seed`.
+    pub fn city_of(&self, seed: u64) -> u64 {
+        seed % self.cities()
+    }
+
     fn build(&self, p: &DayParams, trips: usize, seed: u64, name: &str) -> Scenario {
-        let city = CityParams::of(p.city);
-        let network = self.network(p.city);
-        let extent = city.network.extent_m;
+        let (network, extent) = self.city(p.city);
         let grid = Grid::new(
             GRID.0,
             GRID.1,
@@ -218,26 +402,35 @@ impl Worlds {
         Scenario::new(name, network, grid, kept).expect("generated trips are valid")
     }
 
+    /// The world of day `seed` in this family ([`DayParams::of`], its city one of the
+    /// family's).
+    pub fn params(&self, seed: u64) -> DayParams {
+        DayParams {
+            city: self.city_of(seed),
+            ..DayParams::of(seed)
+        }
+    }
+
     /// Day `seed`: its world's trips in its window.
     pub fn day(&self, seed: u64) -> Scenario {
-        let p = DayParams::of(seed);
+        let p = self.params(seed);
         self.build(
             &p,
             p.daily_trips,
             seed,
-            &format!("worlds-city{}-day{seed}", p.city),
+            &format!("{}-city{}-day{seed}", self.name(), p.city),
         )
     }
 
     /// The day t-SAR records its forecast for day `seed` on: the same city, demand shape and
     /// window, another day, [`TRAINING_TRIPS`] trips.
     pub fn forecast_day(&self, seed: u64) -> Scenario {
-        let p = DayParams::of(seed);
+        let p = self.params(seed);
         self.build(
             &p,
             TRAINING_TRIPS,
             seed.wrapping_add(FORECAST_DAY_OFFSET),
-            &format!("worlds-city{}-forecast{seed}", p.city),
+            &format!("{}-city{}-forecast{seed}", self.name(), p.city),
         )
     }
 }
@@ -271,6 +464,68 @@ mod tests {
             .filter(|d| d.dispatcher == DispatcherKind::Batched)
             .count();
         assert!((150..250).contains(&batched), "{batched}");
+    }
+
+    #[test]
+    fn tract_cities_are_real_boxes_that_never_touch_the_held_out_one() {
+        let atlas = tracts::atlas(&crate::scenario::default_data_dir()).unwrap();
+        let (lat, lon) = (
+            (HELD_OUT_LAT.0 + HELD_OUT_LAT.1) / 2.0,
+            (HELD_OUT_LON.0 + HELD_OUT_LON.1) / 2.0,
+        );
+        let mut sides = Vec::new();
+        for id in 0..TRACT_CITIES {
+            let (city, net) = TractCity::of(id, &atlas);
+            assert_eq!(TractCity::of(id, &atlas).0, city, "a city id is one box");
+            let ((lat0, lat1), (lon0, lon1)) = city.bounds();
+            assert!(
+                lat1 <= HELD_OUT_LAT.0
+                    || lat0 >= HELD_OUT_LAT.1
+                    || lon1 <= HELD_OUT_LON.0
+                    || lon0 >= HELD_OUT_LON.1,
+                "city {id} overlaps the held-out box: {city:?}"
+            );
+            assert!(!((lat0..lat1).contains(&lat) && (lon0..lon1).contains(&lon)));
+            assert!(
+                net.node_count() >= MIN_TRACTS,
+                "city {id}: {}",
+                net.node_count()
+            );
+            assert!(
+                net.points()
+                    .iter()
+                    .all(|p| (0.0..=city.side_m).contains(&p.x)
+                        && (0.0..=city.side_m).contains(&p.y))
+            );
+            sides.push(city.side_m);
+        }
+        assert!(sides.iter().any(|&s| s < 6_000.0) && sides.iter().any(|&s| s > 9_000.0));
+    }
+
+    #[test]
+    fn a_tract_day_is_a_worlds_day_on_its_box() {
+        let atlas = tracts::atlas(&crate::scenario::default_data_dir()).unwrap();
+        let tracts = Worlds::tracts(atlas);
+        assert_eq!(tracts.name(), "worlds-tracts");
+        let seed = 1_234;
+        let p = tracts.params(seed);
+        assert_eq!(p.city, seed % TRACT_CITIES);
+        assert_eq!(
+            DayParams { city: 0, ..p },
+            DayParams {
+                city: 0,
+                ..DayParams::of(seed)
+            },
+            "the same demand, window, fleet and dispatcher as the lattice family's day"
+        );
+        let day = tracts.day(seed);
+        assert_eq!(day.trips(), tracts.day(seed).trips());
+        assert!(day.name.starts_with("worlds-tracts-city"));
+        let extent = day.grid.bbox().max.x;
+        assert!((TRACT_SIDE_M.0..=TRACT_SIDE_M.1).contains(&extent));
+        let f = tracts.forecast_day(seed);
+        assert!(Arc::ptr_eq(&day.network, &f.network));
+        assert_ne!(day.trips(), f.trips());
     }
 
     #[test]

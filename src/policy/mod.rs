@@ -52,6 +52,13 @@
 //!   the fleet is short every move within a cell costs a rider; where it is ample the spread
 //!   pays. At `a <= 0` the decoder is v5's.
 //!
+//! # Layout v7: the prior weighs recent demand by its evidence
+//! v6's observation and action; the prior's share of `R_t` is `(1 - FORECAST_WEIGHT) x n / (n +
+//! PRIOR_EVIDENCE)` where `n` is the interval's recent requests, and the forecast has the rest
+//! ([`evidence_prior_shares`]). A handful of requests says little about where the next ones
+//! come from, so a sparse interval follows the forecast (recorded on other days), and a busy one
+//! the recent demand as v3 to v6 do. Without a forecast the two are the same.
+//!
 //! At `a = 0` the policy is a blend of +1 (a request in the cell of every recent request) and
 //! t-SAR (the forecast's requests): [`PriorRebalancer`], `rl-prior` in `fleetrl eval`; without
 //! a forecast it is +1 up to the 1 % uniform share. Training learns how far to deviate in count
@@ -61,6 +68,8 @@
 //! policy file serves 100 vehicles or 10,000, a 15- or a 60-minute interval.
 //!
 //! # Older layouts
+//! [`Layout::V6`] is v7 with the fixed share of `R_t` in the prior ([`forecast_prior_shares`]);
+//! a v6 model is served in its own layout.
 //! [`Layout::V5`] is v6 without the flow share (`cells + 1` actions); a v5 model is served in
 //! its own layout.
 //! [`Layout::V4`] is v5 without the cell minutes and the fleet per cell; a v4 model is served
@@ -99,13 +108,23 @@ pub enum Layout {
     /// from the cells above their target to those below it ([`flow_share`]), so a short fleet
     /// moves only its surplus, as MCF does.
     V6,
+    /// V6 with the prior's share of recent demand weighed by how many requests it rests on
+    /// ([`evidence_prior_shares`]): a sparse interval follows the forecast.
+    V7,
 }
 
 impl Layout {
     /// The layout new models are trained for.
-    pub const CURRENT: Layout = Layout::V6;
+    pub const CURRENT: Layout = Layout::V7;
     /// Every layout this build runs, oldest first.
-    pub const ALL: [Layout; 5] = [Layout::V2, Layout::V3, Layout::V4, Layout::V5, Layout::V6];
+    pub const ALL: [Layout; 6] = [
+        Layout::V2,
+        Layout::V3,
+        Layout::V4,
+        Layout::V5,
+        Layout::V6,
+        Layout::V7,
+    ];
 
     /// The name in the model's metadata.
     pub const fn name(self) -> &'static str {
@@ -115,6 +134,7 @@ impl Layout {
             Layout::V4 => "fleetrl-grid-v4",
             Layout::V5 => "fleetrl-grid-v5",
             Layout::V6 => "fleetrl-grid-v6",
+            Layout::V7 => "fleetrl-grid-v7",
         }
     }
 
@@ -126,7 +146,7 @@ impl Layout {
     pub const fn grids(self) -> usize {
         match self {
             Layout::V2 => 2,
-            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => 3,
+            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => 3,
         }
     }
 
@@ -135,7 +155,7 @@ impl Layout {
     pub const fn scalars(self) -> usize {
         match self {
             Layout::V2 | Layout::V3 | Layout::V4 => 1,
-            Layout::V5 | Layout::V6 => 3,
+            Layout::V5 | Layout::V6 | Layout::V7 => 3,
         }
     }
 
@@ -155,11 +175,11 @@ impl Layout {
         cells + self.heads()
     }
 
-    /// Actions after the preferences: the count, and in v6 the flow share.
+    /// Actions after the preferences: the count, and from v6 on the flow share.
     pub const fn heads(self) -> usize {
         match self {
             Layout::V2 | Layout::V3 | Layout::V4 | Layout::V5 => 1,
-            Layout::V6 => 2,
+            Layout::V6 | Layout::V7 => 2,
         }
     }
 
@@ -176,7 +196,7 @@ impl Layout {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
-        if matches!(self, Layout::V5 | Layout::V6) {
+        if matches!(self, Layout::V5 | Layout::V6 | Layout::V7) {
             out.push((obs.cell_minutes / CELL_MINUTES_SCALE).clamp(0.0, OBS_CLIP));
             out.push(fleet_density(obs.fleet_size, cells));
         }
@@ -207,20 +227,23 @@ impl Layout {
         let free = obs.free_vehicles.total();
         let factor = match self {
             Layout::V2 | Layout::V3 => (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp(),
-            Layout::V4 | Layout::V5 | Layout::V6 => count_factor(clip(action[cells])),
+            Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => count_factor(clip(action[cells])),
         };
         let basis = match self {
             Layout::V2 => obs.waiting_requests.total() as f64,
-            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_or_recent(obs)
-                .iter()
-                .map(|&x| x.max(0.0) as f64)
-                .sum(),
+            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => {
+                forecast_or_recent(obs)
+                    .iter()
+                    .map(|&x| x.max(0.0) as f64)
+                    .sum()
+            }
         };
         let wanted = (basis * factor).round() as u64;
         let n = wanted.min(free);
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
             Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_prior_shares(obs),
+            Layout::V7 => evidence_prior_shares(obs),
         };
         let weights: Vec<f64> = action[..cells]
             .iter()
@@ -229,7 +252,7 @@ impl Layout {
             .collect();
         let counts = CountGrid::apportion(nx, ny, &weights, n);
         let flow = match self {
-            Layout::V6 => flow_share(clip(action[cells + 1])),
+            Layout::V6 | Layout::V7 => flow_share(clip(action[cells + 1])),
             _ => 0.0,
         };
         if flow == 0.0 {
@@ -312,6 +335,14 @@ pub fn count_factor(a: f32) -> f64 {
 /// 1,300 and 500 vehicles; 1 (the forecast alone) was worst on four of the five.
 pub const FORECAST_WEIGHT: f64 = 0.3;
 
+/// Layout v7: the recent requests at which `R_t`'s share of the prior is half of
+/// `1 - FORECAST_WEIGHT`. Of 0 (v6's prior), 30, 100 and 300, with the shipped policy every 30
+/// min, 30 gave the lowest wait on the validation days: the `worlds` and `worlds-tracts` seeds
+/// 100..179 (-1.1 % and -2.5 % against 0, mean of the per-day ratios) and chicago-loop's three
+/// training sizes at seeds 100..119 (-1.6 % at 1,500 / 100, +0.4 % and +0.2 % at 15,000 /
+/// 1,000 and 400).
+pub const PRIOR_EVIDENCE: f64 = 30.0;
+
 /// Length of the observation vector of an `nx x ny` grid, current layout.
 pub fn obs_len(cells: usize) -> usize {
     Layout::CURRENT.obs_len(cells)
@@ -359,6 +390,22 @@ pub fn prior_shares(requests: &[u32]) -> Vec<f64> {
 /// Layout v3's prior: `1 - FORECAST_WEIGHT` of `R_t`'s share and `FORECAST_WEIGHT` of the
 /// forecast's ([`forecast_or_recent`]), mixed with [`PRIOR_UNIFORM`] of a uniform share.
 pub fn forecast_prior_shares(obs: &Observation) -> Vec<f64> {
+    blended_prior_shares(obs, FORECAST_WEIGHT)
+}
+
+/// Layout v7's prior: the share of `R_t` is `(1 - FORECAST_WEIGHT) x n / (n +
+/// PRIOR_EVIDENCE)`, `n` the interval's recent requests, and the forecast has the rest; mixed
+/// with [`PRIOR_UNIFORM`] of a uniform share. With hundreds of recent requests it is v3's
+/// prior; with a handful it follows the forecast.
+pub fn evidence_prior_shares(obs: &Observation) -> Vec<f64> {
+    let n = obs.waiting_requests.total() as f64;
+    let recent = (1.0 - FORECAST_WEIGHT) * n / (n + PRIOR_EVIDENCE);
+    blended_prior_shares(obs, 1.0 - recent)
+}
+
+/// `1 - forecast_weight` of `R_t`'s share and `forecast_weight` of the forecast's, mixed with
+/// [`PRIOR_UNIFORM`] of a uniform share.
+fn blended_prior_shares(obs: &Observation, forecast_weight: f64) -> Vec<f64> {
     let recent = obs.waiting_requests.as_slice();
     let forecast = forecast_or_recent(obs);
     let share = |v: Vec<f64>| {
@@ -370,7 +417,7 @@ pub fn forecast_prior_shares(obs: &Observation) -> Vec<f64> {
     let f = share(forecast.iter().map(|&x| (x as f64).max(0.0)).collect());
     let weights: Vec<f64> = r
         .zip(f)
-        .map(|(r, f)| (1.0 - FORECAST_WEIGHT) * r + FORECAST_WEIGHT * f)
+        .map(|(r, f)| (1.0 - forecast_weight) * r + forecast_weight * f)
         .collect();
     mix_uniform(&weights)
 }
@@ -554,9 +601,10 @@ mod tests {
         assert_eq!(v3[8..12], [0.0, 0.8, 0.0, 0.0]);
         let c = Layout::V3.decode(&[0.0; 5], &o);
         assert_eq!(c.as_slice(), &[4, 2, 0, 2]);
+        // `rl-prior` is the current layout's decoder at a = 0.
         assert_eq!(
             PriorRebalancer::default().decide(&o, &mut rng()),
-            RebalanceAction::Cells(c)
+            RebalanceAction::Cells(Layout::CURRENT.decode(&[0.0; 6], &o))
         );
         // v2 ignores it.
         assert_eq!(Layout::V2.encode(&o), v2);
@@ -566,7 +614,7 @@ mod tests {
         assert_eq!(Layout::V3.encode(&o)[8..12], v2[4..8]);
         assert_eq!(Layout::parse("fleetrl-grid-v3"), Some(Layout::V3));
         assert_eq!(Layout::parse("fleetrl-grid-v1"), None);
-        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v6");
+        assert_eq!(LAYOUT_VERSION, "fleetrl-grid-v7");
     }
 
     #[test]
@@ -638,6 +686,38 @@ mod tests {
             (0.0, 0.25, 1.0)
         );
         assert_eq!(Layout::parse("fleetrl-grid-v6"), Some(Layout::V6));
+    }
+
+    #[test]
+    fn layout_v7_follows_the_forecast_when_recent_demand_is_sparse() {
+        // The forecast puts everything in cell 1; the recent requests are in cell 0.
+        let mut o = obs(vec![5, 5, 5, 5], vec![3, 0, 0, 0], 20);
+        o.forecast = Some(vec![0.0, 3.0, 0.0, 0.0]);
+        assert_eq!(Layout::V7.encode(&o), Layout::V6.encode(&o));
+        assert_eq!(Layout::V7.action_len(4), Layout::V6.action_len(4));
+        let share = |o: &Observation| evidence_prior_shares(o)[0];
+        // 3 requests: R_t's share 0.7 x 3 / 33 = 0.064 (v6: 0.7), the forecast's the rest.
+        let recent = 0.7 * 3.0 / 33.0;
+        assert!((share(&o) - (0.99 * recent + 0.0025)).abs() < 1e-12);
+        assert!((forecast_prior_shares(&o)[0] - (0.99 * 0.7 + 0.0025)).abs() < 1e-12);
+        let zeros = [0.0; 6];
+        assert_eq!(Layout::V7.decode(&zeros, &o).as_slice(), &[0, 3, 0, 0]);
+        assert_eq!(Layout::V6.decode(&zeros, &o).as_slice(), &[2, 1, 0, 0]);
+        // 3,000 requests: close to v6's prior.
+        o.waiting_requests = CountGrid::from_vec(2, 2, vec![3_000, 0, 0, 0]).unwrap();
+        o.forecast = Some(vec![0.0, 3_000.0, 0.0, 0.0]);
+        assert!((share(&o) - forecast_prior_shares(&o)[0]).abs() < 0.01);
+        // Without a forecast both priors follow R_t alone.
+        o.forecast = None;
+        assert_eq!(evidence_prior_shares(&o), forecast_prior_shares(&o));
+        // No recent request: the forecast alone, as v6 (its R_t share is empty).
+        let mut quiet = obs(vec![5, 5, 5, 5], vec![0; 4], 20);
+        quiet.forecast = Some(vec![0.0, 3.0, 1.0, 0.0]);
+        let (a, b) = (evidence_prior_shares(&quiet), forecast_prior_shares(&quiet));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12);
+        }
+        assert_eq!(Layout::parse("fleetrl-grid-v7"), Some(Layout::V7));
     }
 
     fn rng() -> crate::rng::SimRng {

@@ -59,8 +59,13 @@ pub struct Observation {
 
 /// Minutes to drive a cell's side ([`Grid::cell_side_m`]) at `speed_mps`; 0 at no speed.
 pub fn cell_minutes(grid: &Grid, speed_mps: f64) -> f32 {
+    side_minutes(grid.cell_side_m(), speed_mps)
+}
+
+/// Minutes to drive `side_m` metres at `speed_mps`; 0 at no speed.
+pub fn side_minutes(side_m: f64, speed_mps: f64) -> f32 {
     if speed_mps > 0.0 {
-        (grid.cell_side_m() / speed_mps / 60.0) as f32
+        (side_m / speed_mps / 60.0) as f32
     } else {
         0.0
     }

@@ -204,7 +204,7 @@ pub struct Config {
     /// `{x}` and `{y}` (a tile server of your own). None (the default): the page draws the
     /// road network only and loads nothing from elsewhere.
     pub map_tile_url: Option<String>,
-    /// `speed_kmh`: how fast vehicles drive in the area, for a layout-v5 or v6 policy's minutes to
+    /// `speed_kmh`: how fast vehicles drive in the area, for a layout-v5, v6 or v7 policy's minutes to
     /// drive a cell, where no `network` is configured (with one, its hourly speeds count).
     pub speed_kmh: f64,
 }

@@ -738,9 +738,13 @@ fn service_area(
         }
     };
     let mut area = Area::new(bbox, info.nx, info.ny).with_speed_kmh(cfg.speed_kmh);
-    // Shadow mode drives at the scenario's speeds (what `fleetrl eval` shows the policy).
+    // Shadow mode drives at the scenario's speeds and cells (what `fleetrl eval` shows the
+    // policy) when the service's grid is the scenario's.
     if let Some(sim) = &shadow_area {
         area.speed_mps = sim.speed_mps;
+        if (sim.grid.nx(), sim.grid.ny()) == (info.nx, info.ny) {
+            area.cell_side_m = sim.cell_side_m;
+        }
     }
     if let Some(path) = &cfg.network {
         area = on_road_network(area, path)?;

@@ -122,7 +122,8 @@ pub struct ShadowReport {
     pub counterfactual: Kpis,
     pub snapshots: u64,
     pub advice: u64,
-    /// Intervals where the service's `(V_t, R_t, t)` differed from the simulator's own.
+    /// Intervals where the service's `(V_t, R_t, t)`, fleet or cell minutes differed from the
+    /// simulator's own.
     pub observation_mismatches: u64,
     pub wall_s: f64,
 }
@@ -185,7 +186,8 @@ pub struct DayOutcome {
     pub report: RunReport,
     pub snapshots: u64,
     pub advice: u64,
-    /// Intervals where the service's `(V_t, R_t, t)` differed from the simulator's own.
+    /// Intervals where the service's `(V_t, R_t, t)`, fleet or cell minutes differed from the
+    /// simulator's own.
     pub mismatches: u64,
 }
 
@@ -236,6 +238,7 @@ pub fn simulate_day(
         if let Some(obs) = &served.observation
             && (obs.free_vehicles != sim_obs.free_vehicles
                 || obs.waiting_requests != sim_obs.waiting_requests
+                || obs.cell_minutes != sim_obs.cell_minutes
                 || obs.time_of_day != sim_obs.time_of_day
                 || obs.fleet_size != sim_obs.fleet_size)
         {
@@ -278,6 +281,7 @@ pub fn area_of(day: &Scenario) -> Result<Area, Error> {
         .expect("a grid's box has a positive extent, unprojected into degrees");
     let mut area = Area::new(bbox, day.grid.nx(), day.grid.ny());
     area.speed_mps = day.network.hourly_mean_speeds_mps();
+    area.cell_side_m = day.grid.cell_side_m();
     Ok(area)
 }
 

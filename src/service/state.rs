@@ -35,6 +35,9 @@ pub struct Area {
     /// How fast vehicles drive per hour of the day, m/s: the network's hourly mean speeds, or
     /// `speed_kmh` without one. What a cell takes to drive (the observation's `cell_minutes`).
     pub speed_mps: [f64; 24],
+    /// A cell's side, metres, for `cell_minutes`: the grid's; a shadow run sets the scenario
+    /// grid's, so the policy sees the number the simulator shows it, to the bit.
+    pub cell_side_m: f64,
 }
 
 /// An operator's road network in the area's plane: its nodes' positions for `G^-1`'s snapping.
@@ -132,6 +135,7 @@ impl Area {
         let hi = projection.project(bbox.max());
         let grid = Grid::new(nx, ny, BBox::new(lo, hi)).expect("a validated, non-empty box");
         Self {
+            cell_side_m: grid.cell_side_m(),
             grid,
             projection,
             bbox,
@@ -157,7 +161,7 @@ impl Area {
     /// ([`crate::rebalance::cell_minutes`]).
     pub fn cell_minutes(&self, minute: u32) -> f32 {
         let hour = (minute / 60 % 24) as usize;
-        crate::rebalance::cell_minutes(&self.grid, self.speed_mps[hour])
+        crate::rebalance::side_minutes(self.cell_side_m, self.speed_mps[hour])
     }
 
     /// The grid's cells as a GeoJSON `FeatureCollection` of WGS84 polygons (each cell's corners
@@ -593,7 +597,9 @@ impl Aggregates {
         let first = self.by_snapshot_time && self.decide_first && self.interval.is_none();
         if self.by_snapshot_time {
             if self.interval.is_some_and(|k| interval > k) {
-                closed = Some(self.observe_at(interval));
+                let mut obs = self.observe_at(interval);
+                obs.cell_minutes = area.cell_minutes(obs.minute);
+                closed = Some(obs);
             }
             self.interval = Some(interval);
         }
@@ -614,12 +620,14 @@ impl Aggregates {
         }
         if first {
             self.last_origins = self.origins.clone();
-            closed = Some(observation(
+            let mut obs = observation(
                 interval as f64 * self.interval_s + self.utc_offset_s,
                 self.free.clone(),
                 self.requests.clone(),
                 self.fleet,
-            ));
+            );
+            obs.cell_minutes = area.cell_minutes(obs.minute);
+            closed = Some(obs);
         }
         Ok((
             Ingested {
@@ -663,10 +671,13 @@ pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Obse
     }
     let local = s.time + utc_offset_min as f64 * 60.0;
     let fleet = s.vehicles.len() as u32;
-    (observation(local, free, requests, fleet), outside)
+    let mut obs = observation(local, free, requests, fleet);
+    obs.cell_minutes = area.cell_minutes(obs.minute);
+    (obs, outside)
 }
 
-/// The policy's observation at local Unix time `local_s` (its time of day is what counts).
+/// The policy's observation at local Unix time `local_s` (its time of day is what counts),
+/// without the cell minutes (the callers with an area set them).
 fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -> Observation {
     let of_day = local_s.rem_euclid(DAY_S);
     Observation {

@@ -26,8 +26,10 @@ fn chromium() -> PathBuf {
     )
 }
 
-/// Hosts headless Chromium asks of its own accord, whatever the page: not the page's requests.
-const CHROMIUM_OWN_HOSTS: [&str; 7] = [
+/// Hosts headless Chromium asks of its own accord, whatever the page: not the page's requests
+/// (Chromium 148 asks `www.google.com` five times on `about:blank`).
+const CHROMIUM_OWN_HOSTS: [&str; 8] = [
+    "www.google.com",
     "clients2.google.com",
     "update.googleapis.com",
     "accounts.google.com",

@@ -183,6 +183,7 @@ fn the_batched_dispatcher_and_the_training_worlds_run_from_the_cli() {
         "another dispatcher serves the same day otherwise"
     );
     assert!(run(&["--scenario", "worlds"]) > 0.0);
+    assert!(run(&["--scenario", "worlds-tracts"]) > 0.0);
 }
 
 #[test]

@@ -64,10 +64,10 @@ fn shipped_policy_matches_its_fixture(name: &str) {
     assert!(worst < 1e-4, "largest difference from Python: {worst}");
     let info = policy.info();
     assert_eq!((info.nx, info.ny), (5, 5));
-    // The shipped policy is layout v3 and manhattan.onnx v2, each served in its own layout
-    // (training writes v4, `Layout::CURRENT`).
+    // The shipped policy is of the current layout (what training writes) and manhattan.onnx
+    // v2, served in its own layout.
     let want = if name == "policy" {
-        policy::Layout::V3
+        policy::Layout::CURRENT
     } else {
         policy::Layout::V2
     };

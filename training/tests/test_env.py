@@ -176,10 +176,12 @@ def test_the_forecast_grid_is_t_sars_or_r_t_on_days_without_one():
         fleetrl_sim.Sim("chicago-loop", no_forecast_share=1.5)
 
 
-def test_a_worlds_day_draws_its_own_fleet_and_its_return_is_against_no_rebalancing():
+@pytest.mark.parametrize("family", ["worlds", "worlds-tracts"])
+def test_a_worlds_day_draws_its_own_fleet_and_its_return_is_against_no_rebalancing(family):
     from fleetrl_env import WORLDS_NR_RETURN
 
-    env = FleetEnv({"scales": [("worlds", 0, 0)], "rebalance_interval_min": 30})
+    env = FleetEnv({"scales": [(family, 0, 0)], "rebalance_interval_min": 30})
+    assert env.sim.scenario == family
     fleets, returns = set(), []
     for seed in range(1_000, 1_006):
         # No rebalancing, stepped by the policy's path (a = -1 asks for nothing in layout v4):

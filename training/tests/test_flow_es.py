@@ -21,9 +21,10 @@ CELLS = 25
 
 
 def test_sizes_and_ranks():
-    assert parse_sizes("worlds, chicago-loop:1500x100") == [
+    assert parse_sizes("worlds, chicago-loop:1500x100, worlds-tracts") == [
         Size("worlds", 0, 0),
         Size("chicago-loop", 1500, 100),
+        Size("worlds-tracts", 0, 0),
     ]
     with pytest.raises(SystemExit, match="1500-100"):
         parse_sizes("chicago-loop:1500-100")
@@ -41,13 +42,16 @@ def test_a_step_goes_toward_the_lower_wait_and_ties_move_nothing():
     np.testing.assert_array_equal(es_step(theta, eps, np.ones(4), lr=1.0), theta)
 
 
-def test_the_gate_reads_the_heads_inputs_and_the_count_does_not_read_it():
+def gate_outputs(head: str, seed: int):
+    """A random gate on unit 22 of the shipped file's count head, wired for ``head``: its
+    actions, the same file's with the gate shut, and the gate's value, on 64 random
+    observations."""
     weights = source_weights(MODELS / "policy.onnx", (5, 5))
     unit = 22
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     theta = rng.normal(0, 0.5, size=weights["count.0.weight"].shape[1] + 1)
-    actor = load_actor(gated(weights, unit, theta), (5, 5))
-    shut = load_actor(gated(weights, unit, np.r_[np.zeros(theta.size - 1), -1.0]), (5, 5))
+    actor = load_actor(gated(weights, unit, theta, head), (5, 5))
+    shut = load_actor(gated(weights, unit, np.r_[np.zeros(theta.size - 1), -1.0], head), (5, 5))
     inputs = []
     actor.count[0].register_forward_pre_hook(lambda _m, i: inputs.append(i[0].numpy().copy()))
     obs = torch.as_tensor(rng.uniform(0, 2, size=(64, 3 * CELLS + 3)).astype(np.float32))
@@ -55,9 +59,20 @@ def test_the_gate_reads_the_heads_inputs_and_the_count_does_not_read_it():
         got, want = actor(obs).numpy(), shut(obs).numpy()
     gate = np.maximum(inputs[0] @ theta[:-1] + theta[-1], 0.0)
     assert (gate > 0).any() and (gate == 0).any(), "a gate that opens on some observations"
+    return got, want, gate
+
+
+def test_the_gate_reads_the_heads_inputs_and_the_count_does_not_read_it():
+    got, want, gate = gate_outputs("flow", 0)
     np.testing.assert_allclose(got[:, CELLS + 1], gate, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(got[:, CELLS], want[:, CELLS], atol=1e-6)
     assert not got[:, :CELLS].any(), "the preferences are 0: the prior places"
+
+
+def test_the_count_gate_lowers_the_count_where_it_fires_and_keeps_the_flow_shut():
+    got, want, gate = gate_outputs("count", 1)
+    np.testing.assert_allclose(got[:, CELLS], want[:, CELLS] - gate, rtol=1e-4, atol=1e-5)
+    assert (got[:, CELLS + 1] <= 0).all(), "the flow share stays shut"
 
 
 def flow_es_run(*extra):
@@ -100,7 +115,7 @@ def test_searches_the_gate_and_exports_what_it_played(tmp_path):
     policy = out / "policy.onnx"
     props = {p.key: p.value for p in onnx.load(str(policy)).metadata_props}
     source = {p.key: p.value for p in onnx.load(str(MODELS / "policy.onnx")).metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v6"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v7"
     assert props["fleetrl.placement"] == "prior"
     assert props["fleetrl.bbox_latlon"] == source["fleetrl.bbox_latlon"], "the service area"
     assert "searched by training/flow_es.py" in props["fleetrl.flow_es"]
@@ -108,7 +123,11 @@ def test_searches_the_gate_and_exports_what_it_played(tmp_path):
     # gate unit's weight in it, 0.0006; every preference is 0.
     fixture = json.loads(policy.with_suffix(".parity.json").read_text())
     obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
-    got, want = actions(policy, obs), actions(MODELS / "policy.onnx", obs[:, :-2])
+    source = MODELS / "policy.onnx"
+    width = (
+        ort.InferenceSession(str(source)).get_inputs()[0].shape[1]
+    )  # an older layout's is shorter
+    got, want = actions(policy, obs), actions(source, obs[:, :width])
     assert got.shape[1] == CELLS + 2
     assert not got[:, :CELLS].any()
     np.testing.assert_allclose(got[:, CELLS], want[:, CELLS], atol=1e-2)
@@ -134,7 +153,7 @@ def test_a_fixed_gate_and_the_survey(tmp_path):
 
 
 def test_refuses_bad_options(monkeypatch, capsys):
-    for bad in (["--pairs", "0"], ["--fixed-gate", "2"]):
+    for bad in (["--pairs", "0"], ["--fixed-gate", "2"], ["--head", "placement"]):
         monkeypatch.setattr(sys, "argv", ["flow_es.py", "--init-from", "x", "--out", "y", *bad])
         with pytest.raises(SystemExit):
             flow_es.parse_args()

@@ -34,7 +34,7 @@ def test_help_shows_each_options_whole_text():
     text = " ".join(done.stdout.split())
     # The last lines of fields whose docstrings run over several lines.
     assert "empty: just --trips x --vehicles. (default: 15000x1000,1500x100,15000x400)" in text
-    assert "so it starts acting as it did). (default: )" in text
+    assert "but for what its layout's decoder changed). (default: )" in text
     assert "--lambda GAE_LAMBDA GAE lambda" in text
 
 
@@ -59,7 +59,7 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     onnx.checker.check_model(model, full_check=True)
     assert not any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer)
     props = {p.key: p.value for p in model.metadata_props}
-    assert props["fleetrl.layout"] == "fleetrl-grid-v6"
+    assert props["fleetrl.layout"] == "fleetrl-grid-v7"
     assert props["fleetrl.placement"] == "learned"
     assert props["fleetrl.objective"] == "pickup"
     assert props["fleetrl.rebalance_interval_min"] == "60"
@@ -123,12 +123,10 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     shipped = TRAINING.parent / "models" / "policy.onnx"
     # At learning rate 0 the fine-tuned actor is the shipped one, weight for weight: the file's
     # weights reached the learner (and the export), not a fresh initialisation. The shipped
-    # file is layout v3: v5's cell minutes and fleet per cell come in with zero weights (two
-    # last input channels of the first convolution, two last input columns of the count head),
-    # and v6's flow share as a last output of the count head, at zero.
+    # file is of the current layout (the v2 file below goes through every migration).
     assert {p.key: p.value for p in onnx.load(str(shipped)).metadata_props}[
         "fleetrl.layout"
-    ] == "fleetrl-grid-v3"
+    ] == "fleetrl-grid-v7"
     done = train(tmp_path, "--iterations", "1", "--init-from", str(shipped), "--lr", "0")
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert f"actor initialised from {shipped}" in done.stdout
@@ -142,35 +140,23 @@ def test_fine_tunes_from_a_shipped_policy(tmp_path):
     got = weights(tuned)
     assert sorted(got) == sorted(source)
     for name, value in source.items():
-        if name in ("actor.features.0.weight", "actor.count.0.weight"):
-            assert got[name].shape[1] == value.shape[1] + 2, name
-            np.testing.assert_array_equal(got[name][:, :-2], value, err_msg=name)
-            assert not got[name][:, -2:].any(), name
-        elif name.startswith("actor.count.2."):
-            assert got[name].shape[0] == value.shape[0] + 1, name
-            np.testing.assert_array_equal(got[name][:-1], value, err_msg=name)
-            assert not got[name][-1:].any(), name
-        else:
-            np.testing.assert_array_equal(got[name], value, err_msg=name)
+        np.testing.assert_array_equal(got[name], value, err_msg=name)
     props = {p.key: p.value for p in tuned.metadata_props}
-    assert props["fleetrl.init_from"].startswith("policy.onnx (")
-    # So it acts as the shipped file whatever the cell minutes, with a flow share of 0.
+    assert props["fleetrl.init_from"].startswith("policy.onnx (layout fleetrl-grid-v7, ")
+    # So it acts as the shipped file.
     rng = np.random.default_rng(1)
-    obs3 = rng.uniform(0, 3, size=(32, 76)).astype(np.float32)
-    obs3[:, 75] = rng.uniform(0, 1, size=32)
-    obs5 = np.concatenate([obs3, rng.uniform(0, 2, size=(32, 2)).astype(np.float32)], axis=1)
+    obs = rng.uniform(0, 3, size=(32, 78)).astype(np.float32)
+    obs[:, 75] = rng.uniform(0, 1, size=32)
     sessions = [
         ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
         for p in (shipped, tuned_path)
     ]
-    tuned_actions = sessions[1].run(["action"], {"obs": obs5})[0]
     np.testing.assert_allclose(
-        tuned_actions[:, :-1],
-        sessions[0].run(["action"], {"obs": obs3})[0],
+        sessions[1].run(["action"], {"obs": obs})[0],
+        sessions[0].run(["action"], {"obs": obs})[0],
         rtol=1e-5,
         atol=1e-6,
     )
-    assert not tuned_actions[:, -1].any()
 
     # A layout-v2 file (manhattan.onnx) is migrated: the v5 actor at learning rate 0 gives the
     # v2 file's actions whatever the forecast grid and the cell minutes hold.

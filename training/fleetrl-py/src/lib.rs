@@ -333,6 +333,7 @@ fn fleetrl_sim(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("OBS_CLIP", policy::OBS_CLIP)?;
     m.add("ACTION_TEMPERATURE", policy::ACTION_TEMPERATURE)?;
     m.add("FORECAST_WEIGHT", policy::FORECAST_WEIGHT)?;
+    m.add("PRIOR_EVIDENCE", policy::PRIOR_EVIDENCE)?;
     m.add("COUNT_RANGE", policy::COUNT_RANGE)?;
     Ok(())
 }
