@@ -124,12 +124,15 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
         "worlds-tracts" => {
             let atlas = crate::demand::tracts::atlas(data_dir).map_err(data_err)?;
             let tracts = atlas.tracts.len();
+            let source = WorldsSource::tracts(atlas).map_err(data_err)?;
             Ok(Loaded {
-                source: Box::new(WorldsSource::tracts(atlas)),
+                source: Box::new(source),
                 default_trips: 1_500,
                 default_vehicles: 100,
                 notes: vec![format!(
-                    "training worlds on tracts: {} boxes of 4-12 km cut from Chicago's {tracts}                      tracts (none overlapping the chicago-north box), the worlds' days and                      fleets; each seed draws its own trips and fleet",
+                    "training worlds on tracts: {} boxes of 4-12 km cut from Chicago's {tracts} \
+                     tracts (none overlapping the chicago-north box), the worlds' days and \
+                     fleets; each seed draws its own trips and fleet",
                     crate::demand::worlds::TRACT_CITIES
                 )],
             })

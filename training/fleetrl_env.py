@@ -3,14 +3,15 @@
 Observation, action and reward are computed in Rust (``fleetrl::policy``), so this file, the
 service and ``fleetrl eval --rebalancers rl`` agree by construction; see training/README.md.
 
-- observation (layout v6): ``3 * cells + 3`` floats: free vehicles per cell, requests per
+- observation (layout v7): ``3 * cells + 3`` floats: free vehicles per cell, requests per
   cell over the previous interval and the forecast of the next interval's requests per cell
   (t-SAR's, from another day; ``R_t`` again on the ``no_forecast_share`` of days without one),
   each as ``count * cells / fleet`` clipped to ``[0, OBS_CLIP]``, then the time of day in
   ``[0, 1)``, the minutes to drive a cell and the fleet per cell.
 - action: ``cells + 2`` floats in ``[-1, 1]``: per-cell preferences (softmax share around a
-  prior of ``1 - FORECAST_WEIGHT`` of the recent requests' shares and ``FORECAST_WEIGHT`` of the
-  forecast's, temperature ``ACTION_TEMPERATURE``), the count of rebalancing requests, the
+  prior of the recent requests' shares, weighed ``(1 - FORECAST_WEIGHT) n / (n +
+  PRIOR_EVIDENCE)`` for the interval's ``n`` requests, and the forecast's, temperature
+  ``ACTION_TEMPERATURE``), the count of rebalancing requests, the
   forecast's total times ``COUNT_RANGE ** a`` from ``a = -1/2`` up and a straight line down to
   none at ``a = -1`` (at most the free vehicles), and the flow share ``max(0, a)``: how much
   of it goes as min-cost flow from the cells above their target to those below it.

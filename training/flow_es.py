@@ -222,21 +222,23 @@ def parse_args() -> argparse.Namespace:
         type=int,
         default=0,
         help="instead of searching: N training days of each size with the gate shut and open"
-        " (flow share 0 and 1), the flow's wait against none by fleet size",
+        " (the flow share 0 and 1; with --head count, the count as trained and cut by 1), the"
+        " open gate's wait against the shut one's by fleet size",
     )
     p.add_argument(
         "--fixed-gate",
         type=float,
         default=None,
-        help="instead of searching: write the file with the flow share fixed at this value"
-        " (0 to 1; u = 0, c = the value), e.g. for `fleetrl eval`",
+        help="instead of searching: write the file with the gate fixed at this value (u = 0,"
+        " c = the value; 0 to 1: the flow share, or with --head count the cut of the count"
+        " action), e.g. for `fleetrl eval`",
     )
     args = p.parse_args()
     for name in ("generations", "pairs", "days", "eval_every", "eval_days", "workers"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: at least 1")
     if args.fixed_gate is not None and not 0.0 <= args.fixed_gate <= 1.0:
-        p.error("--fixed-gate: a flow share from 0 to 1")
+        p.error("--fixed-gate: a gate from 0 to 1")
     return args
 
 
@@ -265,7 +267,7 @@ def main() -> None:
         initargs=(weights, grid, sizes, args.rebalance_interval_min, unit, args.head),
     ) as pool:
         if args.survey:
-            survey(pool, sizes, args.survey, scale.size)
+            survey(pool, sizes, args.survey, scale.size, args.head)
             return
         best = search(pool, args, sizes, validation, scale, out)
     w = gated(weights, unit, best[1], args.head)
@@ -323,9 +325,10 @@ def search(pool, args, sizes, validation, scale, out: Path) -> tuple[float, np.n
 BANDS = [0, 15, 25, 40, 60, 100, 200]
 
 
-def survey(pool, sizes: list[Size], days: int, coordinates: int) -> None:
-    """``days`` training days of each size with the flow share at 0 and at 1; prints the
-    flow's wait against none by fleet size (model card, "Transfer")."""
+def survey(pool, sizes: list[Size], days: int, coordinates: int, head: str = "flow") -> None:
+    """``days`` training days of each size with the gate shut and at 1 (the flow share at 0 and
+    1, or the count as trained and cut by 1); prints the open gate's wait against the shut
+    one's by fleet size (model card, "Transfer")."""
     shut = np.concatenate([np.zeros(coordinates - 1), [SHUT]])
     opened = np.concatenate([np.zeros(coordinates - 1), [1.0]])
     tasks = [(s, TRAIN_SEED_BASE + d) for s in dict.fromkeys(sizes) for d in range(days)]
@@ -333,7 +336,8 @@ def survey(pool, sizes: list[Size], days: int, coordinates: int) -> None:
     none, flow = np.asarray(waits[: len(tasks)]), np.asarray(waits[len(tasks) :])
     fleets = np.asarray(pool.map(_fleet, tasks))
     r = ratio(flow, none)
-    print("| vehicles | days | flow / none | days helped by > 1 % |\n|---|---|---|---|")
+    label = "flow / none" if head == "flow" else "count cut by 1 / as trained"
+    print(f"| vehicles | days | {label} | days helped by > 1 % |\n|---|---|---|---|")
     for lo, hi in zip(BANDS, BANDS[1:] + [None], strict=True):
         band = (fleets >= lo) & (fleets < hi if hi else True)
         if band.any():
@@ -406,6 +410,7 @@ def export(weights, grid, sizes, args, score: str, path: Path) -> None:
         f" {2 * args.pairs} x {args.days} days; validation score {score} of the shut gate's)"
     )
     what = "the flow share" if args.head == "flow" else "a gate subtracted from the count"
+    what += f" (head {args.head}, inputs {args.inputs})"
     extra = {"flow_es": f"the count of {Path(args.init_from).name}, {what} {how}"}
     train.export_onnx(load_actor(weights, grid), env, targs, path, extra)
 

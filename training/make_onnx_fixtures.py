@@ -1,7 +1,7 @@
 """Writes the small ONNX files the Rust tests refuse or accept (tests/fixtures/onnx/):
 
 - ``tiny_5x5.onnx``: a valid policy for a 5x5 grid (random weights) with full metadata, in
-  layout v3 (the shipped policy's: V_t, R_t, the forecast, the time).
+  layout v3 (V_t, R_t, the forecast, the time).
 - ``tiny_5x5_v2.onnx``: the same in layout v2 (no forecast grid): still served.
 - ``tiny_5x5_v6.onnx``: the same in layout v6 (v5's two more scalars, the flow share's one more
   action).

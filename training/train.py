@@ -568,7 +568,8 @@ def export_onnx(actor: nn.Module, env: FleetEnv, args: Args, path: Path, extra: 
         "fleetrl.action": (
             "a in [-1,1]^(cells+2); share_c ~ prior_c(R_t, F_t) * exp(T*a_c), R_t's share of"
             " the prior (1 - forecast_weight) * n / (n + prior_evidence) for n recent requests;"
-            " count = min(free, round(sum F_t * COUNT_RANGE^a_count));"
+            " count = min(free, round(sum F_t * count_factor(a_count))), count_factor"
+            " COUNT_RANGE^a from a = -1/2, a line to 0 at a = -1;"
             " requests = (1 - phi) * that + phi * min-cost flow of free_c to the same shares"
             " uncapped, phi = max(0, a_flow)"
         ),

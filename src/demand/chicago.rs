@@ -22,7 +22,7 @@
 use super::Trip;
 use super::import::{self, ImportReport};
 use super::source::FileSource;
-use super::tracts::{DETOUR, MIN_SHARED_DEG};
+use super::tracts::DETOUR;
 use super::tracts::{Tract, read_adjacency, read_all_tracts, read_speeds};
 use crate::geom::{BBox, LatLon, Point, Projection};
 use crate::grid::Grid;

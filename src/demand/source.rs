@@ -160,10 +160,15 @@ impl WorldsSource {
     }
 
     /// The tract family, `worlds-tracts`, cut from `atlas`.
-    pub fn tracts(atlas: crate::demand::tracts::Atlas) -> Self {
-        Self {
-            worlds: Worlds::tracts(atlas),
-        }
+    ///
+    /// # Errors
+    /// An atlas with no box of [`crate::demand::worlds::MIN_TRACTS`] connected tracts.
+    pub fn tracts(
+        atlas: crate::demand::tracts::Atlas,
+    ) -> Result<Self, crate::demand::import::Error> {
+        Ok(Self {
+            worlds: Worlds::tracts(atlas)?,
+        })
     }
 }
 

@@ -28,6 +28,7 @@
 //! [`HELD_OUT_LAT`] x [`HELD_OUT_LON`], the chicago-north box of the transfer table
 //! (`scripts/transfer_data.py`), so that row stays unseen.
 
+use super::import;
 use super::synthetic::{self, DemandParams, HOURLY_PROFILE, NetworkParams};
 use super::tracts::{self, Atlas};
 use super::{Scenario, Trip};
@@ -49,8 +50,11 @@ pub const HELD_OUT_LAT: (f64, f64) = (41.93, 42.02);
 pub const HELD_OUT_LON: (f64, f64) = (-87.72, -87.63);
 /// Fewest tracts a tract city keeps (boxes with fewer are drawn again).
 pub const MIN_TRACTS: usize = 25;
-/// A tract city's side, metres (five cells of 0.8 to 2.4 km).
+/// A tract city's side, metres (five cells of 0.8 to 2.4 km), drawn log-uniform; boxes with
+/// too few tracts are drawn again, which favours the larger sides (median about 7.9 km).
 const TRACT_SIDE_M: (f64, f64) = (4_000.0, 12_000.0);
+/// Boxes drawn for one city before the atlas is judged too thin for the family.
+const MAX_TRACT_DRAWS: usize = 10_000;
 /// Metres per degree of latitude.
 const M_PER_DEG: f64 = 111_195.0;
 /// The grid every world is seen through (the policy's).
@@ -140,8 +144,9 @@ impl TractCity {
     }
 
     /// City `id` and its network: boxes are drawn over the atlas's extent until one avoids the
-    /// held-out box and keeps [`MIN_TRACTS`] tracts in its largest strongly connected part.
-    pub fn of(id: u64, atlas: &Atlas) -> (Self, RoadNetwork) {
+    /// held-out box and keeps [`MIN_TRACTS`] tracts in its largest strongly connected part;
+    /// `None` when [`MAX_TRACT_DRAWS`] boxes do not (an atlas too small for the family).
+    pub fn of(id: u64, atlas: &Atlas) -> Option<(Self, RoadNetwork)> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(id ^ 0x7472_6163_7400_0000);
         let lat = atlas.tracts.iter().map(|t| t.1.lat);
         let lon = atlas.tracts.iter().map(|t| t.1.lon);
@@ -153,7 +158,7 @@ impl TractCity {
             lon.clone().fold(f64::MAX, f64::min),
             lon.fold(f64::MIN, f64::max),
         );
-        loop {
+        for _ in 0..MAX_TRACT_DRAWS {
             let city = Self {
                 centre: LatLon {
                     lat: uniform(&mut rng, lat0, lat1),
@@ -166,9 +171,10 @@ impl TractCity {
                 continue;
             }
             if let Some(net) = city.network(atlas) {
-                return (city, net);
+                return Some((city, net));
             }
         }
+        None
     }
 
     /// The box's tracts as nodes (metres from its south-west corner), links both ways between
@@ -302,8 +308,22 @@ impl Worlds {
     }
 
     /// The tract family (`worlds-tracts`): the same days in boxes of `atlas`.
-    pub fn tracts(atlas: Atlas) -> Self {
-        Self::of(Family::Tracts(Arc::new(atlas)))
+    ///
+    /// # Errors
+    /// [`import::Error::Format`] when `atlas` has no box of [`MIN_TRACTS`] connected tracts
+    /// outside the held-out one.
+    pub fn tracts(atlas: Atlas) -> Result<Self, import::Error> {
+        if TractCity::of(0, &atlas).is_none() {
+            return Err(import::Error::Format {
+                path: "chicago/tract_centroids.csv".into(),
+                message: format!(
+                    "no square box of 4-12 km outside the held-out chicago-north box holds \
+                     {MIN_TRACTS} connected tracts ({} tracts in all)",
+                    atlas.tracts.len()
+                ),
+            });
+        }
+        Ok(Self::of(Family::Tracts(Arc::new(atlas))))
     }
 
     fn of(family: Family) -> Self {
@@ -341,7 +361,10 @@ impl Worlds {
                 (Arc::new(net.with_columns(true)), c.network.extent_m)
             }
             Family::Tracts(atlas) => {
-                let (c, net) = TractCity::of(id, atlas);
+                // About a third of the draws qualify on the bundled atlas, and `tracts` checked
+                // that this one gives city 0 a box.
+                let (c, net) = TractCity::of(id, atlas)
+                    .expect("an atlas that gives city 0 a box gives every city one");
                 (Arc::new(net.with_columns(true)), c.side_m)
             }
         }
@@ -475,8 +498,12 @@ mod tests {
         );
         let mut sides = Vec::new();
         for id in 0..TRACT_CITIES {
-            let (city, net) = TractCity::of(id, &atlas);
-            assert_eq!(TractCity::of(id, &atlas).0, city, "a city id is one box");
+            let (city, net) = TractCity::of(id, &atlas).unwrap();
+            assert_eq!(
+                TractCity::of(id, &atlas).unwrap().0,
+                city,
+                "a city id is one box"
+            );
             let ((lat0, lat1), (lon0, lon1)) = city.bounds();
             assert!(
                 lat1 <= HELD_OUT_LAT.0
@@ -503,9 +530,21 @@ mod tests {
     }
 
     #[test]
+    fn an_atlas_too_small_for_the_family_is_an_error() {
+        let full = tracts::atlas(&crate::scenario::default_data_dir()).unwrap();
+        let thin = Atlas {
+            tracts: full.tracts[..10].to_vec(),
+            adjacency: full.adjacency.clone(),
+            speed: full.speed,
+        };
+        let err = Worlds::tracts(thin).err().expect("10 tracts make no city");
+        assert!(err.to_string().contains("10 tracts in all"), "{err}");
+    }
+
+    #[test]
     fn a_tract_day_is_a_worlds_day_on_its_box() {
         let atlas = tracts::atlas(&crate::scenario::default_data_dir()).unwrap();
-        let tracts = Worlds::tracts(atlas);
+        let tracts = Worlds::tracts(atlas).unwrap();
         assert_eq!(tracts.name(), "worlds-tracts");
         let seed = 1_234;
         let p = tracts.params(seed);

@@ -601,10 +601,11 @@ mod tests {
         assert_eq!(v3[8..12], [0.0, 0.8, 0.0, 0.0]);
         let c = Layout::V3.decode(&[0.0; 5], &o);
         assert_eq!(c.as_slice(), &[4, 2, 0, 2]);
-        // `rl-prior` is the current layout's decoder at a = 0.
+        // `rl-prior` is the current layout's (v7's) decoder at a = 0: 4 recent requests give
+        // R_t 0.7 x 4 / 34 = 0.082 of the prior, so the forecast's cell gets 7 of the 8.
         assert_eq!(
             PriorRebalancer::default().decide(&o, &mut rng()),
-            RebalanceAction::Cells(Layout::CURRENT.decode(&[0.0; 6], &o))
+            RebalanceAction::Cells(CountGrid::from_vec(2, 2, vec![1, 7, 0, 0]).unwrap())
         );
         // v2 ignores it.
         assert_eq!(Layout::V2.encode(&o), v2);

@@ -336,6 +336,19 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
             return Err(bad(key, format!("{v}; this build uses {want}")));
         }
     }
+    // The decoder's prior constants, where the file names them (older exports do not).
+    for (key, want) in [
+        ("fleetrl.forecast_weight", super::FORECAST_WEIGHT),
+        ("fleetrl.prior_evidence", super::PRIOR_EVIDENCE),
+    ] {
+        let applies = key != "fleetrl.prior_evidence" || kind == Layout::V7;
+        if let (true, Some(v)) = (applies, props.get(key)) {
+            let v: f64 = v.parse().map_err(|_| bad(key, "not a number".into()))?;
+            if v != want {
+                return Err(bad(key, format!("{v}; this build decodes with {want}")));
+            }
+        }
+    }
     let grid = get("fleetrl.grid")?;
     let (nx, ny) = grid
         .split_once('x')
@@ -455,5 +468,50 @@ impl Rebalancer for LearnedRebalancer {
                 RebalanceAction::None
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn props(layout: &str, extra: &[(&str, &str)]) -> BTreeMap<String, String> {
+        let mut p: BTreeMap<String, String> = [
+            ("fleetrl.layout", layout),
+            ("fleetrl.obs_clip", "10"),
+            ("fleetrl.action_temperature", "3"),
+            ("fleetrl.grid", "5x5"),
+            ("fleetrl.bbox_m", "0,0,1000,1000"),
+            ("fleetrl.scenario", "chicago-loop"),
+        ]
+        .into_iter()
+        .chain(extra.iter().copied())
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        p.retain(|_, v| !v.is_empty());
+        p
+    }
+
+    #[test]
+    fn a_file_decoded_with_other_prior_constants_is_refused() {
+        let v7 = Layout::V7.name();
+        assert!(
+            parse_info("m.onnx", props(v7, &[])).is_ok(),
+            "older exports name neither"
+        );
+        let same = [
+            ("fleetrl.prior_evidence", "30.0"),
+            ("fleetrl.forecast_weight", "0.3"),
+        ];
+        assert!(parse_info("m.onnx", props(v7, &same)).is_ok());
+        let err = parse_info("m.onnx", props(v7, &[("fleetrl.prior_evidence", "10")]))
+            .expect_err("another evidence constant");
+        assert!(err.to_string().contains("fleetrl.prior_evidence"), "{err}");
+        // A v6 file's prior does not read it.
+        let v6 = Layout::V6.name();
+        assert!(parse_info("m.onnx", props(v6, &[("fleetrl.prior_evidence", "10")])).is_ok());
+        let err = parse_info("m.onnx", props(v6, &[("fleetrl.forecast_weight", "0.5")]))
+            .expect_err("another forecast weight");
+        assert!(err.to_string().contains("fleetrl.forecast_weight"), "{err}");
     }
 }

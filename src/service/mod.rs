@@ -663,7 +663,9 @@ impl App {
                 tracing::warn!(interval, "no fresh snapshot: no advice for this interval");
                 return;
             }
-            agg.observe_at(interval)
+            let mut obs = agg.observe_at(interval);
+            obs.cell_minutes = self.area.cell_minutes(obs.minute);
+            obs
         };
         if let Err(e) = self.issue(&obs, interval) {
             tracing::error!(interval, message = %e.message, "advice failed");
@@ -742,7 +744,7 @@ fn service_area(
     // policy) when the service's grid is the scenario's.
     if let Some(sim) = &shadow_area {
         area.speed_mps = sim.speed_mps;
-        if (sim.grid.nx(), sim.grid.ny()) == (info.nx, info.ny) {
+        if (sim.grid.nx(), sim.grid.ny()) == (info.nx, info.ny) && area.bbox == sim.bbox {
             area.cell_side_m = sim.cell_side_m;
         }
     }

@@ -119,8 +119,8 @@ def test_searches_the_gate_and_exports_what_it_played(tmp_path):
     assert props["fleetrl.placement"] == "prior"
     assert props["fleetrl.bbox_latlon"] == source["fleetrl.bbox_latlon"], "the service area"
     assert "searched by training/flow_es.py" in props["fleetrl.flow_es"]
-    # The count is the source's (v3, migrated: the two v5 scalars read nothing) but for the
-    # gate unit's weight in it, 0.0006; every preference is 0.
+    # The count is the source's but for the gate unit's weight in it (the unit the count weighs
+    # least of those that never fire on the validation days); every preference is 0.
     fixture = json.loads(policy.with_suffix(".parity.json").read_text())
     obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
     source = MODELS / "policy.onnx"
@@ -141,7 +141,7 @@ def test_a_fixed_gate_and_the_survey(tmp_path):
     flow_es_run("--out", str(out), "--fixed-gate", "1")
     policy = out / "policy.onnx"
     props = {p.key: p.value for p in onnx.load(str(policy)).metadata_props}
-    assert "the flow share fixed at 1.0" in props["fleetrl.flow_es"]
+    assert "the flow share (head flow, inputs all) fixed at 1.0" in props["fleetrl.flow_es"]
     fixture = json.loads(policy.with_suffix(".parity.json").read_text())
     obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)
     np.testing.assert_allclose(actions(policy, obs)[:, CELLS + 1], 1.0, atol=1e-6)

@@ -204,8 +204,8 @@ def test_placement_prior_trains_the_count_alone(tmp_path):
     # The preference head stays at 0; the count and flow head (and the features under it)
     # learn.
     assert not got["actor.preference.weight"].any() and not got["actor.preference.bias"].any()
-    # (The source is layout v3: its one count row against the run's first.)
-    assert not np.array_equal(got["actor.count.2.weight"][:1], source["actor.count.2.weight"])
+    assert got["actor.count.2.weight"].shape == source["actor.count.2.weight"].shape
+    assert not np.array_equal(got["actor.count.2.weight"], source["actor.count.2.weight"])
     assert {p.key: p.value for p in model.metadata_props}["fleetrl.placement"] == "prior"
     for extra, message in (
         (("--placement", "prior", "--actor", "paper"), "--placement prior needs --actor percell"),
