@@ -829,9 +829,22 @@ def use_cached_ray_token() -> None:
     os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
 
 
+def keep_ray_results_in_cache() -> None:
+    """RLlib's algorithm makes an (empty) log folder per run under ``~/ray_results`` (Ray's
+    ``DEFAULT_STORAGE_PATH``, read when the algorithm is built); the run's own files are in
+    ``--out-dir``. The folders go to fleetrl's cache instead, so a run leaves nothing in the
+    home folder but ``~/.cache/fleetrl``."""
+    from ray.tune.trainable import trainable
+
+    if hasattr(trainable, "DEFAULT_STORAGE_PATH"):
+        trainable.DEFAULT_STORAGE_PATH = str(Path.home() / ".cache" / "fleetrl" / "ray_results")
+
+
 def start_ray(args: Args) -> None:
     """A local Ray, or the cluster at ``--address``; every worker finds ``training/``."""
     import ray
+
+    keep_ray_results_in_cache()
 
     # Workers import fleetrl_env from training/ (and fleetrl_sim from the venv).
     pythonpath = os.pathsep.join(filter(None, [str(TRAINING_DIR), os.environ.get("PYTHONPATH")]))
@@ -1111,6 +1124,8 @@ def export_best(args: Args, run_dir: Path, run_name: str, state: RunState) -> No
 
 
 def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
+    # matplotlib's font cache goes to fleetrl's cache, not ~/.config.
+    os.environ.setdefault("MPLCONFIGDIR", str(Path.home() / ".cache" / "fleetrl" / "matplotlib"))
     import matplotlib
 
     matplotlib.use("Agg")

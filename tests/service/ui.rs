@@ -133,6 +133,9 @@ fn browse(
         .arg(format!("--proxy-server=http://127.0.0.1:{proxy_port}"))
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(format!("--virtual-time-budget={budget_ms}"))
+        // Its crash reports and dconf cache go to the profile too, not to ~/.config and ~/.cache.
+        .env("XDG_CONFIG_HOME", &profile)
+        .env("XDG_CACHE_HOME", &profile)
         .args(args)
         .arg(url)
         .output()

@@ -47,6 +47,13 @@ def test_one_iteration_trains_exports_and_resumes(tmp_path):
     # The local Ray's token is kept in fleetrl's cache; nothing is written to ~/.ray.
     assert (home / ".cache" / "fleetrl" / "ray" / "auth_token").stat().st_mode & 0o077 == 0
     assert not (home / ".ray").exists()
+    # Nor anything else outside fleetrl's cache (Ray's log folders, matplotlib's font cache).
+    assert sorted(p.name for p in home.iterdir()) == [".cache"]
+    # (ONNX Runtime, whichever program loads it, keeps a device id of its own under
+    # ~/.cache/Microsoft; $XDG_CACHE_HOME moves it.)
+    assert sorted(p.name for p in (home / ".cache").iterdir() if p.name != "Microsoft") == [
+        "fleetrl"
+    ]
     run = tmp_path / RUN
     for name in ["checkpoint", "metrics.csv", "learning_curve.png", "policy.onnx", "run.json"]:
         assert (run / name).exists(), name
