@@ -11,10 +11,11 @@
 //! dispatch: the first of the new interval, which closes the old one and is advised. The
 //! simulator takes the advice's per-cell counts and places the requests with its own `G^-1`,
 //! as `fleetrl eval` does, so a shadow run and `fleetrl eval --rebalancers rl` give the same KPIs
-//! for the same seed. Every interval also compares the service's observation with the
-//! simulator's own (`observation_mismatches`, 0 when the two paths agree).
+//! for the same seed. Every interval also compares the service's observation (free vehicles,
+//! requests, time, fleet and the minutes to drive a cell) with the simulator's own
+//! (`observation_mismatches`, 0 when the two paths agree).
 //!
-//! The policy gets no forecast in a shadow run (its layout-v3 forecast grid reads `R_t`, as the
+//! The policy gets no forecast in a shadow run (its forecast grid reads `R_t`, as the
 //! live service does before it has recorded a day): the KPIs are `fleetrl eval`'s
 //! `rl-no-forecast`, a lower bound on what the service gives with history.
 

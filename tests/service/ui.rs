@@ -134,8 +134,8 @@ fn browse(
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(format!("--virtual-time-budget={budget_ms}"))
         // Its crash reports and dconf cache go to the profile too, not to ~/.config and ~/.cache.
-        .env("XDG_CONFIG_HOME", &profile)
-        .env("XDG_CACHE_HOME", &profile)
+        .env("XDG_CONFIG_HOME", profile)
+        .env("XDG_CACHE_HOME", profile)
         .args(args)
         .arg(url)
         .output()
