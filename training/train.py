@@ -815,13 +815,18 @@ def run_name_of(args: Args, sizes: list[tuple[str, int, int]]) -> str:
     return name
 
 
+def fleetrl_cache() -> Path:
+    """``~/.cache/fleetrl``: the one place in the home folder a run writes to."""
+    return Path.home() / ".cache" / "fleetrl"
+
+
 def use_cached_ray_token() -> None:
     """A local Ray runs with token authentication and makes its token on first start, by default
     in ``~/.ray``. Unless the caller names one (``RAY_AUTH_TOKEN_PATH``, ``RAY_AUTH_TOKEN``), the
     token lives in fleetrl's own cache instead, ``~/.cache/fleetrl/ray/auth_token``, made once."""
     if "RAY_AUTH_TOKEN_PATH" in os.environ or "RAY_AUTH_TOKEN" in os.environ:
         return
-    token = Path.home() / ".cache" / "fleetrl" / "ray" / "auth_token"
+    token = fleetrl_cache() / "ray" / "auth_token"
     if not token.exists():
         token.parent.mkdir(parents=True, exist_ok=True)
         token.write_text(secrets.token_hex(32))
@@ -837,7 +842,7 @@ def keep_ray_results_in_cache() -> None:
     from ray.tune.trainable import trainable
 
     if hasattr(trainable, "DEFAULT_STORAGE_PATH"):
-        trainable.DEFAULT_STORAGE_PATH = str(Path.home() / ".cache" / "fleetrl" / "ray_results")
+        trainable.DEFAULT_STORAGE_PATH = str(fleetrl_cache() / "ray_results")
 
 
 def start_ray(args: Args) -> None:
@@ -1125,7 +1130,7 @@ def export_best(args: Args, run_dir: Path, run_name: str, state: RunState) -> No
 
 def plot_learning_curve(metrics_path: Path, png: Path, title: str) -> None:
     # matplotlib's font cache goes to fleetrl's cache, not ~/.config.
-    os.environ.setdefault("MPLCONFIGDIR", str(Path.home() / ".cache" / "fleetrl" / "matplotlib"))
+    os.environ.setdefault("MPLCONFIGDIR", str(fleetrl_cache() / "matplotlib"))
     import matplotlib
 
     matplotlib.use("Agg")

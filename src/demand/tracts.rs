@@ -13,7 +13,8 @@ pub const DETOUR: f64 = 1.3;
 pub const MIN_SHARED_DEG: f64 = 1e-4;
 
 /// One tract: its 2010 GEOID and centroid.
-pub(crate) struct Tract {
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tract {
     pub geoid: u64,
     pub ll: LatLon,
 }
@@ -53,8 +54,8 @@ pub(crate) fn read_adjacency(dir: &Path) -> Result<Vec<(u64, u64)>, import::Erro
 /// The whole city's tracts, the links between those that touch and the TNP speeds by hour:
 /// what the `worlds-tracts` family ([`crate::demand::worlds`]) cuts its cities from.
 pub struct Atlas {
-    /// `(GEOID, centroid)` of every tract.
-    pub tracts: Vec<(u64, LatLon)>,
+    /// Every tract.
+    pub tracts: Vec<Tract>,
     /// Tracts sharing a boundary, one way each.
     pub adjacency: Vec<(u64, u64)>,
     /// TNP average trip speed by hour, metres per second.
@@ -67,13 +68,9 @@ pub struct Atlas {
 /// Missing or malformed files under `data_dir/chicago/`.
 pub fn atlas(data_dir: &Path) -> Result<Atlas, import::Error> {
     let dir = data_dir.join("chicago");
-    let tracts = read_all_tracts(&dir)?
-        .into_iter()
-        .map(|t| (t.geoid, t.ll))
-        .collect();
     let (_, speed) = read_speeds(&dir)?;
     Ok(Atlas {
-        tracts,
+        tracts: read_all_tracts(&dir)?,
         adjacency: read_adjacency(&dir)?,
         speed,
     })

@@ -30,7 +30,7 @@
 
 use super::import;
 use super::synthetic::{self, DemandParams, HOURLY_PROFILE, NetworkParams};
-use super::tracts::{self, Atlas};
+use super::tracts::{self, Atlas, Tract};
 use super::{Scenario, Trip};
 use crate::dispatch::DispatcherKind;
 use crate::geom::{BBox, LatLon, Point, Projection};
@@ -148,8 +148,8 @@ impl TractCity {
     /// `None` when [`MAX_TRACT_DRAWS`] boxes do not (an atlas too small for the family).
     pub fn of(id: u64, atlas: &Atlas) -> Option<(Self, RoadNetwork)> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(id ^ 0x7472_6163_7400_0000);
-        let lat = atlas.tracts.iter().map(|t| t.1.lat);
-        let lon = atlas.tracts.iter().map(|t| t.1.lon);
+        let lat = atlas.tracts.iter().map(|t| t.ll.lat);
+        let lon = atlas.tracts.iter().map(|t| t.ll.lon);
         let (lat0, lat1) = (
             lat.clone().fold(f64::MAX, f64::min),
             lat.fold(f64::MIN, f64::max),
@@ -186,7 +186,7 @@ impl TractCity {
         let half = self.side_m / 2.0;
         let mut b = NetworkBuilder::new();
         let mut index = HashMap::new();
-        for &(geoid, ll) in &atlas.tracts {
+        for &Tract { geoid, ll } in &atlas.tracts {
             if (lat0..lat1).contains(&ll.lat) && (lon0..lon1).contains(&ll.lon) {
                 let p = proj.project(ll);
                 let p = Point::new(
@@ -304,7 +304,8 @@ impl Default for Worlds {
 impl Worlds {
     /// The lattice family (`worlds`).
     pub fn new() -> Self {
-        Self::of(Family::Lattice)
+        let first = Self::build_city(&Family::Lattice, 0);
+        Self::of(Family::Lattice, first)
     }
 
     /// The tract family (`worlds-tracts`): the same days in boxes of `atlas`.
@@ -313,7 +314,7 @@ impl Worlds {
     /// [`import::Error::Format`] when `atlas` has no box of [`MIN_TRACTS`] connected tracts
     /// outside the held-out one.
     pub fn tracts(atlas: Atlas) -> Result<Self, import::Error> {
-        if TractCity::of(0, &atlas).is_none() {
+        let Some((city, net)) = TractCity::of(0, &atlas) else {
             return Err(import::Error::Format {
                 path: "chicago/tract_centroids.csv".into(),
                 message: format!(
@@ -322,12 +323,13 @@ impl Worlds {
                     atlas.tracts.len()
                 ),
             });
-        }
-        Ok(Self::of(Family::Tracts(Arc::new(atlas))))
+        };
+        let first = (Arc::new(net.with_columns(true)), city.side_m);
+        Ok(Self::of(Family::Tracts(Arc::new(atlas)), first))
     }
 
-    fn of(family: Family) -> Self {
-        let first = Self::build_city(&family, 0);
+    /// The family with city 0, `first`, built.
+    fn of(family: Family, first: City) -> Self {
         let network = Arc::clone(&first.0);
         let cities = Mutex::new(HashMap::from([(0, first)]));
         Self {

@@ -336,13 +336,17 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
             return Err(bad(key, format!("{v}; this build uses {want}")));
         }
     }
-    // The decoder's prior constants, where the file names them (older exports do not).
-    for (key, want) in [
-        ("fleetrl.forecast_weight", super::FORECAST_WEIGHT),
-        ("fleetrl.prior_evidence", super::PRIOR_EVIDENCE),
+    // The decoder's prior constants, where the file names them (older exports do not) and its
+    // layout reads them.
+    for (key, want, read) in [
+        ("fleetrl.forecast_weight", super::FORECAST_WEIGHT, true),
+        (
+            "fleetrl.prior_evidence",
+            super::PRIOR_EVIDENCE,
+            kind == Layout::V7,
+        ),
     ] {
-        let applies = key != "fleetrl.prior_evidence" || kind == Layout::V7;
-        if let (true, Some(v)) = (applies, props.get(key)) {
+        if let (true, Some(v)) = (read, props.get(key)) {
             let v: f64 = v.parse().map_err(|_| bad(key, "not a number".into()))?;
             if v != want {
                 return Err(bad(key, format!("{v}; this build decodes with {want}")));

@@ -487,7 +487,6 @@ impl App {
             config::Rebalancer::Rl => {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
-                obs.cell_minutes = self.area.cell_minutes(obs.minute);
                 if obs.forecast.is_none()
                     && let Some(f) = self.forecast(interval)
                 {
@@ -663,9 +662,7 @@ impl App {
                 tracing::warn!(interval, "no fresh snapshot: no advice for this interval");
                 return;
             }
-            let mut obs = agg.observe_at(interval);
-            obs.cell_minutes = self.area.cell_minutes(obs.minute);
-            obs
+            agg.observe_at(interval, &self.area)
         };
         if let Err(e) = self.issue(&obs, interval) {
             tracing::error!(interval, message = %e.message, "advice failed");

@@ -597,9 +597,7 @@ impl Aggregates {
         let first = self.by_snapshot_time && self.decide_first && self.interval.is_none();
         if self.by_snapshot_time {
             if self.interval.is_some_and(|k| interval > k) {
-                let mut obs = self.observe_at(interval);
-                obs.cell_minutes = area.cell_minutes(obs.minute);
-                closed = Some(obs);
+                closed = Some(self.observe_at(interval, area));
             }
             self.interval = Some(interval);
         }
@@ -620,14 +618,13 @@ impl Aggregates {
         }
         if first {
             self.last_origins = self.origins.clone();
-            let mut obs = observation(
+            closed = Some(observation(
                 interval as f64 * self.interval_s + self.utc_offset_s,
                 self.free.clone(),
                 self.requests.clone(),
                 self.fleet,
-            );
-            obs.cell_minutes = area.cell_minutes(obs.minute);
-            closed = Some(obs);
+                area,
+            ));
         }
         Ok((
             Ingested {
@@ -642,7 +639,7 @@ impl Aggregates {
 
     /// The observation at the start of interval `interval` from the latest snapshot, and a
     /// fresh `R_t` for the interval that starts (the wall clock's decision).
-    pub fn observe_at(&mut self, interval: i64) -> Observation {
+    pub fn observe_at(&mut self, interval: i64, area: &Area) -> Observation {
         let empty = CountGrid::zeros(self.requests.nx(), self.requests.ny());
         let requests = std::mem::replace(&mut self.requests, empty);
         self.seen.clear();
@@ -654,6 +651,7 @@ impl Aggregates {
             self.free.clone(),
             requests,
             self.fleet,
+            area,
         )
     }
 }
@@ -671,17 +669,22 @@ pub fn observe_snapshot(s: &Snapshot, area: &Area, utc_offset_min: i32) -> (Obse
     }
     let local = s.time + utc_offset_min as f64 * 60.0;
     let fleet = s.vehicles.len() as u32;
-    let mut obs = observation(local, free, requests, fleet);
-    obs.cell_minutes = area.cell_minutes(obs.minute);
-    (obs, outside)
+    (observation(local, free, requests, fleet, area), outside)
 }
 
-/// The policy's observation at local Unix time `local_s` (its time of day is what counts),
-/// without the cell minutes (the callers with an area set them).
-fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -> Observation {
+/// The policy's observation at local Unix time `local_s` (its time of day is what counts), with
+/// the minutes to drive one of `area`'s cells at that hour.
+fn observation(
+    local_s: f64,
+    free: CountGrid,
+    requests: CountGrid,
+    fleet: u32,
+    area: &Area,
+) -> Observation {
     let of_day = local_s.rem_euclid(DAY_S);
+    let minute = (of_day / 60.0) as u32;
     Observation {
-        minute: (of_day / 60.0) as u32,
+        minute,
         time_of_day: (of_day / DAY_S) as f32,
         free_vehicles: free,
         waiting_requests: requests,
@@ -690,7 +693,7 @@ fn observation(local_s: f64, free: CountGrid, requests: CountGrid, fleet: u32) -
         interval_pickup_cost: 0.0,
         interval_empty_km: 0.0,
         forecast: None,
-        cell_minutes: 0.0,
+        cell_minutes: area.cell_minutes(minute),
     }
 }
 
@@ -900,17 +903,21 @@ mod tests {
         let (_, closed) = agg.ingest(&snapshot(t0 + 3601.0, &[b]), &area).unwrap();
         let closed = closed.expect("the boundary was crossed");
         assert_eq!(closed.waiting_requests.total(), 1);
-        assert_eq!(agg.observe_at(2).waiting_requests.total(), 1);
+        assert_eq!(agg.observe_at(2, &area).waiting_requests.total(), 1);
         // Wall clock: a snapshot stamped past the boundary before the tick closes nothing; the
         // tick sees both requests.
         let mut agg = Aggregates::new(&area, 3600, 0).wall_clock();
         agg.ingest(&snapshot(t0 + 10.0, &[a]), &area).unwrap();
         let (_, closed) = agg.ingest(&snapshot(t0 + 3601.0, &[b]), &area).unwrap();
         assert!(closed.is_none());
-        let obs = agg.observe_at(interval_index(t0, 3600.0) + 1);
+        let obs = agg.observe_at(interval_index(t0, 3600.0) + 1, &area);
         assert_eq!(obs.waiting_requests.total(), 2);
         assert_eq!(obs.free_vehicles.total(), 1);
-        assert_eq!(agg.observe_at(0).waiting_requests.total(), 0, "a fresh R_t");
+        assert_eq!(
+            agg.observe_at(0, &area).waiting_requests.total(),
+            0,
+            "a fresh R_t"
+        );
     }
 
     #[test]
