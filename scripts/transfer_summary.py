@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The transfer table from `scripts/transfer-table`'s JSON files: per held-out row, the mean
 wait until pick-up (min) and empty km of every rebalancer, RL against the best of RR, +1,
-t-SAR and MCF (those that ran), and against NR.
+t-SAR and MCF (those that ran), and against NR; `auto` (the policy or the baseline that served
+the history best) against the same best, where it ran (rows with history).
 
     scripts/transfer_summary.py models/eval/transfer/*.json
 """
@@ -13,6 +14,7 @@ from pathlib import Path
 ORDER = [
     "nr",
     "rl",
+    "auto",
     "rl-no-forecast",
     "rl-prior",
     "sar-star",
@@ -24,6 +26,7 @@ ORDER = [
 LABEL = {
     "nr": "NR",
     "rl": "RL",
+    "auto": "auto",
     "rl-no-forecast": "RL no F",
     "rl-prior": "RL a=0",
     "sar-star": "SAR*",
@@ -54,16 +57,26 @@ def main() -> None:
                 cells.append(
                     f"{LABEL[k]} {r['pickup_wait_min']['mean']:.2f} / {r['empty_km']['mean']:,.0f}"
                 )
+        if "auto" in by:
+            a = by["auto"]["pickup_wait_min"]["mean"]
+            picks = {}
+            for s in by["auto"]["per_seed"]:
+                picks[s["auto"]["picked"]] = picks.get(s["auto"]["picked"], 0) + 1
+            ran = ", ".join(f"{LABEL[k]} {n}" for k, n in sorted(picks.items()))
+            auto = f"{a:.3f} ({100 * (a / best - 1):+.1f}%; ran {ran})"
+        else:
+            auto = "- (no history)"
         rows.append(
             f"| {Path(path).stem} | {d['trips']:,} / {d['vehicles']:,} | {w:.3f} | "
             f"{best:.3f} ({best_name}) | {100 * (w / best - 1):+.1f}% | "
-            f"{100 * (w / nr - 1):+.0f}% | {'; '.join(cells)} |"
+            f"{100 * (w / nr - 1):+.0f}% | {auto} | {'; '.join(cells)} |"
         )
     print(
         "| held-out row | trips / vehicles | RL | best of RR, +1, t-SAR, MCF | RL against it "
-        "| RL against NR | every rebalancer: wait (min) / empty km |"
+        "| RL against NR | auto against it (what it ran, days) "
+        "| every rebalancer: wait (min) / empty km |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
 
 

@@ -37,6 +37,8 @@ pub enum RebalancerKind {
     McfOracle,
     /// The learned policy ([`crate::policy::OnnxPolicy`]); needs [`EvalSpec::policy`].
     Rl,
+    /// The learned policy or a baseline, whichever served the history best ([`choose`]).
+    Auto,
     /// The learned policy's decoder at `a = 0` ([`crate::policy::PriorRebalancer`]).
     RlPrior,
     /// The learned policy without a forecast (it reads `R_t` in its place): what the service
@@ -46,7 +48,7 @@ pub enum RebalancerKind {
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 10] = [
+    pub const KNOWN: [RebalancerKind; 11] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -55,6 +57,7 @@ impl RebalancerKind {
         Self::Mcf,
         Self::McfOracle,
         Self::Rl,
+        Self::Auto,
         Self::RlPrior,
         Self::RlNoForecast,
     ];
@@ -62,12 +65,18 @@ impl RebalancerKind {
     /// The baselines: every rebalancer but the learned ones.
     pub const ALL: &'static [RebalancerKind] = Self::KNOWN.split_at(7).0;
 
-    /// The rebalancers `fleetrl eval` runs by default: the baselines and the learned policy.
-    pub const DEFAULT: &'static [RebalancerKind] = Self::KNOWN.split_at(8).0;
+    /// The rebalancers `fleetrl eval` runs by default: the baselines, the learned policy and
+    /// `auto`.
+    pub const DEFAULT: &'static [RebalancerKind] = Self::KNOWN.split_at(9).0;
 
     /// Whether it runs the learned policy (and needs [`EvalSpec::policy`]).
     pub fn needs_policy(self) -> bool {
-        matches!(self, Self::Rl | Self::RlNoForecast)
+        matches!(self, Self::Rl | Self::RlNoForecast | Self::Auto)
+    }
+
+    /// Whether it needs a forecast from other days (a file scenario's `--history`).
+    pub fn needs_history(self) -> bool {
+        matches!(self, Self::TSar | Self::Mcf | Self::Auto)
     }
 
     pub fn name(self) -> &'static str {
@@ -80,6 +89,7 @@ impl RebalancerKind {
             Self::Mcf => "mcf",
             Self::McfOracle => "mcf-oracle",
             Self::Rl => "rl",
+            Self::Auto => "auto",
             Self::RlPrior => "rl-prior",
             Self::RlNoForecast => "rl-no-forecast",
         }
@@ -96,6 +106,7 @@ impl RebalancerKind {
             Self::Mcf => "MCF",
             Self::McfOracle => "MCF*",
             Self::Rl => "RL",
+            Self::Auto => "auto",
             Self::RlPrior => "RL-prior",
             Self::RlNoForecast => "RL-noF",
         }
@@ -174,6 +185,9 @@ pub struct RebalancerResult {
 #[derive(Clone, Debug, Serialize)]
 pub struct SeedResult {
     pub seed: u64,
+    /// What `auto` chose for this seed's day, and why.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub auto: Option<Choice>,
     #[serde(flatten)]
     pub report: RunReport,
 }
@@ -240,7 +254,183 @@ fn build(
             TSar::record(training, interval)
                 .rescaled_for(training.trips().len(), day.trips().len()),
         ),
+        RebalancerKind::Auto => unreachable!("auto runs its choice, resolved by `choose` first"),
     }
+}
+
+/// The rebalancers `auto` chooses among, ties to the earlier: the learned policy, the
+/// heuristics the product is compared with, and no rebalancing at all.
+pub const AUTO_CANDIDATES: [RebalancerKind; 5] = [
+    RebalancerKind::Rl,
+    RebalancerKind::PlusOne,
+    RebalancerKind::TSar,
+    RebalancerKind::Mcf,
+    RebalancerKind::Nr,
+];
+/// `auto` replays its history until about this many trips have run for each candidate (at
+/// least [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits): small days, whose
+/// outcomes vary most, get the most replays.
+pub const AUTO_REPLAY_TRIPS: usize = 200_000;
+pub const AUTO_MIN_REPLAYS: usize = 2;
+pub const AUTO_MAX_REPLAYS: usize = 40;
+/// With fewer trips in a half of the history `auto` has nothing to go on and runs `rl`.
+pub const AUTO_MIN_TRIPS: usize = 20;
+/// Standard errors by which a baseline must beat the policy on the history to replace it.
+pub const AUTO_Z: f64 = 3.0;
+
+/// What `auto` chose for one day, and why.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Choice {
+    pub picked: &'static str,
+    /// Per candidate, in [`AUTO_CANDIDATES`] order: the objective per trip on the history,
+    /// the mean over every replay (empty when the history was too small).
+    pub scores: Vec<(&'static str, f64)>,
+    /// Random splits of the history replayed.
+    pub replays: usize,
+}
+
+/// `auto`'s choice for a day of `trips` trips served by `vehicles` (and `dispatcher`): the
+/// candidate of [`AUTO_CANDIDATES`] with the least objective per trip on `history`, the
+/// forecast's other days, never the scored day. Each replay splits the history at random
+/// (from `seed` and the replay) into two halves and runs each with the other half as its
+/// forecast's history and the fleet scaled to its trips (the scored day's trips per vehicle),
+/// every candidate on the same splits and seeds. A history with fewer than
+/// [`AUTO_MIN_TRIPS`] trips a half gives the policy.
+///
+/// # Errors
+/// The simulation's error.
+pub fn choose(
+    history: &Scenario,
+    trips: usize,
+    vehicles: usize,
+    dispatcher: DispatcherKind,
+    spec: &EvalSpec,
+    seed: u64,
+) -> Result<Choice, Error> {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let n = history.trips().len();
+    if n < 2 * AUTO_MIN_TRIPS || trips == 0 {
+        return Ok(Choice {
+            picked: RebalancerKind::Rl.name(),
+            scores: Vec::new(),
+            replays: 0,
+        });
+    }
+    let replays = AUTO_REPLAY_TRIPS
+        .div_ceil(trips.min(n / 2))
+        .clamp(AUTO_MIN_REPLAYS, AUTO_MAX_REPLAYS);
+    let day_of = |trips: Vec<crate::demand::Trip>| {
+        Scenario::new(
+            history.name.clone(),
+            Arc::clone(&history.network),
+            history.grid,
+            trips,
+        )
+        .expect("trips of a valid day make a valid day")
+    };
+    // Per replay, per half: the day replayed (at most the scored day's trips, drawn without
+    // replacement from the half) and the other half, its forecast's history.
+    let m = trips.min(n / 2);
+    let splits: Vec<[(Scenario, Scenario); 2]> = (0..replays as u64)
+        .map(|r| {
+            let mut all = history.trips().to_vec();
+            let mut rng = SimRng::seed_from_u64(seed ^ 0xA070_5E1E_C7ED ^ (r << 40));
+            all.shuffle(&mut rng);
+            let second = all.split_off(n / 2);
+            let (a, b) = (day_of(all[..m].to_vec()), day_of(second[..m].to_vec()));
+            [(a, day_of(second)), (b, day_of(all))]
+        })
+        .collect();
+    // The fleet scaled to the replayed trips: the scored day's trips per vehicle.
+    let fleet = ((vehicles as f64 * m as f64 / trips as f64).round() as usize).max(1);
+    let runs: Vec<(usize, usize, usize)> = (0..AUTO_CANDIDATES.len())
+        .flat_map(|c| (0..replays).flat_map(move |r| (0..2).map(move |h| (c, r, h))))
+        .collect();
+    let scores: Vec<Result<f64, Error>> = runs
+        .par_iter()
+        .map(|&(c, r, h)| {
+            let kind = AUTO_CANDIDATES[c];
+            let (day, other) = (&splits[r][h].0, &splits[r][h].1);
+            let cfg = Config {
+                seed: seed.wrapping_mul(1_000).wrapping_add((2 * r + h) as u64),
+                vehicles: fleet,
+                ..spec.sim.clone()
+            };
+            let mut reb = build(kind, day, other, spec);
+            let report = Simulator::with_dispatcher(day, cfg, dispatcher.build())
+                .and_then(|mut sim| sim.run(reb.as_mut()))
+                .map_err(|source| Error::Sim {
+                    seed,
+                    rebalancer: kind.name(),
+                    source,
+                })?;
+            Ok(report.objective(spec.objective, spec.lambda) / m as f64)
+        })
+        .collect();
+    let k = 2 * replays;
+    let mut per: Vec<Vec<f64>> = vec![Vec::with_capacity(k); AUTO_CANDIDATES.len()];
+    for (&(c, _, _), score) in runs.iter().zip(scores) {
+        per[c].push(score?);
+    }
+    let best = pick(&per, AUTO_Z);
+    Ok(Choice {
+        picked: AUTO_CANDIDATES[best].name(),
+        scores: AUTO_CANDIDATES
+            .iter()
+            .zip(&per)
+            .map(|(k, xs)| (k.name(), mean(xs)))
+            .collect(),
+        replays,
+    })
+}
+
+fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
+/// `auto`'s rule over paired scores (`per[c][k]`: candidate `c` on replay `k`, lower is
+/// better; candidate 0 is the policy): a baseline replaces the policy only when it is better on
+/// the same replays beyond their noise, its paired difference's mean plus `z` standard errors
+/// below zero; of those, the lowest mean. Returns the candidate's index.
+pub fn pick(per: &[Vec<f64>], z: f64) -> usize {
+    let policy = &per[0];
+    let k = policy.len();
+    let mut best = 0;
+    for c in 1..per.len() {
+        let d: Vec<f64> = per[c].iter().zip(policy).map(|(x, y)| x - y).collect();
+        let m = mean(&d);
+        let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (k - 1).max(1) as f64;
+        if m + z * (var / k as f64).sqrt() < 0.0 && mean(&per[c]) < mean(&per[best]) {
+            best = c;
+        }
+    }
+    best
+}
+
+/// The rebalancer `kind` runs on `day` under `seed`: `auto` resolved to its choice.
+fn resolve(
+    kind: RebalancerKind,
+    source: &dyn ScenarioSource,
+    spec: &EvalSpec,
+    (day, training): (&Scenario, &Scenario),
+    seed: u64,
+) -> Result<(Box<dyn Rebalancer>, Option<Choice>), Error> {
+    if kind != RebalancerKind::Auto {
+        return Ok((build(kind, day, training, spec), None));
+    }
+    let vehicles = source.fleet(seed).unwrap_or(spec.sim.vehicles);
+    let dispatcher = source.dispatcher(seed).unwrap_or(spec.dispatcher);
+    let choice = choose(
+        training,
+        day.trips().len(),
+        vehicles,
+        dispatcher,
+        spec,
+        seed,
+    )?;
+    let picked: RebalancerKind = choice.picked.parse().expect("a candidate's own name");
+    Ok((build(picked, day, training, spec), Some(choice)))
 }
 
 /// The run of `day` under `seed`: the spec's settings with the fleet and dispatcher the source
@@ -322,7 +512,7 @@ pub fn record_day(
     }
     let (day, training) = (source.day(spec.trips, seed), source.training_day(seed));
     let mut rec = Recording {
-        inner: build(kind, &day, &training, spec),
+        inner: resolve(kind, source, spec, (&day, &training), seed)?.0,
         day: &day,
         frames: Vec::new(),
     };
@@ -365,28 +555,34 @@ pub fn evaluate(
     let jobs: Vec<(usize, usize)> = (0..seeds.len())
         .flat_map(|s| (0..spec.rebalancers.len()).map(move |k| (s, k)))
         .collect();
-    let runs: Vec<Result<RunReport, Error>> = jobs
+    let runs: Vec<Result<(RunReport, Option<Choice>), Error>> = jobs
         .par_iter()
         .map(|&(s, k)| {
             let kind = spec.rebalancers[k];
             let (day, training) = &days[s];
-            let mut reb = build(kind, day, training, spec);
-            let out = simulator(source, spec, day, seeds[s])
-                .and_then(|mut sim| sim.run(reb.as_mut()))
-                .map_err(|source| Error::Sim {
-                    seed: seeds[s],
-                    rebalancer: kind.name(),
-                    source,
-                });
+            let out = resolve(kind, source, spec, (day, training), seeds[s]).and_then(
+                |(mut reb, choice)| {
+                    simulator(source, spec, day, seeds[s])
+                        .and_then(|mut sim| sim.run(reb.as_mut()))
+                        .map(|report| (report, choice))
+                        .map_err(|source| Error::Sim {
+                            seed: seeds[s],
+                            rebalancer: kind.name(),
+                            source,
+                        })
+                },
+            );
             progress();
             out
         })
         .collect();
     let mut per_kind: Vec<Vec<SeedResult>> = vec![Vec::new(); spec.rebalancers.len()];
     for (&(s, k), run) in jobs.iter().zip(runs) {
+        let (report, auto) = run?;
         per_kind[k].push(SeedResult {
             seed: seeds[s],
-            report: run?,
+            auto,
+            report,
         });
     }
     let mut rebalancers: Vec<RebalancerResult> = spec
@@ -479,6 +675,39 @@ pub fn thousands(n: usize) -> String {
     out
 }
 
+impl RebalancerResult {
+    /// What `auto` ran, over the seeds: `auto ran rl on 8 of 10 days, mcf on 2 (chosen on the
+    /// history)`; `None` for the other rebalancers.
+    pub fn auto_summary(&self) -> Option<String> {
+        let picks: Vec<&str> = self
+            .per_seed
+            .iter()
+            .filter_map(|s| s.auto.as_ref().map(|c| c.picked))
+            .collect();
+        if picks.is_empty() {
+            return None;
+        }
+        let counts: Vec<String> = AUTO_CANDIDATES
+            .iter()
+            .map(|k| (k.name(), picks.iter().filter(|&&p| p == k.name()).count()))
+            .filter(|&(_, n)| n > 0)
+            .enumerate()
+            .map(|(i, (name, n))| {
+                if i == 0 {
+                    format!("{name} on {n} of {} days", picks.len())
+                } else {
+                    format!("{name} on {n}")
+                }
+            })
+            .collect();
+        Some(format!(
+            "{} ran {} (chosen on the history's halves)",
+            self.label,
+            counts.join(", ")
+        ))
+    }
+}
+
 impl EvalReport {
     /// The per-rebalancer table printed by `fleetrl eval`: the objective's wait first (with its
     /// change against NR), the other wait beside it.
@@ -536,6 +765,11 @@ impl EvalReport {
                     r.rebalancing_served.mean, r.rebalancing_issued.mean
                 ),
             );
+        }
+        for r in &self.rebalancers {
+            if let Some(line) = r.auto_summary() {
+                let _ = writeln!(out, "{line}");
+            }
         }
         out
     }
@@ -600,6 +834,34 @@ impl EvalReport {
 mod tests {
     use super::*;
     use crate::demand::synthetic::NetworkParams;
+
+    #[test]
+    fn auto_replaces_the_policy_only_by_a_baseline_better_beyond_the_noise() {
+        let policy = vec![10.0, 12.0, 9.0, 11.0];
+        // Lower on average but not on every replay: within the noise.
+        let noisy = vec![8.0, 13.0, 7.0, 11.5];
+        // Lower on every replay by about the same.
+        let better = vec![9.5, 11.4, 8.6, 10.5];
+        let best = vec![9.0, 11.0, 8.0, 10.0];
+        let worse = vec![11.0, 13.0, 10.0, 12.0];
+        assert_eq!(
+            pick(&[policy.clone(), noisy.clone(), worse.clone()], 2.0),
+            0
+        );
+        assert_eq!(
+            pick(&[policy.clone(), noisy.clone(), better.clone()], 2.0),
+            2
+        );
+        // Of two better beyond the noise, the lower.
+        assert_eq!(
+            pick(&[policy.clone(), better.clone(), best.clone()], 2.0),
+            2
+        );
+        assert_eq!(pick(&[policy.clone(), best, better.clone()], 2.0), 1);
+        // With no margin asked, the lower mean wins; a tie keeps the policy.
+        assert_eq!(pick(&[policy.clone(), noisy], 0.0), 1);
+        assert_eq!(pick(&[policy.clone(), policy], 0.0), 0);
+    }
 
     #[test]
     fn a_recorded_day_has_every_decision_and_what_was_asked() {

@@ -203,9 +203,12 @@ struct EvalArgs {
     /// interval's requests by the trips it rests on and the free vehicles that can cover
     /// it), rl-no-forecast (the same
     /// policy without one, as the service serves it before it has recorded a day) and
-    /// rl-prior (the policy's decoder at a = 0: what training starts from). Default:
-    /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl; when ONNX Runtime is neither found
-    /// nor fetched (--onnxruntime), the default list runs without rl and says why.
+    /// rl-prior (the policy's decoder at a = 0: what training starts from), and auto (the
+    /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond
+    /// their noise; the eval says what it ran). Default:
+    /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither
+    /// found nor fetched (--onnxruntime), the default list runs without rl and auto and says
+    /// why.
     #[arg(long, value_delimiter = ',')]
     rebalancers: Option<Vec<RebalancerKind>>,
     /// The learned policy `rl` runs: an ONNX file exported by training/train.py.
@@ -539,23 +542,23 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
 /// the forecast-based rebalancers are left out (an error when asked for by name) and `rl` runs
 /// without a forecast; one line says so.
 fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()> {
-    use RebalancerKind::{Mcf, Rl, RlNoForecast, TSar};
-    if explicit && let Some(k) = kinds.iter().find(|k| matches!(k, TSar | Mcf)) {
+    use RebalancerKind::{Rl, RlNoForecast};
+    if explicit && let Some(k) = kinds.iter().find(|k| k.needs_history()) {
         bail!(
-            "{} forecasts from other days: give them with --history FILE (request CSVs or \
-             `fleetrl record export` output); the scored day itself would be a perfect forecast",
+            "{} needs other days: give them with --history FILE (request CSVs or `fleetrl \
+             record export` output); the scored day itself would be a perfect forecast",
             k.name()
         );
     }
     let had_rl = kinds.contains(&Rl);
     // `rl` becomes `rl-no-forecast`, unless that is in the list already.
     let listed = kinds.contains(&RlNoForecast);
-    kinds.retain(|k| !(matches!(k, TSar | Mcf) || (listed && *k == Rl)));
+    kinds.retain(|k| !(k.needs_history() || (listed && *k == Rl)));
     for k in kinds.iter_mut().filter(|k| **k == Rl) {
         *k = RlNoForecast;
     }
     eprintln!(
-        "files: no --history, so no forecast from other days: t-SAR and MCF are left out{}",
+        "files: no --history, so no forecast from other days: t-SAR, MCF and auto are left out{}",
         if had_rl {
             ", and rl runs without a forecast (rl-no-forecast)"
         } else {

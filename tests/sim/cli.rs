@@ -337,7 +337,7 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         .filter_map(|l| l.split_whitespace().next())
         .collect();
     assert!(
-        !rows.contains(&"t-SAR") && !rows.contains(&"MCF"),
+        !rows.contains(&"t-SAR") && !rows.contains(&"MCF") && !rows.contains(&"auto"),
         "{stdout}"
     );
     assert!(rows.contains(&"MCF*") && rows.contains(&"+1"), "{stdout}");
@@ -370,16 +370,19 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     let stdout = String::from_utf8_lossy(&with_history.stdout);
     assert!(stdout.lines().any(|l| l.starts_with("t-SAR ")), "{stdout}");
     // Asked for by name without one: refused, saying what to give.
-    let refused = fleetrl()
-        .args(["eval", "--scenario", "files", "--rebalancers", "nr,t-sar"])
-        .arg("--network")
-        .arg(fixtures.join("osmnx_midtown.json"))
-        .arg("--trips")
-        .arg(fixtures.join("hive_midtown.csv"))
-        .output()
-        .unwrap();
-    assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("--history"));
+    for asked in ["nr,t-sar", "auto"] {
+        let refused = fleetrl()
+            .args(["eval", "--scenario", "files", "--rebalancers", asked])
+            .arg("--network")
+            .arg(fixtures.join("osmnx_midtown.json"))
+            .arg("--trips")
+            .arg(fixtures.join("hive_midtown.csv"))
+            .output()
+            .unwrap();
+        assert!(!refused.status.success());
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(stderr.contains("--history"), "{asked}: {stderr}");
+    }
 
     let out = fleetrl()
         .args(["eval", "--scenario", "files", "--trips", "no-such-file.csv"])

@@ -380,3 +380,64 @@ fn skipping_quiet_steps_changes_nothing_but_the_steps_the_policy_sees() {
         "{reward} {all_reward}"
     );
 }
+
+#[test]
+fn auto_runs_what_the_history_chose_and_the_same_again() {
+    use RebalancerKind::{Auto, Mcf, Nr, PlusOne, Rl, TSar};
+    let policy = Arc::new(load(&fixture("tiny_5x5.onnx")).unwrap());
+    let source = small_city(800);
+    let spec = EvalSpec {
+        trips: 800,
+        rebalancers: vec![Auto, Rl, PlusOne, TSar, Mcf, Nr],
+        seeds: 3,
+        first_seed: 0,
+        sim: Config {
+            vehicles: 40,
+            rebalance_interval_min: 30,
+            ..Config::default()
+        },
+        rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        policy: Some(policy),
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
+    };
+    let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
+    let auto = &a.rebalancers[0];
+    assert_eq!(auto.name, "auto");
+    for (i, day) in auto.per_seed.iter().enumerate() {
+        let choice = day.auto.as_ref().expect("auto says what it ran");
+        let names: Vec<&str> = choice.scores.iter().map(|s| s.0).collect();
+        assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "nr"]);
+        // 800 trips a half-day replay: the most replays.
+        assert_eq!(choice.replays, eval::AUTO_MAX_REPLAYS);
+        // Its day is the chosen rebalancer's, run for run.
+        let picked = a
+            .rebalancers
+            .iter()
+            .find(|r| r.name == choice.picked)
+            .unwrap();
+        assert_eq!(day.report, picked.per_seed[i].report, "seed {}", day.seed);
+        // It keeps the policy unless a baseline scored lower on the history.
+        let score = |n: &str| choice.scores.iter().find(|s| s.0 == n).unwrap().1;
+        assert!(score(choice.picked) <= score("rl"), "{choice:?}");
+    }
+    // The untrained policy asks for a random share of the free vehicles everywhere: on this
+    // city a baseline beats it on the history of some day.
+    assert!(
+        auto.per_seed
+            .iter()
+            .any(|d| d.auto.as_ref().unwrap().picked != "rl"),
+        "{:?}",
+        auto.per_seed.iter().map(|d| &d.auto).collect::<Vec<_>>()
+    );
+    let b = eval::evaluate(&source, &spec, &|| {}).unwrap();
+    let choices = |r: &eval::EvalReport| {
+        r.rebalancers[0]
+            .per_seed
+            .iter()
+            .map(|d| d.auto.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(choices(&a), choices(&b));
+}
