@@ -542,7 +542,33 @@ components:
           additionalProperties: {type: string}
         loaded_at: {type: number}
         rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
-        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
+        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, auto], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
+        auto:
+          type: object
+          description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded day (replays of its halves on the road network; docs/simulator.md)."
+          required: [serving, chosen, running, error]
+          properties:
+            serving: {type: string, enum: [rl, plus-one, t-sar, mcf, none]}
+            running: {type: boolean, description: "A choice is being made."}
+            error: {type: string, nullable: true, description: "Why the latest choice failed (the one before it stays)."}
+            chosen:
+              type: object
+              nullable: true
+              required: [day, trips, vehicles, picked, scores, replays]
+              properties:
+                day: {type: string, description: "The recorded local date replayed."}
+                trips: {type: integer}
+                vehicles: {type: integer, description: "The day's largest fleet."}
+                picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr]}
+                scores:
+                  type: array
+                  description: "Per candidate, [name, objective minutes per trip] over the replays."
+                  items:
+                    type: array
+                    items: {oneOf: [{type: string}, {type: number}]}
+                    minItems: 2
+                    maxItems: 2
+                replays: {type: integer}
     Area:
       type: object
       required: [bbox, nx, ny, model_bbox, transfer, network, cells]

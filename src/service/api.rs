@@ -392,6 +392,9 @@ struct ModelView {
     rebalance_interval_s: u64,
     /// What decides the advice (`rebalancer`): `rl` is this model.
     rebalancer: &'static str,
+    /// With `rebalancer = "auto"`: what serves now and what it was chosen on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    auto: Option<super::auto::AutoView>,
 }
 
 fn model_view(app: &App) -> axum::Json<ModelView> {
@@ -401,6 +404,7 @@ fn model_view(app: &App) -> axum::Json<ModelView> {
         loaded_at,
         rebalance_interval_s: app.cfg.interval_s(),
         rebalancer: app.cfg.rebalancer.name(),
+        auto: (app.cfg.rebalancer == super::config::Rebalancer::Auto).then(|| app.auto.view()),
     })
 }
 

@@ -58,10 +58,21 @@ pub enum Rebalancer {
     Mcf,
     /// No rebalancing: each interval's advice is empty (the control arm of an A/B).
     None,
+    /// The policy, unless replays of the latest recorded day on the operator's road network
+    /// (`network`) show +1, t-SAR, MCF or none serving riders better (`fleetrl eval`'s `auto`,
+    /// chosen once a day; [`super::auto`]). Without a network or a recorded day, the policy.
+    Auto,
 }
 
 impl Rebalancer {
-    pub const ALL: [Rebalancer; 5] = [Self::Rl, Self::PlusOne, Self::TSar, Self::Mcf, Self::None];
+    pub const ALL: [Rebalancer; 6] = [
+        Self::Rl,
+        Self::PlusOne,
+        Self::TSar,
+        Self::Mcf,
+        Self::None,
+        Self::Auto,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -70,6 +81,7 @@ impl Rebalancer {
             Self::TSar => "t-sar",
             Self::Mcf => "mcf",
             Self::None => "none",
+            Self::Auto => "auto",
         }
     }
 }

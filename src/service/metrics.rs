@@ -38,6 +38,7 @@ pub struct Metrics {
     pub paused: IntGauge,
     pub model_info: GaugeVec,
     pub rebalancer_info: IntGaugeVec,
+    pub auto_choice: IntGaugeVec,
     pub model_reloads: IntCounterVec,
     pub http_requests: IntCounterVec,
     pub http_seconds: HistogramVec,
@@ -216,7 +217,16 @@ impl Metrics {
             rebalancer_info: registered(&registry, IntGaugeVec::new(
                 Opts::new(
                     "fleetrl_rebalancer_info",
-                    "What decides the advice (value 1): rl, plus-one, t-sar, mcf or none",
+                    "What decides the advice (value 1): rl, plus-one, t-sar, mcf, none or auto",
+                ),
+                &["rebalancer"],
+            )
+            .expect("valid")),
+            auto_choice: registered(&registry, IntGaugeVec::new(
+                Opts::new(
+                    "fleetrl_auto_choice",
+                    "What rebalancer = auto serves (value 1), chosen on the latest recorded day: \
+                     rl, plus-one, t-sar, mcf or none",
                 ),
                 &["rebalancer"],
             )

@@ -14,6 +14,7 @@
 //! its attempt in flight and records the rest of the outbox as dropped (`shutdown`).
 
 pub mod api;
+pub mod auto;
 pub mod body;
 pub mod config;
 pub mod delivery;
@@ -137,6 +138,8 @@ pub struct App {
     /// The recorded days' forecast of the latest interval asked for (one scan of the record
     /// per interval, however many on-demand advice ask).
     forecast: Mutex<Option<(i64, Option<recorded::RecordedForecast>)>>,
+    /// `rebalancer = "auto"`'s choice.
+    pub auto: auto::Auto,
 }
 
 impl App {
@@ -179,6 +182,7 @@ impl App {
             shadow,
             recorder: Mutex::new(recorder),
             forecast: Mutex::new(None),
+            auto: auto::Auto::default(),
             cfg,
         };
         app.publish_model_info();
@@ -193,7 +197,18 @@ impl App {
             .rebalancer_info
             .with_label_values(&[self.cfg.rebalancer.name()])
             .set(1);
-        if self.cfg.rebalancer != config::Rebalancer::Rl {
+        if self.cfg.rebalancer == config::Rebalancer::Auto {
+            if self.area.network.is_none() {
+                tracing::warn!(
+                    "rebalancer = auto replays recorded days on the road network, and none is \
+                     configured (network, FLEETRL_NETWORK): the policy serves"
+                );
+            } else {
+                tracing::info!(
+                    "rebalancer = auto: the policy until a recorded day shows a baseline better"
+                );
+            }
+        } else if self.cfg.rebalancer != config::Rebalancer::Rl {
             tracing::info!(
                 rebalancer = self.cfg.rebalancer.name(),
                 "the advice comes from a heuristic, not the policy (rebalancer, FLEETRL_REBALANCER)"
@@ -476,7 +491,13 @@ impl App {
     /// ([`config::Rebalancer`]).
     fn decide(&self, obs: &Observation, interval: i64) -> Result<state::Decided, ApiError> {
         use crate::rebalance::{RebalanceAction, Rebalancer as _};
-        let kind = self.cfg.rebalancer;
+        let kind = match self.cfg.rebalancer {
+            config::Rebalancer::Auto => {
+                self.refresh_auto(interval);
+                self.auto.current()
+            }
+            k => k,
+        };
         let heuristic = |counts: crate::grid::CountGrid| state::Decided {
             counts,
             model: kind.name().to_string(),
@@ -484,7 +505,7 @@ impl App {
         };
         let none = || heuristic(self.area.grid.zeros());
         match kind {
-            config::Rebalancer::Rl => {
+            config::Rebalancer::Rl | config::Rebalancer::Auto => {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
                 if obs.forecast.is_none()
@@ -537,6 +558,55 @@ impl App {
                 Ok(heuristic(self.min_cost_flow(obs, &target)))
             }
         }
+    }
+
+    /// Starts `auto`'s choice on the latest recorded day before `interval`'s, when there is a
+    /// road network, that day is not chosen on yet, and no choice is running.
+    fn refresh_auto(&self, interval: i64) {
+        let Some(net) = &self.area.network else {
+            return;
+        };
+        let now = interval as f64 * self.cfg.interval_s() as f64;
+        let day = {
+            let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
+            let today = rec.day_of(now);
+            match rec.days().into_iter().filter(|&d| d < today).max() {
+                Some(d) if self.auto.wants(d) => rec.day(d),
+                _ => return,
+            }
+        };
+        let inputs = auto::Inputs {
+            network: Arc::clone(net.road()),
+            policy: self.model().0,
+            nx: self.area.grid.nx(),
+            ny: self.area.grid.ny(),
+            interval_min: (self.cfg.interval_s() / 60).max(1) as u32,
+            objective: self.cfg.objective,
+            seed: self.cfg.seed,
+        };
+        let metrics = Arc::clone(&self.metrics);
+        self.auto.start(
+            day.day,
+            move || auto::choose(&day, &inputs),
+            move |out| match out {
+                Ok(c) => {
+                    metrics.auto_choice.reset();
+                    metrics
+                        .auto_choice
+                        .with_label_values(&[c.rebalancer().name()])
+                        .set(1);
+                    tracing::info!(
+                        day = %c.day,
+                        trips = c.trips,
+                        vehicles = c.vehicles,
+                        picked = c.choice.picked,
+                        replays = c.choice.replays,
+                        "auto: chosen on the recorded day"
+                    );
+                }
+                Err(e) => tracing::warn!(error = %e, "auto: no choice on the recorded day"),
+            },
+        );
     }
 
     /// Free vehicles above `target` in their cell move to the cells below it, at the least
@@ -761,7 +831,7 @@ fn on_road_network(area: Area, path: &Path) -> Result<Area, Error> {
     };
     let (network, report) =
         crate::demand::import::osmnx_network(path).map_err(|e| net_err(crate::error_chain(&e)))?;
-    let on_area = state::AreaNetwork::new(&network, &area).map_err(net_err)?;
+    let on_area = state::AreaNetwork::new(Arc::new(network), &area).map_err(net_err)?;
     let empty = (0..area.grid.cell_count())
         .filter(|&c| on_area.nodes_in(crate::grid::CellId(c as u32)) == 0)
         .count();

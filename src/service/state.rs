@@ -48,6 +48,8 @@ pub struct AreaNetwork {
     links: Vec<[u32; 2]>,
     /// The network's mean speed at each hour of the day, m/s.
     speed_mps: [f64; 24],
+    /// The network itself, for the replays of `rebalancer = "auto"`.
+    road: std::sync::Arc<RoadNetwork>,
 }
 
 impl std::fmt::Debug for AreaNetwork {
@@ -61,7 +63,7 @@ impl AreaNetwork {
     ///
     /// # Errors
     /// A network in metres without a projection, or one with no node inside the area.
-    pub fn new(network: &RoadNetwork, area: &Area) -> Result<Self, String> {
+    pub fn new(network: std::sync::Arc<RoadNetwork>, area: &Area) -> Result<Self, String> {
         let proj = network
             .projection()
             .ok_or("the network has no WGS84 coordinates (it was made in metres)")?;
@@ -99,7 +101,13 @@ impl AreaNetwork {
             latlon,
             links,
             speed_mps: network.hourly_mean_speeds_mps(),
+            road: network,
         })
+    }
+
+    /// The road network.
+    pub fn road(&self) -> &std::sync::Arc<RoadNetwork> {
+        &self.road
     }
 
     pub fn node_count(&self) -> usize {

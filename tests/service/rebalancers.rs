@@ -87,3 +87,104 @@ fn the_rebalancer_comes_from_the_environment_and_a_bad_one_is_refused() {
         "{err}"
     );
 }
+
+/// A snapshot in Manhattan at `time`: 30 vehicles (every third occupied) and the requests of
+/// the 10 minutes before it, with destinations, at points spread over Midtown and Downtown.
+fn manhattan(time: f64) -> Value {
+    let at = |k: u64| {
+        let h = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
+        (
+            40.71 + 0.08 * (h % 1000) as f64 / 1000.0,
+            -74.00 + 0.04 * (h / 1000 % 1000) as f64 / 1000.0,
+        )
+    };
+    let vehicles: Vec<Value> = (0..30u64)
+        .map(|i| {
+            let (lat, lon) = at(i + 7);
+            serde_json::json!({"id": format!("v{i}"), "lat": lat, "lon": lon,
+                "status": if i % 3 == 0 { "occupied" } else { "free" }, "capacity": 4})
+        })
+        .collect();
+    let requests: Vec<Value> = (0..12u64)
+        .map(|i| {
+            let k = time as u64 / 60 + i;
+            let ((lat, lon), (dlat, dlon)) = (at(k), at(k + 500));
+            serde_json::json!({"id": format!("r{time}-{i}"), "lat": lat, "lon": lon,
+                "passengers": 1, "requested_at": time - 50.0 * i as f64,
+                "destination": {"lat": dlat, "lon": dlon}})
+        })
+        .collect();
+    serde_json::json!({"time": time, "vehicles": vehicles, "requests": requests})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
+    const DAY: f64 = 86_400.0;
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "auto.jsonl");
+    cfg.rebalancer = Rebalancer::Auto;
+    // Random weights: a policy some baseline beats.
+    cfg.model =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx/tiny_5x5.onnx");
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
+    cfg.network = Some(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("data/manhattan/manhattan_network.json"),
+    );
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
+    let model = |body: String| serde_json::from_str::<Value>(&body).unwrap();
+    let (_, m) = c.get("/v1/model").await;
+    let m = model(m);
+    assert_eq!(m["rebalancer"], "auto");
+    // Before a recorded day: the policy serves.
+    assert_eq!(m["auto"]["serving"], "rl", "{m}");
+    assert!(m["auto"]["chosen"].is_null(), "{m}");
+    // Day 1, 08:00-12:00: a snapshot every 10 minutes, 12 new requests each.
+    for k in 0..24 {
+        let (st, v) = c
+            .post("/v1/snapshots", &manhattan(T0 + 600.0 * k as f64))
+            .await;
+        assert_eq!(st, 202, "{v}");
+    }
+    // Day 2's first interval is decided by the policy and starts the choice on day 1.
+    let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY)).await;
+    assert!(v["advice_id"].is_string(), "{v}");
+    let mut m = Value::Null;
+    for _ in 0..1200 {
+        let (_, body) = c.get("/v1/model").await;
+        m = model(body);
+        if !m["auto"]["chosen"].is_null() || !m["auto"]["error"].is_null() {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let chosen = &m["auto"]["chosen"];
+    assert!(m["auto"]["error"].is_null(), "{m}");
+    assert_eq!(chosen["vehicles"], 30, "{m}");
+    // Every recorded request of day 1 has a destination inside the area.
+    assert_eq!(chosen["trips"], 24 * 12, "{m}");
+    let names: Vec<&str> = chosen["scores"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[0].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "nr"], "{m}");
+    assert!(chosen["replays"].as_u64().unwrap() >= 2, "{m}");
+    let serving = m["auto"]["serving"].as_str().unwrap().to_string();
+    let picked = chosen["picked"].as_str().unwrap();
+    assert_eq!(serving, if picked == "nr" { "none" } else { picked }, "{m}");
+    assert_eq!(
+        c.metric(&format!("fleetrl_auto_choice{{rebalancer=\"{serving}\"}}"))
+            .await,
+        1.0
+    );
+    // The next interval's advice comes from the choice.
+    let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY + 3600.0)).await;
+    assert!(v["advice_id"].is_string(), "{v}");
+    let (_, latest) = c.get("/v1/advice/latest").await;
+    let latest: Value = serde_json::from_str(&latest).unwrap();
+    assert_eq!(latest["rebalancer"], serving.as_str(), "{latest}");
+    app.stop().await;
+}

@@ -1,0 +1,263 @@
+//! `rebalancer = "auto"`: the policy, unless replays of the operator's latest recorded day on
+//! its road network (`network`) show a baseline serving riders better: `fleetrl eval`'s `auto`
+//! ([`crate::eval::choose`]) on the demand the service recorded.
+//!
+//! The choice is made once per recorded day, on a blocking thread, the first time an interval
+//! is decided after that day is over; until then, and without a network or a recorded day, the
+//! policy serves. The latest day's requests that have a destination and lie in the area are the
+//! history, on the network's own grid of the policy's cells, with the day's largest fleet.
+
+use super::config;
+use super::recorded::{Day, date_of};
+use crate::demand::Scenario;
+use crate::dispatch::DispatcherKind;
+use crate::eval::{self, EvalSpec};
+use crate::metrics::Objective;
+use crate::network::RoadNetwork;
+use crate::policy::OnnxPolicy;
+use serde::Serialize;
+use std::sync::{Arc, Mutex};
+
+/// What `auto` chose, and on what.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Chosen {
+    /// The recorded day it replayed (local date).
+    pub day: String,
+    pub trips: usize,
+    pub vehicles: usize,
+    #[serde(flatten)]
+    pub choice: eval::Choice,
+}
+
+impl Chosen {
+    /// The service's rebalancer for the choice.
+    pub fn rebalancer(&self) -> config::Rebalancer {
+        match self.choice.picked {
+            "plus-one" => config::Rebalancer::PlusOne,
+            "t-sar" => config::Rebalancer::TSar,
+            "mcf" => config::Rebalancer::Mcf,
+            "nr" => config::Rebalancer::None,
+            _ => config::Rebalancer::Rl,
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct State {
+    /// The day the latest choice was started on.
+    day: Option<i64>,
+    running: bool,
+    chosen: Option<Chosen>,
+    /// Why the latest choice failed, if it did.
+    error: Option<String>,
+}
+
+/// The `auto` rebalancer's state, shared with the thread that chooses.
+#[derive(Clone, Debug, Default)]
+pub struct Auto(Arc<Mutex<State>>);
+
+/// What `GET /v1/model` shows of `auto`.
+#[derive(Clone, Debug, Serialize)]
+pub struct AutoView {
+    /// What serves now: the choice's rebalancer, `rl` before one.
+    pub serving: &'static str,
+    pub chosen: Option<Chosen>,
+    pub running: bool,
+    pub error: Option<String>,
+}
+
+impl Auto {
+    fn state(&self) -> std::sync::MutexGuard<'_, State> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The rebalancer that serves now: the latest choice's, the policy before one.
+    pub fn current(&self) -> config::Rebalancer {
+        self.state()
+            .chosen
+            .as_ref()
+            .map_or(config::Rebalancer::Rl, Chosen::rebalancer)
+    }
+
+    pub fn view(&self) -> AutoView {
+        let s = self.state();
+        AutoView {
+            serving: s
+                .chosen
+                .as_ref()
+                .map_or(config::Rebalancer::Rl, Chosen::rebalancer)
+                .name(),
+            chosen: s.chosen.clone(),
+            running: s.running,
+            error: s.error.clone(),
+        }
+    }
+
+    /// Whether a choice on `day` is still to start.
+    pub fn wants(&self, day: i64) -> bool {
+        let s = self.state();
+        !s.running && s.day.is_none_or(|d| d < day)
+    }
+
+    /// Starts choosing on `day` on a blocking thread (tokio's when in a runtime) unless a
+    /// choice is running or `day` is chosen on already; `done` gets the result, and a failure
+    /// keeps the choice before it.
+    pub fn start(
+        &self,
+        day: i64,
+        choose: impl FnOnce() -> Result<Chosen, String> + Send + 'static,
+        done: impl FnOnce(&Result<Chosen, String>) + Send + 'static,
+    ) {
+        {
+            let mut s = self.state();
+            if s.running || s.day.is_some_and(|d| d >= day) {
+                return;
+            }
+            s.running = true;
+            s.day = Some(day);
+        }
+        let me = self.clone();
+        let job = move || {
+            let out = choose();
+            done(&out);
+            let mut s = me.state();
+            s.running = false;
+            match out {
+                Ok(c) => {
+                    s.chosen = Some(c);
+                    s.error = None;
+                }
+                Err(e) => s.error = Some(e),
+            }
+        };
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => drop(rt.spawn_blocking(job)),
+            Err(_) => job(),
+        }
+    }
+}
+
+/// What a choice needs from the service.
+pub struct Inputs {
+    pub network: Arc<RoadNetwork>,
+    pub policy: Arc<OnnxPolicy>,
+    pub nx: usize,
+    pub ny: usize,
+    pub interval_min: u32,
+    pub objective: Objective,
+    pub seed: u64,
+}
+
+/// `eval::choose` on recorded day `day`: its requests on the network's grid, its largest fleet.
+///
+/// # Errors
+/// A day with no trip or no fleet to replay, a network without WGS84 coordinates, or the
+/// simulation's error, as a message.
+pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
+    let net = &inputs.network;
+    let proj = net
+        .projection()
+        .ok_or("the road network has no WGS84 coordinates")?;
+    let grid = crate::demand::import::grid_over(net, inputs.nx, inputs.ny);
+    let sim = crate::sim::Config {
+        vehicles: day.fleet,
+        rebalance_interval_min: inputs.interval_min,
+        seed: inputs.seed,
+        ..crate::sim::Config::default()
+    };
+    let (trips, _) = day.trips(net, &grid, proj, sim.capacity);
+    let date = date_of(day.day);
+    if trips.is_empty() || day.fleet == 0 {
+        return Err(format!(
+            "{date}: {} trips and a fleet of {} to replay",
+            trips.len(),
+            day.fleet
+        ));
+    }
+    let n = trips.len();
+    let history =
+        Scenario::new(date.clone(), Arc::clone(net), grid, trips).map_err(|e| e.to_string())?;
+    let spec = EvalSpec {
+        trips: n,
+        rebalancers: Vec::new(),
+        seeds: 1,
+        first_seed: inputs.seed,
+        sim,
+        rr_max_requests: None,
+        objective: inputs.objective,
+        lambda: 0.0,
+        policy: Some(Arc::clone(&inputs.policy)),
+        dispatcher: DispatcherKind::default(),
+    };
+    let choice = eval::choose(
+        &history,
+        n,
+        day.fleet,
+        DispatcherKind::default(),
+        &spec,
+        inputs.seed,
+    )
+    .map_err(|e| crate::error_chain(&e))?;
+    Ok(Chosen {
+        day: date,
+        trips: n,
+        vehicles: day.fleet,
+        choice,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_candidate_of_eval_is_served_as_the_services_own_rebalancer() {
+        let served = |picked: &'static str| {
+            Chosen {
+                day: "2026-01-01".into(),
+                trips: 1,
+                vehicles: 1,
+                choice: eval::Choice {
+                    picked,
+                    scores: Vec::new(),
+                    replays: 0,
+                },
+            }
+            .rebalancer()
+        };
+        let names: Vec<&str> = eval::AUTO_CANDIDATES
+            .iter()
+            .map(|k| served(k.name()).name())
+            .collect();
+        assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "none"]);
+    }
+
+    #[test]
+    fn a_day_is_chosen_on_once_and_a_failure_keeps_the_choice_before() {
+        let auto = Auto::default();
+        assert!(auto.wants(3));
+        let chosen = |picked| Chosen {
+            day: "d".into(),
+            trips: 1,
+            vehicles: 1,
+            choice: eval::Choice {
+                picked,
+                scores: Vec::new(),
+                replays: 2,
+            },
+        };
+        // Outside a runtime the choice runs at once.
+        auto.start(3, move || Ok(chosen("mcf")), |_| {});
+        assert_eq!(auto.current(), config::Rebalancer::Mcf);
+        assert!(!auto.wants(3) && !auto.wants(2) && auto.wants(4));
+        auto.start(3, move || Ok(chosen("nr")), |_| {});
+        assert_eq!(
+            auto.current(),
+            config::Rebalancer::Mcf,
+            "day 3 is chosen on"
+        );
+        auto.start(4, || Err("no trips".into()), |_| {});
+        let v = auto.view();
+        assert_eq!((v.serving, v.error.as_deref()), ("mcf", Some("no trips")));
+    }
+}
