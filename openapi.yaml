@@ -558,7 +558,7 @@ components:
               properties:
                 day: {type: string, description: "The recorded local date replayed."}
                 trips: {type: integer}
-                vehicles: {type: integer, description: "The day's largest fleet."}
+                vehicles: {type: integer, description: "The fleet replayed: the latest snapshot's."}
                 picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr]}
                 scores:
                   type: array

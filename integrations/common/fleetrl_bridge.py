@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Protocol
 
 REPO = Path(__file__).resolve().parents[2]
-REBALANCERS = ("none", "rl", "plus-one", "t-sar", "mcf")
+REBALANCERS = ("none", "rl", "plus-one", "t-sar", "mcf", "auto")
 
 
 @dataclass(frozen=True)

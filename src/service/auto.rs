@@ -5,7 +5,8 @@
 //! The choice is made once per recorded day, on a blocking thread, the first time an interval
 //! is decided after that day is over; until then, and without a network or a recorded day, the
 //! policy serves. The latest day's requests that have a destination and lie in the area are the
-//! history, on the network's own grid of the policy's cells, with the day's largest fleet.
+//! history, on the network's own grid of the policy's cells, served by the fleet of the latest
+//! snapshot.
 
 use super::config;
 use super::recorded::{Day, date_of};
@@ -146,9 +147,12 @@ pub struct Inputs {
     pub interval_min: u32,
     pub objective: Objective,
     pub seed: u64,
+    /// The fleet now (the latest snapshot's).
+    pub fleet: usize,
 }
 
-/// `eval::choose` on recorded day `day`: its requests on the network's grid, its largest fleet.
+/// `eval::choose` on recorded day `day`: its requests on the network's grid, served by the fleet
+/// of now.
 ///
 /// # Errors
 /// A day with no trip or no fleet to replay, a network without WGS84 coordinates, or the
@@ -159,19 +163,19 @@ pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
         .projection()
         .ok_or("the road network has no WGS84 coordinates")?;
     let grid = crate::demand::import::grid_over(net, inputs.nx, inputs.ny);
+    let vehicles = inputs.fleet;
     let sim = crate::sim::Config {
-        vehicles: day.fleet,
+        vehicles,
         rebalance_interval_min: inputs.interval_min,
         seed: inputs.seed,
         ..crate::sim::Config::default()
     };
     let (trips, _) = day.trips(net, &grid, proj, sim.capacity);
     let date = date_of(day.day);
-    if trips.is_empty() || day.fleet == 0 {
+    if trips.is_empty() || vehicles == 0 {
         return Err(format!(
-            "{date}: {} trips and a fleet of {} to replay",
-            trips.len(),
-            day.fleet
+            "{date}: {} trips and a fleet of {vehicles} to replay",
+            trips.len()
         ));
     }
     let n = trips.len();
@@ -192,7 +196,7 @@ pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
     let choice = eval::choose(
         &history,
         n,
-        day.fleet,
+        vehicles,
         DispatcherKind::default(),
         &spec,
         inputs.seed,
@@ -201,7 +205,7 @@ pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
     Ok(Chosen {
         day: date,
         trips: n,
-        vehicles: day.fleet,
+        vehicles,
         choice,
     })
 }

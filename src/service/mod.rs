@@ -493,7 +493,7 @@ impl App {
         use crate::rebalance::{RebalanceAction, Rebalancer as _};
         let kind = match self.cfg.rebalancer {
             config::Rebalancer::Auto => {
-                self.refresh_auto(interval);
+                self.refresh_auto(interval, obs.fleet_size as usize);
                 self.auto.current()
             }
             k => k,
@@ -560,10 +560,12 @@ impl App {
         }
     }
 
-    /// Starts `auto`'s choice on the latest recorded day before `interval`'s, when there is a
-    /// road network, that day is not chosen on yet, and no choice is running.
-    fn refresh_auto(&self, interval: i64) {
-        let Some(net) = &self.area.network else {
+    /// Starts `auto`'s choice on the latest recorded day before `interval`'s, for a fleet of
+    /// `fleet`, when there is a road network and a fleet, that day is not chosen on yet, and
+    /// no choice is running.
+    fn refresh_auto(&self, interval: i64, fleet: usize) {
+        // No fleet in sight yet (a start before the first vehicles): the next interval tries.
+        let (Some(net), true) = (&self.area.network, fleet > 0) else {
             return;
         };
         let now = interval as f64 * self.cfg.interval_s() as f64;
@@ -583,6 +585,7 @@ impl App {
             interval_min: (self.cfg.interval_s() / 60).max(1) as u32,
             objective: self.cfg.objective,
             seed: self.cfg.seed,
+            fleet,
         };
         let metrics = Arc::clone(&self.metrics);
         self.auto.start(
