@@ -92,7 +92,8 @@ use crate::rebalance::Observation;
 
 /// The observation and action layouts a model can be built for. The model's metadata names
 /// its layout (`fleetrl.layout`); eval and the service run either.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+/// The layouts, in version order (each reads its predecessors' inputs and more).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Layout {
     /// `V_t`, `R_t`, time; the prior follows `R_t` alone.
     V2,
@@ -142,26 +143,25 @@ impl Layout {
         Self::ALL.into_iter().find(|l| l.name() == s)
     }
 
+    /// Whether this layout is `v` or a later one (`>=` in a `const fn`).
+    const fn from(self, v: Layout) -> bool {
+        self as u8 >= v as u8
+    }
+
     /// Grids in the observation (two in v2, three from v3 on).
     pub const fn grids(self) -> usize {
-        match self {
-            Layout::V2 => 2,
-            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => 3,
-        }
+        if self.from(Layout::V3) { 3 } else { 2 }
     }
 
     /// Numbers after the grids: the time of day, and from v5 on the cell minutes and the fleet
     /// per cell.
     pub const fn scalars(self) -> usize {
-        match self {
-            Layout::V2 | Layout::V3 | Layout::V4 => 1,
-            Layout::V5 | Layout::V6 | Layout::V7 => 3,
-        }
+        if self.from(Layout::V5) { 3 } else { 1 }
     }
 
     /// Whether the observation carries the forecast `F_t` (v3 on).
     pub const fn has_forecast(self) -> bool {
-        !matches!(self, Layout::V2)
+        self.from(Layout::V3)
     }
 
     /// Length of the observation vector of a grid of `cells` cells.
@@ -177,10 +177,7 @@ impl Layout {
 
     /// Actions after the preferences: the count, and from v6 on the flow share.
     pub const fn heads(self) -> usize {
-        match self {
-            Layout::V2 | Layout::V3 | Layout::V4 | Layout::V5 => 1,
-            Layout::V6 | Layout::V7 => 2,
-        }
+        if self.from(Layout::V6) { 2 } else { 1 }
     }
 
     /// The observation vector (see the module docs).
@@ -196,7 +193,7 @@ impl Layout {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
-        if matches!(self, Layout::V5 | Layout::V6 | Layout::V7) {
+        if self.from(Layout::V5) {
             out.push((obs.cell_minutes / CELL_MINUTES_SCALE).clamp(0.0, OBS_CLIP));
             out.push(fleet_density(obs.fleet_size, cells));
         }
@@ -225,18 +222,18 @@ impl Layout {
             }
         };
         let free = obs.free_vehicles.total();
-        let factor = match self {
-            Layout::V2 | Layout::V3 => (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp(),
-            Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => count_factor(clip(action[cells])),
+        let factor = if self.from(Layout::V4) {
+            count_factor(clip(action[cells]))
+        } else {
+            (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp()
         };
-        let basis = match self {
-            Layout::V2 => obs.waiting_requests.total() as f64,
-            Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 | Layout::V7 => {
-                forecast_or_recent(obs)
-                    .iter()
-                    .map(|&x| x.max(0.0) as f64)
-                    .sum()
-            }
+        let basis = if self.has_forecast() {
+            forecast_or_recent(obs)
+                .iter()
+                .map(|&x| x.max(0.0) as f64)
+                .sum()
+        } else {
+            obs.waiting_requests.total() as f64
         };
         let wanted = (basis * factor).round() as u64;
         let n = wanted.min(free);
@@ -251,9 +248,10 @@ impl Layout {
             .map(|(&a, &p)| p * ((ACTION_TEMPERATURE * clip(a)) as f64).exp())
             .collect();
         let counts = CountGrid::apportion(nx, ny, &weights, n);
-        let flow = match self {
-            Layout::V6 | Layout::V7 => flow_share(clip(action[cells + 1])),
-            _ => 0.0,
+        let flow = if self.from(Layout::V6) {
+            flow_share(clip(action[cells + 1]))
+        } else {
+            0.0
         };
         if flow == 0.0 {
             return counts;

@@ -343,7 +343,7 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
         (
             "fleetrl.prior_evidence",
             super::PRIOR_EVIDENCE,
-            kind == Layout::V7,
+            kind >= Layout::V7,
         ),
     ] {
         if let (true, Some(v)) = (read, props.get(key)) {
