@@ -3,7 +3,8 @@
 //! a 10,000-vehicle snapshot through parse + validate + aggregate, and through on-demand advice,
 //! that advice written as JSON, and a snapshot's waiting requests through the demand recorder;
 //! the same snapshot as protobuf (proto/fleetrl.proto) decoded, and through parse + validate +
-//! aggregate, and the advice written as protobuf.
+//! aggregate, and the advice written as protobuf; and one choice of `auto` (`eval::choose`:
+//! every candidate on 40 replays of a 1,500-trip history), once a day in the service.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -165,9 +166,55 @@ fn service(c: &mut Criterion) {
 }
 
 // No plots: criterion's charts need system fonts this machine does not have.
+/// `auto`'s choice for a day of 1,500 trips and 100 vehicles on the synthetic city (10 x 10
+/// nodes, 5 x 5 cells) from a 1,500-trip history: 5 candidates x 40 splits x 2 halves of 750
+/// trips, at 30 min.
+fn auto_choose(c: &mut Criterion) {
+    use fleetrl::eval::{self, EvalSpec, ScenarioSource, SyntheticSource};
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
+    let policy = std::sync::Arc::new(
+        OnnxPolicy::load(&model, None).expect("set ORT_DYLIB_PATH (scripts/setup-ort)"),
+    );
+    let source = SyntheticSource::new(
+        fleetrl::demand::synthetic::NetworkParams::default(),
+        5,
+        5,
+        1_500,
+    );
+    let history = source.training_day(0);
+    let spec = EvalSpec {
+        trips: 1_500,
+        rebalancers: Vec::new(),
+        seeds: 1,
+        first_seed: 0,
+        sim: fleetrl::sim::Config {
+            vehicles: 100,
+            rebalance_interval_min: 30,
+            ..Default::default()
+        },
+        rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        policy: Some(policy),
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
+    };
+    let mut g = c.benchmark_group("eval");
+    g.sample_size(10);
+    g.bench_function("auto_choose_1500_trips", |b| {
+        b.iter(|| {
+            black_box(
+                eval::choose(&history, 1_500, 100, spec.dispatcher, &spec, 0)
+                    .unwrap()
+                    .replays,
+            )
+        })
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().without_plots();
-    targets = service
+    targets = service, auto_choose
 }
 criterion_main!(benches);
