@@ -554,7 +554,7 @@ components:
             chosen:
               type: object
               nullable: true
-              required: [day, trips, vehicles, picked, scores, replays]
+              required: [day, trips, vehicles, picked, scores, filled_scores, replays]
               properties:
                 day: {type: string, description: "The recorded local date replayed."}
                 trips: {type: integer}
@@ -562,7 +562,15 @@ components:
                 picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr]}
                 scores:
                   type: array
-                  description: "Per candidate, [name, objective minutes per trip] over the replays."
+                  description: "Per candidate, [name, objective minutes per trip] over the replays of the history's halves (docs/simulator.md)."
+                  items:
+                    type: array
+                    items: {oneOf: [{type: string}, {type: number}]}
+                    minItems: 2
+                    maxItems: 2
+                filled_scores:
+                  type: array
+                  description: "The same over the halves filled up to the day's size."
                   items:
                     type: array
                     items: {oneOf: [{type: string}, {type: number}]}

@@ -4,7 +4,7 @@
 //! that advice written as JSON, and a snapshot's waiting requests through the demand recorder;
 //! the same snapshot as protobuf (proto/fleetrl.proto) decoded, and through parse + validate +
 //! aggregate, and the advice written as protobuf; and one choice of `auto` (`eval::choose`:
-//! every candidate on 40 replays of a 1,500-trip history), once a day in the service.
+//! every candidate on 40 splits of a 1,500-trip history, both ways), once a day in the service.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -167,8 +167,8 @@ fn service(c: &mut Criterion) {
 
 // No plots: criterion's charts need system fonts this machine does not have.
 /// `auto`'s choice for a day of 1,500 trips and 100 vehicles on the synthetic city (10 x 10
-/// nodes, 5 x 5 cells) from a 1,500-trip history: 5 candidates x 40 splits x 2 halves of 750
-/// trips, at 30 min.
+/// nodes, 5 x 5 cells) from a 1,500-trip history: 5 candidates x 40 splits x 2 halves, as 750
+/// trips with 50 vehicles and filled to 1,500 with 100, at 30 min.
 fn auto_choose(c: &mut Criterion) {
     use fleetrl::eval::{self, EvalSpec, ScenarioSource, SyntheticSource};
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");

@@ -267,14 +267,16 @@ pub const AUTO_CANDIDATES: [RebalancerKind; 5] = [
     RebalancerKind::Mcf,
     RebalancerKind::Nr,
 ];
-/// `auto` replays its history until about this many trips have run for each candidate (at
-/// least [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits): small days, whose
-/// outcomes vary most, get the most replays.
+/// `auto` replays its history, each way, until about this many trips have run for each
+/// candidate (at least [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits):
+/// small days, whose outcomes vary most, get the most replays.
 pub const AUTO_REPLAY_TRIPS: usize = 200_000;
 pub const AUTO_MIN_REPLAYS: usize = 2;
 pub const AUTO_MAX_REPLAYS: usize = 40;
 /// With fewer trips in a half of the history `auto` has nothing to go on and runs `rl`.
 pub const AUTO_MIN_TRIPS: usize = 20;
+/// A trip drawn again to fill a replay moves by up to this many seconds either way.
+pub const AUTO_JITTER_S: f64 = 900.0;
 /// Standard errors by which a baseline must beat the policy on the history to replace it.
 pub const AUTO_Z: f64 = 3.0;
 
@@ -282,20 +284,34 @@ pub const AUTO_Z: f64 = 3.0;
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Choice {
     pub picked: &'static str,
-    /// Per candidate, in [`AUTO_CANDIDATES`] order: the objective per trip on the history,
-    /// the mean over every replay (empty when the history was too small).
+    /// Per candidate, in [`AUTO_CANDIDATES`] order: the objective per trip on the halves of
+    /// the history, each at most the scored day's size with the fleet scaled to it (empty when
+    /// the history was too small).
     pub scores: Vec<(&'static str, f64)>,
-    /// Random splits of the history replayed.
+    /// The same on the halves filled up to the scored day's size, with its fleet.
+    pub filled_scores: Vec<(&'static str, f64)>,
+    /// Random splits of the history replayed, each way.
     pub replays: usize,
 }
 
 /// `auto`'s choice for a day of `trips` trips served by `vehicles` (and `dispatcher`): the
-/// candidate of [`AUTO_CANDIDATES`] with the least objective per trip on `history`, the
-/// forecast's other days, never the scored day. Each replay splits the history at random
-/// (from `seed` and the replay) into two halves and runs each with the other half as its
-/// forecast's history and the fleet scaled to its trips (the scored day's trips per vehicle),
-/// every candidate on the same splits and seeds. A history with fewer than
-/// [`AUTO_MIN_TRIPS`] trips a half gives the policy.
+/// policy, unless a candidate of [`AUTO_CANDIDATES`] has a lower objective per trip on
+/// `history` (the forecast's other days, never the scored day) beyond the replays' noise,
+/// however the history is made into days like the scored one.
+///
+/// Each replay splits the history at random (from `seed` and the replay) into two halves and
+/// runs each with the other half as its forecast's history, two ways:
+/// - *halves*: the half as it is, cut to the scored day's trips, and the fleet scaled to its
+///   trips: the scored day's trips per vehicle, over fewer vehicles a cell when the history is
+///   small;
+/// - *filled*: the half filled up to the scored day's trips with its own trips drawn again,
+///   each moved by up to [`AUTO_JITTER_S`], and the scored day's fleet: its vehicles a cell,
+///   over demand that repeats itself.
+///
+/// Every candidate runs on the same splits and seeds. A baseline replaces the policy only when
+/// it is better beyond the noise both ways ([`pick`] on each); of those, the one lowest
+/// against the policy on average. A history with fewer than [`AUTO_MIN_TRIPS`] trips a half
+/// gives the policy.
 ///
 /// # Errors
 /// The simulation's error.
@@ -307,18 +323,50 @@ pub fn choose(
     spec: &EvalSpec,
     seed: u64,
 ) -> Result<Choice, Error> {
-    use rand::SeedableRng;
-    use rand::seq::SliceRandom;
     let n = history.trips().len();
     if n < 2 * AUTO_MIN_TRIPS || trips == 0 {
         return Ok(Choice {
             picked: RebalancerKind::Rl.name(),
             scores: Vec::new(),
+            filled_scores: Vec::new(),
             replays: 0,
         });
     }
+    let halves = replay_scores(history, trips, vehicles, dispatcher, spec, seed, false)?;
+    let filled = replay_scores(history, trips, vehicles, dispatcher, spec, seed, true)?;
+    let best = pick(&[&halves.0, &filled.0], AUTO_Z);
+    let named = |per: &[Vec<f64>]| {
+        AUTO_CANDIDATES
+            .iter()
+            .zip(per)
+            .map(|(k, xs)| (k.name(), mean(xs)))
+            .collect()
+    };
+    Ok(Choice {
+        picked: AUTO_CANDIDATES[best].name(),
+        scores: named(&halves.0),
+        filled_scores: named(&filled.0),
+        replays: halves.1.max(filled.1),
+    })
+}
+
+/// Every candidate's objective per trip on every replay of `history` (see [`choose`]):
+/// `per[c][k]`, and the number of splits.
+fn replay_scores(
+    history: &Scenario,
+    trips: usize,
+    vehicles: usize,
+    dispatcher: DispatcherKind,
+    spec: &EvalSpec,
+    seed: u64,
+    fill: bool,
+) -> Result<(Vec<Vec<f64>>, usize), Error> {
+    use rand::seq::SliceRandom;
+    use rand::{RngExt, SeedableRng};
+    let n = history.trips().len();
+    let m = if fill { trips } else { trips.min(n / 2) };
     let replays = AUTO_REPLAY_TRIPS
-        .div_ceil(trips.min(n / 2))
+        .div_ceil(m)
         .clamp(AUTO_MIN_REPLAYS, AUTO_MAX_REPLAYS);
     let day_of = |trips: Vec<crate::demand::Trip>| {
         Scenario::new(
@@ -329,20 +377,33 @@ pub fn choose(
         )
         .expect("trips of a valid day make a valid day")
     };
-    // Per replay, per half: the day replayed (at most the scored day's trips, drawn without
-    // replacement from the half) and the other half, its forecast's history.
-    let m = trips.min(n / 2);
+    let (lo, hi) = history
+        .trips()
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), t| {
+            (a.min(t.time_s), b.max(t.time_s))
+        });
+    // Per replay, per half: the day replayed and the other half, its forecast's history.
     let splits: Vec<[(Scenario, Scenario); 2]> = (0..replays as u64)
         .map(|r| {
             let mut all = history.trips().to_vec();
             let mut rng = SimRng::seed_from_u64(seed ^ 0xA070_5E1E_C7ED ^ (r << 40));
             all.shuffle(&mut rng);
             let second = all.split_off(n / 2);
-            let (a, b) = (day_of(all[..m].to_vec()), day_of(second[..m].to_vec()));
+            let mut draw = |from: &[crate::demand::Trip]| {
+                let mut out: Vec<_> = from[..m.min(from.len())].to_vec();
+                while out.len() < m {
+                    let mut t = from[rng.random_range(0..from.len())];
+                    t.time_s =
+                        (t.time_s + rng.random_range(-AUTO_JITTER_S..AUTO_JITTER_S)).clamp(lo, hi);
+                    out.push(t);
+                }
+                day_of(out)
+            };
+            let (a, b) = (draw(&all), draw(&second));
             [(a, day_of(second)), (b, day_of(all))]
         })
         .collect();
-    // The fleet scaled to the replayed trips: the scored day's trips per vehicle.
     let fleet = ((vehicles as f64 * m as f64 / trips as f64).round() as usize).max(1);
     let runs: Vec<(usize, usize, usize)> = (0..AUTO_CANDIDATES.len())
         .flat_map(|c| (0..replays).flat_map(move |r| (0..2).map(move |h| (c, r, h))))
@@ -368,44 +429,48 @@ pub fn choose(
             Ok(report.objective(spec.objective, spec.lambda) / m as f64)
         })
         .collect();
-    let k = 2 * replays;
-    let mut per: Vec<Vec<f64>> = vec![Vec::with_capacity(k); AUTO_CANDIDATES.len()];
+    let mut per: Vec<Vec<f64>> = vec![Vec::with_capacity(2 * replays); AUTO_CANDIDATES.len()];
     for (&(c, _, _), score) in runs.iter().zip(scores) {
         per[c].push(score?);
     }
-    let best = pick(&per, AUTO_Z);
-    Ok(Choice {
-        picked: AUTO_CANDIDATES[best].name(),
-        scores: AUTO_CANDIDATES
-            .iter()
-            .zip(&per)
-            .map(|(k, xs)| (k.name(), mean(xs)))
-            .collect(),
-        replays,
-    })
+    Ok((per, replays))
 }
 
 fn mean(xs: &[f64]) -> f64 {
     xs.iter().sum::<f64>() / xs.len() as f64
 }
 
-/// `auto`'s rule over paired scores (`per[c][k]`: candidate `c` on replay `k`, lower is
-/// better; candidate 0 is the policy): a baseline replaces the policy only when it is better on
-/// the same replays beyond their noise, its paired difference's mean plus `z` standard errors
-/// below zero; of those, the lowest mean. Returns the candidate's index.
-pub fn pick(per: &[Vec<f64>], z: f64) -> usize {
+/// Which candidates beat the policy beyond the noise over paired scores (`per[c][k]`:
+/// candidate `c` on replay `k`, lower is better; candidate 0 is the policy, never qualified):
+/// the paired difference's mean plus `z` standard errors is below zero.
+pub fn qualified(per: &[Vec<f64>], z: f64) -> Vec<bool> {
     let policy = &per[0];
     let k = policy.len();
-    let mut best = 0;
+    let mut out = vec![false; per.len()];
     for c in 1..per.len() {
         let d: Vec<f64> = per[c].iter().zip(policy).map(|(x, y)| x - y).collect();
         let m = mean(&d);
         let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (k - 1).max(1) as f64;
-        if m + z * (var / k as f64).sqrt() < 0.0 && mean(&per[c]) < mean(&per[best]) {
-            best = c;
-        }
+        out[c] = m + z * (var / k as f64).sqrt() < 0.0;
     }
-    best
+    out
+}
+
+/// `auto`'s rule over the ways of replaying the history (`ways[w][c][k]`, see [`qualified`]):
+/// of the candidates qualified over the policy in every way, the lowest against the policy
+/// (its mean over the policy's, summed over the ways); the policy (0) when none is.
+pub fn pick(ways: &[&[Vec<f64>]], z: f64) -> usize {
+    let ok: Vec<Vec<bool>> = ways.iter().map(|per| qualified(per, z)).collect();
+    let against = |c: usize| {
+        ways.iter()
+            .map(|per| mean(&per[c]) / mean(&per[0]))
+            .sum::<f64>()
+    };
+    (1..ways[0].len())
+        .filter(|&c| ok.iter().all(|o| o[c]))
+        .map(|c| (c, against(c)))
+        .min_by(|x, y| x.1.total_cmp(&y.1))
+        .map_or(0, |(c, _)| c)
 }
 
 /// The rebalancer `kind` runs on `day` under `seed`: `auto` resolved to its choice.
@@ -844,23 +909,20 @@ mod tests {
         let better = vec![9.5, 11.4, 8.6, 10.5];
         let best = vec![9.0, 11.0, 8.0, 10.0];
         let worse = vec![11.0, 13.0, 10.0, 12.0];
-        assert_eq!(
-            pick(&[policy.clone(), noisy.clone(), worse.clone()], 2.0),
-            0
-        );
-        assert_eq!(
-            pick(&[policy.clone(), noisy.clone(), better.clone()], 2.0),
-            2
-        );
+        let one = |per: &[Vec<f64>], z| pick(&[per], z);
+        let p = || policy.clone();
+        assert_eq!(one(&[p(), noisy.clone(), worse], 2.0), 0);
+        assert_eq!(one(&[p(), noisy.clone(), better.clone()], 2.0), 2);
         // Of two better beyond the noise, the lower.
-        assert_eq!(
-            pick(&[policy.clone(), better.clone(), best.clone()], 2.0),
-            2
-        );
-        assert_eq!(pick(&[policy.clone(), best, better.clone()], 2.0), 1);
+        assert_eq!(one(&[p(), better.clone(), best.clone()], 2.0), 2);
+        assert_eq!(one(&[p(), best.clone(), better], 2.0), 1);
         // With no margin asked, the lower mean wins; a tie keeps the policy.
-        assert_eq!(pick(&[policy.clone(), noisy], 0.0), 1);
-        assert_eq!(pick(&[policy.clone(), policy], 0.0), 0);
+        assert_eq!(one(&[p(), noisy.clone()], 0.0), 1);
+        assert_eq!(one(&[p(), p()], 0.0), 0);
+        // Better one way of replaying and not the other: the policy stays.
+        let (a, b) = ([p(), best], [p(), noisy]);
+        assert_eq!(pick(&[&a, &b], 2.0), 0);
+        assert_eq!(pick(&[&a, &a], 2.0), 1);
     }
 
     #[test]

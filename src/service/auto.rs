@@ -224,6 +224,7 @@ mod tests {
                 choice: eval::Choice {
                     picked,
                     scores: Vec::new(),
+                    filled_scores: Vec::new(),
                     replays: 0,
                 },
             }
@@ -247,6 +248,7 @@ mod tests {
             choice: eval::Choice {
                 picked,
                 scores: Vec::new(),
+                filled_scores: Vec::new(),
                 replays: 2,
             },
         };

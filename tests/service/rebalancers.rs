@@ -171,6 +171,7 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
         .map(|s| s[0].as_str().unwrap())
         .collect();
     assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "nr"], "{m}");
+    assert_eq!(chosen["filled_scores"].as_array().unwrap().len(), 5, "{m}");
     assert!(chosen["replays"].as_u64().unwrap() >= 2, "{m}");
     let serving = m["auto"]["serving"].as_str().unwrap().to_string();
     let picked = chosen["picked"].as_str().unwrap();

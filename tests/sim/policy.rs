@@ -409,6 +409,7 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
         let choice = day.auto.as_ref().expect("auto says what it ran");
         let names: Vec<&str> = choice.scores.iter().map(|s| s.0).collect();
         assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "nr"]);
+        assert_eq!(choice.filled_scores.len(), 5);
         // 800 trips a half-day replay: the most replays.
         assert_eq!(choice.replays, eval::AUTO_MAX_REPLAYS);
         // Its day is the chosen rebalancer's, run for run.
