@@ -558,8 +558,8 @@ components:
               properties:
                 day: {type: string, description: "The recorded local date replayed."}
                 trips: {type: integer}
-                vehicles: {type: integer, description: "The fleet replayed: the latest snapshot's."}
-                picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr]}
+                vehicles: {type: integer, description: "The fleet of the interval that started the choice (the halves way scales it to the trips replayed)."}
+                picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr], description: "Eval's name of the choice; nr serves as none."}
                 scores:
                   type: array
                   description: "Per candidate, [name, objective minutes per trip] over the replays of the history's halves (docs/simulator.md)."

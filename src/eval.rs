@@ -267,9 +267,9 @@ pub const AUTO_CANDIDATES: [RebalancerKind; 5] = [
     RebalancerKind::Mcf,
     RebalancerKind::Nr,
 ];
-/// `auto` replays its history, each way, until about this many trips have run for each
-/// candidate (at least [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits):
-/// small days, whose outcomes vary most, get the most replays.
+/// `auto` splits its history this many trips over a half-day replay's size times (at least
+/// [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits, each replaying both
+/// halves, each way): small days, whose outcomes vary most, get the most splits.
 pub const AUTO_REPLAY_TRIPS: usize = 200_000;
 pub const AUTO_MIN_REPLAYS: usize = 2;
 pub const AUTO_MAX_REPLAYS: usize = 40;
@@ -288,9 +288,10 @@ pub struct Choice {
     /// the history, each at most the scored day's size with the fleet scaled to it (empty when
     /// the history was too small).
     pub scores: Vec<(&'static str, f64)>,
-    /// The same on the halves filled up to the scored day's size, with its fleet.
+    /// The same on the halves filled up to the scored day's size, with its fleet (the same
+    /// days as `scores` when a half has the scored day's trips).
     pub filled_scores: Vec<(&'static str, f64)>,
-    /// Random splits of the history replayed, each way.
+    /// Random splits of the history replayed (both ways the same splits).
     pub replays: usize,
 }
 
@@ -332,9 +333,23 @@ pub fn choose(
             replays: 0,
         });
     }
-    let halves = replay_scores(history, trips, vehicles, dispatcher, spec, seed, false)?;
-    let filled = replay_scores(history, trips, vehicles, dispatcher, spec, seed, true)?;
-    let best = pick(&[&halves.0, &filled.0], AUTO_Z);
+    // Both ways run the same splits; the halves' days are the smaller, so they set how many.
+    let replays = AUTO_REPLAY_TRIPS
+        .div_ceil(trips.min(n / 2))
+        .clamp(AUTO_MIN_REPLAYS, AUTO_MAX_REPLAYS);
+    let run = |fill| {
+        replay_scores(
+            history, trips, vehicles, dispatcher, spec, seed, replays, fill,
+        )
+    };
+    let halves = run(false)?;
+    // A half as big as the scored day is cut, not filled: the two ways are the same days.
+    let filled = if trips <= n / 2 {
+        halves.clone()
+    } else {
+        run(true)?
+    };
+    let best = pick(&[&halves, &filled], AUTO_Z);
     let named = |per: &[Vec<f64>]| {
         AUTO_CANDIDATES
             .iter()
@@ -344,14 +359,16 @@ pub fn choose(
     };
     Ok(Choice {
         picked: AUTO_CANDIDATES[best].name(),
-        scores: named(&halves.0),
-        filled_scores: named(&filled.0),
-        replays: halves.1.max(filled.1),
+        scores: named(&halves),
+        filled_scores: named(&filled),
+        replays,
     })
 }
 
-/// Every candidate's objective per trip on every replay of `history` (see [`choose`]):
-/// `per[c][k]`, and the number of splits.
+/// Every candidate's objective per trip on each of `replays` splits of `history` (see
+/// [`choose`]), the mean of the split's two halves: `per[c][k]`. The halves of a split are
+/// complements, so the split, not the half, is the unit the noise is measured in.
+#[allow(clippy::too_many_arguments)]
 fn replay_scores(
     history: &Scenario,
     trips: usize,
@@ -359,15 +376,13 @@ fn replay_scores(
     dispatcher: DispatcherKind,
     spec: &EvalSpec,
     seed: u64,
+    replays: usize,
     fill: bool,
-) -> Result<(Vec<Vec<f64>>, usize), Error> {
+) -> Result<Vec<Vec<f64>>, Error> {
     use rand::seq::SliceRandom;
     use rand::{RngExt, SeedableRng};
     let n = history.trips().len();
     let m = if fill { trips } else { trips.min(n / 2) };
-    let replays = AUTO_REPLAY_TRIPS
-        .div_ceil(m)
-        .clamp(AUTO_MIN_REPLAYS, AUTO_MAX_REPLAYS);
     let day_of = |trips: Vec<crate::demand::Trip>| {
         Scenario::new(
             history.name.clone(),
@@ -429,11 +444,11 @@ fn replay_scores(
             Ok(report.objective(spec.objective, spec.lambda) / m as f64)
         })
         .collect();
-    let mut per: Vec<Vec<f64>> = vec![Vec::with_capacity(2 * replays); AUTO_CANDIDATES.len()];
-    for (&(c, _, _), score) in runs.iter().zip(scores) {
-        per[c].push(score?);
+    let mut per: Vec<Vec<f64>> = vec![vec![0.0; replays]; AUTO_CANDIDATES.len()];
+    for (&(c, r, _), score) in runs.iter().zip(scores) {
+        per[c][r] += score? / 2.0;
     }
-    Ok((per, replays))
+    Ok(per)
 }
 
 fn mean(xs: &[f64]) -> f64 {

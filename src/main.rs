@@ -524,8 +524,8 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
         Err(e) if !explicit => {
             kinds.retain(|k| !k.needs_policy());
             eprintln!(
-                "rl left out: ONNX Runtime was not found and could not be fetched ({e}); to show \
-                 the learned policy, {}",
+                "rl and auto left out: ONNX Runtime was not found and could not be fetched \
+                 ({e}); to show the learned policy, {}",
                 runtime::how_to_get()
             );
             Ok(kinds)

@@ -144,24 +144,24 @@ impl Layout {
     }
 
     /// Whether this layout is `v` or a later one (`>=` in a `const fn`).
-    const fn from(self, v: Layout) -> bool {
+    const fn at_least(self, v: Layout) -> bool {
         self as u8 >= v as u8
     }
 
     /// Grids in the observation (two in v2, three from v3 on).
     pub const fn grids(self) -> usize {
-        if self.from(Layout::V3) { 3 } else { 2 }
+        if self.at_least(Layout::V3) { 3 } else { 2 }
     }
 
     /// Numbers after the grids: the time of day, and from v5 on the cell minutes and the fleet
     /// per cell.
     pub const fn scalars(self) -> usize {
-        if self.from(Layout::V5) { 3 } else { 1 }
+        if self.at_least(Layout::V5) { 3 } else { 1 }
     }
 
     /// Whether the observation carries the forecast `F_t` (v3 on).
     pub const fn has_forecast(self) -> bool {
-        self.from(Layout::V3)
+        self.at_least(Layout::V3)
     }
 
     /// Length of the observation vector of a grid of `cells` cells.
@@ -177,7 +177,7 @@ impl Layout {
 
     /// Actions after the preferences: the count, and from v6 on the flow share.
     pub const fn heads(self) -> usize {
-        if self.from(Layout::V6) { 2 } else { 1 }
+        if self.at_least(Layout::V6) { 2 } else { 1 }
     }
 
     /// The observation vector (see the module docs).
@@ -193,7 +193,7 @@ impl Layout {
             out.extend(forecast_or_recent(obs).into_iter().map(clip));
         }
         out.push(obs.time_of_day);
-        if self.from(Layout::V5) {
+        if self.at_least(Layout::V5) {
             out.push((obs.cell_minutes / CELL_MINUTES_SCALE).clamp(0.0, OBS_CLIP));
             out.push(fleet_density(obs.fleet_size, cells));
         }
@@ -222,7 +222,7 @@ impl Layout {
             }
         };
         let free = obs.free_vehicles.total();
-        let factor = if self.from(Layout::V4) {
+        let factor = if self.at_least(Layout::V4) {
             count_factor(clip(action[cells]))
         } else {
             (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp()
@@ -248,7 +248,7 @@ impl Layout {
             .map(|(&a, &p)| p * ((ACTION_TEMPERATURE * clip(a)) as f64).exp())
             .collect();
         let counts = CountGrid::apportion(nx, ny, &weights, n);
-        let flow = if self.from(Layout::V6) {
+        let flow = if self.at_least(Layout::V6) {
             flow_share(clip(action[cells + 1]))
         } else {
             0.0

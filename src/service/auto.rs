@@ -5,8 +5,8 @@
 //! The choice is made once per recorded day, on a blocking thread, the first time an interval
 //! is decided after that day is over; until then, and without a network or a recorded day, the
 //! policy serves. The latest day's requests that have a destination and lie in the area are the
-//! history, on the network's own grid of the policy's cells, served by the fleet of the latest
-//! snapshot.
+//! history, on the network's own grid of the policy's cells, served by the fleet of the interval
+//! that starts the choice. `picked` is eval's name for it (`nr` is the service's `none`).
 
 use super::config;
 use super::recorded::{Day, date_of};
@@ -45,6 +45,8 @@ impl Chosen {
 
 #[derive(Debug, Default)]
 struct State {
+    /// Bumped by [`Auto::reset`]: a choice started before it is dropped when it ends.
+    epoch: u64,
     /// The day the latest choice was started on.
     day: Option<i64>,
     running: bool,
@@ -100,28 +102,42 @@ impl Auto {
         !s.running && s.day.is_none_or(|d| d < day)
     }
 
+    /// Forgets the choice (a new model): the policy serves until the next one.
+    pub fn reset(&self) {
+        let mut s = self.state();
+        *s = State {
+            epoch: s.epoch + 1,
+            ..State::default()
+        };
+    }
+
     /// Starts choosing on `day` on a blocking thread (tokio's when in a runtime) unless a
     /// choice is running or `day` is chosen on already; `done` gets the result, and a failure
-    /// keeps the choice before it.
+    /// (a panic included) keeps the choice before it.
     pub fn start(
         &self,
         day: i64,
         choose: impl FnOnce() -> Result<Chosen, String> + Send + 'static,
         done: impl FnOnce(&Result<Chosen, String>) + Send + 'static,
     ) {
-        {
+        let epoch = {
             let mut s = self.state();
             if s.running || s.day.is_some_and(|d| d >= day) {
                 return;
             }
             s.running = true;
             s.day = Some(day);
-        }
+            s.epoch
+        };
         let me = self.clone();
         let job = move || {
-            let out = choose();
+            let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(choose))
+                .unwrap_or_else(|_| Err("the choice panicked".into()));
             done(&out);
             let mut s = me.state();
+            if s.epoch != epoch {
+                return;
+            }
             s.running = false;
             match out {
                 Ok(c) => {
@@ -147,7 +163,7 @@ pub struct Inputs {
     pub interval_min: u32,
     pub objective: Objective,
     pub seed: u64,
-    /// The fleet now (the latest snapshot's).
+    /// The fleet of the interval that starts the choice.
     pub fleet: usize,
 }
 
@@ -265,5 +281,14 @@ mod tests {
         auto.start(4, || Err("no trips".into()), |_| {});
         let v = auto.view();
         assert_eq!((v.serving, v.error.as_deref()), ("mcf", Some("no trips")));
+        // A choice that panics is a failure, and the next day is chosen on again.
+        auto.start(5, || panic!("a bug"), |_| {});
+        let v = auto.view();
+        assert_eq!(v.error.as_deref(), Some("the choice panicked"));
+        assert!(!v.running && auto.wants(6));
+        // A new model forgets the choice: the policy serves, and day 5 is chosen on again.
+        auto.reset();
+        assert_eq!(auto.current(), config::Rebalancer::Rl);
+        assert!(auto.wants(5));
     }
 }

@@ -198,6 +198,10 @@ impl App {
             .with_label_values(&[self.cfg.rebalancer.name()])
             .set(1);
         if self.cfg.rebalancer == config::Rebalancer::Auto {
+            self.metrics
+                .auto_choice
+                .with_label_values(&[self.auto.current().name()])
+                .set(1);
             if self.area.network.is_none() {
                 tracing::warn!(
                     "rebalancer = auto replays recorded days on the road network, and none is \
@@ -434,6 +438,8 @@ impl App {
             };
         }
         self.publish_model_info();
+        // The choice was made with the model before: the next interval makes it again.
+        self.auto.reset();
         tracing::info!(path = %path.display(), "model reloaded");
         Ok(())
     }
@@ -492,10 +498,7 @@ impl App {
     fn decide(&self, obs: &Observation, interval: i64) -> Result<state::Decided, ApiError> {
         use crate::rebalance::{RebalanceAction, Rebalancer as _};
         let kind = match self.cfg.rebalancer {
-            config::Rebalancer::Auto => {
-                self.refresh_auto(interval, obs.fleet_size as usize);
-                self.auto.current()
-            }
+            config::Rebalancer::Auto => self.auto.current(),
             k => k,
         };
         let heuristic = |counts: crate::grid::CountGrid| state::Decided {
@@ -561,8 +564,9 @@ impl App {
     }
 
     /// Starts `auto`'s choice on the latest recorded day before `interval`'s, for a fleet of
-    /// `fleet`, when there is a road network and a fleet, that day is not chosen on yet, and
-    /// no choice is running.
+    /// `fleet` (the interval's observation), when there is a road network and a fleet, that
+    /// day is over (a snapshot after it was seen) and not chosen on yet, and no choice is
+    /// running.
     fn refresh_auto(&self, interval: i64, fleet: usize) {
         // No fleet in sight yet (a start before the first vehicles): the next interval tries.
         let (Some(net), true) = (&self.area.network, fleet > 0) else {
@@ -577,6 +581,9 @@ impl App {
                 _ => return,
             }
         };
+        if day.in_progress {
+            return;
+        }
         let inputs = auto::Inputs {
             network: Arc::clone(net.road()),
             policy: self.model().0,
@@ -647,6 +654,11 @@ impl App {
             .unwrap_or_else(|p| p.into_inner())
             .last_origins()
             .to_vec();
+        // Only the interval's own decision starts a choice (on-demand advice names its own
+        // time and fleet).
+        if self.cfg.rebalancer == config::Rebalancer::Auto {
+            self.refresh_auto(interval, obs.fleet_size as usize);
+        }
         let advice = self.compute(
             obs,
             &origins,

@@ -123,7 +123,7 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     let dir = Scratch::new();
     let mut cfg = config(&dir, "auto.jsonl");
     cfg.rebalancer = Rebalancer::Auto;
-    // Random weights: a policy some baseline beats.
+    // Random weights: the choice is the test's, not the shipped file's.
     cfg.model =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx/tiny_5x5.onnx");
     cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());

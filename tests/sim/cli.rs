@@ -506,7 +506,7 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
     assert!(out.status.success(), "{stderr}");
     let left_out: Vec<&str> = stderr
         .lines()
-        .filter(|l| l.contains("rl left out"))
+        .filter(|l| l.contains("rl and auto left out"))
         .collect();
     assert!(
         left_out.len() == 1 && left_out[0].contains("scripts/setup-ort"),
@@ -535,7 +535,7 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{stderr}");
-        assert!(!stderr.contains("rl left out"), "{stderr}");
+        assert!(!stderr.contains("left out: ONNX Runtime"), "{stderr}");
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
     }

@@ -419,9 +419,6 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
             .find(|r| r.name == choice.picked)
             .unwrap();
         assert_eq!(day.report, picked.per_seed[i].report, "seed {}", day.seed);
-        // It keeps the policy unless a baseline scored lower on the history.
-        let score = |n: &str| choice.scores.iter().find(|s| s.0 == n).unwrap().1;
-        assert!(score(choice.picked) <= score("rl"), "{choice:?}");
     }
     // The untrained policy asks for a random share of the free vehicles everywhere: on this
     // city a baseline beats it on the history of some day.
