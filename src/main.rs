@@ -182,8 +182,8 @@ struct EvalArgs {
     network: Option<PathBuf>,
     /// Other days of a file scenario, the forecast's history (request CSVs like --trips, or
     /// `fleetrl record export` output; comma-separated or repeated): t-SAR, MCF and the policy's
-    /// forecast come from their mean day, never from the scored day. Without it, t-SAR and MCF
-    /// are left out and rl runs without a forecast.
+    /// forecast come from their mean day, never from the scored day; auto replays it. Without
+    /// it, t-SAR, MCF and auto are left out and rl runs without a forecast.
     #[arg(long, value_delimiter = ',', num_args = 1..)]
     history: Vec<PathBuf>,
     /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
@@ -202,8 +202,8 @@ struct EvalArgs {
     /// (the learned policy of --model, shown t-SAR's forecast, shrunk toward the last
     /// interval's requests by the trips it rests on and the free vehicles that can cover
     /// it), rl-no-forecast (the same
-    /// policy without one, as the service serves it before it has recorded a day) and
-    /// rl-prior (the policy's decoder at a = 0: what training starts from), and auto (the
+    /// policy without one, as the service serves it before it has recorded a day),
+    /// rl-prior (the policy's decoder at a = 0: what training starts from) and auto (the
     /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond
     /// their noise; the eval says what it ran). Default:
     /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither
