@@ -545,7 +545,7 @@ components:
         rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, auto], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
         auto:
           type: object
-          description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded day (replays of its halves on the road network; docs/simulator.md)."
+          description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded week (replays of its halves on the road network; docs/simulator.md)."
           required: [serving, chosen, running, error]
           properties:
             serving: {type: string, enum: [rl, plus-one, t-sar, mcf, none]}
@@ -554,10 +554,11 @@ components:
             chosen:
               type: object
               nullable: true
-              required: [day, trips, vehicles, picked, scores, filled_scores, replays]
+              required: [day, days, trips, vehicles, picked, scores, filled_scores, replays]
               properties:
-                day: {type: string, description: "The recorded local date replayed."}
-                trips: {type: integer}
+                day: {type: string, description: "The latest recorded local date replayed."}
+                days: {type: integer, description: "The recorded days replayed, pooled (the latest week's)."}
+                trips: {type: integer, description: "Trips of a day: the pooled days' mean."}
                 vehicles: {type: integer, description: "The fleet of the interval that started the choice (the halves way scales it to the trips replayed)."}
                 picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr], description: "Eval's name of the choice; nr serves as none."}
                 scores:

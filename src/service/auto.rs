@@ -1,12 +1,13 @@
-//! `rebalancer = "auto"`: the policy, unless replays of the operator's latest recorded day on
+//! `rebalancer = "auto"`: the policy, unless replays of the operator's latest recorded week on
 //! its road network (`network`) show a baseline serving riders better: `fleetrl eval`'s `auto`
 //! ([`crate::eval::choose`]) on the demand the service recorded.
 //!
 //! The choice is made once per recorded day, on a blocking thread, the first time an interval
 //! is decided after that day is over; until then, and without a network or a recorded day, the
-//! policy serves. The latest day's requests that have a destination and lie in the area are the
-//! history, on the network's own grid of the policy's cells, served by the fleet of the interval
-//! that starts the choice. `picked` is eval's name for it (`nr` is the service's `none`).
+//! policy serves. The latest week's recorded requests that have a destination and lie in the
+//! area, pooled at their time of day, are the history, on the network's own grid of the
+//! policy's cells, for a day of their mean size served by the fleet of the interval that
+//! starts the choice. `picked` is eval's name for it (`nr` is the service's `none`).
 
 use super::config;
 use super::recorded::{Day, date_of};
@@ -22,8 +23,11 @@ use std::sync::{Arc, Mutex};
 /// What `auto` chose, and on what.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Chosen {
-    /// The recorded day it replayed (local date).
+    /// The latest recorded day it replayed (local date).
     pub day: String,
+    /// The recorded days it replayed, pooled: the latest week's.
+    pub days: usize,
+    /// Trips of a day: the pooled days' mean.
     pub trips: usize,
     pub vehicles: usize,
     #[serde(flatten)]
@@ -154,6 +158,9 @@ impl Auto {
     }
 }
 
+/// Threads a choice runs its replays on.
+pub const AUTO_THREADS: usize = 1;
+
 /// What a choice needs from the service.
 pub struct Inputs {
     pub network: Arc<RoadNetwork>,
@@ -167,13 +174,13 @@ pub struct Inputs {
     pub fleet: usize,
 }
 
-/// `eval::choose` on recorded day `day`: its requests on the network's grid, served by the fleet
-/// of now.
+/// `eval::choose` on recorded `days` (newest first), pooled: their requests on the network's
+/// grid at their time of day, for a day of their mean size served by the fleet of now.
 ///
 /// # Errors
-/// A day with no trip or no fleet to replay, a network without WGS84 coordinates, or the
+/// Days with no trip to replay, no fleet, a network without WGS84 coordinates, or the
 /// simulation's error, as a message.
-pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
+pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
     let net = &inputs.network;
     let proj = net
         .projection()
@@ -186,19 +193,23 @@ pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
         seed: inputs.seed,
         ..crate::sim::Config::default()
     };
-    let (trips, _) = day.trips(net, &grid, proj, sim.capacity);
-    let date = date_of(day.day);
-    if trips.is_empty() || vehicles == 0 {
+    let pooled: Vec<crate::demand::Trip> = days
+        .iter()
+        .flat_map(|d| d.trips(net, &grid, proj, sim.capacity).0)
+        .collect();
+    let date = days.first().map_or_else(String::new, |d| date_of(d.day));
+    let trips = pooled.len() / days.len().max(1);
+    if trips == 0 || vehicles == 0 {
         return Err(format!(
-            "{date}: {} trips and a fleet of {vehicles} to replay",
-            trips.len()
+            "{date}: {} trips over {} days and a fleet of {vehicles} to replay",
+            pooled.len(),
+            days.len()
         ));
     }
-    let n = trips.len();
     let history =
-        Scenario::new(date.clone(), Arc::clone(net), grid, trips).map_err(|e| e.to_string())?;
+        Scenario::new(date.clone(), Arc::clone(net), grid, pooled).map_err(|e| e.to_string())?;
     let spec = EvalSpec {
-        trips: n,
+        trips,
         rebalancers: Vec::new(),
         seeds: 1,
         first_seed: inputs.seed,
@@ -209,18 +220,27 @@ pub fn choose(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
         policy: Some(Arc::clone(&inputs.policy)),
         dispatcher: DispatcherKind::default(),
     };
-    let choice = eval::choose(
-        &history,
-        n,
-        vehicles,
-        DispatcherKind::default(),
-        &spec,
-        inputs.seed,
-    )
-    .map_err(|e| crate::error_chain(&e))?;
+    // One core: the service goes on answering while it chooses.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(AUTO_THREADS)
+        .build()
+        .map_err(|e| e.to_string())?;
+    let choice = pool
+        .install(|| {
+            eval::choose(
+                &history,
+                trips,
+                vehicles,
+                DispatcherKind::default(),
+                &spec,
+                inputs.seed,
+            )
+        })
+        .map_err(|e| crate::error_chain(&e))?;
     Ok(Chosen {
         day: date,
-        trips: n,
+        days: days.len(),
+        trips,
         vehicles,
         choice,
     })
@@ -235,6 +255,7 @@ mod tests {
         let served = |picked: &'static str| {
             Chosen {
                 day: "2026-01-01".into(),
+                days: 1,
                 trips: 1,
                 vehicles: 1,
                 choice: eval::Choice {
@@ -259,6 +280,7 @@ mod tests {
         assert!(auto.wants(3));
         let chosen = |picked| Chosen {
             day: "d".into(),
+            days: 1,
             trips: 1,
             vehicles: 1,
             choice: eval::Choice {

@@ -58,7 +58,7 @@ pub enum Rebalancer {
     Mcf,
     /// No rebalancing: each interval's advice is empty (the control arm of an A/B).
     None,
-    /// The policy, unless replays of the latest recorded day on the operator's road network
+    /// The policy, unless replays of the latest recorded week on the operator's road network
     /// (`network`) show +1, t-SAR, MCF or none serving riders better (`fleetrl eval`'s `auto`,
     /// chosen once a day; [`super::auto`]). Without a network or a recorded day, the policy.
     Auto,

@@ -225,7 +225,7 @@ impl Metrics {
             auto_choice: registered(&registry, IntGaugeVec::new(
                 Opts::new(
                     "fleetrl_auto_choice",
-                    "What rebalancer = auto serves (value 1), chosen on the latest recorded day: \
+                    "What rebalancer = auto serves (value 1), chosen on the latest recorded week: \
                      rl, plus-one, t-sar, mcf or none",
                 ),
                 &["rebalancer"],

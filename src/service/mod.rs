@@ -563,27 +563,36 @@ impl App {
         }
     }
 
-    /// Starts `auto`'s choice on the latest recorded day before `interval`'s, for a fleet of
-    /// `fleet` (the interval's observation), when there is a road network and a fleet, that
-    /// day is over (a snapshot after it was seen) and not chosen on yet, and no choice is
-    /// running.
+    /// Starts `auto`'s choice on the latest week of recorded days before `interval`'s, for a
+    /// fleet of `fleet` (the interval's observation), when there is a road network and a
+    /// fleet, the latest of those days is over (a snapshot after it was seen) and not chosen on
+    /// yet, and no choice is running.
     fn refresh_auto(&self, interval: i64, fleet: usize) {
         // No fleet in sight yet (a start before the first vehicles): the next interval tries.
         let (Some(net), true) = (&self.area.network, fleet > 0) else {
             return;
         };
         let now = interval as f64 * self.cfg.interval_s() as f64;
-        let day = {
+        // The latest week of recorded days before today, newest first, as the forecast reads.
+        let days: Vec<recorded::Day> = {
             let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
             let today = rec.day_of(now);
-            match rec.days().into_iter().filter(|&d| d < today).max() {
-                Some(d) if self.auto.wants(d) => rec.day(d),
+            let mut days = rec.days();
+            days.retain(|&d| d < today);
+            match days.last() {
+                Some(&d) if self.auto.wants(d) => days
+                    .into_iter()
+                    .rev()
+                    .take(recorded::FORECAST_DAYS)
+                    .map(|d| rec.day(d))
+                    .collect(),
                 _ => return,
             }
         };
-        if day.in_progress {
+        if days[0].in_progress {
             return;
         }
+        let latest = days[0].day;
         let inputs = auto::Inputs {
             network: Arc::clone(net.road()),
             policy: self.model().0,
@@ -596,8 +605,8 @@ impl App {
         };
         let metrics = Arc::clone(&self.metrics);
         self.auto.start(
-            day.day,
-            move || auto::choose(&day, &inputs),
+            latest,
+            move || auto::choose(&days, &inputs),
             move |out| match out {
                 Ok(c) => {
                     metrics.auto_choice.reset();

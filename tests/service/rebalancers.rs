@@ -147,22 +147,40 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
             .await;
         assert_eq!(st, 202, "{v}");
     }
+    // `GET /v1/model` until the choice on `date` is there (or failed).
+    let chosen_on = |date: &'static str| {
+        let c = c.clone();
+        async move {
+            let mut m = Value::Null;
+            for _ in 0..1200 {
+                let (_, body) = c.get("/v1/model").await;
+                m = serde_json::from_str::<Value>(&body).unwrap();
+                if m["auto"]["chosen"]["day"] == date || !m["auto"]["error"].is_null() {
+                    break;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+            m
+        }
+    };
     // Day 2's first interval is decided by the policy and starts the choice on day 1.
     let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY)).await;
     assert!(v["advice_id"].is_string(), "{v}");
-    let mut m = Value::Null;
-    for _ in 0..1200 {
-        let (_, body) = c.get("/v1/model").await;
-        m = model(body);
-        if !m["auto"]["chosen"].is_null() || !m["auto"]["error"].is_null() {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    let m = chosen_on("2025-12-13").await;
+    assert_eq!(m["auto"]["chosen"]["days"], 1, "{m}");
+    // Day 2 is recorded as day 1 was; day 3's first interval chooses on both, pooled.
+    for k in 1..24 {
+        c.post("/v1/snapshots", &manhattan(T0 + DAY + 600.0 * k as f64))
+            .await;
     }
+    let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + 2.0 * DAY)).await;
+    assert!(v["advice_id"].is_string(), "{v}");
+    let m = chosen_on("2025-12-14").await;
+    assert_eq!(m["auto"]["chosen"]["days"], 2, "{m}");
     let chosen = &m["auto"]["chosen"];
     assert!(m["auto"]["error"].is_null(), "{m}");
     assert_eq!(chosen["vehicles"], 30, "{m}");
-    // Every recorded request of day 1 has a destination inside the area.
+    // Every recorded request has a destination inside the area: 288 a day.
     assert_eq!(chosen["trips"], 24 * 12, "{m}");
     let names: Vec<&str> = chosen["scores"]
         .as_array()
@@ -182,7 +200,9 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
         1.0
     );
     // The next interval's advice comes from the choice.
-    let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY + 3600.0)).await;
+    let (_, v) = c
+        .post("/v1/snapshots", &manhattan(T0 + 2.0 * DAY + 3600.0))
+        .await;
     assert!(v["advice_id"].is_string(), "{v}");
     let (_, latest) = c.get("/v1/advice/latest").await;
     let latest: Value = serde_json::from_str(&latest).unwrap();
