@@ -25,8 +25,8 @@ use std::fmt::Write as _;
 use std::str::FromStr;
 use std::sync::Arc;
 
-/// The rebalancers `fleetrl eval` knows by name.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+/// The rebalancers `fleetrl eval` knows by name (serialized as [`RebalancerKind::name`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RebalancerKind {
     Nr,
     Rr,
@@ -110,6 +110,12 @@ impl RebalancerKind {
             Self::RlPrior => "RL-prior",
             Self::RlNoForecast => "RL-noF",
         }
+    }
+}
+
+impl Serialize for RebalancerKind {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
     }
 }
 
@@ -283,7 +289,7 @@ pub const AUTO_Z: f64 = 3.0;
 /// What `auto` chose for one day, and why.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Choice {
-    pub picked: &'static str,
+    pub picked: RebalancerKind,
     /// Per candidate, in [`AUTO_CANDIDATES`] order: the objective per trip on the halves of
     /// the history, each at most the scored day's size with the fleet scaled to it (empty when
     /// the history was too small).
@@ -310,8 +316,8 @@ pub struct Choice {
 ///   over demand that repeats itself.
 ///
 /// Every candidate runs on the same splits and seeds. A baseline replaces the policy only when
-/// it is better beyond the noise both ways ([`pick`] on each); of those, the one lowest
-/// against the policy on average. A history with fewer than [`AUTO_MIN_TRIPS`] trips a half
+/// it is better beyond the noise both ways; of those, the one lowest against the policy on
+/// average ([`pick`]). A history with fewer than [`AUTO_MIN_TRIPS`] trips a half
 /// gives the policy.
 ///
 /// # Errors
@@ -327,7 +333,7 @@ pub fn choose(
     let n = history.trips().len();
     if n < 2 * AUTO_MIN_TRIPS || trips == 0 {
         return Ok(Choice {
-            picked: RebalancerKind::Rl.name(),
+            picked: RebalancerKind::Rl,
             scores: Vec::new(),
             filled_scores: Vec::new(),
             replays: 0,
@@ -358,7 +364,7 @@ pub fn choose(
             .collect()
     };
     Ok(Choice {
-        picked: AUTO_CANDIDATES[best].name(),
+        picked: AUTO_CANDIDATES[best],
         scores: named(&halves),
         filled_scores: named(&filled),
         replays,
@@ -509,8 +515,7 @@ fn resolve(
         spec,
         seed,
     )?;
-    let picked: RebalancerKind = choice.picked.parse().expect("a candidate's own name");
-    Ok((build(picked, day, training, spec), Some(choice)))
+    Ok((build(choice.picked, day, training, spec), Some(choice)))
 }
 
 /// The run of `day` under `seed`: the spec's settings with the fleet and dispatcher the source
@@ -759,7 +764,7 @@ impl RebalancerResult {
     /// What `auto` ran, over the seeds: `auto ran rl on 8 of 10 days, mcf on 2 (chosen on the
     /// history)`; `None` for the other rebalancers.
     pub fn auto_summary(&self) -> Option<String> {
-        let picks: Vec<&str> = self
+        let picks: Vec<RebalancerKind> = self
             .per_seed
             .iter()
             .filter_map(|s| s.auto.as_ref().map(|c| c.picked))
@@ -769,7 +774,7 @@ impl RebalancerResult {
         }
         let counts: Vec<String> = AUTO_CANDIDATES
             .iter()
-            .map(|k| (k.name(), picks.iter().filter(|&&p| p == k.name()).count()))
+            .map(|&k| (k.name(), picks.iter().filter(|&&p| p == k).count()))
             .filter(|&(_, n)| n > 0)
             .enumerate()
             .map(|(i, (name, n))| {
@@ -914,6 +919,13 @@ impl EvalReport {
 mod tests {
     use super::*;
     use crate::demand::synthetic::NetworkParams;
+
+    #[test]
+    fn a_rebalancer_is_written_as_its_name() {
+        for k in RebalancerKind::KNOWN {
+            assert_eq!(serde_json::to_value(k).unwrap(), k.name());
+        }
+    }
 
     #[test]
     fn auto_replaces_the_policy_only_by_a_baseline_better_beyond_the_noise() {

@@ -37,11 +37,13 @@ pub struct Chosen {
 impl Chosen {
     /// The service's rebalancer for the choice.
     pub fn rebalancer(&self) -> config::Rebalancer {
+        use eval::RebalancerKind as K;
         match self.choice.picked {
-            "plus-one" => config::Rebalancer::PlusOne,
-            "t-sar" => config::Rebalancer::TSar,
-            "mcf" => config::Rebalancer::Mcf,
-            "nr" => config::Rebalancer::None,
+            K::PlusOne => config::Rebalancer::PlusOne,
+            K::TSar => config::Rebalancer::TSar,
+            K::Mcf => config::Rebalancer::Mcf,
+            K::Nr => config::Rebalancer::None,
+            // The policy, and the kinds that are not candidates (eval::AUTO_CANDIDATES).
             _ => config::Rebalancer::Rl,
         }
     }
@@ -73,6 +75,15 @@ pub struct AutoView {
     pub error: Option<String>,
 }
 
+impl State {
+    /// The rebalancer that serves: the latest choice's, the policy before one.
+    fn serving(&self) -> config::Rebalancer {
+        self.chosen
+            .as_ref()
+            .map_or(config::Rebalancer::Rl, Chosen::rebalancer)
+    }
+}
+
 impl Auto {
     fn state(&self) -> std::sync::MutexGuard<'_, State> {
         self.0.lock().unwrap_or_else(|p| p.into_inner())
@@ -80,20 +91,13 @@ impl Auto {
 
     /// The rebalancer that serves now: the latest choice's, the policy before one.
     pub fn current(&self) -> config::Rebalancer {
-        self.state()
-            .chosen
-            .as_ref()
-            .map_or(config::Rebalancer::Rl, Chosen::rebalancer)
+        self.state().serving()
     }
 
     pub fn view(&self) -> AutoView {
         let s = self.state();
         AutoView {
-            serving: s
-                .chosen
-                .as_ref()
-                .map_or(config::Rebalancer::Rl, Chosen::rebalancer)
-                .name(),
+            serving: s.serving().name(),
             chosen: s.chosen.clone(),
             running: s.running,
             error: s.error.clone(),
@@ -249,37 +253,11 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use eval::RebalancerKind as K;
 
-    #[test]
-    fn each_candidate_of_eval_is_served_as_the_services_own_rebalancer() {
-        let served = |picked: &'static str| {
-            Chosen {
-                day: "2026-01-01".into(),
-                days: 1,
-                trips: 1,
-                vehicles: 1,
-                choice: eval::Choice {
-                    picked,
-                    scores: Vec::new(),
-                    filled_scores: Vec::new(),
-                    replays: 0,
-                },
-            }
-            .rebalancer()
-        };
-        let names: Vec<&str> = eval::AUTO_CANDIDATES
-            .iter()
-            .map(|k| served(k.name()).name())
-            .collect();
-        assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "none"]);
-    }
-
-    #[test]
-    fn a_day_is_chosen_on_once_and_a_failure_keeps_the_choice_before() {
-        let auto = Auto::default();
-        assert!(auto.wants(3));
-        let chosen = |picked| Chosen {
-            day: "d".into(),
+    fn chosen(picked: K) -> Chosen {
+        Chosen {
+            day: "2026-01-01".into(),
             days: 1,
             trips: 1,
             vehicles: 1,
@@ -289,12 +267,27 @@ mod tests {
                 filled_scores: Vec::new(),
                 replays: 2,
             },
-        };
+        }
+    }
+
+    #[test]
+    fn each_candidate_of_eval_is_served_as_the_services_own_rebalancer() {
+        let names: Vec<&str> = eval::AUTO_CANDIDATES
+            .iter()
+            .map(|&k| chosen(k).rebalancer().name())
+            .collect();
+        assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "none"]);
+    }
+
+    #[test]
+    fn a_day_is_chosen_on_once_and_a_failure_keeps_the_choice_before() {
+        let auto = Auto::default();
+        assert!(auto.wants(3));
         // Outside a runtime the choice runs at once.
-        auto.start(3, move || Ok(chosen("mcf")), |_| {});
+        auto.start(3, || Ok(chosen(K::Mcf)), |_| {});
         assert_eq!(auto.current(), config::Rebalancer::Mcf);
         assert!(!auto.wants(3) && !auto.wants(2) && auto.wants(4));
-        auto.start(3, move || Ok(chosen("nr")), |_| {});
+        auto.start(3, || Ok(chosen(K::Nr)), |_| {});
         assert_eq!(
             auto.current(),
             config::Rebalancer::Mcf,

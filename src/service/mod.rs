@@ -618,7 +618,7 @@ impl App {
                         day = %c.day,
                         trips = c.trips,
                         vehicles = c.vehicles,
-                        picked = c.choice.picked,
+                        picked = c.choice.picked.name(),
                         replays = c.choice.replays,
                         "auto: chosen on the recorded day"
                     );

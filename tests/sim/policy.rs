@@ -416,7 +416,7 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
         let picked = a
             .rebalancers
             .iter()
-            .find(|r| r.name == choice.picked)
+            .find(|r| r.name == choice.picked.name())
             .unwrap();
         assert_eq!(day.report, picked.per_seed[i].report, "seed {}", day.seed);
     }
@@ -425,7 +425,7 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
     assert!(
         auto.per_seed
             .iter()
-            .any(|d| d.auto.as_ref().unwrap().picked != "rl"),
+            .any(|d| d.auto.as_ref().unwrap().picked != Rl),
         "{:?}",
         auto.per_seed.iter().map(|d| &d.auto).collect::<Vec<_>>()
     );
