@@ -165,8 +165,8 @@ pub struct Config {
     /// acceptance by the dispatcher is seen and recorded (`delivered_late`).
     #[serde(rename = "late_grace_s", deserialize_with = "seconds")]
     pub late_grace: Duration,
-    /// `retry_initial_s`: the first retry delay, doubled after each failure up to
-    /// `retry_max_s`.
+    /// `retry_initial_s`: the first retry delay (at most `retry_max_s`), doubled after each
+    /// failure up to `retry_max_s`.
     #[serde(rename = "retry_initial_s", deserialize_with = "seconds")]
     pub retry_initial: Duration,
     #[serde(rename = "retry_max_s", deserialize_with = "seconds")]
@@ -503,6 +503,9 @@ impl Config {
                 return Err(Error::Invalid(format!("{name} must be a positive number")));
             }
         }
+        if self.retry_initial > self.retry_max {
+            return bad("retry_initial_s must not exceed retry_max_s");
+        }
         if self.drain > Duration::from_secs(300) {
             return bad("drain_s must be within 0..=300 seconds");
         }
@@ -658,6 +661,10 @@ mod tests {
                 "request_timeout_s must be a positive number",
             ),
             ("drain_s = 301\n", "drain_s must be within"),
+            (
+                "retry_initial_s = 90\n",
+                "retry_initial_s must not exceed retry_max_s",
+            ),
             ("rebalance_interval_s = 7\n", "must divide a day"),
         ] {
             std::fs::write(&file, text).unwrap();

@@ -794,15 +794,30 @@ pub async fn run(
                         break 'outer;
                     }
                     tracing::warn!(advice = %advice.advice_id, attempts, %detail, "delivery failed; retrying");
-                    tokio::select! {
-                        biased;
-                        _ = &mut stop => {
-                            settling.push(give_up("shutdown", attempts, Some(detail)));
-                            break 'outer;
+                    // The backoff is waited out. A queued advice ends it early only if it makes
+                    // this one stale, and a late window only if it closed accepted: the loop's
+                    // top then gives up or records the fate. (The outbox's wake-up can be one
+                    // stored by the push of this very advice.)
+                    let retry_at = tokio::time::Instant::now() + delay;
+                    loop {
+                        tokio::select! {
+                            biased;
+                            _ = &mut stop => {
+                                settling.push(give_up("shutdown", attempts, Some(detail)));
+                                break 'outer;
+                            }
+                            _ = tokio::time::sleep_until(retry_at) => break,
+                            _ = outbox.notify.notified() => {
+                                if outbox.newest() > advice.interval {
+                                    break;
+                                }
+                            }
+                            _ = late.closed.notified() => {
+                                if late.accepted.load(Ordering::SeqCst) {
+                                    break;
+                                }
+                            }
                         }
-                        _ = tokio::time::sleep(delay) => {}
-                        _ = outbox.notify.notified() => {}
-                        _ = late.closed.notified() => {}
                     }
                     delay = (delay * 2).min(cfg.retry_max);
                 }

@@ -30,6 +30,8 @@ pub struct Record {
     pub accepted: BTreeMap<String, Vec<serde_json::Value>>,
     /// Every request seen (key, mode it met).
     pub seen: Vec<(String, String)>,
+    /// When each of `seen` arrived.
+    pub seen_at: Vec<std::time::Instant>,
 }
 
 #[derive(Clone)]
@@ -84,17 +86,29 @@ impl Dispatcher {
         self.record.lock().unwrap().seen.len()
     }
 
+    /// When each request with idempotency key `key` arrived, in order.
+    pub fn arrivals(&self, key: &str) -> Vec<std::time::Instant> {
+        let record = self.record.lock().unwrap();
+        record
+            .seen
+            .iter()
+            .zip(&record.seen_at)
+            .filter(|((k, _), _)| k == key)
+            .map(|(_, &at)| at)
+            .collect()
+    }
+
     async fn serve(&self, mut stream: TcpStream) {
         loop {
             let Some((key, body)) = read_request(&mut stream).await else {
                 return;
             };
             let mode = *self.mode.lock().unwrap();
-            self.record
-                .lock()
-                .unwrap()
-                .seen
-                .push((key.clone(), format!("{mode:?}")));
+            {
+                let mut record = self.record.lock().unwrap();
+                record.seen.push((key.clone(), format!("{mode:?}")));
+                record.seen_at.push(std::time::Instant::now());
+            }
             match mode {
                 Mode::Reset => {
                     let std = stream.into_std().unwrap();

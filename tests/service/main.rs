@@ -914,12 +914,55 @@ async fn half_open_connections_are_closed_and_bounded_while_others_are_served() 
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retry_waits_out_its_backoff_when_advice_was_queued_during_an_attempt() {
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "backoff.jsonl");
+    cfg.delivery_timeout = Duration::from_secs(5);
+    cfg.retry_initial = Duration::from_secs(1);
+    cfg.retry_max = Duration::from_secs(1);
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg, Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
+    // The first advice's attempt is in flight (answered in 2 s) when the second is queued, so
+    // the worker is not waiting for the outbox then.
+    d.set(Mode::Slow(Duration::from_secs(2)));
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    let first = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the first attempt", async || d.seen() == 1).await;
+    d.set(Mode::Fail500);
+    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    let second = v["advice_id"].as_str().unwrap().to_string();
+    eventually("the first delivered", async || {
+        d.delivered_keys().contains(&first)
+    })
+    .await;
+    // The second's first attempt meets the 500; its retry waits the backoff.
+    eventually("the second's retry", async || {
+        d.arrivals(&second).len() >= 2
+    })
+    .await;
+    let at = d.arrivals(&second);
+    assert!(
+        at[1] - at[0] >= Duration::from_secs(1),
+        "retried after {:?}, within the 1 s backoff",
+        at[1] - at[0]
+    );
+    d.set(Mode::Ok);
+    eventually("the second delivered", async || {
+        d.delivered_keys().contains(&second)
+    })
+    .await;
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_late_acceptance_is_the_advices_fate() {
     let dir = Scratch::new();
     // The dispatcher takes the whole body and answers 200 after the attempt's timeout.
     let mut cfg = config(&dir, "late.jsonl");
     cfg.delivery_timeout = Duration::from_millis(300);
     cfg.retry_initial = Duration::from_secs(5);
+    cfg.retry_max = Duration::from_secs(5);
     let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
     let app = spawn_app(cfg, Some(dispatcher)).await;
     let (c, d) = (app.client.clone(), app.dispatcher().clone());
