@@ -1,5 +1,7 @@
 """One markdown table from `scripts/cosim` KPI files: a row per rebalancer, the mean over its
-files (one per seed), in the order of `REBALANCERS`.
+files (one per seed), in the order of `ORDER`; then, for `rl` and each rebalancer it shares
+two or more seeds with, the paired difference of the wait until pick-up on those seeds (a
+seed places the same fleet and history for both, so the pairs differ by the advice alone).
 
     python3 integrations/summarize.py runs/denver-*.json
 """
@@ -54,7 +56,41 @@ def main(paths: list[str]) -> int:
             f" | {100 * mean(rs, 'share_served'):.1f} % | {mean(rs, 'cancelled'):.0f}"
             f" | {mean(rs, 'empty_km'):.0f} | {adv[0]:.0f} / {adv[1]:.0f} / {then:.0f} |"
         )
+    for line in paired(runs):
+        print(line)
     return 0
+
+
+def paired(runs: dict, policy: str = "rl") -> list[str]:
+    """`policy` against each rebalancer on the seeds both ran (files that name their `seed`):
+    the mean difference of the wait until pick-up, its standard error, and on how many of
+    those seeds the policy's is at or below the other's."""
+
+    def by_seed(name):
+        return {
+            r["seed"]: r["mean_pickup_wait_min"]
+            for r in runs.get(name, ())
+            if "seed" in r
+        }
+
+    mine = by_seed(policy)
+    lines = []
+    for name in sorted(
+        runs, key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER)
+    ):
+        other = by_seed(name)
+        seeds = sorted(set(mine) & set(other))
+        if name == policy or len(seeds) < 2:
+            continue
+        d = [mine[s] - other[s] for s in seeds]
+        se = statistics.stdev(d) / len(d) ** 0.5
+        at_or_below = sum(x <= 0 for x in d)
+        lines.append(
+            f"\n`{policy}` - `{name}`, paired on seeds {', '.join(map(str, seeds))}:"
+            f" {statistics.mean(d):+.3f} ± {se:.3f} min (standard error);"
+            f" `{policy}` at or below on {at_or_below} of {len(d)}"
+        )
+    return lines
 
 
 if __name__ == "__main__":

@@ -438,9 +438,10 @@ def serve_and_run(sim: Simulator, cfg: ServiceConfig, binary: Path) -> dict:
     hook = Webhook()
     service = Service(cfg, hook.url, binary)
     try:
-        return run(
+        result = run(
             sim, service, hook, cfg.rebalancer, log=lambda m: print(m, file=sys.stderr)
         )
+        return {**result, "seed": cfg.seed}
     finally:
         service.stop()
         hook.close()

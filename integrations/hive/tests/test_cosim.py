@@ -49,6 +49,7 @@ def test_the_policys_advice_reaches_hive_and_hives_dispatcher_still_serves(tmp_p
         "denver_downtown",
         "rl",
     )
+    assert r["seed"] == 0  # the default, recorded with the KPIs
     # Snapshots reach the service: one a simulated minute.
     assert r["service"]["snapshots_accepted"] == 120
     # The advice arrives at the bridge's webhook, every interval (30 min, and the first).

@@ -56,6 +56,7 @@ def test_the_policys_advice_reaches_sumo_and_sumos_dispatcher_still_serves(tmp_p
         "rl",
     )
     assert r["version"].startswith("SUMO 1.28")
+    assert r["seed"] == 0  # the default, recorded with the KPIs
     # Snapshots reach the service, one a simulated minute: from 20:00 to 20:20:24 and the 30
     # minutes of the drain, 20:00 to 20:50 inclusive.
     assert r["service"]["snapshots_accepted"] == 51
