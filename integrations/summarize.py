@@ -24,7 +24,13 @@ def main(paths: list[str]) -> int:
     runs = defaultdict(list)
     for p in paths:
         r = json.loads(Path(p).read_text())
+        if not isinstance(r, dict) or "rebalancer" not in r or "advice" not in r:
+            print(f"{p}: not a scripts/cosim KPI file, left out", file=sys.stderr)
+            continue
         runs[r["rebalancer"]].append(r)
+    if not runs:
+        print("no scripts/cosim KPI file among them", file=sys.stderr)
+        return 2
     base = runs.get("none")
     print(
         "| rebalancer | runs | wait until pick-up (min) | vs none | rider's wait (min) | vs none"

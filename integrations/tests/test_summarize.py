@@ -50,6 +50,8 @@ def test_pairs_the_policy_with_each_rebalancer_on_the_seeds_both_ran(tmp_path):
             kpi("plus-one", 1, 10.5),
             # A file without a seed (an older run) counts in the table, not in the pairs.
             kpi("plus-one", None, 30.0),
+            # Not a KPI file (fleetrl eval's JSON beside them): left out, said on stderr.
+            {"scenario": "requests", "rebalancers": []},
         ],
     )
     lines = out.splitlines()
