@@ -73,11 +73,19 @@ def paired(runs: dict, policy: str = "rl") -> list[str]:
     those seeds the policy's is at or below the other's."""
 
     def by_seed(name):
-        return {
-            r["seed"]: r["mean_pickup_wait_min"]
-            for r in runs.get(name, ())
-            if "seed" in r
-        }
+        # A seed is the same run only in the same simulator and scenario.
+        out = {}
+        for r in runs.get(name, ()):
+            if "seed" not in r:
+                continue
+            key = (r.get("simulator"), r.get("scenario"), r["seed"])
+            if key in out:
+                print(
+                    f"{name}: two files of seed {r['seed']}; the pairs use the last",
+                    file=sys.stderr,
+                )
+            out[key] = r["mean_pickup_wait_min"]
+        return out
 
     mine = by_seed(policy)
     lines = []
@@ -92,7 +100,7 @@ def paired(runs: dict, policy: str = "rl") -> list[str]:
         se = statistics.stdev(d) / len(d) ** 0.5
         at_or_below = sum(x <= 0 for x in d)
         lines.append(
-            f"\n`{policy}` - `{name}`, paired on seeds {', '.join(map(str, seeds))}:"
+            f"\n`{policy}` - `{name}`, paired on seeds {', '.join(str(k[2]) for k in seeds)}:"
             f" {statistics.mean(d):+.3f} ± {se:.3f} min (standard error);"
             f" `{policy}` at or below on {at_or_below} of {len(d)}"
         )

@@ -50,6 +50,8 @@ def test_pairs_the_policy_with_each_rebalancer_on_the_seeds_both_ran(tmp_path):
             kpi("plus-one", 1, 10.5),
             # A file without a seed (an older run) counts in the table, not in the pairs.
             kpi("plus-one", None, 30.0),
+            # Seed 2 of another simulator: not a pair of rl's seed 2.
+            {**kpi("plus-one", 2, 1.0), "simulator": "hive"},
             # Not a KPI file (fleetrl eval's JSON beside them): left out, said on stderr.
             {"scenario": "requests", "rebalancers": []},
         ],
@@ -58,7 +60,7 @@ def test_pairs_the_policy_with_each_rebalancer_on_the_seeds_both_ran(tmp_path):
     rl = next(line for line in lines if line.startswith("| `rl`"))
     assert "| 3 | 10.000 | -16.7 % |" in rl
     plus = next(line for line in lines if line.startswith("| `plus-one`"))
-    assert "| 3 | 17.000 |" in plus
+    assert "| 4 | 13.000 |" in plus
     # Seeds 0 and 1: differences -0.5 and +0.5.
     assert "`rl` - `plus-one`, paired on seeds 0, 1: +0.000 ± 0.500 min" in out
     assert "`rl` at or below on 1 of 2" in out

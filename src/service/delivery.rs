@@ -794,29 +794,36 @@ pub async fn run(
                         break 'outer;
                     }
                     tracing::warn!(advice = %advice.advice_id, attempts, %detail, "delivery failed; retrying");
-                    // The backoff is waited out. A queued advice ends it early only if it makes
-                    // this one stale, and a late window only if it closed accepted: the loop's
-                    // top then gives up or records the fate. (The outbox's wake-up can be one
-                    // stored by the push of this very advice.)
-                    let retry_at = tokio::time::Instant::now() + delay;
+                    // The backoff is waited out. It ends early only when the advice goes stale
+                    // (a newer one is queued, or with the wall clock its interval ends) or an
+                    // earlier attempt was accepted late: the loop's top then gives up or
+                    // records the fate. (A wake-up from the outbox can be one stored by the
+                    // push of this very advice.)
+                    let now = tokio::time::Instant::now();
+                    let mut until = now + delay;
+                    if cfg.wall_clock_expiry {
+                        let left = (advice.expires_at - unix_now()).max(0.0);
+                        until = until.min(now + Duration::from_secs_f64(left));
+                    }
                     loop {
+                        // Made before the check, so an acceptance after it still wakes the wait.
+                        let closed = late.closed.notified();
+                        if late.accepted.load(Ordering::SeqCst) {
+                            break;
+                        }
                         tokio::select! {
                             biased;
                             _ = &mut stop => {
                                 settling.push(give_up("shutdown", attempts, Some(detail)));
                                 break 'outer;
                             }
-                            _ = tokio::time::sleep_until(retry_at) => break,
+                            _ = tokio::time::sleep_until(until) => break,
                             _ = outbox.notify.notified() => {
                                 if outbox.newest() > advice.interval {
                                     break;
                                 }
                             }
-                            _ = late.closed.notified() => {
-                                if late.accepted.load(Ordering::SeqCst) {
-                                    break;
-                                }
-                            }
+                            _ = closed => {}
                         }
                     }
                     delay = (delay * 2).min(cfg.retry_max);

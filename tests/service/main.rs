@@ -923,9 +923,9 @@ async fn a_retry_waits_out_its_backoff_when_advice_was_queued_during_an_attempt(
     let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
     let app = spawn_app(cfg, Some(dispatcher)).await;
     let (c, d) = (app.client.clone(), app.dispatcher().clone());
-    // The first advice's attempt is in flight (answered in 2 s) when the second is queued, so
+    // The first advice's attempt is in flight (answered in 3 s) when the second is queued, so
     // the worker is not waiting for the outbox then.
-    d.set(Mode::Slow(Duration::from_secs(2)));
+    d.set(Mode::Slow(Duration::from_secs(3)));
     let (_, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
     let first = v["advice_id"].as_str().unwrap().to_string();
     eventually("the first attempt", async || d.seen() == 1).await;
