@@ -41,9 +41,7 @@ def main(paths: list[str]) -> int:
     def mean(rs, key):
         return statistics.mean(r[key] for r in rs)
 
-    for name in sorted(
-        runs, key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER)
-    ):
+    for name in ordered(runs):
         rs = runs[name]
         wait, rider = mean(rs, "mean_pickup_wait_min"), mean(rs, "mean_rider_wait_min")
         vs = ["-", "-"]
@@ -65,6 +63,11 @@ def main(paths: list[str]) -> int:
     for line in paired(runs):
         print(line)
     return 0
+
+
+def ordered(runs: dict) -> list[str]:
+    """The rebalancers of `runs` in the order of `ORDER`, any others after them."""
+    return sorted(runs, key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER))
 
 
 def paired(runs: dict, policy: str = "rl") -> list[str]:
@@ -89,9 +92,7 @@ def paired(runs: dict, policy: str = "rl") -> list[str]:
 
     mine = by_seed(policy)
     lines = []
-    for name in sorted(
-        runs, key=lambda n: ORDER.index(n) if n in ORDER else len(ORDER)
-    ):
+    for name in ordered(runs):
         other = by_seed(name)
         seeds = sorted(set(mine) & set(other))
         if name == policy or len(seeds) < 2:

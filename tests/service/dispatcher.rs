@@ -28,10 +28,8 @@ pub enum Mode {
 pub struct Record {
     /// Bodies answered 200, by idempotency key, in arrival order.
     pub accepted: BTreeMap<String, Vec<serde_json::Value>>,
-    /// Every request seen (key, mode it met).
-    pub seen: Vec<(String, String)>,
-    /// When each of `seen` arrived.
-    pub seen_at: Vec<std::time::Instant>,
+    /// Every request seen (key, mode it met, when it arrived).
+    pub seen: Vec<(String, String, std::time::Instant)>,
 }
 
 #[derive(Clone)]
@@ -88,13 +86,13 @@ impl Dispatcher {
 
     /// When each request with idempotency key `key` arrived, in order.
     pub fn arrivals(&self, key: &str) -> Vec<std::time::Instant> {
-        let record = self.record.lock().unwrap();
-        record
+        self.record
+            .lock()
+            .unwrap()
             .seen
             .iter()
-            .zip(&record.seen_at)
-            .filter(|((k, _), _)| k == key)
-            .map(|(_, &at)| at)
+            .filter(|(k, _, _)| k == key)
+            .map(|&(_, _, at)| at)
             .collect()
     }
 
@@ -104,11 +102,11 @@ impl Dispatcher {
                 return;
             };
             let mode = *self.mode.lock().unwrap();
-            {
-                let mut record = self.record.lock().unwrap();
-                record.seen.push((key.clone(), format!("{mode:?}")));
-                record.seen_at.push(std::time::Instant::now());
-            }
+            self.record.lock().unwrap().seen.push((
+                key.clone(),
+                format!("{mode:?}"),
+                std::time::Instant::now(),
+            ));
             match mode {
                 Mode::Reset => {
                     let std = stream.into_std().unwrap();

@@ -499,12 +499,7 @@ async fn faults_clear_and_every_advice_is_delivered_once_or_dropped_with_a_reaso
         .await;
     let second = v["advice_id"].as_str().unwrap().to_string();
     eventually("second advice attempted", async || {
-        d.record
-            .lock()
-            .unwrap()
-            .seen
-            .iter()
-            .any(|(key, _)| *key == second)
+        !d.arrivals(&second).is_empty()
     })
     .await;
     let (_, v) = c
