@@ -545,7 +545,7 @@ components:
         rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, auto], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
         auto:
           type: object
-          description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded week (replays of its halves on the road network; docs/simulator.md)."
+          description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded week (replays of its halves on the road network; docs/simulator.md), or, before a recorded day is over, on today's requests so far (every 3 h from the first)."
           required: [serving, chosen, running, error]
           properties:
             serving: {type: string, enum: [rl, plus-one, t-sar, mcf, none]}
@@ -554,13 +554,14 @@ components:
             chosen:
               type: object
               nullable: true
-              required: [day, days, trips, vehicles, picked, scores, filled_scores, replays]
+              required: [day, days, so_far, trips, vehicles, picked, scores, filled_scores, replays]
               properties:
                 day: {type: string, description: "The latest recorded local date replayed."}
                 days: {type: integer, description: "The recorded days replayed, pooled (the latest week's)."}
-                trips: {type: integer, description: "Trips of a day: the pooled days' mean."}
+                so_far: {type: boolean, description: "Chosen on the requests of day so far (no recorded day is over yet), among rl-no-forecast, plus-one and nr (fleetrl eval's auto-today)."}
+                trips: {type: integer, description: "Trips of a day: the pooled days' mean (with so_far, the day's so far)."}
                 vehicles: {type: integer, description: "The fleet of the interval that started the choice (the halves way scales it to the trips replayed)."}
-                picked: {type: string, enum: [rl, plus-one, t-sar, mcf, nr], description: "Eval's name of the choice; nr serves as none."}
+                picked: {type: string, enum: [rl, rl-no-forecast, plus-one, t-sar, mcf, nr], description: "Eval's name of the choice; nr serves as none, rl-no-forecast as rl."}
                 scores:
                   type: array
                   description: "Per candidate, [name, objective minutes per trip] over the replays of the history's halves (docs/simulator.md)."

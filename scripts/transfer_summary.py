@@ -2,7 +2,8 @@
 """The transfer table from `scripts/transfer-table`'s JSON files: per held-out row, the mean
 wait until pick-up (min) and empty km of every rebalancer, RL against the best of RR, +1,
 t-SAR and MCF (those that ran), and against NR; `auto` (the policy or the baseline that served
-the history best) against the same best, where it ran (rows with history).
+the history best) against the same best, where it ran (rows with history), and `auto-today`
+(the same choice on the day's requests so far) on rows without history.
 
     scripts/transfer_summary.py models/eval/transfer/*.json
 """
@@ -15,6 +16,7 @@ ORDER = [
     "nr",
     "rl",
     "auto",
+    "auto-today",
     "rl-no-forecast",
     "rl-prior",
     "sar-star",
@@ -27,6 +29,7 @@ LABEL = {
     "nr": "NR",
     "rl": "RL",
     "auto": "auto",
+    "auto-today": "auto-today",
     "rl-no-forecast": "RL no F",
     "rl-prior": "RL a=0",
     "sar-star": "SAR*",
@@ -64,6 +67,18 @@ def main() -> None:
                 picks[s["auto"]["picked"]] = picks.get(s["auto"]["picked"], 0) + 1
             ran = ", ".join(f"{LABEL[k]} {n}" for k, n in sorted(picks.items()))
             auto = f"{a:.3f} ({100 * (a / best - 1):+.1f}%; ran {ran})"
+        elif "auto-today" in by:
+            today = by["auto-today"]
+            a = today["pickup_wait_min"]["mean"]
+            days = today["per_seed"]
+            changed = sum(
+                any(c["picked"] != "rl-no-forecast" for c in s.get("auto_today", []))
+                for s in days
+            )
+            auto = (
+                f"{a:.3f} ({100 * (a / best - 1):+.1f}%; on the day so far:"
+                f" kept RL no F {len(days) - changed}, changed {changed})"
+            )
         else:
             auto = "- (no history)"
         rows.append(

@@ -183,7 +183,8 @@ struct EvalArgs {
     /// Other days of a file scenario, the forecast's history (request CSVs like --trips, or
     /// `fleetrl record export` output; comma-separated or repeated): t-SAR, MCF and the policy's
     /// forecast come from their mean day, never from the scored day; auto replays it. Without
-    /// it, t-SAR, MCF and auto are left out and rl runs without a forecast.
+    /// it, t-SAR and MCF are left out, rl runs without a forecast and auto chooses on the
+    /// scored day's requests so far (auto-today).
     #[arg(long, value_delimiter = ',', num_args = 1..)]
     history: Vec<PathBuf>,
     /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
@@ -203,9 +204,11 @@ struct EvalArgs {
     /// interval's requests by the trips it rests on and the free vehicles that can cover
     /// it), rl-no-forecast (the same
     /// policy without one, as the service serves it before it has recorded a day),
-    /// rl-prior (the policy's decoder at a = 0: what training starts from) and auto (the
+    /// rl-prior (the policy's decoder at a = 0: what training starts from), auto (the
     /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond
-    /// their noise; the eval says what it ran). Default:
+    /// their noise; the eval says what it ran) and auto-today (the policy without a forecast,
+    /// unless replays of the day's requests so far, every 3 h from its first, show plus-one or
+    /// nr better: auto where there are no other days). Default:
     /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither
     /// found nor fetched (--onnxruntime), the default list runs without rl and auto and says
     /// why.
@@ -539,10 +542,18 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
 }
 
 /// A file scenario without `--history`: the forecast would come from the scored day itself, so
-/// the forecast-based rebalancers are left out (an error when asked for by name) and `rl` runs
-/// without a forecast; one line says so.
+/// the forecast-based rebalancers are left out (an error when asked for by name), `rl` runs
+/// without a forecast and `auto` chooses on the day so far (`auto-today`); one line says so.
 fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()> {
-    use RebalancerKind::{Rl, RlNoForecast};
+    use RebalancerKind::{Auto, AutoToday, Rl, RlNoForecast};
+    let had_auto = kinds.contains(&Auto);
+    // `auto` becomes `auto-today`, unless that is in the list already.
+    if kinds.contains(&AutoToday) {
+        kinds.retain(|k| *k != Auto);
+    }
+    for k in kinds.iter_mut().filter(|k| **k == Auto) {
+        *k = AutoToday;
+    }
     if explicit && let Some(k) = kinds.iter().find(|k| k.needs_history()) {
         bail!(
             "{} needs other days: give them with --history FILE (request CSVs or `fleetrl \
@@ -558,9 +569,14 @@ fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()
         *k = RlNoForecast;
     }
     eprintln!(
-        "files: no --history, so no forecast from other days: t-SAR, MCF and auto are left out{}",
+        "files: no --history, so no forecast from other days: t-SAR and MCF are left out{}{}",
         if had_rl {
-            ", and rl runs without a forecast (rl-no-forecast)"
+            ", rl runs without a forecast (rl-no-forecast)"
+        } else {
+            ""
+        },
+        if had_auto {
+            ", and auto chooses on the day's requests so far (auto-today)"
         } else {
             ""
         }

@@ -109,6 +109,23 @@ def gated(weights: dict, unit: int, theta: np.ndarray, head: str = "flow") -> di
     return out
 
 
+def fleet_density(fleet_per_cell: float) -> float:
+    """The observation's fleet per cell input (`fleetrl::policy::fleet_density`)."""
+    return float(np.log2(1.0 + fleet_per_cell) / 8.0)
+
+
+def density_gate(size: int, full: float, shut: float) -> np.ndarray:
+    """``theta = [u, c]`` of a gate over the head's inputs (the fleet per cell the last) that
+    reads that input alone: 1 or more (the decoder clips the flow share at 1) at ``full``
+    vehicles a cell or fewer, 0 at ``shut`` or more, a straight line between in the input."""
+    lo, hi = fleet_density(full), fleet_density(shut)
+    k = 1.0 / (hi - lo)
+    theta = np.zeros(size)
+    theta[-2] = -k
+    theta[-1] = k * hi
+    return theta
+
+
 def load_actor(weights: dict, grid: tuple[int, int]) -> train.PerCellNet:
     actor = train.PerCellNet(*grid, placement="prior")
     actor.load_state_dict({k: torch.as_tensor(np.array(v)) for k, v in weights.items()})
@@ -233,7 +250,23 @@ def parse_args() -> argparse.Namespace:
         " c = the value; 0 to 1: the flow share, or with --head count the cut of the count"
         " action), e.g. for `fleetrl eval`",
     )
+    p.add_argument(
+        "--density-gate",
+        default=None,
+        metavar="FULL,SHUT",
+        help="instead of searching: write the file with the gate a ramp over the fleet per cell"
+        " (vehicles over cells): fully open at FULL or fewer, shut at SHUT or more, straight"
+        " between in the input's log scale (fleetrl's fleet_density), e.g. 0.25,0.5",
+    )
     args = p.parse_args()
+    if args.density_gate is not None:
+        try:
+            full, shut = (float(x) for x in args.density_gate.split(","))
+        except ValueError:
+            p.error("--density-gate: FULL,SHUT, two fleets per cell")
+        if not 0.0 <= full < shut:
+            p.error("--density-gate: FULL must be at least 0 and below SHUT")
+        args.density_gate = (full, shut)
     for name in ("generations", "pairs", "days", "eval_every", "eval_days", "workers"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')}: at least 1")
@@ -255,6 +288,16 @@ def main() -> None:
         # The pooled features (mean and max of each hidden channel) stay out of the gate.
         scale[: 2 * weights["preference.weight"].shape[1]] = 0.0
     print(f"the gate: hidden unit {unit} of the count head (never fires on the validation days)")
+    if args.density_gate is not None:
+        theta = density_gate(scale.size, *args.density_gate)
+        w = gated(weights, unit, theta, args.head)
+        export(w, grid, sizes, args, "density", out / "policy.onnx")
+        full, shut = args.density_gate
+        print(
+            f"{args.head} gate open below {full} and shut above {shut} vehicles a cell:"
+            f" {out / 'policy.onnx'}"
+        )
+        return
     if args.fixed_gate is not None:
         theta = np.concatenate([np.zeros(scale.size - 1), [args.fixed_gate or SHUT]])
         w = gated(weights, unit, theta, args.head)
@@ -406,6 +449,9 @@ def export(weights, grid, sizes, args, score: str, path: Path) -> None:
     how = (
         f"fixed at {args.fixed_gate}"
         if score == "fixed"
+        else f"a ramp over the fleet per cell, open at {args.density_gate[0]} and shut at"
+        f" {args.density_gate[1]} vehicles a cell"
+        if score == "density"
         else f"searched by training/flow_es.py ({args.generations} generations of"
         f" {2 * args.pairs} x {args.days} days; validation score {score} of the shut gate's)"
     )

@@ -3,11 +3,16 @@
 //! ([`crate::eval::choose`]) on the demand the service recorded.
 //!
 //! The choice is made once per recorded day, on a blocking thread, the first time an interval
-//! is decided after that day is over; until then, and without a network or a recorded day, the
-//! policy serves. The latest week's recorded requests that have a destination and lie in the
-//! area, pooled at their time of day, are the history, on the network's own grid of the
-//! policy's cells, for a day of their mean size served by the fleet of the interval that
-//! starts the choice. `picked` is eval's name for it (`nr` is the service's `none`).
+//! is decided after that day is over. The latest week's recorded requests that have a
+//! destination and lie in the area, pooled at their time of day, are the history, on the
+//! network's own grid of the policy's cells, for a day of their mean size served by the fleet
+//! of the interval that starts the choice. `picked` is eval's name for it (`nr` is the
+//! service's `none`).
+//!
+//! Before the first recorded day is over, the choice is `fleetrl eval`'s `auto-today`
+//! ([`choose_today`]): every [`eval::AUTO_TODAY_EVERY_MIN`] minutes from the day's first
+//! recorded request, the policy or +1 or none, on the day's requests so far. Without a network
+//! the policy serves.
 
 use super::config;
 use super::recorded::{Day, date_of};
@@ -27,7 +32,10 @@ pub struct Chosen {
     pub day: String,
     /// The recorded days it replayed, pooled: the latest week's.
     pub days: usize,
-    /// Trips of a day: the pooled days' mean.
+    /// Chosen on the requests of `day` so far (no recorded day is over yet), among the
+    /// candidates that need no other day (`fleetrl eval`'s `auto-today`).
+    pub so_far: bool,
+    /// Trips of a day: the pooled days' mean (with `so_far`, the day's so far).
     pub trips: usize,
     pub vehicles: usize,
     #[serde(flatten)]
@@ -49,12 +57,36 @@ impl Chosen {
     }
 }
 
+/// What a choice is made on: a recorded day once it is over, or a time of a day still under
+/// way (`slot`: the number of [`eval::AUTO_TODAY_EVERY_MIN`] spans since its first request).
+/// Later keys supersede earlier ones: a day's choices so far, then its choice once over.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Key {
+    pub day: i64,
+    pub slot: u32,
+}
+
+impl Key {
+    /// The choice on recorded day `day`, over.
+    pub fn day(day: i64) -> Self {
+        Self {
+            day,
+            slot: u32::MAX,
+        }
+    }
+
+    /// The choice on `day`'s requests so far, in span `slot` (at least 1) of the day.
+    pub fn so_far(day: i64, slot: u32) -> Self {
+        Self { day, slot }
+    }
+}
+
 #[derive(Debug, Default)]
 struct State {
     /// Bumped by [`Auto::reset`]: a choice started before it is dropped when it ends.
     epoch: u64,
-    /// The day the latest choice was started on.
-    day: Option<i64>,
+    /// What the latest choice was started on.
+    key: Option<Key>,
     running: bool,
     chosen: Option<Chosen>,
     /// Why the latest choice failed, if it did.
@@ -104,10 +136,10 @@ impl Auto {
         }
     }
 
-    /// Whether a choice on `day` is still to start.
-    pub fn wants(&self, day: i64) -> bool {
+    /// Whether a choice on `key` is still to start.
+    pub fn wants(&self, key: Key) -> bool {
         let s = self.state();
-        !s.running && s.day.is_none_or(|d| d < day)
+        !s.running && s.key.is_none_or(|k| k < key)
     }
 
     /// Forgets the choice (a new model): the policy serves until the next one.
@@ -119,22 +151,22 @@ impl Auto {
         };
     }
 
-    /// Starts choosing on `day` on a blocking thread (tokio's when in a runtime) unless a
-    /// choice is running or `day` is chosen on already; `done` gets the result, and a failure
-    /// (a panic included) keeps the choice before it.
+    /// Starts choosing on `key` on a blocking thread (tokio's when in a runtime) unless a
+    /// choice is running or `key` (or a later one) is chosen on already; `done` gets the
+    /// result, and a failure (a panic included) keeps the choice before it.
     pub fn start(
         &self,
-        day: i64,
+        key: Key,
         choose: impl FnOnce() -> Result<Chosen, String> + Send + 'static,
         done: impl FnOnce(&Result<Chosen, String>) + Send + 'static,
     ) {
         let epoch = {
             let mut s = self.state();
-            if s.running || s.day.is_some_and(|d| d >= day) {
+            if s.running || s.key.is_some_and(|k| k >= key) {
                 return;
             }
             s.running = true;
-            s.day = Some(day);
+            s.key = Some(key);
             s.epoch
         };
         let me = self.clone();
@@ -212,18 +244,7 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
     }
     let history =
         Scenario::new(date.clone(), Arc::clone(net), grid, pooled).map_err(|e| e.to_string())?;
-    let spec = EvalSpec {
-        trips,
-        rebalancers: Vec::new(),
-        seeds: 1,
-        first_seed: inputs.seed,
-        sim,
-        rr_max_requests: None,
-        objective: inputs.objective,
-        lambda: 0.0,
-        policy: Some(Arc::clone(&inputs.policy)),
-        dispatcher: DispatcherKind::default(),
-    };
+    let spec = spec(trips, sim, inputs);
     // One core: the service goes on answering while it chooses.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(AUTO_THREADS)
@@ -244,10 +265,87 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
     Ok(Chosen {
         day: date,
         days: days.len(),
+        so_far: false,
         trips,
         vehicles,
         choice,
     })
+}
+
+/// `fleetrl eval`'s `auto-today` on `day`, a day still under way: its requests so far (those
+/// with a destination in the area), served by the fleet of now, among
+/// [`eval::AUTO_TODAY_CANDIDATES`] (the policy without a forecast, +1, none: no recorded day
+/// is over to forecast from).
+///
+/// # Errors
+/// As [`choose`].
+pub fn choose_today(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
+    let net = &inputs.network;
+    let proj = net
+        .projection()
+        .ok_or("the road network has no WGS84 coordinates")?;
+    let grid = crate::demand::import::grid_over(net, inputs.nx, inputs.ny);
+    let vehicles = inputs.fleet;
+    let sim = crate::sim::Config {
+        vehicles,
+        rebalance_interval_min: inputs.interval_min,
+        seed: inputs.seed,
+        ..crate::sim::Config::default()
+    };
+    let (trips, _) = day.trips(net, &grid, proj, sim.capacity);
+    let date = date_of(day.day);
+    let n = trips.len();
+    if n < 2 * eval::AUTO_MIN_TRIPS || vehicles == 0 {
+        return Err(format!(
+            "{date}: {n} trips so far and a fleet of {vehicles} to replay (at least {} trips)",
+            2 * eval::AUTO_MIN_TRIPS
+        ));
+    }
+    let history =
+        Scenario::new(date.clone(), Arc::clone(net), grid, trips).map_err(|e| e.to_string())?;
+    let spec = spec(n, sim, inputs);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(AUTO_THREADS)
+        .build()
+        .map_err(|e| e.to_string())?;
+    let choice = pool
+        .install(|| {
+            eval::choose_among(
+                &eval::AUTO_TODAY_CANDIDATES,
+                eval::AUTO_TODAY_MAX_REPLAYS,
+                &history,
+                n,
+                vehicles,
+                DispatcherKind::default(),
+                &spec,
+                inputs.seed,
+            )
+        })
+        .map_err(|e| crate::error_chain(&e))?;
+    Ok(Chosen {
+        day: date,
+        days: 1,
+        so_far: true,
+        trips: n,
+        vehicles,
+        choice,
+    })
+}
+
+/// The evaluation settings a choice replays under.
+fn spec(trips: usize, sim: crate::sim::Config, inputs: &Inputs) -> EvalSpec {
+    EvalSpec {
+        trips,
+        rebalancers: Vec::new(),
+        seeds: 1,
+        first_seed: inputs.seed,
+        sim,
+        rr_max_requests: None,
+        objective: inputs.objective,
+        lambda: 0.0,
+        policy: Some(Arc::clone(&inputs.policy)),
+        dispatcher: DispatcherKind::default(),
+    }
 }
 
 #[cfg(test)]
@@ -259,6 +357,7 @@ mod tests {
         Chosen {
             day: "2026-01-01".into(),
             days: 1,
+            so_far: false,
             trips: 1,
             vehicles: 1,
             choice: eval::Choice {
@@ -281,29 +380,47 @@ mod tests {
 
     #[test]
     fn a_day_is_chosen_on_once_and_a_failure_keeps_the_choice_before() {
+        let day = Key::day;
         let auto = Auto::default();
-        assert!(auto.wants(3));
+        assert!(auto.wants(day(3)));
         // Outside a runtime the choice runs at once.
-        auto.start(3, || Ok(chosen(K::Mcf)), |_| {});
+        auto.start(day(3), || Ok(chosen(K::Mcf)), |_| {});
         assert_eq!(auto.current(), config::Rebalancer::Mcf);
-        assert!(!auto.wants(3) && !auto.wants(2) && auto.wants(4));
-        auto.start(3, || Ok(chosen(K::Nr)), |_| {});
+        assert!(!auto.wants(day(3)) && !auto.wants(day(2)) && auto.wants(day(4)));
+        auto.start(day(3), || Ok(chosen(K::Nr)), |_| {});
         assert_eq!(
             auto.current(),
             config::Rebalancer::Mcf,
             "day 3 is chosen on"
         );
-        auto.start(4, || Err("no trips".into()), |_| {});
+        auto.start(day(4), || Err("no trips".into()), |_| {});
         let v = auto.view();
         assert_eq!((v.serving, v.error.as_deref()), ("mcf", Some("no trips")));
         // A choice that panics is a failure, and the next day is chosen on again.
-        auto.start(5, || panic!("a bug"), |_| {});
+        auto.start(day(5), || panic!("a bug"), |_| {});
         let v = auto.view();
         assert_eq!(v.error.as_deref(), Some("the choice panicked"));
-        assert!(!v.running && auto.wants(6));
+        assert!(!v.running && auto.wants(day(6)));
         // A new model forgets the choice: the policy serves, and day 5 is chosen on again.
         auto.reset();
         assert_eq!(auto.current(), config::Rebalancer::Rl);
-        assert!(auto.wants(5));
+        assert!(auto.wants(day(5)));
+    }
+
+    #[test]
+    fn a_days_choices_so_far_come_in_order_and_its_choice_once_over_supersedes_them() {
+        let auto = Auto::default();
+        let so_far = Key::so_far;
+        assert!(auto.wants(so_far(7, 1)));
+        auto.start(so_far(7, 1), || Ok(chosen(K::PlusOne)), |_| {});
+        assert_eq!(auto.current(), config::Rebalancer::PlusOne);
+        assert!(!auto.wants(so_far(7, 1)) && auto.wants(so_far(7, 2)));
+        auto.start(so_far(7, 2), || Ok(chosen(K::Nr)), |_| {});
+        assert_eq!(auto.current(), config::Rebalancer::None);
+        // Day 7 over: its own choice comes after every one made while it went on.
+        assert!(auto.wants(Key::day(7)) && !auto.wants(so_far(6, 9)));
+        auto.start(Key::day(7), || Ok(chosen(K::Rl)), |_| {});
+        assert_eq!(auto.current(), config::Rebalancer::Rl);
+        assert!(!auto.wants(so_far(7, 3)) && auto.wants(Key::day(8)));
     }
 }

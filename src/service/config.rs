@@ -60,7 +60,9 @@ pub enum Rebalancer {
     None,
     /// The policy, unless replays of the latest recorded week on the operator's road network
     /// (`network`) show +1, t-SAR, MCF or none serving riders better (`fleetrl eval`'s `auto`,
-    /// chosen once a day; [`super::auto`]). Without a network or a recorded day, the policy.
+    /// chosen once a day; [`super::auto`]). Before a recorded day is over, the same choice among
+    /// the policy, +1 and none on the day's requests so far, every 3 h from its first. Without a
+    /// network, the policy.
     Auto,
 }
 

@@ -209,7 +209,8 @@ impl App {
                 );
             } else {
                 tracing::info!(
-                    "rebalancer = auto: the policy until a recorded day shows a baseline better"
+                    "rebalancer = auto: the policy until the day's requests so far (every 3 h \
+                     of the first day), then the recorded days, show a baseline better"
                 );
             }
         } else if self.cfg.rebalancer != config::Rebalancer::Rl {
@@ -566,33 +567,62 @@ impl App {
     /// Starts `auto`'s choice on the latest week of recorded days before `interval`'s, for a
     /// fleet of `fleet` (the interval's observation), when there is a road network and a
     /// fleet, the latest of those days is over (a snapshot after it was seen) and not chosen on
-    /// yet, and no choice is running.
+    /// yet, and no choice is running. Before any recorded day is over, the choice is on
+    /// today's requests so far, every [`crate::eval::AUTO_TODAY_EVERY_MIN`] minutes from its
+    /// first ([`auto::choose_today`]).
     fn refresh_auto(&self, interval: i64, fleet: usize) {
         // No fleet in sight yet (a start before the first vehicles): the next interval tries.
         let (Some(net), true) = (&self.area.network, fleet > 0) else {
             return;
         };
         let now = interval as f64 * self.cfg.interval_s() as f64;
-        // The latest week of recorded days before today, newest first, as the forecast reads.
-        let days: Vec<recorded::Day> = {
+        // The latest week of recorded days before today, newest first, as the forecast reads;
+        // or today so far, when no day before it is recorded.
+        enum On {
+            Days(Vec<recorded::Day>),
+            Today(recorded::Day),
+        }
+        let (key, on) = {
             let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
             let today = rec.day_of(now);
             let mut days = rec.days();
             days.retain(|&d| d < today);
             match days.last() {
-                Some(&d) if self.auto.wants(d) => days
-                    .into_iter()
-                    .rev()
-                    .take(recorded::FORECAST_DAYS)
-                    .map(|d| rec.day(d))
-                    .collect(),
-                _ => return,
+                Some(&d) => {
+                    let key = auto::Key::day(d);
+                    if !self.auto.wants(key) {
+                        return;
+                    }
+                    let days: Vec<recorded::Day> = days
+                        .into_iter()
+                        .rev()
+                        .take(recorded::FORECAST_DAYS)
+                        .map(|d| rec.day(d))
+                        .collect();
+                    if days[0].in_progress {
+                        return;
+                    }
+                    (key, On::Days(days))
+                }
+                None => {
+                    let day = rec.day(today);
+                    let Some(first) = day.requests.iter().map(|r| r.requested_at).reduce(f64::min)
+                    else {
+                        return;
+                    };
+                    let span = crate::eval::AUTO_TODAY_EVERY_MIN as f64 * 60.0;
+                    let slot = ((now - first) / span).floor();
+                    if slot < 1.0 {
+                        return;
+                    }
+                    let key = auto::Key::so_far(today, slot as u32);
+                    if !self.auto.wants(key) {
+                        return;
+                    }
+                    (key, On::Today(day))
+                }
             }
         };
-        if days[0].in_progress {
-            return;
-        }
-        let latest = days[0].day;
         let inputs = auto::Inputs {
             network: Arc::clone(net.road()),
             policy: self.model().0,
@@ -605,8 +635,11 @@ impl App {
         };
         let metrics = Arc::clone(&self.metrics);
         self.auto.start(
-            latest,
-            move || auto::choose(&days, &inputs),
+            key,
+            move || match &on {
+                On::Days(days) => auto::choose(days, &inputs),
+                On::Today(day) => auto::choose_today(day, &inputs),
+            },
             move |out| match out {
                 Ok(c) => {
                     metrics.auto_choice.reset();
@@ -616,6 +649,7 @@ impl App {
                         .set(1);
                     tracing::info!(
                         day = %c.day,
+                        so_far = c.so_far,
                         trips = c.trips,
                         vehicles = c.vehicles,
                         picked = c.choice.picked.name(),

@@ -140,22 +140,21 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     // Before a recorded day: the policy serves.
     assert_eq!(m["auto"]["serving"], "rl", "{m}");
     assert!(m["auto"]["chosen"].is_null(), "{m}");
-    // Day 1, 08:00-12:00: a snapshot every 10 minutes, 12 new requests each.
-    for k in 0..24 {
-        let (st, v) = c
-            .post("/v1/snapshots", &manhattan(T0 + 600.0 * k as f64))
-            .await;
-        assert_eq!(st, 202, "{v}");
-    }
-    // `GET /v1/model` until the choice on `date` is there (or failed).
-    let chosen_on = |date: &'static str| {
+    // `GET /v1/model` until the choice on `date` (so far, or once over) is there and no
+    // other runs (or one failed).
+    let chosen_on = |date: &'static str, so_far: bool| {
         let c = c.clone();
         async move {
             let mut m = Value::Null;
             for _ in 0..1200 {
                 let (_, body) = c.get("/v1/model").await;
                 m = serde_json::from_str::<Value>(&body).unwrap();
-                if m["auto"]["chosen"]["day"] == date || !m["auto"]["error"].is_null() {
+                let chosen = &m["auto"]["chosen"];
+                if (chosen["day"] == date
+                    && chosen["so_far"] == so_far
+                    && m["auto"]["running"] == false)
+                    || !m["auto"]["error"].is_null()
+                {
                     break;
                 }
                 tokio::time::sleep(std::time::Duration::from_millis(50)).await;
@@ -163,10 +162,43 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
             m
         }
     };
+    // Day 1, 08:00-12:00: a snapshot every 10 minutes, 12 new requests each. No day is
+    // recorded yet: 3 h after its first request, the choice is on its requests so far, among
+    // what needs no other day.
+    for k in 0..24 {
+        let (st, v) = c
+            .post("/v1/snapshots", &manhattan(T0 + 600.0 * k as f64))
+            .await;
+        assert_eq!(st, 202, "{v}");
+        if k == 17 {
+            let (_, m) = c.get("/v1/model").await;
+            assert!(model(m)["auto"]["chosen"].is_null(), "before 3 h");
+        }
+    }
+    let m = chosen_on("2025-12-13", true).await;
+    assert!(m["auto"]["error"].is_null(), "{m}");
+    let chosen = &m["auto"]["chosen"];
+    let names: Vec<&str> = chosen["scores"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[0].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["rl-no-forecast", "plus-one", "nr"], "{m}");
+    // 11:00's interval chose on the requests of 07:50 to 11:00 with a destination in the area.
+    let trips = chosen["trips"].as_u64().unwrap();
+    assert!((12 * 18..=12 * 19).contains(&trips), "{m}");
+    let picked = chosen["picked"].as_str().unwrap();
+    let serving = match picked {
+        "nr" => "none",
+        "rl-no-forecast" => "rl",
+        p => p,
+    };
+    assert_eq!(m["auto"]["serving"], serving, "{m}");
     // Day 2's first interval is decided by the policy and starts the choice on day 1.
     let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY)).await;
     assert!(v["advice_id"].is_string(), "{v}");
-    let m = chosen_on("2025-12-13").await;
+    let m = chosen_on("2025-12-13", false).await;
     assert_eq!(m["auto"]["chosen"]["days"], 1, "{m}");
     // Day 2 is recorded as day 1 was; day 3's first interval chooses on both, pooled.
     for k in 1..24 {
@@ -175,7 +207,7 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     }
     let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + 2.0 * DAY)).await;
     assert!(v["advice_id"].is_string(), "{v}");
-    let m = chosen_on("2025-12-14").await;
+    let m = chosen_on("2025-12-14", false).await;
     assert_eq!(m["auto"]["chosen"]["days"], 2, "{m}");
     let chosen = &m["auto"]["chosen"];
     assert!(m["auto"]["error"].is_null(), "{m}");

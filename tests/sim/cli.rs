@@ -341,6 +341,19 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         "{stdout}"
     );
     assert!(rows.contains(&"MCF*") && rows.contains(&"+1"), "{stdout}");
+    // auto chooses on the day's requests so far instead, and says what it ran.
+    assert!(
+        stderr.contains("auto chooses on the day's requests so far (auto-today)"),
+        "{stderr}"
+    );
+    assert!(
+        rows.contains(&"auto-today") && rows.contains(&"RL-noF"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("auto-today kept rl-no-forecast all day on 2 of 2 days"),
+        "{stdout}"
+    );
     // With another day as history, t-SAR and MCF run on it.
     let with_history = fleetrl()
         .args([
@@ -370,7 +383,7 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     let stdout = String::from_utf8_lossy(&with_history.stdout);
     assert!(stdout.lines().any(|l| l.starts_with("t-SAR ")), "{stdout}");
     // Asked for by name without one: refused, saying what to give.
-    for asked in ["nr,t-sar", "auto"] {
+    for asked in ["nr,t-sar", "mcf"] {
         let refused = fleetrl()
             .args(["eval", "--scenario", "files", "--rebalancers", asked])
             .arg("--network")

@@ -439,3 +439,122 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
     };
     assert_eq!(choices(&a), choices(&b));
 }
+
+#[test]
+fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
+    use RebalancerKind::{AutoToday, Nr, PlusOne, RlNoForecast};
+    use fleetrl::eval::ScenarioSource as _;
+    let policy = Arc::new(load(&fixture("tiny_5x5.onnx")).unwrap());
+    let source = small_city(800);
+    let spec = EvalSpec {
+        trips: 800,
+        rebalancers: vec![AutoToday, RlNoForecast, PlusOne, Nr],
+        seeds: 3,
+        first_seed: 0,
+        sim: Config {
+            vehicles: 40,
+            rebalance_interval_min: 30,
+            ..Config::default()
+        },
+        rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        policy: Some(policy),
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
+    };
+    let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
+    let today = &a.rebalancers[0];
+    assert_eq!(today.name, "auto-today");
+    let mut switched = None;
+    for (i, day) in today.per_seed.iter().enumerate() {
+        let trips = source.day(spec.trips, day.seed);
+        let first_min = (trips.trips()[0].time_s / 60.0).ceil() as u32;
+        assert!(
+            !day.auto_today.is_empty(),
+            "a day of 800 requests is chosen on"
+        );
+        let mut last = first_min;
+        for c in &day.auto_today {
+            // Every 3 h from the day's first request, on the requests made before then.
+            assert!(c.minute >= last + eval::AUTO_TODAY_EVERY_MIN, "{c:?}");
+            last = c.minute;
+            let before = trips
+                .trips()
+                .iter()
+                .filter(|t| t.time_s < c.minute as f64 * 60.0)
+                .count();
+            assert_eq!(c.trips, before);
+            let names: Vec<&str> = c.choice.scores.iter().map(|s| s.0).collect();
+            assert_eq!(names, ["rl-no-forecast", "plus-one", "nr"]);
+            assert!(c.choice.replays <= eval::AUTO_TODAY_MAX_REPLAYS);
+        }
+        // A day that never leaves the policy is the policy's, run for run.
+        if day
+            .auto_today
+            .iter()
+            .all(|c| c.choice.picked == RlNoForecast)
+        {
+            assert_eq!(day.report, a.rebalancers[1].per_seed[i].report);
+        } else if switched.is_none() {
+            switched = Some(day.seed);
+        }
+    }
+    // The untrained policy asks for a random share of the free vehicles: on this city a
+    // baseline serves some day's first hours better.
+    let seed = switched.expect("a day where auto-today changed");
+    let frames = |kind| eval::record_day(&source, &spec, kind, seed).unwrap();
+    let (ran, policy) = (frames(AutoToday), frames(RlNoForecast));
+    let choices = &today
+        .per_seed
+        .iter()
+        .find(|d| d.seed == seed)
+        .unwrap()
+        .auto_today;
+    let first = choices
+        .iter()
+        .find(|c| c.choice.picked != RlNoForecast)
+        .unwrap();
+    // Until its first change it decides as the policy does; from then until its next choice,
+    // as what it chose.
+    for (f, p) in ran
+        .iter()
+        .zip(&policy)
+        .take_while(|(f, _)| f.minute < first.minute)
+    {
+        assert_eq!(f.rebalancing, p.rebalancing, "minute {}", f.minute);
+    }
+    let until = choices
+        .iter()
+        .find(|c| c.minute > first.minute)
+        .map_or(u32::MAX, |c| c.minute);
+    let after: Vec<_> = ran
+        .iter()
+        .filter(|f| f.minute >= first.minute && f.minute < until)
+        .collect();
+    assert!(!after.is_empty());
+    for f in after {
+        match first.choice.picked {
+            Nr => assert_eq!(f.rebalancing.total(), 0, "minute {}", f.minute),
+            // +1: a request in the cell of every recent one, up to the free vehicles.
+            PlusOne => {
+                let (want, free) = (f.waiting_requests.total(), f.free_vehicles.total());
+                let asked = f.rebalancing.total();
+                if want <= free {
+                    assert_eq!(asked, want, "minute {}", f.minute);
+                } else {
+                    assert!(asked <= free, "minute {}", f.minute);
+                }
+            }
+            k => panic!("{k:?} is not a candidate"),
+        }
+    }
+    let b = eval::evaluate(&source, &spec, &|| {}).unwrap();
+    let log = |r: &eval::EvalReport| {
+        r.rebalancers[0]
+            .per_seed
+            .iter()
+            .map(|d| d.auto_today.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(log(&a), log(&b));
+}

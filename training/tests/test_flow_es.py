@@ -152,8 +152,33 @@ def test_a_fixed_gate_and_the_survey(tmp_path):
     assert "all 2 days" in stdout
 
 
+def test_a_density_gate_opens_below_its_fleet_per_cell_and_shuts_above(tmp_path):
+    out = tmp_path / "density"
+    flow_es_run("--out", str(out), "--density-gate", "0.25,1")
+    policy = out / "policy.onnx"
+    props = {p.key: p.value for p in onnx.load(str(policy)).metadata_props}
+    assert "open at 0.25 and shut at 1.0 vehicles a cell" in props["fleetrl.flow_es"]
+    fixture = json.loads(policy.with_suffix(".parity.json").read_text())
+    obs = np.array([c["obs"] for c in fixture["cases"]], dtype=np.float32)[:4].repeat(4, axis=0)
+    # The last input is the fleet per cell (fleetrl's fleet_density): 8, 15, 25 and 100 vehicles
+    # over 25 cells.
+    per_cell = np.tile([8 / 25, 15 / 25, 1.0, 4.0], 4)
+    obs[:, -1] = [flow_es.fleet_density(f) for f in per_cell]
+    flow = np.clip(actions(policy, obs)[:, CELLS + 1], 0.0, 1.0)
+    lo, hi = flow_es.fleet_density(0.25), flow_es.fleet_density(1.0)
+    want = np.clip((hi - obs[:, -1]) / (hi - lo), 0.0, 1.0)
+    np.testing.assert_allclose(flow, want, atol=1e-5)
+    assert (flow[per_cell >= 1.0] == 0).all() and (flow[per_cell < 1.0] > 0.4).all()
+
+
 def test_refuses_bad_options(monkeypatch, capsys):
-    for bad in (["--pairs", "0"], ["--fixed-gate", "2"], ["--head", "placement"]):
+    for bad in (
+        ["--pairs", "0"],
+        ["--fixed-gate", "2"],
+        ["--head", "placement"],
+        ["--density-gate", "1,0.5"],
+        ["--density-gate", "0.5"],
+    ):
         monkeypatch.setattr(sys, "argv", ["flow_es.py", "--init-from", "x", "--out", "y", *bad])
         with pytest.raises(SystemExit):
             flow_es.parse_args()

@@ -5,6 +5,8 @@
 //! common to all of them (common random numbers: differences come from the rebalancers).
 //! Seeds x rebalancers run in parallel on rayon's pool.
 
+mod auto;
+
 use crate::demand::Scenario;
 pub use crate::demand::source::{
     FileSource, Routing, ScenarioSource, SyntheticSource, WorldsSource,
@@ -19,6 +21,11 @@ use crate::rebalance::{
 };
 use crate::rng::SimRng;
 use crate::sim::{self, Config, Simulator};
+pub use auto::{
+    AUTO_CANDIDATES, AUTO_JITTER_S, AUTO_MAX_REPLAYS, AUTO_MIN_REPLAYS, AUTO_MIN_TRIPS,
+    AUTO_REPLAY_TRIPS, AUTO_TODAY_CANDIDATES, AUTO_TODAY_EVERY_MIN, AUTO_TODAY_MAX_REPLAYS, AUTO_Z,
+    AutoToday, Choice, TodayChoice, TodayLog, choose, choose_among, pick, qualified,
+};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -44,11 +51,14 @@ pub enum RebalancerKind {
     /// The learned policy without a forecast (it reads `R_t` in its place): what the service
     /// serves before it has recorded a day.
     RlNoForecast,
+    /// The learned policy without a forecast, or a baseline that needs none, whichever served
+    /// the day so far best ([`AutoToday`]): `auto` where there are no other days.
+    AutoToday,
 }
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 11] = [
+    pub const KNOWN: [RebalancerKind; 12] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -60,6 +70,7 @@ impl RebalancerKind {
         Self::Auto,
         Self::RlPrior,
         Self::RlNoForecast,
+        Self::AutoToday,
     ];
 
     /// The baselines: every rebalancer but the learned ones.
@@ -71,7 +82,10 @@ impl RebalancerKind {
 
     /// Whether it runs the learned policy (and needs [`EvalSpec::policy`]).
     pub fn needs_policy(self) -> bool {
-        matches!(self, Self::Rl | Self::RlNoForecast | Self::Auto)
+        matches!(
+            self,
+            Self::Rl | Self::RlNoForecast | Self::Auto | Self::AutoToday
+        )
     }
 
     /// Whether it needs a forecast from other days (a file scenario's `--history`).
@@ -92,6 +106,7 @@ impl RebalancerKind {
             Self::Auto => "auto",
             Self::RlPrior => "rl-prior",
             Self::RlNoForecast => "rl-no-forecast",
+            Self::AutoToday => "auto-today",
         }
     }
 
@@ -109,6 +124,7 @@ impl RebalancerKind {
             Self::Auto => "auto",
             Self::RlPrior => "RL-prior",
             Self::RlNoForecast => "RL-noF",
+            Self::AutoToday => "auto-today",
         }
     }
 }
@@ -194,6 +210,9 @@ pub struct SeedResult {
     /// What `auto` chose for this seed's day, and why.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub auto: Option<Choice>,
+    /// What `auto-today` chose at each of its choices over the day, and why.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub auto_today: Vec<TodayChoice>,
     #[serde(flatten)]
     pub report: RunReport,
 }
@@ -261,252 +280,48 @@ fn build(
                 .rescaled_for(training.trips().len(), day.trips().len()),
         ),
         RebalancerKind::Auto => unreachable!("auto runs its choice, resolved by `choose` first"),
+        RebalancerKind::AutoToday => {
+            unreachable!("auto-today chooses as the day goes, resolved to an `AutoToday`")
+        }
     }
 }
 
-/// The rebalancers `auto` chooses among, ties to the earlier: the learned policy, the
-/// heuristics the product is compared with, and no rebalancing at all.
-pub const AUTO_CANDIDATES: [RebalancerKind; 5] = [
-    RebalancerKind::Rl,
-    RebalancerKind::PlusOne,
-    RebalancerKind::TSar,
-    RebalancerKind::Mcf,
-    RebalancerKind::Nr,
-];
-/// `auto` splits its history this many trips over a half-day replay's size times (at least
-/// [`AUTO_MIN_REPLAYS`] and at most [`AUTO_MAX_REPLAYS`] random splits, each replaying both
-/// halves, each way): small days, whose outcomes vary most, get the most splits.
-pub const AUTO_REPLAY_TRIPS: usize = 200_000;
-pub const AUTO_MIN_REPLAYS: usize = 2;
-pub const AUTO_MAX_REPLAYS: usize = 40;
-/// With fewer trips in a half of the history `auto` has nothing to go on and runs `rl`.
-pub const AUTO_MIN_TRIPS: usize = 20;
-/// A trip drawn again to fill a replay moves by up to this many seconds either way.
-pub const AUTO_JITTER_S: f64 = 900.0;
-/// Standard errors by which a baseline must beat the policy on the history to replace it.
-pub const AUTO_Z: f64 = 3.0;
-
-/// What `auto` chose for one day, and why.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct Choice {
-    pub picked: RebalancerKind,
-    /// Per candidate, in [`AUTO_CANDIDATES`] order: the objective per trip on the halves of
-    /// the history, each at most the scored day's size with the fleet scaled to it (empty when
-    /// the history was too small).
-    pub scores: Vec<(&'static str, f64)>,
-    /// The same on the halves filled up to the scored day's size, with its fleet (the same
-    /// days as `scores` when a half has the scored day's trips).
-    pub filled_scores: Vec<(&'static str, f64)>,
-    /// Random splits of the history replayed (both ways the same splits).
-    pub replays: usize,
+/// A rebalancer for one run, and where it says what it chose.
+struct Resolved {
+    rebalancer: Box<dyn Rebalancer>,
+    /// `auto`'s choice, made before the day.
+    auto: Option<Choice>,
+    /// `auto-today`'s choices, made as the day goes.
+    today: Option<TodayLog>,
 }
 
-/// `auto`'s choice for a day of `trips` trips served by `vehicles` (and `dispatcher`): the
-/// policy, unless a candidate of [`AUTO_CANDIDATES`] has a lower objective per trip on
-/// `history` (the forecast's other days, never the scored day) beyond the replays' noise,
-/// however the history is made into days like the scored one.
-///
-/// Each replay splits the history at random (from `seed` and the replay) into two halves and
-/// runs each with the other half as its forecast's history, two ways:
-/// - *halves*: the half as it is, cut to the scored day's trips, and the fleet scaled to its
-///   trips: the scored day's trips per vehicle, over fewer vehicles a cell when the history is
-///   small;
-/// - *filled*: the half filled up to the scored day's trips with its own trips drawn again,
-///   each moved by up to [`AUTO_JITTER_S`], and the scored day's fleet: its vehicles a cell,
-///   over demand that repeats itself.
-///
-/// Every candidate runs on the same splits and seeds. A baseline replaces the policy only when
-/// it is better beyond the noise both ways; of those, the one lowest against the policy on
-/// average ([`pick`]). A history with fewer than [`AUTO_MIN_TRIPS`] trips a half
-/// gives the policy.
-///
-/// # Errors
-/// The simulation's error.
-pub fn choose(
-    history: &Scenario,
-    trips: usize,
-    vehicles: usize,
-    dispatcher: DispatcherKind,
-    spec: &EvalSpec,
-    seed: u64,
-) -> Result<Choice, Error> {
-    let n = history.trips().len();
-    if n < 2 * AUTO_MIN_TRIPS || trips == 0 {
-        return Ok(Choice {
-            picked: RebalancerKind::Rl,
-            scores: Vec::new(),
-            filled_scores: Vec::new(),
-            replays: 0,
-        });
-    }
-    // Both ways run the same splits; the halves' days are the smaller, so they set how many.
-    let replays = AUTO_REPLAY_TRIPS
-        .div_ceil(trips.min(n / 2))
-        .clamp(AUTO_MIN_REPLAYS, AUTO_MAX_REPLAYS);
-    let run = |fill| {
-        replay_scores(
-            history, trips, vehicles, dispatcher, spec, seed, replays, fill,
-        )
-    };
-    let halves = run(false)?;
-    // A half as big as the scored day is cut, not filled: the two ways are the same days.
-    let filled = if trips <= n / 2 {
-        halves.clone()
-    } else {
-        run(true)?
-    };
-    let best = pick(&[&halves, &filled], AUTO_Z);
-    let named = |per: &[Vec<f64>]| {
-        AUTO_CANDIDATES
-            .iter()
-            .zip(per)
-            .map(|(k, xs)| (k.name(), mean(xs)))
-            .collect()
-    };
-    Ok(Choice {
-        picked: AUTO_CANDIDATES[best],
-        scores: named(&halves),
-        filled_scores: named(&filled),
-        replays,
-    })
-}
-
-/// Every candidate's objective per trip on each of `replays` splits of `history` (see
-/// [`choose`]), the mean of the split's two halves: `per[c][k]`. The halves of a split are
-/// complements, so the split, not the half, is the unit the noise is measured in.
-#[allow(clippy::too_many_arguments)]
-fn replay_scores(
-    history: &Scenario,
-    trips: usize,
-    vehicles: usize,
-    dispatcher: DispatcherKind,
-    spec: &EvalSpec,
-    seed: u64,
-    replays: usize,
-    fill: bool,
-) -> Result<Vec<Vec<f64>>, Error> {
-    use rand::seq::SliceRandom;
-    use rand::{RngExt, SeedableRng};
-    let n = history.trips().len();
-    let m = if fill { trips } else { trips.min(n / 2) };
-    let day_of = |trips: Vec<crate::demand::Trip>| {
-        Scenario::new(
-            history.name.clone(),
-            Arc::clone(&history.network),
-            history.grid,
-            trips,
-        )
-        .expect("trips of a valid day make a valid day")
-    };
-    let (lo, hi) = history
-        .trips()
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), t| {
-            (a.min(t.time_s), b.max(t.time_s))
-        });
-    // Per replay, per half: the day replayed and the other half, its forecast's history.
-    let splits: Vec<[(Scenario, Scenario); 2]> = (0..replays as u64)
-        .map(|r| {
-            let mut all = history.trips().to_vec();
-            let mut rng = SimRng::seed_from_u64(seed ^ 0xA070_5E1E_C7ED ^ (r << 40));
-            all.shuffle(&mut rng);
-            let second = all.split_off(n / 2);
-            let mut draw = |from: &[crate::demand::Trip]| {
-                let mut out: Vec<_> = from[..m.min(from.len())].to_vec();
-                while out.len() < m {
-                    let mut t = from[rng.random_range(0..from.len())];
-                    t.time_s =
-                        (t.time_s + rng.random_range(-AUTO_JITTER_S..AUTO_JITTER_S)).clamp(lo, hi);
-                    out.push(t);
-                }
-                day_of(out)
-            };
-            let (a, b) = (draw(&all), draw(&second));
-            [(a, day_of(second)), (b, day_of(all))]
-        })
-        .collect();
-    let fleet = ((vehicles as f64 * m as f64 / trips as f64).round() as usize).max(1);
-    let runs: Vec<(usize, usize, usize)> = (0..AUTO_CANDIDATES.len())
-        .flat_map(|c| (0..replays).flat_map(move |r| (0..2).map(move |h| (c, r, h))))
-        .collect();
-    let scores: Vec<Result<f64, Error>> = runs
-        .par_iter()
-        .map(|&(c, r, h)| {
-            let kind = AUTO_CANDIDATES[c];
-            let (day, other) = (&splits[r][h].0, &splits[r][h].1);
-            let cfg = Config {
-                seed: seed.wrapping_mul(1_000).wrapping_add((2 * r + h) as u64),
-                vehicles: fleet,
-                ..spec.sim.clone()
-            };
-            let mut reb = build(kind, day, other, spec);
-            let report = Simulator::with_dispatcher(day, cfg, dispatcher.build())
-                .and_then(|mut sim| sim.run(reb.as_mut()))
-                .map_err(|source| Error::Sim {
-                    seed,
-                    rebalancer: kind.name(),
-                    source,
-                })?;
-            Ok(report.objective(spec.objective, spec.lambda) / m as f64)
-        })
-        .collect();
-    let mut per: Vec<Vec<f64>> = vec![vec![0.0; replays]; AUTO_CANDIDATES.len()];
-    for (&(c, r, _), score) in runs.iter().zip(scores) {
-        per[c][r] += score? / 2.0;
-    }
-    Ok(per)
-}
-
-fn mean(xs: &[f64]) -> f64 {
-    xs.iter().sum::<f64>() / xs.len() as f64
-}
-
-/// Which candidates beat the policy beyond the noise over paired scores (`per[c][k]`:
-/// candidate `c` on replay `k`, lower is better; candidate 0 is the policy, never qualified):
-/// the paired difference's mean plus `z` standard errors is below zero.
-pub fn qualified(per: &[Vec<f64>], z: f64) -> Vec<bool> {
-    let policy = &per[0];
-    let k = policy.len();
-    let mut out = vec![false; per.len()];
-    for c in 1..per.len() {
-        let d: Vec<f64> = per[c].iter().zip(policy).map(|(x, y)| x - y).collect();
-        let m = mean(&d);
-        let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (k - 1).max(1) as f64;
-        out[c] = m + z * (var / k as f64).sqrt() < 0.0;
-    }
-    out
-}
-
-/// `auto`'s rule over the ways of replaying the history (`ways[w][c][k]`, see [`qualified`]):
-/// of the candidates qualified over the policy in every way, the lowest against the policy
-/// (its mean over the policy's, summed over the ways); the policy (0) when none is.
-pub fn pick(ways: &[&[Vec<f64>]], z: f64) -> usize {
-    let ok: Vec<Vec<bool>> = ways.iter().map(|per| qualified(per, z)).collect();
-    let against = |c: usize| {
-        ways.iter()
-            .map(|per| mean(&per[c]) / mean(&per[0]))
-            .sum::<f64>()
-    };
-    (1..ways[0].len())
-        .filter(|&c| ok.iter().all(|o| o[c]))
-        .map(|c| (c, against(c)))
-        .min_by(|x, y| x.1.total_cmp(&y.1))
-        .map_or(0, |(c, _)| c)
-}
-
-/// The rebalancer `kind` runs on `day` under `seed`: `auto` resolved to its choice.
+/// The rebalancer `kind` runs on `day` under `seed`: `auto` resolved to its choice,
+/// `auto-today` to an [`AutoToday`].
 fn resolve(
     kind: RebalancerKind,
     source: &dyn ScenarioSource,
     spec: &EvalSpec,
     (day, training): (&Scenario, &Scenario),
     seed: u64,
-) -> Result<(Box<dyn Rebalancer>, Option<Choice>), Error> {
-    if kind != RebalancerKind::Auto {
-        return Ok((build(kind, day, training, spec), None));
-    }
+) -> Result<Resolved, Error> {
     let vehicles = source.fleet(seed).unwrap_or(spec.sim.vehicles);
     let dispatcher = source.dispatcher(seed).unwrap_or(spec.dispatcher);
+    if kind == RebalancerKind::AutoToday {
+        let log = TodayLog::default();
+        let rebalancer = AutoToday::new(day, vehicles, dispatcher, spec, seed, Arc::clone(&log));
+        return Ok(Resolved {
+            rebalancer: Box::new(rebalancer),
+            auto: None,
+            today: Some(log),
+        });
+    }
+    if kind != RebalancerKind::Auto {
+        return Ok(Resolved {
+            rebalancer: build(kind, day, training, spec),
+            auto: None,
+            today: None,
+        });
+    }
     let choice = choose(
         training,
         day.trips().len(),
@@ -515,7 +330,11 @@ fn resolve(
         spec,
         seed,
     )?;
-    Ok((build(choice.picked, day, training, spec), Some(choice)))
+    Ok(Resolved {
+        rebalancer: build(choice.picked, day, training, spec),
+        auto: Some(choice),
+        today: None,
+    })
 }
 
 /// The run of `day` under `seed`: the spec's settings with the fleet and dispatcher the source
@@ -597,7 +416,7 @@ pub fn record_day(
     }
     let (day, training) = (source.day(spec.trips, seed), source.training_day(seed));
     let mut rec = Recording {
-        inner: resolve(kind, source, spec, (&day, &training), seed)?.0,
+        inner: resolve(kind, source, spec, (&day, &training), seed)?.rebalancer,
         day: &day,
         frames: Vec::new(),
     };
@@ -640,35 +459,35 @@ pub fn evaluate(
     let jobs: Vec<(usize, usize)> = (0..seeds.len())
         .flat_map(|s| (0..spec.rebalancers.len()).map(move |k| (s, k)))
         .collect();
-    let runs: Vec<Result<(RunReport, Option<Choice>), Error>> = jobs
+    let runs: Vec<Result<SeedResult, Error>> = jobs
         .par_iter()
         .map(|&(s, k)| {
             let kind = spec.rebalancers[k];
             let (day, training) = &days[s];
-            let out = resolve(kind, source, spec, (day, training), seeds[s]).and_then(
-                |(mut reb, choice)| {
-                    simulator(source, spec, day, seeds[s])
-                        .and_then(|mut sim| sim.run(reb.as_mut()))
-                        .map(|report| (report, choice))
-                        .map_err(|source| Error::Sim {
-                            seed: seeds[s],
-                            rebalancer: kind.name(),
-                            source,
-                        })
-                },
-            );
+            let out = resolve(kind, source, spec, (day, training), seeds[s]).and_then(|mut r| {
+                simulator(source, spec, day, seeds[s])
+                    .and_then(|mut sim| sim.run(r.rebalancer.as_mut()))
+                    .map(|report| SeedResult {
+                        seed: seeds[s],
+                        auto: r.auto,
+                        auto_today: r.today.map_or_else(Vec::new, |log| {
+                            std::mem::take(&mut *log.lock().unwrap_or_else(|p| p.into_inner()))
+                        }),
+                        report,
+                    })
+                    .map_err(|source| Error::Sim {
+                        seed: seeds[s],
+                        rebalancer: kind.name(),
+                        source,
+                    })
+            });
             progress();
             out
         })
         .collect();
     let mut per_kind: Vec<Vec<SeedResult>> = vec![Vec::new(); spec.rebalancers.len()];
-    for (&(s, k), run) in jobs.iter().zip(runs) {
-        let (report, auto) = run?;
-        per_kind[k].push(SeedResult {
-            seed: seeds[s],
-            auto,
-            report,
-        });
+    for (&(_, k), run) in jobs.iter().zip(runs) {
+        per_kind[k].push(run?);
     }
     let mut rebalancers: Vec<RebalancerResult> = spec
         .rebalancers
@@ -764,6 +583,9 @@ impl RebalancerResult {
     /// What `auto` ran, over the seeds: `auto ran rl on 8 of 10 days, mcf on 2 (chosen on the
     /// history)`; `None` for the other rebalancers.
     pub fn auto_summary(&self) -> Option<String> {
+        if self.name == RebalancerKind::AutoToday.name() {
+            return Some(self.auto_today_summary());
+        }
         let picks: Vec<RebalancerKind> = self
             .per_seed
             .iter()
@@ -790,6 +612,48 @@ impl RebalancerResult {
             self.label,
             counts.join(", ")
         ))
+    }
+}
+
+impl RebalancerResult {
+    /// What `auto-today` ran: `auto-today kept rl-no-forecast all day on 8 of 10 days, changed
+    /// on 2 (first to nr on 2); it chooses every 3 h on the day's requests so far`.
+    fn auto_today_summary(&self) -> String {
+        let kept = AUTO_TODAY_CANDIDATES[0];
+        let first_changes: Vec<RebalancerKind> = self
+            .per_seed
+            .iter()
+            .filter_map(|s| {
+                s.auto_today
+                    .iter()
+                    .map(|c| c.choice.picked)
+                    .find(|&k| k != kept)
+            })
+            .collect();
+        let n = self.per_seed.len();
+        let changed = if first_changes.is_empty() {
+            String::new()
+        } else {
+            let to: Vec<String> = AUTO_TODAY_CANDIDATES[1..]
+                .iter()
+                .map(|&k| (k, first_changes.iter().filter(|&&p| p == k).count()))
+                .filter(|&(_, c)| c > 0)
+                .map(|(k, c)| format!("to {} on {c}", k.name()))
+                .collect();
+            format!(
+                ", changed on {} (first {})",
+                first_changes.len(),
+                to.join(", ")
+            )
+        };
+        format!(
+            "{} kept {} all day on {} of {n} days{changed}; it chooses every {} h on the day's \
+             requests so far",
+            self.label,
+            kept.name(),
+            n - first_changes.len(),
+            AUTO_TODAY_EVERY_MIN as f64 / 60.0
+        )
     }
 }
 
