@@ -209,6 +209,29 @@ fn auto_choose(c: &mut Criterion) {
             )
         })
     });
+    // `auto-today` over a whole day: the day itself, its choices every 3 h on its requests so
+    // far (3 candidates x at most 10 splits x 2 halves, two ways) and the runs between them.
+    let day = source.day(1_500, 0);
+    let today = EvalSpec {
+        rebalancers: vec![eval::RebalancerKind::AutoToday],
+        ..spec.clone()
+    };
+    g.bench_function("auto_today_day_1500_trips", |b| {
+        b.iter(|| {
+            let log = eval::TodayLog::default();
+            let mut reb = eval::AutoToday::new(&day, 100, today.dispatcher, &today, 0, log.clone());
+            let mut sim = fleetrl::sim::Simulator::new(
+                &day,
+                fleetrl::sim::Config {
+                    seed: 0,
+                    ..today.sim.clone()
+                },
+            )
+            .unwrap();
+            black_box(sim.run(&mut reb).unwrap().rebalancing_issued);
+            black_box(log.lock().unwrap().len())
+        })
+    });
     g.finish();
 }
 
