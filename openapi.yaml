@@ -556,8 +556,8 @@ components:
               nullable: true
               required: [day, days, so_far, trips, vehicles, picked, scores, filled_scores, replays]
               properties:
-                day: {type: string, description: "The latest recorded local date replayed."}
-                days: {type: integer, description: "The recorded days replayed, pooled (the latest week's)."}
+                day: {type: string, description: "The latest recorded local date replayed (with so_far: today)."}
+                days: {type: integer, description: "The recorded days replayed, pooled (the latest week's; with so_far: 1)."}
                 so_far: {type: boolean, description: "Chosen on the requests of day so far (no recorded day is over yet), among rl-no-forecast, plus-one and nr (fleetrl eval's auto-today)."}
                 trips: {type: integer, description: "Trips of a day: the pooled days' mean (with so_far, the day's so far)."}
                 vehicles: {type: integer, description: "The fleet of the interval that started the choice (the halves way scales it to the trips replayed)."}

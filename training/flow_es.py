@@ -260,6 +260,8 @@ def parse_args() -> argparse.Namespace:
     )
     args = p.parse_args()
     if args.density_gate is not None:
+        if args.fixed_gate is not None or args.head != "flow":
+            p.error("--density-gate: the flow share's gate alone (not with --fixed-gate or --head)")
         try:
             full, shut = (float(x) for x in args.density_gate.split(","))
         except ValueError:

@@ -177,7 +177,11 @@ impl Rebalancer for AutoToday {
     fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction {
         if obs.minute >= self.next_min {
             self.choose_now(obs.minute);
-            self.next_min = obs.minute + AUTO_TODAY_EVERY_MIN;
+            // The next span of the day's grid from its first request (as the service counts
+            // them), whatever the rebalance interval.
+            while self.next_min <= obs.minute {
+                self.next_min += AUTO_TODAY_EVERY_MIN;
+            }
         }
         self.current.decide(obs, rng)
     }

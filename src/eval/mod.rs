@@ -646,9 +646,19 @@ impl RebalancerResult {
                 to.join(", ")
             )
         };
+        let unchosen = self
+            .per_seed
+            .iter()
+            .filter(|s| s.auto_today.is_empty())
+            .count();
+        let unchosen = if unchosen == 0 {
+            String::new()
+        } else {
+            format!(" ({unchosen} with no choice: too few requests)")
+        };
         format!(
-            "{} kept {} all day on {} of {n} days{changed}; it chooses every {} h on the day's \
-             requests so far",
+            "{} kept {} all day on {} of {n} days{unchosen}{changed}; it chooses every {} h on \
+             the day's requests so far",
             self.label,
             kept.name(),
             n - first_changes.len(),

@@ -51,7 +51,8 @@ impl Chosen {
             K::TSar => config::Rebalancer::TSar,
             K::Mcf => config::Rebalancer::Mcf,
             K::Nr => config::Rebalancer::None,
-            // The policy, and the kinds that are not candidates (eval::AUTO_CANDIDATES).
+            // The policy, with or without a forecast (auto-today's candidate: before a
+            // recorded day there is none), and the kinds that are not candidates.
             _ => config::Rebalancer::Rl,
         }
     }
@@ -376,6 +377,11 @@ mod tests {
             .map(|&k| chosen(k).rebalancer().name())
             .collect();
         assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "none"]);
+        let today: Vec<&str> = eval::AUTO_TODAY_CANDIDATES
+            .iter()
+            .map(|&k| chosen(k).rebalancer().name())
+            .collect();
+        assert_eq!(today, ["rl", "plus-one", "none"]);
     }
 
     #[test]

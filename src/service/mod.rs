@@ -606,6 +606,11 @@ impl App {
                 }
                 None => {
                     let day = rec.day(today);
+                    // Too few requests yet to replay: the policy goes on, and a later
+                    // interval tries.
+                    if day.requests.len() < 2 * crate::eval::AUTO_MIN_TRIPS {
+                        return;
+                    }
                     let Some(first) = day.requests.iter().map(|r| r.requested_at).reduce(f64::min)
                     else {
                         return;
@@ -654,10 +659,11 @@ impl App {
                         vehicles = c.vehicles,
                         picked = c.choice.picked.name(),
                         replays = c.choice.replays,
-                        "auto: chosen on the recorded day"
+                        "auto: chosen on {}",
+                        if c.so_far { "the day so far" } else { "the recorded days" }
                     );
                 }
-                Err(e) => tracing::warn!(error = %e, "auto: no choice on the recorded day"),
+                Err(e) => tracing::warn!(error = %e, "auto: no choice"),
             },
         );
     }

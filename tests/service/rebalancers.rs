@@ -171,8 +171,12 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
             .await;
         assert_eq!(st, 202, "{v}");
         if k == 17 {
+            // 10:50: no choice was started at 09:00 or 10:00 (none is running or failed).
             let (_, m) = c.get("/v1/model").await;
-            assert!(model(m)["auto"]["chosen"].is_null(), "before 3 h");
+            let m = model(m);
+            assert!(m["auto"]["chosen"].is_null(), "before 3 h: {m}");
+            assert_eq!(m["auto"]["running"], false, "{m}");
+            assert!(m["auto"]["error"].is_null(), "{m}");
         }
     }
     let m = chosen_on("2025-12-13", true).await;
@@ -195,7 +199,8 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
         p => p,
     };
     assert_eq!(m["auto"]["serving"], serving, "{m}");
-    // Day 2's first interval is decided by the policy and starts the choice on day 1.
+    // Day 2's first interval is decided by the choice so far and starts the choice on day 1,
+    // over.
     let (_, v) = c.post("/v1/snapshots", &manhattan(T0 + DAY)).await;
     assert!(v["advice_id"].is_string(), "{v}");
     let m = chosen_on("2025-12-13", false).await;

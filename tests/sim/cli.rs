@@ -351,7 +351,7 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         "{stdout}"
     );
     assert!(
-        stdout.contains("auto-today kept rl-no-forecast all day on 2 of 2 days"),
+        stdout.contains("auto-today kept rl-no-forecast all day on 2 of 2 days; it chooses"),
         "{stdout}"
     );
     // With another day as history, t-SAR and MCF run on it.

@@ -473,11 +473,15 @@ fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
             !day.auto_today.is_empty(),
             "a day of 800 requests is chosen on"
         );
-        let mut last = first_min;
+        let mut last = 0;
         for c in &day.auto_today {
-            // Every 3 h from the day's first request, on the requests made before then.
-            assert!(c.minute >= last + eval::AUTO_TODAY_EVERY_MIN, "{c:?}");
-            last = c.minute;
+            // At the first decision of a 3 h span from the day's first request (a span may be
+            // skipped, never two chosen), on the requests made before then.
+            let span = (c.minute - first_min) / eval::AUTO_TODAY_EVERY_MIN;
+            let start = first_min + span * eval::AUTO_TODAY_EVERY_MIN;
+            assert!(span > last, "{c:?}");
+            assert_eq!(c.minute, start.div_ceil(30) * 30, "{c:?}");
+            last = span;
             let before = trips
                 .trips()
                 .iter()
@@ -502,6 +506,12 @@ fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
     // The untrained policy asks for a random share of the free vehicles: on this city a
     // baseline serves some day's first hours better.
     let seed = switched.expect("a day where auto-today changed");
+    let line = today.auto_summary().unwrap();
+    assert!(
+        line.starts_with("auto-today kept rl-no-forecast all day on")
+            && line.contains("changed on"),
+        "{line}"
+    );
     let frames = |kind| eval::record_day(&source, &spec, kind, seed).unwrap();
     let (ran, policy) = (frames(AutoToday), frames(RlNoForecast));
     let choices = &today

@@ -178,6 +178,8 @@ def test_refuses_bad_options(monkeypatch, capsys):
         ["--head", "placement"],
         ["--density-gate", "1,0.5"],
         ["--density-gate", "0.5"],
+        ["--density-gate", "0.25,1", "--fixed-gate", "1"],
+        ["--density-gate", "0.25,1", "--head", "count"],
     ):
         monkeypatch.setattr(sys, "argv", ["flow_es.py", "--init-from", "x", "--out", "y", *bad])
         with pytest.raises(SystemExit):
