@@ -218,6 +218,22 @@ pub struct Inputs {
 /// Days with no trip to replay, no fleet, a network without WGS84 coordinates, or the
 /// simulation's error, as a message.
 pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
+    replay(days, false, inputs)
+}
+
+/// `fleetrl eval`'s `auto-today` on `day`, a day still under way: its requests so far (those
+/// with a destination in the area), served by the fleet of now, among
+/// [`eval::AUTO_TODAY_CANDIDATES`] (the policy without a forecast, +1, none: no recorded day
+/// is over to forecast from).
+///
+/// # Errors
+/// As [`choose`], and fewer than twice [`eval::AUTO_MIN_TRIPS`] requests so far.
+pub fn choose_today(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
+    replay(std::slice::from_ref(day), true, inputs)
+}
+
+/// The choice on `days` pooled: [`choose`]'s, or with `so_far` [`choose_today`]'s.
+fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String> {
     let net = &inputs.network;
     let proj = net
         .projection()
@@ -236,6 +252,12 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
         .collect();
     let date = days.first().map_or_else(String::new, |d| date_of(d.day));
     let trips = pooled.len() / days.len().max(1);
+    if so_far && (trips < 2 * eval::AUTO_MIN_TRIPS || vehicles == 0) {
+        return Err(format!(
+            "{date}: {trips} trips so far and a fleet of {vehicles} to replay (at least {} trips)",
+            2 * eval::AUTO_MIN_TRIPS
+        ));
+    }
     if trips == 0 || vehicles == 0 {
         return Err(format!(
             "{date}: {} trips over {} days and a fleet of {vehicles} to replay",
@@ -245,7 +267,23 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
     }
     let history =
         Scenario::new(date.clone(), Arc::clone(net), grid, pooled).map_err(|e| e.to_string())?;
-    let spec = spec(trips, sim, inputs);
+    let spec = EvalSpec {
+        trips,
+        rebalancers: Vec::new(),
+        seeds: 1,
+        first_seed: inputs.seed,
+        sim,
+        rr_max_requests: None,
+        objective: inputs.objective,
+        lambda: 0.0,
+        policy: Some(Arc::clone(&inputs.policy)),
+        dispatcher: DispatcherKind::default(),
+    };
+    let (candidates, max_replays): (&[eval::RebalancerKind], usize) = if so_far {
+        (&eval::AUTO_TODAY_CANDIDATES, eval::AUTO_TODAY_MAX_REPLAYS)
+    } else {
+        (&eval::AUTO_CANDIDATES, eval::AUTO_MAX_REPLAYS)
+    };
     // One core: the service goes on answering while it chooses.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(AUTO_THREADS)
@@ -253,7 +291,9 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
         .map_err(|e| e.to_string())?;
     let choice = pool
         .install(|| {
-            eval::choose(
+            eval::choose_among(
+                candidates,
+                max_replays,
                 &history,
                 trips,
                 vehicles,
@@ -266,87 +306,11 @@ pub fn choose(days: &[Day], inputs: &Inputs) -> Result<Chosen, String> {
     Ok(Chosen {
         day: date,
         days: days.len(),
-        so_far: false,
+        so_far,
         trips,
         vehicles,
         choice,
     })
-}
-
-/// `fleetrl eval`'s `auto-today` on `day`, a day still under way: its requests so far (those
-/// with a destination in the area), served by the fleet of now, among
-/// [`eval::AUTO_TODAY_CANDIDATES`] (the policy without a forecast, +1, none: no recorded day
-/// is over to forecast from).
-///
-/// # Errors
-/// As [`choose`].
-pub fn choose_today(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
-    let net = &inputs.network;
-    let proj = net
-        .projection()
-        .ok_or("the road network has no WGS84 coordinates")?;
-    let grid = crate::demand::import::grid_over(net, inputs.nx, inputs.ny);
-    let vehicles = inputs.fleet;
-    let sim = crate::sim::Config {
-        vehicles,
-        rebalance_interval_min: inputs.interval_min,
-        seed: inputs.seed,
-        ..crate::sim::Config::default()
-    };
-    let (trips, _) = day.trips(net, &grid, proj, sim.capacity);
-    let date = date_of(day.day);
-    let n = trips.len();
-    if n < 2 * eval::AUTO_MIN_TRIPS || vehicles == 0 {
-        return Err(format!(
-            "{date}: {n} trips so far and a fleet of {vehicles} to replay (at least {} trips)",
-            2 * eval::AUTO_MIN_TRIPS
-        ));
-    }
-    let history =
-        Scenario::new(date.clone(), Arc::clone(net), grid, trips).map_err(|e| e.to_string())?;
-    let spec = spec(n, sim, inputs);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(AUTO_THREADS)
-        .build()
-        .map_err(|e| e.to_string())?;
-    let choice = pool
-        .install(|| {
-            eval::choose_among(
-                &eval::AUTO_TODAY_CANDIDATES,
-                eval::AUTO_TODAY_MAX_REPLAYS,
-                &history,
-                n,
-                vehicles,
-                DispatcherKind::default(),
-                &spec,
-                inputs.seed,
-            )
-        })
-        .map_err(|e| crate::error_chain(&e))?;
-    Ok(Chosen {
-        day: date,
-        days: 1,
-        so_far: true,
-        trips: n,
-        vehicles,
-        choice,
-    })
-}
-
-/// The evaluation settings a choice replays under.
-fn spec(trips: usize, sim: crate::sim::Config, inputs: &Inputs) -> EvalSpec {
-    EvalSpec {
-        trips,
-        rebalancers: Vec::new(),
-        seeds: 1,
-        first_seed: inputs.seed,
-        sim,
-        rr_max_requests: None,
-        objective: inputs.objective,
-        lambda: 0.0,
-        policy: Some(Arc::clone(&inputs.policy)),
-        dispatcher: DispatcherKind::default(),
-    }
 }
 
 #[cfg(test)]

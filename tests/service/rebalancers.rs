@@ -117,6 +117,25 @@ fn manhattan(time: f64) -> Value {
     serde_json::json!({"time": time, "vehicles": vehicles, "requests": requests})
 }
 
+/// The candidates of an `auto` choice in `GET /v1/model`, in its scores' order.
+fn candidates(chosen: &Value) -> Vec<&str> {
+    chosen["scores"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[0].as_str().unwrap())
+        .collect()
+}
+
+/// The service's rebalancer for eval's name of a choice.
+fn served_as(picked: &str) -> &str {
+    match picked {
+        "nr" => "none",
+        "rl-no-forecast" => "rl",
+        p => p,
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     const DAY: f64 = 86_400.0;
@@ -182,22 +201,15 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     let m = chosen_on("2025-12-13", true).await;
     assert!(m["auto"]["error"].is_null(), "{m}");
     let chosen = &m["auto"]["chosen"];
-    let names: Vec<&str> = chosen["scores"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s[0].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["rl-no-forecast", "plus-one", "nr"], "{m}");
+    assert_eq!(
+        candidates(chosen),
+        ["rl-no-forecast", "plus-one", "nr"],
+        "{m}"
+    );
     // 11:00's interval chose on the requests of 07:50 to 11:00 with a destination in the area.
     let trips = chosen["trips"].as_u64().unwrap();
     assert!((12 * 18..=12 * 19).contains(&trips), "{m}");
-    let picked = chosen["picked"].as_str().unwrap();
-    let serving = match picked {
-        "nr" => "none",
-        "rl-no-forecast" => "rl",
-        p => p,
-    };
+    let serving = served_as(chosen["picked"].as_str().unwrap());
     assert_eq!(m["auto"]["serving"], serving, "{m}");
     // Day 2's first interval is decided by the choice so far and starts the choice on day 1,
     // over.
@@ -219,18 +231,19 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     assert_eq!(chosen["vehicles"], 30, "{m}");
     // Every recorded request has a destination inside the area: 288 a day.
     assert_eq!(chosen["trips"], 24 * 12, "{m}");
-    let names: Vec<&str> = chosen["scores"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s[0].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["rl", "plus-one", "t-sar", "mcf", "nr"], "{m}");
+    assert_eq!(
+        candidates(chosen),
+        ["rl", "plus-one", "t-sar", "mcf", "nr"],
+        "{m}"
+    );
     assert_eq!(chosen["filled_scores"].as_array().unwrap().len(), 5, "{m}");
     assert!(chosen["replays"].as_u64().unwrap() >= 2, "{m}");
     let serving = m["auto"]["serving"].as_str().unwrap().to_string();
-    let picked = chosen["picked"].as_str().unwrap();
-    assert_eq!(serving, if picked == "nr" { "none" } else { picked }, "{m}");
+    assert_eq!(
+        serving,
+        served_as(chosen["picked"].as_str().unwrap()),
+        "{m}"
+    );
     assert_eq!(
         c.metric(&format!("fleetrl_auto_choice{{rebalancer=\"{serving}\"}}"))
             .await,

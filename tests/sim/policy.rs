@@ -381,14 +381,14 @@ fn skipping_quiet_steps_changes_nothing_but_the_steps_the_policy_sees() {
     );
 }
 
-#[test]
-fn auto_runs_what_the_history_chose_and_the_same_again() {
-    use RebalancerKind::{Auto, Mcf, Nr, PlusOne, Rl, TSar};
+/// The untrained policy (random weights) and `rebalancers` on 3 days of the small city, 800
+/// trips and 40 vehicles, every 30 min: where `auto`'s choices are the test's, not a trained
+/// file's.
+fn untrained_on_small_city(rebalancers: Vec<RebalancerKind>) -> (SyntheticSource, EvalSpec) {
     let policy = Arc::new(load(&fixture("tiny_5x5.onnx")).unwrap());
-    let source = small_city(800);
     let spec = EvalSpec {
         trips: 800,
-        rebalancers: vec![Auto, Rl, PlusOne, TSar, Mcf, Nr],
+        rebalancers,
         seeds: 3,
         first_seed: 0,
         sim: Config {
@@ -402,6 +402,13 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
         policy: Some(policy),
         dispatcher: fleetrl::dispatch::DispatcherKind::default(),
     };
+    (small_city(800), spec)
+}
+
+#[test]
+fn auto_runs_what_the_history_chose_and_the_same_again() {
+    use RebalancerKind::{Auto, Mcf, Nr, PlusOne, Rl, TSar};
+    let (source, spec) = untrained_on_small_city(vec![Auto, Rl, PlusOne, TSar, Mcf, Nr]);
     let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let auto = &a.rebalancers[0];
     assert_eq!(auto.name, "auto");
@@ -444,24 +451,7 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
 fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
     use RebalancerKind::{AutoToday, Nr, PlusOne, RlNoForecast};
     use fleetrl::eval::ScenarioSource as _;
-    let policy = Arc::new(load(&fixture("tiny_5x5.onnx")).unwrap());
-    let source = small_city(800);
-    let spec = EvalSpec {
-        trips: 800,
-        rebalancers: vec![AutoToday, RlNoForecast, PlusOne, Nr],
-        seeds: 3,
-        first_seed: 0,
-        sim: Config {
-            vehicles: 40,
-            rebalance_interval_min: 30,
-            ..Config::default()
-        },
-        rr_max_requests: None,
-        objective: fleetrl::metrics::Objective::Pickup,
-        lambda: 0.0,
-        policy: Some(policy),
-        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
-    };
+    let (source, spec) = untrained_on_small_city(vec![AutoToday, RlNoForecast, PlusOne, Nr]);
     let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let today = &a.rebalancers[0];
     assert_eq!(today.name, "auto-today");
