@@ -64,12 +64,8 @@ pub struct TodayChoice {
 /// choice until the next; a time with no new request since the last choice keeps it. The
 /// choices go to `log`.
 pub struct AutoToday {
-    name: String,
-    network: Arc<crate::network::RoadNetwork>,
-    grid: crate::grid::Grid,
-    /// The day's requests, by request time (as a [`Scenario`] keeps them); a choice reads
-    /// those before its minute.
-    trips: Vec<crate::demand::Trip>,
+    /// The day; a choice reads its requests (by request time) before its minute.
+    day: Scenario,
     vehicles: usize,
     dispatcher: DispatcherKind,
     spec: EvalSpec,
@@ -96,18 +92,14 @@ impl AutoToday {
         seed: u64,
         log: TodayLog,
     ) -> Self {
-        let trips = day.trips().to_vec();
-        let first_min = trips.first().map_or(0.0, |t| t.time_s / 60.0);
+        let first_min = day.trips().first().map_or(0.0, |t| t.time_s / 60.0);
         let kind = AUTO_TODAY_CANDIDATES[0];
         Self {
-            name: day.name.clone(),
-            network: Arc::clone(&day.network),
-            grid: day.grid,
+            day: day.clone(),
             next_min: first_min.ceil() as u32 + AUTO_TODAY_EVERY_MIN,
             seen: 0,
             current: build(kind, day, day, spec),
             kind,
-            trips,
             vehicles,
             dispatcher,
             spec: spec.clone(),
@@ -118,7 +110,8 @@ impl AutoToday {
 
     fn choose_now(&mut self, minute: u32) {
         let cut = minute as f64 * 60.0;
-        let seen = self.trips.partition_point(|t| t.time_s < cut);
+        let trips = self.day.trips();
+        let seen = trips.partition_point(|t| t.time_s < cut);
         // Too few requests to replay yet, or none since the last choice (the day's window is
         // over): nothing new to go on.
         if seen < 2 * AUTO_MIN_TRIPS || seen == self.seen {
@@ -126,10 +119,10 @@ impl AutoToday {
         }
         self.seen = seen;
         let Ok(history) = Scenario::new(
-            self.name.clone(),
-            Arc::clone(&self.network),
-            self.grid,
-            self.trips[..seen].to_vec(),
+            self.day.name.clone(),
+            Arc::clone(&self.day.network),
+            self.day.grid,
+            trips[..seen].to_vec(),
         ) else {
             return;
         };
