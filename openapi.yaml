@@ -236,10 +236,12 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
   /v1/shadow/runs:
     post:
-      summary: Replay a day (a bundled scenario's, or the demand recorded from live snapshots) through the service's snapshot and advice path, with and without rebalancing.
+      summary: Replay a day (a bundled scenario's, or the demand recorded from live snapshots) through the service's aggregation and the policy without a forecast, with and without rebalancing.
       description: |
         One run at a time; poll `GET /v1/shadow/runs/{id}`. Trips and vehicles default to the
-        model's training size (see ShadowRunRequest for recorded demand).
+        model's training size (see ShadowRunRequest for recorded demand). The policy runs
+        whatever `rebalancer` is configured; the run's KPIs are its own (the
+        `fleetrl_shadow_kpi` gauges are the live shadow days').
       security: [{bearer: []}]
       requestBody:
         required: true

@@ -183,8 +183,8 @@ struct EvalArgs {
     /// Other days of a file scenario, the forecast's history (request CSVs like --trips, or
     /// `fleetrl record export` output; comma-separated or repeated): t-SAR, MCF and the policy's
     /// forecast come from their mean day, never from the scored day; auto replays it. Without
-    /// it, t-SAR and MCF are left out, rl runs without a forecast and auto chooses on the
-    /// scored day's requests so far (auto-today).
+    /// it, t-SAR and MCF are left out, rl and rl-prior run without a forecast and auto
+    /// chooses on the scored day's requests so far (auto-today).
     #[arg(long, value_delimiter = ',', num_args = 1..)]
     history: Vec<PathBuf>,
     /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
@@ -204,11 +204,14 @@ struct EvalArgs {
     /// interval's requests by the trips it rests on and the free vehicles that can cover
     /// it), rl-no-forecast (the same
     /// policy without one, as the service serves it before it has recorded a day),
-    /// rl-prior (the policy's decoder at a = 0: what training starts from), auto (the
+    /// rl-prior (the policy's decoder at a = 0: what training starts from),
+    /// rl-prior-no-forecast (the same without a forecast), auto (the
     /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond
     /// their noise; the eval says what it ran) and auto-today (the policy without a forecast,
     /// unless replays of the day's requests so far, every 3 h from its first, show plus-one or
-    /// nr better: auto where there are no other days). Default:
+    /// nr better: auto where there are no other days). A file scenario without --history
+    /// runs rl, rl-prior and auto as rl-no-forecast, rl-prior-no-forecast and auto-today.
+    /// Default:
     /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither
     /// found nor fetched (--onnxruntime), the default list runs without rl and auto and says
     /// why.
@@ -542,44 +545,58 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
 }
 
 /// A file scenario without `--history`: the forecast would come from the scored day itself, so
-/// the forecast-based rebalancers are left out (an error when asked for by name), `rl` runs
-/// without a forecast and `auto` chooses on the day so far (`auto-today`); one line says so.
+/// the forecast-based rebalancers are left out (an error when asked for by name), `rl` and
+/// `rl-prior` run without a forecast and `auto` chooses on the day so far (`auto-today`); one
+/// line says so.
 fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()> {
-    use RebalancerKind::{Auto, AutoToday, Rl, RlNoForecast};
-    let had_auto = kinds.contains(&Auto);
-    // `auto` becomes `auto-today`, unless that is in the list already.
-    if kinds.contains(&AutoToday) {
-        kinds.retain(|k| *k != Auto);
-    }
-    for k in kinds.iter_mut().filter(|k| **k == Auto) {
-        *k = AutoToday;
-    }
-    if explicit && let Some(k) = kinds.iter().find(|k| k.needs_history()) {
+    use RebalancerKind::{Auto, AutoToday, Rl, RlNoForecast, RlPrior, RlPriorNoForecast};
+    // `auto` by name is fine: it becomes `auto-today`.
+    if explicit && let Some(k) = kinds.iter().find(|k| k.needs_history() && **k != Auto) {
         bail!(
             "{} needs other days: give them with --history FILE (request CSVs or `fleetrl \
              record export` output); the scored day itself would be a perfect forecast",
             k.name()
         );
     }
-    let had_rl = kinds.contains(&Rl);
-    // `rl` becomes `rl-no-forecast`, unless that is in the list already.
-    let listed = kinds.contains(&RlNoForecast);
-    kinds.retain(|k| !(k.needs_history() || (listed && *k == Rl)));
-    for k in kinds.iter_mut().filter(|k| **k == Rl) {
-        *k = RlNoForecast;
-    }
-    eprintln!(
-        "files: no --history, so no forecast from other days: t-SAR and MCF are left out{}{}",
-        if had_rl {
-            ", rl runs without a forecast (rl-no-forecast)"
-        } else {
-            ""
-        },
-        if had_auto {
-            ", and auto chooses on the day's requests so far (auto-today)"
-        } else {
-            ""
+    let mut changed = Vec::new();
+    // Each forecast-reading kind becomes its kind without one, unless that is listed already.
+    for (with, without, what) in [
+        (
+            Auto,
+            AutoToday,
+            "auto chooses on the day's requests so far (auto-today)",
+        ),
+        (
+            Rl,
+            RlNoForecast,
+            "rl runs without a forecast (rl-no-forecast)",
+        ),
+        (
+            RlPrior,
+            RlPriorNoForecast,
+            "rl-prior runs without a forecast (rl-prior-no-forecast)",
+        ),
+    ] {
+        if !kinds.contains(&with) {
+            continue;
         }
+        changed.push(what);
+        if kinds.contains(&without) {
+            kinds.retain(|k| *k != with);
+        } else {
+            for k in kinds.iter_mut().filter(|k| **k == with) {
+                *k = without;
+            }
+        }
+    }
+    kinds.retain(|k| !k.needs_history());
+    let also = if changed.is_empty() {
+        String::new()
+    } else {
+        format!(", {}", changed.join(", "))
+    };
+    eprintln!(
+        "files: no --history, so no forecast from other days: t-SAR and MCF are left out{also}"
     );
     Ok(())
 }
@@ -597,6 +614,9 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(scenario::default_data_dir);
     let trips_arg = a.trips.as_deref().map(TripsArg::parse).transpose()?;
+    if a.tsar_training_trips == 0 {
+        bail!("--tsar-training-trips must be at least 1 (the forecast's day needs trips)");
+    }
     let (source, trips, vehicles): (Box<dyn ScenarioSource>, usize, usize) = match a
         .scenario
         .as_str()
@@ -685,6 +705,17 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             }
             if a.history.is_empty() {
                 without_history(&mut kinds, a.rebalancers.is_some())?;
+                if let Some(k) = a.heatmap_rebalancer
+                    && (k.needs_history()
+                        || matches!(k, RebalancerKind::Rl | RebalancerKind::RlPrior))
+                {
+                    bail!(
+                        "--heatmap-rebalancer {} reads a forecast from other days: give them \
+                         with --history FILE, or draw rl-no-forecast, rl-prior-no-forecast, \
+                         auto-today or a rebalancer that needs no forecast",
+                        k.name()
+                    );
+                }
             }
             let n = a.sample.unwrap_or(loaded.default_trips);
             (
@@ -777,6 +808,21 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         policy,
         dispatcher: a.dispatcher,
     };
+    // A request with more riders than a vehicle has seats waits until it fails: say so.
+    let day = source.day(trips, a.first_seed);
+    let too_many = day
+        .trips()
+        .iter()
+        .filter(|t| t.passengers > a.capacity)
+        .count();
+    if too_many > 0 {
+        eprintln!(
+            "note: {too_many} of the first seed's {} requests carry more passengers than \
+             --capacity {}: no vehicle can serve them, so they fail after --max-wait-min",
+            day.trips().len(),
+            a.capacity
+        );
+    }
     let runs = a.seeds as u64 * kinds.len() as u64;
     let bar = ProgressBar::new(runs).with_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs  eta {eta}")

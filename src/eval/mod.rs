@@ -54,11 +54,14 @@ pub enum RebalancerKind {
     /// The learned policy without a forecast, or a baseline that needs none, whichever served
     /// the day so far best ([`AutoToday`]): `auto` where there are no other days.
     AutoToday,
+    /// The decoder at `a = 0` without a forecast (`R_t` in its place): `rl-prior` where there
+    /// are no other days.
+    RlPriorNoForecast,
 }
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 12] = [
+    pub const KNOWN: [RebalancerKind; 13] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -71,6 +74,7 @@ impl RebalancerKind {
         Self::RlPrior,
         Self::RlNoForecast,
         Self::AutoToday,
+        Self::RlPriorNoForecast,
     ];
 
     /// The baselines: every rebalancer but the learned ones.
@@ -107,6 +111,7 @@ impl RebalancerKind {
             Self::RlPrior => "rl-prior",
             Self::RlNoForecast => "rl-no-forecast",
             Self::AutoToday => "auto-today",
+            Self::RlPriorNoForecast => "rl-prior-no-forecast",
         }
     }
 
@@ -125,6 +130,7 @@ impl RebalancerKind {
             Self::RlPrior => "RL-prior",
             Self::RlNoForecast => "RL-noF",
             Self::AutoToday => "auto-today",
+            Self::RlPriorNoForecast => "RL-prior-noF",
         }
     }
 }
@@ -266,6 +272,7 @@ fn build(
         RebalancerKind::RlPrior => Box::new(PriorRebalancer {
             forecast: Some(Forecast::from_day(training, day, interval)),
         }),
+        RebalancerKind::RlPriorNoForecast => Box::new(PriorRebalancer { forecast: None }),
         RebalancerKind::Rl => Box::new(
             LearnedRebalancer::new(Arc::clone(
                 spec.policy.as_ref().expect("checked by evaluate"),

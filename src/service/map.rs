@@ -244,6 +244,9 @@ pub fn moves(
         e.1 += d;
         out.moved += 1;
         out.km += d;
+        if out.segments.len() >= 4 * MAX_SEGMENTS {
+            continue;
+        }
         let (lat, lon, _) = vehicles[i];
         out.segments.extend([
             round(lat as f64),
@@ -614,6 +617,30 @@ mod tests {
         assert_eq!(moved, 1);
         assert_eq!((moves[0].from, moves[0].to), (0, 0));
         assert!(moves[0].km < 0.1, "{}", moves[0].km);
+    }
+
+    #[test]
+    fn a_frame_draws_the_first_thousand_moves_and_counts_them_all() {
+        let area = Area::new(
+            crate::geom::LatLonBox::new(40.0, -74.0, 40.1, -73.9).unwrap(),
+            5,
+            5,
+        );
+        let n = MAX_SEGMENTS + 200;
+        let vehicles: Vec<(f32, f32, bool)> = (0..n)
+            .map(|i| (40.01 + 0.00005 * i as f32, -73.99, true))
+            .collect();
+        let targets: Vec<Position> = (0..n)
+            .map(|i| Position {
+                lat: 40.08 - 0.00005 * i as f64,
+                lon: -73.91,
+            })
+            .collect();
+        let e = super::moves(&area, &vehicles, &targets);
+        assert_eq!(e.moved, n);
+        assert_eq!(e.segments.len(), 4 * MAX_SEGMENTS);
+        let moved: u32 = e.moves.iter().map(|m| m.vehicles).sum();
+        assert_eq!(moved as usize, n);
     }
 
     #[test]

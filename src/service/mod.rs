@@ -329,8 +329,9 @@ impl App {
         if let Some(obs) = &closed
             && self.clock() == Clock::Snapshot
         {
-            // After a restart mid-interval, the interval's advice may be out already.
-            if self.audit.issued_since(ingested.interval) {
+            // After a restart mid-interval, the operator's interval's advice may be out
+            // already. The shadow simulator starts its days afresh: its intervals are new.
+            if source == Source::Operator && self.audit.issued_since(ingested.interval) {
                 tracing::info!(
                     interval = ingested.interval,
                     "this interval's advice was issued before the restart (audit log): not again"

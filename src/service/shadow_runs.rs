@@ -262,8 +262,8 @@ pub async fn post_run(
             work.unwrap_or_else(|_| Err("the shadow run panicked (a bug; see the log)".into()));
         done.finished_at = Some(super::delivery::unix_now());
         match result {
+            // The gauges are the live shadow days'; a replay on request is its run's alone.
             Ok(report) => {
-                publish(&app2, &report);
                 done.status = "done";
                 done.report = Some(report);
             }
@@ -366,8 +366,15 @@ fn replay_recorded(
 
 pub async fn get_run(
     State(app): State<Arc<App>>,
-    Path(id): Path<String>,
+    id: Result<Path<String>, axum::extract::rejection::PathRejection>,
 ) -> Result<axum::Json<Run>, ApiError> {
+    // An id that does not decode (e.g. `%FF`) names no run: the JSON error, not axum's text.
+    let Path(id) = id.map_err(|e| {
+        ApiError::new(
+            ErrorKind::NoSuchRun,
+            format!("no shadow run with that id: {e}"),
+        )
+    })?;
     let runs = app.shadow.runs.lock().unwrap_or_else(|p| p.into_inner());
     runs.0
         .get(&id)

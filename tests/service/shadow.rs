@@ -139,6 +139,41 @@ async fn shadow_mode_serves_the_simulator_and_reproduces_eval() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shadow_mode_restarted_on_the_same_audit_log_advises_its_days_again() {
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "live-restart.jsonl");
+    cfg.dispatcher = "sim:chicago-loop".into();
+    cfg.shadow_speed = 0.0;
+    cfg.shadow_trips = Some(1_500);
+    cfg.shadow_vehicles = Some(100);
+    cfg.seed = 2;
+    let app = spawn_app(cfg.clone(), None).await;
+    let first = app.client.first_live_day(400).await;
+    assert_eq!(first["status"], "done", "{first}");
+    assert_eq!(first["report"]["advice"], 24);
+    app.stop().await;
+    assert!(
+        std::fs::read_to_string(dir.path("live-restart.jsonl"))
+            .unwrap()
+            .contains("\"issued\""),
+        "the first run's advice is in the audit log"
+    );
+
+    // The simulator starts its days afresh, so the log's intervals are not these days': the
+    // restarted run advises its first day as the first run did, and the day comes out the same.
+    let app = spawn_app(cfg, None).await;
+    let again = app.client.first_live_day(400).await;
+    assert_eq!(again["status"], "done", "{again}");
+    assert_eq!(again["report"]["advice"], 24);
+    assert_eq!(again["report"]["policy"], first["report"]["policy"]);
+    assert_ne!(
+        again["report"]["policy"]["pickup_wait_min"],
+        again["report"]["counterfactual"]["pickup_wait_min"]
+    );
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shadow_mode_on_another_city_takes_its_area_and_refuses_one_that_misses_it() {
     let dir = Scratch::new();
     // sim:manhattan with nothing else set: the scenario's area, not the model's Chicago box.
@@ -226,6 +261,12 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
     let (nr, rl) = eval_day(1500, 25, 2);
     assert_eq!(kpis(&run["report"]["policy"]), rl);
     assert_eq!(kpis(&run["report"]["counterfactual"]), nr);
+    // The gauges are the live shadow days' (none here): a replay on request leaves them.
+    assert_eq!(
+        c.metric_or_zero("fleetrl_shadow_kpi{kpi=\"mean_wait_min\",run=\"policy\"}")
+            .await,
+        0.0
+    );
 
     let (st, v) = c
         .post(
@@ -247,8 +288,23 @@ async fn a_replay_job_reports_policy_and_counterfactual() {
         (st, v["error"]["code"].as_str()),
         (422, Some("invalid_field"))
     );
-    let (st, _) = c.get("/v1/shadow/runs/run-99").await;
-    assert_eq!(st, 404);
+    let json = |body: String| -> serde_json::Value {
+        serde_json::from_str(&body).unwrap_or(serde_json::Value::String(body))
+    };
+    let (st, v) = c.get("/v1/shadow/runs/run-99").await;
+    let v = json(v);
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (404, Some("no_such_run"))
+    );
+    // An id that is not UTF-8 once decoded names no run either, in the same JSON error.
+    let (st, v) = c.get("/v1/shadow/runs/%FF").await;
+    let v = json(v);
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (404, Some("no_such_run")),
+        "{v}"
+    );
     // An empty body replays the model's own scenario at its training size.
     let (st, v) = c.post("/v1/shadow/runs", &serde_json::json!({})).await;
     assert_eq!(st, 202, "{v}");

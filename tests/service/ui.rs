@@ -299,10 +299,15 @@ async fn the_map_page_draws_manhattan_its_fleet_and_the_advice_in_a_real_browser
     let same = history.iter().find(|a| a["advice_id"] == id1.as_str());
     let same = same.expect("the page's advice is in the day's history");
     assert_eq!(arrows as usize, arrows_of(same), "{same}");
-    // And each vehicle's move.
+    // And each vehicle's move, up to the first MAX_SEGMENTS the frame carries.
+    let moved = same["moved"].as_u64().unwrap();
+    assert_eq!(
+        same["segments"].as_array().unwrap().len() as u64,
+        4 * moved.min(fleetrl::service::map::MAX_SEGMENTS as u64)
+    );
     assert_eq!(
         number(&first, canvas, "data-segments"),
-        same["moved"].as_u64().unwrap()
+        moved.min(fleetrl::service::map::MAX_SEGMENTS as u64)
     );
     assert!(same["empty_km"].as_f64().unwrap() > 0.0, "{same}");
     // Offline: the page asked nothing of anyone but the service, and the streets once.

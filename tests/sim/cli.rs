@@ -396,6 +396,54 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert!(stderr.contains("--history"), "{asked}: {stderr}");
     }
+    // The decoder's prior reads a forecast too: without other days it runs without one, the
+    // same run as asking for rl-prior-no-forecast by name.
+    let prior = |rebalancers: &str| {
+        let out = fleetrl()
+            .args(["eval", "--scenario", "files", "--vehicles", "5"])
+            .args(["--seeds", "1", "--rebalancers", rebalancers])
+            .arg("--network")
+            .arg(fixtures.join("osmnx_midtown.json"))
+            .arg("--trips")
+            .arg(fixtures.join("hive_midtown.csv"))
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{rebalancers}: {stderr}");
+        let row = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .find(|l| l.starts_with("RL-prior"))
+            .map(str::to_string);
+        (stderr, row)
+    };
+    let (stderr, mapped) = prior("nr,rl-prior");
+    assert!(
+        stderr.contains("rl-prior runs without a forecast (rl-prior-no-forecast)"),
+        "{stderr}"
+    );
+    let mapped = mapped.expect("a row for the prior");
+    assert!(mapped.starts_with("RL-prior-noF "), "{mapped}");
+    assert_eq!(Some(mapped), prior("nr,rl-prior-no-forecast").1);
+    let drawn = fleetrl()
+        .args(["eval", "--scenario", "files", "--rebalancers", "nr"])
+        .args([
+            "--heatmap",
+            "unused.png",
+            "--heatmap-rebalancer",
+            "rl-prior",
+        ])
+        .arg("--network")
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .output()
+        .unwrap();
+    assert!(!drawn.status.success());
+    assert!(
+        String::from_utf8_lossy(&drawn.stderr).contains("rl-prior-no-forecast"),
+        "{}",
+        String::from_utf8_lossy(&drawn.stderr)
+    );
 
     let out = fleetrl()
         .args(["eval", "--scenario", "files", "--trips", "no-such-file.csv"])
@@ -856,4 +904,43 @@ fn a_recorded_day_with_fewer_trips_than_asked_reports_what_it_ran() {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     assert_eq!(v["trips"], 18_843);
     assert_eq!(v["rebalancers"][0]["per_seed"][0]["requests"], 18_843);
+}
+
+#[test]
+fn eval_says_which_requests_no_vehicle_can_seat_and_refuses_an_empty_forecast_day() {
+    let run = |extra: &[&str]| {
+        let out = fleetrl()
+            .args(["eval", "--trips", "300", "--vehicles", "20", "--seeds", "1"])
+            .args(["--rebalancers", "nr"])
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    // The synthetic city's parties are 1 to 4 riders; one seat leaves the larger ones waiting.
+    let (ok, stderr) = run(&["--capacity", "1"]);
+    assert!(ok, "{stderr}");
+    let note = stderr
+        .lines()
+        .find(|l| l.contains("carry more passengers than --capacity 1"))
+        .unwrap_or_else(|| panic!("{stderr}"));
+    let n: usize = note
+        .trim_start_matches("note: ")
+        .split_whitespace()
+        .next()
+        .and_then(|w| w.parse().ok())
+        .unwrap_or_else(|| panic!("{note}"));
+    assert!(n > 0 && n < 300, "{note}");
+    let (ok, stderr) = run(&[]);
+    assert!(ok && !stderr.contains("more passengers than"), "{stderr}");
+
+    let (ok, stderr) = run(&["--tsar-training-trips", "0"]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("--tsar-training-trips must be at least 1"),
+        "{stderr}"
+    );
 }
