@@ -289,7 +289,7 @@ struct EvalArgs {
     /// Minutes a request waits for assignment before it fails.
     #[arg(long, default_value_t = 30)]
     max_wait_min: u32,
-    /// Minutes simulated from midnight.
+    /// Minutes simulated from midnight; requests after it are left out of the run.
     #[arg(long, default_value_t = 1440)]
     horizon_min: u32,
     /// Dispatch rebalancing requests in one queue with customers, in arrival order, instead of
@@ -388,7 +388,9 @@ fn main() -> std::process::ExitCode {
 fn open_record_log(a: &RecordLogArgs) -> Result<fleetrl::service::recorded::Recorder> {
     let cfg = match &a.config {
         Some(path) => {
-            fleetrl::service::config::Config::load(Some(path), |k| std::env::var(k).ok())?
+            // Only its record log and clock: a service's checks (a token for a public address)
+            // are not this command's.
+            fleetrl::service::config::Config::read(Some(path), |k| std::env::var(k).ok())?
         }
         None => fleetrl::service::config::Config::default(),
     };

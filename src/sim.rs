@@ -46,7 +46,7 @@ pub struct Config {
     pub vehicles: usize,
     /// Seats per vehicle (`n_cap`).
     pub capacity: u8,
-    /// Minutes simulated from midnight (`N_s`).
+    /// Minutes simulated from midnight (`N_s`); requests after it are left out of the run.
     pub horizon_min: u32,
     /// Minutes between dispatches (`Δt_d`).
     pub dispatch_interval_min: u32,
@@ -425,7 +425,12 @@ impl Simulator {
         }
 
         let mut req = Requests::default();
-        for t in scenario.trips() {
+        // Requests after the horizon are not the run's (one in its last minute joins at it).
+        for t in scenario
+            .trips()
+            .iter()
+            .filter(|t| activation_minute(t.time_s) <= cfg.horizon_min)
+        {
             req.push(
                 RequestKind::Customer,
                 t.time_s,

@@ -17,7 +17,12 @@ import onnx
 
 
 def main() -> None:
-    if len(sys.argv) != 3 or not sys.argv[2].isdigit() or 1440 % max(int(sys.argv[2]), 1):
+    if (
+        len(sys.argv) != 3
+        or not sys.argv[2].isdigit()
+        or int(sys.argv[2]) == 0
+        or 1440 % int(sys.argv[2])
+    ):
         raise SystemExit("usage: set_interval.py MODEL.onnx MINUTES (a divisor of 1440)")
     path, minutes = sys.argv[1], sys.argv[2]
     model = onnx.load(path)

@@ -636,7 +636,7 @@ def onnx_actor_weights(path: Path, actor: str, grid: tuple[int, int]) -> dict[st
         if meta.get(key) != value:
             raise SystemExit(
                 f"--init-from {str(path)!r}: its {key} is {meta.get(key)!r}, this run's is"
-                f" {value!r} (--actor and --grid must match to fine-tune)"
+                f" {value!r} (--actor and the scenario's grid must match to fine-tune)"
             )
     if layout not in migratable:
         raise SystemExit(

@@ -293,8 +293,9 @@ async fn post_snapshot(
             return Err(e);
         }
     };
-    app.clamp_future_requests(&mut snap);
+    let clamped = app.clamp_future_requests(&mut snap);
     let (ingested, _, advice) = app.ingest(&snap, super::Source::Operator)?;
+    app.count_future_requests(clamped);
     let advice_id = advice.map(|a| a.advice_id);
     if wants_protobuf(&headers) {
         return Ok(protobuf(
@@ -327,8 +328,9 @@ async fn post_advice(
     body: Body,
 ) -> ApiResult<Response> {
     let mut snap = snapshot_body(&app, &headers, body).await?;
-    app.clamp_future_requests(&mut snap);
-    state::validate(&snap, app.limits())?;
+    let clamped = app.clamp_future_requests(&mut snap);
+    state::validate(&snap, app.limits()).and_then(|()| app.check_clock(snap.time))?;
+    app.count_future_requests(clamped);
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
     let interval = state::interval_index(snap.time, app.cfg.interval_s() as f64);

@@ -390,6 +390,18 @@ impl Config {
     /// # Errors
     /// An unreadable or invalid file, an unparsable variable, or values out of range.
     pub fn load(file: Option<&Path>, env: impl Fn(&str) -> Option<String>) -> Result<Self, Error> {
+        let cfg = Self::read(file, env)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// [`Config::load`] without [`Config::validate`]'s checks of a service about to start (a
+    /// token for a public address, ranges): for the tools that read only the file's paths and
+    /// clock, such as `fleetrl record`.
+    ///
+    /// # Errors
+    /// An unreadable or invalid file, or an unparsable variable.
+    pub fn read(file: Option<&Path>, env: impl Fn(&str) -> Option<String>) -> Result<Self, Error> {
         let mut cfg = match file {
             None => Config::default(),
             Some(path) => {
@@ -473,7 +485,6 @@ impl Config {
                 _ => unreachable!("every listed variable is handled"),
             }
         }
-        cfg.validate()?;
         Ok(cfg)
     }
 

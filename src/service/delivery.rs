@@ -52,7 +52,7 @@ struct AuditLog {
     pending: VecDeque<String>,
     /// Since when the log has been unwritable, and what it missed.
     outage: Option<Outage>,
-    /// The latest interval with an `issued` record (in the log, or issued since).
+    /// The interval of the last `issued` record (in the log, or issued since).
     last_issued_interval: Option<i64>,
 }
 
@@ -227,21 +227,20 @@ impl Audit {
                 }
                 return Err(e);
             }
-            log.last_issued_interval = Some(
-                log.last_issued_interval
-                    .map_or(advice.interval, |i| i.max(advice.interval)),
-            );
+            log.last_issued_interval = Some(advice.interval);
         }
         self.remember(&line);
         Ok(())
     }
 
-    /// Whether an advice of `interval` (or a later one) was issued, by this process or, per the
-    /// log, before a restart.
+    /// Whether the latest advice issued, by this process or, per the log, before a restart, is
+    /// of `interval`: a restart mid-interval. An earlier interval is advised: the operator's
+    /// clock went back (a replay started over, or one far-future snapshot was advised before
+    /// the restart), and only advising it again keeps the service from staying silent.
     pub fn issued_since(&self, interval: i64) -> bool {
         self.log.as_ref().is_some_and(|log| {
             let log = log.lock().unwrap_or_else(|p| p.into_inner());
-            log.last_issued_interval.is_some_and(|i| i >= interval)
+            log.last_issued_interval == Some(interval)
         })
     }
 
@@ -470,8 +469,7 @@ fn scan_outcomes(text: &str) -> Scan {
         match v["event"].as_str() {
             Some("issued") => {
                 let interval = v["interval"].as_i64().unwrap_or(0);
-                last_issued_interval =
-                    Some(last_issued_interval.map_or(interval, |i: i64| i.max(interval)));
+                last_issued_interval = Some(interval);
                 open.push((
                     id.to_string(),
                     interval,

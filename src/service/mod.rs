@@ -250,9 +250,14 @@ impl App {
         }
     }
 
-    /// [`state::clamp_future_requests`], counted.
-    pub fn clamp_future_requests(&self, snap: &mut Snapshot) {
-        let n = state::clamp_future_requests(snap);
+    /// [`state::clamp_future_requests`]: stamps the requests stamped later than `snap` at its time; returns how many, for
+    /// [`App::count_future_requests`] once the snapshot is accepted.
+    pub fn clamp_future_requests(&self, snap: &mut Snapshot) -> usize {
+        state::clamp_future_requests(snap)
+    }
+
+    /// Counts `n` requests stamped later than an accepted snapshot.
+    pub fn count_future_requests(&self, n: usize) {
         if n > 0 {
             self.metrics.future_requests.inc_by(n as u64);
         }

@@ -277,7 +277,8 @@ pub struct Snapshot {
 pub fn clamp_future_requests(s: &mut Snapshot) -> usize {
     let mut n = 0;
     for r in &mut s.requests {
-        if r.requested_at > s.time {
+        // A non-finite stamp is left for validation to refuse.
+        if r.requested_at.is_finite() && r.requested_at > s.time {
             r.requested_at = s.time;
             n += 1;
         }

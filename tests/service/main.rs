@@ -287,6 +287,19 @@ async fn a_request_from_the_future_is_taken_at_the_snapshots_time() {
         c.metric("fleetrl_requests_from_the_future_total").await,
         4.0
     );
+    // A refused snapshot (its time went back) counts none of its requests.
+    let mut stale = snapshot(T0, 20, 3);
+    stale["requests"][0]["requested_at"] = json!(T0 + 60.0);
+    let (st, v) = c.post("/v1/snapshots", &stale).await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (409, Some("stale_snapshot")),
+        "{v}"
+    );
+    assert_eq!(
+        c.metric("fleetrl_requests_from_the_future_total").await,
+        4.0
+    );
     app.stop().await;
 }
 

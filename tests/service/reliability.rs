@@ -420,7 +420,8 @@ async fn the_first_interval_after_a_restart_is_advised_once() {
     // Restarted mid-interval: that interval's advice is out already.
     let app = spawn_app(cfg, Some(d.clone())).await;
     let c = app.client.clone();
-    let (_, v) = c.post("/v1/snapshots", &snapshot(T0 + 4000.0, 40, 5)).await;
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 4000.0, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
     assert!(v["advice_id"].is_null(), "{v}");
     app.stop().await;
     assert_eq!(d.delivered_keys().len(), 2);
@@ -430,4 +431,41 @@ async fn the_first_interval_after_a_restart_is_advised_once() {
         .filter(|l| l["event"] == "issued")
         .count();
     assert_eq!(issued, 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_far_future_snapshot_does_not_silence_the_service_past_a_restart() {
+    let dir = Scratch::new();
+    let cfg = config(&dir, "future.jsonl");
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg.clone(), Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
+    // A snapshot ten years ahead (the snapshot clock takes the operator's word for the time).
+    let future = T0 + 10.0 * 365.0 * 86_400.0;
+    let (st, v) = c.post("/v1/snapshots", &snapshot(future, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
+    assert_eq!(
+        v["advice_id"],
+        format!("fleetrl-interval-{}", interval(future))
+    );
+    // In this process every real snapshot after it is stale: the operator's time went back.
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (409, Some("stale_snapshot")),
+        "{v}"
+    );
+    app.stop().await;
+    // After a restart the real clock's next interval is advised, though the log's last advice
+    // is of a later one.
+    let app = spawn_app(cfg, Some(d.clone())).await;
+    let c = app.client.clone();
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
+    let next = format!("fleetrl-interval-{}", interval(T0 + 3600.0));
+    assert_eq!(v["advice_id"], next.as_str(), "{v}");
+    eventually("the next", async || d.delivered_keys().contains(&next)).await;
+    app.stop().await;
 }

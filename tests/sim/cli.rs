@@ -836,6 +836,29 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected a date, YYYY-MM-DD"));
     let out = fleetrl().args(["record", "days"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("no record log: pass --record-log FILE"));
+    // The service's own config file (a public address, its token in a secret elsewhere) serves
+    // `record` as it is: only its record log and clock count here.
+    let toml = dir.join("fleetrl.toml");
+    std::fs::write(
+        &toml,
+        format!(
+            "listen = \"0.0.0.0:8080\"\nutc_offset_min = -300\nrecord_log = {:?}\n",
+            log.display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = fleetrl()
+        .args(["record", "days", "--config"])
+        .arg(&toml)
+        .env_remove("FLEETRL_TOKEN")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(String::from_utf8_lossy(&out.stdout), days);
 }
 
 /// `--heatmap`: the paper's spatial figures, one row per chosen hour; bad hours are refused.

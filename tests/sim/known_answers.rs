@@ -195,6 +195,20 @@ fn every_request_ends_delivered_failed_or_expired() {
 }
 
 #[test]
+fn a_shorter_horizon_leaves_the_later_requests_out() {
+    // Requests at 0:00, 9:59:30 (joins at the 10:00 horizon) and 10:00:30 (after it).
+    let trips = vec![trip(0.0, 2, 0), trip(35_970.0, 0, 2), trip(36_030.0, 2, 0)];
+    let cfg = Config {
+        horizon_min: 600,
+        ..one_vehicle()
+    };
+    let mut sim = Simulator::new(&line_scenario(trips), cfg).unwrap();
+    let r = sim.run(&mut OnceToNode2).unwrap();
+    assert_eq!((r.requests, r.served, r.failed), (2, 2, 0));
+    assert_eq!(sim.request_count(), 2 + r.rebalancing_issued as usize);
+}
+
+#[test]
 fn min_cost_flow_moves_the_spare_vehicle_to_where_demand_will_be() {
     // One free vehicle at node 0 (cell 0); the next hour's only trip starts at node 2 (cell 2).
     // Target: cell 2 needs 1, cell 0 needs 0: the flow moves one vehicle 0 -> 2.

@@ -37,11 +37,28 @@ fn sar_star_beats_no_rebalancing_which_beats_random_over_ten_seeds() {
         "the default scenario should be busy enough to wait at all: {nr}"
     );
     assert_eq!(report.rebalancers[0].per_seed.len(), 10);
-    // Common random numbers: every rebalancer saw the same days.
-    let requests: Vec<usize> = report.rebalancers[0]
-        .per_seed
-        .iter()
-        .map(|s| s.report.requests)
-        .collect();
-    assert!(requests.iter().all(|&n| n == 1500));
+    // Common random numbers: every rebalancer saw the same days. Every request is served, so
+    // a seed's km with riders aboard are its trips' own (the synthetic city has one routing
+    // profile: a trip's path does not depend on when it is driven): equal across rebalancers
+    // only when they ran the same day, and different from seed to seed.
+    let per = |r: &eval::RebalancerResult| -> Vec<(u64, usize, i64)> {
+        r.per_seed
+            .iter()
+            .map(|s| {
+                assert_eq!(s.report.failed, 0, "{} seed {}", r.name, s.seed);
+                (
+                    s.seed,
+                    s.report.requests,
+                    (s.report.km_occupied * 1000.0).round() as i64,
+                )
+            })
+            .collect()
+    };
+    let days = per(&report.rebalancers[0]);
+    assert!(days.iter().all(|&(_, n, _)| n == 1500));
+    let seeds: std::collections::BTreeSet<i64> = days.iter().map(|d| d.2).collect();
+    assert_eq!(seeds.len(), 10, "each seed is its own day: {days:?}");
+    for r in &report.rebalancers {
+        assert_eq!(per(r), days, "{} ran other days", r.name);
+    }
 }
