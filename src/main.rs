@@ -150,6 +150,9 @@ fn run_network_build(a: BuildArgs) -> Result<()> {
     }
     let (zs, report) = zones::read_zones(&a.zones, &a.id_property, a.bbox)?;
     eprintln!("zones {}: {report}", a.zones.display());
+    for bad in &report.examples {
+        eprintln!("  feature {}, {}: {}", bad.line, bad.column, bad.reason);
+    }
     let links = zones::adjacency(&zs, a.min_shared_m);
     zones::write_osmnx(&a.out, &zs, &links, a.detour, a.speed_kmh)?;
     println!(
@@ -727,7 +730,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             )
         }
         other => bail!(
-            "unknown scenario {other:?}; available: synthetic, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan, files"
+            "unknown scenario {other:?}; available: synthetic, worlds, worlds-tracts, chicago-loop, chicago-loop-saturday, chicago-loop-tuesday, manhattan, files"
         ),
     };
     if trips == 0 {

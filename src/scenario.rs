@@ -206,25 +206,46 @@ pub fn files(
     ny: usize,
     training_trips: usize,
 ) -> Result<Loaded, Error> {
+    // Each report, then its first bad rows: `at` names where a row is (a CSV's line, a JSON
+    // array's index).
+    fn noted(notes: &mut Vec<String>, what: String, report: &import::ImportReport, at: &str) {
+        notes.push(format!("{what}: {report}"));
+        for bad in &report.examples {
+            notes.push(format!(
+                "  {at} {}, {}: {}",
+                bad.line, bad.column, bad.reason
+            ));
+        }
+    }
     let (net, net_report) = import::osmnx_network(network).map_err(Error::Files)?;
-    let mut notes = vec![format!("network {}: {net_report}", network.display())];
+    let mut notes = Vec::new();
+    noted(
+        &mut notes,
+        format!("network {}", network.display()),
+        &net_report,
+        "entry",
+    );
     let grid = import::grid_over(&net, nx, ny);
     let (day, trip_report) =
         import::hive_requests(trips, &net, &grid, 500.0).map_err(Error::Files)?;
-    notes.push(format!("requests {}: {trip_report}", trips.display()));
-    for bad in &trip_report.examples {
-        notes.push(format!(
-            "  line {}, {}: {}",
-            bad.line, bad.column, bad.reason
-        ));
-    }
+    noted(
+        &mut notes,
+        format!("requests {}", trips.display()),
+        &trip_report,
+        "line",
+    );
     let default_trips = day.len();
     // Other days, the forecast's history: their requests pooled (the forecast, rescaled by
     // trips, is their mean day).
     let mut pool = Vec::new();
     for h in history {
         let (days, report) = import::hive_requests(h, &net, &grid, 500.0).map_err(Error::Files)?;
-        notes.push(format!("history {}: {report}", h.display()));
+        noted(
+            &mut notes,
+            format!("history {}", h.display()),
+            &report,
+            "line",
+        );
         pool.extend(days);
     }
     let training_pool = (!history.is_empty()).then(|| {

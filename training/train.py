@@ -892,6 +892,12 @@ def build_env_config(
         )
         for sc, t, v in dict.fromkeys(sizes)
     }
+    # What importing an operator's files reported (rows rejected by reason), once.
+    for (sc, _, _), probe in probes.items():
+        if sc == "files":
+            for note in probe.sim.notes:
+                print(note, flush=True)
+            break
     if len(sizes) > 1:
         env_config["scales"] = sizes
     scales = reward_scales(list(probes.values()), args.reward_norm)

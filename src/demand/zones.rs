@@ -54,6 +54,7 @@ pub fn read_zones(
     };
     let mut report = ImportReport::default();
     let mut zones = Vec::new();
+    let mut seen = std::collections::HashSet::new();
     for (i, f) in fc.features.iter().enumerate() {
         report.rows += 1;
         let id = f.property(id_property).and_then(|v| {
@@ -87,6 +88,10 @@ pub fn read_zones(
         };
         if within.is_some_and(|b| !b.contains(centroid)) {
             report.reject(i, "geometry", "centroid outside the box");
+            continue;
+        }
+        if !seen.insert(id.clone()) {
+            report.reject(i, id_property, format!("duplicate {id_property:?}"));
             continue;
         }
         zones.push(Zone {
@@ -170,11 +175,10 @@ pub fn write_osmnx(
             .first()
             .map_or(LatLon { lat: 0.0, lon: 0.0 }, |z| z.centroid),
     );
-    let ids: Vec<i64> = zones
-        .iter()
-        .enumerate()
-        .map(|(i, z)| z.id.parse().unwrap_or(i as i64))
-        .collect();
+    // The zones' own ids where every one is an integer (they are distinct), else their indices
+    // for all: a mix could give two nodes one id. `name` keeps the zone's id either way.
+    let own: Option<Vec<i64>> = zones.iter().map(|z| z.id.parse().ok()).collect();
+    let ids: Vec<i64> = own.unwrap_or_else(|| (0..zones.len() as i64).collect());
     let nodes: Vec<serde_json::Value> = zones
         .iter()
         .zip(&ids)

@@ -201,8 +201,9 @@ impl Layout {
     }
 
     /// The rebalancing requests per cell for a policy output `action` (see the module docs).
-    /// Non-finite entries count as 0 (a neutral preference, half the free vehicles) so a
-    /// broken output cannot flood the dispatcher; callers that want to refuse them check first.
+    /// Non-finite entries count as 0 (a neutral preference; for the count one request per
+    /// expected request, the prior's) so a broken output cannot flood the dispatcher; callers
+    /// that want to refuse them check first.
     ///
     /// # Panics
     /// When `action` does not have [`Self::action_len`] entries.
@@ -294,7 +295,7 @@ pub fn flow_to_target(free: &CountGrid, target: &CountGrid) -> CountGrid {
 pub const LAYOUT_VERSION: &str = Layout::CURRENT.name();
 /// Grids in the observation are clipped to `[0, OBS_CLIP]`.
 pub const OBS_CLIP: f32 = 10.0;
-/// Layout v5 reads the minutes to drive a cell over this: 0.12 for 1.5 km cells at 45 km/h,
+/// Layout v5 reads the minutes to drive a cell over this: 0.2 for 1.5 km cells at 45 km/h,
 /// 0.6 at 15 km/h.
 pub const CELL_MINUTES_SCALE: f32 = 10.0;
 
@@ -312,8 +313,9 @@ pub const ACTION_TEMPERATURE: f32 = 3.0;
 /// without streets (a river, a park, the grid's corner beyond the city): at 0.1 the prior lost
 /// 6 % of the rider's wait on Manhattan at 500 vehicles (1.67 min against 1.57 at 0).
 pub const PRIOR_UNIFORM: f64 = 0.01;
-/// The count's range around `R_t`'s total: `a = -1` asks for a quarter of it, `a = 1` for four
-/// times it (capped by the free vehicles).
+/// The count's range around the expected requests' total (`F_t`'s; `R_t`'s where there is no
+/// forecast): `a = -1` asks for a quarter of it, `a = 1` for four times it (capped by the free
+/// vehicles).
 pub const COUNT_RANGE: f64 = 4.0;
 /// Layout v4's count factor for a count action `a` in `[-1, 1]`: `COUNT_RANGE^a` (v3's) from
 /// `a = -1/2` up, so v3's file acts the same there; below it a straight line from half the

@@ -340,6 +340,7 @@ fn parse_info(path: &str, props: BTreeMap<String, String>) -> Result<(ModelInfo,
     // layout reads them.
     for (key, want, read) in [
         ("fleetrl.forecast_weight", super::FORECAST_WEIGHT, true),
+        ("fleetrl.count_range", super::COUNT_RANGE, true),
         (
             "fleetrl.prior_evidence",
             super::PRIOR_EVIDENCE,
@@ -506,6 +507,7 @@ mod tests {
         let same = [
             ("fleetrl.prior_evidence", "30.0"),
             ("fleetrl.forecast_weight", "0.3"),
+            ("fleetrl.count_range", "4"),
         ];
         assert!(parse_info("m.onnx", props(v7, &same)).is_ok());
         let err = parse_info("m.onnx", props(v7, &[("fleetrl.prior_evidence", "10")]))
@@ -517,5 +519,9 @@ mod tests {
         let err = parse_info("m.onnx", props(v6, &[("fleetrl.forecast_weight", "0.5")]))
             .expect_err("another forecast weight");
         assert!(err.to_string().contains("fleetrl.forecast_weight"), "{err}");
+        // The count's range is every layout's.
+        let err = parse_info("m.onnx", props(v6, &[("fleetrl.count_range", "8")]))
+            .expect_err("another count range");
+        assert!(err.to_string().contains("fleetrl.count_range"), "{err}");
     }
 }

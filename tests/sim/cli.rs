@@ -380,6 +380,12 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         stderr.contains("history ") && !stderr.contains("no --history"),
         "{stderr}"
     );
+    // The history's bad rows are shown as the scored day's are.
+    assert_eq!(
+        stderr.matches("line 42, o_lat: missing coordinate").count(),
+        2,
+        "{stderr}"
+    );
     let stdout = String::from_utf8_lossy(&with_history.stdout);
     assert!(stdout.lines().any(|l| l.starts_with("t-SAR ")), "{stdout}");
     // Asked for by name without one: refused, saying what to give.

@@ -125,3 +125,32 @@ fn all_chicago_tracts_match_the_published_tables() {
         ours.difference(&theirs)
     );
 }
+
+/// Zone ids that are not all integers become node indices for every zone (a mix could give two
+/// nodes one id); a repeated id is a rejected feature, not a second node.
+#[test]
+fn mixed_and_repeated_zone_ids_give_one_node_each() {
+    let dir = crate::TestDir::new("zones-ids");
+    let square = |id: &str, k: usize| {
+        let (x0, x1) = (-87.70 + 0.01 * k as f64, -87.69 + 0.01 * k as f64);
+        serde_json::json!({"type": "Feature", "properties": {"zone": id},
+            "geometry": {"type": "Polygon", "coordinates": [[
+                [x0, 41.90], [x1, 41.90], [x1, 41.91], [x0, 41.91], [x0, 41.90]]]}})
+    };
+    // Zone "1" is also the index of the second zone; "1" comes twice.
+    let fc = serde_json::json!({"type": "FeatureCollection", "features": [
+        square("2", 0), square("b", 1), square("1", 2), square("1", 3)]});
+    let geojson = dir.join("zones.geojson");
+    std::fs::write(&geojson, fc.to_string()).unwrap();
+    let (z, report) = zones::read_zones(&geojson, "zone", None).unwrap();
+    assert_eq!((report.accepted, report.rejected_total()), (3, 1));
+    assert_eq!(report.rejected.get("duplicate \"zone\""), Some(&1));
+    let links = zones::adjacency(&z, 10.0);
+    assert_eq!(links.len(), 2, "{links:?}");
+    let out = dir.join("zones.json");
+    zones::write_osmnx(&out, &z, &links, 1.3, 20.0).unwrap();
+    let (net, net_report) = fleetrl::demand::import::osmnx_network(&out).unwrap();
+    assert_eq!(net_report.rejected_total(), 0, "{net_report}");
+    assert_eq!(net.node_count(), 3);
+    assert_eq!(net.edge_count(), 4);
+}

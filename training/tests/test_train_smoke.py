@@ -117,6 +117,9 @@ def test_trains_on_an_operators_own_files(tmp_path):
     model = onnx.load(str(tmp_path / "files-1500x5-seed0" / "policy.onnx"))
     props = {p.key: p.value for p in model.metadata_props}
     assert props["fleetrl.scenario"] == "files"
+    # What importing them rejected is said once, as `fleetrl eval` says it.
+    assert done.stdout.count("50 rows, 41 accepted, 9 rejected") == 1, done.stdout[-3000:]
+    assert "line 42, o_lat: missing coordinate" in done.stdout
     # Without the files it says what is missing, before anything starts.
     missing = train(tmp_path, "--iterations", "1", "--scenario", "files")
     assert missing.returncode != 0

@@ -25,6 +25,7 @@ struct Sim {
     bbox: (f64, f64, f64, f64),
     bbox_latlon: Option<(f64, f64, f64, f64)>,
     scenario: String,
+    notes: Vec<String>,
 }
 
 #[pymethods]
@@ -117,6 +118,7 @@ impl Sim {
             bbox: (b.min.x, b.min.y, b.max.x, b.max.y),
             bbox_latlon,
             scenario: scenario.to_string(),
+            notes: loaded.notes,
         })
     }
 
@@ -179,6 +181,13 @@ impl Sim {
     #[getter]
     fn action_len(&self) -> usize {
         policy::action_len(self.nx * self.ny)
+    }
+
+    /// What loading the scenario reported (`fleetrl eval` prints the same): for `files`, each
+    /// file's rows accepted and rejected by reason, and the first bad rows.
+    #[getter]
+    fn notes(&self) -> Vec<String> {
+        self.notes.clone()
     }
 
     /// `(nx, ny)`.
