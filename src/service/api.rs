@@ -471,16 +471,28 @@ async fn reload_model(
     let upload = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.starts_with("application/octet-stream"));
+        .is_some_and(|v| {
+            v.trim_start()
+                .to_ascii_lowercase()
+                .starts_with("application/octet-stream")
+        });
     let rejected = |message: String| ApiError::new(ErrorKind::ModelRejected, message);
     if upload {
         // The caller's own bytes: the reason can be told in full.
-        let path = app.upload_path();
-        let loaded = std::fs::write(&path, &bytes)
+        // A file of its own (created new, under a random name), removed when it drops: a loaded
+        // model is held in memory, so its file is not needed either way.
+        let loaded = tempfile::Builder::new()
+            .prefix("fleetrl-upload-")
+            .suffix(".onnx")
+            .tempfile()
+            .and_then(|mut file| {
+                use std::io::Write;
+                file.write_all(&bytes)?;
+                file.flush()?;
+                Ok(file)
+            })
             .map_err(|e| format!("storing the upload: {e}"))
-            .and_then(|()| app.load_model(&path).map_err(|e| format!("{e:#}")));
-        // A loaded model is held in memory: its file is not needed either way.
-        let _ = std::fs::remove_file(&path);
+            .and_then(|file| app.load_model(file.path()).map_err(|e| format!("{e:#}")));
         if let Err(e) = loaded {
             refused(&app, &e);
             return Err(rejected(format!(

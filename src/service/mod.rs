@@ -130,7 +130,6 @@ pub struct App {
     paused: AtomicBool,
     draining: AtomicBool,
     on_demand: AtomicU64,
-    uploads: AtomicU64,
     /// Wall-clock decisions taken ([`App::tick`]), advice or not.
     ticks: AtomicU64,
     shadow: shadow_runs::Registry,
@@ -177,7 +176,6 @@ impl App {
             paused: AtomicBool::new(false),
             draining: AtomicBool::new(false),
             on_demand: AtomicU64::new(0),
-            uploads: AtomicU64::new(0),
             ticks: AtomicU64::new(0),
             shadow,
             recorder: Mutex::new(recorder),
@@ -413,13 +411,6 @@ impl App {
             (Ok(real), Ok(dir)) if !real.starts_with(&dir) => None,
             _ => Some(path),
         }
-    }
-
-    /// Where an uploaded model is written while it loads: a temporary file of this process's,
-    /// removed once the model is loaded or refused.
-    fn upload_path(&self) -> PathBuf {
-        let n = self.uploads.fetch_add(1, Ordering::SeqCst);
-        std::env::temp_dir().join(format!("fleetrl-upload-{}-{n}.onnx", std::process::id()))
     }
 
     /// Loads `path`, checks it against the area, and swaps it in; on any error the current

@@ -1177,6 +1177,20 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
         (422, Some("invalid_field")),
         "{v}"
     );
+    // Uploads are written to files of their own, none left behind (counted before and after).
+    let uploads = || {
+        std::fs::read_dir(std::env::temp_dir())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with("fleetrl-upload-")
+            })
+            .map(|e| e.path())
+            .collect::<std::collections::BTreeSet<_>>()
+    };
+    let before_uploads = uploads();
     // An upload is the caller's own file: its refusal says why.
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx");
     for (file, want) in [
@@ -1228,7 +1242,8 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
         .http
         .post(format!("{}/v1/model/reload", c.base))
         .bearer_auth(TOKEN)
-        .header("content-type", "application/octet-stream")
+        // Media types are case-insensitive.
+        .header("content-type", "Application/Octet-Stream")
         .body(std::fs::read(shipped).unwrap())
         .send()
         .await
@@ -1237,14 +1252,7 @@ async fn a_bad_model_is_refused_and_the_old_one_keeps_serving() {
     let v: Value = resp.json().await.unwrap();
     assert_eq!(v["scenario"], before["scenario"]);
     // No upload is left on disk, loaded or refused.
-    let prefix = format!("fleetrl-upload-{}-", std::process::id());
-    let left: Vec<_> = std::fs::read_dir(std::env::temp_dir())
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-        .map(|e| e.path())
-        .collect();
-    assert!(left.is_empty(), "{left:?}");
+    assert_eq!(uploads(), before_uploads);
     assert_eq!(
         c.metric("fleetrl_model_reloads_total{result=\"ok\"}").await,
         3.0
