@@ -9,7 +9,7 @@ info:
     the service has a token. Bodies are JSON objects (`Content-Type: application/json` when a
     content type is sent) up to `max_body_bytes`: a syntax error is 400 `malformed_json`; a body
     that is not an object (an array, a string), of the wrong shape, or with a value out of range
-    (a number beyond f64, such as 1e309, included) 422 `invalid_field`. Any request slower than `request_timeout_s` is answered 503 `timeout`.
+    (a number beyond f64, such as 1e309, included) 422 `invalid_field`. A request still waiting (for its body, or for the service) after `request_timeout_s` is answered 503 `timeout`; work under way (ingesting a snapshot, inference, loading a model) is not cut off mid-way and is answered when done.
     Snapshots (`POST /v1/snapshots`, `POST /v1/advice`) may instead be protobuf, a
     `fleetrl.v1.Snapshot` of `proto/fleetrl.proto` with `Content-Type: application/x-protobuf`
     (the same fields, meanings and limits; a body that does not decode is 400

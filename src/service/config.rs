@@ -182,7 +182,9 @@ pub struct Config {
     /// Largest snapshot: vehicles, waiting requests.
     pub max_vehicles: usize,
     pub max_requests: usize,
-    /// `request_timeout_s`: how long a request may take before the service answers 503.
+    /// `request_timeout_s`: how long a request may wait (for its body, or for the service)
+    /// before the service answers 503; work under way (ingest, inference, a model load) is not
+    /// cut off mid-way.
     #[serde(rename = "request_timeout_s", deserialize_with = "seconds")]
     pub request_timeout: Duration,
     /// `header_timeout_s`: how long a connection has to send a request's whole header, from its
