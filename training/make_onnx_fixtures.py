@@ -10,6 +10,9 @@
 - ``no_metadata.onnx``: the 5x5 network without any fleetrl.* property.
 - ``wrong_layout.onnx``: metadata naming another observation/action layout.
 - ``short_action.onnx``: 5x5 metadata, but an action of 10 entries.
+- ``nan_5x5_v6.onnx``: a valid layout-v6 file whose actions are NaN on any observation but all
+  zeros (the square root of minus its sum): it loads (its probe is zeros), and a real day's
+  decisions fail.
 
     scripts/py python training/make_onnx_fixtures.py tests/fixtures/onnx
 """
@@ -27,6 +30,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import fleetrl_sim  # noqa: E402
 
 from train import PaperNet, torch_export  # noqa: E402
+
+
+class NaNActor(torch.nn.Module):
+    """`width` actions, all NaN unless the observation is all zeros: sqrt(-sum(obs))."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.width = width
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        root = torch.sqrt(-obs.sum(dim=1, keepdim=True))
+        return obs[:, : self.width] * 0.0 + root
 
 
 def export(net: torch.nn.Module, obs_len: int, path: Path, props: dict[str, str]) -> None:
@@ -84,6 +99,7 @@ def main() -> None:
     v6 = PaperNet(5, 5, 27, grids=g, scalars=3)
     v6_props = props("5x5", **{"fleetrl.layout": "fleetrl-grid-v6"})
     export(v6, g * 25 + 3, out / "tiny_5x5_v6.onnx", v6_props)
+    export(NaNActor(27), g * 25 + 3, out / "nan_5x5_v6.onnx", v6_props)
     print(f"wrote fixtures to {out}")
 
 

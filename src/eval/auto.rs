@@ -75,6 +75,8 @@ pub struct AutoToday {
     seen: usize,
     kind: RebalancerKind,
     current: Box<dyn Rebalancer>,
+    /// The failure of a rebalancer it served earlier in the day.
+    failed: Option<String>,
     log: TodayLog,
 }
 
@@ -99,6 +101,7 @@ impl AutoToday {
             next_min: first_min.ceil() as u32 + AUTO_TODAY_EVERY_MIN,
             seen: 0,
             current: build(kind, day, day, spec),
+            failed: None,
             kind,
             vehicles,
             dispatcher,
@@ -148,6 +151,7 @@ impl AutoToday {
             }
         };
         if choice.picked != self.kind {
+            self.failed = self.failed.take().or_else(|| self.current.failure());
             self.kind = choice.picked;
             self.current = build(choice.picked, &history, &history, &self.spec);
         }
@@ -165,6 +169,10 @@ impl AutoToday {
 impl Rebalancer for AutoToday {
     fn name(&self) -> &str {
         "auto-today"
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.failed.clone().or_else(|| self.current.failure())
     }
 
     fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction {
@@ -370,6 +378,7 @@ fn replay_scores(
                     rebalancer: kind.name(),
                     source,
                 })?;
+            super::check_run(reb.as_ref(), seed, kind.name())?;
             Ok(report.objective(spec.objective, spec.lambda) / m as f64)
         })
         .collect();

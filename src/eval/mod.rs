@@ -251,6 +251,24 @@ pub enum Error {
         rebalancer: &'static str,
         source: sim::Error,
     },
+    #[error("seed {seed}, {rebalancer}: the run is not its own: {message}")]
+    Failed {
+        seed: u64,
+        rebalancer: &'static str,
+        message: String,
+    },
+}
+
+/// [`Error::Failed`] when `reb` reports a [`Rebalancer::failure`] after its run.
+fn check_run(reb: &dyn Rebalancer, seed: u64, rebalancer: &'static str) -> Result<(), Error> {
+    match reb.failure() {
+        None => Ok(()),
+        Some(message) => Err(Error::Failed {
+            seed,
+            rebalancer,
+            message,
+        }),
+    }
 }
 
 fn build(
@@ -384,6 +402,10 @@ impl Rebalancer for Recording<'_> {
         self.inner.name()
     }
 
+    fn failure(&self) -> Option<String> {
+        self.inner.failure()
+    }
+
     fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction {
         let action = self.inner.decide(obs, rng);
         let (nx, ny) = (obs.free_vehicles.nx(), obs.free_vehicles.ny());
@@ -434,6 +456,7 @@ pub fn record_day(
             rebalancer: kind.name(),
             source,
         })?;
+    check_run(&rec, seed, kind.name())?;
     Ok(rec.frames)
 }
 
@@ -486,6 +509,9 @@ pub fn evaluate(
                         seed: seeds[s],
                         rebalancer: kind.name(),
                         source,
+                    })
+                    .and_then(|run| {
+                        check_run(r.rebalancer.as_ref(), seeds[s], kind.name()).map(|()| run)
                     })
             });
             progress();

@@ -474,6 +474,16 @@ impl Rebalancer for LearnedRebalancer {
             }
         }
     }
+
+    fn failure(&self) -> Option<String> {
+        (self.failures > 0).then(|| {
+            format!(
+                "{} of its decisions failed, each asking for nothing; the last: {}",
+                self.failures,
+                self.last_error.as_deref().unwrap_or("")
+            )
+        })
+    }
 }
 
 #[cfg(test)]

@@ -104,6 +104,13 @@ pub trait Rebalancer: Send {
     /// The rebalancing requests for this step. `rng` is the run's RNG: use it for any random
     /// choice so runs stay reproducible.
     fn decide(&mut self, obs: &Observation, rng: &mut SimRng) -> RebalanceAction;
+
+    /// Why some of its decisions this run were not its own (a learned policy whose inference
+    /// failed and asked for nothing instead), or `None`: a run with one is not the
+    /// rebalancer's, and evaluation refuses it.
+    fn failure(&self) -> Option<String> {
+        None
+    }
 }
 
 /// NR: the dispatcher alone.

@@ -973,3 +973,36 @@ fn eval_says_which_requests_no_vehicle_can_seat_and_refuses_an_empty_forecast_da
         "{stderr}"
     );
 }
+
+/// A model that loads but whose inference fails asks for nothing at each decision; a run of it
+/// would be NR's under the policy's name, so eval refuses it and says why.
+#[test]
+fn eval_refuses_a_run_whose_policy_inference_failed() {
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/onnx/nan_5x5_v6.onnx"
+    );
+    for rebalancers in ["nr,rl", "auto-today"] {
+        let out = fleetrl()
+            .args(["eval", "--scenario", "chicago-loop", "--trips", "300"])
+            .args([
+                "--vehicles",
+                "20",
+                "--seeds",
+                "1",
+                "--rebalancers",
+                rebalancers,
+            ])
+            .args(["--model", model])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{rebalancers}: {stderr}");
+        assert!(
+            stderr.contains("the run is not its own")
+                && stderr.contains("of its decisions failed")
+                && stderr.contains("the model returned NaN"),
+            "{rebalancers}: {stderr}"
+        );
+    }
+}
