@@ -73,10 +73,15 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Snapshot {
-        time: s.time,
+        time: s.time.ok_or_else(missing_time)?,
         vehicles,
         requests,
     })
+}
+
+/// A snapshot without its `time` (JSON's "missing field `time`").
+fn missing_time() -> Refusal {
+    invalid("missing field `time`".into())
 }
 
 /// Why a protobuf body is not a snapshot: not a `fleetrl.v1.Snapshot` at all (400), or one
@@ -114,6 +119,7 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
         vehicles: Vec::with_capacity(vehicles),
         requests: Vec::with_capacity(requests),
     };
+    let mut has_time = false;
     let (mut bad_vehicle, mut bad_request) = (None, None);
     while buf.has_remaining() {
         if let Some((tag, mut body)) = fast_entry(&mut buf) {
@@ -128,7 +134,10 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
         }
         let (tag, wire) = decode_key(&mut buf)?;
         match tag {
-            1 => prost::encoding::double::merge(wire, &mut out.time, &mut buf, ctx.clone())?,
+            1 => {
+                prost::encoding::double::merge(wire, &mut out.time, &mut buf, ctx.clone())?;
+                has_time = true;
+            }
             2 => {
                 let mut body = sub_message(wire, &mut buf)?;
                 let bad = decode_vehicle(&mut body, &ctx, &mut out.vehicles)?;
@@ -144,6 +153,7 @@ pub fn decode_snapshot(mut buf: &[u8]) -> Result<Snapshot, Bad> {
     }
     match bad_vehicle.or(bad_request) {
         Some(refusal) => Err(Bad::Refused(refusal)),
+        None if !has_time => Err(Bad::Refused(missing_time())),
         None => Ok(out),
     }
 }
@@ -475,7 +485,7 @@ fn too_big(what: &str, id: &str, field: &str, n: u32) -> Refusal {
 /// The JSON snapshot as protobuf (what a client sends; the tests and the benchmark use it).
 pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
     pb::Snapshot {
-        time: s.time,
+        time: Some(s.time),
         vehicles: s
             .vehicles
             .iter()

@@ -189,6 +189,23 @@ async fn bad_protobuf_is_refused_with_a_json_error() {
     m.vehicles[1].lat = f64::NAN;
     let (st, b, _) = post_pb(&c, "/v1/snapshots", m.encode_to_vec(), true).await;
     assert_eq!((st, code(&b).0.as_str()), (422, "invalid_coordinates"));
+    // A body without its time is refused as JSON's is, not taken as 1970; a time of 0 that is
+    // there is a time (the snapshot clock's), as in JSON.
+    for path in ["/v1/snapshots", "/v1/advice"] {
+        let mut m = proto::from_snapshot(&base);
+        m.time = None;
+        let (st, b, _) = post_pb(&c, path, m.encode_to_vec(), true).await;
+        assert_eq!((st, code(&b).0.as_str()), (422, "invalid_field"), "{path}");
+        assert!(
+            code(&b).1.contains("missing field `time`"),
+            "{:?}",
+            code(&b)
+        );
+    }
+    let mut m = proto::from_snapshot(&base);
+    m.time = Some(0.0);
+    let (st, b, _) = post_pb(&c, "/v1/advice", m.encode_to_vec(), true).await;
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&b));
     app.stop().await;
 }
 
@@ -322,7 +339,7 @@ fn the_fast_path_and_prosts_field_loop_agree_at_their_edges() {
     ] {
         for destination in [false, true] {
             let m = pb::Snapshot {
-                time: T0,
+                time: Some(T0),
                 vehicles: vec![
                     vehicle("v".repeat(id_len), status, capacity),
                     vehicle("é-1".into(), 1, 4),
