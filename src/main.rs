@@ -220,9 +220,10 @@ struct EvalArgs {
     /// why.
     #[arg(long, value_delimiter = ',')]
     rebalancers: Option<Vec<RebalancerKind>>,
-    /// The learned policy `rl` runs: an ONNX file exported by training/train.py.
-    #[arg(long, default_value = "models/policy.onnx")]
-    model: PathBuf,
+    /// The learned policy `rl` runs: an ONNX file exported by training/train.py. Default:
+    /// models/policy.onnx in the working directory, else the repository's (as --data-dir).
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// ONNX Runtime library (libonnxruntime.so >= 1.31) for `rl`. Default: $ORT_DYLIB_PATH,
     /// else the copy scripts/setup-ort keeps in ~/.cache/fleetrl; when there is none, eval
     /// fetches it there once (pip download of PyPI's onnxruntime wheel, ~30 MB).
@@ -606,6 +607,17 @@ fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()
     Ok(())
 }
 
+/// `models/policy.onnx` in the working directory when there is one, else the repository's: a
+/// plain `fleetrl eval` finds the shipped policy from any directory, as it finds `data/`.
+fn default_model() -> PathBuf {
+    let here = PathBuf::from("models/policy.onnx");
+    if here.exists() {
+        here
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx")
+    }
+}
+
 fn run_eval(mut a: EvalArgs) -> Result<()> {
     let mut kinds = eval_rebalancers(&mut a)?;
     if let Some(n) = a.threads {
@@ -764,8 +776,9 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         );
     }
     let policy = if kinds.iter().any(|k| k.needs_policy()) {
-        let policy = OnnxPolicy::load(&a.model, a.onnxruntime.as_deref())
-            .with_context(|| format!("loading the rl policy {}", a.model.display()))?;
+        let model = a.model.clone().unwrap_or_else(default_model);
+        let policy = OnnxPolicy::load(&model, a.onnxruntime.as_deref())
+            .with_context(|| format!("loading the rl policy {}", model.display()))?;
         let probe = source.day(1, 0);
         policy.check_grid(probe.grid.nx(), probe.grid.ny())?;
         let info = policy.info();

@@ -1006,3 +1006,18 @@ fn eval_refuses_a_run_whose_policy_inference_failed() {
         );
     }
 }
+
+/// Run from any directory, a plain eval finds the shipped policy as it finds the bundled data.
+#[test]
+fn eval_finds_the_shipped_policy_from_another_directory() {
+    let out = fleetrl()
+        .current_dir(std::env::temp_dir())
+        .args(["eval", "--trips", "300", "--vehicles", "20", "--seeds", "1"])
+        .args(["--rebalancers", "nr,rl"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
+}
