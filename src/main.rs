@@ -221,7 +221,7 @@ struct EvalArgs {
     #[arg(long, value_delimiter = ',')]
     rebalancers: Option<Vec<RebalancerKind>>,
     /// The learned policy `rl` runs: an ONNX file exported by training/train.py. Default:
-    /// models/policy.onnx in the working directory, else the repository's (as --data-dir).
+    /// models/policy.onnx in the working directory, else the repository's models/policy.onnx.
     #[arg(long)]
     model: Option<PathBuf>,
     /// ONNX Runtime library (libonnxruntime.so >= 1.31) for `rl`. Default: $ORT_DYLIB_PATH,
@@ -722,6 +722,10 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             }
             if a.history.is_empty() {
                 without_history(&mut kinds, a.rebalancers.is_some())?;
+                // As in the list: auto is auto-today here.
+                if a.heatmap_rebalancer == Some(RebalancerKind::Auto) {
+                    a.heatmap_rebalancer = Some(RebalancerKind::AutoToday);
+                }
                 if let Some(k) = a.heatmap_rebalancer
                     && (k.needs_history()
                         || matches!(k, RebalancerKind::Rl | RebalancerKind::RlPrior))

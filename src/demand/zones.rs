@@ -157,7 +157,7 @@ pub fn adjacency(zones: &[Zone], min_shared_m: f64) -> Vec<(usize, usize, f64)> 
 }
 
 /// Writes the zone network as OSMnx node-link JSON: a node per zone at its centroid (`id`: the
-/// zone id when it is an integer, else its index, with the zone id as `name`), a link each way
+/// zone ids when all are distinct integers, else every zone's index; the zone id as `name`), a link each way
 /// per adjacent pair with `length` = centroid distance x `detour` and `travel_time` = length /
 /// `speed_kmh`.
 ///
@@ -175,10 +175,15 @@ pub fn write_osmnx(
             .first()
             .map_or(LatLon { lat: 0.0, lon: 0.0 }, |z| z.centroid),
     );
-    // The zones' own ids where every one is an integer (they are distinct), else their indices
-    // for all: a mix could give two nodes one id. `name` keeps the zone's id either way.
+    // The zones' own ids where every one is an integer and no two are the same number ("1" and
+    // "01" are), else their indices for all: a mix could give two nodes one id. `name` keeps
+    // the zone's id either way.
     let own: Option<Vec<i64>> = zones.iter().map(|z| z.id.parse().ok()).collect();
-    let ids: Vec<i64> = own.unwrap_or_else(|| (0..zones.len() as i64).collect());
+    let distinct =
+        |ids: &Vec<i64>| ids.iter().collect::<std::collections::HashSet<_>>().len() == ids.len();
+    let ids: Vec<i64> = own
+        .filter(distinct)
+        .unwrap_or_else(|| (0..zones.len() as i64).collect());
     let nodes: Vec<serde_json::Value> = zones
         .iter()
         .zip(&ids)

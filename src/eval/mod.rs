@@ -545,7 +545,13 @@ pub fn evaluate(
         trips: if days.is_empty() {
             spec.trips
         } else {
-            days.iter().map(|(d, _)| d.trips().len()).sum::<usize>() / days.len()
+            let ran = |d: &Scenario| {
+                d.trips()
+                    .iter()
+                    .filter(|t| sim::activation_minute(t.time_s) <= spec.sim.horizon_min)
+                    .count()
+            };
+            days.iter().map(|(d, _)| ran(d)).sum::<usize>() / days.len()
         },
         vehicles: if seeds.is_empty() {
             spec.sim.vehicles

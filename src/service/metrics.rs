@@ -254,7 +254,7 @@ impl Metrics {
             shadow_kpi: registered(&registry, GaugeVec::new(
                 Opts::new(
                     "fleetrl_shadow_kpi",
-                    "KPIs of the latest finished shadow run, for the policy and the no-rebalancing counterfactual",
+                    "KPIs of the latest finished live shadow day, for the policy and the no-rebalancing counterfactual",
                 ),
                 &["run", "kpi"],
             )

@@ -367,9 +367,14 @@ fn the_fast_path_and_prosts_field_loop_agree_at_their_edges() {
         (0x1A, twice),
         (0x12, long),
     ] {
-        let mut b = vec![key];
+        // The snapshot's time first (field 1, fixed64), so the entry itself is what is compared.
+        let mut b = vec![0x09];
+        b.extend_from_slice(&T0.to_le_bytes());
+        b.push(key);
         prost::encoding::encode_varint(body.len() as u64, &mut b);
         b.extend_from_slice(&body);
+        // Each decodes whole, the same both ways (below).
+        assert!(decode(&b).is_ok(), "{b:?}");
         bodies.push(b);
     }
     for b in &bodies {

@@ -153,4 +153,16 @@ fn mixed_and_repeated_zone_ids_give_one_node_each() {
     assert_eq!(net_report.rejected_total(), 0, "{net_report}");
     assert_eq!(net.node_count(), 3);
     assert_eq!(net.edge_count(), 4);
+    // Integers all, but "1" and "01" are one number: indices again.
+    let fc = serde_json::json!({"type": "FeatureCollection", "features": [
+        square("1", 0), square("01", 1), square("3", 2)]});
+    std::fs::write(&geojson, fc.to_string()).unwrap();
+    let (z, _) = zones::read_zones(&geojson, "zone", None).unwrap();
+    zones::write_osmnx(&out, &z, &zones::adjacency(&z, 10.0), 1.3, 20.0).unwrap();
+    let (net, net_report) = fleetrl::demand::import::osmnx_network(&out).unwrap();
+    assert_eq!(
+        (net.node_count(), net_report.rejected_total()),
+        (3, 0),
+        "{net_report}"
+    );
 }
