@@ -112,7 +112,9 @@ paths:
         Updates V_t (free vehicles per cell, from this snapshot) and R_t (distinct requests seen
         waiting per cell over the current rebalance interval). Vehicles and requests outside the
         service area are accepted but not counted (`outside_area`). With the snapshot clock, the
-        first snapshot of a new interval triggers that interval's advice (`advice_id`).
+        first snapshot of a new interval triggers that interval's advice (`advice_id`). When that
+        decision's inference fails the answer is 500 `inference_failed` but the snapshot is
+        taken, and the interval's next snapshot decides it again.
       security: [{bearer: []}]
       requestBody:
         required: true

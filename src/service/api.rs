@@ -294,8 +294,12 @@ async fn post_snapshot(
         }
     };
     let clamped = app.clamp_future_requests(&mut snap);
-    let (ingested, _, advice) = app.ingest(&snap, super::Source::Operator)?;
-    app.count_future_requests(clamped);
+    let result = app.ingest(&snap, super::Source::Operator);
+    // Taken, whether or not its interval's decision failed.
+    if result.is_ok() || matches!(&result, Err(e) if e.kind == ErrorKind::InferenceFailed) {
+        app.count_future_requests(clamped);
+    }
+    let (ingested, _, advice) = result?;
     let advice_id = advice.map(|a| a.advice_id);
     if wants_protobuf(&headers) {
         return Ok(protobuf(

@@ -313,6 +313,112 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
     })
 }
 
+impl super::App {
+    /// Starts `auto`'s choice on the latest week of recorded days before `interval`'s, for a
+    /// fleet of `fleet` (the interval's observation), when there is a road network and a
+    /// fleet, the latest of those days is over (a snapshot after it was seen) and not chosen on
+    /// yet, and no choice is running. Before any recorded day is over, the choice is on
+    /// today's requests so far, every [`crate::eval::AUTO_TODAY_EVERY_MIN`] minutes from its
+    /// first ([`choose_today`]).
+    pub(super) fn refresh_auto(&self, interval: i64, fleet: usize) {
+        // No fleet in sight yet (a start before the first vehicles): the next interval tries.
+        let (Some(net), true) = (&self.area.network, fleet > 0) else {
+            return;
+        };
+        let now = interval as f64 * self.cfg.interval_s() as f64;
+        // The latest week of recorded days before today, newest first, as the forecast reads;
+        // or today so far, when no day before it is recorded.
+        enum On {
+            Days(Vec<Day>),
+            Today(Day),
+        }
+        let (key, on) = {
+            let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
+            let today = rec.day_of(now);
+            let mut days = rec.days();
+            days.retain(|&d| d < today);
+            match days.last() {
+                Some(&d) => {
+                    let key = Key::day(d);
+                    if !self.auto.wants(key) {
+                        return;
+                    }
+                    let days: Vec<Day> = days
+                        .into_iter()
+                        .rev()
+                        .take(super::recorded::FORECAST_DAYS)
+                        .map(|d| rec.day(d))
+                        .collect();
+                    if days[0].in_progress {
+                        return;
+                    }
+                    (key, On::Days(days))
+                }
+                None => {
+                    let day = rec.day(today);
+                    // Too few requests yet to replay: the policy goes on, and a later
+                    // interval tries.
+                    if day.requests.len() < 2 * crate::eval::AUTO_MIN_TRIPS {
+                        return;
+                    }
+                    let Some(first) = day.requests.iter().map(|r| r.requested_at).reduce(f64::min)
+                    else {
+                        return;
+                    };
+                    let span = crate::eval::AUTO_TODAY_EVERY_MIN as f64 * 60.0;
+                    let slot = ((now - first) / span).floor();
+                    if slot < 1.0 {
+                        return;
+                    }
+                    let key = Key::so_far(today, slot as u32);
+                    if !self.auto.wants(key) {
+                        return;
+                    }
+                    (key, On::Today(day))
+                }
+            }
+        };
+        let inputs = Inputs {
+            network: Arc::clone(net.road()),
+            policy: self.model().0,
+            nx: self.area.grid.nx(),
+            ny: self.area.grid.ny(),
+            interval_min: (self.cfg.interval_s() / 60).max(1) as u32,
+            objective: self.cfg.objective,
+            seed: self.cfg.seed,
+            fleet,
+        };
+        let metrics = Arc::clone(&self.metrics);
+        self.auto.start(
+            key,
+            move || match &on {
+                On::Days(days) => choose(days, &inputs),
+                On::Today(day) => choose_today(day, &inputs),
+            },
+            move |out| match out {
+                Ok(c) => {
+                    metrics.auto_choice.reset();
+                    metrics
+                        .auto_choice
+                        .with_label_values(&[c.rebalancer().name()])
+                        .set(1);
+                    tracing::info!(
+                        day = %c.day,
+                        so_far = c.so_far,
+                        trips = c.trips,
+                        vehicles = c.vehicles,
+                        picked = c.choice.picked.name(),
+                        replays = c.choice.replays,
+                        "auto: chosen on {}",
+                        if c.so_far { "the day so far" } else { "the recorded days" }
+                    );
+                }
+                Err(e) => tracing::warn!(error = %e, "auto: no choice"),
+            },
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

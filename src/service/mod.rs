@@ -124,6 +124,9 @@ pub struct App {
     pub outbox: Option<Arc<Outbox>>,
     model: RwLock<Loaded>,
     aggregates: Mutex<Aggregates>,
+    /// The interval whose decision failed (inference), with its observation: the next snapshot
+    /// of the same interval decides it again, so a failure loses no interval.
+    failed_decision: Mutex<Option<(i64, Observation)>>,
     /// The latest advice as the map page shows it.
     map_history: Mutex<map::History>,
     latest: Mutex<Option<Advice>>,
@@ -171,6 +174,7 @@ impl App {
                 loaded_at: delivery::unix_now(),
             }),
             aggregates: Mutex::new(aggregates),
+            failed_decision: Mutex::new(None),
             map_history: Mutex::new(map::History::default()),
             latest: Mutex::new(None),
             paused: AtomicBool::new(false),
@@ -329,7 +333,19 @@ impl App {
         // Lines the audit log could not take yet are tried again with every snapshot.
         self.audit.writable();
         let mut advice = None;
-        if let Some(obs) = &closed
+        // The interval's decision: the observation this snapshot closed, else a decision of
+        // this same interval that failed before.
+        let retry = {
+            let mut failed = self
+                .failed_decision
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            match failed.take() {
+                Some((i, obs)) if closed.is_none() && i == ingested.interval => Some(obs),
+                _ => None,
+            }
+        };
+        if let Some(obs) = closed.as_ref().or(retry.as_ref())
             && self.clock() == Clock::Snapshot
         {
             // After a restart mid-interval, the operator's interval's advice may be out
@@ -340,7 +356,23 @@ impl App {
                     "this interval's advice was issued before the restart (audit log): not again"
                 );
             } else {
-                advice = self.issue(obs, ingested.interval)?;
+                match self.issue(obs, ingested.interval) {
+                    Ok(a) => advice = a,
+                    Err(e) => {
+                        tracing::error!(
+                            interval = ingested.interval,
+                            error = %e.message,
+                            "deciding the interval failed: the next snapshot of the interval \
+                             decides it again"
+                        );
+                        *self
+                            .failed_decision
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner()) =
+                            Some((ingested.interval, obs.clone()));
+                        return Err(e);
+                    }
+                }
             }
         }
         Ok((ingested, closed, advice))
@@ -559,110 +591,6 @@ impl App {
                 Ok(heuristic(self.min_cost_flow(obs, &target)))
             }
         }
-    }
-
-    /// Starts `auto`'s choice on the latest week of recorded days before `interval`'s, for a
-    /// fleet of `fleet` (the interval's observation), when there is a road network and a
-    /// fleet, the latest of those days is over (a snapshot after it was seen) and not chosen on
-    /// yet, and no choice is running. Before any recorded day is over, the choice is on
-    /// today's requests so far, every [`crate::eval::AUTO_TODAY_EVERY_MIN`] minutes from its
-    /// first ([`auto::choose_today`]).
-    fn refresh_auto(&self, interval: i64, fleet: usize) {
-        // No fleet in sight yet (a start before the first vehicles): the next interval tries.
-        let (Some(net), true) = (&self.area.network, fleet > 0) else {
-            return;
-        };
-        let now = interval as f64 * self.cfg.interval_s() as f64;
-        // The latest week of recorded days before today, newest first, as the forecast reads;
-        // or today so far, when no day before it is recorded.
-        enum On {
-            Days(Vec<recorded::Day>),
-            Today(recorded::Day),
-        }
-        let (key, on) = {
-            let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
-            let today = rec.day_of(now);
-            let mut days = rec.days();
-            days.retain(|&d| d < today);
-            match days.last() {
-                Some(&d) => {
-                    let key = auto::Key::day(d);
-                    if !self.auto.wants(key) {
-                        return;
-                    }
-                    let days: Vec<recorded::Day> = days
-                        .into_iter()
-                        .rev()
-                        .take(recorded::FORECAST_DAYS)
-                        .map(|d| rec.day(d))
-                        .collect();
-                    if days[0].in_progress {
-                        return;
-                    }
-                    (key, On::Days(days))
-                }
-                None => {
-                    let day = rec.day(today);
-                    // Too few requests yet to replay: the policy goes on, and a later
-                    // interval tries.
-                    if day.requests.len() < 2 * crate::eval::AUTO_MIN_TRIPS {
-                        return;
-                    }
-                    let Some(first) = day.requests.iter().map(|r| r.requested_at).reduce(f64::min)
-                    else {
-                        return;
-                    };
-                    let span = crate::eval::AUTO_TODAY_EVERY_MIN as f64 * 60.0;
-                    let slot = ((now - first) / span).floor();
-                    if slot < 1.0 {
-                        return;
-                    }
-                    let key = auto::Key::so_far(today, slot as u32);
-                    if !self.auto.wants(key) {
-                        return;
-                    }
-                    (key, On::Today(day))
-                }
-            }
-        };
-        let inputs = auto::Inputs {
-            network: Arc::clone(net.road()),
-            policy: self.model().0,
-            nx: self.area.grid.nx(),
-            ny: self.area.grid.ny(),
-            interval_min: (self.cfg.interval_s() / 60).max(1) as u32,
-            objective: self.cfg.objective,
-            seed: self.cfg.seed,
-            fleet,
-        };
-        let metrics = Arc::clone(&self.metrics);
-        self.auto.start(
-            key,
-            move || match &on {
-                On::Days(days) => auto::choose(days, &inputs),
-                On::Today(day) => auto::choose_today(day, &inputs),
-            },
-            move |out| match out {
-                Ok(c) => {
-                    metrics.auto_choice.reset();
-                    metrics
-                        .auto_choice
-                        .with_label_values(&[c.rebalancer().name()])
-                        .set(1);
-                    tracing::info!(
-                        day = %c.day,
-                        so_far = c.so_far,
-                        trips = c.trips,
-                        vehicles = c.vehicles,
-                        picked = c.choice.picked.name(),
-                        replays = c.choice.replays,
-                        "auto: chosen on {}",
-                        if c.so_far { "the day so far" } else { "the recorded days" }
-                    );
-                }
-                Err(e) => tracing::warn!(error = %e, "auto: no choice"),
-            },
-        );
     }
 
     /// Free vehicles above `target` in their cell move to the cells below it, at the least

@@ -469,3 +469,51 @@ async fn a_far_future_snapshot_does_not_silence_the_service_past_a_restart() {
     eventually("the next", async || d.delivered_keys().contains(&next)).await;
     app.stop().await;
 }
+
+/// An interval whose decision fails (the model's inference) is decided again by its next
+/// snapshot: here once a working model is loaded, its advice goes out, once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_interval_whose_inference_failed_is_decided_by_its_next_snapshot() {
+    let dir = Scratch::new();
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx");
+    let mut cfg = config(&dir, "inference.jsonl");
+    // It loads (its probe of zeros is fine) and fails on every real observation.
+    cfg.model = fixtures.join("nan_5x5_v6.onnx");
+    cfg.models_dir = Some(fixtures);
+    let dispatcher = Dispatcher::start("127.0.0.1:0".parse().unwrap()).await;
+    let app = spawn_app(cfg, Some(dispatcher)).await;
+    let (c, d) = (app.client.clone(), app.dispatcher().clone());
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0, 40, 5)).await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (500, Some("inference_failed")),
+        "{v}"
+    );
+    // Still failing: the same interval's next snapshot tries again, and fails again.
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 60.0, 40, 5)).await;
+    assert_eq!(
+        (st, v["error"]["code"].as_str()),
+        (500, Some("inference_failed")),
+        "{v}"
+    );
+    let (st, v) = c
+        .post(
+            "/v1/model/reload",
+            &serde_json::json!({"file": "tiny_5x5_v6.onnx"}),
+        )
+        .await;
+    assert_eq!(st, 200, "{v}");
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 120.0, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
+    let key = format!("fleetrl-interval-{}", interval(T0));
+    assert_eq!(v["advice_id"], key.as_str(), "{v}");
+    eventually("its delivery", async || {
+        d.delivered_keys() == vec![key.clone()]
+    })
+    .await;
+    // Decided now: the interval's later snapshots are not advised again.
+    let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 180.0, 40, 5)).await;
+    assert_eq!(st, 202, "{v}");
+    assert!(v["advice_id"].is_null(), "{v}");
+    app.stop().await;
+}
