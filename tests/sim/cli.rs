@@ -296,6 +296,19 @@ fn the_papers_objective_leads_with_the_wait_for_assignment() {
     }
 }
 
+/// `fleetrl eval --scenario files` on the Midtown fixtures (network and requests), then `extra`.
+fn eval_on_midtown(extra: &[&str]) -> std::process::Output {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    fleetrl()
+        .args(["eval", "--scenario", "files", "--network"])
+        .arg(fixtures.join("osmnx_midtown.json"))
+        .arg("--trips")
+        .arg(fixtures.join("hive_midtown.csv"))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
@@ -390,14 +403,7 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     assert!(stdout.lines().any(|l| l.starts_with("t-SAR ")), "{stdout}");
     // Asked for by name without one: refused, saying what to give.
     for asked in ["nr,t-sar", "mcf"] {
-        let refused = fleetrl()
-            .args(["eval", "--scenario", "files", "--rebalancers", asked])
-            .arg("--network")
-            .arg(fixtures.join("osmnx_midtown.json"))
-            .arg("--trips")
-            .arg(fixtures.join("hive_midtown.csv"))
-            .output()
-            .unwrap();
+        let refused = eval_on_midtown(&["--rebalancers", asked]);
         assert!(!refused.status.success());
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert!(stderr.contains("--history"), "{asked}: {stderr}");
@@ -405,15 +411,14 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     // The decoder's prior reads a forecast too: without other days it runs without one, the
     // same run as asking for rl-prior-no-forecast by name.
     let prior = |rebalancers: &str| {
-        let out = fleetrl()
-            .args(["eval", "--scenario", "files", "--vehicles", "5"])
-            .args(["--seeds", "1", "--rebalancers", rebalancers])
-            .arg("--network")
-            .arg(fixtures.join("osmnx_midtown.json"))
-            .arg("--trips")
-            .arg(fixtures.join("hive_midtown.csv"))
-            .output()
-            .unwrap();
+        let out = eval_on_midtown(&[
+            "--vehicles",
+            "5",
+            "--seeds",
+            "1",
+            "--rebalancers",
+            rebalancers,
+        ]);
         let stderr = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.success(), "{rebalancers}: {stderr}");
         let row = String::from_utf8_lossy(&out.stdout)
@@ -430,20 +435,14 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
     let mapped = mapped.expect("a row for the prior");
     assert!(mapped.starts_with("RL-prior-noF "), "{mapped}");
     assert_eq!(Some(mapped), prior("nr,rl-prior-no-forecast").1);
-    let drawn = fleetrl()
-        .args(["eval", "--scenario", "files", "--rebalancers", "nr"])
-        .args([
-            "--heatmap",
-            "unused.png",
-            "--heatmap-rebalancer",
-            "rl-prior",
-        ])
-        .arg("--network")
-        .arg(fixtures.join("osmnx_midtown.json"))
-        .arg("--trips")
-        .arg(fixtures.join("hive_midtown.csv"))
-        .output()
-        .unwrap();
+    let drawn = eval_on_midtown(&[
+        "--rebalancers",
+        "nr",
+        "--heatmap",
+        "unused.png",
+        "--heatmap-rebalancer",
+        "rl-prior",
+    ]);
     assert!(!drawn.status.success());
     assert!(
         String::from_utf8_lossy(&drawn.stderr).contains("rl-prior-no-forecast"),
@@ -853,18 +852,13 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
         ),
     )
     .unwrap();
-    let out = fleetrl()
-        .args(["record", "days", "--config"])
-        .arg(&toml)
-        .env_remove("FLEETRL_TOKEN")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let listed = stdout_of(
+        fleetrl()
+            .args(["record", "days", "--config"])
+            .arg(&toml)
+            .env_remove("FLEETRL_TOKEN"),
     );
-    assert_eq!(String::from_utf8_lossy(&out.stdout), days);
+    assert_eq!(listed, days);
 }
 
 /// `--heatmap`: the paper's spatial figures, one row per chosen hour; bad hours are refused.
@@ -1010,14 +1004,11 @@ fn eval_refuses_a_run_whose_policy_inference_failed() {
 /// Run from any directory, a plain eval finds the shipped policy as it finds the bundled data.
 #[test]
 fn eval_finds_the_shipped_policy_from_another_directory() {
-    let out = fleetrl()
-        .current_dir(std::env::temp_dir())
-        .args(["eval", "--trips", "300", "--vehicles", "20", "--seeds", "1"])
-        .args(["--rebalancers", "nr,rl"])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stderr}");
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = stdout_of(
+        fleetrl()
+            .current_dir(std::env::temp_dir())
+            .args(["eval", "--trips", "300", "--vehicles", "20", "--seeds", "1"])
+            .args(["--rebalancers", "nr,rl"]),
+    );
     assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
 }
