@@ -1309,18 +1309,20 @@ async fn the_wall_clock_advises_each_interval_from_the_latest_snapshot() {
     assert_eq!(latest["advice_id"], format!("fleetrl-interval-{interval}"));
     assert!((interval as f64 - now()).abs() < 5.0);
     // Snapshots from the future (milliseconds sent as seconds; a clock an hour fast) are
-    // refused, and the service goes on taking real ones.
+    // refused, on-demand advice as well, and the service goes on taking real ones.
     for (time, says) in [(now() * 1000.0, "milliseconds"), (now() + 3600.0, "ahead")] {
-        let (st, v) = c.post("/v1/snapshots", &snapshot(time, 30, 3)).await;
-        assert_eq!(
-            (st, v["error"]["code"].as_str()),
-            (422, Some("invalid_time")),
-            "{v}"
-        );
-        assert!(
-            v["error"]["message"].as_str().unwrap().contains(says),
-            "{v}"
-        );
+        for path in ["/v1/snapshots", "/v1/advice"] {
+            let (st, v) = c.post(path, &snapshot(time, 30, 3)).await;
+            assert_eq!(
+                (st, v["error"]["code"].as_str()),
+                (422, Some("invalid_time")),
+                "{path}: {v}"
+            );
+            assert!(
+                v["error"]["message"].as_str().unwrap().contains(says),
+                "{path}: {v}"
+            );
+        }
     }
     let (st, v) = c.post("/v1/snapshots", &snapshot(now(), 30, 3)).await;
     assert_eq!(st, 202, "{v}");

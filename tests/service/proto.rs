@@ -202,6 +202,16 @@ async fn bad_protobuf_is_refused_with_a_json_error() {
             code(&b)
         );
     }
+    // A request stamped +inf is refused, not taken as stamped at the snapshot's time.
+    let mut m = proto::from_snapshot(&base);
+    m.requests[0].requested_at = f64::INFINITY;
+    let (st, b, _) = post_pb(&c, "/v1/snapshots", m.encode_to_vec(), true).await;
+    assert_eq!(st, 422, "{}", String::from_utf8_lossy(&b));
+    assert!(
+        code(&b).1.contains("must be Unix seconds"),
+        "{:?}",
+        code(&b)
+    );
     let mut m = proto::from_snapshot(&base);
     m.time = Some(0.0);
     let (st, b, _) = post_pb(&c, "/v1/advice", m.encode_to_vec(), true).await;
