@@ -830,21 +830,6 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
         policy,
         dispatcher: a.dispatcher,
     };
-    // A request with more riders than a vehicle has seats waits until it fails: say so.
-    let day = source.day(trips, a.first_seed);
-    let too_many = day
-        .trips()
-        .iter()
-        .filter(|t| t.passengers > a.capacity)
-        .count();
-    if too_many > 0 {
-        eprintln!(
-            "note: {too_many} of the first seed's {} requests carry more passengers than \
-             --capacity {}: no vehicle can serve them, so they fail after --max-wait-min",
-            day.trips().len(),
-            a.capacity
-        );
-    }
     let runs = a.seeds as u64 * kinds.len() as u64;
     let bar = ProgressBar::new(runs).with_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs  eta {eta}")
@@ -852,6 +837,15 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let report = eval::evaluate(source.as_ref(), &spec, &|| bar.inc(1))?;
+    // A request with more riders than a vehicle has seats waits until it fails: say so.
+    let (too_many, of) = report.unseatable;
+    if too_many > 0 {
+        eprintln!(
+            "note: {too_many} of the first seed's {of} requests carry more passengers than \
+             --capacity {}: no vehicle can serve them, so they fail after --max-wait-min",
+            a.capacity
+        );
+    }
     let net = source.network();
     if !net.keeps_every_column() {
         let why = if a.routing == eval::Routing::Search {

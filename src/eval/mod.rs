@@ -235,6 +235,10 @@ pub struct EvalReport {
     pub lambda: f64,
     pub wall_s: f64,
     pub rebalancers: Vec<RebalancerResult>,
+    /// The first seed's requests with more riders than a vehicle seats (they fail), and the
+    /// day's requests: what the CLI warns of.
+    #[serde(skip)]
+    pub unseatable: (usize, usize),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -567,6 +571,11 @@ pub fn evaluate(
         lambda: spec.lambda,
         wall_s: start.elapsed().as_secs_f64(),
         rebalancers,
+        unseatable: days.first().map_or((0, 0), |(d, _)| {
+            let seats = spec.sim.capacity;
+            let over = d.trips().iter().filter(|t| t.passengers > seats).count();
+            (over, d.trips().len())
+        }),
     })
 }
 
