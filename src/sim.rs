@@ -425,11 +425,10 @@ impl Simulator {
         }
 
         let mut req = Requests::default();
-        // Requests after the horizon are not the run's (one in its last minute joins at it).
         for t in scenario
             .trips()
             .iter()
-            .filter(|t| activation_minute(t.time_s) <= cfg.horizon_min)
+            .filter(|t| within_horizon(t.time_s, cfg.horizon_min))
         {
             req.push(
                 RequestKind::Customer,
@@ -1168,6 +1167,12 @@ impl Simulator {
 #[inline]
 fn failure_s(time_s: f64, wait_min: u32) -> f64 {
     (activation_minute(time_s) + wait_min) as f64 * 60.0
+}
+
+/// Whether a request made at `time_s` is the run's: requests after the horizon are not (one in
+/// its last minute joins at it).
+pub fn within_horizon(time_s: f64, horizon_min: u32) -> bool {
+    activation_minute(time_s) <= horizon_min
 }
 
 /// The step at which a request made at `time_s` joins the queue: the first minute boundary at or

@@ -552,7 +552,7 @@ pub fn evaluate(
             let ran = |d: &Scenario| {
                 d.trips()
                     .iter()
-                    .filter(|t| sim::activation_minute(t.time_s) <= spec.sim.horizon_min)
+                    .filter(|t| sim::within_horizon(t.time_s, spec.sim.horizon_min))
                     .count()
             };
             days.iter().map(|(d, _)| ran(d)).sum::<usize>() / days.len()
