@@ -293,13 +293,8 @@ async fn post_snapshot(
             return Err(e);
         }
     };
-    let clamped = app.clamp_future_requests(&mut snap);
-    let result = app.ingest(&snap, super::Source::Operator);
-    // Taken, whether or not its interval's decision failed.
-    if result.is_ok() || matches!(&result, Err(e) if e.kind == ErrorKind::InferenceFailed) {
-        app.count_future_requests(clamped);
-    }
-    let (ingested, _, advice) = result?;
+    let clamped = state::clamp_future_requests(&mut snap);
+    let (ingested, _, advice) = app.ingest(&snap, super::Source::Operator, clamped)?;
     let advice_id = advice.map(|a| a.advice_id);
     if wants_protobuf(&headers) {
         return Ok(protobuf(
@@ -332,7 +327,7 @@ async fn post_advice(
     body: Body,
 ) -> ApiResult<Response> {
     let mut snap = snapshot_body(&app, &headers, body).await?;
-    let clamped = app.clamp_future_requests(&mut snap);
+    let clamped = state::clamp_future_requests(&mut snap);
     state::validate(&snap, app.limits()).and_then(|()| app.check_clock(snap.time))?;
     app.count_future_requests(clamped);
     let (obs, outside) = state::observe_snapshot(&snap, &app.area, app.cfg.utc_offset_min);

@@ -252,13 +252,8 @@ impl App {
         }
     }
 
-    /// [`state::clamp_future_requests`]: stamps the requests stamped later than `snap` at its time; returns how many, for
-    /// [`App::count_future_requests`] once the snapshot is accepted.
-    pub fn clamp_future_requests(&self, snap: &mut Snapshot) -> usize {
-        state::clamp_future_requests(snap)
-    }
-
-    /// Counts `n` requests stamped later than an accepted snapshot.
+    /// Counts `n` requests stamped later than an accepted snapshot (and taken at its time,
+    /// [`state::clamp_future_requests`]).
     pub fn count_future_requests(&self, n: usize) {
         if n > 0 {
             self.metrics.future_requests.inc_by(n as u64);
@@ -270,6 +265,8 @@ impl App {
     /// ingested, the observation that closed an interval, and the advice issued for it.
     /// `Source::Operator` snapshots are also recorded (the operator's demand, for recorded
     /// replays and training); the shadow simulator's are not: its demand is not the operator's.
+    /// `future_requests` of its requests were stamped later than it (clamped by the caller):
+    /// counted once it is taken.
     ///
     /// # Errors
     /// The snapshot's refusal, or an inference failure.
@@ -277,6 +274,7 @@ impl App {
         &self,
         snap: &Snapshot,
         source: Source,
+        future_requests: usize,
     ) -> Result<(state::Ingested, Option<Observation>, Option<Advice>), ApiError> {
         let start = std::time::Instant::now();
         let result = state::validate(snap, self.limits())
@@ -299,6 +297,7 @@ impl App {
             .snapshots
             .with_label_values(&["accepted"])
             .inc();
+        self.count_future_requests(future_requests);
         self.metrics
             .snapshot_vehicles
             .observe(snap.vehicles.len() as f64);

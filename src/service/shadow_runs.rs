@@ -437,7 +437,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         app.reset_aggregates();
         let mut service = |s: &state::Snapshot| -> Result<Served, Error> {
             let (_, observation, advice) =
-                app.ingest(s, super::Source::Simulator)
+                app.ingest(s, super::Source::Simulator, 0)
                     .map_err(|e| Error::Refused {
                         kind: e.kind,
                         message: e.message,
