@@ -150,8 +150,8 @@ fn run_network_build(a: BuildArgs) -> Result<()> {
     }
     let (zs, report) = zones::read_zones(&a.zones, &a.id_property, a.bbox)?;
     eprintln!("zones {}: {report}", a.zones.display());
-    for bad in &report.examples {
-        eprintln!("  feature {}, {}: {}", bad.line, bad.column, bad.reason);
+    for line in report.bad_rows("feature") {
+        eprintln!("{line}");
     }
     let links = zones::adjacency(&zs, a.min_shared_m);
     zones::write_osmnx(&a.out, &zs, &links, a.detour, a.speed_kmh)?;

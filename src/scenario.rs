@@ -206,16 +206,10 @@ pub fn files(
     ny: usize,
     training_trips: usize,
 ) -> Result<Loaded, Error> {
-    // Each report, then its first bad rows: `at` names where a row is (a CSV's line, a JSON
-    // array's index).
+    // Each report, then its first bad rows.
     fn noted(notes: &mut Vec<String>, what: String, report: &import::ImportReport, at: &str) {
         notes.push(format!("{what}: {report}"));
-        for bad in &report.examples {
-            notes.push(format!(
-                "  {at} {}, {}: {}",
-                bad.line, bad.column, bad.reason
-            ));
-        }
+        notes.extend(report.bad_rows(at));
     }
     let (net, net_report) = import::osmnx_network(network).map_err(Error::Files)?;
     let mut notes = Vec::new();

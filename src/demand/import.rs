@@ -76,6 +76,14 @@ impl ImportReport {
         }
     }
 
+    /// The first bad rows, a line each (`  {at} N, column: reason`): `at` names where a row is
+    /// (a CSV's `line`, a JSON array's `entry`, a GeoJSON `feature`).
+    pub fn bad_rows<'a>(&'a self, at: &'a str) -> impl Iterator<Item = String> + 'a {
+        self.examples
+            .iter()
+            .map(move |bad| format!("  {at} {}, {}: {}", bad.line, bad.column, bad.reason))
+    }
+
     pub fn rejected_total(&self) -> usize {
         self.rejected.values().sum()
     }
