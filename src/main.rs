@@ -550,12 +550,32 @@ fn eval_rebalancers(a: &mut EvalArgs) -> Result<Vec<RebalancerKind>> {
     }
 }
 
+/// The rebalancers that read a forecast of other days but can run without one, what runs in
+/// their place where there are none, and how the eval line says so.
+const WITHOUT_HISTORY: [(RebalancerKind, RebalancerKind, &str); 3] = [
+    (
+        RebalancerKind::Auto,
+        RebalancerKind::AutoToday,
+        "auto chooses on the day's requests so far (auto-today)",
+    ),
+    (
+        RebalancerKind::Rl,
+        RebalancerKind::RlNoForecast,
+        "rl runs without a forecast (rl-no-forecast)",
+    ),
+    (
+        RebalancerKind::RlPrior,
+        RebalancerKind::RlPriorNoForecast,
+        "rl-prior runs without a forecast (rl-prior-no-forecast)",
+    ),
+];
+
 /// A file scenario without `--history`: the forecast would come from the scored day itself, so
 /// the forecast-based rebalancers are left out (an error when asked for by name), `rl` and
 /// `rl-prior` run without a forecast and `auto` chooses on the day so far (`auto-today`); one
 /// line says so.
 fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()> {
-    use RebalancerKind::{Auto, AutoToday, Rl, RlNoForecast, RlPrior, RlPriorNoForecast};
+    use RebalancerKind::Auto;
     // `auto` by name is fine: it becomes `auto-today`.
     if explicit && let Some(k) = kinds.iter().find(|k| k.needs_history() && **k != Auto) {
         bail!(
@@ -566,23 +586,7 @@ fn without_history(kinds: &mut Vec<RebalancerKind>, explicit: bool) -> Result<()
     }
     let mut changed = Vec::new();
     // Each forecast-reading kind becomes its kind without one, unless that is listed already.
-    for (with, without, what) in [
-        (
-            Auto,
-            AutoToday,
-            "auto chooses on the day's requests so far (auto-today)",
-        ),
-        (
-            Rl,
-            RlNoForecast,
-            "rl runs without a forecast (rl-no-forecast)",
-        ),
-        (
-            RlPrior,
-            RlPriorNoForecast,
-            "rl-prior runs without a forecast (rl-prior-no-forecast)",
-        ),
-    ] {
+    for (with, without, what) in WITHOUT_HISTORY {
         if !kinds.contains(&with) {
             continue;
         }
@@ -727,8 +731,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
                     a.heatmap_rebalancer = Some(RebalancerKind::AutoToday);
                 }
                 if let Some(k) = a.heatmap_rebalancer
-                    && (k.needs_history()
-                        || matches!(k, RebalancerKind::Rl | RebalancerKind::RlPrior))
+                    && (k.needs_history() || WITHOUT_HISTORY.iter().any(|w| w.0 == k))
                 {
                     bail!(
                         "--heatmap-rebalancer {} reads a forecast from other days: give them \
