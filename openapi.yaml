@@ -412,7 +412,7 @@ components:
           type: array
           nullable: true
           items: {type: number}
-          description: "Per cell: the recorded days' forecast of this interval's requests; null without a recorded day or with forecast = false."
+          description: "Per cell: the recorded days' forecast of this interval's requests, pooled over the 2 h around it as the policy reads it (before the shrinking toward R_t); null without a recorded day or with forecast = false."
         vehicles:
           type: object
           description: "The latest snapshot's vehicles, flat [lat, lon, lat, lon, ...] to 1e-5 degrees, by status."

@@ -267,34 +267,80 @@ impl Forecast {
         self.matrices.get((minute / self.interval_min) as usize)
     }
 
-    /// Expected requests per cell in the interval that starts at `minute` (the scaled
-    /// matrix, unrounded); `None` past the recorded day.
-    pub fn at(&self, minute: u32) -> Option<Vec<f32>> {
-        self.matrix_at(minute).map(|m| {
-            m.as_slice()
-                .iter()
-                .map(|&n| (n as f64 * self.scale) as f32)
-                .collect()
-        })
+    /// Expected requests per cell in the interval that starts at `minute`, pooled over the
+    /// recorded intervals around it ([`pool_weight`]: a triangle over [`FORECAST_POOL_MIN`]
+    /// either side, scaled), and the evidence behind it (the recorded requests it rests on, as
+    /// many as one interval would need to be as certain: [`pooled_evidence`]); `None` past the
+    /// recorded day.
+    pub fn pooled_at(&self, minute: u32) -> Option<(Vec<f32>, f64)> {
+        let t = (minute / self.interval_min) as usize;
+        self.matrices.get(t)?;
+        let reach = (FORECAST_POOL_MIN / self.interval_min) as usize;
+        let first = t.saturating_sub(reach);
+        let last = (t + reach).min(self.matrices.len() - 1);
+        let mut pooled = vec![0.0f64; self.matrices[t].as_slice().len()];
+        let mut windows = Vec::with_capacity(last - first + 1);
+        for (i, m) in self.matrices[first..=last].iter().enumerate() {
+            let w = pool_weight((first + i).abs_diff(t) as u32 * self.interval_min);
+            for (p, &n) in pooled.iter_mut().zip(m.as_slice()) {
+                *p += w * n as f64;
+            }
+            windows.push((w, m.total() as f64));
+        }
+        let weights: f64 = windows.iter().map(|&(w, _)| w).sum();
+        let per_cell = pooled
+            .iter()
+            .map(|&p| (p / weights * self.scale) as f32)
+            .collect();
+        Some((per_cell, pooled_evidence(&windows)))
     }
 
-    /// `obs` with this forecast's entry for its minute, unless it has one already, shrunk
-    /// toward `R_t` by the recorded requests behind it and the free vehicles that can meet it
-    /// ([`shrink_forecast`]).
+    /// `obs` with this forecast's entry for its minute ([`Forecast::pooled_at`]), unless it
+    /// has one already, shrunk toward `R_t` by the recorded requests behind it and the free
+    /// vehicles that can meet it ([`shrink_forecast`]).
     pub fn fill(&self, mut obs: Observation) -> Observation {
         if obs.forecast.is_none()
-            && let (Some(mut f), Some(m)) = (self.at(obs.minute), self.matrix_at(obs.minute))
+            && let Some((mut f, evidence)) = self.pooled_at(obs.minute)
         {
             shrink_forecast(
                 &mut f,
                 obs.waiting_requests.as_slice(),
-                m.total() as f64,
+                evidence,
                 obs.free_vehicles.total(),
             );
             obs.forecast = Some(f);
         }
         obs
     }
+}
+
+/// Minutes either side of an interval over which the policy's forecast pools the recorded
+/// intervals around it ([`pool_weight`]). A forecast recorded from a few trips an interval is
+/// mostly noise in its cells; the neighbouring intervals' requests come from nearly the same
+/// places. Of 60, 90, 120, 150 and 210 minutes, with the shipped policy every 30 min on 400
+/// days of each randomized family (seeds 1,000-1,399; no transfer row, no test seed), 120
+/// waited least: 0.980 and 0.981 of the unpooled forecast's wait (`models/README.md`,
+/// "The forecast pooled over 2 hours").
+pub const FORECAST_POOL_MIN: u32 = 120;
+
+/// Weight of a recorded interval `offset_min` minutes from the forecast one: `1 -
+/// offset / FORECAST_POOL_MIN`, 0 from [`FORECAST_POOL_MIN`] on (1, 0.75, 0.5, 0.25 at 30
+/// min intervals; 1 and 0.5 at 60).
+pub fn pool_weight(offset_min: u32) -> f64 {
+    (1.0 - offset_min as f64 / FORECAST_POOL_MIN as f64).max(0.0)
+}
+
+/// The evidence of a pooled forecast from its windows' `(weight, recorded requests)`: the
+/// requests of one window as certain as the weighted mean, `sum(w m) x sum(w) / sum(w^2)`
+/// (a weighted mean of counts has the variance of one count of that many). One window of
+/// weight 1 is its own requests.
+pub fn pooled_evidence(windows: &[(f64, f64)]) -> f64 {
+    let (w, w2, wm) = windows
+        .iter()
+        .fold((0.0, 0.0, 0.0), |(w, w2, wm), &(x, m)| {
+            (w + x, w2 + x * x, wm + x * m)
+        });
+    if w2 > 0.0 { wm * w / w2 } else { 0.0 }
 }
 
 /// Pseudo-requests per cell that `R_t` (the last interval's requests, a persistence
@@ -401,6 +447,59 @@ pub fn sar_star_matrices(
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// A forecast of `intervals` (one `[a, b]` grid each) every `interval_min` minutes.
+    fn recorded(intervals: &[[u32; 2]], interval_min: u32, scale: f64) -> Forecast {
+        Forecast {
+            matrices: intervals
+                .iter()
+                .map(|c| CountGrid::from_vec(2, 1, c.to_vec()).unwrap())
+                .collect(),
+            interval_min,
+            scale,
+        }
+    }
+
+    #[test]
+    fn the_forecast_pools_the_intervals_around_it_by_a_triangle() {
+        let f = recorded(&[[8, 0], [0, 4], [4, 4], [0, 0], [0, 8], [40, 40]], 30, 1.0);
+        // Interval 2 (minute 60): intervals 0..=5 at 0.5, 0.75, 1, 0.75, 0.5, 0.25.
+        let (per_cell, evidence) = f.pooled_at(75).unwrap();
+        let w = [0.5, 0.75, 1.0, 0.75, 0.5, 0.25];
+        let sum: f64 = w.iter().sum();
+        let a = (0.5 * 8.0 + 4.0 + 0.25 * 40.0) / sum;
+        let b = (0.75 * 4.0 + 4.0 + 0.5 * 8.0 + 0.25 * 40.0) / sum;
+        assert!((per_cell[0] as f64 - a).abs() < 1e-5, "{per_cell:?}");
+        assert!((per_cell[1] as f64 - b).abs() < 1e-5, "{per_cell:?}");
+        let wm = 0.5 * 8.0 + 0.75 * 4.0 + 8.0 + 0.5 * 8.0 + 0.25 * 80.0;
+        let w2: f64 = w.iter().map(|x| x * x).sum();
+        assert!((evidence - wm * sum / w2).abs() < 1e-9, "{evidence}");
+        // At the day's first interval only it and those after it count; the scale applies.
+        let (first, _) = recorded(&[[8, 0], [0, 4], [4, 4], [0, 0], [0, 8]], 30, 2.0)
+            .pooled_at(0)
+            .unwrap();
+        let sum = 1.0 + 0.75 + 0.5 + 0.25;
+        assert!((first[0] as f64 - 2.0 * (8.0 + 0.5 * 4.0) / sum).abs() < 1e-5);
+        assert!((first[1] as f64 - 2.0 * (0.75 * 4.0 + 0.5 * 4.0) / sum).abs() < 1e-5);
+        // Every 60 min the neighbours weigh a half; past the day there is none.
+        let hourly = recorded(&[[8, 0], [0, 4], [4, 4]], 60, 1.0);
+        let (mid, _) = hourly.pooled_at(60).unwrap();
+        assert!(
+            (mid[0] - 3.0).abs() < 1e-6 && (mid[1] - 3.0).abs() < 1e-6,
+            "{mid:?}"
+        );
+        assert!(hourly.pooled_at(180).is_none());
+    }
+
+    #[test]
+    fn a_pooled_forecast_rests_on_as_many_requests_as_it_pools() {
+        assert_eq!(pooled_evidence(&[(1.0, 12.0)]), 12.0);
+        // Three equal windows of 10: a mean as certain as 30 requests in one.
+        assert!((pooled_evidence(&[(1.0, 10.0), (1.0, 10.0), (1.0, 10.0)]) - 30.0).abs() < 1e-9);
+        // A window of weight 0 adds nothing.
+        assert_eq!(pooled_evidence(&[(1.0, 12.0), (0.0, 50.0)]), 12.0);
+        assert_eq!(pooled_evidence(&[]), 0.0);
+    }
 
     fn obs(waiting: Vec<u32>, free: Vec<u32>) -> Observation {
         Observation {

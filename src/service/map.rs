@@ -399,7 +399,7 @@ impl App {
         let interval_s = self.cfg.interval_s();
         let forecast = time
             .map(|t| super::state::interval_index(t, interval_s as f64))
-            .and_then(|i| self.forecast(i))
+            .and_then(|i| self.forecast(i, true))
             .map(|f| f.per_cell);
         MapState {
             place: self.place(),

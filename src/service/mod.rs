@@ -137,9 +137,9 @@ pub struct App {
     ticks: AtomicU64,
     shadow: shadow_runs::Registry,
     recorder: Mutex<recorded::Recorder>,
-    /// The recorded days' forecast of the latest interval asked for (one scan of the record
-    /// per interval, however many on-demand advice ask).
-    forecast: Mutex<Option<(i64, Option<recorded::RecordedForecast>)>>,
+    /// The recorded days' forecast of the latest interval asked for, pooled or not (one scan
+    /// of the record per interval, however many on-demand advice ask).
+    forecast: Mutex<Option<(i64, bool, Option<recorded::RecordedForecast>)>>,
     /// `rebalancer = "auto"`'s choice.
     pub auto: auto::Auto,
 }
@@ -474,14 +474,15 @@ impl App {
     }
 
     /// The forecast of interval `interval`'s requests per cell from the recorded days
-    /// ([`recorded::Recorder::forecast`]), computed once per interval.
-    fn forecast(&self, interval: i64) -> Option<recorded::RecordedForecast> {
+    /// ([`recorded::Recorder::forecast`]; `pooled` for the policy and the map, the window
+    /// alone for t-SAR and MCF), computed once per interval.
+    fn forecast(&self, interval: i64, pooled: bool) -> Option<recorded::RecordedForecast> {
         if !self.cfg.forecast {
             return None;
         }
         let mut cache = self.forecast.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((i, f)) = &*cache
-            && *i == interval
+        if let Some((i, p, f)) = &*cache
+            && (*i, *p) == (interval, pooled)
         {
             return f.clone();
         }
@@ -490,11 +491,11 @@ impl App {
             .recorder
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .forecast(&self.area, interval as f64 * interval_s, interval_s);
+            .forecast(&self.area, interval as f64 * interval_s, interval_s, pooled);
         self.metrics
             .forecast_days
             .set(f.as_ref().map_or(0, |f| f.days as i64));
-        *cache = Some((interval, f.clone()));
+        *cache = Some((interval, pooled, f.clone()));
         f
     }
 
@@ -541,7 +542,7 @@ impl App {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
                 if obs.forecast.is_none()
-                    && let Some(f) = self.forecast(interval)
+                    && let Some(f) = self.forecast(interval, true)
                 {
                     let mut per_cell = f.per_cell;
                     crate::rebalance::shrink_forecast(
@@ -572,7 +573,7 @@ impl App {
             }
             config::Rebalancer::TSar | config::Rebalancer::Mcf => {
                 // The recorded days' forecast of the interval, in whole requests per cell.
-                let Some(f) = self.forecast(interval) else {
+                let Some(f) = self.forecast(interval, false) else {
                     tracing::debug!(
                         interval,
                         rebalancer = kind.name(),

@@ -392,9 +392,17 @@ pub struct RecordedForecast {
 impl Recorder {
     /// The requests per cell of `area` expected in `[start, start + interval_s)` (Unix
     /// seconds): the mean over the latest [`FORECAST_DAYS`] earlier local days that have
-    /// requests of the same time-of-day window's counts, rescaled by how busy today is so far
-    /// against them. `None` when no earlier day is recorded (the policy then reads `R_t`).
-    pub fn forecast(&self, area: &Area, start: f64, interval_s: f64) -> Option<RecordedForecast> {
+    /// requests of the same time-of-day window's counts (`pooled`: with the windows around it
+    /// that the day holds, as the policy's forecast is in eval: [`crate::rebalance::pool_weight`];
+    /// otherwise the window alone, as t-SAR and MCF read it), rescaled by how busy today is so
+    /// far against them. `None` when no earlier day is recorded (the policy then reads `R_t`).
+    pub fn forecast(
+        &self,
+        area: &Area,
+        start: f64,
+        interval_s: f64,
+        pooled: bool,
+    ) -> Option<RecordedForecast> {
         let today = self.day_of(start);
         let since_midnight = start - self.day_start(today);
         let mut days = self.days();
@@ -404,7 +412,17 @@ impl Recorder {
             return None;
         }
         let cells = area.grid.cell_count();
+        // The windows `j` intervals from this one that lie within the day, each its weight
+        // and its requests: per cell, and in all.
+        let interval_min = (interval_s / 60.0).round().max(1.0) as u32;
+        let reach = if pooled {
+            (crate::rebalance::FORECAST_POOL_MIN / interval_min) as i64
+        } else {
+            0
+        };
+        let weight = |j: i64| crate::rebalance::pool_weight(j.unsigned_abs() as u32 * interval_min);
         let mut sums = vec![0.0f64; cells];
+        let mut windows = vec![0.0f64; 2 * reach as usize + 1];
         let (mut before_then, mut today_so_far) = (0.0f64, 0.0f64);
         for r in &self.requests {
             let day = self.day_of(r.requested_at);
@@ -418,12 +436,23 @@ impl Recorder {
             }
             if t < since_midnight {
                 before_then += 1.0;
-            } else if t < since_midnight + interval_s
+            }
+            let j = ((t - since_midnight) / interval_s).floor() as i64;
+            if j.abs() <= reach
                 && let Some(c) = area.cell_of(r.origin.lat, r.origin.lon)
             {
-                sums[c.idx()] += 1.0;
+                windows[(j + reach) as usize] += 1.0;
+                sums[c.idx()] += weight(j);
             }
         }
+        let within: Vec<(f64, f64)> = (-reach..=reach)
+            .filter(|&j| {
+                let from = since_midnight + j as f64 * interval_s;
+                (0.0..DAY_S).contains(&from)
+            })
+            .map(|j| (weight(j), windows[(j + reach) as usize]))
+            .collect();
+        let weights: f64 = within.iter().map(|&(w, _)| w).sum();
         let n = days.len() as f64;
         let typical_so_far = before_then / n;
         let scale = if typical_so_far >= FORECAST_RESCALE_MIN {
@@ -432,9 +461,12 @@ impl Recorder {
             1.0
         };
         Some(RecordedForecast {
-            per_cell: sums.iter().map(|&x| (x / n * scale) as f32).collect(),
+            per_cell: sums
+                .iter()
+                .map(|&x| (x / weights / n * scale) as f32)
+                .collect(),
             days: days.len(),
-            evidence: sums.iter().sum(),
+            evidence: crate::rebalance::pooled_evidence(&within),
             scale,
         })
     }
@@ -672,7 +704,7 @@ mod tests {
     }
 
     #[test]
-    fn the_forecast_averages_the_same_window_of_earlier_days_rescaled_by_today() {
+    fn the_forecast_averages_the_windows_around_it_on_earlier_days_rescaled_by_today() {
         let area = Area::new(
             crate::geom::LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap(),
             5,
@@ -692,7 +724,7 @@ mod tests {
         // Nothing recorded before today: no forecast.
         let day = DAY_S;
         let eight = 8.0 * 3600.0;
-        assert_eq!(rec.forecast(&area, 10.0 * day + eight, 1800.0), None);
+        assert_eq!(rec.forecast(&area, 10.0 * day + eight, 1800.0, true), None);
         // Days 8 and 9: 100 requests before 08:00 each; in 08:00-08:30 day 8 has 6 in the
         // east cell, day 9 has 2 there and 4 in the west one (and 08:30 is outside).
         let mut reqs = Vec::new();
@@ -732,18 +764,49 @@ mod tests {
             ));
         }
         rec.observe(&snapshot(10.0 * day + eight, 1, reqs)).unwrap();
-        let f = rec.forecast(&area, 10.0 * day + eight, 1800.0).unwrap();
+        // The window alone (t-SAR's and MCF's): east (6 + 2) / 2 x 0.5 = 2, west 4 / 2 x 0.5 = 1,
+        // on the 12 requests recorded in it over the two days.
+        let alone = rec
+            .forecast(&area, 10.0 * day + eight, 1800.0, false)
+            .unwrap();
+        assert_eq!((alone.days, alone.scale), (2, 0.5));
+        assert_eq!((alone.per_cell[c_east], alone.per_cell[c_west]), (2.0, 1.0));
+        assert_eq!(alone.per_cell.iter().sum::<f32>(), 3.0);
+        assert_eq!(alone.evidence, 12.0);
+        let f = rec
+            .forecast(&area, 10.0 * day + eight, 1800.0, true)
+            .unwrap();
         assert_eq!((f.days, f.scale), (2, 0.5));
-        // East: (6 + 2) / 2 x 0.5 = 2; west: 4 / 2 x 0.5 = 1; the rest 0.
-        assert_eq!(f.per_cell[c_east], 2.0);
-        assert_eq!(f.per_cell[c_west], 1.0);
-        assert_eq!(f.per_cell.iter().sum::<f32>(), 3.0);
-        // Its evidence: the 12 requests recorded in the window over the two days.
-        assert_eq!(f.evidence, 12.0);
-        // Early in the day (00:30), too little to compare yet: unscaled.
-        let f = rec.forecast(&area, 10.0 * day + 1800.0, 1800.0).unwrap();
+        // Pooled with the windows around it: 06:00-10:00's, weighing 0.25, 0.5, 0.75, 1, 0.75,
+        // 0.5, 0.25 (4 in all), every one empty but 08:00's and 08:30's ("late", 0.75). East:
+        // 8 / 4 / 2 days x 0.5 = 0.5; west: (4 + 0.75) / 4 / 2 x 0.5; the rest 0.
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert!(close(f.per_cell[c_east] as f64, 0.5), "{:?}", f.per_cell);
+        assert!(
+            close(f.per_cell[c_west] as f64, 4.75 / 16.0),
+            "{:?}",
+            f.per_cell
+        );
+        assert!(close(
+            f.per_cell.iter().sum::<f32>() as f64,
+            0.5 + 4.75 / 16.0
+        ));
+        // Its evidence: the 12 requests of the window and the 1 of 08:30 at 0.75, as one window
+        // as certain: 12.75 x 4 / (1 + 2 x (0.75^2 + 0.5^2 + 0.25^2)).
+        assert!(close(f.evidence, 12.75 * 4.0 / 2.75), "{}", f.evidence);
+        // Early in the day (00:30), too little to compare yet: unscaled. The windows from
+        // 00:00 on count (before midnight is another day's): 00:00, 00:30 and 01:00 hold 30
+        // early requests a day, 01:30 10, at 0.75, 1, 0.75, 0.5 of 3.25.
+        let f = rec
+            .forecast(&area, 10.0 * day + 1800.0, 1800.0, true)
+            .unwrap();
         assert_eq!(f.scale, 1.0);
-        assert_eq!(f.per_cell.iter().sum::<f32>(), 30.0);
+        let pooled = (0.75 * 30.0 + 30.0 + 0.75 * 30.0 + 0.5 * 10.0) / 3.25;
+        assert!(
+            close(f.per_cell.iter().sum::<f32>() as f64, pooled),
+            "{:?}",
+            f.per_cell
+        );
     }
 
     #[test]

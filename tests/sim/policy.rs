@@ -285,19 +285,19 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
         );
         assert_eq!(ep.obs()[76], obs.cell_minutes / policy::CELL_MINUTES_SCALE);
         assert_eq!(ep.obs()[77], policy::fleet_density(30, 25));
-        // t-SAR's matrix for the interval, shrunk toward R_t by the trips recorded in it and
-        // the free vehicles.
-        let mut want = forecast.at(obs.minute).unwrap();
-        let recorded = forecast.matrices()[(obs.minute / 60) as usize].total();
+        // t-SAR's matrices around the interval, pooled, shrunk toward R_t by the trips they
+        // rest on and the free vehicles.
+        let (pooled, evidence) = forecast.pooled_at(obs.minute).unwrap();
+        let mut want = pooled.clone();
         fleetrl::rebalance::shrink_forecast(
             &mut want,
             obs.waiting_requests.as_slice(),
-            recorded as f64,
+            evidence,
             obs.free_vehicles.total(),
         );
         assert_eq!(obs.forecast.as_deref(), Some(want.as_slice()));
-        if recorded > 0 && obs.waiting_requests.total() > 0 {
-            assert_ne!(want, forecast.at(obs.minute).unwrap(), "shrunk");
+        if evidence > 0.0 && obs.waiting_requests.total() > 0 {
+            assert_ne!(want, pooled, "shrunk");
         }
         // The third grid is the forecast per vehicle (x cells / fleet), clipped.
         let scale = 25.0 / 30.0;
@@ -408,7 +408,10 @@ fn untrained_on_small_city(rebalancers: Vec<RebalancerKind>) -> (SyntheticSource
 #[test]
 fn auto_runs_what_the_history_chose_and_the_same_again() {
     use RebalancerKind::{Auto, Mcf, Nr, PlusOne, Rl, TSar};
-    let (source, spec) = untrained_on_small_city(vec![Auto, Rl, PlusOne, TSar, Mcf, Nr]);
+    let (source, mut spec) = untrained_on_small_city(vec![Auto, Rl, PlusOne, TSar, Mcf, Nr]);
+    // 60 vehicles: enough free ones that the untrained policy's random share of them moves
+    // too many (at 40 it is level with the baselines on these days' histories).
+    spec.sim.vehicles = 60;
     let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let auto = &a.rebalancers[0];
     assert_eq!(auto.name, "auto");
