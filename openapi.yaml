@@ -238,7 +238,7 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
   /v1/shadow/runs:
     post:
-      summary: Replay a day (a bundled scenario's, or the demand recorded from live snapshots) through the service's aggregation and the policy without a forecast, with and without rebalancing.
+      summary: Replay a day (a bundled scenario's, or the demand recorded from live snapshots) through the service's aggregation and the policy without a recorded forecast (it reads the day's last requests, as before a day is recorded), with and without rebalancing.
       description: |
         One run at a time; poll `GET /v1/shadow/runs/{id}`. Trips and vehicles default to the
         model's training size (see ShadowRunRequest for recorded demand). The policy runs

@@ -293,8 +293,9 @@ fn build(
         RebalancerKind::McfOracle => Box::new(MinCostFlow::oracle(day, interval)),
         RebalancerKind::RlPrior => Box::new(PriorRebalancer {
             forecast: Some(Forecast::from_day(training, day, interval)),
+            ..Default::default()
         }),
-        RebalancerKind::RlPriorNoForecast => Box::new(PriorRebalancer { forecast: None }),
+        RebalancerKind::RlPriorNoForecast => Box::new(PriorRebalancer::default()),
         RebalancerKind::Rl => Box::new(
             LearnedRebalancer::new(Arc::clone(
                 spec.policy.as_ref().expect("checked by evaluate"),

@@ -59,6 +59,8 @@ pub struct Step {
 pub struct Episode {
     sim: Simulator,
     forecast: Option<Forecast>,
+    /// The day's last requests, the forecast where there is no recording.
+    recent: crate::rebalance::RecentRequests,
     last: Observation,
     obs: Vec<f32>,
     objective: Objective,
@@ -100,10 +102,14 @@ impl Episode {
             Some(f) => f.fill(first),
             None => first,
         };
+        let mut recent = crate::rebalance::RecentRequests::default();
+        let minute = i64::from(last.minute);
+        let last = recent.fill(last, minute);
         let obs = encode(&last);
         let mut episode = Self {
             sim,
             forecast,
+            recent,
             last,
             obs,
             objective: spec.objective,
@@ -203,6 +209,8 @@ impl Episode {
                     Some(f) => f.fill(next),
                     None => next,
                 };
+                let minute = i64::from(next.minute);
+                let next = self.recent.fill(next, minute);
                 self.obs = encode(&next);
                 self.last = next;
                 costs

@@ -445,6 +445,8 @@ fn mix_uniform(weights: &[f64]) -> Vec<f64> {
 #[derive(Clone, Debug, Default)]
 pub struct PriorRebalancer {
     pub forecast: Option<crate::rebalance::Forecast>,
+    /// The day's last requests, the forecast where there is no recording.
+    pub recent: crate::rebalance::RecentRequests,
 }
 
 impl crate::rebalance::Rebalancer for PriorRebalancer {
@@ -457,10 +459,13 @@ impl crate::rebalance::Rebalancer for PriorRebalancer {
         obs: &Observation,
         _: &mut crate::rng::SimRng,
     ) -> crate::rebalance::RebalanceAction {
-        let filled = self.forecast.as_ref().map(|f| f.fill(obs.clone()));
-        let obs = filled.as_ref().unwrap_or(obs);
+        let filled = self
+            .forecast
+            .as_ref()
+            .map_or_else(|| obs.clone(), |f| f.fill(obs.clone()));
+        let obs = self.recent.fill(filled, i64::from(obs.minute));
         let zeros = vec![0.0; action_len(obs.free_vehicles.as_slice().len())];
-        crate::rebalance::RebalanceAction::Cells(decode(&zeros, obs))
+        crate::rebalance::RebalanceAction::Cells(decode(&zeros, &obs))
     }
 }
 

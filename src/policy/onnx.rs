@@ -428,6 +428,8 @@ pub fn model_id(path: &Path, bytes: &[u8]) -> String {
 pub struct LearnedRebalancer {
     policy: Arc<OnnxPolicy>,
     forecast: Option<Forecast>,
+    /// The day's last requests, the forecast where there is no recording.
+    recent: crate::rebalance::RecentRequests,
     failures: u64,
     last_error: Option<String>,
 }
@@ -437,6 +439,7 @@ impl LearnedRebalancer {
         Self {
             policy,
             forecast: None,
+            recent: Default::default(),
             failures: 0,
             last_error: None,
         }
@@ -464,8 +467,12 @@ impl Rebalancer for LearnedRebalancer {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        let filled = self.forecast.as_ref().map(|f| f.fill(obs.clone()));
-        match self.policy.decide(filled.as_ref().unwrap_or(obs)) {
+        let filled = self
+            .forecast
+            .as_ref()
+            .map_or_else(|| obs.clone(), |f| f.fill(obs.clone()));
+        let filled = self.recent.fill(filled, i64::from(obs.minute));
+        match self.policy.decide(&filled) {
             Ok(counts) => RebalanceAction::Cells(counts),
             Err(e) => {
                 self.failures += 1;

@@ -314,6 +314,64 @@ impl Forecast {
     }
 }
 
+/// The policy's forecast where there is no recording (or past its end): the last decisions'
+/// requests per cell (`R_t` of each), pooled as a recorded forecast is ([`pool_weight`], up to
+/// [`FORECAST_POOL_MIN`] back, `R_t` itself at weight 1) and shrunk toward `R_t` the same way
+/// ([`shrink_forecast`]). A persistence forecast from the day so far: on thin demand one
+/// interval's requests are mostly noise in their cells, as a thin recording's are.
+#[derive(Clone, Debug, Default)]
+pub struct RecentRequests {
+    /// `(minute, R_t)` of the decisions within the pool, oldest first.
+    seen: Vec<(i64, Vec<u32>)>,
+}
+
+impl RecentRequests {
+    /// What [`fill`](Self::fill) would return, recording nothing (an on-demand advice, whose
+    /// `R_t` is one snapshot's requests, not an interval's).
+    pub fn peek(&self, obs: Observation, minute: i64) -> Observation {
+        self.clone().fill(obs, minute)
+    }
+
+    /// Records `obs`'s `R_t` at `minute` (on a clock that runs forward: a minute already
+    /// recorded is replaced, and one before the latest starts the record over) and returns
+    /// `obs` with the pooled forecast, unless it carries a forecast already.
+    pub fn fill(&mut self, mut obs: Observation, minute: i64) -> Observation {
+        let recent = obs.waiting_requests.as_slice();
+        if self.seen.last().is_some_and(|&(m, _)| m > minute) {
+            self.seen.clear();
+        }
+        if self.seen.last().is_some_and(|&(m, _)| m == minute) {
+            self.seen.pop();
+        }
+        self.seen.push((minute, recent.to_vec()));
+        let age = |m: i64| u32::try_from(minute - m).unwrap_or(u32::MAX);
+        self.seen
+            .retain(|&(m, ref r)| pool_weight(age(m)) > 0.0 && r.len() == recent.len());
+        if obs.forecast.is_some() {
+            return obs;
+        }
+        let mut pooled = vec![0.0f64; recent.len()];
+        let mut windows = Vec::with_capacity(self.seen.len());
+        for (m, r) in &self.seen {
+            let w = pool_weight(age(*m));
+            for (p, &n) in pooled.iter_mut().zip(r) {
+                *p += w * n as f64;
+            }
+            windows.push((w, r.iter().map(|&n| n as f64).sum()));
+        }
+        let weights: f64 = windows.iter().map(|&(w, _)| w).sum();
+        let mut f: Vec<f32> = pooled.iter().map(|&p| (p / weights) as f32).collect();
+        shrink_forecast(
+            &mut f,
+            recent,
+            pooled_evidence(&windows),
+            obs.free_vehicles.total(),
+        );
+        obs.forecast = Some(f);
+        obs
+    }
+}
+
 /// Minutes either side of an interval over which the policy's forecast pools the recorded
 /// intervals around it ([`pool_weight`]). A forecast recorded from a few trips an interval is
 /// mostly noise in its cells; the neighbouring intervals' requests come from nearly the same
@@ -514,6 +572,52 @@ mod tests {
             forecast: None,
             cell_minutes: 0.0,
         }
+    }
+
+    #[test]
+    fn without_a_recording_the_forecast_is_the_last_requests_pooled_and_shrunk() {
+        let mut recent = RecentRequests::default();
+        let free = vec![100, 0, 0, 0];
+        // The first decision has only its own R_t: the forecast is R_t.
+        let f = recent.fill(obs(vec![8, 0, 0, 0], free.clone()), 0).forecast;
+        assert_eq!(f, Some(vec![8.0, 0.0, 0.0, 0.0]));
+        // 30 min on: R_t at 1 and the last at 0.75, pooled, then shrunk toward R_t by the
+        // pool's evidence (8 x 0.75 + 4 = 10 requests, 1.75 x 10 / 1.5625 as one window).
+        let f = recent
+            .fill(obs(vec![0, 4, 0, 0], free.clone()), 30)
+            .forecast
+            .unwrap();
+        let pooled = [0.75 * 8.0 / 1.75, 4.0 / 1.75, 0.0, 0.0];
+        let evidence: f64 = 10.0 * 1.75 / 1.5625;
+        let w = evidence / (evidence + 4.0);
+        let want = [w * pooled[0], w * pooled[1] + (1.0 - w) * 4.0, 0.0, 0.0];
+        for (got, want) in f.iter().zip(want) {
+            assert!((*got as f64 - want).abs() < 1e-5, "{f:?} against {want}");
+        }
+        // The same minute again replaces its R_t rather than counting it twice.
+        let again = recent
+            .fill(obs(vec![0, 4, 0, 0], free.clone()), 30)
+            .forecast;
+        assert_eq!(again, Some(f.clone()));
+        // 2 h after the first decision, it has left the pool: the 8 count no more.
+        let late = recent
+            .fill(obs(vec![0, 0, 0, 0], free.clone()), 120)
+            .forecast
+            .unwrap();
+        assert_eq!(late[0], 0.0);
+        assert!(late[1] > 0.0, "{late:?}");
+        // A clock that goes back (a shadow day restarted) starts over.
+        let restart = recent.fill(obs(vec![0, 0, 2, 0], free.clone()), 0).forecast;
+        assert_eq!(restart, Some(vec![0.0, 0.0, 2.0, 0.0]));
+        // A recorded forecast is kept as it is, and the decision's R_t is still recorded.
+        let mut with = obs(vec![0, 0, 0, 6], free.clone());
+        with.forecast = Some(vec![1.0; 4]);
+        assert_eq!(recent.fill(with, 30).forecast, Some(vec![1.0; 4]));
+        let next = recent
+            .fill(obs(vec![0, 0, 0, 0], free), 60)
+            .forecast
+            .unwrap();
+        assert!(next[2] > 0.0 && next[3] > 0.0, "{next:?}");
     }
 
     #[test]

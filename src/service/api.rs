@@ -334,7 +334,7 @@ async fn post_advice(
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
     let interval = state::interval_index(snap.time, app.cfg.interval_s() as f64);
     let origins = app.area.origins_of(&snap);
-    let advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval)?;
+    let advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval, true)?;
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
     let paused = app.paused.load(Ordering::SeqCst);
     if wants_protobuf(&headers) {

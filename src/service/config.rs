@@ -210,8 +210,8 @@ pub struct Config {
     /// only, lost on restart).
     pub record_log: Option<PathBuf>,
     /// Show a layout-v3 policy the recorded days' forecast of each interval; false: it reads
-    /// the last interval's requests in the forecast's place, as before any day is recorded
-    /// (for a week unlike the ones to come).
+    /// the day's last requests in the forecast's place, as before any day is recorded (for a
+    /// week unlike the ones to come).
     pub forecast: bool,
     /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
     /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).

@@ -140,6 +140,9 @@ pub struct App {
     /// The recorded days' forecast of the latest interval asked for, pooled or not (one scan
     /// of the record per interval, however many on-demand advice ask).
     forecast: Mutex<Option<(i64, bool, Option<recorded::RecordedForecast>)>>,
+    /// The last decisions' `R_t`: the policy's forecast where no day is recorded
+    /// ([`crate::rebalance::RecentRequests`]).
+    recent: Mutex<crate::rebalance::RecentRequests>,
     /// `rebalancer = "auto"`'s choice.
     pub auto: auto::Auto,
 }
@@ -184,6 +187,7 @@ impl App {
             shadow,
             recorder: Mutex::new(recorder),
             forecast: Mutex::new(None),
+            recent: Mutex::new(Default::default()),
             auto: auto::Auto::default(),
             cfg,
         };
@@ -499,15 +503,17 @@ impl App {
         f
     }
 
+    /// `on_demand`: an advice asked for (`POST /v1/advice`), not the interval's decision.
     fn compute(
         &self,
         obs: &Observation,
         origins: &[Vec<crate::geom::Point>],
         advice_id: String,
         interval: i64,
+        on_demand: bool,
     ) -> Result<Advice, ApiError> {
         let start = std::time::Instant::now();
-        let decided = self.decide(obs, interval)?;
+        let decided = self.decide(obs, interval, on_demand)?;
         let advice = state::advice_from(
             decided,
             obs,
@@ -525,7 +531,12 @@ impl App {
 
     /// The configured rebalancer's per-cell counts for `obs` at `interval`
     /// ([`config::Rebalancer`]).
-    fn decide(&self, obs: &Observation, interval: i64) -> Result<state::Decided, ApiError> {
+    fn decide(
+        &self,
+        obs: &Observation,
+        interval: i64,
+        on_demand: bool,
+    ) -> Result<state::Decided, ApiError> {
         use crate::rebalance::{RebalanceAction, Rebalancer as _};
         let kind = match self.cfg.rebalancer {
             config::Rebalancer::Auto => self.auto.current(),
@@ -537,21 +548,36 @@ impl App {
             rebalancer: kind.name(),
         };
         let none = || heuristic(self.area.grid.zeros());
+        // Every interval's decision keeps its R_t, whichever rebalancer runs, for the policy's
+        // forecast from the day so far; an on-demand advice reads it and keeps nothing.
+        let minute = interval * (self.cfg.interval_s() / 60).max(1) as i64;
+        let from_today = {
+            let mut recent = self.recent.lock().unwrap_or_else(|p| p.into_inner());
+            if on_demand {
+                recent.peek(obs.clone(), minute)
+            } else {
+                recent.fill(obs.clone(), minute)
+            }
+        };
         match kind {
             config::Rebalancer::Rl | config::Rebalancer::Auto => {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
-                if obs.forecast.is_none()
-                    && let Some(f) = self.forecast(interval, true)
-                {
-                    let mut per_cell = f.per_cell;
-                    crate::rebalance::shrink_forecast(
-                        &mut per_cell,
-                        obs.waiting_requests.as_slice(),
-                        f.evidence,
-                        obs.free_vehicles.total(),
-                    );
-                    obs.forecast = Some(per_cell);
+                if obs.forecast.is_none() {
+                    // The recorded days' forecast, or else the day's last requests pooled.
+                    obs.forecast = match self.forecast(interval, true) {
+                        Some(f) => {
+                            let mut per_cell = f.per_cell;
+                            crate::rebalance::shrink_forecast(
+                                &mut per_cell,
+                                obs.waiting_requests.as_slice(),
+                                f.evidence,
+                                obs.free_vehicles.total(),
+                            );
+                            Some(per_cell)
+                        }
+                        None => from_today.forecast,
+                    };
                 }
                 let counts = policy
                     .decide(&obs)
@@ -638,6 +664,7 @@ impl App {
             &origins,
             format!("fleetrl-interval-{interval}"),
             interval,
+            false,
         )?;
         self.metrics.advice.with_label_values(&["loop"]).inc();
         self.metrics

@@ -15,9 +15,10 @@
 //! requests, time, fleet and the minutes to drive a cell) with the simulator's own
 //! (`observation_mismatches`, 0 when the two paths agree).
 //!
-//! The policy gets no forecast in a shadow run (its forecast grid reads `R_t`, as the
-//! live service does before it has recorded a day): the KPIs are `fleetrl eval`'s
-//! `rl-no-forecast`, a lower bound on what the service gives with history.
+//! The policy gets no recorded forecast in a shadow run (its forecast grid reads the day's
+//! last requests, pooled, as the live service does before it has recorded a day:
+//! [`crate::rebalance::RecentRequests`]): the KPIs are `fleetrl eval`'s `rl-no-forecast`, a
+//! lower bound on what the service gives with history.
 
 use super::error::ErrorKind;
 use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
@@ -316,6 +317,10 @@ pub fn replay_day(
         max_requests: usize::MAX,
     };
     let mut agg = Aggregates::new(&area, rules.interval_s, 0);
+    // The policy's forecast from the day so far, as the live service reads it before a day
+    // is recorded.
+    let mut recent = crate::rebalance::RecentRequests::default();
+    let interval_min = (rules.interval_s / 60).max(1) as i64;
     let mut service = |s: &Snapshot| -> Result<Served, Error> {
         let refused = |e: state::Refusal| Error::Refused {
             kind: e.kind,
@@ -327,9 +332,10 @@ pub fn replay_day(
             return Ok(Served::default());
         };
         let id = format!("shadow-{}", ingested.interval);
+        let filled = recent.fill(obs.clone(), ingested.interval * interval_min);
         let a = state::advise(
             policy,
-            &obs,
+            &filled,
             &area,
             rules,
             id,

@@ -315,8 +315,8 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     let off = spawn_app(cfg_off, None).await;
     let (c, c0, c_off) = (app.client.clone(), fresh.client.clone(), off.client.clone());
     // Day 1: a quiet hour from 08:00, a busy one from 09:00 (40 requests at 09:09:30, 5 at
-    // 09:59:30: 45 recorded in the window, enough for the forecast to count for more than
-    // the last interval's requests: w = 45 / (45 + 25 cells)).
+    // 09:59:30: 45 recorded in the window, enough, pooled with the hours beside it, for the
+    // forecast to count for more than the last interval's requests).
     let day = |c: &Client, start: f64| {
         let c = c.clone();
         async move {
@@ -344,6 +344,10 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     let ask = snapshot(T0 + DAY + 3660.0, 60, 4);
     let (st, with) = c.post("/v1/advice", &ask).await;
     assert_eq!(st, 200, "{with}");
+    // The service without history sees the same day 2 (the policy's forecast from the day so
+    // far is the same).
+    c0.post("/v1/snapshots", &snapshot(T0 + DAY, 60, 5)).await;
+    c0.post("/v1/snapshots", &at).await;
     let (st, without) = c0.post("/v1/advice", &ask).await;
     assert_eq!(st, 200, "{without}");
     assert_eq!(c0.metric("fleetrl_forecast_history").await, 0.0);
@@ -363,6 +367,38 @@ async fn a_recorded_day_is_the_next_days_forecast() {
     app.stop().await;
     fresh.stop().await;
     off.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn before_a_day_is_recorded_the_policy_reads_the_days_last_requests_pooled() {
+    let dir = Scratch::new();
+    let busy = spawn_app(config(&dir, "recent-busy.jsonl"), None).await;
+    let quiet = spawn_app(config(&dir, "recent-quiet.jsonl"), None).await;
+    let (b, q) = (busy.client.clone(), quiet.client.clone());
+    // An hour of 40 requests two intervals back (only `busy` saw it), then an hour of 4 for
+    // both: the last interval is the same, the day so far is not.
+    let (st, _) = b.post("/v1/snapshots", &snapshot(T0, 60, 40)).await;
+    assert_eq!(st, 202);
+    for c in [&b, &q] {
+        let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 3600.0, 60, 4)).await;
+        assert_eq!(st, 202, "{v}");
+        let (st, v) = c.post("/v1/snapshots", &snapshot(T0 + 7200.0, 60, 4)).await;
+        assert_eq!(st, 202, "{v}");
+    }
+    let ask = snapshot(T0 + 7260.0, 60, 4);
+    let (st, after_busy) = b.post("/v1/advice", &ask).await;
+    assert_eq!(st, 200, "{after_busy}");
+    let (st, after_quiet) = q.post("/v1/advice", &ask).await;
+    assert_eq!(st, 200, "{after_quiet}");
+    // No recorded day in either: the busy hour, an hour back at half weight, is what makes
+    // the difference.
+    assert_eq!(b.metric("fleetrl_forecast_history").await, 0.0);
+    assert!(
+        advice_total(&after_busy) > advice_total(&after_quiet),
+        "after the busy hour {after_busy}, after quiet ones {after_quiet}"
+    );
+    busy.stop().await;
+    quiet.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -307,10 +307,33 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
         let action = PlusOne.decide(&obs, &mut rng);
         assert!(!ep.step_with(action).unwrap().done);
     }
-    // Without a forecast, the third grid repeats R_t.
-    let ep = Episode::start(&source, &spec(1.0), seed).unwrap();
+    // Without a forecast, the third grid repeats R_t at the first step; later it is the day's
+    // last requests pooled and shrunk (`RecentRequests`), as eval and the service read them.
+    let mut ep = Episode::start(&source, &spec(1.0), seed).unwrap();
     assert!(!ep.has_forecast());
     assert_eq!(ep.obs()[25..50], ep.obs()[50..75]);
+    let mut mirror = fleetrl::rebalance::RecentRequests::default();
+    let mut pooled_steps = 0;
+    for _ in 0..10 {
+        let obs = ep.observation().clone();
+        let mut bare = obs.clone();
+        bare.forecast = None;
+        let want = mirror.fill(bare, i64::from(obs.minute)).forecast.unwrap();
+        assert_eq!(obs.forecast.as_deref(), Some(want.as_slice()));
+        let recent: Vec<f32> = obs
+            .waiting_requests
+            .as_slice()
+            .iter()
+            .map(|&n| n as f32)
+            .collect();
+        pooled_steps += usize::from(want != recent);
+        let action = PlusOne.decide(&obs, &mut rng);
+        if ep.step_with(action).unwrap().done {
+            break;
+        }
+    }
+    assert!(pooled_steps > 0, "the pool differs from R_t on some step");
+    let ep = Episode::start(&source, &spec(1.0), seed).unwrap();
     // The days without one are a function of the seed: about the share of them.
     let half = spec(0.5);
     let without = (0..400).filter(|&s| half.without_forecast(s)).count();
