@@ -115,6 +115,9 @@ struct Loaded {
     loaded_at: f64,
 }
 
+/// An interval and the recorded days' forecast of it (`None`: no day recorded).
+type CachedForecast = (i64, Option<recorded::RecordedForecast>);
+
 /// Everything the handlers share.
 pub struct App {
     pub cfg: Config,
@@ -137,9 +140,10 @@ pub struct App {
     ticks: AtomicU64,
     shadow: shadow_runs::Registry,
     recorder: Mutex<recorded::Recorder>,
-    /// The recorded days' forecast of the latest interval asked for, pooled or not (one scan
-    /// of the record per interval, however many on-demand advice ask).
-    forecast: Mutex<Option<(i64, bool, Option<recorded::RecordedForecast>)>>,
+    /// The recorded days' forecast of the latest interval asked for, the window alone (`[0]`)
+    /// and pooled (`[1]`): one scan of the record per interval and kind, however many
+    /// on-demand advice and map frames ask.
+    forecast: Mutex<[Option<CachedForecast>; 2]>,
     /// The last decisions' `R_t`: the policy's forecast where no day is recorded
     /// ([`crate::rebalance::RecentRequests`]).
     recent: Mutex<crate::rebalance::RecentRequests>,
@@ -186,7 +190,7 @@ impl App {
             ticks: AtomicU64::new(0),
             shadow,
             recorder: Mutex::new(recorder),
-            forecast: Mutex::new(None),
+            forecast: Mutex::new([None, None]),
             recent: Mutex::new(Default::default()),
             auto: auto::Auto::default(),
             cfg,
@@ -485,8 +489,9 @@ impl App {
             return None;
         }
         let mut cache = self.forecast.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((i, p, f)) = &*cache
-            && (*i, *p) == (interval, pooled)
+        let slot = &mut cache[usize::from(pooled)];
+        if let Some((i, f)) = slot
+            && *i == interval
         {
             return f.clone();
         }
@@ -499,7 +504,7 @@ impl App {
         self.metrics
             .forecast_days
             .set(f.as_ref().map_or(0, |f| f.days as i64));
-        *cache = Some((interval, pooled, f.clone()));
+        *slot = Some((interval, f.clone()));
         f
     }
 
