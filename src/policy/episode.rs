@@ -98,13 +98,8 @@ impl Episode {
         let first = sim
             .advance()?
             .expect("a day with a horizon has a first rebalance step");
-        let last = match &forecast {
-            Some(f) => f.fill(first),
-            None => first,
-        };
         let mut recent = crate::rebalance::RecentRequests::default();
-        let minute = i64::from(last.minute);
-        let last = recent.fill(last, minute);
+        let last = recent.fill_after(forecast.as_ref(), first);
         let obs = encode(&last);
         let mut episode = Self {
             sim,
@@ -205,12 +200,7 @@ impl Episode {
         let (wait_cost, empty_km) = match self.sim.advance()? {
             Some(next) => {
                 let costs = (next.interval_cost(self.objective), next.interval_empty_km);
-                let next = match &self.forecast {
-                    Some(f) => f.fill(next),
-                    None => next,
-                };
-                let minute = i64::from(next.minute);
-                let next = self.recent.fill(next, minute);
+                let next = self.recent.fill_after(self.forecast.as_ref(), next);
                 self.obs = encode(&next);
                 self.last = next;
                 costs

@@ -459,11 +459,7 @@ impl crate::rebalance::Rebalancer for PriorRebalancer {
         obs: &Observation,
         _: &mut crate::rng::SimRng,
     ) -> crate::rebalance::RebalanceAction {
-        let filled = self
-            .forecast
-            .as_ref()
-            .map_or_else(|| obs.clone(), |f| f.fill(obs.clone()));
-        let obs = self.recent.fill(filled, i64::from(obs.minute));
+        let obs = self.recent.fill_after(self.forecast.as_ref(), obs.clone());
         let zeros = vec![0.0; action_len(obs.free_vehicles.as_slice().len())];
         crate::rebalance::RebalanceAction::Cells(decode(&zeros, &obs))
     }

@@ -467,11 +467,7 @@ impl Rebalancer for LearnedRebalancer {
     }
 
     fn decide(&mut self, obs: &Observation, _: &mut SimRng) -> RebalanceAction {
-        let filled = self
-            .forecast
-            .as_ref()
-            .map_or_else(|| obs.clone(), |f| f.fill(obs.clone()));
-        let filled = self.recent.fill(filled, i64::from(obs.minute));
+        let filled = self.recent.fill_after(self.forecast.as_ref(), obs.clone());
         match self.policy.decide(&filled) {
             Ok(counts) => RebalanceAction::Cells(counts),
             Err(e) => {

@@ -278,21 +278,18 @@ impl Forecast {
         let reach = (FORECAST_POOL_MIN / self.interval_min) as usize;
         let first = t.saturating_sub(reach);
         let last = (t + reach).min(self.matrices.len() - 1);
-        let mut pooled = vec![0.0f64; self.matrices[t].as_slice().len()];
-        let mut windows = Vec::with_capacity(last - first + 1);
-        for (i, m) in self.matrices[first..=last].iter().enumerate() {
-            let w = pool_weight((first + i).abs_diff(t) as u32 * self.interval_min);
-            for (p, &n) in pooled.iter_mut().zip(m.as_slice()) {
-                *p += w * n as f64;
-            }
-            windows.push((w, m.total() as f64));
-        }
-        let weights: f64 = windows.iter().map(|&(w, _)| w).sum();
-        let per_cell = pooled
-            .iter()
-            .map(|&p| (p / weights * self.scale) as f32)
-            .collect();
-        Some((per_cell, pooled_evidence(&windows)))
+        let (mean, evidence) = pooled_mean(
+            self.matrices[first..=last]
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let w = pool_weight((first + i).abs_diff(t) as u32 * self.interval_min);
+                    (w, m.as_slice())
+                }),
+            self.matrices[t].as_slice().len(),
+        );
+        let per_cell = mean.iter().map(|&p| (p * self.scale) as f32).collect();
+        Some((per_cell, evidence))
     }
 
     /// `obs` with this forecast's entry for its minute ([`Forecast::pooled_at`]), unless it
@@ -350,26 +347,46 @@ impl RecentRequests {
         if obs.forecast.is_some() {
             return obs;
         }
-        let mut pooled = vec![0.0f64; recent.len()];
-        let mut windows = Vec::with_capacity(self.seen.len());
-        for (m, r) in &self.seen {
-            let w = pool_weight(age(*m));
-            for (p, &n) in pooled.iter_mut().zip(r) {
-                *p += w * n as f64;
-            }
-            windows.push((w, r.iter().map(|&n| n as f64).sum()));
-        }
-        let weights: f64 = windows.iter().map(|&(w, _)| w).sum();
-        let mut f: Vec<f32> = pooled.iter().map(|&p| (p / weights) as f32).collect();
-        shrink_forecast(
-            &mut f,
-            recent,
-            pooled_evidence(&windows),
-            obs.free_vehicles.total(),
+        let (mean, evidence) = pooled_mean(
+            self.seen
+                .iter()
+                .map(|(m, r)| (pool_weight(age(*m)), r.as_slice())),
+            recent.len(),
         );
+        let mut f: Vec<f32> = mean.iter().map(|&p| p as f32).collect();
+        shrink_forecast(&mut f, recent, evidence, obs.free_vehicles.total());
         obs.forecast = Some(f);
         obs
     }
+
+    /// `obs` with `recorded`'s forecast of its minute ([`Forecast::fill`]) or, where there is
+    /// no recording or it has none for the minute, the day's last requests
+    /// ([`fill`](Self::fill)), whose record keeps every decision's `R_t` either way: what the
+    /// policy reads in eval and training.
+    pub fn fill_after(&mut self, recorded: Option<&Forecast>, obs: Observation) -> Observation {
+        let minute = i64::from(obs.minute);
+        let obs = match recorded {
+            Some(f) => f.fill(obs),
+            None => obs,
+        };
+        self.fill(obs, minute)
+    }
+}
+
+/// The weighted mean per cell of `grids` (each its weight and its requests per cell, `cells`
+/// of them) and the evidence behind it ([`pooled_evidence`]). At least one weight is above 0.
+fn pooled_mean<'a>(grids: impl Iterator<Item = (f64, &'a [u32])>, cells: usize) -> (Vec<f64>, f64) {
+    let mut sum = vec![0.0f64; cells];
+    let mut windows = Vec::new();
+    for (w, grid) in grids {
+        for (s, &n) in sum.iter_mut().zip(grid) {
+            *s += w * n as f64;
+        }
+        windows.push((w, grid.iter().map(|&n| n as f64).sum()));
+    }
+    let weights: f64 = windows.iter().map(|&(w, _)| w).sum();
+    let mean = sum.into_iter().map(|s| s / weights).collect();
+    (mean, pooled_evidence(&windows))
 }
 
 /// Minutes either side of an interval over which the policy's forecast pools the recorded
