@@ -206,8 +206,9 @@ struct EvalArgs {
     /// (the learned policy of --model, shown t-SAR's forecast pooled over the 2 h around
     /// each interval, shrunk toward the last interval's requests by the trips it rests on and
     /// the free vehicles that can cover it), rl-no-forecast (the same policy without a
-    /// recorded forecast: it reads the day's requests of the last 2 h, pooled and shrunk the
-    /// same way, as the service serves it before it has recorded a day),
+    /// recorded forecast: it reads the day's requests of the last 2 h, pooled the same way at
+    /// the last interval's total and shrunk the same way, as the service serves it before it
+    /// has recorded a day),
     /// rl-prior (the policy's decoder at a = 0: what training starts from),
     /// rl-prior-no-forecast (the same without a forecast), auto (the
     /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond

@@ -15,8 +15,8 @@
 //!   like `R_t`: what t-SAR would ask for (its recording of another day, rescaled) in eval and
 //!   training, the recorded days' mean in the service, either shrunk toward `R_t` by the
 //!   requests it rests on and the free vehicles that can cover it
-//!   ([`crate::rebalance::shrink_forecast`]); `R_t` again when there is
-//!   none (a persistence forecast).
+//!   ([`crate::rebalance::shrink_forecast`]); where there is none, the day's last requests
+//!   pooled at `R_t`'s total (a persistence forecast: [`crate::rebalance::RecentRequests`]).
 //! - `[3 cells]`: time of day, `minute / 1440` in `[0, 1)`.
 //! - `[3 cells + 1]` (layout v5): the minutes a vehicle takes to drive one cell at this hour's
 //!   speeds (the observation's `cell_minutes`: a cell's side over the network's mean speed),

@@ -313,9 +313,16 @@ impl Forecast {
 
 /// The policy's forecast where there is no recording (or past its end): the last decisions'
 /// requests per cell (`R_t` of each), pooled as a recorded forecast is ([`pool_weight`], up to
-/// [`FORECAST_POOL_MIN`] back, `R_t` itself at weight 1) and shrunk toward `R_t` the same way
-/// ([`shrink_forecast`]). A persistence forecast from the day so far: on thin demand one
-/// interval's requests are mostly noise in their cells, as a thin recording's are.
+/// [`FORECAST_POOL_MIN`] back, `R_t` itself at weight 1), scaled to `R_t`'s total, and shrunk
+/// toward `R_t` the same way ([`shrink_forecast`]). A persistence forecast from the day so far:
+/// on thin demand one interval's requests are mostly noise in their cells, as a thin
+/// recording's are, so the pool gives where requests come from; but a pool that reaches back
+/// lags demand that rises or falls (by about 30 min at this triangle), so `R_t` gives how many.
+/// Scaled so, the policy without a recording waited 0.9946 ± 0.0013 and 0.9897 ± 0.0018 of the
+/// unscaled pool's wait on 800 days of each randomized family (seeds 1,800-2,599, every 30
+/// min; `models/README.md`, "Without a recording"). A recorded forecast pools both ways and
+/// does not lag: scaled to its own interval's total, it was level (0.9982 ± 0.0016 and 1.0005
+/// ± 0.0017), so it keeps the pool's total.
 #[derive(Clone, Debug, Default)]
 pub struct RecentRequests {
     /// `(minute, R_t)` of the decisions within the pool, oldest first.
@@ -353,7 +360,11 @@ impl RecentRequests {
                 .map(|(m, r)| (pool_weight(age(*m)), r.as_slice())),
             recent.len(),
         );
-        let mut f: Vec<f32> = mean.iter().map(|&p| p as f32).collect();
+        // R_t is in the pool at weight 1, so an empty pool has an empty R_t.
+        let pooled: f64 = mean.iter().sum();
+        let level: f64 = recent.iter().map(|&n| f64::from(n)).sum();
+        let scale = if pooled > 0.0 { level / pooled } else { 0.0 };
+        let mut f: Vec<f32> = mean.iter().map(|&p| (p * scale) as f32).collect();
         shrink_forecast(&mut f, recent, evidence, obs.free_vehicles.total());
         obs.forecast = Some(f);
         obs
@@ -592,19 +603,20 @@ mod tests {
     }
 
     #[test]
-    fn without_a_recording_the_forecast_is_the_last_requests_pooled_and_shrunk() {
+    fn without_a_recording_the_forecast_is_the_last_requests_pooled_at_r_t_level_and_shrunk() {
         let mut recent = RecentRequests::default();
         let free = vec![100, 0, 0, 0];
         // The first decision has only its own R_t: the forecast is R_t.
         let f = recent.fill(obs(vec![8, 0, 0, 0], free.clone()), 0).forecast;
         assert_eq!(f, Some(vec![8.0, 0.0, 0.0, 0.0]));
-        // 30 min on: R_t at 1 and the last at 0.75, pooled, then shrunk toward R_t by the
-        // pool's evidence (8 x 0.75 + 4 = 10 requests, 1.75 x 10 / 1.5625 as one window).
+        // 30 min on: R_t at 1 and the last at 0.75, pooled, scaled to R_t's 4 requests, then
+        // shrunk toward R_t by the pool's evidence (8 x 0.75 + 4 = 10 requests, 1.75 x 10 /
+        // 1.5625 as one window).
         let f = recent
             .fill(obs(vec![0, 4, 0, 0], free.clone()), 30)
             .forecast
             .unwrap();
-        let pooled = [0.75 * 8.0 / 1.75, 4.0 / 1.75, 0.0, 0.0];
+        let pooled = [4.0 * 6.0 / 10.0, 4.0 * 4.0 / 10.0, 0.0, 0.0];
         let evidence: f64 = 10.0 * 1.75 / 1.5625;
         let w = evidence / (evidence + 4.0);
         let want = [w * pooled[0], w * pooled[1] + (1.0 - w) * 4.0, 0.0, 0.0];
@@ -618,11 +630,16 @@ mod tests {
         assert_eq!(again, Some(f.clone()));
         // 2 h after the first decision, it has left the pool: the 8 count no more.
         let late = recent
-            .fill(obs(vec![0, 0, 0, 0], free.clone()), 120)
+            .fill(obs(vec![0, 0, 0, 2], free.clone()), 120)
             .forecast
             .unwrap();
         assert_eq!(late[0], 0.0);
         assert!(late[1] > 0.0, "{late:?}");
+        // However busy the pool was, an interval without requests forecasts none.
+        let quiet = recent
+            .fill(obs(vec![0, 0, 0, 0], free.clone()), 150)
+            .forecast;
+        assert_eq!(quiet, Some(vec![0.0; 4]));
         // A clock that goes back (a shadow day restarted) starts over.
         let restart = recent.fill(obs(vec![0, 0, 2, 0], free.clone()), 0).forecast;
         assert_eq!(restart, Some(vec![0.0, 0.0, 2.0, 0.0]));
@@ -631,7 +648,7 @@ mod tests {
         with.forecast = Some(vec![1.0; 4]);
         assert_eq!(recent.fill(with, 30).forecast, Some(vec![1.0; 4]));
         let next = recent
-            .fill(obs(vec![0, 0, 0, 0], free), 60)
+            .fill(obs(vec![1, 0, 0, 0], free), 60)
             .forecast
             .unwrap();
         assert!(next[2] > 0.0 && next[3] > 0.0, "{next:?}");

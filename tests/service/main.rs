@@ -390,11 +390,20 @@ async fn before_a_day_is_recorded_the_policy_reads_the_days_last_requests_pooled
     assert_eq!(st, 200, "{after_busy}");
     let (st, after_quiet) = q.post("/v1/advice", &ask).await;
     assert_eq!(st, 200, "{after_quiet}");
-    // No recorded day in either: the busy hour, an hour back at half weight, is what makes
-    // the difference.
+    // No recorded day in either: the busy hour, an hour back at half weight, spreads the
+    // forecast (at the last interval's level) over its cells, so the advice sends vehicles to
+    // cells where only the busy hour had requests.
     assert_eq!(b.metric("fleetrl_forecast_history").await, 0.0);
+    let counts = |v: &Value| -> Vec<u64> {
+        let c = v["counts"].as_array().unwrap();
+        c.iter().map(|x| x.as_u64().unwrap()).collect()
+    };
+    let (busy_cells, quiet_cells) = (counts(&after_busy), counts(&after_quiet));
     assert!(
-        advice_total(&after_busy) > advice_total(&after_quiet),
+        busy_cells
+            .iter()
+            .zip(&quiet_cells)
+            .any(|(&b, &q)| b > 0 && q == 0),
         "after the busy hour {after_busy}, after quiet ones {after_quiet}"
     );
     busy.stop().await;

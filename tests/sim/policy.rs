@@ -477,7 +477,10 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
 fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
     use RebalancerKind::{AutoToday, Nr, PlusOne, RlNoForecast};
     use fleetrl::eval::ScenarioSource as _;
-    let (source, spec) = untrained_on_small_city(vec![AutoToday, RlNoForecast, PlusOne, Nr]);
+    let (source, mut spec) = untrained_on_small_city(vec![AutoToday, RlNoForecast, PlusOne, Nr]);
+    // 60 vehicles, as `auto`'s test: at 40 the untrained policy, reading the day's last
+    // requests at their level, is level with +1 and NR on these days so far.
+    spec.sim.vehicles = 60;
     let a = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let today = &a.rebalancers[0];
     assert_eq!(today.name, "auto-today");
