@@ -1,6 +1,6 @@
 //! Hot paths: a full simulated day at three scales on a ~100-node and a ~4,000-node network
-//! (NR and SAR*), the free-vehicle index, G and G^-1, a min-cost-flow decision, and building a
-//! network's routes.
+//! (NR, SAR*, and SAR* under a dispatcher that diverts rebalancing vehicles), the free-vehicle
+//! index, G and G^-1, a min-cost-flow decision, and building a network's routes.
 //!
 //! `cargo bench --bench sim` (one core is enough: each iteration is single-threaded).
 
@@ -34,7 +34,9 @@ fn day(c: &mut Criterion) {
                     ..Default::default()
                 },
             );
-            for reb in ["nr", "sar-star"] {
+            // SAR* under a dispatcher that diverts rebalancing vehicles: each dispatch step
+            // also locates every rebalancing vehicle.
+            for reb in ["nr", "sar-star", "sar-star-divert"] {
                 let id = BenchmarkId::new(
                     format!("{}nodes/{reb}", side * side),
                     format!("{trips}x{vehicles}"),
@@ -43,6 +45,7 @@ fn day(c: &mut Criterion) {
                     b.iter(|| {
                         let cfg = Config {
                             vehicles,
+                            divert_rebalancing: reb == "sar-star-divert",
                             ..Config::default()
                         };
                         let mut sim = Simulator::new(&scenario, cfg).unwrap();

@@ -308,6 +308,11 @@ struct EvalArgs {
     /// `worlds` draws its own per day
     #[arg(long, default_value = "greedy", value_parser = parse_dispatcher)]
     dispatcher: fleetrl::dispatch::DispatcherKind,
+    /// Let the dispatcher send a vehicle on its way to a rebalancing request to a waiting rider
+    /// instead (from the end of the road it is on), as NREL HIVE's and SUMO's dispatchers do.
+    /// Without it (the paper's) a rebalancing vehicle is out of service until it arrives
+    #[arg(long, conflicts_with = "arrival_order")]
+    divert_rebalancing: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -827,6 +832,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             max_wait_min: a.max_wait_min,
             seed: 0,
             customers_first: !a.arrival_order,
+            divert_rebalancing: a.divert_rebalancing,
             record_trace: false,
         },
         rr_max_requests: a.rr_max,

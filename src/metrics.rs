@@ -115,6 +115,10 @@ pub struct RunReport {
     pub rebalancing_issued: u64,
     pub rebalancing_served: u64,
     pub rebalancing_expired: u64,
+    /// Rebalancing requests whose vehicle a customer took on the way
+    /// ([`crate::sim::Config::divert_rebalancing`]).
+    #[serde(default)]
+    pub rebalancing_diverted: u64,
     pub trace_hash: u64,
     /// Per-request assignment waits, minutes (for CDFs).
     #[serde(skip)]
@@ -161,7 +165,7 @@ impl RunReport {
         pickup_waits_min: Vec<f32>,
         [wait_cost, pickup_cost]: [f64; 2],
         [km_occupied, km_to_pickup, km_rebalancing]: [f64; 3],
-        [issued, served_rebal, expired]: [u64; 3],
+        [issued, served_rebal, expired, diverted]: [u64; 4],
         trace_hash: u64,
     ) -> Self {
         let wait = Distribution::of(&waits_min);
@@ -190,6 +194,7 @@ impl RunReport {
             rebalancing_issued: issued,
             rebalancing_served: served_rebal,
             rebalancing_expired: expired,
+            rebalancing_diverted: diverted,
             trace_hash,
             waits_min,
             pickup_waits_min,

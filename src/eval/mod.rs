@@ -207,6 +207,8 @@ pub struct RebalancerResult {
     pub km_rebalancing: Spread,
     pub rebalancing_issued: Spread,
     pub rebalancing_served: Spread,
+    /// Rebalancing requests whose vehicle a rider took on the way (`--divert-rebalancing`).
+    pub rebalancing_diverted: Spread,
     pub per_seed: Vec<SeedResult>,
 }
 
@@ -611,6 +613,7 @@ fn summarize(
         km_rebalancing: s(&|r| r.km_rebalancing),
         rebalancing_issued: s(&|r| r.rebalancing_issued as f64),
         rebalancing_served: s(&|r| r.rebalancing_served as f64),
+        rebalancing_diverted: s(&|r| r.rebalancing_diverted as f64),
         per_seed,
     }
 }

@@ -199,6 +199,47 @@ impl RoadNetwork {
         here
     }
 
+    /// The first node a vehicle that left `from` for `to` at `start_s` reaches at or after
+    /// `at_s`, when it reaches it, and the metres it has driven by then: where it can turn off
+    /// its route (a diverted vehicle drives on to the end of the edge it is on). `to` at the
+    /// drive's end once `at_s` is past it. O(edges on the path).
+    pub fn next_node_at(
+        &self,
+        from: NodeId,
+        to: NodeId,
+        start_s: f64,
+        at_s: f64,
+    ) -> (NodeId, f64, f64) {
+        let (mut node, mut time_s, mut driven_m) = (from, start_s, 0.0);
+        self.walk(from, to, start_s, |e, entered_s, dt| {
+            if at_s <= entered_s {
+                return false;
+            }
+            node = NodeId(self.edge_to[e.idx()]);
+            time_s = entered_s + dt;
+            driven_m += self.edge_len_m[e.idx()] as f64;
+            at_s >= time_s
+        });
+        (node, time_s, driven_m)
+    }
+
+    /// A vehicle `frac` of the way along `e` at `at_s` turns back to `e`'s tail, by the edge
+    /// the other way (the shortest, where there are several): the tail, when it gets there and
+    /// the metres back. `None` where no edge leads back (a one-way street).
+    pub fn turn_back(&self, e: EdgeId, frac: f64, at_s: f64) -> Option<(NodeId, f64, f64)> {
+        let (tail, head) = self.edge_endpoints(e);
+        let hour = hour_of(at_s);
+        let back = self
+            .out_edges(head)
+            .filter(|&b| self.edge_endpoints(b).1 == tail)
+            .min_by(|&a, &b| {
+                self.edge_time_s(a, hour)
+                    .total_cmp(&self.edge_time_s(b, hour))
+            })?;
+        let time_s = frac * self.edge_time_s(back, hour) as f64;
+        Some((tail, at_s + time_s, frac * self.edge_length_m(back) as f64))
+    }
+
     /// The edges of the route [`drive`](Self::drive) takes. O(edges on the path).
     pub fn path(&self, from: NodeId, to: NodeId, start_s: f64) -> Vec<EdgeId> {
         let mut out = Vec::new();
@@ -231,6 +272,27 @@ mod tests {
         b.add_edge(n[1], n[0], 100.0, EdgeTime::Constant(60.0));
         b.add_edge(n[2], n[1], 100.0, EdgeTime::Constant(120.0));
         b.build().unwrap()
+    }
+
+    #[test]
+    fn a_vehicle_turns_off_at_the_next_node_it_reaches() {
+        let net = line();
+        let (n0, n1, n2) = (NodeId(0), NodeId(1), NodeId(2));
+        // On the first edge (0 -> 1, 60 s): it reaches 1 at 60 s, 100 m driven.
+        assert_eq!(net.next_node_at(n0, n2, 0.0, 30.0), (n1, 60.0, 100.0));
+        // Exactly at node 1: it turns there.
+        assert_eq!(net.next_node_at(n0, n2, 0.0, 60.0), (n1, 60.0, 100.0));
+        // On the second edge (1 -> 2, 120 s).
+        assert_eq!(net.next_node_at(n0, n2, 0.0, 61.0), (n2, 180.0, 200.0));
+        // At the start, and past the end.
+        assert_eq!(net.next_node_at(n0, n2, 0.0, 0.0), (n0, 0.0, 0.0));
+        assert_eq!(net.next_node_at(n0, n2, 0.0, 500.0), (n2, 180.0, 200.0));
+        // A quarter of the way along 1 -> 2 it turns back by 2 -> 1 (120 s, 100 m).
+        let e12 = net
+            .out_edges(n1)
+            .find(|&e| net.edge_endpoints(e).1 == n2)
+            .unwrap();
+        assert_eq!(net.turn_back(e12, 0.25, 90.0), Some((n1, 120.0, 25.0)));
     }
 
     #[test]

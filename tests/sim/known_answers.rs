@@ -135,6 +135,75 @@ fn rebalancing_moves_a_free_vehicle_that_is_free_again_on_arrival() {
 }
 
 #[test]
+fn a_diverting_dispatcher_sends_a_rebalancing_vehicle_to_a_rider_on_its_way() {
+    use fleetrl::dispatch::VehicleId;
+    // Rebalanced from node 0 to node 2 at minute 0 (0 -> 1 by 60 s, 1 -> 2 by 180 s), while a
+    // rider asks at node 1 at 30 s (dispatched at minute 1) to go to node 0.
+    let trips = || vec![trip(30.0, 1, 0)];
+    let cfg = |divert| Config {
+        divert_rebalancing: divert,
+        ..one_vehicle()
+    };
+    // The paper's: the vehicle arrives at node 2 at 180 s, is free, and drives back to node 1
+    // (120 s): picked up at 300 s, 4.5 min after the request.
+    let (paper, trace) = run(trips(), cfg(false), &[0], &mut OnceToNode2);
+    assert_eq!(paper.pickup_waits_min, vec![4.5]);
+    assert_eq!(
+        (paper.rebalancing_served, paper.rebalancing_diverted),
+        (1, 0)
+    );
+    assert!(trace.contains(&Event::RebalanceArrived {
+        time_s: 180.0,
+        request: RequestId(1),
+        vehicle: VehicleId(0),
+    }));
+    // Diverting: at minute 1 the vehicle stands at node 1, where it turns off to the rider, 0.5
+    // min after the request; the rebalancing request ends there, 100 m driven.
+    let (diverted, trace) = run(trips(), cfg(true), &[0], &mut OnceToNode2);
+    assert_eq!(diverted.pickup_waits_min, vec![0.5]);
+    assert_eq!(
+        (diverted.rebalancing_served, diverted.rebalancing_diverted),
+        (0, 1)
+    );
+    assert!((diverted.km_rebalancing - 0.1).abs() < 1e-9);
+    assert!(trace.contains(&Event::RebalanceDiverted {
+        time_s: 60.0,
+        request: RequestId(1),
+        vehicle: VehicleId(0),
+    }));
+    // The leg it left does not end: it never arrives at node 2.
+    assert!(
+        !trace
+            .iter()
+            .any(|e| matches!(e, Event::RebalanceArrived { .. })),
+        "{trace:?}"
+    );
+    // Halfway along 1 -> 2 at minute 2 it turns back to node 1 (60 s) for a rider there at 90
+    // s: picked up at 180 s, 1.5 min after the request, 200 m of rebalancing driven (the
+    // paper's rule: at node 2 at 180 s, back at node 1 at 300 s, 3.5 min).
+    let (back, trace) = run(vec![trip(90.0, 1, 0)], cfg(true), &[0], &mut OnceToNode2);
+    assert_eq!(back.pickup_waits_min, vec![1.5]);
+    assert!(trace.contains(&Event::RebalanceDiverted {
+        time_s: 180.0,
+        request: RequestId(1),
+        vehicle: VehicleId(0),
+    }));
+    assert!((back.km_rebalancing - 0.2).abs() < 1e-9);
+    let (paper, _) = run(vec![trip(90.0, 1, 0)], cfg(false), &[0], &mut OnceToNode2);
+    assert_eq!(paper.pickup_waits_min, vec![3.5]);
+    // One queue in arrival order cannot offer the customers first.
+    let scenario = line_scenario(trips());
+    let both = Config {
+        customers_first: false,
+        ..cfg(true)
+    };
+    assert!(matches!(
+        Simulator::new(&scenario, both),
+        Err(fleetrl::sim::Error::Config(_))
+    ));
+}
+
+#[test]
 fn unserved_rebalancing_requests_expire_at_the_next_rebalance_step() {
     // The vehicle is busy for the first 6 minutes; the rebalancing interval is 3 minutes, so
     // the request made at minute 0 is still unserved at minute 3 and expires there.

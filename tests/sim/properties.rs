@@ -38,9 +38,11 @@ proptest! {
     fn every_request_ends_and_no_vehicle_is_assigned_twice(
         side in 3usize..7, trips in 20usize..400, vehicles in 1usize..40,
         seed in 0u64..1000, kind in 0u8..3, interval in prop::sample::select(vec![5u32, 15, 60]),
+        divert in any::<bool>(),
     ) {
         let scenario = small_synthetic(side, trips, seed);
-        let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
+        let cfg = Config { divert_rebalancing: divert, ..config(vehicles, seed, interval) };
+        let mut sim = Simulator::new(&scenario, cfg).unwrap();
         let mut reb = rebalancer(kind, &scenario, interval);
         let report = sim.run(reb.as_mut()).unwrap();
         prop_assert_eq!(report.served + report.failed, trips);
@@ -51,10 +53,12 @@ proptest! {
                 RequestKind::Customer => prop_assert!(
                     matches!(status, RequestStatus::Delivered | RequestStatus::Failed), "{r}: {status:?}"),
                 RequestKind::Rebalancing => prop_assert!(
-                    matches!(status, RequestStatus::Delivered | RequestStatus::Expired), "{r}: {status:?}"),
+                    matches!(status, RequestStatus::Delivered | RequestStatus::Expired)
+                        || (divert && status == RequestStatus::Diverted), "{r}: {status:?}"),
             }
         }
-        // Walk the trace: a vehicle is busy from Assigned to Delivered / RebalanceArrived.
+        // Walk the trace: a vehicle is busy from Assigned to Delivered / RebalanceArrived, or
+        // to RebalanceDiverted, just before a customer's Assigned takes it.
         let mut busy: HashMap<VehicleId, RequestId> = HashMap::new();
         for e in sim.trace() {
             match *e {
@@ -62,7 +66,8 @@ proptest! {
                     prop_assert!(!busy.contains_key(&vehicle), "vehicle {vehicle:?} assigned twice");
                     busy.insert(vehicle, request);
                 }
-                Event::Delivered { vehicle, request, .. } | Event::RebalanceArrived { vehicle, request, .. } => {
+                Event::Delivered { vehicle, request, .. } | Event::RebalanceArrived { vehicle, request, .. }
+                | Event::RebalanceDiverted { vehicle, request, .. } => {
                     prop_assert_eq!(busy.remove(&vehicle), Some(request));
                 }
                 _ => {}
@@ -74,12 +79,14 @@ proptest! {
     #[test]
     fn vehicles_are_always_on_the_network(
         side in 3usize..6, trips in 50usize..300, vehicles in 1usize..20, seed in 0u64..1000, kind in 0u8..3,
+        divert in any::<bool>(),
     ) {
         // Rebalance every 5 minutes so positions are checked often, mid-edge included.
         let interval = 5;
         let scenario = small_synthetic(side, trips, seed);
         let net = scenario.network.clone();
-        let mut sim = Simulator::new(&scenario, config(vehicles, seed, interval)).unwrap();
+        let cfg = Config { divert_rebalancing: divert, ..config(vehicles, seed, interval) };
+        let mut sim = Simulator::new(&scenario, cfg).unwrap();
         let mut reb = rebalancer(kind, &scenario, interval);
         let mut rng = <fleetrl::rng::SimRng as rand::SeedableRng>::seed_from_u64(seed);
         let mut mid_edge = 0;

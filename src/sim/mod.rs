@@ -5,7 +5,8 @@
 //!    rebalancing trip and become free);
 //! 2. trip requests whose request time falls in the step become *waiting*;
 //! 3. every `dispatch_interval` the dispatcher assigns free vehicles to waiting requests in
-//!    arrival order;
+//!    arrival order (with [`Config::divert_rebalancing`], customers also vehicles on their way
+//!    to rebalancing requests);
 //! 4. every `rebalance_interval` unserved rebalancing requests expire, the rebalancer observes
 //!    `(V_t, R_t, t)` and answers with rebalancing requests (0 passengers, origin = destination),
 //!    which the same dispatcher serves;
@@ -40,6 +41,10 @@ use std::sync::Arc;
 
 use crate::rng::SimRng;
 
+mod divert;
+mod event;
+pub use event::{Event, RequestKind, RequestStatus, VehicleStatus, WaitingRequest};
+
 /// Parameters of a run; the defaults are the paper's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Config {
@@ -59,6 +64,16 @@ pub struct Config {
     /// group in arrival order). With `false`, one queue in arrival order: a rebalancing request
     /// left over from the last rebalance step is served before a customer who came after it.
     pub customers_first: bool,
+    /// Let the dispatcher send a vehicle on its way to a rebalancing request to a customer
+    /// instead, as HIVE's and SUMO's dispatchers do (a repositioning vehicle is theirs to
+    /// dispatch): each dispatch step offers the waiting customers the free vehicles and the
+    /// rebalancing ones (each at the nearer end of the edge it is on: on to its end, or back to
+    /// its start where a road leads back), then offers the rebalancing requests the free
+    /// vehicles. A rebalancing vehicle a customer takes turns off its route there, and the
+    /// rebalancing request it was serving ends `Diverted`. With `false` (the paper's) a
+    /// rebalancing vehicle is out of service until it arrives. Needs `customers_first`.
+    #[serde(default)]
+    pub divert_rebalancing: bool,
     /// Keep every event in memory (tests, debugging); the trace hash is kept either way.
     pub record_trace: bool,
 }
@@ -74,6 +89,7 @@ impl Default for Config {
             max_wait_min: 30,
             seed: 0,
             customers_first: true,
+            divert_rebalancing: false,
             record_trace: false,
         }
     }
@@ -98,128 +114,6 @@ pub enum Error {
     },
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum VehicleStatus {
-    /// Available to the dispatcher.
-    Free,
-    /// Driving to a pick-up.
-    ToPickup,
-    /// Carrying passengers.
-    Occupied,
-    /// Driving to a rebalancing request's location.
-    Rebalancing,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RequestStatus {
-    /// Not yet requested (request time in the future).
-    Pending,
-    Waiting,
-    Assigned,
-    Occupying,
-    Delivered,
-    Failed,
-    /// A rebalancing request nobody served before the next rebalance step.
-    Expired,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RequestKind {
-    Customer,
-    Rebalancing,
-}
-
-/// A customer request waiting for assignment ([`Simulator::waiting_requests`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WaitingRequest {
-    pub id: RequestId,
-    pub origin: NodeId,
-    pub destination: NodeId,
-    /// Request time, seconds from midnight.
-    pub time_s: f64,
-    pub passengers: u8,
-}
-
-/// What happened, for traces and the determinism hash.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub enum Event {
-    Requested {
-        minute: u32,
-        request: RequestId,
-    },
-    Assigned {
-        minute: u32,
-        request: RequestId,
-        vehicle: VehicleId,
-    },
-    PickedUp {
-        time_s: f64,
-        request: RequestId,
-        vehicle: VehicleId,
-    },
-    Delivered {
-        time_s: f64,
-        request: RequestId,
-        vehicle: VehicleId,
-    },
-    Failed {
-        minute: u32,
-        request: RequestId,
-    },
-    RebalanceCreated {
-        minute: u32,
-        request: RequestId,
-        node: NodeId,
-    },
-    RebalanceArrived {
-        time_s: f64,
-        request: RequestId,
-        vehicle: VehicleId,
-    },
-    RebalanceExpired {
-        minute: u32,
-        request: RequestId,
-    },
-}
-
-impl Event {
-    fn words(&self) -> [u64; 4] {
-        match *self {
-            Event::Requested { minute, request } => [1, minute as u64, request.0 as u64, 0],
-            Event::Assigned {
-                minute,
-                request,
-                vehicle,
-            } => [2, minute as u64, request.0 as u64, vehicle.0 as u64],
-            Event::PickedUp {
-                time_s,
-                request,
-                vehicle,
-            } => [3, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
-            Event::Delivered {
-                time_s,
-                request,
-                vehicle,
-            } => [4, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
-            Event::Failed { minute, request } => [5, minute as u64, request.0 as u64, 0],
-            Event::RebalanceCreated {
-                minute,
-                request,
-                node,
-            } => [6, minute as u64, request.0 as u64, node.0 as u64],
-            Event::RebalanceArrived {
-                time_s,
-                request,
-                vehicle,
-            } => [7, time_s.to_bits(), request.0 as u64, vehicle.0 as u64],
-            Event::RebalanceExpired { minute, request } => [8, minute as u64, request.0 as u64, 0],
-        }
-    }
-}
-
 const NONE: u32 = u32::MAX;
 
 /// Vehicle state, one array per field (see STYLE.md: rapier-style SoA).
@@ -233,6 +127,9 @@ struct Fleet {
     leg_start_s: Vec<f64>,
     leg_end_s: Vec<f64>,
     leg_m: Vec<f64>,
+    /// Legs started: a leg end in the heap from an earlier leg (one a diversion cut short) is
+    /// stale.
+    leg_gen: Vec<u32>,
 }
 
 /// Request state; customers are `0..trips`, rebalancing requests are appended after them.
@@ -273,6 +170,7 @@ struct Counters {
     rebalancing_issued: u64,
     rebalancing_served: u64,
     rebalancing_expired: u64,
+    rebalancing_diverted: u64,
     /// Passenger-minutes waiting for assignment (the paper's objective).
     wait_cost: f64,
     /// Passenger-minutes from request to pick-up (or failure) of the closed requests.
@@ -308,8 +206,9 @@ pub struct Simulator {
     fleet: Fleet,
     free: FreeVehicles,
     n_free: usize,
-    /// Leg ends: (end time bits, vehicle). f64 bits of non-negative times order like the times.
-    legs: BinaryHeap<Reverse<(u64, u32)>>,
+    /// Leg ends: (end time bits, vehicle, its leg count then). f64 bits of non-negative times
+    /// order like the times.
+    legs: BinaryHeap<Reverse<(u64, u32, u32)>>,
 
     req: Requests,
     trips: usize,
@@ -335,6 +234,9 @@ pub struct Simulator {
     // Scratch buffers, cleared before each use.
     pending: Vec<PendingRequest>,
     assignments: Vec<Assignment>,
+    /// Rebalancing vehicles offered to customers this dispatch step, by vehicle: (vehicle,
+    /// where it turns off, when, metres driven by then).
+    divertible: Vec<(u32, NodeId, f64, f64)>,
 }
 
 impl Simulator {
@@ -382,6 +284,13 @@ impl Simulator {
         if cfg.max_wait_min == 0 {
             return Err(Error::Config("max_wait must be >= 1 minute".into()));
         }
+        if cfg.divert_rebalancing && !cfg.customers_first {
+            return Err(Error::Config(
+                "diverting rebalancing vehicles offers the customers first: it cannot keep one \
+                 queue in arrival order"
+                    .into(),
+            ));
+        }
         let net = Arc::clone(&scenario.network);
         // Every trip drives to its origin (the pick-up) and its destination: their routes in
         // parallel now, the rest (rebalancing points) when first driven to. A network that
@@ -415,6 +324,7 @@ impl Simulator {
             leg_start_s: vec![0.0; n],
             leg_end_s: vec![0.0; n],
             leg_m: vec![0.0; n],
+            leg_gen: vec![0; n],
         };
         let mut free = FreeVehicles::new(net.points().to_vec(), vec![cfg.capacity; n]);
         for v in 0..n {
@@ -473,6 +383,7 @@ impl Simulator {
             trace_hash: 0xcbf2_9ce4_8422_2325,
             pending: Vec::new(),
             assignments: Vec::new(),
+            divertible: Vec::new(),
         })
     }
 
@@ -810,6 +721,9 @@ impl Simulator {
     }
 
     fn dispatch_waiting(&mut self, t: u32) -> Result<(), Error> {
+        if self.cfg.divert_rebalancing {
+            self.dispatch_diverting(t)?;
+        }
         if self.waiting.is_empty() || self.n_free == 0 {
             return Ok(());
         }
@@ -829,7 +743,7 @@ impl Simulator {
     /// Offers `ids` (waiting, in order) to the dispatcher and starts the assigned legs. Leaves
     /// the waiting queue to the caller.
     fn dispatch(&mut self, t: u32, ids: &[u32]) -> Result<(), Error> {
-        if ids.is_empty() || self.n_free == 0 {
+        if ids.is_empty() || self.free.is_empty() {
             return Ok(());
         }
         self.pending.clear();
@@ -841,6 +755,7 @@ impl Simulator {
                 passengers: self.req.passengers[r],
             });
         }
+        let offered = self.free.len();
         self.assignments.clear();
         self.dispatcher
             .dispatch(&self.pending, &mut self.free, &mut self.assignments);
@@ -854,7 +769,11 @@ impl Simulator {
                 (r < req.origin.len() && v < fleet.node.len()).then(|| {
                     let dropoff =
                         (req.kind[r] == RequestKind::Customer).then(|| req.destination[r]);
-                    (v as u32, fleet.node[v], req.origin[r], now_s, dropoff)
+                    let (from, start_s) = match self.divert_point(v) {
+                        Some((node, at_s, _)) => (node, at_s),
+                        None => (fleet.node[v], now_s),
+                    };
+                    (v as u32, from, req.origin[r], start_s, dropoff)
                 })
             });
             self.drive_ahead_of(legs.collect());
@@ -870,14 +789,30 @@ impl Simulator {
                     "assigned request {r}, which is not waiting"
                 )));
             }
+            // A rebalancing vehicle is offered to customers only, in a diverting step.
+            let diverted = (v < self.cfg.vehicles
+                && self.fleet.status[v] == VehicleStatus::Rebalancing
+                && self.req.kind[r] == RequestKind::Customer)
+                .then(|| self.divert_point(v))
+                .flatten();
             if v >= self.cfg.vehicles
-                || self.fleet.status[v] != VehicleStatus::Free
+                || (self.fleet.status[v] != VehicleStatus::Free && diverted.is_none())
                 || self.free.is_free(a.vehicle)
             {
                 return Err(broken(format!(
                     "assigned vehicle {v}, which is not free or was not taken from the index"
                 )));
             }
+            let start_s = match diverted {
+                Some(point) => {
+                    self.divert(v, point);
+                    point.1
+                }
+                None => {
+                    self.n_free -= 1;
+                    now_s
+                }
+            };
             self.req.status[r] = RequestStatus::Assigned;
             self.req.vehicle[r] = v as u32;
             self.fleet.request[v] = r as u32;
@@ -885,20 +820,19 @@ impl Simulator {
                 RequestKind::Customer => VehicleStatus::ToPickup,
                 RequestKind::Rebalancing => VehicleStatus::Rebalancing,
             };
-            self.n_free -= 1;
             self.record(Event::Assigned {
                 minute: t,
                 request: a.request,
                 vehicle: a.vehicle,
             });
-            self.start_leg(v, self.req.origin[r], now_s);
+            self.start_leg(v, self.req.origin[r], start_s);
         }
-        if self.free.len() != self.n_free {
+        if self.free.len() + assignments.len() != offered {
             return Err(Error::Dispatcher {
                 dispatcher: self.dispatcher.name(),
                 what: format!(
                     "took {} vehicles out of the index but assigned {}",
-                    self.n_free + assignments.len() - self.free.len(),
+                    offered as i64 - self.free.len() as i64,
                     assignments.len()
                 ),
             });
@@ -961,17 +895,24 @@ impl Simulator {
         self.fleet.leg_start_s[v] = start_s;
         self.fleet.leg_end_s[v] = drive.end_s;
         self.fleet.leg_m[v] = drive.length_m;
-        self.legs.push(Reverse((drive.end_s.to_bits(), v as u32)));
+        self.fleet.leg_gen[v] = self.fleet.leg_gen[v].wrapping_add(1);
+        let leg = self.fleet.leg_gen[v];
+        self.legs
+            .push(Reverse((drive.end_s.to_bits(), v as u32, leg)));
     }
 
     /// Handles every leg that ends at or before `now_s`, in time order (ties by vehicle id).
     fn process_legs(&mut self, now_s: f64) {
-        while let Some(&Reverse((bits, v))) = self.legs.peek() {
+        while let Some(&Reverse((bits, v, leg))) = self.legs.peek() {
             let end_s = f64::from_bits(bits);
             if end_s > now_s {
                 break;
             }
             self.legs.pop();
+            // The end of a leg a diversion cut short.
+            if leg != self.fleet.leg_gen[v as usize] {
+                continue;
+            }
             self.end_leg(v as usize, end_s);
         }
         self.ahead.clear();
@@ -1156,6 +1097,7 @@ impl Simulator {
                 c.rebalancing_issued,
                 c.rebalancing_served,
                 c.rebalancing_expired,
+                c.rebalancing_diverted,
             ],
             self.trace_hash,
         )
