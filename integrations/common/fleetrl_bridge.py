@@ -151,6 +151,9 @@ class ServiceConfig:
     """Seed of the service's G^-1 (where in a cell each rebalancing request lands)."""
     history: list[dict] = field(default_factory=list)
     """Record-log lines of earlier days (the forecast's history)."""
+    divert_rebalancing: bool = True
+    """Whether the simulator's dispatcher may send a repositioning vehicle to a rider on the
+    way, as `auto`'s replays model it: HIVE's and SUMO's both do."""
 
 
 class Service:
@@ -178,6 +181,7 @@ class Service:
             "max_vehicles = 200000",
             "max_requests = 200000",
             "max_body_bytes = 67108864",
+            f"divert_rebalancing = {str(cfg.divert_rebalancing).lower()}",
         ]
         if cfg.network is not None:
             toml.append(f'network = "{cfg.network.resolve()}"')

@@ -209,6 +209,10 @@ pub struct Inputs {
     pub seed: u64,
     /// The fleet of the interval that starts the choice.
     pub fleet: usize,
+    /// The operator's dispatcher, as the replays model it (`dispatch_model`,
+    /// `divert_rebalancing`).
+    pub dispatcher: DispatcherKind,
+    pub divert_rebalancing: bool,
 }
 
 /// `eval::choose` on recorded `days` (newest first), pooled: their requests on the network's
@@ -244,6 +248,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
         vehicles,
         rebalance_interval_min: inputs.interval_min,
         seed: inputs.seed,
+        divert_rebalancing: inputs.divert_rebalancing,
         ..crate::sim::Config::default()
     };
     let pooled: Vec<crate::demand::Trip> = days
@@ -277,7 +282,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
         objective: inputs.objective,
         lambda: 0.0,
         policy: Some(Arc::clone(&inputs.policy)),
-        dispatcher: DispatcherKind::default(),
+        dispatcher: inputs.dispatcher,
     };
     let (candidates, max_replays): (&[eval::RebalancerKind], usize) = if so_far {
         (&eval::AUTO_TODAY_CANDIDATES, eval::AUTO_TODAY_MAX_REPLAYS)
@@ -297,7 +302,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
                 &history,
                 trips,
                 vehicles,
-                DispatcherKind::default(),
+                inputs.dispatcher,
                 &spec,
                 inputs.seed,
             )
@@ -387,6 +392,8 @@ impl super::App {
             objective: self.cfg.objective,
             seed: self.cfg.seed,
             fleet,
+            dispatcher: self.cfg.dispatch_model,
+            divert_rebalancing: self.cfg.divert_rebalancing,
         };
         let metrics = Arc::clone(&self.metrics);
         self.auto.start(

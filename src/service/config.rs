@@ -3,6 +3,7 @@
 //! `deploy/fleetrl.toml`.
 
 use crate::demand::DAY_S;
+use crate::dispatch::DispatcherKind;
 use crate::geom::LatLonBox;
 use crate::metrics::Objective;
 use serde::Deserialize;
@@ -213,6 +214,15 @@ pub struct Config {
     /// the day's last requests in the forecast's place, as before any day is recorded (for a
     /// week unlike the ones to come).
     pub forecast: bool,
+    /// `dispatch_model`: how the operator's dispatcher serves riders and rebalancing requests,
+    /// as `auto`'s replays of the recorded days model it: `greedy` (each request in arrival
+    /// order takes its nearest free vehicle; the default) or `batched` (every minute, the
+    /// waiting customers, then the rebalancing requests, closest pair first).
+    #[serde(deserialize_with = "dispatcher_kind")]
+    pub dispatch_model: DispatcherKind,
+    /// Whether the operator's dispatcher may send a vehicle on its way to a rebalancing request
+    /// to a waiting rider instead (NREL HIVE's and SUMO's do), as `auto`'s replays model it.
+    pub divert_rebalancing: bool,
     /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
     /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).
     pub rebalancer: Rebalancer,
@@ -262,6 +272,8 @@ impl Default for Config {
             seed: 0,
             record_capacity: 500_000,
             forecast: true,
+            dispatch_model: DispatcherKind::default(),
+            divert_rebalancing: false,
             record_log: None,
             rebalancer: Rebalancer::Rl,
             map_tile_url: None,
@@ -274,7 +286,7 @@ impl Default for Config {
 pub const DEFAULT_SPEED_KMH: f64 = 25.0;
 
 /// The environment variables [`Config::load`] reads, each over its key.
-pub const ENV_VARS: [&str; 18] = [
+pub const ENV_VARS: [&str; 20] = [
     "FLEETRL_LISTEN",
     "FLEETRL_TOKEN",
     "FLEETRL_MODEL",
@@ -293,6 +305,8 @@ pub const ENV_VARS: [&str; 18] = [
     "FLEETRL_AUTH",
     "FLEETRL_NETWORK",
     "FLEETRL_REBALANCER",
+    "FLEETRL_DISPATCH_MODEL",
+    "FLEETRL_DIVERT_REBALANCING",
 ];
 
 /// The keys that name files: relative paths in a config file are relative to its folder.
@@ -315,6 +329,13 @@ pub enum Target<'a> {
 }
 
 /// A duration written as seconds, a number (`drain_s = 1.5`): not negative, finite.
+fn dispatcher_kind<'de, D: serde::Deserializer<'de>>(d: D) -> Result<DispatcherKind, D::Error> {
+    let name = String::deserialize(d)?;
+    DispatcherKind::parse(&name).ok_or_else(|| {
+        serde::de::Error::custom(format!("expected greedy or batched, got {name:?}"))
+    })
+}
+
 fn seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
     let s = f64::deserialize(d)?;
     Duration::try_from_secs_f64(s).map_err(|_| {
@@ -477,6 +498,17 @@ impl Config {
                 }
                 "FLEETRL_NETWORK" => cfg.network = Some(PathBuf::from(&value)),
                 "FLEETRL_REBALANCER" => cfg.rebalancer = value.parse().map_err(bad)?,
+                "FLEETRL_DISPATCH_MODEL" => {
+                    cfg.dispatch_model = DispatcherKind::parse(&value)
+                        .ok_or_else(|| bad("expected greedy or batched".into()))?
+                }
+                "FLEETRL_DIVERT_REBALANCING" => {
+                    cfg.divert_rebalancing = match value.as_str() {
+                        "1" | "true" => true,
+                        "0" | "false" => false,
+                        _ => return Err(bad("expected true or false".into())),
+                    }
+                }
                 "FLEETRL_AUTH" => {
                     cfg.auth = match value.as_str() {
                         "bearer" => Auth::Bearer,
@@ -610,6 +642,30 @@ mod tests {
         }
         std::fs::write(&file, "speed_kmh = 18\n").unwrap();
         assert_eq!(Config::load(Some(&file), |_| None).unwrap().speed_kmh, 18.0);
+
+        // The operator's dispatcher, as auto's replays model it: by name, and a bad name says
+        // what it takes.
+        std::fs::write(
+            &file,
+            "dispatch_model = \"batched\"\ndivert_rebalancing = true\n",
+        )
+        .unwrap();
+        let cfg = Config::load(Some(&file), |_| None).unwrap();
+        assert_eq!(
+            (cfg.dispatch_model, cfg.divert_rebalancing),
+            (DispatcherKind::Batched, true)
+        );
+        std::fs::write(&file, "dispatch_model = \"nearest\"\n").unwrap();
+        let err = Config::load(Some(&file), |_| None).unwrap_err().to_string();
+        assert!(err.contains("greedy or batched"), "{err}");
+        let env = |k: &str| (k == "FLEETRL_DIVERT_REBALANCING").then(|| "yes".to_string());
+        let err = Config::load(None, env).unwrap_err().to_string();
+        assert!(err.contains("FLEETRL_DIVERT_REBALANCING"), "{err}");
+        let env = |k: &str| (k == "FLEETRL_DISPATCH_MODEL").then(|| "batched".to_string());
+        assert_eq!(
+            Config::load(None, env).unwrap().dispatch_model,
+            DispatcherKind::Batched
+        );
 
         // The documented example file is the defaults, key for key.
         let example = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/fleetrl.toml");

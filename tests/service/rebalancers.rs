@@ -259,3 +259,66 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     assert_eq!(latest["rebalancer"], serving.as_str(), "{latest}");
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auto_replays_the_day_with_the_operators_dispatcher() {
+    let dir = Scratch::new();
+    let serve = |divert: bool| {
+        let log = if divert {
+            "divert.jsonl"
+        } else {
+            "paper.jsonl"
+        };
+        let mut cfg = config(&dir, log);
+        cfg.rebalancer = Rebalancer::Auto;
+        cfg.divert_rebalancing = divert;
+        cfg.model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/onnx/tiny_5x5.onnx");
+        cfg.bbox =
+            Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
+        cfg.network = Some(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("data/manhattan/manhattan_network.json"),
+        );
+        spawn_app(cfg, None)
+    };
+    let (paper, divert) = (serve(false).await, serve(true).await);
+    // The same morning to both; 3 h after its first request each chooses on it so far.
+    let mut chosen = Vec::new();
+    for app in [&paper, &divert] {
+        let c = app.client.clone();
+        for k in 0..19 {
+            let (st, v) = c
+                .post("/v1/snapshots", &manhattan(T0 + 600.0 * k as f64))
+                .await;
+            assert_eq!(st, 202, "{v}");
+        }
+        let mut m = Value::Null;
+        for _ in 0..1200 {
+            let (_, body) = c.get("/v1/model").await;
+            m = serde_json::from_str::<Value>(&body).unwrap();
+            if (!m["auto"]["chosen"].is_null() && m["auto"]["running"] == false)
+                || !m["auto"]["error"].is_null()
+            {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+        assert!(m["auto"]["error"].is_null(), "{m}");
+        chosen.push(m["auto"]["chosen"].clone());
+    }
+    // The same requests and fleet, replayed under each dispatcher: NR's replays are the same
+    // (it sends nothing to divert), the rebalancers' are not.
+    let scores = |c: &Value| -> Vec<(String, f64)> {
+        let s = c["scores"].as_array().unwrap();
+        s.iter()
+            .map(|x| (x[0].as_str().unwrap().to_string(), x[1].as_f64().unwrap()))
+            .collect()
+    };
+    let (a, b) = (scores(&chosen[0]), scores(&chosen[1]));
+    assert_eq!(chosen[0]["trips"], chosen[1]["trips"]);
+    assert_eq!(a.last(), b.last(), "nr: {a:?} {b:?}");
+    assert_ne!(a[..a.len() - 1], b[..b.len() - 1], "{a:?} {b:?}");
+    paper.stop().await;
+    divert.stop().await;
+}
