@@ -235,6 +235,9 @@ pub struct EvalReport {
     pub seeds: Vec<u64>,
     pub objective: Objective,
     pub lambda: f64,
+    /// Whether the dispatcher may send a vehicle on its way to a rebalancing request to a
+    /// waiting rider (`--divert-rebalancing`).
+    pub divert_rebalancing: bool,
     pub wall_s: f64,
     pub rebalancers: Vec<RebalancerResult>,
     /// The first seed's requests with more riders than a vehicle seats (they fail), and the
@@ -572,6 +575,7 @@ pub fn evaluate(
         seeds,
         objective: spec.objective,
         lambda: spec.lambda,
+        divert_rebalancing: spec.sim.divert_rebalancing,
         wall_s: start.elapsed().as_secs_f64(),
         rebalancers,
         unseatable: days.first().map_or((0, 0), |(d, _)| {
@@ -726,12 +730,17 @@ impl EvalReport {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "{}: {} trips / {} vehicles{}, {} seeds ({}..={}), objective {} ({}), {:.1} s",
+            "{}: {} trips / {} vehicles{}{}, {} seeds ({}..={}), objective {} ({}), {:.1} s",
             self.scenario,
             thousands(self.trips),
             thousands(self.vehicles),
             if self.scenario.starts_with("worlds") {
                 " (means: each seed its own world)"
+            } else {
+                ""
+            },
+            if self.divert_rebalancing {
+                ", rebalancing vehicles diverted to riders"
             } else {
                 ""
             },
@@ -781,6 +790,21 @@ impl EvalReport {
             if let Some(line) = r.auto_summary() {
                 let _ = writeln!(out, "{line}");
             }
+        }
+        if self.divert_rebalancing {
+            let diverted: Vec<String> = (self.rebalancers.iter())
+                .filter(|r| r.rebalancing_issued.mean > 0.0)
+                .map(|r| format!("{} {:.0}", r.label, r.rebalancing_diverted.mean))
+                .collect();
+            let _ = writeln!(
+                out,
+                "rebalancing requests whose vehicle a rider took on the way (mean a seed): {}",
+                if diverted.is_empty() {
+                    "none issued".to_string()
+                } else {
+                    diverted.join(", ")
+                }
+            );
         }
         out
     }

@@ -62,3 +62,58 @@ fn sar_star_beats_no_rebalancing_which_beats_random_over_ten_seeds() {
         assert_eq!(per(r), days, "{} ran other days", r.name);
     }
 }
+
+#[test]
+fn a_diverting_dispatcher_changes_the_rebalancers_days_and_not_no_rebalancings() {
+    let source = SyntheticSource::new(NetworkParams::default(), 5, 5, 1500);
+    let run = |divert: bool| {
+        let spec = EvalSpec {
+            trips: 1500,
+            rebalancers: vec![RebalancerKind::Nr, RebalancerKind::SarStar],
+            seeds: 3,
+            first_seed: 0,
+            sim: Config {
+                divert_rebalancing: divert,
+                ..Config::default()
+            },
+            rr_max_requests: None,
+            objective: fleetrl::metrics::Objective::Pickup,
+            lambda: 0.0,
+            policy: None,
+            dispatcher: fleetrl::dispatch::DispatcherKind::default(),
+        };
+        eval::evaluate(&source, &spec, &|| {}).unwrap()
+    };
+    let (paper, divert) = (run(false), run(true));
+    let hashes = |r: &eval::RebalancerResult| -> Vec<u64> {
+        r.per_seed.iter().map(|s| s.report.trace_hash).collect()
+    };
+    // NR sends nothing to divert: the same days, event for event.
+    assert_eq!(
+        hashes(&paper.rebalancers[0]),
+        hashes(&divert.rebalancers[0])
+    );
+    // SAR*'s vehicles are taken by riders on the way, and its days differ.
+    let (p, d) = (&paper.rebalancers[1], &divert.rebalancers[1]);
+    assert_eq!(p.rebalancing_diverted.mean, 0.0);
+    assert!(d.rebalancing_diverted.mean > 0.0);
+    assert_ne!(hashes(p), hashes(d));
+    // Every rebalancing request ends one way: served, diverted, or expired.
+    for s in &d.per_seed {
+        let r = &s.report;
+        assert_eq!(
+            r.rebalancing_issued,
+            r.rebalancing_served + r.rebalancing_diverted + r.rebalancing_expired,
+            "seed {}",
+            s.seed
+        );
+    }
+    // The eval says which dispatcher served.
+    let table = divert.table();
+    assert!(
+        table.contains("rebalancing vehicles diverted to riders"),
+        "{table}"
+    );
+    assert!(table.contains("a rider took on the way"), "{table}");
+    assert!(!paper.table().contains("diverted"));
+}
