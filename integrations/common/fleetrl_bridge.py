@@ -153,7 +153,7 @@ class ServiceConfig:
     """Record-log lines of earlier days (the forecast's history)."""
     divert_rebalancing: bool = True
     """Whether the simulator's dispatcher may send a repositioning vehicle to a rider on the
-    way, as `auto`'s replays model it: HIVE's and SUMO's both do."""
+    way, as the service's replays (`auto`) model it: HIVE's and SUMO's both do."""
 
 
 class Service:

@@ -17,7 +17,6 @@
 use super::config;
 use super::recorded::{Day, date_of};
 use crate::demand::Scenario;
-use crate::dispatch::DispatcherKind;
 use crate::eval::{self, EvalSpec};
 use crate::metrics::Objective;
 use crate::network::RoadNetwork;
@@ -209,10 +208,8 @@ pub struct Inputs {
     pub seed: u64,
     /// The fleet of the interval that starts the choice.
     pub fleet: usize,
-    /// The operator's dispatcher, as the replays model it (`dispatch_model`,
-    /// `divert_rebalancing`).
-    pub dispatcher: DispatcherKind,
-    pub divert_rebalancing: bool,
+    /// The operator's dispatcher, as the replays model it.
+    pub model: super::config::DispatchModel,
 }
 
 /// `eval::choose` on recorded `days` (newest first), pooled: their requests on the network's
@@ -248,7 +245,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
         vehicles,
         rebalance_interval_min: inputs.interval_min,
         seed: inputs.seed,
-        divert_rebalancing: inputs.divert_rebalancing,
+        divert_rebalancing: inputs.model.divert_rebalancing,
         ..crate::sim::Config::default()
     };
     let pooled: Vec<crate::demand::Trip> = days
@@ -282,7 +279,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
         objective: inputs.objective,
         lambda: 0.0,
         policy: Some(Arc::clone(&inputs.policy)),
-        dispatcher: inputs.dispatcher,
+        dispatcher: inputs.model.dispatcher,
     };
     let (candidates, max_replays): (&[eval::RebalancerKind], usize) = if so_far {
         (&eval::AUTO_TODAY_CANDIDATES, eval::AUTO_TODAY_MAX_REPLAYS)
@@ -302,7 +299,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
                 &history,
                 trips,
                 vehicles,
-                inputs.dispatcher,
+                inputs.model.dispatcher,
                 &spec,
                 inputs.seed,
             )
@@ -392,8 +389,7 @@ impl super::App {
             objective: self.cfg.objective,
             seed: self.cfg.seed,
             fleet,
-            dispatcher: self.cfg.dispatch_model,
-            divert_rebalancing: self.cfg.divert_rebalancing,
+            model: self.cfg.dispatch_model(),
         };
         let metrics = Arc::clone(&self.metrics);
         self.auto.start(

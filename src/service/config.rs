@@ -103,6 +103,14 @@ impl std::str::FromStr for Rebalancer {
     }
 }
 
+/// How the operator's dispatcher serves riders and rebalancing requests, as the service's
+/// simulations of its days model it (`auto`'s replays, shadow days).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DispatchModel {
+    pub dispatcher: DispatcherKind,
+    pub divert_rebalancing: bool,
+}
+
 /// Who may call the write endpoints.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -215,13 +223,13 @@ pub struct Config {
     /// week unlike the ones to come).
     pub forecast: bool,
     /// `dispatch_model`: how the operator's dispatcher serves riders and rebalancing requests,
-    /// as `auto`'s replays of the recorded days model it: `greedy` (each request in arrival
+    /// as the service's simulations of its days model it (`auto`'s replays, shadow days): `greedy` (each request in arrival
     /// order takes its nearest free vehicle; the default) or `batched` (every minute, the
     /// waiting customers, then the rebalancing requests, closest pair first).
     #[serde(deserialize_with = "dispatcher_kind")]
     pub dispatch_model: DispatcherKind,
     /// Whether the operator's dispatcher may send a vehicle on its way to a rebalancing request
-    /// to a waiting rider instead (NREL HIVE's and SUMO's do), as `auto`'s replays model it.
+    /// to a waiting rider instead (NREL HIVE's and SUMO's do), as the same simulations model it.
     pub divert_rebalancing: bool,
     /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
     /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).
@@ -351,6 +359,15 @@ fn whole_seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Durati
 }
 
 impl Config {
+    /// The operator's dispatcher as the service's simulations model it (`dispatch_model`,
+    /// `divert_rebalancing`).
+    pub fn dispatch_model(&self) -> DispatchModel {
+        DispatchModel {
+            dispatcher: self.dispatch_model,
+            divert_rebalancing: self.divert_rebalancing,
+        }
+    }
+
     /// Makes the relative file paths that `in_file` says came from the config file relative to
     /// its folder `dir` (paths from defaults and `FLEETRL_*` stay relative to the working
     /// directory, as on a command line).

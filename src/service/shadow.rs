@@ -20,10 +20,11 @@
 //! [`crate::rebalance::RecentRequests`]): the KPIs are `fleetrl eval`'s `rl-no-forecast`, a
 //! lower bound on what the service gives with history.
 
+use super::config::DispatchModel;
 use super::error::ErrorKind;
 use super::state::{self, AdviceRules, Aggregates, Area, Limits, Snapshot};
 use crate::demand::{DAY_S, Scenario};
-use crate::dispatch::VehicleId;
+use crate::dispatch::{DispatcherKind, VehicleId};
 use crate::eval::ScenarioSource;
 use crate::geom::Projection;
 use crate::grid::CountGrid;
@@ -202,13 +203,14 @@ pub struct DayOutcome {
 pub fn simulate_day(
     day: &Scenario,
     cfg: Config,
+    dispatcher: DispatcherKind,
     time_base: f64,
     service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
     pace: &mut dyn FnMut() -> bool,
     mismatch: &mut dyn FnMut(u32),
 ) -> Result<Option<DayOutcome>, Error> {
     let proj = day.network.projection().ok_or(Error::NoProjection)?;
-    let mut sim = Simulator::new(day, cfg)?;
+    let mut sim = Simulator::with_dispatcher(day, cfg, dispatcher.build())?;
     let (mut snapshots, mut advice, mut mismatches) = (0u64, 0u64, 0u64);
     let mut failed: Option<Error> = None;
     let mut stopped = false;
@@ -297,8 +299,15 @@ pub fn replay(
     spec: &ShadowSpec,
     policy: &OnnxPolicy,
     rules: AdviceRules,
+    model: DispatchModel,
 ) -> Result<ShadowReport, Error> {
-    replay_day(&source.day(spec.trips, spec.seed), spec, policy, rules)
+    replay_day(
+        &source.day(spec.trips, spec.seed),
+        spec,
+        policy,
+        rules,
+        model,
+    )
 }
 
 /// [`replay`] of a given day (`spec` gives its fleet and seed).
@@ -310,6 +319,7 @@ pub fn replay_day(
     spec: &ShadowSpec,
     policy: &OnnxPolicy,
     rules: AdviceRules,
+    model: DispatchModel,
 ) -> Result<ShadowReport, Error> {
     let area = area_of(day)?;
     let limits = Limits {
@@ -350,6 +360,7 @@ pub fn replay_day(
     let report = shadow_day(
         day,
         spec,
+        model,
         rules.interval_s,
         DAY_START,
         &mut service,
@@ -365,13 +376,16 @@ pub fn replay_day(
 }
 
 /// One shadow day of `spec` ([`simulate_day`] with `service`), then the same day without
-/// rebalancing, and the report of both. `None` when `pace` stopped it.
+/// rebalancing, and the report of both, each served as `model` says. `None` when `pace`
+/// stopped it.
 ///
 /// # Errors
 /// As [`simulate_day`].
+#[allow(clippy::too_many_arguments)]
 pub fn shadow_day(
     day: &Scenario,
     spec: &ShadowSpec,
+    model: DispatchModel,
     interval_s: u64,
     time_base: f64,
     service: &mut dyn FnMut(&Snapshot) -> Result<Served, Error>,
@@ -383,12 +397,23 @@ pub fn shadow_day(
         vehicles: spec.vehicles,
         seed: spec.seed,
         rebalance_interval_min: (interval_s / 60) as u32,
+        divert_rebalancing: model.divert_rebalancing,
         ..Config::default()
     };
-    let Some(out) = simulate_day(day, cfg.clone(), time_base, service, pace, mismatch)? else {
+    let Some(out) = simulate_day(
+        day,
+        cfg.clone(),
+        model.dispatcher,
+        time_base,
+        service,
+        pace,
+        mismatch,
+    )?
+    else {
         return Ok(None);
     };
-    let counterfactual = Simulator::new(day, cfg)?.run(&mut NoRebalance)?;
+    let counterfactual =
+        Simulator::with_dispatcher(day, cfg, model.dispatcher.build())?.run(&mut NoRebalance)?;
     Ok(Some(ShadowReport {
         policy: Kpis::of(&out.report, spec.objective),
         counterfactual: Kpis::of(&counterfactual, spec.objective),

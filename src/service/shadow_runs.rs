@@ -248,11 +248,17 @@ pub async fn post_run(
             app2.shadow
                 .source(&done.spec.scenario)
                 .and_then(|src| match &recorded {
-                    None => shadow::replay(src.as_ref(), &done.spec, &policy, app2.rules())
-                        .map_err(|e| e.to_string()),
+                    None => shadow::replay(
+                        src.as_ref(),
+                        &done.spec,
+                        &policy,
+                        app2.rules(),
+                        app2.cfg.dispatch_model(),
+                    )
+                    .map_err(|e| e.to_string()),
                     Some(day) => {
                         let (report, summary) =
-                            replay_recorded(src.as_ref(), day, &done.spec, &policy, app2.rules());
+                            replay_recorded(src.as_ref(), day, &done.spec, &policy, &app2);
                         done.recorded = Some(summary);
                         report
                     }
@@ -339,7 +345,7 @@ fn replay_recorded(
     day: &recorded::Day,
     spec: &ShadowSpec,
     policy: &crate::policy::OnnxPolicy,
-    rules: state::AdviceRules,
+    app: &App,
 ) -> (Result<ShadowReport, String>, RecordedDay) {
     let base = source.day(1, spec.seed);
     let Some(proj) = base.network.projection() else {
@@ -359,7 +365,8 @@ fn replay_recorded(
     let result = Scenario::new(name, Arc::clone(&base.network), base.grid, trips)
         .map_err(|e| format!("the recorded day is not a valid scenario: {e}"))
         .and_then(|scenario| {
-            shadow::replay_day(&scenario, spec, policy, rules).map_err(|e| e.to_string())
+            let (rules, model) = (app.rules(), app.cfg.dispatch_model());
+            shadow::replay_day(&scenario, spec, policy, rules, model).map_err(|e| e.to_string())
         });
     (result, summary)
 }
@@ -472,6 +479,7 @@ fn live(app: &App, name: &str, stop: &AtomicBool) -> Result<(), String> {
         let Some(report) = shadow::shadow_day(
             &day,
             &spec,
+            app.cfg.dispatch_model(),
             interval_s,
             base,
             &mut service,

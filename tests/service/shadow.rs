@@ -8,6 +8,7 @@ use fleetrl::policy::OnnxPolicy;
 use fleetrl::policy::onnx::LearnedRebalancer;
 use fleetrl::rebalance::NoRebalance;
 use fleetrl::scenario;
+use fleetrl::service::config::DispatchModel;
 use fleetrl::service::shadow::{self, Demand, Kpis, ShadowSpec};
 use fleetrl::service::state::AdviceRules;
 use fleetrl::sim::{Config, Simulator};
@@ -38,7 +39,8 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
         seed: 0,
         interval_s: 3600,
     };
-    let shadow = shadow::replay(loaded.source.as_ref(), &spec, &policy, rules).unwrap();
+    let paper = DispatchModel::default();
+    let shadow = shadow::replay(loaded.source.as_ref(), &spec, &policy, rules, paper).unwrap();
     assert_eq!(
         shadow.observation_mismatches, 0,
         "the service saw what the simulator saw"
@@ -54,10 +56,30 @@ fn a_shadow_run_on_chicago_reproduces_eval_for_the_same_seed() {
         shadow.policy.mean_wait_min,
         shadow.counterfactual.mean_wait_min
     );
+
+    // An operator whose dispatcher diverts rebalancing vehicles (`divert_rebalancing`): the
+    // shadow day is eval's `--divert-rebalancing` day, and the policy's differs from the
+    // paper's rule (no rebalancing's does not).
+    let diverting = DispatchModel {
+        divert_rebalancing: true,
+        ..DispatchModel::default()
+    };
+    let shadow = shadow::replay(loaded.source.as_ref(), &spec, &policy, rules, diverting).unwrap();
+    assert_eq!(shadow.observation_mismatches, 0);
+    let (nr_d, rl_d) = eval_day_served(15_000, 250, 3, true);
+    assert_eq!(shadow.counterfactual, nr_d);
+    assert_eq!(shadow.policy, rl_d);
+    assert_eq!(nr_d, nr);
+    assert_ne!(rl_d, rl);
 }
 
 /// eval's NR and RL KPIs (without a forecast, as a shadow run has none) for one chicago-loop day.
 fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
+    eval_day_served(trips, vehicles, seed, false)
+}
+
+/// [`eval_day`] with rebalancing vehicles diverted to riders or not.
+fn eval_day_served(trips: usize, vehicles: usize, seed: u64, divert: bool) -> (Kpis, Kpis) {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/policy.onnx");
     let policy = Arc::new(OnnxPolicy::load(&model, None).unwrap());
     let loaded = scenario::load(
@@ -75,6 +97,7 @@ fn eval_day(trips: usize, vehicles: usize, seed: u64) -> (Kpis, Kpis) {
             first_seed: seed,
             sim: Config {
                 vehicles,
+                divert_rebalancing: divert,
                 ..Config::default()
             },
             rr_max_requests: None,
@@ -381,6 +404,7 @@ async fn recorded_demand_replays_the_operators_day() {
         shadow::simulate_day(
             &day,
             sim,
+            fleetrl::dispatch::DispatcherKind::default(),
             shadow::DAY_START,
             &mut operator,
             &mut || true,
