@@ -201,8 +201,8 @@ impl RoadNetwork {
 
     /// The first node a vehicle that left `from` for `to` at `start_s` reaches at or after
     /// `at_s`, when it reaches it, and the metres it has driven by then: where it can turn off
-    /// its route (a diverted vehicle drives on to the end of the edge it is on). `to` at the
-    /// drive's end once `at_s` is past it. O(edges on the path).
+    /// its route going on (to the end of the edge it is on). `to` at the drive's end once
+    /// `at_s` is past it. O(edges on the path).
     pub fn next_node_at(
         &self,
         from: NodeId,

@@ -472,6 +472,11 @@ impl Config {
                 message,
             };
             let num = |v: &str| v.parse::<f64>().map_err(|e| bad(e.to_string()));
+            let flag = |v: &str| match v {
+                "1" | "true" => Ok(true),
+                "0" | "false" => Ok(false),
+                _ => Err(bad("expected true or false".into())),
+            };
             match var {
                 "FLEETRL_LISTEN" => cfg.listen = value.parse().map_err(|e| bad(format!("{e}")))?,
                 "FLEETRL_TOKEN" => cfg.token = Some(value.clone()),
@@ -495,20 +500,8 @@ impl Config {
                 "FLEETRL_MAX_FRACTION" => cfg.max_fraction = num(&value)?,
                 "FLEETRL_AUDIT_LOG" => cfg.audit_log = Some(PathBuf::from(&value)),
                 "FLEETRL_SEED" => cfg.seed = value.parse().map_err(|e| bad(format!("{e}")))?,
-                "FLEETRL_ALLOW_TRANSFER" => {
-                    cfg.allow_transfer = match value.as_str() {
-                        "1" | "true" => true,
-                        "0" | "false" => false,
-                        _ => return Err(bad("expected true or false".into())),
-                    }
-                }
-                "FLEETRL_FORECAST" => {
-                    cfg.forecast = match value.as_str() {
-                        "1" | "true" => true,
-                        "0" | "false" => false,
-                        _ => return Err(bad("expected true or false".into())),
-                    }
-                }
+                "FLEETRL_ALLOW_TRANSFER" => cfg.allow_transfer = flag(&value)?,
+                "FLEETRL_FORECAST" => cfg.forecast = flag(&value)?,
                 "FLEETRL_OBJECTIVE" => cfg.objective = value.parse().map_err(bad)?,
                 "FLEETRL_BBOX" => {
                     cfg.bbox = Some(LatLonBox::parse(&value).map_err(|e| bad(e.to_string()))?)
@@ -519,13 +512,7 @@ impl Config {
                     cfg.dispatch_model = DispatcherKind::parse(&value)
                         .ok_or_else(|| bad("expected greedy or batched".into()))?
                 }
-                "FLEETRL_DIVERT_REBALANCING" => {
-                    cfg.divert_rebalancing = match value.as_str() {
-                        "1" | "true" => true,
-                        "0" | "false" => false,
-                        _ => return Err(bad("expected true or false".into())),
-                    }
-                }
+                "FLEETRL_DIVERT_REBALANCING" => cfg.divert_rebalancing = flag(&value)?,
                 "FLEETRL_AUTH" => {
                     cfg.auth = match value.as_str() {
                         "bearer" => Auth::Bearer,

@@ -1,7 +1,7 @@
-//! Diverting rebalancing vehicles ([`super::Config::divert_rebalancing`]): a dispatch step that offers
-//! the waiting customers the vehicles on their way to rebalancing requests too, each where it
-//! can first turn off its route, as NREL HIVE's and SUMO's dispatchers dispatch repositioning
-//! vehicles.
+//! Diverting rebalancing vehicles ([`super::Config::divert_rebalancing`]): a dispatch step
+//! that offers the waiting customers the vehicles on their way to rebalancing requests too,
+//! each where it can first turn off its route, as NREL HIVE's and SUMO's dispatchers dispatch
+//! repositioning vehicles.
 
 use super::{Error, Event, RequestKind, RequestStatus, Simulator, VehicleStatus};
 use crate::dispatch::{RequestId, VehicleId};
