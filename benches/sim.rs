@@ -133,6 +133,7 @@ fn mcf_plan(c: &mut Criterion) {
         interval_empty_km: 0.0,
         forecast: None,
         cell_minutes: 0.0,
+        diverting: false,
     };
     let target = CountGrid::from_vec(5, 5, target).unwrap();
     c.bench_function("rebalance/mcf_plan_5x5", |b| {

@@ -309,7 +309,8 @@ struct EvalArgs {
     #[arg(long, default_value = "greedy", value_parser = parse_dispatcher)]
     dispatcher: fleetrl::dispatch::DispatcherKind,
     /// Let the dispatcher send a vehicle on its way to a rebalancing request to a waiting rider
-    /// instead (from the end of the road it is on), as NREL HIVE's and SUMO's dispatchers do.
+    /// instead (from the end of the road it is on), as NREL HIVE's and SUMO's dispatchers do;
+    /// rl then asks for up to the interval's expected requests, more than the free vehicles.
     /// Without it (the paper's) a rebalancing vehicle is out of service until it arrives
     #[arg(long, conflicts_with = "arrival_order")]
     divert_rebalancing: bool,

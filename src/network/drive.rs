@@ -36,6 +36,10 @@ pub struct Location {
     pub point: Point,
     /// Metres driven since the start of the drive.
     pub driven_m: f64,
+    /// The first node it reaches at or after the time (`node` when it stands there, `edge`'s
+    /// head when it is on one), when it reaches it, and the metres driven by then: where it can
+    /// turn off its route going on.
+    pub ahead: (NodeId, f64, f64),
 }
 
 impl RoadNetwork {
@@ -176,23 +180,26 @@ impl RoadNetwork {
             frac: 0.0,
             point: self.pos[from.idx()],
             driven_m: 0.0,
+            ahead: (from, start_s, 0.0),
         };
         self.walk(from, to, start_s, |e, entered_s, dt| {
             if at_s <= entered_s {
                 return false;
             }
             let len = self.edge_len_m[e.idx()] as f64;
+            let head = NodeId(self.edge_to[e.idx()]);
+            here.ahead = (head, entered_s + dt, here.driven_m + len);
             if at_s < entered_s + dt {
                 let frac = (at_s - entered_s) / dt;
-                let (a, b) = (here.point, self.pos[self.edge_to[e.idx()] as usize]);
+                let (a, b) = (here.point, self.pos[head.idx()]);
                 here.edge = Some(e);
                 here.frac = frac;
                 here.point = a.lerp(b, frac);
                 here.driven_m += len * frac;
                 return false;
             }
-            here.node = NodeId(self.edge_to[e.idx()]);
-            here.point = self.pos[here.node.idx()];
+            here.node = head;
+            here.point = self.pos[head.idx()];
             here.driven_m += len;
             true
         });
@@ -202,7 +209,7 @@ impl RoadNetwork {
     /// The first node a vehicle that left `from` for `to` at `start_s` reaches at or after
     /// `at_s`, when it reaches it, and the metres it has driven by then: where it can turn off
     /// its route going on (to the end of the edge it is on). `to` at the drive's end once
-    /// `at_s` is past it. O(edges on the path).
+    /// `at_s` is past it. [`Location::ahead`] of [`locate`](Self::locate); O(edges on the path).
     pub fn next_node_at(
         &self,
         from: NodeId,
@@ -210,17 +217,7 @@ impl RoadNetwork {
         start_s: f64,
         at_s: f64,
     ) -> (NodeId, f64, f64) {
-        let (mut node, mut time_s, mut driven_m) = (from, start_s, 0.0);
-        self.walk(from, to, start_s, |e, entered_s, dt| {
-            if at_s <= entered_s {
-                return false;
-            }
-            node = NodeId(self.edge_to[e.idx()]);
-            time_s = entered_s + dt;
-            driven_m += self.edge_len_m[e.idx()] as f64;
-            at_s >= time_s
-        });
-        (node, time_s, driven_m)
+        self.locate(from, to, start_s, at_s).ahead
     }
 
     /// A vehicle `frac` of the way along `e` at `at_s` turns back to `e`'s tail, by the edge

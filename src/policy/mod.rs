@@ -34,8 +34,11 @@
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
 //!   COUNT_RANGE^a)` where `F` is `F_t`'s total, so `a = 0` asks for one vehicle per expected
 //!   request, `-1/2` for half of that, `1` for four times it; never more than the free
-//!   vehicles. Below `a = -1/2` layout v4 goes down a straight line to no request at `a = -1`
-//!   ([`count_factor`]: a short fleet can be held where it stands); v3 goes on to a quarter.
+//!   vehicles, or, under a dispatcher that diverts rebalancing vehicles to riders
+//!   (`Observation::diverting`), the expected requests where they are more
+//!   ([`request_ceiling`]). Below `a = -1/2` layout v4 goes down a straight line to no
+//!   request at `a = -1` ([`count_factor`]: a short fleet can be held where it stands); v3
+//!   goes on to a quarter.
 //! - `[0, cells)`: cell preferences relative to the demand. The share of cell `c` is
 //!   proportional to `prior_c * exp(ACTION_TEMPERATURE * a_c)`, where the prior is
 //!   [`FORECAST_WEIGHT`] of `F_t`'s share and the rest `R_t`'s, mixed with [`PRIOR_UNIFORM`] of
@@ -237,7 +240,7 @@ impl Layout {
             obs.waiting_requests.total() as f64
         };
         let wanted = (basis * factor).round() as u64;
-        let n = wanted.min(free);
+        let n = wanted.min(request_ceiling(free, basis, obs.diverting));
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
             Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_prior_shares(obs),
@@ -269,6 +272,22 @@ impl Layout {
             .collect();
         let total = blend.iter().sum::<f64>().round() as u64;
         CountGrid::apportion(nx, ny, &blend, total)
+    }
+}
+
+/// The most rebalancing requests a decision asks for: the free vehicles, or, under a
+/// dispatcher that diverts rebalancing vehicles to riders (`diverting`), the `expected`
+/// requests of the interval where they are more. A moving vehicle stays in service there, so
+/// a request no free vehicle takes now waits for the next that frees up, at no rider's cost.
+/// Of the free vehicles, the expected requests (t-SAR's count), 1.5 and 2 times them and no
+/// ceiling, on training days, the expected requests were within noise of the lowest wait (1.5
+/// times them) and at or below the best baseline on the most days (`models/README.md`, "Under
+/// a dispatcher that diverts rebalancing vehicles").
+pub fn request_ceiling(free: u64, expected: f64, diverting: bool) -> u64 {
+    if diverting {
+        free.max(expected.max(0.0).round() as u64)
+    } else {
+        free
     }
 }
 
@@ -482,6 +501,7 @@ mod tests {
             interval_empty_km: 0.0,
             forecast: None,
             cell_minutes: 0.0,
+            diverting: false,
         }
     }
 
@@ -554,6 +574,25 @@ mod tests {
             Layout::V5.decode(&[0.0, 0.0, 0.0, 0.0, 1.0], &busy).total(),
             20
         );
+        // Under a dispatcher that diverts rebalancing vehicles, up to the 40 expected requests
+        // (a moving vehicle stays in service).
+        let diverting = Observation {
+            diverting: true,
+            ..busy.clone()
+        };
+        for layout in [Layout::V5, Layout::V7] {
+            let n = layout.action_len(4);
+            let mut a = vec![0.0; n];
+            a[4] = 1.0;
+            assert_eq!(layout.decode(&a, &diverting).total(), 40);
+            a[4] = 0.25;
+            assert_eq!(layout.decode(&a, &diverting).total(), 40);
+            a[4] = -0.5;
+            assert_eq!(layout.decode(&a, &diverting).total(), 20);
+        }
+        assert_eq!(request_ceiling(20, 40.0, false), 20);
+        assert_eq!(request_ceiling(20, 12.0, true), 20);
+        assert_eq!(request_ceiling(20, 25.4, true), 25);
         // Preferences move the share: an empty cell at 1, the rest at -1 (e^6 = 403 : 1) lifts
         // its 0.25 % prior to half of the 16.
         let c = Layout::V5.decode(&[-1.0, -1.0, 1.0, -1.0, 1.0], &o);

@@ -55,6 +55,12 @@ pub struct Observation {
     /// it). 0 where unknown.
     #[serde(default)]
     pub cell_minutes: f32,
+    /// The dispatcher offers riders the vehicles on their way to a rebalancing request, as
+    /// HIVE's and SUMO's do ([`crate::sim::Config::divert_rebalancing`]): a move then keeps the
+    /// vehicle in service, and the policy's decoder may ask for more requests than there are
+    /// free vehicles ([`crate::policy::request_ceiling`]).
+    #[serde(default)]
+    pub diverting: bool,
 }
 
 /// Minutes to drive a cell's side ([`Grid::cell_side_m`]) at `speed_mps`; 0 at no speed.
@@ -599,6 +605,7 @@ mod tests {
             interval_empty_km: 0.0,
             forecast: None,
             cell_minutes: 0.0,
+            diverting: false,
         }
     }
 

@@ -158,7 +158,9 @@ pub struct Config {
     /// Local time = UTC + this many minutes (the policy sees the local time of day). An offset
     /// that may be negative, so minutes, not a [`Duration`].
     pub utc_offset_min: i32,
-    /// Cap on rebalancing requests per interval, as a fraction of free vehicles.
+    /// Cap on rebalancing requests per interval, as a fraction of the free vehicles (under
+    /// `divert_rebalancing`, of the decision's expected requests where they are more:
+    /// [`crate::policy::request_ceiling`]).
     pub max_fraction: f64,
     /// Who consumes the advice: `http(s)://...` (the operator's dispatcher: advice is POSTed
     /// there), `sim:<scenario>` (shadow mode: the bundled simulator plays the operator), or
@@ -229,7 +231,9 @@ pub struct Config {
     #[serde(deserialize_with = "dispatcher_kind")]
     pub dispatch_model: DispatcherKind,
     /// Whether the operator's dispatcher may send a vehicle on its way to a rebalancing request
-    /// to a waiting rider instead (NREL HIVE's and SUMO's do), as the same simulations model it.
+    /// to a waiting rider instead (NREL HIVE's and SUMO's do), as the same simulations model it;
+    /// the advice then asks for up to the interval's expected requests where they are more than
+    /// the free vehicles (`Observation::diverting`).
     pub divert_rebalancing: bool,
     /// What decides the advice: `rl` (the policy, the default), `plus-one`, `t-sar`, `mcf` or
     /// `none` ([`Rebalancer`]). The model is loaded either way (it fixes the grid).

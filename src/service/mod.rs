@@ -518,6 +518,11 @@ impl App {
         on_demand: bool,
     ) -> Result<Advice, ApiError> {
         let start = std::time::Instant::now();
+        // The operator's dispatcher says whether a move keeps its vehicle in service.
+        let obs = &Observation {
+            diverting: self.cfg.divert_rebalancing,
+            ..obs.clone()
+        };
         let decided = self.decide(obs, interval, on_demand)?;
         let advice = state::advice_from(
             decided,
@@ -547,12 +552,13 @@ impl App {
             config::Rebalancer::Auto => self.auto.current(),
             k => k,
         };
-        let heuristic = |counts: crate::grid::CountGrid| state::Decided {
+        let heuristic = |counts: crate::grid::CountGrid, expected: f64| state::Decided {
             counts,
+            expected,
             model: kind.name().to_string(),
             rebalancer: kind.name(),
         };
-        let none = || heuristic(self.area.grid.zeros());
+        let none = || heuristic(self.area.grid.zeros(), 0.0);
         // Every interval's decision keeps its R_t, whichever rebalancer runs, for the policy's
         // forecast from the day so far; an on-demand advice reads it and keeps nothing.
         let minute = interval * (self.cfg.interval_s() / 60).max(1) as i64;
@@ -589,6 +595,7 @@ impl App {
                     .map_err(|e| ApiError::new(ErrorKind::InferenceFailed, e.to_string()))?;
                 Ok(state::Decided {
                     counts,
+                    expected: state::expected_requests(&obs),
                     model: policy.info().model_id.clone(),
                     rebalancer: kind.name(),
                 })
@@ -598,7 +605,7 @@ impl App {
                 let mut rng =
                     <crate::rng::SimRng as rand::SeedableRng>::seed_from_u64(self.cfg.seed);
                 Ok(match crate::rebalance::PlusOne.decide(obs, &mut rng) {
-                    RebalanceAction::Cells(c) => heuristic(c),
+                    RebalanceAction::Cells(c) => heuristic(c, obs.waiting_requests.total() as f64),
                     _ => none(),
                 })
             }
@@ -616,10 +623,11 @@ impl App {
                 let total = exact.iter().sum::<f64>().round() as u64;
                 let (nx, ny) = (self.area.grid.nx(), self.area.grid.ny());
                 let target = crate::grid::CountGrid::apportion(nx, ny, &exact, total);
+                let expected = total as f64;
                 if kind == config::Rebalancer::TSar {
-                    return Ok(heuristic(target));
+                    return Ok(heuristic(target, expected));
                 }
-                Ok(heuristic(self.min_cost_flow(obs, &target)))
+                Ok(heuristic(self.min_cost_flow(obs, &target), expected))
             }
         }
     }

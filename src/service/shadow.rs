@@ -342,7 +342,8 @@ pub fn replay_day(
             return Ok(Served::default());
         };
         let id = format!("shadow-{}", ingested.interval);
-        let filled = recent.fill(obs.clone(), ingested.interval * interval_min);
+        let mut filled = recent.fill(obs.clone(), ingested.interval * interval_min);
+        filled.diverting = model.divert_rebalancing;
         let a = state::advise(
             policy,
             &filled,

@@ -703,6 +703,7 @@ fn observation(
         interval_empty_km: 0.0,
         forecast: None,
         cell_minutes: area.cell_minutes(minute),
+        diverting: false,
     }
 }
 
@@ -758,7 +759,8 @@ pub struct AdviceRules {
     pub interval_s: u64,
 }
 
-/// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles, and
+/// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles (under a
+/// diverting dispatcher, of the expected requests where they are more: [`advice_from`]), and
 /// disaggregates (G^-1, seeded by `seed` and the interval) into rebalancing requests. Each
 /// point is drawn uniformly in its cell and then, with a road network, snapped to its nearest
 /// node in the cell (as the simulator does); without one it is the origin of a random recent
@@ -778,6 +780,7 @@ pub fn advise(
     let counts = policy.decide(obs)?;
     let decided = Decided {
         counts,
+        expected: expected_requests(obs),
         model: policy.info().model_id.clone(),
         rebalancer: "rl",
     };
@@ -789,12 +792,27 @@ pub fn advise(
 /// A decision's per-cell counts and what made them.
 pub struct Decided {
     pub counts: CountGrid,
+    /// The requests it expects in the interval (its forecast's total; `R_t`'s where it reads
+    /// none): under a diverting dispatcher, `max_fraction` caps a fraction of these where they
+    /// are more than the free vehicles ([`crate::policy::request_ceiling`]).
+    pub expected: f64,
     /// The model id, or the rebalancer's name.
     pub model: String,
     pub rebalancer: &'static str,
 }
 
-/// The advice of a decision: its counts capped at `max_fraction` of the free vehicles and
+/// The requests the policy's decoder expects in the interval of `obs`: its forecast's total,
+/// `R_t`'s where it has none.
+pub fn expected_requests(obs: &Observation) -> f64 {
+    crate::policy::forecast_or_recent(obs)
+        .iter()
+        .map(|&x| x.max(0.0) as f64)
+        .sum()
+}
+
+/// The advice of a decision: its counts capped at `max_fraction` of the free vehicles (under a
+/// diverting dispatcher, of the decision's expected requests where they are more: what the
+/// policy's decoder may ask for, [`crate::policy::request_ceiling`]) and
 /// disaggregated (G^-1, seeded by `seed` and the interval) into rebalancing requests, as
 /// [`advise`] describes.
 pub fn advice_from(
@@ -813,7 +831,8 @@ pub fn advice_from(
     } = rules;
     let mut counts = decided.counts;
     let free = obs.free_vehicles.total();
-    let cap = (max_fraction * free as f64).floor() as u64;
+    let base = crate::policy::request_ceiling(free, decided.expected, obs.diverting);
+    let cap = (max_fraction * base as f64).floor() as u64;
     if counts.total() > cap {
         counts = counts.scaled(cap as f64 / counts.total() as f64);
     }

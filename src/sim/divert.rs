@@ -38,7 +38,7 @@ impl Simulator {
                 };
                 let (node, at_s, driven_m) = match back {
                     Some((tail, at_s, back_m)) => (tail, at_s, here.driven_m + back_m),
-                    None => self.net.next_node_at(from, to, start_s, now_s),
+                    None => here.ahead,
                 };
                 self.free.insert(VehicleId(v as u32), node.0);
                 self.divertible.push((v as u32, node, at_s, driven_m));

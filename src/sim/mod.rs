@@ -668,6 +668,7 @@ impl Simulator {
             interval_empty_km,
             forecast: None,
             cell_minutes: self.cell_minutes[((t / 60) % 24) as usize],
+            diverting: self.cfg.divert_rebalancing,
         }
     }
 

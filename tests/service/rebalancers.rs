@@ -322,3 +322,39 @@ async fn auto_replays_the_day_with_the_operators_dispatcher() {
     paper.stop().await;
     divert.stop().await;
 }
+
+/// Under a dispatcher that diverts rebalancing vehicles (`divert_rebalancing`), a move keeps
+/// its vehicle in service: the policy may ask for up to the expected requests where they are
+/// more than the free vehicles, and `max_fraction` caps a fraction of those.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_diverting_dispatcher_is_asked_for_up_to_the_expected_requests() {
+    let dir = Scratch::new();
+    let serve = |divert: bool, max_fraction: f64| {
+        let mut cfg = config(&dir, &format!("ceiling-{divert}-{max_fraction}.jsonl"));
+        cfg.divert_rebalancing = divert;
+        cfg.max_fraction = max_fraction;
+        spawn_app(cfg, None)
+    };
+    let (paper, divert, half) = (
+        serve(false, 1.0).await,
+        serve(true, 1.0).await,
+        serve(true, 0.5).await,
+    );
+    // 6 vehicles, 4 of them free, and 40 riders waiting: the policy's count, at least half the
+    // expected requests, is more than the free vehicles.
+    let ask = snapshot(T0, 6, 40);
+    let mut totals = Vec::new();
+    for app in [&paper, &divert, &half] {
+        let (st, v) = app.client.post("/v1/advice", &ask).await;
+        assert_eq!(st, 200, "{v}");
+        assert_eq!(v["free_vehicles"], 4, "{v}");
+        assert_eq!(v["requests"].as_array().unwrap().len() as u64, total(&v));
+        totals.push(total(&v));
+    }
+    assert_eq!(totals[0], 4, "the paper's rule: the free vehicles");
+    assert!((20..=40).contains(&totals[1]), "{totals:?}");
+    assert!(totals[2] <= 20 && totals[2] > 4, "{totals:?}");
+    for app in [paper, divert, half] {
+        app.stop().await;
+    }
+}
