@@ -38,7 +38,7 @@ pub struct Location {
     pub driven_m: f64,
     /// The first node it reaches at or after the time (`node` when it stands there, `edge`'s
     /// head when it is on one), when it reaches it, and the metres driven by then: where it can
-    /// turn off its route going on.
+    /// turn off its route going on (`to` at the drive's end once the time is past it).
     pub ahead: (NodeId, f64, f64),
 }
 
@@ -206,20 +206,6 @@ impl RoadNetwork {
         here
     }
 
-    /// The first node a vehicle that left `from` for `to` at `start_s` reaches at or after
-    /// `at_s`, when it reaches it, and the metres it has driven by then: where it can turn off
-    /// its route going on (to the end of the edge it is on). `to` at the drive's end once
-    /// `at_s` is past it. [`Location::ahead`] of [`locate`](Self::locate); O(edges on the path).
-    pub fn next_node_at(
-        &self,
-        from: NodeId,
-        to: NodeId,
-        start_s: f64,
-        at_s: f64,
-    ) -> (NodeId, f64, f64) {
-        self.locate(from, to, start_s, at_s).ahead
-    }
-
     /// A vehicle `frac` of the way along `e` at `at_s` turns back to `e`'s tail, by the edge
     /// the other way (the shortest, where there are several): the tail, when it gets there and
     /// the metres back. `None` where no edge leads back (a one-way street).
@@ -275,15 +261,16 @@ mod tests {
     fn a_vehicle_turns_off_at_the_next_node_it_reaches() {
         let net = line();
         let (n0, n1, n2) = (NodeId(0), NodeId(1), NodeId(2));
+        let ahead = |at_s: f64| net.locate(n0, n2, 0.0, at_s).ahead;
         // On the first edge (0 -> 1, 60 s): it reaches 1 at 60 s, 100 m driven.
-        assert_eq!(net.next_node_at(n0, n2, 0.0, 30.0), (n1, 60.0, 100.0));
+        assert_eq!(ahead(30.0), (n1, 60.0, 100.0));
         // Exactly at node 1: it turns there.
-        assert_eq!(net.next_node_at(n0, n2, 0.0, 60.0), (n1, 60.0, 100.0));
+        assert_eq!(ahead(60.0), (n1, 60.0, 100.0));
         // On the second edge (1 -> 2, 120 s).
-        assert_eq!(net.next_node_at(n0, n2, 0.0, 61.0), (n2, 180.0, 200.0));
+        assert_eq!(ahead(61.0), (n2, 180.0, 200.0));
         // At the start, and past the end.
-        assert_eq!(net.next_node_at(n0, n2, 0.0, 0.0), (n0, 0.0, 0.0));
-        assert_eq!(net.next_node_at(n0, n2, 0.0, 500.0), (n2, 180.0, 200.0));
+        assert_eq!(ahead(0.0), (n0, 0.0, 0.0));
+        assert_eq!(ahead(500.0), (n2, 180.0, 200.0));
         // A quarter of the way along 1 -> 2 it turns back by 2 -> 1 (120 s, 100 m).
         let e12 = net
             .out_edges(n1)

@@ -203,6 +203,20 @@ impl Layout {
         out
     }
 
+    /// The requests the count is relative to, those expected in the interval: `F_t`'s total
+    /// (`R_t`'s where there is no forecast); v2, which reads no forecast, `R_t`'s. Under a
+    /// diverting dispatcher the count may reach them ([`request_ceiling`]).
+    pub fn expected_requests(self, obs: &Observation) -> f64 {
+        if self.has_forecast() {
+            forecast_or_recent(obs)
+                .iter()
+                .map(|&x| x.max(0.0) as f64)
+                .sum()
+        } else {
+            obs.waiting_requests.total() as f64
+        }
+    }
+
     /// The rebalancing requests per cell for a policy output `action` (see the module docs).
     /// Non-finite entries count as 0 (a neutral preference; for the count one request per
     /// expected request, the prior's) so a broken output cannot flood the dispatcher; callers
@@ -231,14 +245,7 @@ impl Layout {
         } else {
             (COUNT_RANGE.ln() * clip(action[cells]) as f64).exp()
         };
-        let basis = if self.has_forecast() {
-            forecast_or_recent(obs)
-                .iter()
-                .map(|&x| x.max(0.0) as f64)
-                .sum()
-        } else {
-            obs.waiting_requests.total() as f64
-        };
+        let basis = self.expected_requests(obs);
         let wanted = (basis * factor).round() as u64;
         let n = wanted.min(request_ceiling(free, basis, obs.diverting));
         let prior = match self {

@@ -340,14 +340,16 @@ pub enum Target<'a> {
     Invalid,
 }
 
-/// A duration written as seconds, a number (`drain_s = 1.5`): not negative, finite.
-fn dispatcher_kind<'de, D: serde::Deserializer<'de>>(d: D) -> Result<DispatcherKind, D::Error> {
-    let name = String::deserialize(d)?;
-    DispatcherKind::parse(&name).ok_or_else(|| {
-        serde::de::Error::custom(format!("expected greedy or batched, got {name:?}"))
-    })
+/// `dispatch_model` (also `FLEETRL_DISPATCH_MODEL`) by name.
+fn dispatcher_named(name: &str) -> Result<DispatcherKind, String> {
+    DispatcherKind::parse(name).ok_or_else(|| format!("expected greedy or batched, got {name:?}"))
 }
 
+fn dispatcher_kind<'de, D: serde::Deserializer<'de>>(d: D) -> Result<DispatcherKind, D::Error> {
+    dispatcher_named(&String::deserialize(d)?).map_err(serde::de::Error::custom)
+}
+
+/// A duration written as seconds, a number (`drain_s = 1.5`): not negative, finite.
 fn seconds<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Duration, D::Error> {
     let s = f64::deserialize(d)?;
     Duration::try_from_secs_f64(s).map_err(|_| {
@@ -513,8 +515,7 @@ impl Config {
                 "FLEETRL_NETWORK" => cfg.network = Some(PathBuf::from(&value)),
                 "FLEETRL_REBALANCER" => cfg.rebalancer = value.parse().map_err(bad)?,
                 "FLEETRL_DISPATCH_MODEL" => {
-                    cfg.dispatch_model = DispatcherKind::parse(&value)
-                        .ok_or_else(|| bad("expected greedy or batched".into()))?
+                    cfg.dispatch_model = dispatcher_named(&value).map_err(bad)?
                 }
                 "FLEETRL_DIVERT_REBALANCING" => cfg.divert_rebalancing = flag(&value)?,
                 "FLEETRL_AUTH" => {

@@ -595,7 +595,7 @@ impl App {
                     .map_err(|e| ApiError::new(ErrorKind::InferenceFailed, e.to_string()))?;
                 Ok(state::Decided {
                     counts,
-                    expected: state::expected_requests(&obs),
+                    expected: policy.layout().expected_requests(&obs),
                     model: policy.info().model_id.clone(),
                     rebalancer: kind.name(),
                 })

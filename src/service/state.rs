@@ -780,7 +780,7 @@ pub fn advise(
     let counts = policy.decide(obs)?;
     let decided = Decided {
         counts,
-        expected: expected_requests(obs),
+        expected: policy.layout().expected_requests(obs),
         model: policy.info().model_id.clone(),
         rebalancer: "rl",
     };
@@ -799,15 +799,6 @@ pub struct Decided {
     /// The model id, or the rebalancer's name.
     pub model: String,
     pub rebalancer: &'static str,
-}
-
-/// The requests the policy's decoder expects in the interval of `obs`: its forecast's total,
-/// `R_t`'s where it has none.
-pub fn expected_requests(obs: &Observation) -> f64 {
-    crate::policy::forecast_or_recent(obs)
-        .iter()
-        .map(|&x| x.max(0.0) as f64)
-        .sum()
 }
 
 /// The advice of a decision: its counts capped at `max_fraction` of the free vehicles (under a
