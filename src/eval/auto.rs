@@ -1,7 +1,7 @@
 //! `auto` and `auto-today`: the learned policy, unless replays of the history (other days, or
 //! the day's own requests so far) show a baseline serving riders better beyond their noise.
 
-use super::{Error, EvalSpec, RebalancerKind, build};
+use super::{Error, EvalSpec, Paired, RebalancerKind, build};
 use crate::demand::Scenario;
 use crate::dispatch::DispatcherKind;
 use crate::rebalance::{Observation, RebalanceAction, Rebalancer};
@@ -398,13 +398,14 @@ fn mean(xs: &[f64]) -> f64 {
 /// the paired difference's mean plus `z` standard errors is below zero.
 pub fn qualified(per: &[Vec<f64>], z: f64) -> Vec<bool> {
     let policy = &per[0];
-    let k = policy.len();
     let mut out = vec![false; per.len()];
+    if policy.is_empty() {
+        return out;
+    }
     for c in 1..per.len() {
         let d: Vec<f64> = per[c].iter().zip(policy).map(|(x, y)| x - y).collect();
-        let m = mean(&d);
-        let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (k - 1).max(1) as f64;
-        out[c] = m + z * (var / k as f64).sqrt() < 0.0;
+        let p = Paired::of(&d);
+        out[c] = p.mean + z * p.se < 0.0;
     }
     out
 }

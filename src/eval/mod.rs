@@ -225,6 +225,54 @@ pub struct SeedResult {
     pub report: RunReport,
 }
 
+/// A paired difference over days (seeds): the mean of the per-day differences `a - b`, its
+/// standard error, and the days `a` was lower. What tells a rebalancer level with another from
+/// one better than it where the days differ more than the rebalancers do.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Paired {
+    pub mean: f64,
+    /// The sample standard deviation over `sqrt(days)`; 0 for one day.
+    pub se: f64,
+    pub lower: usize,
+    pub days: usize,
+}
+
+impl Paired {
+    /// Of per-day differences `a - b`.
+    ///
+    /// # Panics
+    /// Without a difference.
+    pub fn of(diffs: &[f64]) -> Self {
+        assert!(!diffs.is_empty(), "a paired difference needs a day");
+        let k = diffs.len();
+        let mean = diffs.iter().sum::<f64>() / k as f64;
+        let var = diffs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (k - 1).max(1) as f64;
+        Self {
+            mean,
+            se: (var / k as f64).sqrt(),
+            lower: diffs.iter().filter(|&&x| x < 0.0).count(),
+            days: k,
+        }
+    }
+
+    /// `a`'s objective wait against `b`'s over the seeds both ran; `None` when they share none.
+    pub fn of_runs(
+        a: &RebalancerResult,
+        b: &RebalancerResult,
+        objective: Objective,
+    ) -> Option<Self> {
+        let diffs: Vec<f64> = a
+            .per_seed
+            .iter()
+            .filter_map(|x| {
+                let y = b.per_seed.iter().find(|y| y.seed == x.seed)?;
+                Some(x.report.mean_wait(objective) - y.report.mean_wait(objective))
+            })
+            .collect();
+        (!diffs.is_empty()).then(|| Self::of(&diffs))
+    }
+}
+
 /// A whole evaluation.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
@@ -786,6 +834,9 @@ impl EvalReport {
                 ),
             );
         }
+        if let Some(line) = self.paired_line() {
+            let _ = writeln!(out, "{line}");
+        }
         for r in &self.rebalancers {
             if let Some(line) = r.auto_summary() {
                 let _ = writeln!(out, "{line}");
@@ -807,6 +858,40 @@ impl EvalReport {
             );
         }
         out
+    }
+
+    /// The learned policy (`rl`, else `rl-no-forecast`) against every other rebalancer, paired
+    /// over the seeds: `None` with fewer than two seeds or without the policy.
+    fn paired_line(&self) -> Option<String> {
+        if self.seeds.len() < 2 {
+            return None;
+        }
+        let policy = ["rl", "rl-no-forecast"]
+            .iter()
+            .find_map(|n| self.rebalancers.iter().find(|r| r.name == *n))?;
+        let others: Vec<String> = (self.rebalancers.iter())
+            .filter(|r| r.name != policy.name)
+            .filter_map(|r| {
+                let p = Paired::of_runs(policy, r, self.objective)?;
+                Some(format!(
+                    "{} {:+.3} ± {:.3} ({})",
+                    r.label, p.mean, p.se, p.lower
+                ))
+            })
+            .collect();
+        if others.is_empty() {
+            return None;
+        }
+        Some(format!(
+            "{} against each, paired over the {} seeds ({} in min: the mean of {} - other \
+             ± its standard error, and the seeds {} waited less): {}",
+            policy.label,
+            self.seeds.len(),
+            self.objective.describe(),
+            policy.label,
+            policy.label,
+            others.join(", ")
+        ))
     }
 
     /// Both terms of the multi-objective cost per rebalancer (means over seeds).
@@ -869,6 +954,25 @@ impl EvalReport {
 mod tests {
     use super::*;
     use crate::demand::synthetic::NetworkParams;
+
+    #[test]
+    fn a_paired_difference_is_the_mean_of_the_days_with_its_standard_error() {
+        // Differences -0.5, 0, 0.5, -1: mean -0.25, sample sd 0.6455, standard error 0.3227.
+        let p = Paired::of(&[-0.5, 0.0, 0.5, -1.0]);
+        assert!((p.mean + 0.25).abs() < 1e-12);
+        assert!((p.se - 0.322_749).abs() < 1e-6, "{p:?}");
+        assert_eq!((p.lower, p.days), (2, 4));
+        // One day has no spread to measure.
+        assert_eq!(
+            Paired::of(&[0.3]),
+            Paired {
+                mean: 0.3,
+                se: 0.0,
+                lower: 0,
+                days: 1
+            }
+        );
+    }
 
     #[test]
     fn a_rebalancer_is_written_as_its_name() {

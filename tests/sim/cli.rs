@@ -485,6 +485,8 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
 #[test]
 fn eval_runs_the_learned_policy_and_says_what_is_missing() {
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/policy.onnx");
+    let dir = crate::TestDir::new("fleetrl-cli-rl");
+    let json = dir.join("rl.json");
     let out = fleetrl()
         .args([
             "eval",
@@ -496,12 +498,36 @@ fn eval_runs_the_learned_policy_and_says_what_is_missing() {
             "20",
         ])
         .args(["--rebalancers", "nr,rl", "--seeds", "2", "--model", model])
+        .arg("--json")
+        .arg(&json)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.lines().any(|l| l.starts_with("RL ")), "{stdout}");
+    // The policy against each rebalancer, paired over the seeds: RL's wait minus NR's, day by
+    // day, as the JSON has them.
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let days = |i: usize| -> Vec<f64> {
+        (v["rebalancers"][i]["per_seed"].as_array().unwrap().iter())
+            .map(|d| d["pickup_wait_min"]["mean"].as_f64().unwrap())
+            .collect()
+    };
+    let (nr, rl) = (days(0), days(1));
+    let d: Vec<f64> = rl.iter().zip(&nr).map(|(a, b)| a - b).collect();
+    let mean = (d[0] + d[1]) / 2.0;
+    // The sample variance over one degree of freedom, over two days.
+    let se = (((d[0] - mean).powi(2) + (d[1] - mean).powi(2)) / 2.0).sqrt();
+    let lower = d.iter().filter(|&&x| x < 0.0).count();
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("RL against each, paired over the 2 seeds"))
+        .unwrap_or_else(|| panic!("no paired line in\n{stdout}"));
+    assert!(
+        line.ends_with(&format!("NR {mean:+.3} ± {se:.3} ({lower})")),
+        "{line}"
+    );
     assert!(stderr.contains("trained on chicago-loop"), "{stderr}");
     assert!(stderr.contains("transfer"), "{stderr}");
 
