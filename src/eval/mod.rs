@@ -773,7 +773,8 @@ impl RebalancerResult {
 
 impl EvalReport {
     /// The per-rebalancer table printed by `fleetrl eval`: the objective's wait first (with its
-    /// change against NR), the other wait beside it.
+    /// change against NR), the other wait beside it; under it the policy paired with every
+    /// other rebalancer over the seeds ([`Paired`]), then `auto`'s choices.
     pub fn table(&self) -> String {
         let mut out = String::new();
         let _ = writeln!(
