@@ -558,7 +558,7 @@ components:
             chosen:
               type: object
               nullable: true
-              required: [day, days, so_far, trips, vehicles, picked, scores, filled_scores, replays]
+              required: [day, days, so_far, trips, vehicles, picked, scores, filled_scores, replays, half_trips, half_vehicles]
               properties:
                 day: {type: string, description: "The latest recorded local date replayed (with so_far: today)."}
                 days: {type: integer, description: "The recorded days replayed, pooled (the latest week's; with so_far: 1)."}
@@ -583,6 +583,8 @@ components:
                     minItems: 2
                     maxItems: 2
                 replays: {type: integer}
+                half_trips: {type: integer, description: "Trips of a day of the halves way: the smaller of trips and half the history's (0 when the history was too small to replay). Fewer than trips: the halves are thinner days than the one chosen for."}
+                half_vehicles: {type: integer, description: "The fleet of a day of the halves way: vehicles scaled to half_trips (0 when the history was too small to replay)."}
     Area:
       type: object
       required: [bbox, nx, ny, model_bbox, transfer, network, cells]

@@ -201,6 +201,11 @@ pub struct Choice {
     pub filled_scores: Vec<(&'static str, f64)>,
     /// Random splits of the history replayed (both ways the same splits).
     pub replays: usize,
+    /// Trips and vehicles of a day of the halves way: the smaller of the scored day's trips and
+    /// half the history's, with the fleet scaled to them (0 when the history was too small).
+    /// Below the scored day's, the halves are thinner days than it.
+    pub half_trips: usize,
+    pub half_vehicles: usize,
 }
 
 /// `auto`'s choice for a day of `trips` trips served by `vehicles` (and `dispatcher`): the
@@ -267,6 +272,8 @@ pub fn choose_among(
             scores: Vec::new(),
             filled_scores: Vec::new(),
             replays: 0,
+            half_trips: 0,
+            half_vehicles: 0,
         });
     }
     // Both ways run the same splits; the halves' days are the smaller, so they set how many.
@@ -293,11 +300,14 @@ pub fn choose_among(
             .map(|(k, xs)| (k.name(), mean(xs)))
             .collect()
     };
+    let half_trips = trips.min(n / 2);
     Ok(Choice {
         picked: candidates[best],
         scores: named(&halves),
         filled_scores: named(&filled),
         replays,
+        half_trips,
+        half_vehicles: replay_fleet(vehicles, half_trips, trips),
     })
 }
 
@@ -356,7 +366,7 @@ fn replay_scores(
             [(a, day_of(second)), (b, day_of(all))]
         })
         .collect();
-    let fleet = ((vehicles as f64 * m as f64 / trips as f64).round() as usize).max(1);
+    let fleet = replay_fleet(vehicles, m, trips);
     let runs: Vec<(usize, usize, usize)> = (0..candidates.len())
         .flat_map(|c| (0..replays).flat_map(move |r| (0..2).map(move |h| (c, r, h))))
         .collect();
@@ -387,6 +397,12 @@ fn replay_scores(
         per[c][r] += score? / 2.0;
     }
     Ok(per)
+}
+
+/// The fleet of a replay of `m` trips for a scored day of `trips` served by `vehicles`: the
+/// scored day's trips per vehicle, at least one.
+fn replay_fleet(vehicles: usize, m: usize, trips: usize) -> usize {
+    ((vehicles as f64 * m as f64 / trips as f64).round() as usize).max(1)
 }
 
 fn mean(xs: &[f64]) -> f64 {

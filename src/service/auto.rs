@@ -439,6 +439,8 @@ mod tests {
                 scores: Vec::new(),
                 filled_scores: Vec::new(),
                 replays: 2,
+                half_trips: 1,
+                half_vehicles: 1,
             },
         }
     }

@@ -447,6 +447,8 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
         assert_eq!(choice.filled_scores.len(), 5);
         // 800 trips a half-day replay: the most replays.
         assert_eq!(choice.replays, eval::AUTO_MAX_REPLAYS);
+        // An 800-trip history halves into 400-trip days, the fleet scaled to them.
+        assert_eq!((choice.half_trips, choice.half_vehicles), (400, 30));
         // Its day is the chosen rebalancer's, run for run.
         let picked = a
             .rebalancers
@@ -464,6 +466,19 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
         "{:?}",
         auto.per_seed.iter().map(|d| &d.auto).collect::<Vec<_>>()
     );
+    // Its line says the halves were thinner than the scored days, and is silent once they are
+    // not.
+    let line = auto.auto_summary().unwrap();
+    assert!(
+        line.contains("thinner days than the scored ones, 400 trips on 30 vehicles against 800"),
+        "{line}"
+    );
+    let mut full = auto.clone();
+    for day in &mut full.per_seed {
+        day.auto.as_mut().unwrap().half_trips = day.report.requests;
+    }
+    let line = full.auto_summary().unwrap();
+    assert!(line.ends_with("(chosen on the history's halves)"), "{line}");
     let b = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let choices = |r: &eval::EvalReport| {
         r.rebalancers[0]
