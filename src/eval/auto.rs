@@ -276,21 +276,23 @@ pub fn choose_among(
             half_vehicles: 0,
         });
     }
+    // A day of the halves way: the half cut to the scored day's trips.
+    let half_trips = trips.min(n / 2);
     // Both ways run the same splits; the halves' days are the smaller, so they set how many.
     let replays = AUTO_REPLAY_TRIPS
-        .div_ceil(trips.min(n / 2))
+        .div_ceil(half_trips)
         .clamp(AUTO_MIN_REPLAYS, max_replays.max(AUTO_MIN_REPLAYS));
-    let run = |fill| {
+    let run = |m| {
         replay_scores(
-            candidates, history, trips, vehicles, dispatcher, spec, seed, replays, fill,
+            candidates, history, trips, vehicles, dispatcher, spec, seed, replays, m,
         )
     };
-    let halves = run(false)?;
+    let halves = run(half_trips)?;
     // A half as big as the scored day is cut, not filled: the two ways are the same days.
-    let filled = if trips <= n / 2 {
+    let filled = if half_trips == trips {
         halves.clone()
     } else {
-        run(true)?
+        run(trips)?
     };
     let best = pick(&[&halves, &filled], AUTO_Z);
     let named = |per: &[Vec<f64>]| {
@@ -300,7 +302,6 @@ pub fn choose_among(
             .map(|(k, xs)| (k.name(), mean(xs)))
             .collect()
     };
-    let half_trips = trips.min(n / 2);
     Ok(Choice {
         picked: candidates[best],
         scores: named(&halves),
@@ -312,7 +313,9 @@ pub fn choose_among(
 }
 
 /// Every candidate's objective per trip on each of `replays` splits of `history` (see
-/// [`choose`]), the mean of the split's two halves: `per[c][k]`. The halves of a split are
+/// [`choose`]), the mean of the split's two halves: `per[c][k]`. Each replayed day has `m`
+/// trips: the half cut to them (the halves way, `m` at most half the history) or filled up to
+/// them (the filled way, `m` the scored day's `trips`). The halves of a split are
 /// complements, so the split, not the half, is the unit the noise is measured in.
 #[allow(clippy::too_many_arguments)]
 fn replay_scores(
@@ -324,12 +327,11 @@ fn replay_scores(
     spec: &EvalSpec,
     seed: u64,
     replays: usize,
-    fill: bool,
+    m: usize,
 ) -> Result<Vec<Vec<f64>>, Error> {
     use rand::seq::SliceRandom;
     use rand::{RngExt, SeedableRng};
     let n = history.trips().len();
-    let m = if fill { trips } else { trips.min(n / 2) };
     let day_of = |trips: Vec<crate::demand::Trip>| {
         Scenario::new(
             history.name.clone(),
