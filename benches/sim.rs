@@ -134,6 +134,7 @@ fn mcf_plan(c: &mut Criterion) {
         forecast: None,
         cell_minutes: 0.0,
         diverting: false,
+        one_way: None,
     };
     let target = CountGrid::from_vec(5, 5, target).unwrap();
     c.bench_function("rebalance/mcf_plan_5x5", |b| {

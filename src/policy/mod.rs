@@ -247,7 +247,7 @@ impl Layout {
         };
         let basis = self.expected_requests(obs);
         let wanted = (basis * factor).round() as u64;
-        let n = wanted.min(request_ceiling(free, basis, obs.diverting));
+        let n = wanted.min(request_ceiling(free, basis, standing_requests(obs)));
         let prior = match self {
             Layout::V2 => prior_shares(obs.waiting_requests.as_slice()),
             Layout::V3 | Layout::V4 | Layout::V5 | Layout::V6 => forecast_prior_shares(obs),
@@ -282,20 +282,40 @@ impl Layout {
     }
 }
 
-/// The most rebalancing requests a decision asks for: the free vehicles, or, under a
-/// dispatcher that diverts rebalancing vehicles to riders (`diverting`), the `expected`
-/// requests of the interval where they are more. A moving vehicle stays in service there, so
-/// a request no free vehicle takes now waits for the next that frees up, at no rider's cost.
-/// Of the free vehicles, the expected requests (t-SAR's count), 1.5 and 2 times them and no
-/// ceiling, on training days, the expected requests were within noise of the lowest wait (1.5
-/// times them) and at or below the best baseline on the most days (`models/README.md`, "Under
-/// a dispatcher that diverts rebalancing vehicles").
-pub fn request_ceiling(free: u64, expected: f64, diverting: bool) -> u64 {
-    if diverting {
+/// The most rebalancing requests a decision asks for: the free vehicles, or, where requests
+/// may stand through the interval (`standing`, [`standing_requests`]), the `expected`
+/// requests of the interval where they are more: a request no free vehicle takes now waits for
+/// the next that frees up.
+pub fn request_ceiling(free: u64, expected: f64, standing: bool) -> u64 {
+    if standing {
         free.max(expected.max(0.0).round() as u64)
     } else {
         free
     }
+}
+
+/// Share of the interval's expected requests leaving cells their drop-offs do not refill
+/// ([`Observation::one_way`]) above which the decoder's requests may stand through the
+/// interval, as t-SAR's do. Of 0.2, 0.3, 0.4 and 0.5, gated so or ramped over 0.12 to 0.5 above
+/// it, 0.4 gated waited least on the validation days every 60 min and was level every 30
+/// (`models/README.md`, "The dense one-way city").
+pub const ONE_WAY_GATE: f32 = 0.4;
+
+/// Whether a decision's requests may outnumber the free vehicles, up to the expected requests
+/// ([`request_ceiling`]):
+/// - under a dispatcher that diverts rebalancing vehicles to riders (`Observation::diverting`):
+///   a moving vehicle stays in service there, so a standing request costs no rider. Of the free
+///   vehicles, the expected requests (t-SAR's count), 1.5 and 2 times them and no ceiling, on
+///   training days, the expected requests were within noise of the lowest wait (1.5 times them)
+///   and at or below the best baseline on the most days (`models/README.md`, "Under a
+///   dispatcher that diverts rebalancing vehicles");
+/// - where the forecast's flow is one-way beyond [`ONE_WAY_GATE`] (`Observation::one_way`):
+///   the vehicles that free up through the interval do so where riders are fewest, and the
+///   standing requests send them back to where riders appear, as t-SAR's do. Elsewhere a
+///   vehicle sent away as it frees up is the one the next rider near it waits for, and the
+///   requests stay within the free vehicles (the paper's rule).
+pub fn standing_requests(obs: &Observation) -> bool {
+    obs.diverting || obs.one_way.is_some_and(|s| s > ONE_WAY_GATE)
 }
 
 /// Layout v6's flow share for its last action `a` in `[-1, 1]`: `max(0, a)`, so `a <= 0` is
@@ -509,6 +529,7 @@ mod tests {
             forecast: None,
             cell_minutes: 0.0,
             diverting: false,
+            one_way: None,
         }
     }
 
@@ -600,6 +621,18 @@ mod tests {
         assert_eq!(request_ceiling(20, 40.0, false), 20);
         assert_eq!(request_ceiling(20, 12.0, true), 20);
         assert_eq!(request_ceiling(20, 25.4, true), 25);
+        // Where the forecast's trips run one way beyond the gate, the requests may stand too:
+        // up to the 40 expected; at the gate or below, or unknown, the free vehicles.
+        for (one_way, want) in [(Some(0.6), 40), (Some(ONE_WAY_GATE), 20), (None, 20)] {
+            let o = Observation {
+                one_way,
+                ..busy.clone()
+            };
+            assert_eq!(standing_requests(&o), want == 40, "{one_way:?}");
+            let mut a = vec![0.0; Layout::V7.action_len(4)];
+            a[4] = 1.0;
+            assert_eq!(Layout::V7.decode(&a, &o).total(), want, "{one_way:?}");
+        }
         // Preferences move the share: an empty cell at 1, the rest at -1 (e^6 = 403 : 1) lifts
         // its 0.25 % prior to half of the 16.
         let c = Layout::V5.decode(&[-1.0, -1.0, 1.0, -1.0, 1.0], &o);

@@ -61,6 +61,13 @@ pub struct Observation {
     /// free vehicles ([`crate::policy::request_ceiling`]).
     #[serde(default)]
     pub diverting: bool,
+    /// The share of the interval's expected requests that leave cells their drop-offs do not
+    /// refill, beyond the forecast's noise ([`one_way_share`]), from the same recorded days as
+    /// `forecast`; `None` without a forecast that knows where its trips end. Above
+    /// [`crate::policy::ONE_WAY_GATE`] the policy's decoder may ask for the expected requests
+    /// where they are more than the free vehicles ([`crate::policy::standing_requests`]).
+    #[serde(default)]
+    pub one_way: Option<f32>,
 }
 
 /// Minutes to drive a cell's side ([`Grid::cell_side_m`]) at `speed_mps`; 0 at no speed.
@@ -230,6 +237,9 @@ impl Rebalancer for SarStar {
 pub struct Forecast {
     /// One matrix per rebalance step of the day, in order.
     matrices: Vec<CountGrid>,
+    /// The same trips' destinations, per step of their request time: where the vehicles that
+    /// serve each interval's requests free up ([`Forecast::one_way_at`]).
+    destinations: Vec<CountGrid>,
     interval_min: u32,
     scale: f64,
 }
@@ -244,8 +254,15 @@ impl Forecast {
             training.trips(),
             rebalance_interval_min,
         );
+        let destinations = destination_matrices(
+            &training.grid,
+            &training.network,
+            training.trips(),
+            rebalance_interval_min,
+        );
         Self {
             matrices,
+            destinations,
             interval_min: rebalance_interval_min.max(1),
             scale: 1.0,
         }
@@ -279,23 +296,45 @@ impl Forecast {
     /// many as one interval would need to be as certain: [`pooled_evidence`]); `None` past the
     /// recorded day.
     pub fn pooled_at(&self, minute: u32) -> Option<(Vec<f32>, f64)> {
+        let (mean, evidence) = self.pooled(&self.matrices, minute)?;
+        let per_cell = mean.iter().map(|&p| (p * self.scale) as f32).collect();
+        Some((per_cell, evidence))
+    }
+
+    /// The interval's one-way share ([`one_way_share`]) on the recorded origins and
+    /// destinations pooled as [`Forecast::pooled_at`] pools the origins; `None` past the
+    /// recorded day.
+    pub fn one_way_at(&self, minute: u32) -> Option<f64> {
+        let (origins, _) = self.pooled(&self.matrices, minute)?;
+        let (destinations, _) = self.pooled(&self.destinations, minute)?;
+        let weights: Vec<f64> = self.pool_window(minute)?.map(|(_, w)| w).collect();
+        Some(one_way_share(
+            &origins,
+            &destinations,
+            pooled_variance(&weights, 1.0),
+        ))
+    }
+
+    /// The recorded intervals pooled into the one at `minute`: each its index and weight.
+    fn pool_window(&self, minute: u32) -> Option<impl Iterator<Item = (usize, f64)>> {
         let t = (minute / self.interval_min) as usize;
         self.matrices.get(t)?;
         let reach = (FORECAST_POOL_MIN / self.interval_min) as usize;
         let first = t.saturating_sub(reach);
         let last = (t + reach).min(self.matrices.len() - 1);
-        let (mean, evidence) = pooled_mean(
-            self.matrices[first..=last]
-                .iter()
-                .enumerate()
-                .map(|(i, m)| {
-                    let w = pool_weight((first + i).abs_diff(t) as u32 * self.interval_min);
-                    (w, m.as_slice())
-                }),
-            self.matrices[t].as_slice().len(),
-        );
-        let per_cell = mean.iter().map(|&p| (p * self.scale) as f32).collect();
-        Some((per_cell, evidence))
+        let interval_min = self.interval_min;
+        Some((first..=last).map(move |i| (i, pool_weight(i.abs_diff(t) as u32 * interval_min))))
+    }
+
+    /// `grids` (one per interval) pooled into the interval at `minute`, unscaled, and the
+    /// evidence of the pool ([`pooled_mean`]).
+    fn pooled(&self, grids: &[CountGrid], minute: u32) -> Option<(Vec<f64>, f64)> {
+        let window = self.pool_window(minute)?;
+        let cells = grids.first()?.as_slice().len();
+        Some(pooled_mean(
+            window.filter_map(|(i, w)| Some((w, grids.get(i)?.as_slice()))),
+            cells,
+        ))
     }
 
     /// `obs` with this forecast's entry for its minute ([`Forecast::pooled_at`]), unless it
@@ -312,6 +351,7 @@ impl Forecast {
                 obs.free_vehicles.total(),
             );
             obs.forecast = Some(f);
+            obs.one_way = self.one_way_at(obs.minute).map(|x| x as f32);
         }
         obs
     }
@@ -435,6 +475,50 @@ pub fn pooled_evidence(windows: &[(f64, f64)]) -> f64 {
     if w2 > 0.0 { wm * w / w2 } else { 0.0 }
 }
 
+/// The variance of a pooled mean of counts per unit of it: a mean over `days` days of the
+/// windows weighted `weights`, each window's count Poisson, has `sum(w^2) / (sum(w)^2 x days)`
+/// times its mean as its variance (1 for one window of one day).
+pub fn pooled_variance(weights: &[f64], days: f64) -> f64 {
+    let (w, w2) = weights
+        .iter()
+        .fold((0.0, 0.0), |(w, w2), &x| (w + x, w2 + x * x));
+    if w > 0.0 && days > 0.0 {
+        w2 / (w * w * days)
+    } else {
+        1.0
+    }
+}
+
+/// Standard deviations of its noise by which a cell's expected departures must exceed its
+/// expected drop-offs to count in [`one_way_share`]. Of 0, 1 and 2, with the gate at 0.2 to
+/// 0.5, 1 waited least on the validation days every 60 min (`models/README.md`, "The dense
+/// one-way city").
+pub const ONE_WAY_NOISE_Z: f64 = 1.0;
+
+/// The share of an interval's expected requests that leave cells their drop-offs do not
+/// refill: per cell, the expected departures (`origins`, requests by origin cell) above the
+/// drop-offs of the same requests (`destinations`, by destination cell) by more than
+/// [`ONE_WAY_NOISE_Z`] standard deviations of their difference, summed, over all the
+/// departures. `variance` is each estimate's variance per unit of it ([`pooled_variance`]),
+/// so that a few recorded trips, whose cells differ by chance, count for little. 0 where
+/// demand comes back to where it leaves, toward 1 where every trip drains its cell (a hotspot
+/// whose riders all leave it); 0 with no departures.
+pub fn one_way_share(origins: &[f64], destinations: &[f64], variance: f64) -> f64 {
+    let total: f64 = origins.iter().map(|&o| o.max(0.0)).sum();
+    if total <= 0.0 {
+        return 0.0;
+    }
+    let beyond: f64 = origins
+        .iter()
+        .zip(destinations)
+        .map(|(&o, &d)| {
+            let (o, d) = (o.max(0.0), d.max(0.0));
+            (o - d - ONE_WAY_NOISE_Z * ((o + d) * variance).sqrt()).max(0.0)
+        })
+        .sum();
+    beyond / total
+}
+
 /// Pseudo-requests per cell that `R_t` (the last interval's requests, a persistence
 /// forecast) counts for in [`shrink_forecast`]: a Laplace prior, one per cell.
 pub const FORECAST_PRIOR_PER_CELL: f64 = 1.0;
@@ -523,13 +607,37 @@ pub fn sar_star_matrices(
     trips: &[Trip],
     rebalance_interval_min: u32,
 ) -> Vec<CountGrid> {
+    interval_matrices(grid, network, trips, rebalance_interval_min, |t| t.origin)
+}
+
+/// Per interval of the day, the destinations of the trips requested in it per cell: where the
+/// vehicles serving [`sar_star_matrices`]' requests free up.
+pub fn destination_matrices(
+    grid: &Grid,
+    network: &RoadNetwork,
+    trips: &[Trip],
+    rebalance_interval_min: u32,
+) -> Vec<CountGrid> {
+    interval_matrices(grid, network, trips, rebalance_interval_min, |t| {
+        t.destination
+    })
+}
+
+/// `G` of one end (`end`) of the trips, per rebalance interval of their request time.
+fn interval_matrices(
+    grid: &Grid,
+    network: &RoadNetwork,
+    trips: &[Trip],
+    rebalance_interval_min: u32,
+    end: impl Fn(&Trip) -> NodeId,
+) -> Vec<CountGrid> {
     let steps = (1440 / rebalance_interval_min.max(1)) as usize;
     let mut out = vec![grid.zeros(); steps];
-    let interval_s = rebalance_interval_min as f64 * 60.0;
+    let interval_s = rebalance_interval_min.max(1) as f64 * 60.0;
     for t in trips {
         let k = (t.time_s / interval_s) as usize;
         if k < steps {
-            out[k].add(grid.cell_of_clamped(network.point(t.origin)), 1);
+            out[k].add(grid.cell_of_clamped(network.point(end(t))), 1);
         }
     }
     out
@@ -547,6 +655,7 @@ mod tests {
                 .iter()
                 .map(|c| CountGrid::from_vec(2, 1, c.to_vec()).unwrap())
                 .collect(),
+            destinations: Vec::new(),
             interval_min,
             scale,
         }
@@ -606,7 +715,68 @@ mod tests {
             forecast: None,
             cell_minutes: 0.0,
             diverting: false,
+            one_way: None,
         }
+    }
+
+    #[test]
+    fn the_one_way_share_counts_departures_their_drop_offs_do_not_refill_beyond_their_noise() {
+        // Demand that comes back to where it leaves: none.
+        assert_eq!(one_way_share(&[10.0, 10.0], &[10.0, 10.0], 1.0), 0.0);
+        // 100 trips from the first cell to the second, one window: (100 - sqrt(100)) / 100.
+        let share = one_way_share(&[100.0, 0.0], &[0.0, 100.0], 1.0);
+        assert!((share - 0.9).abs() < 1e-12, "{share}");
+        // Four such trips are half noise, one is all noise; none, nothing.
+        assert_eq!(one_way_share(&[4.0, 0.0], &[0.0, 4.0], 1.0), 0.5);
+        assert_eq!(one_way_share(&[1.0, 0.0], &[0.0, 1.0], 1.0), 0.0);
+        assert_eq!(one_way_share(&[0.0, 0.0], &[0.0, 0.0], 1.0), 0.0);
+        // Half the trips leave a cell they do not come back to, half stay: 0.5 of them, less
+        // the first cell's noise.
+        let share = one_way_share(&[50.0, 50.0], &[0.0, 100.0], 1.0);
+        assert!(
+            (share - (50.0 - 50f64.sqrt()) / 100.0).abs() < 1e-12,
+            "{share}"
+        );
+        // A pooled mean is less noisy than one window: weights 0.5, 1, 0.5 over two days.
+        assert_eq!(pooled_variance(&[1.0], 1.0), 1.0);
+        assert_eq!(pooled_variance(&[0.5, 1.0, 0.5], 2.0), 1.5 / 8.0);
+    }
+
+    #[test]
+    fn a_forecast_that_knows_where_its_trips_end_gives_the_policy_its_one_way_share() {
+        // Every hour 8 trips from the first cell to the second.
+        let grid = |a, b| CountGrid::from_vec(2, 1, vec![a, b]).unwrap();
+        let f = Forecast {
+            matrices: vec![grid(8, 0); 24],
+            destinations: vec![grid(0, 8); 24],
+            interval_min: 60,
+            scale: 2.0,
+        };
+        let obs = |minute| Observation {
+            minute,
+            free_vehicles: grid(3, 3),
+            waiting_requests: grid(2, 2),
+            ..obs(vec![0; 4], vec![0; 4])
+        };
+        // At 01:00 the pool is 00:00-02:00 at 0.5, 1, 0.5: a variance of 1.5 / 4 a trip, so
+        // (8 - sqrt(8 x 0.375)) / 8 of the departures; the rescaling does not change it.
+        let filled = f.fill(obs(60));
+        let want = 1.0 - 3f64.sqrt() / 8.0;
+        let got = filled.one_way.unwrap() as f64;
+        assert!((got - want).abs() < 1e-6, "{got} {want}");
+        assert!(filled.forecast.is_some());
+        // Trips that come back: none; past the recorded day, or without destinations: unknown.
+        let back = Forecast {
+            destinations: vec![grid(8, 0); 24],
+            ..f.clone()
+        };
+        assert_eq!(back.fill(obs(60)).one_way, Some(0.0));
+        assert_eq!(f.fill(obs(1440)).one_way, None);
+        let unknown = Forecast {
+            destinations: Vec::new(),
+            ..f
+        };
+        assert_eq!(unknown.fill(obs(60)).one_way, None);
     }
 
     #[test]

@@ -555,6 +555,7 @@ impl App {
         let heuristic = |counts: crate::grid::CountGrid, expected: f64| state::Decided {
             counts,
             expected,
+            standing: obs.diverting,
             model: kind.name().to_string(),
             rebalancer: kind.name(),
         };
@@ -578,6 +579,7 @@ impl App {
                     // The recorded days' forecast, or else the day's last requests pooled.
                     obs.forecast = match self.forecast(interval, true) {
                         Some(f) => {
+                            obs.one_way = f.one_way.map(|x| x as f32);
                             let mut per_cell = f.per_cell;
                             crate::rebalance::shrink_forecast(
                                 &mut per_cell,
@@ -596,6 +598,7 @@ impl App {
                 Ok(state::Decided {
                     counts,
                     expected: policy.layout().expected_requests(&obs),
+                    standing: crate::policy::standing_requests(&obs),
                     model: policy.info().model_id.clone(),
                     rebalancer: kind.name(),
                 })

@@ -387,6 +387,10 @@ pub struct RecordedForecast {
     /// Today's requests so far over the days' mean at the same time of day (clamped to
     /// `[0.25, 4]`; 1 before there is enough to compare).
     pub scale: f64,
+    /// The one-way share of the window's requests ([`crate::rebalance::one_way_share`]) on
+    /// those whose destination lies in the area; `None` when fewer than half of them carry one
+    /// (the operator does not share where riders go).
+    pub one_way: Option<f64>,
 }
 
 impl Recorder {
@@ -422,6 +426,9 @@ impl Recorder {
         };
         let weight = |j: i64| crate::rebalance::pool_weight(j.unsigned_abs() as u32 * interval_min);
         let mut sums = vec![0.0f64; cells];
+        // The requests whose destination lies in the area, by either end.
+        let (mut from, mut to) = (vec![0.0f64; cells], vec![0.0f64; cells]);
+        let mut ended = 0.0f64;
         let mut windows = vec![0.0f64; 2 * reach as usize + 1];
         let (mut before_then, mut today_so_far) = (0.0f64, 0.0f64);
         for r in &self.requests {
@@ -443,6 +450,11 @@ impl Recorder {
             {
                 windows[(j + reach) as usize] += 1.0;
                 sums[c.idx()] += weight(j);
+                if let Some(d) = r.destination.and_then(|d| area.cell_of(d.lat, d.lon)) {
+                    ended += 1.0;
+                    from[c.idx()] += weight(j);
+                    to[d.idx()] += weight(j);
+                }
             }
         }
         let within: Vec<(f64, f64)> = (-reach..=reach)
@@ -460,6 +472,16 @@ impl Recorder {
         } else {
             1.0
         };
+        let recorded: f64 = windows.iter().sum();
+        let one_way = (recorded > 0.0 && ended >= recorded / 2.0).then(|| {
+            let mean = |xs: &[f64]| xs.iter().map(|&x| x / weights / n).collect::<Vec<_>>();
+            let w: Vec<f64> = within.iter().map(|&(w, _)| w).collect();
+            crate::rebalance::one_way_share(
+                &mean(&from),
+                &mean(&to),
+                crate::rebalance::pooled_variance(&w, n),
+            )
+        });
         Some(RecordedForecast {
             per_cell: sums
                 .iter()
@@ -468,6 +490,7 @@ impl Recorder {
             days: days.len(),
             evidence: crate::rebalance::pooled_evidence(&within),
             scale,
+            one_way,
         })
     }
 }
@@ -777,6 +800,8 @@ mod tests {
             .forecast(&area, 10.0 * day + eight, 1800.0, true)
             .unwrap();
         assert_eq!((f.days, f.scale), (2, 0.5));
+        // No request says where it goes: the one-way share is unknown.
+        assert_eq!(f.one_way, None);
         // Pooled with the windows around it: 06:00-10:00's, weighing 0.25, 0.5, 0.75, 1, 0.75,
         // 0.5, 0.25 (4 in all), every one empty but 08:00's and 08:30's ("late", 0.75). East:
         // 8 / 4 / 2 days x 0.5 = 0.5; west: (4 + 0.75) / 4 / 2 x 0.5; the rest 0.
@@ -807,6 +832,54 @@ mod tests {
             "{:?}",
             f.per_cell
         );
+    }
+
+    #[test]
+    fn the_forecast_knows_how_one_way_its_trips_run_where_they_say_where_they_go() {
+        let area = Area::new(
+            crate::geom::LatLonBox::new(41.86, -87.69, 41.93, -87.60).unwrap(),
+            5,
+            5,
+        );
+        let (east, west) = ((41.89, -87.61), (41.89, -87.68));
+        let eight = 8.0 * 3600.0;
+        // Day 9, 08:00-08:30: 20 riders from the east cell, `back` of them to it, the rest to
+        // the west one (none: no destination); day 10 asks for 08:00's forecast.
+        let forecast = |back: usize, with_destination: usize| {
+            let mut rec = Recorder::new(10_000, 0);
+            let reqs = (0..20)
+                .map(|i| {
+                    let to = if i < back { east } else { west };
+                    WaitingRequest {
+                        lat: east.0,
+                        lon: east.1,
+                        ..request(
+                            &format!("r{i}"),
+                            9.0 * DAY_S + eight + 60.0 * i as f64,
+                            (i < with_destination).then_some(to),
+                        )
+                    }
+                })
+                .collect();
+            rec.observe(&snapshot(10.0 * DAY_S + eight, 1, reqs))
+                .unwrap();
+            rec.forecast(&area, 10.0 * DAY_S + eight, 1800.0, true)
+                .unwrap()
+                .one_way
+        };
+        // All one way: the pool (06:00-10:00 around 08:00 at 0, 0.25, ... 1, ... 0.25, 0: 4 in all)
+        // has 20 / 4 = 5 departures from the east cell a day, with a variance of 2.75 / 16 a
+        // trip; none come back: (5 - sqrt(5 x 2.75 / 16)) / 5 of them.
+        let want = 1.0 - (2.75f64 / 16.0 / 5.0).sqrt();
+        let got = forecast(0, 20).unwrap();
+        assert!((got - want).abs() < 1e-9, "{got} {want}");
+        // All come back: none; half: less than half.
+        assert_eq!(forecast(20, 20), Some(0.0));
+        let half = forecast(10, 20).unwrap();
+        assert!(half > 0.0 && half < 0.5, "{half}");
+        // Fewer than half of them say where they go: unknown; half of them: known, on them.
+        assert_eq!(forecast(0, 9), None);
+        assert!((forecast(0, 10).unwrap() - (1.0 - (2.75f64 / 16.0 / 2.5).sqrt())).abs() < 1e-9);
     }
 
     #[test]

@@ -704,6 +704,7 @@ fn observation(
         forecast: None,
         cell_minutes: area.cell_minutes(minute),
         diverting: false,
+        one_way: None,
     }
 }
 
@@ -759,8 +760,8 @@ pub struct AdviceRules {
     pub interval_s: u64,
 }
 
-/// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles (under a
-/// diverting dispatcher, of the expected requests where they are more: [`advice_from`]), and
+/// Runs the policy on `obs`, caps the total at `max_fraction` of the free vehicles (where its
+/// requests may stand, of the expected requests where they are more: [`advice_from`]), and
 /// disaggregates (G^-1, seeded by `seed` and the interval) into rebalancing requests. Each
 /// point is drawn uniformly in its cell and then, with a road network, snapped to its nearest
 /// node in the cell (as the simulator does); without one it is the origin of a random recent
@@ -781,6 +782,7 @@ pub fn advise(
     let decided = Decided {
         counts,
         expected: policy.layout().expected_requests(obs),
+        standing: crate::policy::standing_requests(obs),
         model: policy.info().model_id.clone(),
         rebalancer: "rl",
     };
@@ -793,16 +795,20 @@ pub fn advise(
 pub struct Decided {
     pub counts: CountGrid,
     /// The requests it expects in the interval (its forecast's total; `R_t`'s where it reads
-    /// none): under a diverting dispatcher, `max_fraction` caps a fraction of these where they
-    /// are more than the free vehicles ([`crate::policy::request_ceiling`]).
+    /// none): where its requests may stand (`standing`), `max_fraction` caps a fraction of
+    /// these where they are more than the free vehicles ([`crate::policy::request_ceiling`]).
     pub expected: f64,
+    /// Its requests may outnumber the free vehicles, up to `expected`: the operator's
+    /// dispatcher diverts rebalancing vehicles, or the policy's forecast is one-way
+    /// ([`crate::policy::standing_requests`]).
+    pub standing: bool,
     /// The model id, or the rebalancer's name.
     pub model: String,
     pub rebalancer: &'static str,
 }
 
-/// The advice of a decision: its counts capped at `max_fraction` of the free vehicles (under a
-/// diverting dispatcher, of the decision's expected requests where they are more: what the
+/// The advice of a decision: its counts capped at `max_fraction` of the free vehicles (where
+/// its requests may stand, of the decision's expected requests where they are more: what the
 /// policy's decoder may ask for, [`crate::policy::request_ceiling`]) and
 /// disaggregated (G^-1, seeded by `seed` and the interval) into rebalancing requests, as
 /// [`advise`] describes.
@@ -822,7 +828,7 @@ pub fn advice_from(
     } = rules;
     let mut counts = decided.counts;
     let free = obs.free_vehicles.total();
-    let base = crate::policy::request_ceiling(free, decided.expected, obs.diverting);
+    let base = crate::policy::request_ceiling(free, decided.expected, decided.standing);
     let cap = (max_fraction * base as f64).floor() as u64;
     if counts.total() > cap {
         counts = counts.scaled(cap as f64 / counts.total() as f64);

@@ -669,6 +669,7 @@ impl Simulator {
             forecast: None,
             cell_minutes: self.cell_minutes[((t / 60) % 24) as usize],
             diverting: self.cfg.divert_rebalancing,
+            one_way: None,
         }
     }
 

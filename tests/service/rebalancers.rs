@@ -358,3 +358,44 @@ async fn a_diverting_dispatcher_is_asked_for_up_to_the_expected_requests() {
         app.stop().await;
     }
 }
+
+/// Where the recorded day's riders all leave one corner of the area for the other, the
+/// vehicles that free up through the interval do so where the next riders are not: the policy
+/// may ask for up to the expected requests, which stand until a vehicle frees up. Where the
+/// same riders come back to where they leave, it asks for at most the free vehicles (the
+/// paper's rule).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_one_way_recorded_day_lets_the_policys_requests_stand() {
+    const DAY: f64 = 86_400.0;
+    let dir = Scratch::new();
+    let (south_west, north_east) = ((41.870, -87.680), (41.920, -87.610));
+    let mut totals = Vec::new();
+    for one_way in [false, true] {
+        let app = spawn_app(config(&dir, &format!("one-way-{one_way}.jsonl")), None).await;
+        // Day 1: 40 riders from the south-west corner in the hour's first 40 minutes.
+        let to = if one_way { north_east } else { south_west };
+        let mut day1 = snapshot(T0 + 2400.0, 6, 0);
+        day1["requests"] = (0..40)
+            .map(|i| {
+                serde_json::json!({"id": format!("d1-{i}"), "lat": south_west.0,
+                    "lon": south_west.1, "passengers": 1,
+                    "requested_at": T0 + 60.0 * i as f64,
+                    "destination": {"lat": to.0, "lon": to.1}})
+            })
+            .collect();
+        let (st, v) = app.client.post("/v1/snapshots", &day1).await;
+        assert_eq!(st, 202, "{v}");
+        // Day 2, the same hour: 6 vehicles, 4 of them free, and 40 riders waiting.
+        let (st, v) = app
+            .client
+            .post("/v1/advice", &snapshot(T0 + DAY, 6, 40))
+            .await;
+        assert_eq!(st, 200, "{v}");
+        assert_eq!(v["free_vehicles"], 4, "{v}");
+        assert_eq!(v["requests"].as_array().unwrap().len() as u64, total(&v));
+        totals.push(total(&v));
+        app.stop().await;
+    }
+    assert_eq!(totals[0], 4, "trips that come back: the free vehicles");
+    assert!((5..=40).contains(&totals[1]), "{totals:?}");
+}

@@ -98,6 +98,7 @@ fn a_v2_model_is_served_in_its_layout_and_a_v3_one_reads_the_forecast() {
         forecast: None,
         cell_minutes: 0.0,
         diverting: false,
+        one_way: None,
     };
     let with = Observation {
         forecast: Some((0..25).map(|i| if i == 12 { 30.0 } else { 0.0 }).collect()),
@@ -137,6 +138,7 @@ fn a_v6_model_reads_v5s_observation_and_decides_with_its_flow_share() {
         forecast: None,
         cell_minutes: 3.0,
         diverting: false,
+        one_way: None,
     };
     // 78 floats in (v5's), 27 out: a preference per cell, the count and the flow share.
     let input = policy::Layout::V6.encode(&obs);
