@@ -34,9 +34,10 @@
 //! - `[cells]`: how many rebalancing requests, relative to the expected demand: `round(F x
 //!   COUNT_RANGE^a)` where `F` is `F_t`'s total, so `a = 0` asks for one vehicle per expected
 //!   request, `-1/2` for half of that, `1` for four times it; never more than the free
-//!   vehicles, or, under a dispatcher that diverts rebalancing vehicles to riders
-//!   (`Observation::diverting`), the expected requests where they are more
-//!   ([`request_ceiling`]). Below `a = -1/2` layout v4 goes down a straight line to no
+//!   vehicles, or, where requests may stand through the interval (under a dispatcher that
+//!   diverts rebalancing vehicles to riders, `Observation::diverting`, or where the
+//!   forecast's trips run one way, `Observation::one_way`: [`standing_requests`]), the
+//!   expected requests where they are more ([`request_ceiling`]). Below `a = -1/2` layout v4 goes down a straight line to no
 //!   request at `a = -1` ([`count_factor`]: a short fleet can be held where it stands); v3
 //!   goes on to a quarter.
 //! - `[0, cells)`: cell preferences relative to the demand. The share of cell `c` is
@@ -204,8 +205,8 @@ impl Layout {
     }
 
     /// The requests the count is relative to, those expected in the interval: `F_t`'s total
-    /// (`R_t`'s where there is no forecast); v2, which reads no forecast, `R_t`'s. Under a
-    /// diverting dispatcher the count may reach them ([`request_ceiling`]).
+    /// (`R_t`'s where there is no forecast); v2, which reads no forecast, `R_t`'s. Where
+    /// requests may stand the count may reach them ([`request_ceiling`]).
     pub fn expected_requests(self, obs: &Observation) -> f64 {
         if self.has_forecast() {
             forecast_or_recent(obs)
@@ -296,9 +297,11 @@ pub fn request_ceiling(free: u64, expected: f64, standing: bool) -> u64 {
 
 /// Share of the interval's expected requests leaving cells their drop-offs do not refill
 /// ([`Observation::one_way`]) above which the decoder's requests may stand through the
-/// interval, as t-SAR's do. Of 0.2, 0.3, 0.4 and 0.5, gated so or ramped over 0.12 to 0.5 above
-/// it, 0.4 gated waited least on the validation days every 60 min and was level every 30
-/// (`models/README.md`, "The dense one-way city").
+/// interval, as t-SAR's do. Chosen on the validation days (300 of each randomized family, seeds
+/// 1,400-1,699) among gates at 0.2 to 0.5 and ramps: 0.4 waited 0.996 of the wait without it
+/// every 60 min (a ramp from 0.3 to 0.55 as much; the gate is simpler) and was level every 30,
+/// and so on 400 other days of each (seeds 3,000-3,399; `models/README.md`, "The dense one-way
+/// city").
 pub const ONE_WAY_GATE: f32 = 0.4;
 
 /// Whether a decision's requests may outnumber the free vehicles, up to the expected requests

@@ -490,9 +490,9 @@ pub fn pooled_variance(weights: &[f64], days: f64) -> f64 {
 }
 
 /// Standard deviations of its noise by which a cell's expected departures must exceed its
-/// expected drop-offs to count in [`one_way_share`]. Of 0, 1 and 2, with the gate at 0.2 to
-/// 0.5, 1 waited least on the validation days every 60 min (`models/README.md`, "The dense
-/// one-way city").
+/// expected drop-offs to count in [`one_way_share`]. Of 0, 1 and 2 (each with the gates of
+/// [`crate::policy::ONE_WAY_GATE`]), 1 waited least on the validation days every 60 min
+/// (`models/README.md`, "The dense one-way city").
 pub const ONE_WAY_NOISE_Z: f64 = 1.0;
 
 /// The share of an interval's expected requests that leave cells their drop-offs do not

@@ -158,9 +158,10 @@ pub struct Config {
     /// Local time = UTC + this many minutes (the policy sees the local time of day). An offset
     /// that may be negative, so minutes, not a [`Duration`].
     pub utc_offset_min: i32,
-    /// Cap on rebalancing requests per interval, as a fraction of the free vehicles (under
-    /// `divert_rebalancing`, of the decision's expected requests where they are more:
-    /// [`crate::policy::request_ceiling`]).
+    /// Cap on rebalancing requests per interval, as a fraction of the free vehicles (where the
+    /// requests may stand, under `divert_rebalancing` or for the policy where the recorded
+    /// days' trips run one way, of the decision's expected requests where they are more:
+    /// [`crate::policy::request_ceiling`], [`crate::policy::standing_requests`]).
     pub max_fraction: f64,
     /// Who consumes the advice: `http(s)://...` (the operator's dispatcher: advice is POSTed
     /// there), `sim:<scenario>` (shadow mode: the bundled simulator plays the operator), or
