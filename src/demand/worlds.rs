@@ -145,7 +145,7 @@ impl TractCity {
 
     /// City `id` and its network: boxes are drawn over the atlas's extent until one avoids the
     /// held-out box and keeps [`MIN_TRACTS`] tracts in its largest strongly connected part;
-    /// `None` when [`MAX_TRACT_DRAWS`] boxes do not (an atlas too small for the family).
+    /// `None` when `MAX_TRACT_DRAWS` (10,000) boxes do not (an atlas too small for the family).
     pub fn of(id: u64, atlas: &Atlas) -> Option<(Self, RoadNetwork)> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(id ^ 0x7472_6163_7400_0000);
         let lat = atlas.tracts.iter().map(|t| t.ll.lat);
@@ -448,7 +448,7 @@ impl Worlds {
     }
 
     /// The day t-SAR records its forecast for day `seed` on: the same city, demand shape and
-    /// window, another day, [`TRAINING_TRIPS`] trips.
+    /// window, another day, `TRAINING_TRIPS` (1,500) trips.
     pub fn forecast_day(&self, seed: u64) -> Scenario {
         let p = self.params(seed);
         self.build(

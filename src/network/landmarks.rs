@@ -8,7 +8,7 @@ use super::keys::{Key, Near};
 use rayon::prelude::*;
 
 /// Landmarks of a network that searches each drive
-/// ([`Store::Search`](super::columns::Store::Search)), `2 x 4` bytes each per node (25 MB at
+/// (`columns::Store::Search`), `2 x 4` bytes each per node (25 MB at
 /// 65,536 nodes), every one bounding every search. On the 256 x 256 lattice's day, with the
 /// bound in fixed point and AVX2, a search settles 597 nodes with the 48, and the whole day
 /// runs 9.65-9.69 s against 10.14-10.17 s with 32 (717 settled) and 10.0-10.8 s with 64 (529

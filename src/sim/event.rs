@@ -31,7 +31,7 @@ pub enum RequestStatus {
     /// A rebalancing request nobody served before the next rebalance step.
     Expired,
     /// A rebalancing request whose vehicle a customer took on the way
-    /// ([`Config::divert_rebalancing`]).
+    /// ([`crate::sim::Config::divert_rebalancing`]).
     Diverted,
 }
 
@@ -42,7 +42,7 @@ pub enum RequestKind {
     Rebalancing,
 }
 
-/// A customer request waiting for assignment ([`Simulator::waiting_requests`]).
+/// A customer request waiting for assignment ([`crate::sim::Simulator::waiting_requests`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WaitingRequest {
     pub id: RequestId,
