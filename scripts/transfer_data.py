@@ -10,6 +10,10 @@
   trips of 2013-2014: other years, never the scored day.
 - ``manhattan-am`` / ``manhattan-pm``: the bundled Manhattan day's requests from 08:00 to 12:00
   and from 16:00 to 20:00, partial days on the bundled street network.
+- ``manhattan-squeezed-am`` / ``manhattan-squeezed-history``: a probe of a forecast from a day
+  of another shape (the model card's Limits), not a table row: the Manhattan day's requests of
+  08:00-16:00 squeezed into 08:00-12:00 (twice the rate), and its 16:00-24:00 squeezed the same
+  way as the history.
 """
 
 import csv
@@ -140,12 +144,35 @@ def manhattan_window(out: Path, name: str, h0: int, h1: int) -> None:
     print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00")
 
 
+def manhattan_squeezed(out: Path, name: str, h0: int, h1: int) -> None:
+    """The requests of h0:00-h1:00 with their times squeezed linearly into 08:00-12:00."""
+    src = DATA / "manhattan/nyc_20k.csv"
+    with open(src) as f, open(out / f"{name}.csv", "w", newline="") as g:
+        r, w = csv.reader(f), csv.writer(g)
+        w.writerow(next(r))
+        n = 0
+        for row in r:
+            t = datetime.datetime.strptime(row[5], "%Y-%m-%d %H:%M:%S")
+            s = t.hour * 3600 + t.minute * 60 + t.second
+            if h0 * 3600 <= s < h1 * 3600:
+                squeezed = 8 * 3600 + (s - h0 * 3600) * 4 // (h1 - h0)
+                day = t.replace(hour=0, minute=0, second=0)
+                row[5] = (day + datetime.timedelta(seconds=squeezed)).strftime(
+                    "%Y-%m-%d %H:%M:%S"
+                )
+                w.writerow(row)
+                n += 1
+    print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00 squeezed into 08:00-12:00")
+
+
 def main() -> None:
     out = Path(sys.argv[1])
     out.mkdir(parents=True, exist_ok=True)
     chicago_north(out)
     manhattan_window(out, "manhattan-am", 8, 12)
     manhattan_window(out, "manhattan-pm", 16, 20)
+    manhattan_squeezed(out, "manhattan-squeezed-am", 8, 16)
+    manhattan_squeezed(out, "manhattan-squeezed-history", 16, 24)
 
 
 if __name__ == "__main__":
