@@ -144,9 +144,11 @@ def manhattan_window(out: Path, name: str, h0: int, h1: int) -> None:
     print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00")
 
 
-def manhattan_squeezed(out: Path, name: str, h0: int, h1: int) -> None:
-    """The requests of h0:00-h1:00 with their times squeezed linearly into 08:00-12:00."""
-    src = DATA / "manhattan/nyc_20k.csv"
+def manhattan_squeezed(
+    out: Path, name: str, h0: int, h1: int, src: Path = DATA / "manhattan/nyc_20k.csv"
+) -> int:
+    """The requests of h0:00-h1:00 with their times squeezed linearly into 08:00-12:00 (to the
+    second, rounded down), written to OUT/NAME.csv; how many."""
     with open(src) as f, open(out / f"{name}.csv", "w", newline="") as g:
         r, w = csv.reader(f), csv.writer(g)
         w.writerow(next(r))
@@ -163,6 +165,7 @@ def manhattan_squeezed(out: Path, name: str, h0: int, h1: int) -> None:
                 w.writerow(row)
                 n += 1
     print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00 squeezed into 08:00-12:00")
+    return n
 
 
 def main() -> None:
