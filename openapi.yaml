@@ -373,7 +373,7 @@ components:
     Advice:
       type: object
       description: What is POSTed to the dispatcher, with header `Idempotency-Key` = advice_id.
-      required: [advice_id, interval, interval_start, expires_at, free_vehicles, counts, requests, model, rebalancer]
+      required: [advice_id, interval, interval_start, expires_at, free_vehicles, counts, requests, model, rebalancer, standing]
       properties:
         advice_id: {type: string}
         interval: {type: integer}
@@ -389,6 +389,7 @@ components:
           items: {$ref: "#/components/schemas/RebalancingRequest"}
         model: {type: string, description: "The model_id of the model that gave it: its file name and the first 12 hex digits of its SHA-256 (policy.onnx@3f9a0c1d2e4b); the rebalancer's name when a heuristic gave it."}
         rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none], description: "What decided it (the service's rebalancer)."}
+        standing: {type: boolean, description: "Whether its requests may outnumber the free vehicles and stand through the interval, for the vehicles that free up to take: under divert_rebalancing, or for the policy where the recorded days' trips run one way. False: at most the free vehicles, each served the minute it is issued."}
     OnDemandAdvice:
       allOf:
         - {$ref: "#/components/schemas/Advice"}

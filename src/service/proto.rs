@@ -545,6 +545,7 @@ pub fn advice(a: &Advice) -> pb::Advice {
             .collect(),
         model: a.model.clone(),
         rebalancer: a.rebalancer.clone(),
+        standing: a.standing,
     }
 }
 

@@ -748,6 +748,11 @@ pub struct Advice {
     /// What decided it: `rl`, `plus-one`, `t-sar`, `mcf` or `none`
     /// ([`crate::service::config::Rebalancer`]).
     pub rebalancer: String,
+    /// Whether its requests may outnumber the free vehicles and stand through the interval,
+    /// for the vehicles that free up to take ([`crate::policy::standing_requests`]: under
+    /// `divert_rebalancing`, or for the policy where the recorded days' trips run one way);
+    /// false: at most the free vehicles, each served the minute it is issued.
+    pub standing: bool,
 }
 
 /// How advice is made from a decision.
@@ -873,6 +878,7 @@ pub fn advice_from(
         requests,
         model: decided.model,
         rebalancer: decided.rebalancer.to_string(),
+        standing: decided.standing,
     }
 }
 

@@ -87,6 +87,7 @@ async fn protobuf_snapshots_get_the_same_answers_as_json() {
     let got = pb::OnDemandAdvice::decode(bytes.as_slice()).unwrap();
     let advice = got.advice.unwrap();
     assert_eq!(got.outside_area, want["outside_area"].as_u64().unwrap());
+    assert_eq!(advice.standing, want["standing"].as_bool().unwrap());
     assert_eq!(
         advice.counts,
         serde_json::from_value::<Vec<u32>>(want["counts"].clone()).unwrap()

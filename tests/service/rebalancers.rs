@@ -344,11 +344,12 @@ async fn a_diverting_dispatcher_is_asked_for_up_to_the_expected_requests() {
     // expected requests, is more than the free vehicles.
     let ask = snapshot(T0, 6, 40);
     let mut totals = Vec::new();
-    for app in [&paper, &divert, &half] {
+    for (app, standing) in [(&paper, false), (&divert, true), (&half, true)] {
         let (st, v) = app.client.post("/v1/advice", &ask).await;
         assert_eq!(st, 200, "{v}");
         assert_eq!(v["free_vehicles"], 4, "{v}");
         assert_eq!(v["requests"].as_array().unwrap().len() as u64, total(&v));
+        assert_eq!(v["standing"], standing, "{v}");
         totals.push(total(&v));
     }
     assert_eq!(totals[0], 4, "the paper's rule: the free vehicles");
@@ -393,6 +394,8 @@ async fn a_one_way_recorded_day_lets_the_policys_requests_stand() {
         assert_eq!(st, 200, "{v}");
         assert_eq!(v["free_vehicles"], 4, "{v}");
         assert_eq!(v["requests"].as_array().unwrap().len() as u64, total(&v));
+        // The advice says whether its requests may stand.
+        assert_eq!(v["standing"], one_way, "{v}");
         totals.push(total(&v));
         app.stop().await;
     }
