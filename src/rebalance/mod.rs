@@ -238,7 +238,7 @@ pub struct Forecast {
     /// One matrix per rebalance step of the day, in order.
     matrices: Vec<CountGrid>,
     /// The same trips' destinations, per step of their request time: where the vehicles that
-    /// serve each interval's requests free up ([`Forecast::one_way_at`]).
+    /// serve each interval's requests free up ([`Forecast::one_way_of`]).
     destinations: Vec<CountGrid>,
     interval_min: u32,
     scale: f64,
@@ -297,19 +297,22 @@ impl Forecast {
     /// recorded day.
     pub fn pooled_at(&self, minute: u32) -> Option<(Vec<f32>, f64)> {
         let (mean, evidence) = self.pooled(&self.matrices, minute)?;
-        let per_cell = mean.iter().map(|&p| (p * self.scale) as f32).collect();
-        Some((per_cell, evidence))
+        Some((self.scaled(&mean), evidence))
     }
 
-    /// The interval's one-way share ([`one_way_share`]) on the recorded origins and
-    /// destinations pooled as [`Forecast::pooled_at`] pools the origins; `None` past the
-    /// recorded day.
-    pub fn one_way_at(&self, minute: u32) -> Option<f64> {
-        let (origins, _) = self.pooled(&self.matrices, minute)?;
+    /// A pooled mean of the recording ([`Forecast::pooled`]) at the scored day's scale.
+    fn scaled(&self, mean: &[f64]) -> Vec<f32> {
+        mean.iter().map(|&p| (p * self.scale) as f32).collect()
+    }
+
+    /// The interval's one-way share ([`one_way_share`]) on `origins`, the recorded origins
+    /// pooled into the interval at `minute` (unscaled), and the destinations pooled the same
+    /// way; `None` past the recorded day or without destinations.
+    fn one_way_of(&self, origins: &[f64], minute: u32) -> Option<f64> {
         let (destinations, _) = self.pooled(&self.destinations, minute)?;
         let weights: Vec<f64> = self.pool_window(minute)?.map(|(_, w)| w).collect();
         Some(one_way_share(
-            &origins,
+            origins,
             &destinations,
             pooled_variance(&weights, 1.0),
         ))
@@ -339,11 +342,13 @@ impl Forecast {
 
     /// `obs` with this forecast's entry for its minute ([`Forecast::pooled_at`]), unless it
     /// has one already, shrunk toward `R_t` by the recorded requests behind it and the free
-    /// vehicles that can meet it ([`shrink_forecast`]).
+    /// vehicles that can meet it ([`shrink_forecast`]), and its one-way share
+    /// (`Observation::one_way`).
     pub fn fill(&self, mut obs: Observation) -> Observation {
         if obs.forecast.is_none()
-            && let Some((mut f, evidence)) = self.pooled_at(obs.minute)
+            && let Some((origins, evidence)) = self.pooled(&self.matrices, obs.minute)
         {
+            let mut f = self.scaled(&origins);
             shrink_forecast(
                 &mut f,
                 obs.waiting_requests.as_slice(),
@@ -351,7 +356,7 @@ impl Forecast {
                 obs.free_vehicles.total(),
             );
             obs.forecast = Some(f);
-            obs.one_way = self.one_way_at(obs.minute).map(|x| x as f32);
+            obs.one_way = self.one_way_of(&origins, obs.minute).map(|x| x as f32);
         }
         obs
     }
