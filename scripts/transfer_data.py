@@ -130,40 +130,53 @@ def chicago_north(out: Path) -> None:
     )
 
 
-def manhattan_window(out: Path, name: str, h0: int, h1: int) -> None:
-    src = DATA / "manhattan/nyc_20k.csv"
+MANHATTAN_DAY = DATA / "manhattan/nyc_20k.csv"
+
+
+def manhattan_requests(out: Path, name: str, src: Path, keep) -> int:
+    """The requests of `src` that `keep` returns (a row, perhaps changed, or None to leave it
+    out), in order, written to OUT/NAME.csv; how many."""
     with open(src) as f, open(out / f"{name}.csv", "w", newline="") as g:
         r, w = csv.reader(f), csv.writer(g)
         w.writerow(next(r))
         n = 0
         for row in r:
-            hour = int(row[5][11:13])
-            if h0 <= hour < h1:
-                w.writerow(row)
+            kept = keep(row)
+            if kept is not None:
+                w.writerow(kept)
                 n += 1
+    return n
+
+
+def manhattan_window(out: Path, name: str, h0: int, h1: int) -> None:
+    n = manhattan_requests(
+        out,
+        name,
+        MANHATTAN_DAY,
+        lambda row: row if h0 <= int(row[5][11:13]) < h1 else None,
+    )
     print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00")
 
 
 def manhattan_squeezed(
-    out: Path, name: str, h0: int, h1: int, src: Path = DATA / "manhattan/nyc_20k.csv"
+    out: Path, name: str, h0: int, h1: int, src: Path = MANHATTAN_DAY
 ) -> int:
     """The requests of h0:00-h1:00 with their times squeezed linearly into 08:00-12:00 (to the
     second, rounded down), written to OUT/NAME.csv; how many."""
-    with open(src) as f, open(out / f"{name}.csv", "w", newline="") as g:
-        r, w = csv.reader(f), csv.writer(g)
-        w.writerow(next(r))
-        n = 0
-        for row in r:
-            t = datetime.datetime.strptime(row[5], "%Y-%m-%d %H:%M:%S")
-            s = t.hour * 3600 + t.minute * 60 + t.second
-            if h0 * 3600 <= s < h1 * 3600:
-                squeezed = 8 * 3600 + (s - h0 * 3600) * 4 // (h1 - h0)
-                day = t.replace(hour=0, minute=0, second=0)
-                row[5] = (day + datetime.timedelta(seconds=squeezed)).strftime(
-                    "%Y-%m-%d %H:%M:%S"
-                )
-                w.writerow(row)
-                n += 1
+
+    def squeeze(row):
+        t = datetime.datetime.strptime(row[5], "%Y-%m-%d %H:%M:%S")
+        s = t.hour * 3600 + t.minute * 60 + t.second
+        if not h0 * 3600 <= s < h1 * 3600:
+            return None
+        squeezed = 8 * 3600 + (s - h0 * 3600) * 4 // (h1 - h0)
+        day = t.replace(hour=0, minute=0, second=0)
+        row[5] = (day + datetime.timedelta(seconds=squeezed)).strftime(
+            "%Y-%m-%d %H:%M:%S"
+        )
+        return row
+
+    n = manhattan_requests(out, name, src, squeeze)
     print(f"{name}: {n} requests, {h0:02}:00-{h1:02}:00 squeezed into 08:00-12:00")
     return n
 
