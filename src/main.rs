@@ -190,6 +190,12 @@ struct EvalArgs {
     /// chooses on the scored day's requests so far (auto-today).
     #[arg(long, value_delimiter = ',', num_args = 1..)]
     history: Vec<PathBuf>,
+    /// The forecast's history of a `worlds` or `worlds-tracts` day as an operator's recorded
+    /// days: this many other days of the seed's world, each of the day's size, for t-SAR, MCF,
+    /// the policy's forecast and auto's replays. Default: one day of 1,500 trips (the paper's
+    /// 1% sample, whatever the day's size).
+    #[arg(long)]
+    history_days: Option<usize>,
     /// Trips of the whole chicago-loop day that --trips samples from (the paper's 2019-09-13).
     #[arg(long, default_value_t = chicago::PAPER_DAY_TRIPS)]
     day_trips: usize,
@@ -646,6 +652,17 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
     if a.tsar_training_trips == 0 {
         bail!("--tsar-training-trips must be at least 1 (the forecast's day needs trips)");
     }
+    if let Some(days) = a.history_days {
+        if !matches!(a.scenario.as_str(), "worlds" | "worlds-tracts") {
+            bail!(
+                "--history-days is for worlds and worlds-tracts, which draw their own days; \
+                 a files scenario takes its other days with --history FILE"
+            );
+        }
+        if days == 0 {
+            bail!("--history-days must be at least 1");
+        }
+    }
     let (source, trips, vehicles): (Box<dyn ScenarioSource>, usize, usize) = match a
         .scenario
         .as_str()
@@ -680,7 +697,11 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             if a.trips.is_some() || a.vehicles.is_some() {
                 bail!("{name} draws each day's trips and fleet; leave out --trips and --vehicles");
             }
-            let loaded = scenario::load(name, &data_dir, scenario::Options::default())?;
+            let opts = scenario::Options {
+                history_days: a.history_days,
+                ..scenario::Options::default()
+            };
+            let loaded = scenario::load(name, &data_dir, opts)?;
             for note in &loaded.notes {
                 eprintln!("{note}");
             }
@@ -699,6 +720,7 @@ fn run_eval(mut a: EvalArgs) -> Result<()> {
             let opts = scenario::Options {
                 chicago_day_trips: a.day_trips,
                 training_trips: a.tsar_training_trips,
+                history_days: None,
             };
             let loaded = scenario::load(name, &data_dir, opts)?;
             for note in &loaded.notes {

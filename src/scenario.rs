@@ -67,6 +67,9 @@ pub struct Options {
     pub chicago_day_trips: usize,
     /// Trips of t-SAR's (and MCF's) training sample.
     pub training_trips: usize,
+    /// `worlds` and `worlds-tracts`: the forecast's history is this many other days of each
+    /// seed's world, each of the day's size; `None`: one day of 1,500 trips.
+    pub history_days: Option<usize>,
 }
 
 impl Default for Options {
@@ -74,7 +77,22 @@ impl Default for Options {
         Self {
             chicago_day_trips: chicago::PAPER_DAY_TRIPS,
             training_trips: 1_500,
+            history_days: None,
         }
+    }
+}
+
+/// What a randomized family's forecast comes from.
+fn history_note(days: Option<usize>) -> String {
+    match days {
+        None => "the forecast's history (t-SAR, MCF, the policy's forecast, auto's replays): one \
+                 other day of each seed's world, 1,500 trips"
+            .into(),
+        Some(d) => format!(
+            "the forecast's history (t-SAR, MCF, the policy's forecast, auto's replays): {d} \
+             other day{} of each seed's world, each of the day's size",
+            if d == 1 { "" } else { "s" }
+        ),
     }
 }
 
@@ -111,30 +129,38 @@ pub fn load(name: &str, data_dir: &Path, opts: Options) -> Result<Loaded, Error>
             })
         }
         "worlds" => Ok(Loaded {
-            source: Box::new(WorldsSource::new()),
+            source: Box::new(WorldsSource::new().with_history_days(opts.history_days)),
             default_trips: 1_500,
             default_vehicles: 100,
-            notes: vec![format!(
-                "training worlds: {} cities of 6-16 nodes a side, cells of 0.5-2.5 km, 400-8,000 \
-                 trips a day in a window of 4-24 h, 0.015-0.15 vehicles a trip; each seed draws \
-                 its own trips and fleet",
-                crate::demand::worlds::CITIES
-            )],
+            notes: vec![
+                format!(
+                    "training worlds: {} cities of 6-16 nodes a side, cells of 0.5-2.5 km, \
+                     400-8,000 trips a day in a window of 4-24 h, 0.015-0.15 vehicles a trip; \
+                     each seed draws its own trips and fleet",
+                    crate::demand::worlds::CITIES
+                ),
+                history_note(opts.history_days),
+            ],
         }),
         "worlds-tracts" => {
             let atlas = crate::demand::tracts::atlas(data_dir).map_err(data_err)?;
             let tracts = atlas.tracts.len();
-            let source = WorldsSource::tracts(atlas).map_err(data_err)?;
+            let source = WorldsSource::tracts(atlas)
+                .map_err(data_err)?
+                .with_history_days(opts.history_days);
             Ok(Loaded {
                 source: Box::new(source),
                 default_trips: 1_500,
                 default_vehicles: 100,
-                notes: vec![format!(
-                    "training worlds on tracts: {} boxes of 4-12 km cut from Chicago's {tracts} \
-                     tracts (none overlapping the chicago-north box), the worlds' days and \
-                     fleets; each seed draws its own trips and fleet",
-                    crate::demand::worlds::TRACT_CITIES
-                )],
+                notes: vec![
+                    format!(
+                        "training worlds on tracts: {} boxes of 4-12 km cut from Chicago's \
+                         {tracts} tracts (none overlapping the chicago-north box), the worlds' \
+                         days and fleets; each seed draws its own trips and fleet",
+                        crate::demand::worlds::TRACT_CITIES
+                    ),
+                    history_note(opts.history_days),
+                ],
             })
         }
         "chicago-loop" | "chicago-loop-saturday" | "chicago-loop-tuesday" => {

@@ -149,6 +149,9 @@ impl ScenarioSource for SyntheticSource {
 /// and [`ScenarioSource::fleet`] gives the day's fleet.
 pub struct WorldsSource {
     worlds: Worlds,
+    /// Days of each seed's world the forecast's history holds, each of the day's size
+    /// ([`Worlds::history_day`]); `None`: t-SAR's 1,500-trip day ([`Worlds::forecast_day`]).
+    history_days: Option<usize>,
 }
 
 impl WorldsSource {
@@ -156,6 +159,16 @@ impl WorldsSource {
     pub fn new() -> Self {
         Self {
             worlds: Worlds::new(),
+            history_days: None,
+        }
+    }
+
+    /// The same family with a history of `days` other days of each seed's world, each of the
+    /// day's size, as an operator's recorded days (`None`: the 1,500-trip forecast day).
+    pub fn with_history_days(self, days: Option<usize>) -> Self {
+        Self {
+            history_days: days,
+            ..self
         }
     }
 
@@ -168,6 +181,7 @@ impl WorldsSource {
     ) -> Result<Self, crate::demand::import::Error> {
         Ok(Self {
             worlds: Worlds::tracts(atlas)?,
+            history_days: None,
         })
     }
 }
@@ -188,7 +202,10 @@ impl ScenarioSource for WorldsSource {
     }
 
     fn training_day(&self, seed: u64) -> Scenario {
-        self.worlds.forecast_day(seed)
+        match self.history_days {
+            Some(days) => self.worlds.history_day(seed, days),
+            None => self.worlds.forecast_day(seed),
+        }
     }
 
     fn fleet(&self, seed: u64) -> Option<usize> {

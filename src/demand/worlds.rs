@@ -458,6 +458,20 @@ impl Worlds {
             &format!("{}-city{}-forecast{seed}", self.name(), p.city),
         )
     }
+
+    /// The history an operator would have for day `seed`: `days` other days of the same
+    /// world, each of the day's size, pooled into one (`days` x its trips; t-SAR's forecast
+    /// rescales it to the day). `auto` replays halves of it: with two days or more, each half
+    /// is a day of the scored day's size.
+    pub fn history_day(&self, seed: u64, days: usize) -> Scenario {
+        let p = self.params(seed);
+        self.build(
+            &p,
+            days * p.daily_trips,
+            seed.wrapping_add(FORECAST_DAY_OFFSET),
+            &format!("{}-city{}-history{seed}x{days}", self.name(), p.city),
+        )
+    }
 }
 
 #[cfg(test)]
@@ -585,5 +599,35 @@ mod tests {
         let f = worlds.forecast_day(seed);
         assert!(Arc::ptr_eq(&day.network, &f.network));
         assert_ne!(day.trips(), f.trips());
+    }
+
+    #[test]
+    fn a_history_is_days_of_the_days_size_in_its_window() {
+        let worlds = Worlds::new();
+        let seed = (0..).find(|&s| DayParams::of(s).hours < 12).unwrap();
+        let p = DayParams::of(seed);
+        let day = worlds.day(seed);
+        let history = worlds.history_day(seed, 3);
+        assert!(Arc::ptr_eq(&day.network, &history.network));
+        // Three days of the day's size (each draws its trips, then keeps those in the window).
+        let ratio = history.trips().len() as f64 / day.trips().len() as f64;
+        assert!((2.7..3.3).contains(&ratio), "{ratio}");
+        let (h0, h1) = (p.start_h as f64, (p.start_h + p.hours) as f64);
+        assert!(
+            history
+                .trips()
+                .iter()
+                .all(|t| (h0..h1).contains(&(t.time_s / 3600.0)))
+        );
+        // Other days than the scored one: none of the scored day's trips among them.
+        let key = |t: &crate::demand::Trip| (t.time_s.to_bits(), t.origin, t.destination);
+        let scored: std::collections::HashSet<_> = day.trips().iter().map(key).collect();
+        let shared = history
+            .trips()
+            .iter()
+            .filter(|t| scored.contains(&key(t)))
+            .count();
+        assert!(shared * 100 < history.trips().len(), "{shared} shared");
+        assert_eq!(history.trips(), worlds.history_day(seed, 3).trips());
     }
 }

@@ -685,9 +685,9 @@ pub fn thousands(n: usize) -> String {
 
 impl RebalancerResult {
     /// What `auto` ran, over the seeds: `auto ran rl on 8 of 10 days, mcf on 2 (chosen on the
-    /// history's halves)`, and where the halves hold fewer trips than the scored day on every
-    /// day, their size on the first and what would replay days of the scored size; `None` for
-    /// the other rebalancers.
+    /// history's halves)`, and where the halves hold fewer than nine tenths of the scored day's
+    /// trips on every day, their size on the first and what would replay days of the scored
+    /// size; `None` for the other rebalancers.
     pub fn auto_summary(&self) -> Option<String> {
         if self.name == RebalancerKind::AutoToday.name() {
             return Some(self.auto_today_summary());
@@ -713,14 +713,17 @@ impl RebalancerResult {
                 }
             })
             .collect();
-        // Halves thinner than the scored day on every day: say so, with the first day's sizes.
+        // Halves thinner than the scored day on every day (by more than a tenth: days drawn
+        // alike differ by a few trips): say so, with the first day's sizes.
         let thin = self
             .per_seed
             .iter()
             .filter_map(|s| s.auto.as_ref().map(|c| (c, s.report.requests)))
             .collect::<Vec<_>>();
         let hint = match thin.first() {
-            Some((c, trips)) if c.half_trips > 0 && thin.iter().all(|(c, t)| c.half_trips < *t) => {
+            Some((c, trips))
+                if c.half_trips > 0 && thin.iter().all(|(c, t)| c.half_trips * 10 < t * 9) =>
+            {
                 format!(
                     "; they were thinner days than the scored ones, {} trips on {} vehicles \
                      against {} on the first: a history of two such days or more replays \

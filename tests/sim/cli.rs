@@ -187,6 +187,68 @@ fn the_batched_dispatcher_and_the_training_worlds_run_from_the_cli() {
 }
 
 #[test]
+fn history_days_give_a_worlds_day_a_forecast_from_other_days_of_its_size() {
+    let dir = crate::TestDir::new("fleetrl-cli-history-days");
+    let run = |extra: &[&str]| {
+        let json = dir.join(format!("out{}.json", extra.join("-")));
+        let out = fleetrl()
+            .args([
+                "eval",
+                "--scenario",
+                "worlds",
+                "--seeds",
+                "2",
+                "--first-seed",
+                "5",
+            ])
+            .args(["--rebalancers", "nr,t-sar"])
+            .args(extra)
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{stderr}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let wait = |k: usize| {
+            v["rebalancers"][k]["pickup_wait_min"]["mean"]
+                .as_f64()
+                .unwrap()
+        };
+        (wait(0), wait(1), stderr)
+    };
+    let (nr, tsar, stderr) = run(&[]);
+    assert!(
+        stderr.contains("one other day of each seed's world, 1,500 trips"),
+        "{stderr}"
+    );
+    let (nr2, tsar2, stderr2) = run(&["--history-days", "2"]);
+    assert!(
+        stderr2.contains("2 other days of each seed's world"),
+        "{stderr2}"
+    );
+    assert_eq!(nr, nr2, "the scored days are the same days");
+    assert_ne!(tsar, tsar2, "t-SAR's forecast comes from the other history");
+
+    for (args, want) in [
+        (
+            &["--scenario", "synthetic", "--history-days", "2"][..],
+            "--history-days is for worlds",
+        ),
+        (
+            &["--scenario", "worlds", "--history-days", "0"][..],
+            "at least 1",
+        ),
+    ] {
+        let out = fleetrl().arg("eval").args(args).output().unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}
+
+#[test]
 fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     // 6,400 nodes: 39 MiB of columns, over a 1 MiB routing memory: each drive searches. The
     // run drives 2,000 trips x 2 seeds x 3 rebalancers = 12,000 trips, fewer than 28 a node:

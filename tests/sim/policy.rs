@@ -481,6 +481,12 @@ fn auto_runs_what_the_history_chose_and_the_same_again() {
     }
     let line = full.auto_summary().unwrap();
     assert!(line.ends_with("(chosen on the history's halves)"), "{line}");
+    // Halves a few trips short of the day (two days drawn alike) are days of its size too.
+    for day in &mut full.per_seed {
+        day.auto.as_mut().unwrap().half_trips = day.report.requests * 95 / 100;
+    }
+    let line = full.auto_summary().unwrap();
+    assert!(line.ends_with("(chosen on the history's halves)"), "{line}");
     let b = eval::evaluate(&source, &spec, &|| {}).unwrap();
     let choices = |r: &eval::EvalReport| {
         r.rebalancers[0]
