@@ -286,6 +286,11 @@ pub struct EvalReport {
     /// Whether the dispatcher may send a vehicle on its way to a rebalancing request to a
     /// waiting rider (`--divert-rebalancing`).
     pub divert_rebalancing: bool,
+    /// Trips of the forecast's history a day had (t-SAR's, MCF's and the policy's forecast,
+    /// `auto`'s replays), the mean over the seeds: t-SAR's sample, the paper's 1% (1,500 trips
+    /// by default, of which a worlds day keeps those in its window), a file scenario's
+    /// `--history` days pooled, or `--history-days` days of a worlds day's size.
+    pub history_trips: usize,
     pub wall_s: f64,
     pub rebalancers: Vec<RebalancerResult>,
     /// The first seed's requests with more riders than a vehicle seats (they fail), and the
@@ -624,6 +629,11 @@ pub fn evaluate(
         objective: spec.objective,
         lambda: spec.lambda,
         divert_rebalancing: spec.sim.divert_rebalancing,
+        history_trips: if days.is_empty() {
+            0
+        } else {
+            days.iter().map(|(_, h)| h.trips().len()).sum::<usize>() / days.len()
+        },
         wall_s: start.elapsed().as_secs_f64(),
         rebalancers,
         unseatable: days.first().map_or((0, 0), |(d, _)| {

@@ -216,19 +216,32 @@ fn history_days_give_a_worlds_day_a_forecast_from_other_days_of_its_size() {
                 .as_f64()
                 .unwrap()
         };
-        (wait(0), wait(1), stderr)
+        let days = (
+            v["trips"].as_u64().unwrap(),
+            v["history_trips"].as_u64().unwrap(),
+        );
+        (wait(0), wait(1), days, stderr)
     };
-    let (nr, tsar, stderr) = run(&[]);
+    let (nr, tsar, (trips, history), stderr) = run(&[]);
     assert!(
         stderr.contains("one other day of each seed's world, 1,500 trips"),
         "{stderr}"
     );
-    let (nr2, tsar2, stderr2) = run(&["--history-days", "2"]);
+    // 1,500 drawn, those in the day's window kept.
+    assert!((1..=1_500).contains(&history), "{history}");
+    let (nr2, tsar2, (trips2, history2), stderr2) = run(&["--history-days", "2"]);
     assert!(
         stderr2.contains("2 other days of each seed's world"),
         "{stderr2}"
     );
-    assert_eq!(nr, nr2, "the scored days are the same days");
+    assert_eq!(
+        (nr, trips),
+        (nr2, trips2),
+        "the scored days are the same days"
+    );
+    // Two days of the day's size (each keeps the trips its window holds).
+    let ratio = history2 as f64 / trips as f64;
+    assert!((1.8..2.2).contains(&ratio), "{history2} against {trips}");
     assert_ne!(tsar, tsar2, "t-SAR's forecast comes from the other history");
 
     for (args, want) in [
