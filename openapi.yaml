@@ -114,7 +114,9 @@ paths:
         service area are accepted but not counted (`outside_area`). With the snapshot clock, the
         first snapshot of a new interval triggers that interval's advice (`advice_id`). When that
         decision's inference fails the answer is 500 `inference_failed` but the snapshot is
-        taken, and the interval's next snapshot decides it again.
+        taken, and the interval's next snapshot decides it again. A snapshot older than the
+        latest one taken is refused with 409 `stale_snapshot` (on-demand advice, which keeps no
+        state, takes any time).
       security: [{bearer: []}]
       requestBody:
         required: true
