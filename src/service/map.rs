@@ -191,6 +191,11 @@ impl History {
     pub fn latest(&self) -> Option<&MapAdvice> {
         self.frames.back()
     }
+
+    /// The frame of the advice `advice_id`, the newest first.
+    pub fn frame_of(&self, advice_id: &str) -> Option<&MapAdvice> {
+        self.frames.iter().rev().find(|f| f.advice_id == advice_id)
+    }
 }
 
 /// Every `k`-th item so that at most `max` remain.
@@ -364,9 +369,19 @@ impl App {
                 waiting,
             )
         };
-        let (history, history_from, last) = {
+        // The latest advice before the history: its frame is kept before it becomes the latest
+        // (`note_on_map`), so a poll between the two never shows it without its moves.
+        let latest = self
+            .latest
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        let (history, history_from, frame) = {
             let h = self.map_history.lock().unwrap_or_else(|p| p.into_inner());
-            (h.since(since), h.first_interval(), h.latest().cloned())
+            let frame = latest
+                .as_ref()
+                .and_then(|a| h.frame_of(&a.advice_id).cloned());
+            (h.since(since), h.first_interval(), frame)
         };
         let (points, points_are) = match &self.area.network {
             Some(_) => (Vec::new(), "network"),
@@ -375,27 +390,22 @@ impl App {
         };
         // The latest advice as the history has it; one from before the day's start without
         // its moves.
-        let advice = self
-            .latest
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .as_ref()
-            .map(|a| match last {
-                Some(f) if f.advice_id == a.advice_id => f,
-                _ => MapAdvice {
-                    advice_id: a.advice_id.clone(),
-                    interval: a.interval,
-                    interval_start: a.interval_start,
-                    counts: a.counts.clone(),
-                    requests: a.requests.len(),
-                    free_vehicles: Vec::new(),
-                    waiting_requests: Vec::new(),
-                    moves: Vec::new(),
-                    segments: Vec::new(),
-                    moved: 0,
-                    empty_km: 0.0,
-                },
-            });
+        let advice = latest.as_ref().map(|a| match frame {
+            Some(f) => f,
+            None => MapAdvice {
+                advice_id: a.advice_id.clone(),
+                interval: a.interval,
+                interval_start: a.interval_start,
+                counts: a.counts.clone(),
+                requests: a.requests.len(),
+                free_vehicles: Vec::new(),
+                waiting_requests: Vec::new(),
+                moves: Vec::new(),
+                segments: Vec::new(),
+                moved: 0,
+                empty_km: 0.0,
+            },
+        });
         let interval_s = self.cfg.interval_s();
         let forecast = time
             .map(|t| super::state::interval_index(t, interval_s as f64))
@@ -667,6 +677,10 @@ mod tests {
         let later: Vec<i64> = h.since(Some(96)).iter().map(|f| f.interval).collect();
         assert_eq!(later, vec![97, 98]);
         assert_eq!(h.latest().map(|f| f.interval), Some(98));
+        // An advice's frame by its id, the latest or not; none once it has left the history.
+        assert_eq!(h.frame_of("a97").map(|f| f.interval), Some(97));
+        assert_eq!(h.frame_of("a98").map(|f| f.interval), Some(98));
+        assert!(h.frame_of("a2").is_none());
     }
 
     #[test]

@@ -701,8 +701,9 @@ impl App {
             );
             return Ok(None);
         }
-        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
+        // The map's frame first: the map shows the latest advice with its moves.
         self.note_on_map(obs, &advice);
+        *self.latest.lock().unwrap_or_else(|p| p.into_inner()) = Some(advice.clone());
         match (&self.outbox, self.cfg.target()) {
             (Some(outbox), _) => {
                 if let Some(old) = outbox.push(advice.clone(), &self.metrics) {
