@@ -584,43 +584,32 @@ mod tests {
     }
 
     #[test]
-    fn a_day_keeps_its_window_and_the_forecast_is_another_day() {
+    fn a_day_keeps_its_window_and_its_forecast_and_history_are_other_days() {
         let worlds = Worlds::new();
         let seed = (0..).find(|&s| DayParams::of(s).hours < 12).unwrap();
         let p = DayParams::of(seed);
-        let day = worlds.day(seed);
-        assert_eq!(day.trips(), worlds.day(seed).trips());
         let (h0, h1) = (p.start_h as f64, (p.start_h + p.hours) as f64);
-        assert!(
-            day.trips()
+        let in_window = |d: &Scenario| {
+            d.trips()
                 .iter()
                 .all(|t| (h0..h1).contains(&(t.time_s / 3600.0)))
-        );
+        };
+        let day = worlds.day(seed);
+        assert_eq!(day.trips(), worlds.day(seed).trips());
+        assert!(in_window(&day));
         let f = worlds.forecast_day(seed);
         assert!(Arc::ptr_eq(&day.network, &f.network));
         assert_ne!(day.trips(), f.trips());
-    }
 
-    #[test]
-    fn a_history_is_days_of_the_days_size_in_its_window() {
-        let worlds = Worlds::new();
-        let seed = (0..).find(|&s| DayParams::of(s).hours < 12).unwrap();
-        let p = DayParams::of(seed);
-        let day = worlds.day(seed);
+        // The history: three days of the day's size (each draws its trips, then keeps those
+        // in the window), on its network, in its window.
         let history = worlds.history_day(seed, 3);
         assert!(Arc::ptr_eq(&day.network, &history.network));
-        // Three days of the day's size (each draws its trips, then keeps those in the window).
         let ratio = history.trips().len() as f64 / day.trips().len() as f64;
         assert!((2.7..3.3).contains(&ratio), "{ratio}");
-        let (h0, h1) = (p.start_h as f64, (p.start_h + p.hours) as f64);
-        assert!(
-            history
-                .trips()
-                .iter()
-                .all(|t| (h0..h1).contains(&(t.time_s / 3600.0)))
-        );
+        assert!(in_window(&history));
         // Other days than the scored one: none of the scored day's trips among them.
-        let key = |t: &crate::demand::Trip| (t.time_s.to_bits(), t.origin, t.destination);
+        let key = |t: &Trip| (t.time_s.to_bits(), t.origin, t.destination);
         let scored: std::collections::HashSet<_> = day.trips().iter().map(key).collect();
         let shared = history
             .trips()
