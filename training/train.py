@@ -167,6 +167,8 @@ def parse_args() -> Args:
                 help=f"{help_text} (default: {f.default})",
             )
     args = Args(**vars(parser.parse_args()))
+    for problem in out_of_range(args):
+        parser.error(problem)
     if args.vector_env not in VECTORIZE_MODES:
         parser.error(
             f"--vector-env: {args.vector_env!r} is not one of {', '.join(VECTORIZE_MODES)}"
@@ -188,6 +190,50 @@ def parse_args() -> Args:
             eval_days=2,
         )
     return args
+
+
+# The numbers a run needs in range, each with the flag that sets it and what it must be.
+RANGES = {
+    "trips": (1, None),
+    "vehicles": (1, None),
+    "rebalance_interval_min": (1, None),
+    "cost_lambda": (0, None),
+    "iterations": (1, None),
+    "time_limit_min": (0, None),
+    "env_runners": (0, None),
+    "envs_per_env_runner": (1, None),
+    "train_batch_size": (1, None),
+    "minibatch_size": (1, None),
+    "learner_threads": (1, None),
+    "num_epochs": (1, None),
+    "gamma": (0, 1),
+    "gae_lambda": (0, 1),
+    "entropy_coeff": (0, None),
+    "no_forecast_share": (0, 1),
+    "eval_every": (1, None),
+    "eval_days": (1, None),
+}
+# Numbers that must be above their floor, not at it.
+ABOVE = {"lr", "clip_param"}
+
+
+def out_of_range(args: Args) -> list[str]:
+    """What is wrong with the numbers of ``args``, one line each (empty: nothing)."""
+    problems = []
+    for name, (low, high) in RANGES.items():
+        value, flag = getattr(args, name), FLAGS.get(name, "--" + name.replace("_", "-"))
+        if value < low or (high is not None and value > high):
+            bound = f"at least {low}" if high is None else f"between {low} and {high}"
+            problems.append(f"{flag} {value}: must be {bound}")
+    for name in sorted(ABOVE):
+        if getattr(args, name) <= 0:
+            problems.append(f"--{name.replace('_', '-')} {getattr(args, name)}: must be above 0")
+    if args.minibatch_size > args.train_batch_size:
+        problems.append(
+            f"--minibatch-size {args.minibatch_size}: must be at most --train-batch-size "
+            f"({args.train_batch_size})"
+        )
+    return problems
 
 
 def check_placement(args: Args) -> None:

@@ -307,11 +307,20 @@ pub enum Error {
     NoSeeds,
     #[error("the rl rebalancer needs a policy model (--model FILE.onnx)")]
     NoPolicy,
-    #[error("seed {seed}, {rebalancer}: {source}")]
+    /// The simulation's error is the source, so a chain prints it once: `seed 3, nr:
+    /// invalid configuration: ...`.
+    #[error("seed {seed}, {rebalancer}")]
     Sim {
         seed: u64,
         rebalancer: &'static str,
         source: sim::Error,
+    },
+    #[error("seed {seed}: no request at or before --horizon-min {horizon_min} ({}): {first}", clock(*horizon_min))]
+    NoRequests {
+        seed: u64,
+        horizon_min: u32,
+        /// When the day's first request is, or that it has none.
+        first: String,
     },
     #[error("seed {seed}, {rebalancer}: the run is not its own: {message}")]
     Failed {
@@ -319,6 +328,11 @@ pub enum Error {
         rebalancer: &'static str,
         message: String,
     },
+}
+
+/// `minute` of the day as `HH:MM` (`24:00` and beyond for the minutes past midnight).
+fn clock(minute: u32) -> String {
+    format!("{:02}:{:02}", minute / 60, minute % 60)
 }
 
 /// [`Error::Failed`] when `reb` reports a [`Rebalancer::failure`] after its run.
@@ -526,7 +540,8 @@ pub fn record_day(
 /// Runs every rebalancer on every seed. `progress` is called once per finished run.
 ///
 /// # Errors
-/// [`Error::NoRebalancers`], [`Error::NoSeeds`], or the first simulation error.
+/// [`Error::NoRebalancers`], [`Error::NoSeeds`], [`Error::NoRequests`] where a day has no
+/// request within the horizon, or the first simulation error.
 pub fn evaluate(
     source: &dyn ScenarioSource,
     spec: &EvalSpec,
@@ -549,6 +564,27 @@ pub fn evaluate(
         .par_iter()
         .map(|&s| (source.day(spec.trips, s), source.training_day(s)))
         .collect();
+    for (&seed, (day, _)) in seeds.iter().zip(&days) {
+        let ran = day
+            .trips()
+            .iter()
+            .any(|t| sim::within_horizon(t.time_s, spec.sim.horizon_min));
+        if !ran {
+            return Err(Error::NoRequests {
+                seed,
+                horizon_min: spec.sim.horizon_min,
+                first: day
+                    .trips()
+                    .iter()
+                    .map(|t| sim::activation_minute(t.time_s))
+                    .min()
+                    .map_or_else(
+                        || "the day has none".to_string(),
+                        |m| format!("its first is at {}", clock(m)),
+                    ),
+            });
+        }
+    }
     let jobs: Vec<(usize, usize)> = (0..seeds.len())
         .flat_map(|s| (0..spec.rebalancers.len()).map(move |k| (s, k)))
         .collect();

@@ -147,6 +147,47 @@ fn bad_arguments_are_refused_with_a_clear_message() {
         err.contains("worlds draws each day's trips and fleet"),
         "{err}"
     );
+
+    // A setting the simulator refuses is said once, with the run it stopped.
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--seeds",
+            "1",
+            "--rebalancers",
+            "nr",
+            "--capacity",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("error: seed 0, nr: invalid configuration: capacity must be >= 1"),
+        "{err}"
+    );
+    assert_eq!(err.matches("capacity must be").count(), 1, "{err}");
+
+    // A horizon before the day's first request is refused, not scored as a wait of 0.
+    let out = fleetrl()
+        .args([
+            "eval",
+            "--seeds",
+            "1",
+            "--rebalancers",
+            "nr",
+            "--horizon-min",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("seed 0: no request at or before --horizon-min 0 (00:00): its first is at"),
+        "{err}"
+    );
 }
 
 #[test]

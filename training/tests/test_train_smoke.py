@@ -38,6 +38,28 @@ def test_help_shows_each_options_whole_text():
     assert "--lambda GAE_LAMBDA GAE lambda" in text
 
 
+def test_numbers_out_of_range_are_refused_before_ray_starts(tmp_path):
+    for bad, said in (
+        (["--iterations", "0"], "--iterations 0: must be at least 1"),
+        (["--lambda", "1.5"], "--lambda 1.5: must be between 0 and 1"),
+        (["--lr", "0"], "--lr 0.0: must be above 0"),
+        (["--eval-days", "0"], "--eval-days 0: must be at least 1"),
+        (
+            ["--minibatch-size", "5000"],
+            "--minibatch-size 5000: must be at most --train-batch-size (4000)",
+        ),
+    ):
+        done = subprocess.run(
+            [sys.executable, str(TRAINING / "train.py"), "--out-dir", str(tmp_path), *bad],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 2, (bad, done.stderr[-2000:])
+        assert said in done.stderr, (bad, done.stderr[-2000:])
+    assert not any(tmp_path.iterdir()), "a refused run writes nothing"
+
+
 def test_one_iteration_trains_exports_and_resumes(tmp_path):
     export = tmp_path / "models" / "policy.onnx"
     home = tmp_path / "home"
