@@ -232,6 +232,23 @@ fn auto_choose(c: &mut Criterion) {
             black_box(log.lock().unwrap().len())
         })
     });
+    // `rl-lookahead` and `rl` over the same busy day (`worlds` seed 1,684: 4,926 trips, 160
+    // vehicles, 00:00-18:00): the day, and for the lookahead its checked decisions, each 8
+    // draws run 2 h on both ways from a copy of the run.
+    let worlds = eval::WorldsSource::new();
+    for kind in [eval::RebalancerKind::Rl, eval::RebalancerKind::RlLookahead] {
+        let one = EvalSpec {
+            rebalancers: vec![kind],
+            first_seed: 1_684,
+            ..spec.clone()
+        };
+        g.bench_function(format!("{}_busy_day_4926_trips", kind.name()), |b| {
+            b.iter(|| {
+                let report = eval::evaluate(&worlds, &one, &|| {}).unwrap();
+                black_box(report.rebalancers[0].rebalancing_issued.mean)
+            })
+        });
+    }
     g.finish();
 }
 

@@ -351,6 +351,10 @@ impl DispatcherKind {
 pub trait Dispatcher: Send {
     fn name(&self) -> &'static str;
 
+    /// The same dispatcher in its present state, for a run forked from this one
+    /// ([`crate::sim::Simulator::fork`]).
+    fn boxed_clone(&self) -> Box<dyn Dispatcher>;
+
     /// Assigns free vehicles to `requests` (in arrival order). Must `take` every vehicle it
     /// assigns out of `free` and push one [`Assignment`] per served request onto `out`; the
     /// simulator rejects anything else.
@@ -369,6 +373,10 @@ pub struct GreedyNearest;
 impl Dispatcher for GreedyNearest {
     fn name(&self) -> &'static str {
         "greedy-nearest"
+    }
+
+    fn boxed_clone(&self) -> Box<dyn Dispatcher> {
+        Box::new(*self)
     }
 
     fn dispatch(
@@ -461,6 +469,10 @@ impl Dispatcher for BatchedNearest {
         "batched-nearest"
     }
 
+    fn boxed_clone(&self) -> Box<dyn Dispatcher> {
+        Box::new(self.clone())
+    }
+
     fn dispatch(
         &mut self,
         requests: &[PendingRequest],
@@ -482,6 +494,10 @@ pub struct BruteForceNearest;
 impl Dispatcher for BruteForceNearest {
     fn name(&self) -> &'static str {
         "brute-force-nearest"
+    }
+
+    fn boxed_clone(&self) -> Box<dyn Dispatcher> {
+        Box::new(*self)
     }
 
     fn dispatch(

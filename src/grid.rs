@@ -276,6 +276,7 @@ impl CountGrid {
 
 /// Snaps points to network nodes, preferring a node inside the point's own cell: the nearest
 /// node of the cell when it has any, else the nearest node anywhere.
+#[derive(Clone)]
 pub struct Snapper {
     grid: Grid,
     cell_nodes: Vec<Vec<NodeId>>,

@@ -218,9 +218,12 @@ struct EvalArgs {
     /// rl-prior (the policy's decoder at a = 0: what training starts from),
     /// rl-prior-no-forecast (the same without a forecast), auto (the
     /// policy, unless replays of the history show plus-one, t-sar, mcf or nr better beyond
-    /// their noise; the eval says what it ran) and auto-today (the policy without a forecast,
+    /// their noise; the eval says what it ran), auto-today (the policy without a forecast,
     /// unless replays of the day's requests so far, every 3 h from its first, show plus-one or
-    /// nr better: auto where there are no other days). A file scenario without --history
+    /// nr better: auto where there are no other days) and rl-lookahead (the policy, each of
+    /// its decisions where the fleet is at least 60 % busy checked by running the day on for
+    /// 2 h from now on 4 draws of the forecast, with its requests and without: none where none
+    /// waits riders less; eval only, not served; needs a history). A file scenario without --history
     /// runs rl, rl-prior and auto as rl-no-forecast, rl-prior-no-forecast and auto-today.
     /// Default:
     /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither

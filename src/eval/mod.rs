@@ -6,6 +6,7 @@
 //! Seeds x rebalancers run in parallel on rayon's pool.
 
 mod auto;
+pub mod lookahead;
 
 use crate::demand::Scenario;
 pub use crate::demand::source::{
@@ -57,11 +58,14 @@ pub enum RebalancerKind {
     /// The decoder at `a = 0` without a forecast (`R_t` in its place): `rl-prior` where there
     /// are no other days.
     RlPriorNoForecast,
+    /// The learned policy, each decision checked against no requests by running the day on
+    /// under the forecast ([`lookahead`]).
+    RlLookahead,
 }
 
 impl RebalancerKind {
     /// Every rebalancer `--rebalancers` accepts.
-    pub const KNOWN: [RebalancerKind; 13] = [
+    pub const KNOWN: [RebalancerKind; 14] = [
         Self::Nr,
         Self::Rr,
         Self::SarStar,
@@ -75,6 +79,7 @@ impl RebalancerKind {
         Self::RlNoForecast,
         Self::AutoToday,
         Self::RlPriorNoForecast,
+        Self::RlLookahead,
     ];
 
     /// The baselines: every rebalancer but the learned ones.
@@ -88,13 +93,16 @@ impl RebalancerKind {
     pub fn needs_policy(self) -> bool {
         matches!(
             self,
-            Self::Rl | Self::RlNoForecast | Self::Auto | Self::AutoToday
+            Self::Rl | Self::RlNoForecast | Self::Auto | Self::AutoToday | Self::RlLookahead
         )
     }
 
     /// Whether it needs a forecast from other days (a file scenario's `--history`).
     pub fn needs_history(self) -> bool {
-        matches!(self, Self::TSar | Self::Mcf | Self::Auto)
+        matches!(
+            self,
+            Self::TSar | Self::Mcf | Self::Auto | Self::RlLookahead
+        )
     }
 
     pub fn name(self) -> &'static str {
@@ -112,6 +120,7 @@ impl RebalancerKind {
             Self::RlNoForecast => "rl-no-forecast",
             Self::AutoToday => "auto-today",
             Self::RlPriorNoForecast => "rl-prior-no-forecast",
+            Self::RlLookahead => "rl-lookahead",
         }
     }
 
@@ -131,6 +140,7 @@ impl RebalancerKind {
             Self::RlNoForecast => "RL-noF",
             Self::AutoToday => "auto-today",
             Self::RlPriorNoForecast => "RL-prior-noF",
+            Self::RlLookahead => "RL-look",
         }
     }
 }
@@ -221,6 +231,9 @@ pub struct SeedResult {
     /// What `auto-today` chose at each of its choices over the day, and why.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub auto_today: Vec<TodayChoice>,
+    /// What `rl-lookahead`'s checks did over the day.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lookahead: Option<lookahead::LookaheadLog>,
     #[serde(flatten)]
     pub report: RunReport,
 }
@@ -382,6 +395,7 @@ fn build(
                 .rescaled_for(training.trips().len(), day.trips().len()),
         ),
         RebalancerKind::Auto => unreachable!("auto runs its choice, resolved by `choose` first"),
+        RebalancerKind::RlLookahead => unreachable!("rl-lookahead runs by `lookahead::run`"),
         RebalancerKind::AutoToday => {
             unreachable!("auto-today chooses as the day goes, resolved to an `AutoToday`")
         }
@@ -593,12 +607,18 @@ pub fn evaluate(
         .map(|&(s, k)| {
             let kind = spec.rebalancers[k];
             let (day, training) = &days[s];
+            if kind == RebalancerKind::RlLookahead {
+                let out = lookahead::run_day(source, spec, (day, training), seeds[s]);
+                progress();
+                return out;
+            }
             let out = resolve(kind, source, spec, (day, training), seeds[s]).and_then(|mut r| {
                 simulator(source, spec, day, seeds[s])
                     .and_then(|mut sim| sim.run(r.rebalancer.as_mut()))
                     .map(|report| SeedResult {
                         seed: seeds[s],
                         auto: r.auto,
+                        lookahead: None,
                         auto_today: r.today.map_or_else(Vec::new, |log| {
                             std::mem::take(&mut *log.lock().unwrap_or_else(|p| p.into_inner()))
                         }),
@@ -737,6 +757,9 @@ impl RebalancerResult {
     pub fn auto_summary(&self) -> Option<String> {
         if self.name == RebalancerKind::AutoToday.name() {
             return Some(self.auto_today_summary());
+        }
+        if self.name == RebalancerKind::RlLookahead.name() {
+            return Some(lookahead::summary(&self.per_seed));
         }
         let picks: Vec<RebalancerKind> = self
             .per_seed

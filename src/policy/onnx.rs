@@ -425,6 +425,7 @@ pub fn model_id(path: &Path, bytes: &[u8]) -> String {
 /// RL: the ONNX policy as a rebalancer. An inference failure (which [`OnnxPolicy::load`]'s
 /// check makes unlikely) issues no requests for that step and is counted in
 /// [`failures`](Self::failures).
+#[derive(Clone)]
 pub struct LearnedRebalancer {
     policy: Arc<OnnxPolicy>,
     forecast: Option<Forecast>,

@@ -43,6 +43,7 @@ use crate::rng::SimRng;
 
 mod divert;
 mod event;
+mod fork;
 pub use event::{Event, RequestKind, RequestStatus, VehicleStatus, WaitingRequest};
 
 /// Parameters of a run; the defaults are the paper's.
@@ -419,6 +420,11 @@ impl Simulator {
             self.fleet.leg_target[v] = node;
         }
         Ok(())
+    }
+
+    /// The random choices of the run (the rebalancer's, in [`run`](Self::run)).
+    pub fn rng_mut(&mut self) -> &mut SimRng {
+        &mut self.rng
     }
 
     pub fn config(&self) -> &Config {

@@ -4,6 +4,7 @@
 mod architecture;
 mod chicago;
 mod cli;
+mod fork;
 mod import;
 mod known_answers;
 mod ordering;

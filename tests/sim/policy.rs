@@ -2,7 +2,7 @@
 //! found through ORT_DYLIB_PATH, else the copy `scripts/setup-ort` keeps in ~/.cache/fleetrl): parity with the Python side,
 //! refusal of bad model files, and the `rl` rebalancer in an evaluation.
 
-use fleetrl::eval::{self, EvalSpec, RebalancerKind, SyntheticSource};
+use fleetrl::eval::{self, EvalSpec, RebalancerKind, SyntheticSource, WorldsSource};
 use fleetrl::policy::{self, OnnxPolicy, onnx::Error};
 use fleetrl::sim::Config;
 use std::path::{Path, PathBuf};
@@ -359,7 +359,6 @@ fn a_training_day_shows_t_sars_forecast_unless_it_goes_without() {
 #[test]
 fn skipping_quiet_steps_changes_nothing_but_the_steps_the_policy_sees() {
     use fleetrl::demand::worlds::DayParams;
-    use fleetrl::eval::WorldsSource;
     use fleetrl::policy::{Episode, EpisodeSpec};
     let source = WorldsSource::new();
     // A partial day that starts late: hours of nothing before its first request.
@@ -611,4 +610,57 @@ fn auto_today_chooses_on_the_days_requests_so_far_and_runs_its_choice() {
             .collect::<Vec<_>>()
     };
     assert_eq!(log(&a), log(&b));
+}
+
+#[test]
+fn rl_lookahead_checks_the_policy_where_the_fleet_is_busy_and_is_the_policy_elsewhere() {
+    use RebalancerKind::{Rl, RlLookahead};
+    let policy = Arc::new(load(&repo("models/policy.onnx")).unwrap());
+    let spec = |vehicles: usize, first_seed: u64, seeds: u32| EvalSpec {
+        trips: 800,
+        rebalancers: vec![Rl, RlLookahead],
+        seeds,
+        first_seed,
+        sim: Config {
+            vehicles,
+            rebalance_interval_min: 30,
+            ..Config::default()
+        },
+        rr_max_requests: None,
+        objective: fleetrl::metrics::Objective::Pickup,
+        lambda: 0.0,
+        policy: Some(Arc::clone(&policy)),
+        dispatcher: fleetrl::dispatch::DispatcherKind::default(),
+    };
+    // A validation day whose fleet (160 vehicles, 4,926 trips) is busy all afternoon: several
+    // of the policy's decisions are checked, and some held.
+    let worlds = WorldsSource::new();
+    let busy = eval::evaluate(&worlds, &spec(0, 1684, 1), &|| {}).unwrap();
+    let (rl, look) = (&busy.rebalancers[0], &busy.rebalancers[1]);
+    assert_eq!(look.name, "rl-lookahead");
+    let log = look.per_seed[0]
+        .lookahead
+        .expect("rl-lookahead says what it checked");
+    assert!(
+        log.held <= log.checked && log.checked < log.decisions,
+        "{log:?}"
+    );
+    assert!(log.held > 0, "{log:?}");
+    assert!(look.rebalancing_issued.mean < rl.rebalancing_issued.mean);
+    assert!(rl.per_seed[0].lookahead.is_none());
+    let again = eval::evaluate(&worlds, &spec(0, 1684, 1), &|| {}).unwrap();
+    assert_eq!(
+        look.per_seed[0].report,
+        again.rebalancers[1].per_seed[0].report
+    );
+    // An ample fleet is never 60 % busy: nothing is checked, and the day is the policy's.
+    let ample = eval::evaluate(&small_city(800), &spec(150, 0, 2), &|| {}).unwrap();
+    for (rl, look) in ample.rebalancers[0]
+        .per_seed
+        .iter()
+        .zip(&ample.rebalancers[1].per_seed)
+    {
+        assert_eq!(look.lookahead.unwrap().checked, 0);
+        assert_eq!(rl.report, look.report, "seed {}", rl.seed);
+    }
 }
