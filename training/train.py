@@ -198,6 +198,8 @@ RANGES = {
     "vehicles": (1, None),
     "rebalance_interval_min": (1, None),
     "cost_lambda": (0, None),
+    # 0 holds the weights (a run that only exports what it was started from).
+    "lr": (0, None),
     "iterations": (1, None),
     "time_limit_min": (0, None),
     "env_runners": (0, None),
@@ -214,7 +216,7 @@ RANGES = {
     "eval_days": (1, None),
 }
 # Numbers that must be above their floor, not at it.
-ABOVE = {"lr", "clip_param"}
+ABOVE = {"clip_param"}
 
 
 def out_of_range(args: Args) -> list[str]:

@@ -42,7 +42,8 @@ def test_numbers_out_of_range_are_refused_before_ray_starts(tmp_path):
     for bad, said in (
         (["--iterations", "0"], "--iterations 0: must be at least 1"),
         (["--lambda", "1.5"], "--lambda 1.5: must be between 0 and 1"),
-        (["--lr", "0"], "--lr 0.0: must be above 0"),
+        (["--lr=-1e-4"], "--lr -0.0001: must be at least 0"),
+        (["--clip-param", "0"], "--clip-param 0.0: must be above 0"),
         (["--eval-days", "0"], "--eval-days 0: must be at least 1"),
         (
             ["--minibatch-size", "5000"],
