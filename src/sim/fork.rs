@@ -14,7 +14,8 @@ impl Simulator {
     /// instead of the day's (a forecast of them: the future it must not see), and whose random
     /// choices come from `seed`. The requests that have arrived, the fleet, its legs and the
     /// dispatcher are this run's. Used to look ahead: apply a candidate action to the copy and
-    /// run it on. Trips of `future` at or before the current minute are left out.
+    /// run it on. Trips of `future` at or before the current minute are left out; the rest
+    /// arrive in time order, whatever their order in `future`.
     ///
     /// # Errors
     /// [`Error::NoActionPending`] unless an observation awaits its action.
@@ -25,22 +26,17 @@ impl Simulator {
         let arrived = self.next_trip;
         let mut req = Requests::default();
         for r in 0..arrived {
-            let at = req.push(
-                self.req.kind[r],
-                self.req.time_s[r],
-                self.req.origin[r],
-                self.req.destination[r],
-                self.req.passengers[r],
-            ) as usize;
-            req.status[at] = self.req.status[r];
-            req.vehicle[at] = self.req.vehicle[r];
-            req.wait_min[at] = self.req.wait_min[r];
-            req.pickup_s[at] = self.req.pickup_s[r];
+            req.push_copy(&self.req, r);
         }
-        for t in future.iter().filter(|t| {
-            activation_minute(t.time_s) > self.minute
-                && within_horizon(t.time_s, self.cfg.horizon_min)
-        }) {
+        let mut coming: Vec<&Trip> = (future.iter())
+            .filter(|t| {
+                activation_minute(t.time_s) > self.minute
+                    && within_horizon(t.time_s, self.cfg.horizon_min)
+            })
+            .collect();
+        // Arrivals are taken in time order (a stable sort: equal times keep their order).
+        coming.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        for t in coming {
             req.push(
                 RequestKind::Customer,
                 t.time_s,
@@ -52,17 +48,7 @@ impl Simulator {
         let trips = req.kind.len();
         // Rebalancing requests follow the customers: their indices move by the difference.
         for r in self.trips..self.req.kind.len() {
-            let at = req.push(
-                self.req.kind[r],
-                self.req.time_s[r],
-                self.req.origin[r],
-                self.req.destination[r],
-                self.req.passengers[r],
-            ) as usize;
-            req.status[at] = self.req.status[r];
-            req.vehicle[at] = self.req.vehicle[r];
-            req.wait_min[at] = self.req.wait_min[r];
-            req.pickup_s[at] = self.req.pickup_s[r];
+            req.push_copy(&self.req, r);
         }
         let moved = |r: u32| -> u32 {
             if r == NONE || (r as usize) < self.trips {
@@ -135,5 +121,22 @@ impl Simulator {
             }
         }
         cost
+    }
+}
+
+impl Requests {
+    /// Appends request `r` of `from` as it stands (its status, vehicle and waits).
+    fn push_copy(&mut self, from: &Requests, r: usize) {
+        let at = self.push(
+            from.kind[r],
+            from.time_s[r],
+            from.origin[r],
+            from.destination[r],
+            from.passengers[r],
+        ) as usize;
+        self.status[at] = from.status[r];
+        self.vehicle[at] = from.vehicle[r];
+        self.wait_min[at] = from.wait_min[r];
+        self.pickup_s[at] = from.pickup_s[r];
     }
 }

@@ -108,18 +108,21 @@ fn a_fork_runs_the_future_it_is_given_and_leaves_the_run_as_it_was() {
     );
     // Twice the future: every request still ends, and the rebalancing requests issued before
     // the fork (their indices moved past the new customers) are served or expire.
-    let doubled: Vec<Trip> = {
-        let mut d: Vec<Trip> = later.iter().chain(&later).copied().collect();
-        d.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
-        d
+    // Given out of time order: the copy takes them in time order.
+    let doubled: Vec<Trip> = later.iter().chain(&later).copied().collect();
+    let run_from = |future: &[Trip]| {
+        let mut copy = sim.fork(future, 1).unwrap();
+        run_on(
+            &mut copy,
+            &mut FixedNodes { nodes: reb.nodes },
+            RebalanceAction::None,
+        );
+        copy.report()
     };
-    let mut busy = sim.fork(&doubled, 1).unwrap();
-    run_on(
-        &mut busy,
-        &mut FixedNodes { nodes: reb.nodes },
-        RebalanceAction::None,
-    );
-    let crowded = busy.report();
+    let crowded = run_from(&doubled);
+    let mut sorted = doubled.clone();
+    sorted.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+    assert_eq!(run_from(&sorted), crowded);
     assert_eq!(crowded.requests, quiet.requests + doubled.len());
     assert_eq!(crowded.served + crowded.failed, crowded.requests);
     assert!(crowded.pickup_cost_passenger_min > quiet.pickup_cost_passenger_min);
