@@ -2,8 +2,8 @@
 //! a rebalancer that looks ahead runs on (`rl-lookahead`, [`crate::eval::lookahead`]).
 
 use super::{
-    Config, Error, NONE, RequestKind, Requests, SimRng, Simulator, VehicleStatus,
-    activation_minute, within_horizon,
+    Config, Error, NONE, RequestKind, Requests, SimRng, Simulator, activation_minute,
+    within_horizon,
 };
 use crate::demand::Trip;
 use rand::SeedableRng;
@@ -105,22 +105,8 @@ impl Simulator {
     /// failed, and those still open (waiting, or a vehicle on its way) up to now. O(waiting +
     /// fleet).
     pub fn pickup_cost_so_far(&self) -> f64 {
-        let now_s = self.minute as f64 * 60.0;
-        let open = |r: usize| self.req.passengers[r] as f64 * (now_s - self.req.time_s[r]) / 60.0;
-        let mut cost = self.counters.pickup_cost;
-        for &r in &self.waiting {
-            if self.req.kind[r as usize] == RequestKind::Customer {
-                cost += open(r as usize);
-            }
-        }
-        for v in 0..self.cfg.vehicles {
-            if self.fleet.status[v] == VehicleStatus::ToPickup
-                && self.req.kind[self.fleet.request[v] as usize] == RequestKind::Customer
-            {
-                cost += open(self.fleet.request[v] as usize);
-            }
-        }
-        cost
+        // Request times are never negative: from 0, each open request counts from its own.
+        self.counters.pickup_cost + self.open_pickup_cost(0.0, f64::from(self.minute) * 60.0)
     }
 }
 

@@ -692,11 +692,19 @@ impl Simulator {
     /// the requests still open (waiting, or a vehicle on its way) up to `now_s`. Starts the next
     /// interval at `now_s`. O(waiting + fleet).
     fn take_interval_pickup_cost(&mut self, now_s: f64) -> f64 {
-        let from = self.interval_start_s;
+        let cost = std::mem::take(&mut self.interval_pickup_closed)
+            + self.open_pickup_cost(self.interval_start_s, now_s);
+        self.interval_start_s = now_s;
+        cost
+    }
+
+    /// The pick-up wait in `[from_s, now_s]` of the customers still open at `now_s`: waiting,
+    /// or a vehicle on its way to them. O(waiting + fleet).
+    fn open_pickup_cost(&self, from_s: f64, now_s: f64) -> f64 {
         let open = |r: usize| {
-            self.req.passengers[r] as f64 * (now_s - self.req.time_s[r].max(from)) / 60.0
+            self.req.passengers[r] as f64 * (now_s - self.req.time_s[r].max(from_s)) / 60.0
         };
-        let mut cost = std::mem::take(&mut self.interval_pickup_closed);
+        let mut cost = 0.0;
         for &r in &self.waiting {
             if self.req.kind[r as usize] == RequestKind::Customer {
                 cost += open(r as usize);
@@ -709,7 +717,6 @@ impl Simulator {
                 cost += open(self.fleet.request[v] as usize);
             }
         }
-        self.interval_start_s = now_s;
         cost
     }
 
