@@ -33,6 +33,19 @@ pub const AUTO_JITTER_S: f64 = 900.0;
 /// Standard errors by which a baseline must beat the policy on the history to replace it.
 pub const AUTO_Z: f64 = 3.0;
 
+/// `t` moved in time by up to [`AUTO_JITTER_S`] either way, kept in `[lo, hi]`: a trip drawn
+/// again to fill a day (`auto`'s replays, `rl-lookahead`'s draws of the forecast).
+pub(super) fn jittered(
+    mut t: crate::demand::Trip,
+    lo: f64,
+    hi: f64,
+    rng: &mut SimRng,
+) -> crate::demand::Trip {
+    use rand::RngExt;
+    t.time_s = (t.time_s + rng.random_range(-AUTO_JITTER_S..AUTO_JITTER_S)).clamp(lo, hi);
+    t
+}
+
 /// The rebalancers `auto-today` chooses among, ties to the earlier: those that need no other
 /// day, the policy first.
 pub const AUTO_TODAY_CANDIDATES: [RebalancerKind; 3] = [
@@ -357,10 +370,12 @@ fn replay_scores(
             let mut draw = |from: &[crate::demand::Trip]| {
                 let mut out: Vec<_> = from[..m.min(from.len())].to_vec();
                 while out.len() < m {
-                    let mut t = from[rng.random_range(0..from.len())];
-                    t.time_s =
-                        (t.time_s + rng.random_range(-AUTO_JITTER_S..AUTO_JITTER_S)).clamp(lo, hi);
-                    out.push(t);
+                    out.push(jittered(
+                        from[rng.random_range(0..from.len())],
+                        lo,
+                        hi,
+                        &mut rng,
+                    ));
                 }
                 day_of(out)
             };

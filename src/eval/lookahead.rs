@@ -83,12 +83,10 @@ fn forecast_draw(
         return pool;
     }
     let n = (scale * pool.len() as f64).round() as usize;
-    let jitter = super::auto::AUTO_JITTER_S;
     let mut out: Vec<Trip> = (0..n)
         .map(|_| {
-            let mut c = pool[rng.random_range(0..pool.len())];
-            c.time_s = (c.time_s + rng.random_range(-jitter..jitter)).clamp(from_s + 60.0, to_s);
-            c
+            let t = pool[rng.random_range(0..pool.len())];
+            super::auto::jittered(t, from_s + 60.0, to_s, rng)
         })
         .collect();
     out.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
