@@ -222,8 +222,9 @@ struct EvalArgs {
     /// unless replays of the day's requests so far, every 3 h from its first, show plus-one or
     /// nr better: auto where there are no other days) and rl-lookahead (the policy, each of
     /// its decisions where the fleet is at least 60 % busy checked by running the day on for
-    /// 2 h from now on 4 draws of the forecast, with its requests and without: none where none
-    /// waits riders less; eval only, not served; needs a history). A file scenario without --history
+    /// 2 h from now on 8 draws of the forecast, with its requests and without: none where none
+    /// waits riders less by more than a standard error of the draws; eval only, not served;
+    /// needs a history). A file scenario without --history
     /// runs rl, rl-prior and auto as rl-no-forecast, rl-prior-no-forecast and auto-today.
     /// Default:
     /// nr,rr,sar-star,t-sar,plus-one,mcf,mcf-oracle,rl,auto; when ONNX Runtime is neither
