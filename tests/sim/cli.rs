@@ -13,6 +13,13 @@ fn stdout_of(cmd: &mut Command) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// Runs `fleetrl` with `args`, asserts it failed, returns its stderr.
+fn refusal(args: &[&str]) -> String {
+    let out = fleetrl().args(args).output().unwrap();
+    assert!(!out.status.success(), "{args:?} ran");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 fn fleetrl() -> Command {
     Command::new(env!("CARGO_BIN_EXE_fleetrl"))
 }
@@ -96,73 +103,36 @@ fn eval_prints_the_table_and_writes_json_and_a_png() {
 
 #[test]
 fn bad_arguments_are_refused_with_a_clear_message() {
-    let out = fleetrl()
-        .args(["eval", "--rebalancers", "nr,magic"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&["eval", "--rebalancers", "nr,magic"]);
     assert!(err.contains("unknown rebalancer \"magic\""), "{err}");
 
-    let out = fleetrl()
-        .args(["eval", "--scenario", "atlantis"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown scenario"));
+    let err = refusal(&["eval", "--scenario", "atlantis"]);
+    assert!(err.contains("unknown scenario"), "{err}");
 
-    let out = fleetrl().args(["eval", "--lambda=-1"]).output().unwrap();
-    assert!(!out.status.success());
+    let err = refusal(&["eval", "--lambda=-1"]);
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("--lambda must be a non-negative number")
+        err.contains("--lambda must be a non-negative number"),
+        "{err}"
     );
 
-    let out = fleetrl().args(["eval", "--grid", "5by5"]).output().unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("NXxNY"));
+    let err = refusal(&["eval", "--grid", "5by5"]);
+    assert!(err.contains("NXxNY"), "{err}");
 
-    let out = fleetrl()
-        .args(["eval", "--objective", "fastest"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&["eval", "--objective", "fastest"]);
     assert!(err.contains("known: pickup, assignment"), "{err}");
 
-    let out = fleetrl()
-        .args(["eval", "--dispatcher", "auction"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&["eval", "--dispatcher", "auction"]);
     assert!(err.contains("known: greedy, batched"), "{err}");
 
-    let out = fleetrl()
-        .args(["eval", "--scenario", "worlds", "--vehicles", "50"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&["eval", "--scenario", "worlds", "--vehicles", "50"]);
     assert!(
         err.contains("worlds draws each day's trips and fleet"),
         "{err}"
     );
 
+    let one_nr_day = ["eval", "--seeds", "1", "--rebalancers", "nr"];
     // A setting the simulator refuses is said once, with the run it stopped.
-    let out = fleetrl()
-        .args([
-            "eval",
-            "--seeds",
-            "1",
-            "--rebalancers",
-            "nr",
-            "--capacity",
-            "0",
-        ])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&[&one_nr_day[..], &["--capacity", "0"]].concat());
     assert!(
         err.contains("error: seed 0, nr: invalid configuration: capacity must be >= 1"),
         "{err}"
@@ -170,20 +140,7 @@ fn bad_arguments_are_refused_with_a_clear_message() {
     assert_eq!(err.matches("capacity must be").count(), 1, "{err}");
 
     // A horizon before the day's first request is refused, not scored as a wait of 0.
-    let out = fleetrl()
-        .args([
-            "eval",
-            "--seeds",
-            "1",
-            "--rebalancers",
-            "nr",
-            "--horizon-min",
-            "0",
-        ])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refusal(&[&one_nr_day[..], &["--horizon-min", "0"]].concat());
     assert!(
         err.contains("seed 0: no request at or before --horizon-min 0 (00:00): its first is at"),
         "{err}"
@@ -295,9 +252,7 @@ fn history_days_give_a_worlds_day_a_forecast_from_other_days_of_its_size() {
             "at least 1",
         ),
     ] {
-        let out = fleetrl().arg("eval").args(args).output().unwrap();
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = refusal(&[&["eval"][..], args].concat());
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
@@ -359,31 +314,17 @@ fn a_network_over_its_routing_memory_or_a_short_run_searches_the_same_day() {
     assert_eq!(kept, short);
     assert_eq!(kept, searched);
 
-    let out = fleetrl()
-        .args(["eval", "--routing", "fastest"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
+    let err = refusal(&["eval", "--routing", "fastest"]);
+    assert!(err.contains("known: auto, columns, search"), "{err}");
+    let err = refusal(&["eval", "--routing-memory-mb", "0"]);
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("known: auto, columns, search"),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        err.contains("--routing-memory-mb must be at least 1"),
+        "{err}"
     );
-    let out = fleetrl()
-        .args(["eval", "--routing-memory-mb", "0"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
+    let err = refusal(&["eval", "--routing-memory-mb", &u64::MAX.to_string()]);
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("--routing-memory-mb must be at least 1")
-    );
-    let out = fleetrl()
-        .args(["eval", "--routing-memory-mb", &u64::MAX.to_string()])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("a number of MiB this machine can address")
+        err.contains("a number of MiB this machine can address"),
+        "{err}"
     );
 }
 
@@ -566,12 +507,11 @@ fn eval_runs_on_an_operators_own_files_and_reports_bad_rows() {
         String::from_utf8_lossy(&drawn.stderr)
     );
 
-    let out = fleetrl()
-        .args(["eval", "--scenario", "files", "--trips", "no-such-file.csv"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("neither a number nor an existing file"));
+    let err = refusal(&["eval", "--scenario", "files", "--trips", "no-such-file.csv"]);
+    assert!(
+        err.contains("neither a number nor an existing file"),
+        "{err}"
+    );
 
     // A file none of whose rows is usable: refused, its cause said once.
     let dir = crate::TestDir::new("cli-bad-rows");
