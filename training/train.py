@@ -149,11 +149,16 @@ class Args:
 FLAGS = {"gae_lambda": "--lambda"}
 
 
+def flag_of(name: str) -> str:
+    """The command-line flag of the ``Args`` field ``name``."""
+    return FLAGS.get(name, "--" + name.replace("_", "-"))
+
+
 def parse_args() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     docs = field_docs(Args)
     for f in dataclasses.fields(Args):
-        name = FLAGS.get(f.name, "--" + f.name.replace("_", "-"))
+        name = flag_of(f.name)
         help_text = docs.get(f.name, "").replace("%", "%%")  # argparse %-formats help
         if f.type == "bool":
             parser.add_argument(name, dest=f.name, action="store_true", help=help_text)
@@ -223,13 +228,13 @@ def out_of_range(args: Args) -> list[str]:
     """What is wrong with the numbers of ``args``, one line each (empty: nothing)."""
     problems = []
     for name, (low, high) in RANGES.items():
-        value, flag = getattr(args, name), FLAGS.get(name, "--" + name.replace("_", "-"))
+        value = getattr(args, name)
         if value < low or (high is not None and value > high):
             bound = f"at least {low}" if high is None else f"between {low} and {high}"
-            problems.append(f"{flag} {value}: must be {bound}")
+            problems.append(f"{flag_of(name)} {value}: must be {bound}")
     for name in sorted(ABOVE):
         if getattr(args, name) <= 0:
-            problems.append(f"--{name.replace('_', '-')} {getattr(args, name)}: must be above 0")
+            problems.append(f"{flag_of(name)} {getattr(args, name)}: must be above 0")
     if args.minibatch_size > args.train_batch_size:
         problems.append(
             f"--minibatch-size {args.minibatch_size}: must be at most --train-batch-size "
