@@ -9,18 +9,17 @@
 //! looking ahead where the fleet is busy").
 
 use super::{
-    Error, EvalSpec, RebalancerKind, ScenarioSource, SeedResult, check_run, simulator, thousands,
+    Error, EvalSpec, RebalancerKind, ScenarioSource, SeedResult, check_run, learned_with_forecast,
+    simulator, thousands,
 };
 use crate::demand::{Scenario, Trip};
 use crate::metrics::RunReport;
 use crate::policy::onnx::LearnedRebalancer;
-use crate::rebalance::Forecast;
 use crate::rebalance::{RebalanceAction, Rebalancer};
 use crate::rng::SimRng;
 use crate::sim::{self, Simulator};
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
-use std::sync::Arc;
 
 /// How far and how often a decision looks ahead.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -197,11 +196,7 @@ pub(super) fn run_day(
     seed: u64,
 ) -> Result<SeedResult, Error> {
     let kind = RebalancerKind::RlLookahead;
-    let interval = spec.sim.rebalance_interval_min;
-    let mut policy = LearnedRebalancer::new(Arc::clone(
-        spec.policy.as_ref().expect("checked by evaluate"),
-    ))
-    .with_forecast(Forecast::from_day(training, day, interval));
+    let mut policy = learned_with_forecast(day, training, spec);
     let (report, log) = simulator(source, spec, day, seed)
         .and_then(|mut sim| {
             run(

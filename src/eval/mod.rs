@@ -381,12 +381,7 @@ fn build(
             ..Default::default()
         }),
         RebalancerKind::RlPriorNoForecast => Box::new(PriorRebalancer::default()),
-        RebalancerKind::Rl => Box::new(
-            LearnedRebalancer::new(Arc::clone(
-                spec.policy.as_ref().expect("checked by evaluate"),
-            ))
-            .with_forecast(Forecast::from_day(training, day, interval)),
-        ),
+        RebalancerKind::Rl => Box::new(learned_with_forecast(day, training, spec)),
         RebalancerKind::RlNoForecast => Box::new(LearnedRebalancer::new(Arc::clone(
             spec.policy.as_ref().expect("checked by evaluate"),
         ))),
@@ -400,6 +395,23 @@ fn build(
             unreachable!("auto-today chooses as the day goes, resolved to an `AutoToday`")
         }
     }
+}
+
+/// `rl`: the spec's policy shown the forecast from `training` for `day` (also what
+/// `rl-lookahead` runs and checks).
+fn learned_with_forecast(
+    day: &Scenario,
+    training: &Scenario,
+    spec: &EvalSpec,
+) -> LearnedRebalancer {
+    LearnedRebalancer::new(Arc::clone(
+        spec.policy.as_ref().expect("checked by evaluate"),
+    ))
+    .with_forecast(Forecast::from_day(
+        training,
+        day,
+        spec.sim.rebalance_interval_min,
+    ))
 }
 
 /// A rebalancer for one run, and where it says what it chose.
