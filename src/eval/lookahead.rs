@@ -1,8 +1,10 @@
 //! `rl-lookahead`: the learned policy, each of its decisions checked where the fleet is busy
 //! by running the day on from now, twice: with the policy's requests and with none. Each copy
-//! of the run ([`Simulator::fork`]) has the fleet, the legs and the waiting riders as they
-//! are, and a draw of the forecast's trips of the next [`LookaheadSpec::horizon_min`] in place
-//! of the day's (the future it must not see); the policy decides after, in both. The requests
+//! starts from the run as an operator's snapshot says it ([`Simulator::resumed`]: each vehicle
+//! where it is, each busy one free where and when its trip ends, the riders waiting), as the
+//! service's `rl-lookahead` starts from the latest snapshot, and runs a draw of the forecast's
+//! trips of the next [`LookaheadSpec::horizon_min`] in place of the day's (the future it must
+//! not see; [`Simulator::fork`]); the policy decides after, in both. The requests
 //! are kept unless none waits riders less, beyond the noise of the forecast's draws. Where
 //! rebalancing tips a short fleet into long pick-ups, the copies see it coming; where the fleet
 //! is free enough, the policy's decisions stand unchecked (the model card's "`rl-lookahead`:
@@ -116,7 +118,8 @@ fn rollout(
     Ok(fork.pickup_cost_so_far() - base)
 }
 
-fn asks_for_any(action: &RebalanceAction) -> bool {
+/// Whether `action` asks for any request.
+pub fn asks_for_any(action: &RebalanceAction) -> bool {
     match action {
         RebalanceAction::None => false,
         RebalanceAction::Cells(c) => c.total() > 0,
@@ -125,9 +128,13 @@ fn asks_for_any(action: &RebalanceAction) -> bool {
 }
 
 /// Whether no requests waits riders less than `action` over the next `spec.horizon_min` by
-/// more than `spec.z` standard errors, over `spec.replicates` draws of the forecast, each run
-/// both ways with the same trips and the same random choices.
-fn none_is_better(
+/// more than `spec.z` standard errors, over `spec.replicates` draws of the forecast (`history`'s
+/// trips, `scale` times as many), each run both ways with the same trips and the same random
+/// choices, on copies of `sim` ([`Simulator::fork`]) with `policy` deciding after.
+///
+/// # Errors
+/// The simulation's: `sim` must have its decision pending.
+pub fn none_is_better(
     sim: &Simulator,
     action: &RebalanceAction,
     policy: &LearnedRebalancer,
@@ -177,7 +184,9 @@ pub fn run(
             let busy = 1.0 - obs.free_vehicles.total() as f64 / f64::from(obs.fleet_size.max(1));
             if busy >= spec.busy && spec.replicates > 0 {
                 log.checked += 1;
-                if none_is_better(sim, &action, policy, (history, scale), spec, seed)? {
+                // From the run as a snapshot says it, as the service looks ahead.
+                let live = sim.resumed()?;
+                if none_is_better(&live, &action, policy, (history, scale), spec, seed)? {
                     log.held += 1;
                     action = RebalanceAction::None;
                 }

@@ -44,7 +44,9 @@ use crate::rng::SimRng;
 mod divert;
 mod event;
 mod fork;
+mod live;
 pub use event::{Event, RequestKind, RequestStatus, VehicleStatus, WaitingRequest};
+pub use live::{Busy, LiveState, LiveVehicle};
 
 /// Parameters of a run; the defaults are the paper's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -259,6 +261,23 @@ impl Simulator {
         cfg: Config,
         dispatcher: Box<dyn Dispatcher>,
     ) -> Result<Self, Error> {
+        Self::build(
+            Arc::clone(&scenario.network),
+            scenario.grid,
+            scenario.trips(),
+            cfg,
+            dispatcher,
+        )
+    }
+
+    /// A run of `trips` on `net` and `grid`, its configuration checked.
+    fn build(
+        net: Arc<RoadNetwork>,
+        grid: Grid,
+        trips: &[crate::demand::Trip],
+        cfg: Config,
+        dispatcher: Box<dyn Dispatcher>,
+    ) -> Result<Self, Error> {
         if cfg.vehicles == 0 || cfg.vehicles > u32::MAX as usize / 2 {
             return Err(Error::Config(format!(
                 "vehicles must be >= 1, got {}",
@@ -292,21 +311,14 @@ impl Simulator {
                     .into(),
             ));
         }
-        let net = Arc::clone(&scenario.network);
         // Every trip drives to its origin (the pick-up) and its destination: their routes in
         // parallel now, the rest (rebalancing points) when first driven to. A network that
         // searches each drive drives a dispatch's pick-ups, each with the drop-off after it
         // ([`Self::dispatch`]), in parallel just before them instead.
         let drive_ahead = !net.keeps_every_column();
         if !drive_ahead {
-            net.precompute_columns(
-                scenario
-                    .trips()
-                    .iter()
-                    .flat_map(|t| [t.origin, t.destination]),
-            );
+            net.precompute_columns(trips.iter().flat_map(|t| [t.origin, t.destination]));
         }
-        let grid = scenario.grid;
         let snapper = Snapper::new(grid, &net);
         let cell_minutes = crate::rebalance::cell_minutes_by_hour(&grid, &net);
         let node_cell = net
@@ -336,8 +348,7 @@ impl Simulator {
         }
 
         let mut req = Requests::default();
-        for t in scenario
-            .trips()
+        for t in trips
             .iter()
             .filter(|t| within_horizon(t.time_s, cfg.horizon_min))
         {

@@ -11,8 +11,8 @@ use rand::SeedableRng;
 
 /// One rebalancing request a decision, at a node that moves with the minute: no random choice,
 /// so a copy that draws other random numbers runs the same.
-struct FixedNodes {
-    nodes: u32,
+pub struct FixedNodes {
+    pub nodes: u32,
 }
 
 impl Rebalancer for FixedNodes {
@@ -26,7 +26,7 @@ impl Rebalancer for FixedNodes {
 }
 
 /// A busy small day, run up to the decision at `minute` (requests already answered before it).
-fn at_decision(minute: u32) -> (Simulator, FixedNodes, Vec<Trip>) {
+pub fn at_decision(minute: u32) -> (Simulator, FixedNodes, Vec<Trip>) {
     let day = small_synthetic(6, 1_500, 4);
     let cfg = Config {
         vehicles: 25,
@@ -50,7 +50,7 @@ fn at_decision(minute: u32) -> (Simulator, FixedNodes, Vec<Trip>) {
     }
 }
 
-fn run_on(sim: &mut Simulator, reb: &mut FixedNodes, first: RebalanceAction) {
+pub fn run_on(sim: &mut Simulator, reb: &mut FixedNodes, first: RebalanceAction) {
     sim.apply(first).unwrap();
     while let Some(obs) = sim.advance().unwrap() {
         let a = reb.decide(&obs, &mut SimRng::seed_from_u64(0));

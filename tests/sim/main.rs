@@ -10,6 +10,7 @@ mod known_answers;
 mod ordering;
 mod policy;
 mod properties;
+mod resume;
 mod zones;
 
 use fleetrl::demand::synthetic::{self, DemandParams, NetworkParams};
