@@ -331,6 +331,15 @@ components:
         lon: {type: number, minimum: -180, maximum: 180}
         status: {type: string, enum: [free, to_pickup, occupied, rebalancing], description: "Only free vehicles count as available (V_t); the others are told apart for the map and the recorder."}
         capacity: {type: integer, minimum: 1, maximum: 255}
+        free_at:
+          type: object
+          nullable: true
+          required: [lat, lon]
+          properties:
+            lat: {type: number, minimum: -90, maximum: 90}
+            lon: {type: number, minimum: -180, maximum: 180}
+          description: "A busy vehicle: where it becomes free (its last drop-off, or where it repositions to), when the operator shares it. rebalancer = rl-lookahead runs the day on from the fleet as it is and needs it of every busy vehicle; without it, that decision is the policy's, unchecked. A free vehicle's is ignored. Out-of-range values are invalid_coordinates (422)."
+        free_at_time: {type: number, nullable: true, minimum: 0, maximum: 253402300799, description: "When the vehicle becomes free at free_at, Unix seconds (the operator's estimate); without it, the road network's drive from where the vehicle is."}
     WaitingRequest:
       type: object
       required: [id, lat, lon, passengers, requested_at]
@@ -390,7 +399,7 @@ components:
           type: array
           items: {$ref: "#/components/schemas/RebalancingRequest"}
         model: {type: string, description: "The model_id of the model that gave it: its file name and the first 12 hex digits of its SHA-256 (policy.onnx@3f9a0c1d2e4b); the rebalancer's name when a heuristic gave it."}
-        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none], description: "What decided it (the service's rebalancer)."}
+        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, rl-lookahead], description: "What decided it (the service's rebalancer; under auto, its choice). rl-lookahead: the policy's advice after its check, empty where it was held."}
         standing: {type: boolean, description: "Whether its requests may outnumber the free vehicles and stand through the interval, for the vehicles that free up to take: under divert_rebalancing, or for the policy where the recorded days' trips run one way. False: at most the free vehicles, each served the minute it is issued."}
     OnDemandAdvice:
       allOf:
@@ -549,7 +558,15 @@ components:
           additionalProperties: {type: string}
         loaded_at: {type: number}
         rebalance_interval_s: {type: integer, description: "The interval in effect: the config's rebalance_interval_s, else the model's at start (a reload keeps it)."}
-        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, auto], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model."}
+        rebalancer: {type: string, enum: [rl, plus-one, t-sar, mcf, none, auto, rl-lookahead], description: "What decides the advice (rebalancer, FLEETRL_REBALANCER); rl is this model, and rl-lookahead this model with each busy decision checked."}
+        lookahead:
+          type: object
+          nullable: true
+          description: "With rebalancer = rl-lookahead: its latest interval decision (null before one). Checked where it asks for requests and at least 60 % of the fleet is busy: the day run on 2 h from the snapshot, with its requests and with none, on 8 draws of the latest recorded week (docs/simulator.md); held where none waits riders less by more than a standard error. Unchecked otherwise, with why."
+          required: [interval, outcome]
+          properties:
+            interval: {type: integer}
+            outcome: {type: string, enum: [kept, held, nothing_asked, fleet_free, no_network, no_history, no_free_at, failed], description: "kept, held (the advice went out empty), or why it was not checked: nothing_asked, fleet_free (under 60 % busy), no_network, no_history (no recorded day before today), no_free_at (a busy vehicle without free_at), failed (the log says why)."}
         auto:
           type: object
           description: "With rebalancer = auto: what serves now, and the choice made on the latest recorded week (replays of its halves on the road network; docs/simulator.md), or, before a recorded day is over, on today's requests so far (every 3 h from the first)."

@@ -249,6 +249,43 @@ fn auto_choose(c: &mut Criterion) {
             })
         });
     }
+    // One check of `rl-lookahead` (the eval's and the service's, per busy decision): the run
+    // resumed from its snapshot and 8 draws of the forecast run 2 h on both ways, on the
+    // synthetic city's 1,500-trip day with a short fleet (40 vehicles), at its first decision
+    // with requests and a fleet 60 % busy.
+    let short = fleetrl::sim::Config {
+        vehicles: 40,
+        seed: 0,
+        ..spec.sim.clone()
+    };
+    let policy = || {
+        fleetrl::policy::onnx::LearnedRebalancer::new(std::sync::Arc::clone(
+            spec.policy.as_ref().unwrap(),
+        ))
+        .with_forecast(fleetrl::rebalance::Forecast::from_day(&history, &day, 30))
+    };
+    let mut sim = fleetrl::sim::Simulator::new(&day, short).unwrap();
+    let mut reb = policy();
+    let spec_l = eval::lookahead::LookaheadSpec::default();
+    let action = loop {
+        let obs = sim.advance().unwrap().expect("a busy decision in the day");
+        let a = fleetrl::rebalance::Rebalancer::decide(&mut reb, &obs, sim.rng_mut());
+        let busy = 1.0 - obs.free_vehicles.total() as f64 / f64::from(obs.fleet_size);
+        if busy >= spec_l.busy && eval::lookahead::asks_for_any(&a) {
+            break a;
+        }
+        sim.apply(a).unwrap();
+    };
+    let reb = policy();
+    g.bench_function("rl_lookahead_one_check_1500_trips_40_vehicles", |b| {
+        b.iter(|| {
+            let live = sim.resumed().unwrap();
+            black_box(
+                eval::lookahead::none_is_better(&live, &action, &reb, (&history, 1.0), spec_l, 0)
+                    .unwrap(),
+            )
+        })
+    });
     g.finish();
 }
 

@@ -38,6 +38,8 @@ fn main() {
                         VehicleStatus::Free
                     },
                     capacity: 4,
+                    free_at: None,
+                    free_at_time: None,
                 }
             })
             .collect(),

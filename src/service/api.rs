@@ -334,7 +334,10 @@ async fn post_advice(
     let n = app.on_demand.fetch_add(1, Ordering::SeqCst);
     let interval = state::interval_index(snap.time, app.cfg.interval_s() as f64);
     let origins = app.area.origins_of(&snap);
-    let advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval, true)?;
+    let mut advice = app.compute(&obs, &origins, format!("on-demand-{n}"), interval, true)?;
+    if app.cfg.rebalancer == super::config::Rebalancer::RlLookahead {
+        app.look_ahead(&mut advice, (&obs, &snap), interval, true);
+    }
     app.metrics.advice.with_label_values(&["on_demand"]).inc();
     let paused = app.paused.load(Ordering::SeqCst);
     if wants_protobuf(&headers) {
@@ -396,6 +399,9 @@ struct ModelView {
     /// With `rebalancer = "auto"`: what serves now and what it was chosen on.
     #[serde(skip_serializing_if = "Option::is_none")]
     auto: Option<super::auto::AutoView>,
+    /// With `rebalancer = "rl-lookahead"`: its latest decision's outcome (`null` before one).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lookahead: Option<Option<super::lookahead::LookaheadView>>,
 }
 
 fn model_view(app: &App) -> axum::Json<ModelView> {
@@ -406,6 +412,8 @@ fn model_view(app: &App) -> axum::Json<ModelView> {
         rebalance_interval_s: app.cfg.interval_s(),
         rebalancer: app.cfg.rebalancer.name(),
         auto: (app.cfg.rebalancer == super::config::Rebalancer::Auto).then(|| app.auto.view()),
+        lookahead: (app.cfg.rebalancer == super::config::Rebalancer::RlLookahead)
+            .then(|| *app.lookahead.lock().unwrap_or_else(|p| p.into_inner())),
     })
 }
 

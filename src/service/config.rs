@@ -65,16 +65,23 @@ pub enum Rebalancer {
     /// the policy, +1 and none on the day's requests so far, every 3 h from its first. Without a
     /// network, the policy.
     Auto,
+    /// The policy, each decision checked where the fleet is busy by running the day on from
+    /// the latest snapshot with its requests and with none, on draws of the latest recorded
+    /// week (`fleetrl eval`'s `rl-lookahead`; [`super::lookahead`]): needs a road network, a
+    /// recorded day, and each busy vehicle's `free_at` in the snapshots; without them, the
+    /// policy.
+    RlLookahead,
 }
 
 impl Rebalancer {
-    pub const ALL: [Rebalancer; 6] = [
+    pub const ALL: [Rebalancer; 7] = [
         Self::Rl,
         Self::PlusOne,
         Self::TSar,
         Self::Mcf,
         Self::None,
         Self::Auto,
+        Self::RlLookahead,
     ];
 
     pub fn name(self) -> &'static str {
@@ -85,6 +92,7 @@ impl Rebalancer {
             Self::Mcf => "mcf",
             Self::None => "none",
             Self::Auto => "auto",
+            Self::RlLookahead => "rl-lookahead",
         }
     }
 }

@@ -39,6 +39,7 @@ pub struct Metrics {
     pub model_info: GaugeVec,
     pub rebalancer_info: IntGaugeVec,
     pub auto_choice: IntGaugeVec,
+    pub lookahead: IntCounterVec,
     pub model_reloads: IntCounterVec,
     pub http_requests: IntCounterVec,
     pub http_seconds: HistogramVec,
@@ -217,7 +218,7 @@ impl Metrics {
             rebalancer_info: registered(&registry, IntGaugeVec::new(
                 Opts::new(
                     "fleetrl_rebalancer_info",
-                    "What decides the advice (value 1): rl, plus-one, t-sar, mcf, none or auto",
+                    "What decides the advice (value 1): rl, plus-one, t-sar, mcf, none, auto or rl-lookahead",
                 ),
                 &["rebalancer"],
             )
@@ -229,6 +230,16 @@ impl Metrics {
                      rl, plus-one, t-sar, mcf or none",
                 ),
                 &["rebalancer"],
+            )
+            .expect("valid")),
+            lookahead: registered(&registry, IntCounterVec::new(
+                Opts::new(
+                    "fleetrl_lookahead_decisions_total",
+                    "rebalancer = rl-lookahead's decisions, by outcome: kept, held (no requests \
+                     waited riders less), or not checked (nothing_asked, fleet_free, no_network, \
+                     no_history, no_free_at, failed)",
+                ),
+                &["outcome"],
             )
             .expect("valid")),
             model_reloads: registered(&registry, IntCounterVec::new(

@@ -21,6 +21,7 @@ pub mod delivery;
 pub mod error;
 pub mod jsonl;
 mod listener;
+pub mod lookahead;
 pub mod map;
 pub mod metrics;
 pub mod proto;
@@ -149,6 +150,10 @@ pub struct App {
     recent: Mutex<crate::rebalance::RecentRequests>,
     /// `rebalancer = "auto"`'s choice.
     pub auto: auto::Auto,
+    /// With `rebalancer = "rl-lookahead"`, the latest snapshot (what its check starts from),
+    /// and its latest decision's outcome.
+    live: Mutex<Option<Snapshot>>,
+    pub lookahead: Mutex<Option<lookahead::LookaheadView>>,
 }
 
 impl App {
@@ -193,6 +198,8 @@ impl App {
             forecast: Mutex::new([None, None]),
             recent: Mutex::new(Default::default()),
             auto: auto::Auto::default(),
+            live: Mutex::new(None),
+            lookahead: Mutex::new(None),
             cfg,
         };
         app.publish_model_info();
@@ -221,6 +228,22 @@ impl App {
                 tracing::info!(
                     "rebalancer = auto: the policy until the day's requests so far (every 3 h \
                      of the first day), then the recorded days, show a baseline better"
+                );
+            }
+        } else if self.cfg.rebalancer == config::Rebalancer::RlLookahead {
+            // Every outcome from 0, so a dashboard sees the ones that have not happened yet.
+            for o in lookahead::Outcome::ALL {
+                self.metrics.lookahead.with_label_values(&[o.name()]);
+            }
+            if self.area.network.is_none() {
+                tracing::warn!(
+                    "rebalancer = rl-lookahead runs the day on on the road network, and none is \
+                     configured (network, FLEETRL_NETWORK): the policy serves unchecked"
+                );
+            } else {
+                tracing::info!(
+                    "rebalancer = rl-lookahead: the policy, each decision checked where the fleet \
+                     is busy on the recorded days (snapshots must give each busy vehicle's free_at)"
                 );
             }
         } else if self.cfg.rebalancer != config::Rebalancer::Rl {
@@ -292,7 +315,12 @@ impl App {
                 agg.ingest(snap, &self.area)
             });
         let (ingested, closed) = match result {
-            Ok(x) => x,
+            Ok(x) => {
+                if self.cfg.rebalancer == config::Rebalancer::RlLookahead {
+                    *self.live.lock().unwrap_or_else(|p| p.into_inner()) = Some(snap.clone());
+                }
+                x
+            }
             Err(e) => {
                 self.metrics
                     .snapshots
@@ -572,7 +600,7 @@ impl App {
             }
         };
         match kind {
-            config::Rebalancer::Rl | config::Rebalancer::Auto => {
+            config::Rebalancer::Rl | config::Rebalancer::Auto | config::Rebalancer::RlLookahead => {
                 let (policy, _) = self.model();
                 let mut obs = obs.clone();
                 if obs.forecast.is_none() {
@@ -675,13 +703,20 @@ impl App {
         if self.cfg.rebalancer == config::Rebalancer::Auto {
             self.refresh_auto(interval, obs.fleet_size as usize);
         }
-        let advice = self.compute(
+        let mut advice = self.compute(
             obs,
             &origins,
             format!("fleetrl-interval-{interval}"),
             interval,
             false,
         )?;
+        if self.cfg.rebalancer == config::Rebalancer::RlLookahead {
+            let live = self.live.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            match live {
+                Some(snap) => self.look_ahead(&mut advice, (obs, &snap), interval, false),
+                None => tracing::warn!(interval, "rl-lookahead: no snapshot to look ahead from"),
+            }
+        }
         self.metrics.advice.with_label_values(&["loop"]).inc();
         self.metrics
             .rebalancing_requests

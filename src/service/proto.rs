@@ -51,6 +51,11 @@ pub fn snapshot(s: pb::Snapshot) -> Result<Snapshot, Refusal> {
                 lon: v.lon,
                 status,
                 capacity,
+                free_at: v.free_at.map(|p| Position {
+                    lat: p.lat,
+                    lon: p.lon,
+                }),
+                free_at_time: v.free_at_time,
             })
         })
         .collect::<Result<Vec<_>, _>>()?;
@@ -318,6 +323,8 @@ fn fast_vehicle(b: &[u8], out: &mut Vec<state::Vehicle>) -> Option<()> {
             lon,
             status,
             capacity,
+            free_at: None,
+            free_at_time: None,
         })
     })
 }
@@ -365,6 +372,7 @@ fn decode_vehicle(
     }
     let (mut id, mut lat, mut lon, mut status, mut capacity) =
         (CompactString::default(), 0.0, 0.0, 0i32, 0u32);
+    let (mut free_at, mut free_at_time) = (None, None);
     while buf.has_remaining() {
         let (tag, wire) = decode_key(buf)?;
         match tag {
@@ -373,6 +381,13 @@ fn decode_vehicle(
             3 => prost::encoding::double::merge(wire, &mut lon, buf, ctx.clone())?,
             4 => prost::encoding::int32::merge(wire, &mut status, buf, ctx.clone())?,
             5 => prost::encoding::uint32::merge(wire, &mut capacity, buf, ctx.clone())?,
+            6 => decode_position(wire, buf, ctx, &mut free_at)?,
+            7 => prost::encoding::double::merge(
+                wire,
+                free_at_time.get_or_insert(0.0),
+                buf,
+                ctx.clone(),
+            )?,
             _ => prost::encoding::skip_field(wire, tag, buf, ctx.clone())?,
         }
     }
@@ -394,6 +409,8 @@ fn decode_vehicle(
         lon,
         status,
         capacity: seats,
+        free_at,
+        free_at_time,
     });
     Ok(refusal)
 }
@@ -423,28 +440,7 @@ fn decode_request(
             3 => prost::encoding::double::merge(wire, &mut r.lon, buf, ctx.clone())?,
             4 => prost::encoding::uint32::merge(wire, &mut passengers, buf, ctx.clone())?,
             5 => prost::encoding::double::merge(wire, &mut r.requested_at, buf, ctx.clone())?,
-            6 => {
-                let mut body = sub_message(wire, buf)?;
-                let d = r.destination.get_or_insert(Position { lat: 0.0, lon: 0.0 });
-                while body.has_remaining() {
-                    let (tag, wire) = decode_key(&mut body)?;
-                    match tag {
-                        1 => prost::encoding::double::merge(
-                            wire,
-                            &mut d.lat,
-                            &mut body,
-                            ctx.clone(),
-                        )?,
-                        2 => prost::encoding::double::merge(
-                            wire,
-                            &mut d.lon,
-                            &mut body,
-                            ctx.clone(),
-                        )?,
-                        _ => prost::encoding::skip_field(wire, tag, &mut body, ctx.clone())?,
-                    }
-                }
-            }
+            6 => decode_position(wire, buf, ctx, &mut r.destination)?,
             _ => prost::encoding::skip_field(wire, tag, buf, ctx.clone())?,
         }
     }
@@ -457,6 +453,26 @@ fn decode_request(
     };
     out.push(r);
     Ok(refusal)
+}
+
+/// Merges a `Position` message into `p` (set from then on, as prost's optional message).
+fn decode_position(
+    wire: WireType,
+    buf: &mut &[u8],
+    ctx: &DecodeContext,
+    p: &mut Option<Position>,
+) -> Result<(), Bad> {
+    let mut body = sub_message(wire, buf)?;
+    let d = p.get_or_insert(Position { lat: 0.0, lon: 0.0 });
+    while body.has_remaining() {
+        let (tag, wire) = decode_key(&mut body)?;
+        match tag {
+            1 => prost::encoding::double::merge(wire, &mut d.lat, &mut body, ctx.clone())?,
+            2 => prost::encoding::double::merge(wire, &mut d.lon, &mut body, ctx.clone())?,
+            _ => prost::encoding::skip_field(wire, tag, &mut body, ctx.clone())?,
+        }
+    }
+    Ok(())
 }
 
 /// The status a wire value names; `None` for `VEHICLE_STATUS_UNSPECIFIED` and unknown values.
@@ -500,6 +516,8 @@ pub fn from_snapshot(s: &Snapshot) -> pb::Snapshot {
                     state::VehicleStatus::Rebalancing => pb::VehicleStatus::Rebalancing,
                 } as i32,
                 capacity: u32::from(v.capacity),
+                free_at: v.free_at.map(position),
+                free_at_time: v.free_at_time,
             })
             .collect(),
         requests: s

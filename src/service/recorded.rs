@@ -680,6 +680,8 @@ mod tests {
             lon: -87.63,
             status: VehicleStatus::Free,
             capacity: 4,
+            free_at: None,
+            free_at_time: None,
         };
         Snapshot {
             time,

@@ -138,12 +138,22 @@ fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) ->
         .map(|v| {
             let id = VehicleId(v as u32);
             let ll = proj.unproject(sim.vehicle_location(id).point);
+            // Where and when a busy vehicle becomes free, as an operator's estimate would say.
+            let busy = sim.busy_until(id);
             state::Vehicle {
                 id: compact_str::format_compact!("v{v}"),
                 lat: ll.lat,
                 lon: ll.lon,
                 status: sim.vehicle_status(id),
                 capacity: sim.config().capacity,
+                free_at: busy.map(|b| {
+                    let p = proj.unproject(net.point(b.free_at));
+                    state::Position {
+                        lat: p.lat,
+                        lon: p.lon,
+                    }
+                }),
+                free_at_time: busy.and_then(|b| b.free_s).map(|s| time_base + s),
             }
         })
         .collect();

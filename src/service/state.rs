@@ -245,6 +245,15 @@ pub struct Vehicle {
     pub lon: f64,
     pub status: VehicleStatus,
     pub capacity: u8,
+    /// Where a busy vehicle becomes free (its last drop-off, or where it repositions to), when
+    /// the operator shares it: `rebalancer = "rl-lookahead"` runs the day on from the fleet as
+    /// it is, and needs it of every busy vehicle. A free vehicle's is ignored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub free_at: Option<Position>,
+    /// When it becomes free there, Unix seconds (the operator's estimate); without it, the road
+    /// network's drive from where it is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub free_at_time: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -410,6 +419,17 @@ pub fn validate(s: &Snapshot, limits: Limits) -> Result<(), Refusal> {
             return Err(refuse(
                 ErrorKind::InvalidField,
                 format!("vehicle {:?}: capacity must be at least 1", v.id),
+            ));
+        }
+        if let Some(p) = v.free_at {
+            coords("free_at of vehicle", &v.id, p.lat, p.lon)?;
+        }
+        if let Some(t) = v.free_at_time
+            && !(t.is_finite() && (0.0..=MAX_TIME).contains(&t))
+        {
+            return Err(refuse(
+                ErrorKind::InvalidTime,
+                format!("vehicle {:?}: free_at_time {t} must be Unix seconds", v.id),
             ));
         }
     }
@@ -895,6 +915,8 @@ mod tests {
                 lon: -87.63,
                 status: VehicleStatus::Free,
                 capacity: 4,
+                free_at: None,
+                free_at_time: None,
             }],
             requests: requests
                 .iter()
@@ -995,6 +1017,8 @@ mod tests {
             lon: -87.63,
             status: VehicleStatus::Free,
             capacity: 4,
+            free_at: None,
+            free_at_time: None,
         }
     }
 

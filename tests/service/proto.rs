@@ -319,12 +319,18 @@ fn the_fast_path_and_prosts_field_loop_agree_at_their_edges() {
         Err(_) => Err(None),
         Ok(m) => proto::snapshot(m).map_err(|r| Some(r.message)),
     };
+    // An occupied vehicle says where and when it frees up (the decoder's slow path).
     let vehicle = |id: String, status: i32, capacity: u32| pb::Vehicle {
         id,
         lat: 41.9,
         lon: -87.63,
         status,
         capacity,
+        free_at: (status == 2).then_some(pb::Position {
+            lat: 41.91,
+            lon: -87.62,
+        }),
+        free_at_time: (status == 2).then_some(T0 + 240.0),
     };
     let request = |id: String, passengers: u32, destination: bool| pb::WaitingRequest {
         id,
@@ -366,7 +372,7 @@ fn the_fast_path_and_prosts_field_loop_agree_at_their_edges() {
     let mut reordered = v[v.len() - 4..].to_vec();
     reordered.extend_from_slice(&v[..v.len() - 4]);
     let mut unknown = v.clone();
-    unknown.extend_from_slice(&[0x30, 0x07]);
+    unknown.extend_from_slice(&[0x48, 0x07]);
     let r = request("r1".into(), 1, true).encode_to_vec();
     let mut twice = r.clone();
     twice.extend_from_slice(&[0x32, 0x09, 0x09]);

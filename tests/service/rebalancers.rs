@@ -402,3 +402,138 @@ async fn a_one_way_recorded_day_lets_the_policys_requests_stand() {
     assert_eq!(totals[0], 4, "trips that come back: the free vehicles");
     assert!((5..=40).contains(&totals[1]), "{totals:?}");
 }
+
+/// [`manhattan`]'s snapshot with two vehicles in three busy (`free_at` where they free up,
+/// when `free_at`), or with every vehicle free.
+fn busy_manhattan(time: f64, busy: bool, free_at: bool) -> Value {
+    let mut s = manhattan(time);
+    for (i, v) in s["vehicles"].as_array_mut().unwrap().iter_mut().enumerate() {
+        let status = match (busy, i % 3) {
+            (false, _) | (true, 0) => "free",
+            (true, 1) => "occupied",
+            (true, _) => "to_pickup",
+        };
+        v["status"] = status.into();
+        if status != "free" && free_at {
+            let (lat, lon) = (v["lat"].as_f64().unwrap(), v["lon"].as_f64().unwrap());
+            v["free_at"] = serde_json::json!({"lat": lat + 0.01, "lon": lon - 0.005});
+            if i % 2 == 0 {
+                v["free_at_time"] = (time + 300.0 + 20.0 * i as f64).into();
+            }
+        }
+    }
+    s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rl_lookahead_checks_a_busy_fleets_advice_on_the_recorded_days() {
+    const DAY: f64 = 86_400.0;
+    let dir = Scratch::new();
+    let mut cfg = config(&dir, "lookahead.jsonl");
+    cfg.rebalancer = Rebalancer::RlLookahead;
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
+    cfg.network = Some(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("data/manhattan/manhattan_network.json"),
+    );
+    let app = spawn_app(cfg, None).await;
+    let c = app.client.clone();
+    let (_, m) = c.get("/v1/model").await;
+    let m: Value = serde_json::from_str(&m).unwrap();
+    assert_eq!(m["rebalancer"], "rl-lookahead");
+    assert!(m["lookahead"].is_null(), "no decision yet: {m}");
+    let outcome = async |c: &super::Client| {
+        let (_, m) = c.get("/v1/model").await;
+        let m: Value = serde_json::from_str(&m).unwrap();
+        m["lookahead"]["outcome"].as_str().unwrap().to_string()
+    };
+    let latest = async |c: &super::Client| {
+        let (_, v) = c.get("/v1/advice/latest").await;
+        serde_json::from_str::<Value>(&v).unwrap()
+    };
+    // Day 1, 07:00 to 11:00, a busy fleet: no recorded day to draw riders from yet.
+    for k in 0..24 {
+        let (st, v) = c
+            .post(
+                "/v1/snapshots",
+                &busy_manhattan(T0 + 600.0 * k as f64, true, true),
+            )
+            .await;
+        assert_eq!(st, 202, "{v}");
+    }
+    let no_history = c
+        .metric("fleetrl_lookahead_decisions_total{outcome=\"no_history\"}")
+        .await;
+    assert!(no_history >= 1.0, "{no_history}");
+    // Day 2: each decision of a busy fleet is checked on day 1's riders; every other one has
+    // no rider waiting.
+    let mut outcomes = Vec::new();
+    for k in 0..4 {
+        let mut snap = busy_manhattan(T0 + DAY + 3600.0 * k as f64, true, true);
+        if k % 2 == 1 {
+            snap["requests"] = serde_json::json!([]);
+        }
+        let (_, v) = c.post("/v1/snapshots", &snap).await;
+        assert!(v["advice_id"].is_string(), "{v}");
+        let advice = latest(&c).await;
+        assert_eq!(advice["rebalancer"], "rl-lookahead", "{advice}");
+        let asked = advice["requests"].as_array().unwrap().len();
+        let o = outcome(&c).await;
+        match o.as_str() {
+            "held" => assert_eq!((asked, total(&advice)), (0, 0), "{advice}"),
+            "kept" => assert!(asked > 0, "{advice}"),
+            o => panic!("{o}: {advice}"),
+        }
+        outcomes.push(o);
+    }
+    // At 08:00 a third of the fleet is free beside 12 waiting riders: the policy's moves would
+    // take the free vehicles from them, and the copies see it.
+    assert_eq!(outcomes[0], "held", "{outcomes:?}");
+    let count = async |o: &str| {
+        c.metric(&format!(
+            "fleetrl_lookahead_decisions_total{{outcome=\"{o}\"}}"
+        ))
+        .await as usize
+    };
+    let held = outcomes.iter().filter(|o| *o == "held").count();
+    assert_eq!((count("held").await, count("kept").await), (held, 4 - held));
+    // On-demand advice is checked as well, and leaves the interval's outcome as it was.
+    let (st, v) = c
+        .post(
+            "/v1/advice",
+            &busy_manhattan(T0 + DAY + 3.0 * 3600.0 + 60.0, true, true),
+        )
+        .await;
+    assert_eq!(st, 200, "{v}");
+    assert_eq!(count("held").await + count("kept").await, 5);
+    assert_eq!(outcome(&c).await, outcomes[3]);
+    // A busy vehicle without its free_at: the policy's advice, unchecked.
+    c.post(
+        "/v1/snapshots",
+        &busy_manhattan(T0 + DAY + 4.0 * 3600.0, true, false),
+    )
+    .await;
+    let advice = latest(&c).await;
+    let o = outcome(&c).await;
+    if advice["requests"].as_array().unwrap().is_empty() {
+        assert_eq!(o, "nothing_asked", "{advice}");
+    } else {
+        assert_eq!(o, "no_free_at", "{advice}");
+    }
+    // A free fleet: unchecked.
+    c.post(
+        "/v1/snapshots",
+        &busy_manhattan(T0 + DAY + 5.0 * 3600.0, false, false),
+    )
+    .await;
+    let o = outcome(&c).await;
+    assert!(o == "fleet_free" || o == "nothing_asked", "{o}");
+    app.stop().await;
+    // The audit log has every advice as it went out.
+    let issued = dir
+        .jsonl("lookahead.jsonl")
+        .into_iter()
+        .filter(|l| l["event"] == "issued")
+        .count();
+    assert!(issued >= 10, "{issued}");
+}

@@ -782,6 +782,8 @@ fn a_recorded_day_exports_to_a_csv_that_evaluates_like_the_source_day() {
                 lon: -73.99,
                 status: VehicleStatus::Free,
                 capacity: 4,
+                free_at: None,
+                free_at_time: None,
             })
             .collect();
         for (id, ol, on, dl, dn, t, p) in &rows {
