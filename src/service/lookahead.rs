@@ -247,3 +247,52 @@ impl super::App {
         Ok(if held { Outcome::Held } else { Outcome::Kept })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rebalance::RebalanceAction;
+    use crate::sim::Config;
+
+    #[test]
+    fn a_snapshot_of_a_run_resumes_as_the_run_says_itself() {
+        let data = crate::scenario::default_data_dir();
+        let loaded = crate::scenario::load("chicago-loop", &data, Default::default()).unwrap();
+        let day = loaded.source.day(3_000, 0);
+        let cfg = Config {
+            vehicles: 40,
+            rebalance_interval_min: 30,
+            ..Config::default()
+        };
+        let mut sim = Simulator::new(&day, cfg).unwrap();
+        while sim.advance().unwrap().unwrap().minute < 600 {
+            sim.apply(RebalanceAction::None).unwrap();
+        }
+        // Shadow mode's snapshot of the run at 10:00 of a day that starts at Unix 0.
+        let proj = day.network.projection().unwrap();
+        let snap = super::super::shadow::snapshot_of(&sim, &proj, 0.0, 36_000.0);
+        let snapper = Snapper::new(day.grid, &day.network);
+        let got = live_state(&snap, 0.0, &snapper, proj).unwrap();
+        let want = sim.live_state();
+        assert_eq!(got.minute, 600);
+        let busy = want.vehicles.iter().filter(|v| v.busy.is_some()).count();
+        assert!(busy > 10, "{busy} busy");
+        for (g, w) in got.vehicles.iter().zip(&want.vehicles) {
+            match (g.busy, w.busy) {
+                (None, None) => assert_eq!(g.node, w.node),
+                (Some(a), Some(b)) => {
+                    assert_eq!(a.free_at, b.free_at);
+                    let (a, b) = (a.free_s.unwrap(), b.free_s.unwrap());
+                    assert!((a - b).abs() < 1e-6, "{a} {b}");
+                }
+                (a, b) => panic!("{a:?} against {b:?}"),
+            }
+        }
+        assert!(!want.waiting.is_empty());
+        assert_eq!(got.waiting, want.waiting);
+        // A busy vehicle that does not say where it becomes free: no state to resume.
+        let mut blind = snap.clone();
+        blind.vehicles.iter_mut().for_each(|v| v.free_at = None);
+        assert!(live_state(&blind, 0.0, &snapper, proj).is_none());
+    }
+}

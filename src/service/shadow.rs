@@ -132,7 +132,12 @@ pub struct ShadowReport {
 }
 
 /// The simulator's state at Unix `time`, for a day that starts at Unix `time_base`.
-fn snapshot_of(sim: &Simulator, proj: &Projection, time_base: f64, time: f64) -> Snapshot {
+pub(super) fn snapshot_of(
+    sim: &Simulator,
+    proj: &Projection,
+    time_base: f64,
+    time: f64,
+) -> Snapshot {
     let net = sim.network();
     let vehicles = (0..sim.vehicle_count())
         .map(|v| {
