@@ -24,7 +24,18 @@ from pathlib import Path
 from typing import Protocol
 
 REPO = Path(__file__).resolve().parents[2]
-REBALANCERS = ("none", "rl", "plus-one", "t-sar", "mcf", "auto")
+REBALANCERS = ("none", "rl", "plus-one", "t-sar", "mcf", "auto", "rl-lookahead")
+# `fleetrl_lookahead_decisions_total`'s outcomes (src/service/lookahead.rs).
+LOOKAHEAD_OUTCOMES = (
+    "kept",
+    "held",
+    "nothing_asked",
+    "fleet_free",
+    "no_network",
+    "no_history",
+    "no_free_at",
+    "failed",
+)
 
 
 @dataclass(frozen=True)
@@ -36,6 +47,9 @@ class Vehicle:
     """Free as the simulator's own dispatcher sees it (it may assign it to a rider)."""
     sendable: bool
     """Free and parked: a rebalancing request may send it."""
+    free_at: tuple[float, float] | None = None
+    """A busy vehicle: where it becomes free, (lat, lon) (the snapshot's `free_at`, which
+    `rl-lookahead` needs of every busy vehicle)."""
 
 
 @dataclass(frozen=True)
@@ -294,16 +308,18 @@ def snapshot(sim: Simulator, fleet: list[Vehicle]) -> dict:
         if r.dest_lat is not None and r.dest_lon is not None:
             req["destination"] = {"lat": r.dest_lat, "lon": r.dest_lon}
         requests.append(req)
-    vehicles = [
-        {
+    vehicles = []
+    for v in fleet:
+        veh = {
             "id": v.id,
             "lat": v.lat,
             "lon": v.lon,
             "status": "free" if v.free else "occupied",
             "capacity": 4,
         }
-        for v in fleet
-    ]
+        if not v.free and v.free_at is not None:
+            veh["free_at"] = {"lat": v.free_at[0], "lon": v.free_at[1]}
+        vehicles.append(veh)
     return {"time": sim.now(), "vehicles": vehicles, "requests": requests}
 
 
@@ -399,6 +415,12 @@ def run(
         "advice_issued": service.metric('fleetrl_advice_total{source="loop"}'),
         "advice_delivered": service.metric("fleetrl_advice_delivered_total"),
     }
+    if rebalancer == "rl-lookahead":
+        # What its check did with each interval's decision (and on-demand advice: none here).
+        served["lookahead"] = {
+            o: service.metric(f'fleetrl_lookahead_decisions_total{{outcome="{o}"}}')
+            for o in LOOKAHEAD_OUTCOMES
+        }
     return {
         "simulator": sim.name,
         "version": sim.version,

@@ -17,6 +17,8 @@ Choices (docs/integrations.md):
   queueing for a charger included, is occupied; OutOfService vehicles are left out;
 - sendable: free and parked (Idle, or ReserveBase where the dispatcher takes vehicles from
   bases): never a vehicle that is charging or already moving;
+- a busy vehicle's `free_at` (what `rl-lookahead` needs): its rider's destination, on the trip or
+  on the way to the pick-up; else its route's end (a base, a station); else where it is;
 - EV charging stays HIVE's: a charging instruction wins over a reposition in the same step;
 - a point becomes a link through HIVE itself: `link_from_geoid(geo_to_h3(lat, lon, 15))`.
 """
@@ -224,8 +226,25 @@ class Hive:
             lat, lon = self.h3.h3_to_geo(v.geoid)
             free = state.lower() in self.dispatch_states
             sendable = free and state in PARKED
-            out.append(fb.Vehicle(str(v.id), lat, lon, free, sendable))
+            free_at = None if free else self.free_at(v, state)
+            out.append(fb.Vehicle(str(v.id), lat, lon, free, sendable, free_at))
         return out
+
+    def free_at(self, v, state: str) -> tuple[float, float]:
+        """Where a busy vehicle becomes free: its rider's destination (on the trip, or on the
+        way to the pick-up), else the end of its route (to a base or a station), else where it
+        is (charging, queueing, parked at a base)."""
+        vs = v.vehicle_state
+        geoid = None
+        if state == "ServicingTrip":
+            geoid = vs.request.destination
+        elif state == "DispatchTrip":
+            r = self.rp.s.requests.get(vs.request_id)
+            geoid = r.destination if r is not None else None
+        if geoid is None:
+            route = getattr(vs, "route", ())
+            geoid = route[-1].end if route else v.geoid
+        return self.h3.h3_to_geo(geoid)
 
     def waiting(self) -> list[fb.Waiting]:
         out = []

@@ -16,6 +16,8 @@ service and empty km come from SUMO's own `tripinfo` output.
 
 Choices:
 - free: taxi state 0 (empty) in `device.taxi.state`; sendable: free and stopped (parked);
+- a busy taxi's `free_at` (what `rl-lookahead` needs): its last stop, the last drop-off SUMO's
+  dispatch gave it (where it is, without one);
 - a rider waiting: a reservation not yet picked up (`getTaxiReservations(0)`, state without 8);
 - a rider no taxi is assigned to within `--max-wait-min` (30) cancels (the bridge removes the
   person), as fleetrl's simulator fails a request still waiting for assignment then;
@@ -292,8 +294,20 @@ class Sumo:
             state = int(v.getParameter(t, "device.taxi.state") or 0)
             lat, lon = self._latlon(*v.getPosition(t))
             free = state == 0
-            out.append(fb.Vehicle(t, lat, lon, free, free and v.isStopped(t)))
+            free_at = None if free else self.free_at(t) or (lat, lon)
+            out.append(fb.Vehicle(t, lat, lon, free, free and v.isStopped(t), free_at))
         return out
+
+    def free_at(self, t: str) -> tuple[float, float] | None:
+        """Where busy taxi `t` becomes free: its last stop (the last drop-off SUMO's dispatch
+        gave it), or `None` without one."""
+        stops = self.traci.vehicle.getStops(t)
+        if not stops:
+            return None
+        last = stops[-1]
+        edge = self.traci.lane.getEdgeID(last.lane)
+        lon, lat = self.traci.simulation.convert2D(edge, last.endPos, 0, toGeo=True)
+        return lat, lon
 
     def waiting(self) -> list[fb.Waiting]:
         out = []

@@ -77,3 +77,19 @@ def test_without_rebalancing_nothing_is_sent_and_hive_serves_alone(tmp_path):
     assert a["issued"] == a["delivered"] == 4
     assert a["rebalancing_requests"] == a["vehicles_sent"] == 0
     assert r["picked_up"] > 100
+
+
+def test_rl_lookahead_checks_hives_fleet_where_each_busy_vehicle_frees_up(tmp_path):
+    r = cosim(tmp_path, "rl-lookahead")
+    a = r["advice"]
+    assert a["issued"] == a["delivered"] == 4
+    outcomes = r["service"]["lookahead"]
+    # Every interval's decision has its outcome, and every busy vehicle of HIVE's snapshots
+    # says where it becomes free: none goes unchecked for want of it, and no check fails.
+    assert sum(outcomes.values()) == 4, outcomes
+    assert outcomes["no_free_at"] == outcomes["failed"] == outcomes["no_history"] == 0
+    assert outcomes["no_network"] == 0
+    issued = [e for e in audit(r) if e["event"] == "issued"]
+    assert all(e["rebalancer"] == "rl-lookahead" for e in issued)
+    # A held decision goes out empty.
+    assert sum(e["requests"] == 0 for e in issued) >= outcomes["held"]

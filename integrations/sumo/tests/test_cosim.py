@@ -84,3 +84,16 @@ def test_without_rebalancing_nothing_is_sent_and_sumo_serves_alone(tmp_path):
     assert a["issued"] == a["delivered"] >= 10
     assert a["rebalancing_requests"] == a["vehicles_sent"] == 0
     assert r["picked_up"] > 20
+
+
+def test_rl_lookahead_checks_sumos_taxis_with_where_each_busy_taxi_frees_up(tmp_path):
+    r = cosim(tmp_path, "rl-lookahead")
+    a = r["advice"]
+    assert a["issued"] == a["delivered"] >= 10
+    outcomes = r["service"]["lookahead"]
+    # Every interval's decision has its outcome, and every busy taxi of SUMO's snapshots says
+    # where it becomes free (its last stop): none goes unchecked for want of it.
+    assert sum(outcomes.values()) == a["issued"], outcomes
+    assert outcomes["no_free_at"] == outcomes["failed"] == outcomes["no_history"] == 0
+    assert outcomes["no_network"] == 0
+    assert r["picked_up"] > 20
