@@ -4,7 +4,9 @@
 //! that advice written as JSON, and a snapshot's waiting requests through the demand recorder;
 //! the same snapshot as protobuf (proto/fleetrl.proto) decoded, and through parse + validate +
 //! aggregate, and the advice written as protobuf; and one choice of `auto` (`eval::choose`:
-//! every candidate on 40 splits of a 1,500-trip history, both ways), once a day in the service.
+//! every candidate on 40 splits of a 1,500-trip history, both ways), once a day in the service;
+//! `auto-today` over a day, `rl` and `rl-lookahead` over a busy day, and one check of
+//! `rl-lookahead` at a busy decision, as the eval and the service run it.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -249,44 +251,73 @@ fn auto_choose(c: &mut Criterion) {
             })
         });
     }
-    // One check of `rl-lookahead` (the eval's and the service's, per busy decision): the run
-    // resumed from its snapshot and 8 draws of the forecast run 2 h on both ways, on the
-    // synthetic city's 1,500-trip day with a short fleet (40 vehicles), at its first decision
-    // with requests and a fleet 60 % busy.
-    let short = fleetrl::sim::Config {
-        vehicles: 40,
-        seed: 0,
-        ..spec.sim.clone()
+    // One check of `rl-lookahead` (the eval's and the service's, per busy decision), on the
+    // synthetic city's 1,500-trip day with a short fleet (40 vehicles), and on chicago-loop's
+    // 15,000-trip day with 250 vehicles (60 trips a vehicle: the transfer row it checks most).
+    let policy = spec.policy.clone().unwrap();
+    one_check(
+        &mut g,
+        "synthetic_1500_trips_40_vehicles",
+        (&day, &history),
+        40,
+        &policy,
+    );
+    let data = fleetrl::scenario::default_data_dir();
+    let chicago = fleetrl::scenario::load("chicago-loop", &data, Default::default()).unwrap();
+    let (day, history) = (
+        chicago.source.day(15_000, 0),
+        chicago.source.training_day(0),
+    );
+    one_check(
+        &mut g,
+        "chicago_loop_15000_trips_250_vehicles",
+        (&day, &history),
+        250,
+        &policy,
+    );
+    g.finish();
+}
+
+/// `rl-lookahead`'s check at the first decision of `day` (the policy deciding, every 30 min)
+/// with requests and a fleet 60 % busy: the run resumed from its snapshot and 8 draws of the
+/// forecast (`history`) run 2 h on both ways.
+fn one_check(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    (day, history): (&fleetrl::demand::Scenario, &fleetrl::demand::Scenario),
+    vehicles: usize,
+    policy: &std::sync::Arc<OnnxPolicy>,
+) {
+    use fleetrl::eval::lookahead::{LookaheadSpec, asks_for_any, none_is_better};
+    let cfg = fleetrl::sim::Config {
+        vehicles,
+        rebalance_interval_min: 30,
+        ..Default::default()
     };
-    let policy = || {
-        fleetrl::policy::onnx::LearnedRebalancer::new(std::sync::Arc::clone(
-            spec.policy.as_ref().unwrap(),
-        ))
-        .with_forecast(fleetrl::rebalance::Forecast::from_day(&history, &day, 30))
+    let learned = || {
+        fleetrl::policy::onnx::LearnedRebalancer::new(std::sync::Arc::clone(policy))
+            .with_forecast(fleetrl::rebalance::Forecast::from_day(history, day, 30))
     };
-    let mut sim = fleetrl::sim::Simulator::new(&day, short).unwrap();
-    let mut reb = policy();
-    let spec_l = eval::lookahead::LookaheadSpec::default();
+    let mut sim = fleetrl::sim::Simulator::new(day, cfg).unwrap();
+    let mut reb = learned();
+    let spec = LookaheadSpec::default();
     let action = loop {
         let obs = sim.advance().unwrap().expect("a busy decision in the day");
         let a = fleetrl::rebalance::Rebalancer::decide(&mut reb, &obs, sim.rng_mut());
         let busy = 1.0 - obs.free_vehicles.total() as f64 / f64::from(obs.fleet_size);
-        if busy >= spec_l.busy && eval::lookahead::asks_for_any(&a) {
+        if busy >= spec.busy && asks_for_any(&a) {
             break a;
         }
         sim.apply(a).unwrap();
     };
-    let reb = policy();
-    g.bench_function("rl_lookahead_one_check_1500_trips_40_vehicles", |b| {
+    let scale = day.trips().len() as f64 / history.trips().len() as f64;
+    let reb = learned();
+    g.bench_function(format!("rl_lookahead_one_check_{name}"), |b| {
         b.iter(|| {
             let live = sim.resumed().unwrap();
-            black_box(
-                eval::lookahead::none_is_better(&live, &action, &reb, (&history, 1.0), spec_l, 0)
-                    .unwrap(),
-            )
+            black_box(none_is_better(&live, &action, &reb, (history, scale), spec, 0).unwrap())
         })
     });
-    g.finish();
 }
 
 criterion_group! {

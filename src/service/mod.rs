@@ -152,7 +152,7 @@ pub struct App {
     pub auto: auto::Auto,
     /// With `rebalancer = "rl-lookahead"`, the latest snapshot (what its check starts from),
     /// and its latest decision's outcome.
-    live: Mutex<Option<Snapshot>>,
+    live: Mutex<Option<Arc<Snapshot>>>,
     pub lookahead: Mutex<Option<lookahead::LookaheadView>>,
 }
 
@@ -317,7 +317,8 @@ impl App {
         let (ingested, closed) = match result {
             Ok(x) => {
                 if self.cfg.rebalancer == config::Rebalancer::RlLookahead {
-                    *self.live.lock().unwrap_or_else(|p| p.into_inner()) = Some(snap.clone());
+                    *self.live.lock().unwrap_or_else(|p| p.into_inner()) =
+                        Some(Arc::new(snap.clone()));
                 }
                 x
             }
