@@ -252,8 +252,9 @@ fn auto_choose(c: &mut Criterion) {
         });
     }
     // One check of `rl-lookahead` (the eval's and the service's, per busy decision), on the
-    // synthetic city's 1,500-trip day with a short fleet (40 vehicles), and on chicago-loop's
-    // 15,000-trip day with 250 vehicles (60 trips a vehicle: the transfer row it checks most).
+    // synthetic city's 1,500-trip day with a short fleet (40 vehicles), on chicago-loop's
+    // 15,000-trip day with 250 vehicles (60 trips a vehicle: the transfer row it checks most),
+    // and on its 150,000-trip day with 2,500 (the same ratio, at scale).
     let policy = spec.policy.clone().unwrap();
     one_check(
         &mut g,
@@ -273,6 +274,14 @@ fn auto_choose(c: &mut Criterion) {
         "chicago_loop_15000_trips_250_vehicles",
         (&day, &history),
         250,
+        &policy,
+    );
+    let day = chicago.source.day(150_000, 0);
+    one_check(
+        &mut g,
+        "chicago_loop_150000_trips_2500_vehicles",
+        (&day, &history),
+        2_500,
         &policy,
     );
     g.finish();

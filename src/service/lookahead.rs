@@ -140,7 +140,16 @@ impl super::App {
         interval: i64,
         on_demand: bool,
     ) {
-        let outcome = self.check(advice, obs, snap, interval).unwrap_or_else(|e| {
+        // A check takes milliseconds to a few hundred (the README's benchmarks): on a worker of
+        // a multi-threaded runtime, the runtime moves its other tasks off this one meanwhile.
+        let check = || self.check(advice, obs, snap, interval);
+        let checked = match tokio::runtime::Handle::try_current() {
+            Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+                tokio::task::block_in_place(check)
+            }
+            _ => check(),
+        };
+        let outcome = checked.unwrap_or_else(|e| {
             tracing::warn!(interval, error = %e, "rl-lookahead: the check failed: the policy's advice goes out");
             Outcome::Failed
         });
