@@ -117,6 +117,16 @@ fn manhattan(time: f64) -> Value {
     serde_json::json!({"time": time, "vehicles": vehicles, "requests": requests})
 }
 
+/// The service on Manhattan: its box, and its road network (what `auto`'s replays and
+/// `rl-lookahead`'s copies run on).
+fn on_manhattan(cfg: &mut fleetrl::service::config::Config) {
+    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
+    cfg.network = Some(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("data/manhattan/manhattan_network.json"),
+    );
+}
+
 /// The candidates of an `auto` choice in `GET /v1/model`, in its scores' order.
 fn candidates(chosen: &Value) -> Vec<&str> {
     chosen["scores"]
@@ -145,11 +155,7 @@ async fn auto_chooses_on_the_recorded_day_and_serves_its_choice() {
     // Random weights: the choice is the test's, not the shipped file's.
     cfg.model =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/onnx/tiny_5x5.onnx");
-    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
-    cfg.network = Some(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("data/manhattan/manhattan_network.json"),
-    );
+    on_manhattan(&mut cfg);
     let app = spawn_app(cfg, None).await;
     let c = app.client.clone();
     let model = |body: String| serde_json::from_str::<Value>(&body).unwrap();
@@ -274,12 +280,7 @@ async fn auto_replays_the_day_with_the_operators_dispatcher() {
         cfg.divert_rebalancing = divert;
         cfg.model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("tests/fixtures/onnx/tiny_5x5.onnx");
-        cfg.bbox =
-            Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
-        cfg.network = Some(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("data/manhattan/manhattan_network.json"),
-        );
+        on_manhattan(&mut cfg);
         spawn_app(cfg, None)
     };
     let (paper, divert) = (serve(false).await, serve(true).await);
@@ -431,11 +432,7 @@ async fn rl_lookahead_checks_a_busy_fleets_advice_on_the_recorded_days() {
     let dir = Scratch::new();
     let mut cfg = config(&dir, "lookahead.jsonl");
     cfg.rebalancer = Rebalancer::RlLookahead;
-    cfg.bbox = Some(fleetrl::geom::LatLonBox::try_from([40.70, -74.02, 40.88, -73.91]).unwrap());
-    cfg.network = Some(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("data/manhattan/manhattan_network.json"),
-    );
+    on_manhattan(&mut cfg);
     let app = spawn_app(cfg, None).await;
     let c = app.client.clone();
     let (_, m) = c.get("/v1/model").await;
