@@ -337,20 +337,14 @@ impl super::App {
         let (key, on) = {
             let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
             let today = rec.day_of(now);
-            let mut days = rec.days();
-            days.retain(|&d| d < today);
-            match days.last() {
+            let days = rec.week_before(today);
+            match days.first() {
                 Some(&d) => {
                     let key = Key::day(d);
                     if !self.auto.wants(key) {
                         return;
                     }
-                    let days: Vec<Day> = days
-                        .into_iter()
-                        .rev()
-                        .take(super::recorded::FORECAST_DAYS)
-                        .map(|d| rec.day(d))
-                        .collect();
+                    let days: Vec<Day> = days.into_iter().map(|d| rec.day(d)).collect();
                     if days[0].in_progress {
                         return;
                     }

@@ -199,10 +199,7 @@ impl super::App {
         let (days, day_start) = {
             let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
             let today = rec.day_of(snap.time);
-            let mut days = rec.days();
-            days.retain(|&d| d < today);
-            let days: Vec<Day> = (days.into_iter().rev())
-                .take(super::recorded::FORECAST_DAYS)
+            let days: Vec<Day> = (rec.week_before(today).into_iter())
                 .map(|d| rec.day(d))
                 .collect();
             (days, rec.day_start(today))

@@ -205,6 +205,14 @@ impl Recorder {
         Ok(report)
     }
 
+    /// The latest [`FORECAST_DAYS`] local days before `today` that have recorded requests,
+    /// newest first: the week the forecast, `auto` and `rl-lookahead` read.
+    pub fn week_before(&self, today: i64) -> Vec<i64> {
+        let mut days = self.days();
+        days.retain(|&d| d < today);
+        days.into_iter().rev().take(FORECAST_DAYS).collect()
+    }
+
     /// The local days that have recorded requests, oldest first.
     pub fn days(&self) -> Vec<i64> {
         let mut days: Vec<i64> = self
@@ -409,9 +417,7 @@ impl Recorder {
     ) -> Option<RecordedForecast> {
         let today = self.day_of(start);
         let since_midnight = start - self.day_start(today);
-        let mut days = self.days();
-        days.retain(|&d| d < today);
-        let days: Vec<i64> = days.into_iter().rev().take(FORECAST_DAYS).collect();
+        let days = self.week_before(today);
         if days.is_empty() {
             return None;
         }
