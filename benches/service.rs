@@ -313,8 +313,7 @@ fn one_check(
     let action = loop {
         let obs = sim.advance().unwrap().expect("a busy decision in the day");
         let a = fleetrl::rebalance::Rebalancer::decide(&mut reb, &obs, sim.rng_mut());
-        let busy = 1.0 - obs.free_vehicles.total() as f64 / f64::from(obs.fleet_size);
-        if busy >= spec.busy && asks_for_any(&a) {
+        if spec.is_busy(&obs) && asks_for_any(&a) {
             break a;
         }
         sim.apply(a).unwrap();

@@ -52,6 +52,15 @@ impl Default for LookaheadSpec {
     }
 }
 
+impl LookaheadSpec {
+    /// Whether a decision on `obs` is checked: at least [`busy`](Self::busy) of the fleet is
+    /// not free.
+    pub fn is_busy(&self, obs: &crate::rebalance::Observation) -> bool {
+        let fleet = f64::from(obs.fleet_size.max(1));
+        1.0 - obs.free_vehicles.total() as f64 / fleet >= self.busy
+    }
+}
+
 /// What the lookahead did over a run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct LookaheadLog {
@@ -181,8 +190,7 @@ pub fn run(
         let mut action = policy.decide(&obs, sim.rng_mut());
         if asks_for_any(&action) {
             log.decisions += 1;
-            let busy = 1.0 - obs.free_vehicles.total() as f64 / f64::from(obs.fleet_size.max(1));
-            if busy >= spec.busy && spec.replicates > 0 {
+            if spec.is_busy(&obs) && spec.replicates > 0 {
                 log.checked += 1;
                 // From the run as a snapshot says it, as the service looks ahead.
                 let live = sim.resumed()?;

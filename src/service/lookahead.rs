@@ -185,8 +185,7 @@ impl super::App {
         if advice.requests.is_empty() {
             return Ok(Outcome::NothingAsked);
         }
-        let fleet = f64::from(obs.fleet_size.max(1));
-        if 1.0 - obs.free_vehicles.total() as f64 / fleet < spec.busy {
+        if !spec.is_busy(obs) {
             return Ok(Outcome::FleetFree);
         }
         let Some(net) = &self.area.network else {
