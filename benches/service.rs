@@ -6,7 +6,8 @@
 //! aggregate, and the advice written as protobuf; and one choice of `auto` (`eval::choose`:
 //! every candidate on 40 splits of a 1,500-trip history, both ways), once a day in the service;
 //! `auto-today` over a day, `rl` and `rl-lookahead` over a busy day, and one check of
-//! `rl-lookahead` at a busy decision, as the eval and the service run it.
+//! `rl-lookahead` at a busy decision, as the eval and the service run it; and the recorded
+//! week that check draws from, built and found the same.
 //!
 //! `ORT_DYLIB_PATH="$(scripts/setup-ort)" cargo bench --bench service`
 
@@ -328,9 +329,93 @@ fn one_check(
     });
 }
 
+/// `rl-lookahead`'s recorded week in the service: the Manhattan day's 19,979 requests, each day
+/// of a week its own draw moved by up to 30 min and 100 m, 7 x 71,400 requests (the default
+/// `record_capacity` of 500,000 full), built into the copies' trips and forecast
+/// (`RecordedWeek::new`, once a day), and what every other check reads to know it is the same
+/// week (`Recorder::week_before` and each day's `day_size`).
+fn recorded_week(c: &mut Criterion) {
+    use fleetrl::service::lookahead::RecordedWeek;
+    use fleetrl::service::recorded::Recorder;
+    use fleetrl::service::state::{Position, Snapshot, WaitingRequest};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/manhattan");
+    let (road, _) =
+        fleetrl::demand::import::osmnx_network(&root.join("manhattan_network.json")).unwrap();
+    let road = std::sync::Arc::new(road);
+    let rows = fleetrl::demand::import::csv_rows(
+        &root.join("nyc_20k.csv"),
+        &["o_lat", "o_lon", "d_lat", "d_lon", "departure_time"],
+    )
+    .unwrap();
+    let day0 = 1_765_584_000.0; // 2025-12-13 00:00 UTC
+    let mut rng = <fleetrl::rng::SimRng as rand::SeedableRng>::seed_from_u64(7);
+    let mut rec = Recorder::new(500_000, 0);
+    let per_day = 71_400;
+    for day in 0..7 {
+        let mut requests: Vec<WaitingRequest> = (0..per_day)
+            .map(|i| {
+                use rand::RngExt;
+                let r = &rows[rng.random_range(0..rows.len())];
+                let f = |k: usize| r[k].parse::<f64>().unwrap();
+                let hms: Vec<f64> = r[4][11..].split(':').map(|x| x.parse().unwrap()).collect();
+                let t =
+                    hms[0] * 3600.0 + hms[1] * 60.0 + hms[2] + rng.random_range(-1800.0..1800.0);
+                let jitter = |rng: &mut fleetrl::rng::SimRng| rng.random_range(-0.0009..0.0009);
+                WaitingRequest {
+                    id: format!("d{day}-{i}").into(),
+                    lat: f(0) + jitter(&mut rng),
+                    lon: f(1) + jitter(&mut rng),
+                    passengers: 1,
+                    requested_at: day0 + day as f64 * 86_400.0 + t.clamp(0.0, 86_399.0),
+                    destination: Some(Position {
+                        lat: f(2) + jitter(&mut rng),
+                        lon: f(3) + jitter(&mut rng),
+                    }),
+                }
+            })
+            .collect();
+        requests.sort_by(|a, b| a.requested_at.total_cmp(&b.requested_at));
+        for chunk in requests.chunks(1_000) {
+            let snap = Snapshot {
+                time: chunk.last().unwrap().requested_at,
+                vehicles: Vec::new(),
+                requests: chunk.to_vec(),
+            };
+            rec.observe(&snap).unwrap();
+        }
+    }
+    let today = rec.day_of(day0 + 7.0 * 86_400.0);
+    let week = rec.week_before(today);
+    assert_eq!(week.len(), 7);
+    let days: Vec<_> = week.iter().map(|&d| rec.day(d)).collect();
+    let grid = fleetrl::demand::import::grid_over(&road, 5, 5);
+    let mut g = c.benchmark_group("rl_lookahead_recorded_week");
+    g.sample_size(10);
+    g.bench_function("build_7_days_of_71400_requests", |b| {
+        b.iter(|| {
+            let w = RecordedWeek::new(black_box(&days), &road, grid, 30, 4).unwrap();
+            w.map(|w| w.trips_per_day)
+        })
+    });
+    g.bench_function("copy_7_days_of_71400_requests", |b| {
+        b.iter(|| {
+            week.iter()
+                .map(|&d| rec.day(d).requests.len())
+                .sum::<usize>()
+        })
+    });
+    g.bench_function("same_week", |b| {
+        b.iter(|| {
+            let week = rec.week_before(black_box(today));
+            week.iter().map(|&d| rec.day_size(d).0).sum::<usize>()
+        })
+    });
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().without_plots();
-    targets = service, auto_choose
+    targets = service, auto_choose, recorded_week
 }
 criterion_main!(benches);

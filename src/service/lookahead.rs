@@ -18,7 +18,8 @@ use super::state::{Advice, Snapshot};
 use crate::demand::{Scenario, Trip};
 use crate::eval::lookahead::{LookaheadSpec, none_is_better};
 use crate::geom::Projection;
-use crate::grid::Snapper;
+use crate::grid::{Grid, Snapper};
+use crate::network::RoadNetwork;
 use crate::policy::onnx::LearnedRebalancer;
 use crate::rebalance::{Forecast, Observation, RebalanceAction};
 use crate::sim::{Busy, LiveState, LiveVehicle, Simulator, VehicleStatus};
@@ -191,37 +192,22 @@ impl super::App {
         let Some(net) = &self.area.network else {
             return Ok(Outcome::NoNetwork);
         };
-        let road = Arc::clone(net.road());
+        let road = net.road();
         let proj = road
             .projection()
             .ok_or("the road network has no WGS84 coordinates")?;
-        let (days, day_start) = {
-            let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
-            let today = rec.day_of(snap.time);
-            let days: Vec<Day> = (rec.week_before(today).into_iter())
-                .map(|d| rec.day(d))
-                .collect();
-            (days, rec.day_start(today))
-        };
-        let grid =
-            crate::demand::import::grid_over(&road, self.area.grid.nx(), self.area.grid.ny());
         let cfg = crate::sim::Config {
             rebalance_interval_min: (self.cfg.interval_s() / 60).max(1) as u32,
             seed: self.cfg.seed,
             divert_rebalancing: self.cfg.dispatch_model().divert_rebalancing,
             ..crate::sim::Config::default()
         };
-        let pooled: Vec<Trip> = (days.iter())
-            .flat_map(|d| d.trips(&road, &grid, proj, cfg.capacity).0)
-            .collect();
-        if pooled.is_empty() {
+        let (week, day_start) =
+            self.recorded_week(road, cfg.rebalance_interval_min, cfg.capacity, snap.time)?;
+        let Some(week) = week else {
             return Ok(Outcome::NoHistory);
-        }
-        let trips = (pooled.len() / days.len()).max(1);
-        let history = Scenario::new("recorded", Arc::clone(&road), grid, pooled)
-            .map_err(|e| e.to_string())?;
-        let snapper = Snapper::new(grid, &road);
-        let Some(live) = live_state(snap, day_start, &snapper, proj) else {
+        };
+        let Some(live) = live_state(snap, day_start, &week.snapper, proj) else {
             return Ok(Outcome::NoFreeAt);
         };
         if live.vehicles.is_empty() {
@@ -230,7 +216,7 @@ impl super::App {
         let action = RebalanceAction::Nodes(
             (advice.requests.iter())
                 .map(|r| {
-                    snapper.nearest(proj.project(crate::geom::LatLon {
+                    week.snapper.nearest(proj.project(crate::geom::LatLon {
                         lat: r.destination.lat,
                         lon: r.destination.lon,
                     }))
@@ -238,18 +224,121 @@ impl super::App {
                 .collect(),
         );
         let (model, _) = self.model();
-        let policy = LearnedRebalancer::new(model).with_forecast(
-            Forecast::record(&history, cfg.rebalance_interval_min)
-                .rescaled_for(history.trips().len(), trips),
-        );
+        let policy = LearnedRebalancer::new(model).with_forecast(week.forecast.clone());
         let dispatcher = self.cfg.dispatch_model().dispatcher.build();
-        let sim =
-            Simulator::resume(road, grid, cfg, dispatcher, &live).map_err(|e| e.to_string())?;
-        let scale = trips as f64 / history.trips().len() as f64;
+        let sim = Simulator::resume(Arc::clone(road), week.grid, cfg, dispatcher, &live)
+            .map_err(|e| e.to_string())?;
+        let scale = week.trips_per_day as f64 / week.history.trips().len() as f64;
         let seed = self.cfg.seed ^ (interval as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let held = none_is_better(&sim, &action, &policy, (&history, scale), spec, seed)
+        let held = none_is_better(&sim, &action, &policy, (&week.history, scale), spec, seed)
             .map_err(|e| e.to_string())?;
         Ok(if held { Outcome::Held } else { Outcome::Kept })
+    }
+
+    /// The recorded week before the local day of Unix `time` as [`RecordedWeek`], and the Unix
+    /// time that day starts: built when the week's days change (a day ends, a late request of
+    /// one is recorded), read from the cache at every other check. Requests the record's
+    /// capacity drops stay in the cached week until then. `None` where no earlier day has a
+    /// trip.
+    fn recorded_week(
+        &self,
+        road: &Arc<RoadNetwork>,
+        interval_min: u32,
+        seats: u8,
+        time: f64,
+    ) -> Result<(Option<Arc<RecordedWeek>>, f64), String> {
+        let (key, days, day_start) = {
+            let rec = self.recorder.lock().unwrap_or_else(|p| p.into_inner());
+            let today = rec.day_of(time);
+            let week = rec.week_before(today);
+            let key = week_key(&rec, &week);
+            let cached = self
+                .lookahead_week
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            if let Some((k, w)) = &*cached
+                && *k == key
+            {
+                return Ok((w.clone(), rec.day_start(today)));
+            }
+            drop(cached);
+            let days: Vec<Day> = week.into_iter().map(|d| rec.day(d)).collect();
+            (key, days, rec.day_start(today))
+        };
+        let grid = crate::demand::import::grid_over(road, self.area.grid.nx(), self.area.grid.ny());
+        let week = RecordedWeek::new(&days, road, grid, interval_min, seats)?.map(Arc::new);
+        *self
+            .lookahead_week
+            .lock()
+            .unwrap_or_else(|p| p.into_inner()) = Some((key, week.clone()));
+        Ok((week, day_start))
+    }
+}
+
+/// The cached [`RecordedWeek`] (`None`: the week had no trip) and its key: each of the week's
+/// days with the requests ever recorded of it when it was built, kept or dropped since
+/// ([`super::recorded::Recorder::day_size`]).
+pub type CachedWeek = (Vec<(i64, usize)>, Option<Arc<RecordedWeek>>);
+
+/// [`CachedWeek`]'s key of the recorded days `week`: each by the requests ever recorded of it.
+/// A late one builds the week anew, those the capacity drops do not (at a full record, that
+/// is every new request).
+pub fn week_key(rec: &super::recorded::Recorder, week: &[i64]) -> Vec<(i64, usize)> {
+    (week.iter())
+        .map(|&d| {
+            let (kept, dropped) = rec.day_size(d);
+            (d, kept + dropped)
+        })
+        .collect()
+}
+
+/// What `rl-lookahead`'s copies draw from: the recorded week's trips on the road network, the
+/// policy's forecast from them, and the network's cells to snap a snapshot to.
+pub struct RecordedWeek {
+    /// The week's trips, pooled.
+    pub history: Scenario,
+    /// Of them, a day's (the pooled trips over the days).
+    pub trips_per_day: usize,
+    pub grid: Grid,
+    pub snapper: Snapper,
+    /// The forecast the policy reads in the copies: the week's mean day.
+    pub forecast: Forecast,
+}
+
+impl RecordedWeek {
+    /// `days`' trips on `road` (WGS84) in `grid`, a vehicle seating `seats`, every
+    /// `interval_min`. `None` where the days have no trip.
+    ///
+    /// # Errors
+    /// A network without WGS84 coordinates.
+    pub fn new(
+        days: &[Day],
+        road: &Arc<RoadNetwork>,
+        grid: Grid,
+        interval_min: u32,
+        seats: u8,
+    ) -> Result<Option<Self>, String> {
+        let proj = road
+            .projection()
+            .ok_or("the road network has no WGS84 coordinates")?;
+        let pooled: Vec<Trip> = (days.iter())
+            .flat_map(|d| d.trips(road, &grid, proj, seats).0)
+            .collect();
+        if pooled.is_empty() {
+            return Ok(None);
+        }
+        let trips_per_day = (pooled.len() / days.len()).max(1);
+        let history =
+            Scenario::new("recorded", Arc::clone(road), grid, pooled).map_err(|e| e.to_string())?;
+        let forecast = Forecast::record(&history, interval_min)
+            .rescaled_for(history.trips().len(), trips_per_day);
+        Ok(Some(Self {
+            trips_per_day,
+            grid,
+            snapper: Snapper::new(grid, road),
+            forecast,
+            history,
+        }))
     }
 }
 
@@ -258,6 +347,50 @@ mod tests {
     use super::*;
     use crate::rebalance::RebalanceAction;
     use crate::sim::Config;
+
+    #[test]
+    fn the_cached_week_is_built_anew_when_a_day_ends_or_a_late_request_comes_not_when_one_drops() {
+        use super::super::recorded::Recorder;
+        use super::super::state::WaitingRequest;
+        let t0 = 1_767_225_600.0; // 2026-01-01T00:00Z, day 20,454
+        let snap = |t: f64, ids: &[(&str, f64)]| Snapshot {
+            time: t,
+            vehicles: Vec::new(),
+            requests: (ids.iter())
+                .map(|&(id, at)| WaitingRequest {
+                    id: id.into(),
+                    lat: 41.88,
+                    lon: -87.63,
+                    passengers: 1,
+                    requested_at: at,
+                    destination: None,
+                })
+                .collect(),
+        };
+        let mut rec = Recorder::new(4, 0);
+        let day = |d: i64| t0 + (d - 20_454) as f64 * 86_400.0;
+        rec.observe(&snap(
+            day(20_455),
+            &[("a", day(20_454)), ("b", day(20_454) + 1.0)],
+        ))
+        .unwrap();
+        rec.observe(&snap(day(20_456), &[("c", day(20_455))]))
+            .unwrap();
+        let key = |rec: &Recorder, today| week_key(rec, &rec.week_before(today));
+        assert_eq!(key(&rec, 20_456), [(20_455, 1), (20_454, 2)]);
+        // A late request of a day of the week changes it.
+        rec.observe(&snap(day(20_456), &[("f", day(20_455) + 5.0)]))
+            .unwrap();
+        let built = key(&rec, 20_456);
+        assert_eq!(built, [(20_455, 2), (20_454, 2)]);
+        // Today's requests leave it as it is, and so does the request they drop from the week.
+        rec.observe(&snap(day(20_456) + 60.0, &[("d", day(20_456))]))
+            .unwrap();
+        assert_eq!(rec.day_size(20_454), (1, 1));
+        assert_eq!(key(&rec, 20_456), built);
+        // The next day changes it: today joins the week.
+        assert_eq!(key(&rec, 20_457), [(20_456, 1), (20_455, 2), (20_454, 2)]);
+    }
 
     #[test]
     fn a_snapshot_of_a_run_resumes_as_the_run_says_itself() {

@@ -154,6 +154,8 @@ pub struct App {
     /// and its latest decision's outcome.
     live: Mutex<Option<Arc<Snapshot>>>,
     pub lookahead: Mutex<Option<lookahead::LookaheadView>>,
+    /// `rl-lookahead`'s recorded week, and what its days held when it was built.
+    lookahead_week: Mutex<Option<lookahead::CachedWeek>>,
 }
 
 impl App {
@@ -200,6 +202,7 @@ impl App {
             auto: auto::Auto::default(),
             live: Mutex::new(None),
             lookahead: Mutex::new(None),
+            lookahead_week: Mutex::new(None),
             cfg,
         };
         app.publish_model_info();

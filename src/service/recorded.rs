@@ -90,6 +90,8 @@ pub struct RecordedDay {
 struct DayStats {
     fleet: usize,
     evicted: usize,
+    /// Its requests kept.
+    requests: usize,
 }
 
 /// The recorded requests, oldest first.
@@ -215,14 +217,18 @@ impl Recorder {
 
     /// The local days that have recorded requests, oldest first.
     pub fn days(&self) -> Vec<i64> {
-        let mut days: Vec<i64> = self
-            .requests
-            .iter()
-            .map(|r| self.day_of(r.requested_at))
-            .collect();
-        days.sort_unstable();
-        days.dedup();
-        days
+        (self.days.iter())
+            .filter(|(_, s)| s.requests > 0)
+            .map(|(&d, _)| d)
+            .collect()
+    }
+
+    /// Local day `day`'s requests kept and those dropped to stay within the capacity: what a
+    /// copy of the day ([`Recorder::day`]) holds changes only with them.
+    pub fn day_size(&self, day: i64) -> (usize, usize) {
+        self.days
+            .get(&day)
+            .map_or((0, 0), |s| (s.requests, s.evicted))
     }
 
     /// Keeps `r` unless its id is known; returns whether it was new and how many old requests
@@ -237,17 +243,24 @@ impl Recorder {
         {
             self.ids.remove(&old.id);
             let old_day = self.day_of(old.requested_at);
-            self.days.entry(old_day).or_default().evicted += 1;
+            let stats = self.days.entry(old_day).or_default();
+            stats.evicted += 1;
+            stats.requests -= 1;
             evicted = 1;
         }
         self.ids.insert(Arc::clone(&r.id));
+        self.days
+            .entry(self.day_of(r.requested_at))
+            .or_default()
+            .requests += 1;
         self.requests.push_back(r);
         self.evicted += evicted as u64;
         if evicted > 0
             && let Some(first) = self.requests.front().map(|r| self.day_of(r.requested_at))
         {
-            // Forget what is known of days older than every request kept.
-            self.days = self.days.split_off(&first);
+            // Forget what is known of days older than the oldest request kept that keep no
+            // request (one recorded late can be older than it).
+            self.days.retain(|&d, s| d >= first || s.requests > 0);
         }
         (true, evicted)
     }
@@ -957,6 +970,64 @@ mod tests {
             (0, 0)
         );
         assert!(off.is_empty());
+    }
+
+    #[test]
+    fn each_days_size_is_its_requests_kept_and_dropped_through_evictions_and_late_requests() {
+        let mut rec = Recorder::new(5, 0);
+        let t0 = 1_767_225_600.0; // 2026-01-01T00:00Z, day 20,454
+        let day = |d: f64, i: usize| request(&format!("{d}-{i}"), t0 + d * DAY_S + i as f64, None);
+        // What a scan of the kept requests says, day by day.
+        let scanned = |rec: &Recorder| {
+            let mut by_day = BTreeMap::<i64, usize>::new();
+            for r in &rec.requests {
+                *by_day.entry(rec.day_of(r.requested_at)).or_default() += 1;
+            }
+            by_day
+        };
+        let check = |rec: &Recorder| {
+            let by_day = scanned(rec);
+            assert_eq!(rec.days(), by_day.keys().copied().collect::<Vec<_>>());
+            for (&d, &n) in &by_day {
+                assert_eq!(rec.day_size(d).0, n);
+                assert_eq!(rec.day(d).requests.len(), n);
+                assert_eq!(rec.day_size(d).1, rec.day(d).evicted);
+            }
+        };
+        let snap = |t: f64, rs| snapshot(t, 1, rs);
+        rec.observe(&snap(
+            t0 + DAY_S,
+            vec![day(0.0, 0), day(0.0, 1), day(0.0, 2)],
+        ))
+        .unwrap();
+        rec.observe(&snap(t0 + 2.0 * DAY_S, vec![day(1.0, 0), day(1.0, 1)]))
+            .unwrap();
+        check(&rec);
+        assert_eq!(rec.day_size(20_454), (3, 0));
+        assert_eq!(rec.week_before(20_456), [20_455, 20_454]);
+        // Two of day 2 drop two of day 0.
+        rec.observe(&snap(t0 + 3.0 * DAY_S, vec![day(2.0, 0), day(2.0, 1)]))
+            .unwrap();
+        check(&rec);
+        assert_eq!(rec.day_size(20_454), (1, 2));
+        // A late request of day 0 drops its last one and is kept: day 0 is still a day.
+        rec.observe(&snap(t0 + 3.0 * DAY_S, vec![day(0.0, 9)]))
+            .unwrap();
+        check(&rec);
+        assert_eq!(rec.day_size(20_454), (1, 3));
+        assert_eq!(rec.days(), [20_454, 20_455, 20_456]);
+        // Day 1's two go next: the late request outlives its day, which is forgotten.
+        rec.observe(&snap(t0 + 3.0 * DAY_S, vec![day(2.0, 2)]))
+            .unwrap();
+        check(&rec);
+        assert_eq!(rec.days(), [20_454, 20_455, 20_456]);
+        rec.observe(&snap(t0 + 3.0 * DAY_S, vec![day(2.0, 3), day(2.0, 4)]))
+            .unwrap();
+        check(&rec);
+        assert_eq!(rec.days(), [20_454, 20_456]);
+        assert_eq!(rec.day_size(20_455), (0, 0));
+        assert_eq!(rec.day_size(20_454), (1, 3));
+        assert_eq!(rec.week_before(20_457), [20_456, 20_454]);
     }
 
     #[test]
