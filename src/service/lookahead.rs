@@ -310,7 +310,7 @@ impl RecordedWeek {
     /// `interval_min`. `None` where the days have no trip.
     ///
     /// # Errors
-    /// A network without WGS84 coordinates.
+    /// A network without WGS84 coordinates, or trips the simulator's scenario refuses.
     pub fn new(
         days: &[Day],
         road: &Arc<RoadNetwork>,
