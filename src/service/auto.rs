@@ -236,9 +236,6 @@ pub fn choose_today(day: &Day, inputs: &Inputs) -> Result<Chosen, String> {
 /// The choice on `days` pooled: [`choose`]'s, or with `so_far` [`choose_today`]'s.
 fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String> {
     let net = &inputs.network;
-    let proj = net
-        .projection()
-        .ok_or("the road network has no WGS84 coordinates")?;
     let grid = crate::demand::import::grid_over(net, inputs.nx, inputs.ny);
     let vehicles = inputs.fleet;
     let sim = crate::sim::Config {
@@ -248,10 +245,7 @@ fn replay(days: &[Day], so_far: bool, inputs: &Inputs) -> Result<Chosen, String>
         divert_rebalancing: inputs.model.divert_rebalancing,
         ..crate::sim::Config::default()
     };
-    let pooled: Vec<crate::demand::Trip> = days
-        .iter()
-        .flat_map(|d| d.trips(net, &grid, proj, sim.capacity).0)
-        .collect();
+    let pooled = super::recorded::pooled_trips(days, net, &grid, sim.capacity)?;
     let date = days.first().map_or_else(String::new, |d| date_of(d.day));
     let trips = pooled.len() / days.len().max(1);
     if so_far && (trips < 2 * eval::AUTO_MIN_TRIPS || vehicles == 0) {

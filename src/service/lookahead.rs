@@ -318,12 +318,7 @@ impl RecordedWeek {
         interval_min: u32,
         seats: u8,
     ) -> Result<Option<Self>, String> {
-        let proj = road
-            .projection()
-            .ok_or("the road network has no WGS84 coordinates")?;
-        let pooled: Vec<Trip> = (days.iter())
-            .flat_map(|d| d.trips(road, &grid, proj, seats).0)
-            .collect();
+        let pooled = super::recorded::pooled_trips(days, road, &grid, seats)?;
         if pooled.is_empty() {
             return Ok(None);
         }

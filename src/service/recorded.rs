@@ -357,11 +357,7 @@ impl Recorder {
 
     /// The local day of the latest recorded request.
     pub fn latest_day(&self) -> Option<i64> {
-        self.requests
-            .iter()
-            .map(|r| r.requested_at)
-            .max_by(f64::total_cmp)
-            .map(|t| self.day_of(t))
+        self.days().last().copied()
     }
 
     /// Unix time of the local midnight that starts `day`.
@@ -553,7 +549,17 @@ impl Day {
         proj: Projection,
         seats: u8,
     ) -> (Vec<Trip>, RecordedDay) {
-        let snapper = Snapper::new(*grid, network);
+        self.trips_on(&Snapper::new(*grid, network), grid, proj, seats)
+    }
+
+    /// [`trips`](Self::trips), snapped by `snapper` (of `grid` on the network).
+    fn trips_on(
+        &self,
+        snapper: &Snapper,
+        grid: &Grid,
+        proj: Projection,
+        seats: u8,
+    ) -> (Vec<Trip>, RecordedDay) {
         let mut trips = Vec::new();
         let mut summary = RecordedDay {
             requests: 0,
@@ -590,6 +596,26 @@ impl Day {
         }
         (trips, summary)
     }
+}
+
+/// `days`' trips pooled, on `network` (WGS84) in `grid` for vehicles of `seats`: what `auto`'s
+/// replays and `rl-lookahead`'s copies draw from.
+///
+/// # Errors
+/// A network without WGS84 coordinates.
+pub fn pooled_trips(
+    days: &[Day],
+    network: &RoadNetwork,
+    grid: &Grid,
+    seats: u8,
+) -> Result<Vec<Trip>, String> {
+    let proj = network
+        .projection()
+        .ok_or("the road network has no WGS84 coordinates")?;
+    let snapper = Snapper::new(*grid, network);
+    Ok((days.iter())
+        .flat_map(|d| d.trips_on(&snapper, grid, proj, seats).0)
+        .collect())
 }
 
 impl Day {
@@ -988,6 +1014,7 @@ mod tests {
         let check = |rec: &Recorder| {
             let by_day = scanned(rec);
             assert_eq!(rec.days(), by_day.keys().copied().collect::<Vec<_>>());
+            assert_eq!(rec.latest_day(), by_day.keys().last().copied());
             for (&d, &n) in &by_day {
                 assert_eq!(rec.day_size(d).0, n);
                 assert_eq!(rec.day(d).requests.len(), n);
