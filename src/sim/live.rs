@@ -213,9 +213,7 @@ impl Simulator {
             waiting,
         }
     }
-}
 
-impl Simulator {
     /// This run resumed from its [`live_state`](Self::live_state), as the service resumes an
     /// operator's snapshot: the copy `rl-lookahead` looks ahead from.
     ///
